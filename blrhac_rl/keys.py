@@ -1,0 +1,26 @@
+"""Tensordict key names, defined once and reused by the env, the datasets, the models and the losses."""
+
+OBJECT = "object"  #: a_h, the object type the person picked this step, shape (B,)
+ACTION = "action"  #: a_r, the location where the agent places the object, shape (B,)
+ACTION_MASK = "action_mask"  #: vacant locations, shape (B, L), bool
+CORRECTION = "correction"  #: a_c, where the person wants the object (in ``next``; -1 before the first step)
+RACK = "rack"  #: content of every location: 0 = empty, o + 1 = object type o, shape (B, L)
+REMAINING = "remaining"  #: count of not-yet-placed instances per object type, shape (B, O)
+STEP_INDEX = "step_index"  #: t, placements made so far in this episode, shape (B,)
+REWARD = "reward"  #: 1 if a_r == a_c else 0, shape (B, 1)
+REGRET = "regret"  #: theta[a_h, a_c] - theta[a_h, a_r], shape (B,)
+DONE = "done"
+TERMINATED = "terminated"
+TRUNCATED = "truncated"
+
+THETA = "theta"  #: a true preference (O, L); accepted by the env's reset, never emitted as an observation
+PREFERENCE_ID = "preference_id"  #: index of the preference within its split
+MODE_ID = "mode_id"  #: index of the population mode the preference was drawn from
+EPISODE_ID = "episode_id"  #: index of the episode among those of its preference
+OBJECTS = "objects"  #: the N object instances of an episode; may be passed to reset, shape (B, N)
+
+HISTORY = "history"  #: sub-tensordict of the last K steps, shape (B, K)
+VALID = "valid"  #: False on left padding inside ``history``
+THETA_HAT = "theta_hat"  #: a model's or agent's estimate of theta, shape (B, O, L)
+LOGITS = "logits"  #: location logits, occupied locations at -inf, shape (B, L)
+FEATURES = "features"  #: backbone output features, shape (B, D)

@@ -1,0 +1,221 @@
+"""Environment presets: one YAML file per household, validated into a typed config.
+
+Every knob of the task and of the simulated person lives in the preset, so a study is a file, not a code edit.
+Presets ship inside the package (``blrhac_rl/_presets`` in a wheel, ``envs/`` in a source checkout); any other
+YAML path can be passed too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+#: Largest number of object types / locations. Object and location codes are stored as ``uint8`` on disk
+#: (rack cells hold ``object + 1``, 0 = empty), which keeps a paper-scale ``large`` dataset near 1 GB; and a
+#: batch of B people holds B x O x L floats of hidden preference, which stays small below this bound.
+MAX_OBJECTS = 250
+MAX_LOCATIONS = 250
+
+SPLITS = ("train", "eval", "test", "test_far")
+PICKS = ("greedy", "uniform")
+
+
+class PresetError(ValueError):
+    """A preset file or field is invalid; the message names the field and what was expected."""
+
+
+@dataclass(frozen=True)
+class PopulationConfig:
+    """How the simulated preference population is drawn (paper Sec. "Modeling a Diverse User Population")."""
+
+    num_modes: int = 5  #: M mode centres; the one farthest from the others is held out as the far mode
+    sigma: float = 0.25  #: standard deviation of an individual around its mode centre
+    train: int = 1000  #: preferences in the train split (spread evenly over the near modes)
+    eval: int = 100  #: preferences in the eval split (near modes)
+    test: int = 100  #: preferences in the test split (near modes)
+    test_far: int = 100  #: preferences in the test_far split (far mode)
+
+    def split_size(self, split: str) -> int:
+        if split not in SPLITS:
+            raise PresetError(f"split: expected one of {list(SPLITS)}, got {split!r}")
+        return getattr(self, split)
+
+
+@dataclass(frozen=True)
+class PersonConfig:
+    """How the simulated person picks objects and where they want them."""
+
+    pick: str = "greedy"  #: greedy = best remaining (instance, vacant location) pair; uniform = random instance
+    temperature: float = 0.0  #: 0 = argmax person; > 0 = Boltzmann-rational person who samples instead
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A surface-rearrangement household: O object types, L locations, N instances per episode."""
+
+    name: str  #: preset name (file stem for shipped presets)
+    num_objects: int  #: O, number of object types
+    num_locations: int  #: L, number of locations, capacity 1 each
+    num_instances: int | None = None  #: N, instances per episode; None means N = L
+    replacement: bool = True  #: draw instances from the O types with replacement (False needs O >= N)
+    object_names: tuple[str, ...] | None = None  #: optional human-readable object names (length O)
+    location_names: tuple[str, ...] | None = None  #: optional human-readable location names (length L)
+    population: PopulationConfig = field(default_factory=PopulationConfig)  #: population knobs
+    person: PersonConfig = field(default_factory=PersonConfig)  #: simulated-person knobs
+
+    @property
+    def horizon(self) -> int:
+        """N, the number of placements in one episode."""
+        return self.num_locations if self.num_instances is None else self.num_instances
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes: Any) -> "Preset":
+        """A validated copy with some fields changed (nested: ``population={"sigma": 0.5}``)."""
+        data = self.to_dict()
+        for key, value in changes.items():
+            if key in ("population", "person") and isinstance(value, Mapping):
+                data[key] = {**data[key], **value}
+            else:
+                data[key] = value
+        return preset_from_dict(data, source=f"preset {self.name!r} with overrides")
+
+
+def _check_int(name: str, value: Any, low: int, high: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise PresetError(f"{name}: expected an integer, got {value!r}")
+    if value < low or (high is not None and value > high):
+        bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
+        raise PresetError(f"{name}: expected an integer {bound}, got {value}")
+    return value
+
+
+def _check_names(name: str, value: Any, length: int) -> tuple[str, ...] | None:
+    if value is None:
+        return None
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+        raise PresetError(f"{name}: expected a list of {length} strings, got {value!r}")
+    if len(value) != length:
+        raise PresetError(f"{name}: expected {length} names, got {len(value)}")
+    if len(set(value)) != len(value):
+        raise PresetError(f"{name}: names must be unique, got {list(value)}")
+    return tuple(value)
+
+
+def preset_from_dict(data: Mapping[str, Any], source: str = "preset") -> Preset:
+    """Validate a raw mapping into a :class:`Preset`; every error names the field and ``source``."""
+    if not isinstance(data, Mapping):
+        raise PresetError(f"{source}: expected a mapping of preset fields, got {type(data).__name__}")
+    known = {f.name for f in dataclasses.fields(Preset)}
+    unknown = set(data) - known
+    if unknown:
+        raise PresetError(f"{source}: unknown field(s) {sorted(unknown)}; expected some of {sorted(known)}")
+    try:
+        name = data["name"]
+        num_objects = data["num_objects"]
+        num_locations = data["num_locations"]
+    except KeyError as err:
+        raise PresetError(f"{source}: missing required field {err.args[0]!r}") from None
+    if not isinstance(name, str) or not name:
+        raise PresetError(f"{source}: name: expected a non-empty string, got {name!r}")
+    o = _check_int(f"{source}: num_objects", num_objects, 1, MAX_OBJECTS)
+    l = _check_int(f"{source}: num_locations", num_locations, 1, MAX_LOCATIONS)
+    n = data.get("num_instances")
+    if n is not None:
+        n = _check_int(f"{source}: num_instances", n, 1)
+        if n > l:
+            raise PresetError(f"{source}: num_instances: expected N <= num_locations ({l}), got N = {n}")
+    horizon = l if n is None else n
+    replacement = data.get("replacement", True)
+    if not isinstance(replacement, bool):
+        raise PresetError(f"{source}: replacement: expected true or false, got {replacement!r}")
+    if not replacement and o < horizon:
+        raise PresetError(
+            f"{source}: replacement: false needs num_objects >= N, got O = {o} < N = {horizon}"
+        )
+
+    pop_raw = dict(data.get("population") or {})
+    pop_known = {f.name for f in dataclasses.fields(PopulationConfig)}
+    if set(pop_raw) - pop_known:
+        raise PresetError(f"{source}: population: unknown field(s) {sorted(set(pop_raw) - pop_known)}")
+    pop = PopulationConfig(**pop_raw)
+    _check_int(f"{source}: population.num_modes", pop.num_modes, 2)
+    for split in SPLITS:
+        _check_int(f"{source}: population.{split}", getattr(pop, split), 1)
+    if isinstance(pop.sigma, bool) or not isinstance(pop.sigma, (int, float)) or pop.sigma < 0:
+        raise PresetError(f"{source}: population.sigma: expected a number >= 0, got {pop.sigma!r}")
+    pop = dataclasses.replace(pop, sigma=float(pop.sigma))
+
+    person_raw = dict(data.get("person") or {})
+    person_known = {f.name for f in dataclasses.fields(PersonConfig)}
+    if set(person_raw) - person_known:
+        raise PresetError(f"{source}: person: unknown field(s) {sorted(set(person_raw) - person_known)}")
+    person = PersonConfig(**person_raw)
+    if person.pick not in PICKS:
+        raise PresetError(f"{source}: person.pick: expected one of {list(PICKS)}, got {person.pick!r}")
+    t = person.temperature
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or t < 0:
+        raise PresetError(f"{source}: person.temperature: expected a number >= 0, got {t!r}")
+    person = dataclasses.replace(person, temperature=float(t))
+
+    return Preset(
+        name=name,
+        num_objects=o,
+        num_locations=l,
+        num_instances=n,
+        replacement=replacement,
+        object_names=_check_names(f"{source}: object_names", data.get("object_names"), o),
+        location_names=_check_names(f"{source}: location_names", data.get("location_names"), l),
+        population=pop,
+        person=person,
+    )
+
+
+def _preset_dirs() -> list[Path]:
+    """Where shipped presets live: inside an installed wheel, else the source checkout's ``envs/``."""
+    dirs = []
+    try:
+        dirs.append(Path(str(importlib.resources.files("blrhac_rl._presets"))))
+    except (ModuleNotFoundError, TypeError):
+        pass
+    dirs.append(Path(__file__).resolve().parent.parent / "envs")
+    return [d for d in dirs if d.is_dir()]
+
+
+def available_presets() -> list[str]:
+    """Names of the shipped presets."""
+    names = set()
+    for d in _preset_dirs():
+        names.update(p.stem for p in d.glob("*.yaml"))
+    return sorted(names)
+
+
+def load_preset(preset: str | Path | Preset | Mapping[str, Any]) -> Preset:
+    """Load a preset by shipped name (``"small"``), by YAML path, or validate a mapping."""
+    if isinstance(preset, Preset):
+        return preset
+    if isinstance(preset, Mapping):
+        return preset_from_dict(preset)
+    text = str(preset)
+    path = Path(text)
+    if text.endswith((".yaml", ".yml")) or path.is_file():
+        if not path.is_file():
+            raise PresetError(f"preset file {text!r} does not exist")
+    else:
+        for d in _preset_dirs():
+            if (d / f"{text}.yaml").is_file():
+                path = d / f"{text}.yaml"
+                break
+        else:
+            raise PresetError(f"unknown preset {text!r}; available presets: {available_presets()}")
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise PresetError(f"preset file {str(path)!r} is not valid YAML: {err}") from None
+    return preset_from_dict(raw, source=f"preset file {str(path)!r}")

@@ -1,0 +1,24 @@
+"""Independent, reproducible random streams derived from one user seed.
+
+Each consumer (population, a split's episodes, the env) names its stream, so adding a consumer never shifts the
+numbers another one draws.
+"""
+
+from __future__ import annotations
+
+import zlib
+
+import numpy as np
+import torch
+
+
+def derive_seed(seed: int, *names: str | int) -> int:
+    """A 63-bit seed for the stream ``names`` under ``seed`` (stable across runs and platforms)."""
+    key = [zlib.crc32(str(n).encode()) for n in names]
+    state = np.random.SeedSequence(entropy=int(seed), spawn_key=key).generate_state(2, dtype=np.uint32)
+    return int((int(state[0]) << 31) ^ int(state[1])) & ((1 << 63) - 1)
+
+
+def generator(seed: int, *names: str | int, device: str | torch.device = "cpu") -> torch.Generator:
+    """A torch generator for the stream ``names`` under ``seed``."""
+    return torch.Generator(device=device).manual_seed(derive_seed(seed, *names))
