@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
@@ -71,6 +72,7 @@ class SurfaceRearrangementEnv(EnvBase):
         self._person: BatchedPerson | None = None
         self._pending: tuple[torch.Tensor, torch.Tensor] | None = None
         self._split_ranks: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._ranks_seed = derive_seed(seed, "split_ranks")
         self._set_seed(seed)
 
     # ------------------------------------------------------------------ specs
@@ -100,8 +102,6 @@ class SurfaceRearrangementEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         seed = 0 if seed is None else int(seed)
         self._generator = torch.Generator(device=self.device).manual_seed(derive_seed(seed, "env"))
-        self._ranks_seed = derive_seed(seed, "split_ranks")
-        self._split_ranks = None
         self._action_generator = torch.Generator(device=self.device).manual_seed(derive_seed(seed, "rand_action"))
 
     # ------------------------------------------------------------------ state accessors
@@ -124,7 +124,10 @@ class SurfaceRearrangementEnv(EnvBase):
         return self._pending[1]
 
     def split_ranks(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Pair ranks of every person of the split (:func:`~blrhac_rl.person.rank_pairs`), drawn once."""
+        """Pair ranks of every person of the split (:func:`~blrhac_rl.person.rank_pairs`).
+
+        Drawn once per env from its construction seed: a person's tie order is fixed when first met.
+        """
         if self._split_ranks is None:
             gen = torch.Generator(device=self.device).manual_seed(self._ranks_seed)
             self._split_ranks = rank_pairs(self._split_theta, gen)
@@ -288,3 +291,21 @@ def make_env(
 ) -> SurfaceRearrangementEnv:
     """Build the batched TorchRL env (see :class:`SurfaceRearrangementEnv` for the arguments)."""
     return SurfaceRearrangementEnv(preset, batch_size=batch_size, seed=seed, split=split, **kwargs)
+
+
+class ExpertPolicy(TensorDictModuleBase):
+    """The simulated person acting as their own agent (paper Alg. 2, theta_hat = theta): a_r = a_c.
+
+    It reads the person's intended placement from the env, so demonstrations are exact even for a
+    Boltzmann-rational person or tied rewards, where an argmax over theta could disagree with the person.
+    """
+
+    def __init__(self, env: SurfaceRearrangementEnv):
+        super().__init__()
+        self.env = env
+        self.in_keys = [keys.OBJECT]
+        self.out_keys = [keys.ACTION]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(keys.ACTION, self.env.pending_correction.clone())
+        return tensordict

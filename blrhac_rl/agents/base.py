@@ -1,0 +1,146 @@
+"""The agent interface the test-time adaptation protocol drives.
+
+One agent serves B people in lock-step, one per batch element of the batched env:
+
+    td = env.reset()
+    for t in range(steps):
+        td = agent.act(td)        # writes theta_hat, logits, action
+        td = env.step(td)         # adds ("next", "correction"), ...
+        agent.learn(td)           # online update from the correction
+        td = step_mdp(td)
+    agent.end_episode()           # once per finished episode, before the next env.reset()
+
+Every agent acts greedily with the bilinear theta-policy on *some* estimate theta_hat (B, O, L); agents differ
+in how they form that estimate (:meth:`Agent.estimate`) and in how they learn from corrections
+(:meth:`Agent.learn`). Online-rule agents (:class:`OnlineAgent`) keep a per-batch-element tensor they move by
+SGD on an :mod:`~blrhac_rl.objectives.online` rule: theta_hat itself for a linear learner, Delta for BLR-HAC
+(theta_hat = psi(history) + Delta gives Delta the same gradient as theta_hat).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from .. import keys
+from ..modules.bilinear import BilinearPolicy
+from ..objectives.online import OnlineLoss, check_lr, make_online_loss, online_grad
+from ..seeding import derive_seed
+
+
+def _positive_int(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+    return value
+
+
+class Agent:
+    """Base agent: greedy bilinear policy on :meth:`estimate`, ties broken by the agent's own generator.
+
+    Args:
+        num_objects: O.
+        num_locations: L.
+        batch_size: B, the number of people served in parallel (the env's batch size).
+        seed: seeds the tie-breaking stream (same seed, same ties).
+        device: where the agent's state lives.
+    """
+
+    def __init__(
+        self, num_objects: int, num_locations: int, batch_size: int, seed: int = 0, device: str | torch.device = "cpu"
+    ):
+        self.num_objects = _positive_int(num_objects, "num_objects")
+        self.num_locations = _positive_int(num_locations, "num_locations")
+        self.batch_size = _positive_int(batch_size, "batch_size")
+        self.device = torch.device(device)
+        self.generator = torch.Generator(device=self.device).manual_seed(derive_seed(int(seed), "agent", "ties"))
+        self.policy = BilinearPolicy(generator=self.generator)
+
+    # ------------------------------------------------------------------ people
+    def begin(self) -> None:
+        """Start fresh people in every batch element (forget everything learned)."""
+        self.new_person(None)
+
+    def new_person(self, mask: torch.Tensor | None = None) -> None:
+        """Forget what was learned about the batch elements where ``mask`` (B,) is True (all when None)."""
+        raise NotImplementedError
+
+    def _rows(self, mask: torch.Tensor | None) -> torch.Tensor:
+        """``mask`` (B,) bool as row indices; None means every row."""
+        if mask is None:
+            return torch.arange(self.batch_size, device=self.device)
+        mask = torch.as_tensor(mask, device=self.device)
+        if mask.shape != (self.batch_size,) or mask.dtype != torch.bool:
+            raise ValueError(f"mask: expected a bool tensor of shape ({self.batch_size},), got {tuple(mask.shape)}")
+        return mask.nonzero().squeeze(1)
+
+    # ------------------------------------------------------------------ acting
+    def estimate(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The estimate theta_hat (B, O, L) to act with on this step's observation."""
+        raise NotImplementedError
+
+    def act(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Read ``object``, ``action_mask`` (+ whatever :meth:`estimate` needs); write ``theta_hat``, ``logits``
+        and the greedy ``action`` (B,) into ``tensordict`` and return it."""
+        if tensordict.batch_size != (self.batch_size,):
+            raise ValueError(
+                f"tensordict: expected batch size ({self.batch_size},), got {tuple(tensordict.batch_size)}"
+            )
+        with torch.no_grad():
+            theta = self.estimate(tensordict)
+        shape = (self.batch_size, self.num_objects, self.num_locations)
+        if theta.shape != shape:
+            raise RuntimeError(f"{type(self).__name__}.estimate: expected shape {shape}, got {tuple(theta.shape)}")
+        tensordict.set(keys.THETA_HAT, theta)
+        return self.policy(tensordict)
+
+    # ------------------------------------------------------------------ learning
+    def learn(self, tensordict: TensorDictBase) -> TensorDict:
+        """Learn from the step just taken (``tensordict`` after ``env.step``); returns scalar metrics.
+
+        The base agent does not learn.
+        """
+        return TensorDict({}, batch_size=[])
+
+    def end_episode(self) -> None:
+        """Hook called once every batch element has finished its episode (learners between episodes)."""
+
+
+class OnlineAgent(Agent):
+    """An agent that learns after every correction by one SGD step of an online rule on a stored tensor.
+
+    ``learn`` takes the gradient of the rule at the ``theta_hat`` the agent acted with (read from the tensordict
+    :meth:`act` wrote into) and hands ``lr * grad`` to :meth:`apply_step`, which subtracts it from whatever
+    per-batch-element tensor the subclass keeps.
+
+    Args:
+        update: the online rule's name, one of :data:`~blrhac_rl.objectives.online.ONLINE_LOSSES`.
+        lr: alpha, the SGD learning rate, >= 0 (0 freezes the agent).
+        Other arguments as :class:`Agent`.
+    """
+
+    def __init__(
+        self,
+        num_objects: int,
+        num_locations: int,
+        batch_size: int,
+        update: str = "perceptron",
+        lr: float = 1.0,
+        seed: int = 0,
+        device: str | torch.device = "cpu",
+    ):
+        super().__init__(num_objects, num_locations, batch_size, seed=seed, device=device)
+        self.loss: OnlineLoss = make_online_loss(update)
+        self.lr = check_lr(lr)
+
+    def apply_step(self, step: torch.Tensor) -> None:
+        """Subtract ``step`` = lr * grad (B, O, L) from the learned per-batch-element state."""
+        raise NotImplementedError
+
+    def learn(self, tensordict: TensorDictBase) -> TensorDict:
+        """Reads ``theta_hat``, ``object``, ``action_mask``, ``action`` and ``("next", "correction")`` (the
+        rule's keys); returns ``loss_online``, ``accuracy`` and ``update_norm``."""
+        grad, metrics = online_grad(self.loss, tensordict)
+        step = self.lr * grad
+        self.apply_step(step)
+        metrics.set("update_norm", step.flatten(1).norm(dim=1).mean())
+        return metrics

@@ -1,0 +1,236 @@
+"""Collect demonstration datasets by letting the simulated person act as the expert through the TorchRL env.
+
+Each split is run in batches of up to ``chunk_size`` parallel episodes, and every batch's block is written
+straight into the memory-mapped storage, so memory stays bounded by one batch whatever the scale.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from tqdm.auto import tqdm
+
+from .. import keys
+from ..envs.torchrl_env import ExpertPolicy, SurfaceRearrangementEnv
+from ..population import make_population
+from ..presets import SPLITS, Preset, PresetError, load_preset
+from ..seeding import derive_seed
+from .dataset import (
+    FORMAT_VERSION,
+    MANIFEST,
+    TRANSITION_DTYPES,
+    DatasetError,
+    empty_split,
+    finalize,
+    package_versions,
+    temp_dir_for,
+    write_manifest,
+)
+
+
+@dataclass(frozen=True)
+class SplitScale:
+    """How much of one split to collect."""
+
+    preferences: int | None = None  #: people of the split to use (None = all of the preset's split)
+    episodes: int = 20  #: episodes per person
+
+
+@dataclass(frozen=True)
+class DatasetScale:
+    """Dataset sizes per split (paper: train 1000 people x 1000 episodes, others 100 x 20)."""
+
+    name: str = "quick"
+    train: SplitScale = field(default_factory=lambda: SplitScale(episodes=20))
+    eval: SplitScale = field(default_factory=lambda: SplitScale(episodes=4))
+    test: SplitScale = field(default_factory=lambda: SplitScale(episodes=4))
+    test_far: SplitScale = field(default_factory=lambda: SplitScale(episodes=4))
+
+
+SCALES = {
+    "quick": DatasetScale(),
+    "paper": DatasetScale(
+        name="paper",
+        train=SplitScale(episodes=1000),
+        eval=SplitScale(episodes=20),
+        test=SplitScale(episodes=20),
+        test_far=SplitScale(episodes=20),
+    ),
+}
+
+#: The most transitions one dataset may hold (about 70 bytes each on disk for ``large``); beyond this a typo
+#: in a scale would fill the disk rather than make a useful dataset.
+MAX_TRANSITIONS = 2_000_000_000
+
+
+def resolve_scale(scale: str | DatasetScale) -> DatasetScale:
+    if isinstance(scale, DatasetScale):
+        return scale
+    if scale not in SCALES:
+        raise PresetError(f"scale: expected one of {sorted(SCALES)}, got {scale!r}")
+    return SCALES[scale]
+
+
+def split_counts(preset: Preset, scale: DatasetScale) -> dict[str, dict[str, int]]:
+    """Validated (preferences, episodes, steps) per split; raises before any work on a bad scale."""
+    counts, total = {}, 0
+    for split in SPLITS:
+        s: SplitScale = getattr(scale, split)
+        available = preset.population.split_size(split)
+        prefs = available if s.preferences is None else s.preferences
+        for name, value in (("preferences", prefs), ("episodes", s.episodes)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise PresetError(f"scale.{split}.{name}: expected a positive integer, got {value!r}")
+        if prefs > available:
+            raise PresetError(
+                f"scale.{split}.preferences: the preset's {split} split has {available} people, asked for {prefs}"
+            )
+        steps = prefs * s.episodes * preset.horizon
+        counts[split] = {"preferences": prefs, "episodes": s.episodes, "transitions": steps}
+        total += steps
+    if total > MAX_TRANSITIONS:
+        raise PresetError(f"scale: {total} transitions exceed the limit of {MAX_TRANSITIONS}")
+    return counts
+
+
+def _manifest(preset: Preset, scale: DatasetScale, seed: int, counts: dict) -> dict:
+    return {
+        "format_version": FORMAT_VERSION,
+        "preset": preset.to_dict(),
+        "scale": scale.name,
+        "seed": seed,
+        "counts": counts,
+        "versions": package_versions(),
+    }
+
+
+def same_config(manifest: dict, preset: Preset, scale: DatasetScale, seed: int, counts: dict) -> bool:
+    """Whether an existing dataset's manifest describes exactly this config."""
+    return (
+        manifest.get("format_version") == FORMAT_VERSION
+        and load_preset(manifest.get("preset", {})) == preset
+        and manifest.get("seed") == seed
+        and manifest.get("counts") == counts
+    )
+
+
+def generate_dataset(
+    preset: str | Preset,
+    scale: str | DatasetScale,
+    seed: int,
+    out_dir: str | Path,
+    chunk_size: int = 8192,
+    device: str | torch.device = "cpu",
+    progress: bool = True,
+) -> Path:
+    """Write the demonstration dataset of ``preset`` at ``scale`` to ``out_dir`` and return it.
+
+    An existing dataset with the same config is reused as it is; one with another config is refused. The data
+    are written into a temporary sibling directory and renamed into place at the end, so ``out_dir`` only
+    ever holds a complete dataset. Same seed and config give byte-identical data files.
+    """
+    preset = load_preset(preset)
+    scale = resolve_scale(scale)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise PresetError(f"seed: expected an integer, got {seed!r}")
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+        raise PresetError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
+    counts = split_counts(preset, scale)
+    out_dir = Path(out_dir)
+    if out_dir.exists():
+        manifest_path = out_dir / MANIFEST
+        if manifest_path.is_file():
+            try:
+                manifest = json.loads(manifest_path.read_text())
+            except json.JSONDecodeError:
+                manifest = {}
+            if same_config(manifest, preset, scale, seed, counts):
+                return out_dir
+        if any(out_dir.iterdir()):
+            raise DatasetError(
+                f"out_dir {out_dir} already holds something else (another config's dataset or other files); "
+                "choose another out_dir or remove it yourself"
+            )
+        out_dir.rmdir()
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+
+    tmp = temp_dir_for(out_dir)
+    try:
+        population = make_population(preset, seed)
+        total = sum(c["transitions"] for c in counts.values())
+        with tqdm(total=total, unit="step", unit_scale=True, desc=f"generate {preset.name}", disable=not progress) as bar:
+            for split in SPLITS:
+                _write_split(preset, population, split, counts[split], seed, tmp / split, chunk_size, device, bar)
+        write_manifest(tmp, _manifest(preset, scale, seed, counts))
+        finalize(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def _write_split(preset, population, split, counts, seed, path: Path, chunk_size, device, bar) -> None:
+    """Fill one split; each batch covers a block of people x a block of their episodes.
+
+    Episodes of one person are independent given theta, so a split with few people (train: 1000) still fills
+    a wide batch by running several of each person's episodes side by side.
+    """
+    prefs, episodes, n = counts["preferences"], counts["episodes"], preset.horizon
+    people = population[split]
+    TensorDict(
+        {keys.THETA: people.theta[:prefs].contiguous(), keys.MODE_ID: people.mode_id[:prefs].contiguous()},
+        batch_size=[prefs],
+    ).memmap(str(path / "preferences"))
+    store = empty_split(preset, prefs, episodes, path / "transitions")
+    people_per_batch = min(prefs, chunk_size)
+    episodes_per_batch = max(1, min(episodes, chunk_size // people_per_batch))
+    env = None
+    for p0 in range(0, prefs, people_per_batch):
+        p1 = min(p0 + people_per_batch, prefs)
+        for e0 in range(0, episodes, episodes_per_batch):
+            e1 = min(e0 + episodes_per_batch, episodes)
+            batch = (p1 - p0) * (e1 - e0)
+            if env is None or env.batch_size[0] != batch:
+                env = SurfaceRearrangementEnv(
+                    preset, batch_size=batch, seed=derive_seed(seed, "generate", split, p0, e0),
+                    split=split, population=population, device=device,
+                )
+                expert = ExpertPolicy(env)
+            else:
+                env.set_seed(derive_seed(seed, "generate", split, p0, e0))
+            ids = torch.arange(p0, p1, device=env.device).repeat_interleave(e1 - e0)
+            episode = torch.arange(e0, e1, device=env.device).repeat(p1 - p0)
+            block = _play_episodes(env, expert, ids, episode, people.mode_id.to(env.device)[ids])
+            store[p0:p1, e0:e1] = block.reshape(p1 - p0, e1 - e0, n)
+            bar.update(batch * n)
+
+
+def _play_episodes(env, expert, ids, episode, mode) -> TensorDict:
+    """One episode per batch element with the expert acting, as a [B, N] block in the on-disk dtypes.
+
+    A plain reset/step loop rather than ``env.rollout``: each step is encoded into the compact block as it
+    comes, instead of stacking N full-width steps first.
+    """
+    b, n = env.batch_size[0], env.preset.horizon
+    shapes = {keys.RACK: (env.preset.num_locations,), keys.REMAINING: (env.preset.num_objects,)}
+    block = TensorDict(
+        {key: torch.empty((b, n, *shapes.get(key, ())), dtype=dtype) for key, dtype in TRANSITION_DTYPES.items()},
+        batch_size=[b, n],
+    )
+    block.get(keys.PREFERENCE_ID).copy_(ids.unsqueeze(1).expand(b, n))
+    block.get(keys.MODE_ID).copy_(mode.unsqueeze(1).expand(b, n))
+    block.get(keys.EPISODE_ID).copy_(episode.unsqueeze(1).expand(b, n))
+    td = env.reset(TensorDict({keys.PREFERENCE_ID: ids}, batch_size=env.batch_size))
+    for t in range(n):
+        td = expert(td)
+        for key in (keys.OBJECT, keys.ACTION, keys.RACK, keys.REMAINING, keys.STEP_INDEX):
+            block.get(key)[:, t] = td.get(key)
+        td = env.step(td).get("next")
+        block.get(keys.CORRECTION)[:, t] = td.get(keys.CORRECTION)
+        block.get(keys.REWARD)[:, t] = td.get(keys.REWARD).squeeze(-1)
+    return block

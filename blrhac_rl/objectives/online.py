@@ -1,0 +1,196 @@
+"""Online update rules for theta_hat, written as torchrl ``LossModule``s over theta_hat alone.
+
+The online agents (paper Sec. "Bootstrapping Shallow Linear Models for Fast, Online Adaptation") adapt their
+estimate theta_hat (B, O, L) from each correction a_c with one step of plain SGD,
+``theta_hat <- theta_hat - alpha * grad``. Each rule is a loss whose gradient with respect to theta_hat *is* the
+rule's update direction, so the same autograd path serves every rule and every agent built on top of
+theta_hat (a linear learner, or BLR-HAC's theta_hat = psi(history) + Delta, whose Delta gets the same gradient).
+
+The losses own no parameters: theta_hat arrives in the tensordict. ``loss_online`` is *summed* over the batch, so
+the gradient of batch element b is exactly b's own update, independent of the batch size.
+
+Learning rate: :func:`sgd_step` accepts ``lr >= 0``; ``lr == 0`` is a legitimate frozen learner (it returns
+theta_hat unchanged, exactly) and negative or non-finite rates raise ``ValueError``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from numbers import Real
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from torchrl.objectives import LossModule
+
+from .. import keys
+
+
+class OnlineLoss(LossModule):
+    """Shared key handling and input checks of the online rules; subclasses define :meth:`per_element`.
+
+    Reads ``theta_hat`` (B, O, L), ``object`` (B,), ``action_mask`` (B, L), ``action`` (B,) (the agent's a_r) and
+    ``("next", "correction")`` (B,) (a_c); writes ``loss_online`` (summed over B) and ``accuracy`` (share of
+    a_r == a_c). All key names can be remapped with :meth:`set_keys`.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys (``set_keys(theta_hat=..., correction=...)``)."""
+
+        theta_hat: NestedKey = keys.THETA_HAT
+        object: NestedKey = keys.OBJECT
+        action_mask: NestedKey = keys.ACTION_MASK
+        action: NestedKey = keys.ACTION
+        correction: NestedKey = ("next", keys.CORRECTION)
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    out_keys = ["loss_online", "accuracy"]
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        tk = self.tensor_keys
+        return [tk.theta_hat, tk.object, tk.action_mask, tk.action, tk.correction]
+
+    def read(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        """theta_hat, object, action_mask, action, correction from ``tensordict``, shape-checked."""
+        tk = self.tensor_keys
+        missing = [key for key in self.in_keys if key not in tensordict.keys(include_nested=True)]
+        if missing:
+            raise KeyError(f"{type(self).__name__}: tensordict lacks {missing} (remap key names with set_keys)")
+        theta, obj, mask, action, corr = (tensordict.get(key) for key in self.in_keys)
+        if theta.dim() != 3:
+            raise ValueError(f"{tk.theta_hat}: expected shape (B, O, L), got {tuple(theta.shape)}")
+        b, o, l = theta.shape
+        for name, value, shape in ((tk.object, obj, (b,)), (tk.action, action, (b,)), (tk.correction, corr, (b,))):
+            if value.shape != shape or value.is_floating_point():
+                raise ValueError(f"{name}: expected integer tensor of shape {shape}, got {tuple(value.shape)}")
+        if mask.shape != (b, l) or mask.dtype != torch.bool:
+            raise ValueError(f"{tk.action_mask}: expected bool tensor of shape {(b, l)}, got {tuple(mask.shape)}")
+        if bool(((corr < 0) | (corr >= l)).any()):
+            raise ValueError(
+                f"{tk.correction}: expected locations in [0, {l}) (read it after env.step, not after reset)"
+            )
+        if bool(((action < 0) | (action >= l)).any()):
+            raise ValueError(f"{tk.action}: expected locations in [0, {l})")
+        if bool(((obj < 0) | (obj >= o)).any()):
+            raise ValueError(f"{tk.object}: expected object types in [0, {o})")
+        return theta, obj, mask, action, corr
+
+    def per_element(self, theta, obj, mask, action, corr) -> torch.Tensor:
+        """The loss of each batch element (B,), differentiable in theta."""
+        raise NotImplementedError
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        theta, obj, mask, action, corr = self.read(tensordict)
+        loss = self.per_element(theta, obj, mask, action, corr)
+        return TensorDict(
+            {"loss_online": loss.sum(), "accuracy": (action == corr).float().mean().detach()},
+            batch_size=[],
+        )
+
+
+class PerceptronLoss(OnlineLoss):
+    """The paper's rule: theta_hat <- theta_hat - alpha (phi_h(a_h) phi_r(a_r)^T - phi_h(a_h) phi_r(a_c)^T).
+
+    loss = theta_hat[a_h, a_r] - theta_hat[a_h, a_c], whose gradient is that outer-product difference: +1 at the
+    agent's location, -1 at the corrected one, exactly 0 everywhere when a_r == a_c.
+    """
+
+    def per_element(self, theta, obj, mask, action, corr) -> torch.Tensor:
+        rows = torch.arange(theta.shape[0], device=theta.device)
+        return theta[rows, obj, action] - theta[rows, obj, corr]
+
+
+class LogisticLoss(OnlineLoss):
+    """Online logistic (softmax) regression: loss = -log softmax(theta_hat[a_h] over vacant locations)[a_c].
+
+    Gradient = phi_h(a_h) (E_softmax[phi_r] - phi_r(a_c))^T on the vacant locations of the row a_h, 0 elsewhere.
+    The agent's action does not enter the loss (only the ``accuracy`` metric).
+    """
+
+    def per_element(self, theta, obj, mask, action, corr) -> torch.Tensor:
+        rows = torch.arange(theta.shape[0], device=theta.device)
+        if not bool(mask[rows, corr].all()):
+            raise ValueError(f"{self.tensor_keys.correction}: a corrected location is not vacant in action_mask")
+        logits = theta[rows, obj].masked_fill(~mask, -torch.inf)
+        # logsumexp rather than log_softmax: same value, and far cheaper on small rows on a multi-threaded CPU.
+        return torch.logsumexp(logits, dim=-1) - logits[rows, corr]
+
+
+ONLINE_LOSSES: dict[str, type[OnlineLoss]] = {"perceptron": PerceptronLoss, "logistic": LogisticLoss}
+
+
+def make_online_loss(name: str) -> OnlineLoss:
+    """The online rule registered as ``name`` (see :data:`ONLINE_LOSSES`)."""
+    if not isinstance(name, str) or name not in ONLINE_LOSSES:
+        raise ValueError(f"update: unknown online rule {name!r}; expected one of {sorted(ONLINE_LOSSES)}")
+    return ONLINE_LOSSES[name]()
+
+
+def check_lr(lr, name: str = "lr") -> float:
+    """``lr`` as a float; it must be a finite real >= 0 (0 freezes the learner)."""
+    if isinstance(lr, bool) or not isinstance(lr, Real) or not math.isfinite(lr) or lr < 0:
+        raise ValueError(f"{name}: expected a finite learning rate >= 0, got {lr!r}")
+    return float(lr)
+
+
+def online_grad(loss_module: OnlineLoss, tensordict: TensorDictBase) -> tuple[torch.Tensor, TensorDict]:
+    """Gradient of ``loss_online`` with respect to theta_hat (B, O, L), plus the loss's detached metrics.
+
+    theta_hat is detached into a fresh leaf, so the input tensordict and its tensors are left untouched, and
+    the gradient is taken even when the caller runs under ``torch.no_grad()``.
+    """
+    key = loss_module.tensor_keys.theta_hat
+    leaf = tensordict.get(key).detach().requires_grad_(True)
+    td = tensordict.copy()
+    with torch.enable_grad():
+        # The loss sees a view of the leaf, not the leaf itself: FlopCounterMode's module hooks refuse
+        # autograd.grad through a leaf that is a module input.
+        td.set(key, leaf.view_as(leaf))
+        out = loss_module(td)
+        (grad,) = torch.autograd.grad(out["loss_online"], leaf)
+    return grad, out.detach()
+
+
+def sgd_step(loss_module: OnlineLoss, tensordict: TensorDictBase, lr: float) -> tuple[torch.Tensor, TensorDict]:
+    """One SGD step: returns (theta_hat - lr * grad, metrics) without modifying the input.
+
+    metrics holds the loss's outputs plus ``update_norm``, the mean over the batch of the Frobenius norm of the
+    applied step lr * grad.
+    """
+    lr = check_lr(lr)
+    grad, metrics = online_grad(loss_module, tensordict)
+    step = lr * grad
+    new = tensordict.get(loss_module.tensor_keys.theta_hat).detach() - step
+    metrics.set("update_norm", step.flatten(1).norm(dim=1).mean())
+    return new, metrics
+
+
+def perceptron_update(
+    theta_hat: torch.Tensor, obj: torch.Tensor, action: torch.Tensor, correction: torch.Tensor, lr: float
+) -> torch.Tensor:
+    """Closed form of the paper's rule, written with one-hot phi exactly as in the paper."""
+    o, l = theta_hat.shape[-2:]
+    phi_h = torch.nn.functional.one_hot(obj, o).to(theta_hat.dtype)
+    phi_r = torch.nn.functional.one_hot(action, l).to(theta_hat.dtype)
+    phi_c = torch.nn.functional.one_hot(correction, l).to(theta_hat.dtype)
+    direction = phi_h.unsqueeze(-1) * phi_r.unsqueeze(-2) - phi_h.unsqueeze(-1) * phi_c.unsqueeze(-2)
+    return theta_hat - lr * direction
+
+
+def logistic_update(
+    theta_hat: torch.Tensor,
+    obj: torch.Tensor,
+    action_mask: torch.Tensor,
+    correction: torch.Tensor,
+    lr: float,
+) -> torch.Tensor:
+    """Closed form of the online logistic rule: theta_hat - lr phi_h(a_h) (softmax - phi_r(a_c))^T on vacant l."""
+    o, l = theta_hat.shape[-2:]
+    rows = torch.arange(theta_hat.shape[0], device=theta_hat.device)
+    probs = torch.softmax(theta_hat[rows, obj].masked_fill(~action_mask, -torch.inf), dim=-1)
+    phi_h = torch.nn.functional.one_hot(obj, o).to(theta_hat.dtype)
+    phi_c = torch.nn.functional.one_hot(correction, l).to(theta_hat.dtype)
+    return theta_hat - lr * phi_h.unsqueeze(-1) * (probs - phi_c).unsqueeze(-2)
