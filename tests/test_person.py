@@ -54,7 +54,8 @@ def test_batched_argmax_person_matches_reference_stepwise(name):
     for _ in range(n):
         obj, loc = person.choose(gen)
         for i in range(b):
-            assert (int(obj[i]), int(loc[i])) == reference_choice(ARGMAX, theta[i].numpy(), remaining[i], vacant[i], rng)
+            expected = reference_choice(ARGMAX, theta[i].numpy(), remaining[i], vacant[i], rng)
+            assert (int(obj[i]), int(loc[i])) == expected
             remaining[i][int(obj[i])] -= 1
             vacant[i][int(loc[i])] = False
         person.place(obj, loc)
@@ -125,7 +126,8 @@ def test_uniform_pick_takes_instances_in_proportion_and_places_them_best():
     np.testing.assert_allclose(freq, [0.6, 0.2, 0.2, 0, 0], atol=0.04)
     assert torch.equal(loc, theta[0].argmax(1)[obj])
     rng = np.random.default_rng(0)
-    ref = [reference_choice(config, theta[0].numpy(), np.array([3, 1, 1, 0, 0]), np.ones(l, bool), rng) for _ in range(1000)]
+    counts = np.array([3, 1, 1, 0, 0])
+    ref = [reference_choice(config, theta[0].numpy(), counts, np.ones(l, bool), rng) for _ in range(1000)]
     ref_freq = np.bincount([p[0] for p in ref], minlength=o) / len(ref)
     np.testing.assert_allclose(ref_freq, [0.6, 0.2, 0.2, 0, 0], atol=0.05)
     assert all(loc == int(theta[0, obj].argmax()) for obj, loc in ref)
@@ -172,7 +174,9 @@ def test_low_temperature_matches_argmax():
     assert _reference_order(config, theta.numpy(), objects, np.random.default_rng(0)) == expected
 
 
-@pytest.mark.parametrize("config", [PersonConfig("uniform", 0.5), PersonConfig("greedy", 0.5), PersonConfig("uniform", 0.0)])
+@pytest.mark.parametrize(
+    "config", [PersonConfig("uniform", 0.5), PersonConfig("greedy", 0.5), PersonConfig("uniform", 0.0)]
+)
 def test_stochastic_people_make_valid_choices(config):
     b, o, l, n = 64, 6, 5, 5
     gen = torch.Generator().manual_seed(2)

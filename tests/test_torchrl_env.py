@@ -220,6 +220,26 @@ def test_partial_reset_only_resets_masked_rows():
     assert torch.equal(traj["next", keys.DONE].squeeze(-1)[:, -1], ~mask)
 
 
+@pytest.mark.parametrize("person", [{}, {"pick": "uniform"}, {"temperature": 0.3}])
+def test_rows_out_of_step_after_a_partial_reset(person):
+    """Rows reset at different times finish at different steps; auto-reset must carry each one on."""
+    preset = load_preset("small").replace(person=person)
+    b, n = 3, preset.horizon
+    env = make_env(preset, batch_size=b, seed=0)
+    td = env.reset()
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(2):
+        td.set(keys.ACTION, _legal_actions(td[keys.ACTION_MASK], gen))
+        td = env.step_mdp(env.step(td))
+    td = env.reset(td.clone().set("_reset", torch.tensor([[True], [False], [False]])))
+    traj = _run(env, td, 3 * n, gen)
+    t = torch.arange(3 * n)
+    done = traj["next", keys.DONE].squeeze(-1)
+    assert torch.equal(done[0], (t + 1) % n == 0)
+    assert torch.equal(done[1], (t + 3) % n == 0) and torch.equal(done[2], done[1])
+    assert (traj["next", keys.REWARD].squeeze(-1) == (traj[keys.ACTION] == traj["next", keys.CORRECTION])).all()
+
+
 def test_partial_reset_with_explicit_theta():
     preset = load_preset("small")
     b = 3

@@ -113,7 +113,7 @@ class SurfaceRearrangementGymEnv(gym.Env):
 
     def _require_reset(self) -> None:
         if self._theta is None:
-            raise ValueError("step: call reset() before stepping or reading the state")
+            raise ValueError("reset() must be called before stepping or reading the state")
 
     # ------------------------------------------------------------------ reset
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -147,7 +147,8 @@ class SurfaceRearrangementGymEnv(gym.Env):
                 )
             if theta.dtype == bool or not np.issubdtype(theta.dtype, np.number) or np.iscomplexobj(theta):
                 raise ValueError(f"theta: expected real numbers, got dtype {theta.dtype}")
-            theta = theta.astype(np.float32)
+            with np.errstate(over="ignore"):
+                theta = theta.astype(np.float32)
             if not np.isfinite(theta).all():
                 raise ValueError("theta: expected finite values (float32)")
             return theta, -1
@@ -168,7 +169,9 @@ class SurfaceRearrangementGymEnv(gym.Env):
             return self.np_random.permutation(o)[:n]
         objects = np.asarray(objects)
         if objects.shape != (n,) or not np.issubdtype(objects.dtype, np.integer):
-            raise ValueError(f"objects: expected {n} integer object types of shape ({n},), got {objects.dtype} {objects.shape}")
+            raise ValueError(
+                f"objects: expected {n} integer object types of shape ({n},), got {objects.dtype} {objects.shape}"
+            )
         if ((objects < 0) | (objects >= o)).any():
             raise ValueError(f"objects: expected object types in [0, {o}), got {objects.tolist()}")
         if not self.preset.replacement and len(set(objects.tolist())) < n:
@@ -189,7 +192,9 @@ class SurfaceRearrangementGymEnv(gym.Env):
         if not 0 <= action < l:
             raise ValueError(f"action: location out of range [0, {l}), got {action}")
         if not self._vacant[action]:
-            raise ValueError(f"action: location {action} is occupied; only locations with action_mask=1 are allowed")
+            raise ValueError(
+                f"action: location {action} is occupied; only locations with action_mask=1 are allowed"
+            )
 
         obj, corr = self._pending
         reward = 1.0 if action == corr else 0.0

@@ -102,7 +102,6 @@ class SurfaceRearrangementEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         seed = 0 if seed is None else int(seed)
         self._generator = torch.Generator(device=self.device).manual_seed(derive_seed(seed, "env"))
-        self._action_generator = torch.Generator(device=self.device).manual_seed(derive_seed(seed, "rand_action"))
 
     # ------------------------------------------------------------------ state accessors
     @property
@@ -268,10 +267,19 @@ class SurfaceRearrangementEnv(EnvBase):
         self._person.place(obj, corr)
         self._step_index += 1
         done = (self._step_index >= n).unsqueeze(-1)
-        if not bool(done.all()):
+        if not bool(done.any()):
             self._pending = self._person.choose(self._generator)
         else:
+            # After a partial reset rows finish at different steps; a finished person has no pair left to
+            # choose, so only the unfinished rows choose and the finished ones show object 0.
             self._pending = (torch.zeros_like(obj), torch.zeros_like(corr))
+            active = (~done.squeeze(-1)).nonzero().squeeze(1)
+            if len(active):
+                p = self._person
+                sub = BatchedPerson(
+                    p.config, p.theta[active], p.counts[active], p.vacant[active], p.order[active], p.key[active]
+                )
+                self._pending[0][active], self._pending[1][active] = sub.choose(self._generator)
         out = self._observation()
         out.set(keys.CORRECTION, corr.clone())
         out.set(keys.REGRET, regret)

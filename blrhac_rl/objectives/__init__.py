@@ -1,1 +1,15 @@
-"""objectives"""
+"""Loss modules: behaviour cloning for pretraining (:mod:`.bc`) and the online update rules (:mod:`.online`)."""
+
+from .bc import BC_LOSSES, BCLoss, make_bc_loss
+from .online import ONLINE_LOSSES, LogisticLoss, OnlineLoss, PerceptronLoss, make_online_loss
+
+__all__ = [
+    "BC_LOSSES",
+    "ONLINE_LOSSES",
+    "BCLoss",
+    "LogisticLoss",
+    "OnlineLoss",
+    "PerceptronLoss",
+    "make_bc_loss",
+    "make_online_loss",
+]

@@ -1,0 +1,116 @@
+"""Zero-shot coordination (paper Table 1): how well a policy places objects for people it has never met.
+
+Two regimes over a split's people:
+
+* ``zero_shot``: every decision of each person's first episode, history limited to that episode;
+* ``with_history``: every decision of each person's last stored episode, history reaching back across the
+  person's earlier episodes (up to K steps).
+
+Accuracy and regret are averaged per person first; the table reports the mean over people with a 95% CI.
+Reference rows computed directly from theta: ``random`` (uniform over vacant locations, in expectation) and
+``population_mean`` (argmax of the mean train theta).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+from tensordict import TensorDict
+
+from .. import keys
+from ..data.dataset import SplitData
+from ..modules.bilinear import bilinear_logits, greedy_action
+from .stats import mean_ci
+
+REGIMES = ("zero_shot", "with_history")
+TABLE_COLUMNS = ("env", "backbone", "head", "split", "regime", "accuracy", "ci_low", "ci_high", "regret", "people")
+
+Policy = Callable[[TensorDict], torch.Tensor]  #: window batch -> location logits (B, L), -inf where occupied
+
+
+def decision_indices(split: SplitData, regime: str) -> torch.Tensor:
+    """Flat transition indices of the decisions a regime evaluates, person-major (P * N,)."""
+    if regime not in REGIMES:
+        raise ValueError(f"regime: expected one of {list(REGIMES)}, got {regime!r}")
+    people = torch.arange(split.num_preferences)
+    episode = 0 if regime == "zero_shot" else split.num_episodes - 1
+    steps = torch.arange(split.horizon)
+    return split.flat_index(people.unsqueeze(1), torch.full((1, 1), episode), steps.unsqueeze(0)).reshape(-1)
+
+
+@torch.no_grad()
+def evaluate_policy(
+    policy: Policy,
+    split: SplitData,
+    regime: str,
+    history: int,
+    batch_size: int = 1024,
+    device: str | torch.device = "cpu",
+    seed: int = 0,
+) -> dict[str, torch.Tensor]:
+    """Per-person accuracy and regret (P,) of the greedy action of ``policy``."""
+    index = decision_indices(split, regime)
+    cross = regime == "with_history"
+    generator = torch.Generator().manual_seed(seed)
+    correct, regret = [], []
+    for start in range(0, len(index), batch_size):
+        batch = split.windows(index[start : start + batch_size], history, cross_episode=cross)
+        logits = policy(batch.to(device)).cpu()
+        action = greedy_action(logits, generator)
+        pref, obj, target = batch[keys.PREFERENCE_ID], batch[keys.OBJECT], batch[keys.CORRECTION]
+        theta = split.theta[pref]
+        rows = torch.arange(len(pref))
+        correct.append((action == target).double())
+        regret.append((theta[rows, obj, target] - theta[rows, obj, action]).double())
+    n = split.horizon
+    return {
+        "accuracy": torch.cat(correct).view(-1, n).mean(1),
+        "regret": torch.cat(regret).view(-1, n).mean(1),
+    }
+
+
+@torch.no_grad()
+def random_reference(split: SplitData, regime: str) -> dict[str, torch.Tensor]:
+    """Expected per-person accuracy and regret of a uniformly random vacant location (exact, no sampling)."""
+    index = decision_indices(split, regime)
+    flat = split.flat
+    vacant = flat[keys.RACK][index] == 0
+    obj, target = flat[keys.OBJECT][index].long(), flat[keys.CORRECTION][index].long()
+    theta = split.theta[flat[keys.PREFERENCE_ID][index].long()]
+    rows = torch.arange(len(index))
+    values = theta[rows, obj]  # (D, L)
+    count = vacant.sum(1).double()
+    mean_value = (values.double() * vacant).sum(1) / count
+    n = split.horizon
+    return {
+        "accuracy": (1.0 / count).view(-1, n).mean(1),
+        "regret": (values[rows, target].double() - mean_value).view(-1, n).mean(1),
+    }
+
+
+def fixed_theta_policy(theta: torch.Tensor) -> Policy:
+    """The bilinear argmax policy of one fixed theta (O, L) for everybody, e.g. the population mean."""
+
+    def policy(batch: TensorDict) -> torch.Tensor:
+        b = batch.batch_size[0]
+        return bilinear_logits(theta.to(batch.device).expand(b, *theta.shape), batch[keys.OBJECT], batch[keys.ACTION_MASK])
+
+    return policy
+
+
+def summary_row(env: str, backbone: str, head: str, split: str, regime: str, per_person: dict) -> dict:
+    """One row of ``zero_shot.csv``: mean accuracy with its 95% CI over people, mean regret."""
+    mean, low, high = mean_ci(per_person["accuracy"])
+    return {
+        "env": env,
+        "backbone": backbone,
+        "head": head,
+        "split": split,
+        "regime": regime,
+        "accuracy": mean,
+        "ci_low": low,
+        "ci_high": high,
+        "regret": float(per_person["regret"].mean()),
+        "people": int(per_person["accuracy"].numel()),
+    }

@@ -1,0 +1,202 @@
+"""The preference estimators psi: step features (B, K, D) + valid mask (B, K) -> a feature vector (B, H).
+
+Four levels of model complexity (paper Sec. "Zero-Shot Coordination"):
+
+* ``shallow_linear``: one linear map of the flattened K * D window (left padding zeroed first).
+* ``deep_linear``: ``num_layers`` linear maps of the flattened window, no nonlinearity (more width and depth,
+  still a linear function of the window).
+* ``mlp``: ``num_layers`` hidden layers with GELU and dropout over the flattened window.
+* ``transformer``: a decoder-only causal Transformer in the style of Decision Transformer (GPT-2 blocks):
+  input projection + learned position embedding + dropout, ``num_layers`` pre-LayerNorm blocks (causal
+  multi-head self-attention, MLP of width ``mlp_ratio * d_model``), final LayerNorm, read out at the last
+  (current) position. Padding keys are masked out, so the output does not depend on padded steps.
+
+Every backbone has ``out_dim`` (= ``d_model``) and ``forward(x, valid)``; build one by name with
+:func:`make_backbone`. All H = ``d_model``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+def _zero_padding(x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    return x * valid.unsqueeze(-1).to(x.dtype)
+
+
+class FlatBackbone(nn.Module):
+    """Shared shape handling of the backbones that read the flattened window (B, K * D)."""
+
+    def __init__(self, in_dim: int, history: int, d_model: int):
+        super().__init__()
+        self.in_dim, self.history, self.out_dim = in_dim, history, d_model
+
+    def flatten(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        if x.shape[-2:] != (self.history, self.in_dim):
+            raise ValueError(
+                f"{type(self).__name__}: expected step features (B, {self.history}, {self.in_dim}), "
+                f"got {tuple(x.shape)} (history length must equal the model's `history`)"
+            )
+        return _zero_padding(x, valid).flatten(-2)
+
+
+class ShallowLinear(FlatBackbone):
+    """psi(x) = W vec(x) + b, one linear map of the whole (zero-padded) window."""
+
+    def __init__(self, in_dim: int, history: int, d_model: int, **_):
+        super().__init__(in_dim, history, d_model)
+        self.linear = nn.Linear(history * in_dim, d_model)
+
+    def forward(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        return self.linear(self.flatten(x, valid))
+
+
+class DeepLinear(FlatBackbone):
+    """``num_layers`` stacked linear maps, K * D -> d_model -> ... -> d_model, no nonlinearity."""
+
+    def __init__(self, in_dim: int, history: int, d_model: int, num_layers: int, **_):
+        super().__init__(in_dim, history, d_model)
+        widths = [history * in_dim] + [d_model] * num_layers
+        self.layers = nn.Sequential(*(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:])))
+
+    def forward(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        return self.layers(self.flatten(x, valid))
+
+
+class MLP(FlatBackbone):
+    """``num_layers`` hidden layers Linear -> GELU -> Dropout over the flattened window."""
+
+    def __init__(self, in_dim: int, history: int, d_model: int, num_layers: int, dropout: float = 0.0, **_):
+        super().__init__(in_dim, history, d_model)
+        widths = [history * in_dim] + [d_model] * num_layers
+        layers = []
+        for a, b in zip(widths[:-1], widths[1:]):
+            layers += [nn.Linear(a, b), nn.GELU(), nn.Dropout(dropout)]
+        self.layers = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        return self.layers(self.flatten(x, valid))
+
+
+class CausalSelfAttention(nn.Module):
+    """Multi-head self-attention under a boolean mask (B, 1, K, K), True = may attend."""
+
+    def __init__(self, d_model: int, num_heads: int, dropout: float):
+        super().__init__()
+        self.num_heads = num_heads
+        self.qkv = nn.Linear(d_model, 3 * d_model)
+        self.proj = nn.Linear(d_model, d_model)
+        self.attn_dropout = dropout
+        self.resid_dropout = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        b, k, d = x.shape
+        q, kk, v = self.qkv(x).view(b, k, 3, self.num_heads, d // self.num_heads).permute(2, 0, 3, 1, 4)
+        y = F.scaled_dot_product_attention(
+            q, kk, v, attn_mask=mask, dropout_p=self.attn_dropout if self.training else 0.0
+        )
+        return self.resid_dropout(self.proj(y.transpose(1, 2).reshape(b, k, d)))
+
+
+class Block(nn.Module):
+    """Pre-LN transformer block: x + attn(LN(x)), then x + mlp(LN(x))."""
+
+    def __init__(self, d_model: int, num_heads: int, mlp_ratio: float, dropout: float):
+        super().__init__()
+        hidden = max(1, int(round(mlp_ratio * d_model)))
+        self.ln1 = nn.LayerNorm(d_model)
+        self.attn = CausalSelfAttention(d_model, num_heads, dropout)
+        self.ln2 = nn.LayerNorm(d_model)
+        self.mlp = nn.Sequential(
+            nn.Linear(d_model, hidden), nn.GELU(), nn.Linear(hidden, d_model), nn.Dropout(dropout)
+        )
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        x = x + self.attn(self.ln1(x), mask)
+        return x + self.mlp(self.ln2(x))
+
+
+class CausalTransformer(nn.Module):
+    """Decision-Transformer-style decoder-only causal Transformer over the K window steps (plain torch).
+
+    Attention mask: query i may attend key j iff j <= i and step j is valid; every position may also attend
+    itself, so a padded query never sees an all-masked row (no NaN), while no valid query ever sees padding.
+    """
+
+    def __init__(
+        self,
+        in_dim: int,
+        history: int,
+        d_model: int,
+        num_layers: int,
+        num_heads: int,
+        mlp_ratio: float = 4.0,
+        dropout: float = 0.0,
+        **_,
+    ):
+        super().__init__()
+        if d_model % num_heads:
+            raise ValueError(f"d_model: expected a multiple of num_heads ({num_heads}), got {d_model}")
+        self.in_dim, self.history, self.out_dim = in_dim, history, d_model
+        self.embed = nn.Linear(in_dim, d_model)
+        self.position = nn.Parameter(torch.zeros(1, history, d_model))
+        nn.init.normal_(self.position, std=0.02)
+        self.drop = nn.Dropout(dropout)
+        self.blocks = nn.ModuleList(Block(d_model, num_heads, mlp_ratio, dropout) for _ in range(num_layers))
+        self.ln_f = nn.LayerNorm(d_model)
+        self.register_buffer("causal", torch.ones(history, history, dtype=torch.bool).tril(), persistent=False)
+
+    def attention_mask(self, valid: torch.Tensor) -> torch.Tensor:
+        eye = torch.eye(self.history, dtype=torch.bool, device=valid.device)
+        return (self.causal & (valid.unsqueeze(-2) | eye)).unsqueeze(1)  # (B, 1, K, K)
+
+    def forward_sequence(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Features at every position (B, K, d_model); position i depends on valid steps <= i only."""
+        if x.shape[-2:] != (self.history, self.in_dim):
+            raise ValueError(
+                f"CausalTransformer: expected step features (B, {self.history}, {self.in_dim}), "
+                f"got {tuple(x.shape)} (history length must equal the model's `history`)"
+            )
+        mask = self.attention_mask(valid)
+        h = self.drop(self.embed(x) + self.position)
+        for block in self.blocks:
+            h = block(h, mask)
+        return self.ln_f(h)
+
+    def forward(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        return self.forward_sequence(x, valid)[:, -1]
+
+
+#: psi by name (paper: ShallowLinear, DeepLinear, Multi-Layer Perceptron, Causal Transformer).
+BACKBONES: dict[str, type[nn.Module]] = {
+    "shallow_linear": ShallowLinear,
+    "deep_linear": DeepLinear,
+    "mlp": MLP,
+    "transformer": CausalTransformer,
+}
+
+
+def make_backbone(
+    name: str,
+    in_dim: int,
+    history: int,
+    d_model: int,
+    num_layers: int = 1,
+    num_heads: int = 1,
+    mlp_ratio: float = 4.0,
+    dropout: float = 0.0,
+) -> nn.Module:
+    """The backbone registered as ``name`` (see :data:`BACKBONES`); unused arguments are ignored."""
+    if not isinstance(name, str) or name not in BACKBONES:
+        raise ValueError(f"backbone: unknown backbone {name!r}; expected one of {sorted(BACKBONES)}")
+    return BACKBONES[name](
+        in_dim=in_dim,
+        history=history,
+        d_model=d_model,
+        num_layers=num_layers,
+        num_heads=num_heads,
+        mlp_ratio=mlp_ratio,
+        dropout=dropout,
+    )

@@ -1,0 +1,81 @@
+"""Heads: psi's features -> location logits, with (``prior``) or without (``no_prior``) the theta inductive bias.
+
+* ``prior`` (BLR-HAC): dropout, then one linear layer to theta_hat (B, O, L); the logits are the bilinear
+  theta-policy's, ``theta_hat[a_h, :]`` with occupied locations at -inf
+  (:func:`~blrhac_rl.modules.bilinear.bilinear_logits`). theta_hat is what online adaptation starts from.
+* ``no_prior`` (baseline): an MLP maps ``[features, phi_s(s), phi_h(a_h)]`` of the current decision straight to
+  L location logits, occupied locations at -inf. No theta_hat.
+
+Every head has ``forward(features, current, obj, action_mask) -> (logits, theta_hat or None)`` where
+``current`` = ``StepEmbedding.current(...)`` (B, 2 * token_dim); build one by name with :func:`make_head`.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .bilinear import bilinear_logits
+
+
+class PriorHead(nn.Module):
+    """theta_hat = Linear(Dropout(features)) reshaped (B, O, L); logits = theta_hat[a_h] masked."""
+
+    produces_theta = True
+
+    def __init__(self, in_dim: int, current_dim: int, num_objects: int, num_locations: int, dropout: float, **_):
+        super().__init__()
+        self.num_objects, self.num_locations = num_objects, num_locations
+        self.dropout = nn.Dropout(dropout)
+        self.linear = nn.Linear(in_dim, num_objects * num_locations)
+
+    def forward(self, features, current, obj, action_mask):
+        theta_hat = self.linear(self.dropout(features)).view(-1, self.num_objects, self.num_locations)
+        return bilinear_logits(theta_hat, obj, action_mask), theta_hat
+
+
+class NoPriorHead(nn.Module):
+    """logits = MLP([features, phi_s(s), phi_h(a_h)]) masked: Dropout -> Linear -> GELU -> Linear(L)."""
+
+    produces_theta = False
+
+    def __init__(
+        self, in_dim: int, current_dim: int, num_objects: int, num_locations: int, dropout: float, hidden: int, **_
+    ):
+        super().__init__()
+        self.mlp = nn.Sequential(
+            nn.Dropout(dropout),
+            nn.Linear(in_dim + current_dim, hidden),
+            nn.GELU(),
+            nn.Linear(hidden, num_locations),
+        )
+
+    def forward(self, features, current, obj, action_mask):
+        logits = self.mlp(torch.cat([features, current], dim=-1))
+        return logits.masked_fill(~action_mask, -torch.inf), None
+
+
+#: pi by name (paper: linear model for the inductive bias, MLP without it).
+HEADS: dict[str, type[nn.Module]] = {"prior": PriorHead, "no_prior": NoPriorHead}
+
+
+def make_head(
+    name: str,
+    in_dim: int,
+    current_dim: int,
+    num_objects: int,
+    num_locations: int,
+    dropout: float = 0.0,
+    hidden: int | None = None,
+) -> nn.Module:
+    """The head registered as ``name`` (see :data:`HEADS`); ``hidden`` defaults to ``in_dim``."""
+    if not isinstance(name, str) or name not in HEADS:
+        raise ValueError(f"head: unknown head {name!r}; expected one of {sorted(HEADS)}")
+    return HEADS[name](
+        in_dim=in_dim,
+        current_dim=current_dim,
+        num_objects=num_objects,
+        num_locations=num_locations,
+        dropout=dropout,
+        hidden=hidden or in_dim,
+    )

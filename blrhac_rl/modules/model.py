@@ -1,0 +1,303 @@
+"""The pretrained model M = head(psi(phi(history))) as a TensorDict module (paper Fig. 2, Alg. 3).
+
+``make_model(preset, ModelConfig(...))`` builds a :class:`PreferenceModel` that reads a history window (the
+format of :func:`blrhac_rl.data.history_windows`) and writes location ``logits`` (B, L), occupied locations at
+-inf, and, for the ``prior`` head, ``theta_hat`` (B, O, L), the estimate online adaptation starts from.
+
+in_keys (fixed order)::
+
+    ("history", "object"), ("history", "correction"), ("history", "rack"), ("history", "remaining"),
+    ("history", "valid"), "object", "action_mask", "rack", "remaining"
+
+out_keys: ``["logits", "theta_hat"]`` (prior) or ``["logits"]`` (no_prior); both names can be changed with
+``logits_key`` / ``theta_key``.
+
+Checkpoints: :func:`model_signature` gives ``{format, num_objects, num_locations, vocab_size, backbone, head,
+config}``; :func:`check_model_signature` refuses a model/checkpoint pair that differs in any of them, and
+:func:`config_from_dict` rebuilds a validated :class:`ModelConfig` from the stored dict.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from numbers import Real
+from typing import Any, Mapping
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from .. import keys
+from ..presets import Preset, load_preset
+from .backbones import BACKBONES, make_backbone
+from .heads import HEADS, make_head
+from .tokens import StepEmbedding, Vocabulary
+
+SIGNATURE_FORMAT = 1
+
+
+@dataclass
+class ModelConfig:
+    """Architecture of phi, psi and the head; defaults are a small model for quick CPU runs."""
+
+    backbone: str = "transformer"  #: psi: one of BACKBONES (shallow_linear, deep_linear, mlp, transformer)
+    head: str = "prior"  #: pi: "prior" (theta_hat + bilinear policy, BLR-HAC) or "no_prior" (MLP to logits)
+    history: int = 50  #: K, steps in the input window, the current one included (paper: 50)
+    d_model: int = 64  #: width H of psi (transformer residual stream, hidden layers of the flat backbones)
+    num_layers: int = 2  #: transformer blocks / linear or hidden layers of deep_linear and mlp (shallow: 1)
+    num_heads: int = 2  #: attention heads (transformer only; d_model must be a multiple)
+    mlp_ratio: float = 4.0  #: transformer MLP width as a multiple of d_model
+    dropout: float = 0.1  #: embedding, attention and residual dropout of the transformer; mlp hidden dropout
+    head_dropout: float = 0.25  #: dropout on psi's features before the head (paper: 0.25)
+    token_dim: int | None = None  #: width of each phi part (step feature = 3 * token_dim); None = d_model
+
+    def __post_init__(self):
+        self.validate()
+
+    @property
+    def resolved_token_dim(self) -> int:
+        return self.d_model if self.token_dim is None else self.token_dim
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def validate(self) -> "ModelConfig":
+        """Raise ``ValueError`` naming the first bad field; returns ``self``."""
+        if not isinstance(self.backbone, str) or self.backbone not in BACKBONES:
+            raise ValueError(f"backbone: unknown backbone {self.backbone!r}; expected one of {sorted(BACKBONES)}")
+        if not isinstance(self.head, str) or self.head not in HEADS:
+            raise ValueError(f"head: unknown head {self.head!r}; expected one of {sorted(HEADS)}")
+        for name in ("history", "d_model", "num_layers", "num_heads"):
+            _check_positive_int(name, getattr(self, name))
+        if self.token_dim is not None:
+            _check_positive_int("token_dim", self.token_dim)
+        m = self.mlp_ratio
+        if isinstance(m, bool) or not isinstance(m, Real) or not math.isfinite(m) or m <= 0:
+            raise ValueError(f"mlp_ratio: expected a finite number > 0, got {m!r}")
+        for name in ("dropout", "head_dropout"):
+            p = getattr(self, name)
+            if isinstance(p, bool) or not isinstance(p, Real) or not 0.0 <= p < 1.0:
+                raise ValueError(f"{name}: expected a probability in [0, 1), got {p!r}")
+        if self.backbone == "transformer" and self.d_model % self.num_heads:
+            raise ValueError(
+                f"d_model: expected a multiple of num_heads ({self.num_heads}) for the transformer, got {self.d_model}"
+            )
+        return self
+
+
+def _check_positive_int(name: str, value) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+
+
+#: The paper's (authors') configuration: causal transformer, theta prior, 10 layers of width 256, 2 heads.
+AUTHORS = ModelConfig(
+    backbone="transformer",
+    head="prior",
+    d_model=256,
+    num_layers=10,
+    num_heads=2,
+    mlp_ratio=4,
+    dropout=0.1,
+    head_dropout=0.25,
+    history=50,
+)
+
+
+def config_from_dict(data: Mapping[str, Any] | ModelConfig) -> ModelConfig:
+    """A validated :class:`ModelConfig` from a mapping (hydra/omegaconf node, checkpoint); unknown fields raise."""
+    if isinstance(data, ModelConfig):
+        return data.validate()
+    if hasattr(data, "items") and not isinstance(data, Mapping):  # omegaconf DictConfig
+        data = dict(data.items())
+    if not isinstance(data, Mapping):
+        raise ValueError(f"model config: expected a mapping of ModelConfig fields, got {type(data).__name__}")
+    known = {f.name for f in dataclasses.fields(ModelConfig)}
+    unknown = set(data) - known
+    if unknown:
+        raise ValueError(f"model config: unknown field(s) {sorted(unknown)}; expected some of {sorted(known)}")
+    return ModelConfig(**dict(data))
+
+
+def _dims(spec) -> tuple[int, int]:
+    if isinstance(spec, (tuple, list)) and len(spec) == 2:
+        o, l = spec
+        _check_positive_int("num_objects", o)
+        _check_positive_int("num_locations", l)
+        return o, l
+    preset = load_preset(spec)
+    return preset.num_objects, preset.num_locations
+
+
+class PreferenceModel(TensorDictModuleBase):
+    """M: phi (:class:`StepEmbedding`) -> psi (a backbone) -> head; see the module doc for the keys.
+
+    Args:
+        num_objects: O.
+        num_locations: L.
+        config: the :class:`ModelConfig`.
+        logits_key: where to write the logits.
+        theta_key: where to write theta_hat (prior head only).
+    """
+
+    def __init__(
+        self,
+        num_objects: int,
+        num_locations: int,
+        config: ModelConfig | None = None,
+        logits_key: str = keys.LOGITS,
+        theta_key: str = keys.THETA_HAT,
+    ):
+        super().__init__()
+        self.config = config_from_dict(config if config is not None else ModelConfig())
+        cfg = self.config
+        self.vocab = Vocabulary(num_objects, num_locations)
+        self.num_objects, self.num_locations = num_objects, num_locations
+        self.embed = StepEmbedding(self.vocab, cfg.resolved_token_dim)
+        self.backbone = make_backbone(
+            cfg.backbone,
+            in_dim=self.embed.out_dim,
+            history=cfg.history,
+            d_model=cfg.d_model,
+            num_layers=cfg.num_layers,
+            num_heads=cfg.num_heads,
+            mlp_ratio=cfg.mlp_ratio,
+            dropout=cfg.dropout,
+        )
+        self.head = make_head(
+            cfg.head,
+            in_dim=self.backbone.out_dim,
+            current_dim=2 * self.embed.token_dim,
+            num_objects=num_objects,
+            num_locations=num_locations,
+            dropout=cfg.head_dropout,
+            hidden=cfg.d_model,
+        )
+        h = keys.HISTORY
+        self.in_keys = [
+            (h, keys.OBJECT),
+            (h, keys.CORRECTION),
+            (h, keys.RACK),
+            (h, keys.REMAINING),
+            (h, keys.VALID),
+            keys.OBJECT,
+            keys.ACTION_MASK,
+            keys.RACK,
+            keys.REMAINING,
+        ]
+        self.out_keys = [logits_key] + ([theta_key] if self.head.produces_theta else [])
+
+    @property
+    def produces_theta(self) -> bool:
+        return self.head.produces_theta
+
+    def forward_tensors(
+        self,
+        hist_object: torch.Tensor,
+        hist_correction: torch.Tensor,
+        hist_rack: torch.Tensor,
+        hist_remaining: torch.Tensor,
+        hist_valid: torch.Tensor,
+        obj: torch.Tensor,
+        action_mask: torch.Tensor,
+        rack: torch.Tensor,
+        remaining: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The model on plain tensors (in ``in_keys`` order): -> logits (..., L), theta_hat (..., O, L) or None."""
+        batch = obj.shape
+        k, o, l = self.config.history, self.num_objects, self.num_locations
+        if hist_object.shape != (*batch, k):
+            raise ValueError(
+                f"history: expected a window of K = {k} steps, shape {(*batch, k)}, got {tuple(hist_object.shape)} "
+                "(make the windows with history=config.history)"
+            )
+        dims = (rack.shape[-1], hist_rack.shape[-1], action_mask.shape[-1], remaining.shape[-1], hist_remaining.shape[-1])
+        if dims != (l, l, l, o, o):
+            raise ValueError(
+                f"rack/remaining: expected L = {l} locations and O = {o} object types, got rack {tuple(rack.shape)}, "
+                f"action_mask {tuple(action_mask.shape)}, remaining {tuple(remaining.shape)} "
+                "(is this data from another preset?)"
+            )
+        if action_mask.shape != (*batch, l) or action_mask.dtype != torch.bool:
+            raise ValueError(
+                f"action_mask: expected a bool tensor of shape {(*batch, l)}, got {action_mask.dtype} "
+                f"{tuple(action_mask.shape)}"
+            )
+        n = obj.numel()
+        steps = self.embed(
+            hist_object.reshape(n, k).long(),
+            hist_correction.reshape(n, k).long(),
+            hist_rack.reshape(n, k, l).long(),
+            hist_remaining.reshape(n, k, o).long(),
+            hist_valid.reshape(n, k).bool(),
+        )
+        features = self.backbone(steps, hist_valid.reshape(n, k).bool())
+        obj_flat = obj.reshape(n).long()
+        current = self.embed.current(obj_flat, rack.reshape(n, l).long(), remaining.reshape(n, o).long())
+        logits, theta_hat = self.head(features, current, obj_flat, action_mask.reshape(n, l))
+        logits = logits.reshape(*batch, l)
+        if theta_hat is not None:
+            theta_hat = theta_hat.reshape(*batch, o, l)
+        return logits, theta_hat
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        missing = [key for key in self.in_keys if key not in tensordict.keys(include_nested=True)]
+        if missing:
+            raise KeyError(f"{type(self).__name__}: tensordict lacks {missing} (expected a history window)")
+        logits, theta_hat = self.forward_tensors(*(tensordict.get(key) for key in self.in_keys))
+        tensordict.set(self.out_keys[0], logits)
+        if theta_hat is not None:
+            tensordict.set(self.out_keys[1], theta_hat)
+        return tensordict
+
+    def signature(self) -> dict[str, Any]:
+        return model_signature(self)
+
+    def extra_repr(self) -> str:
+        c = self.config
+        return f"O={self.num_objects}, L={self.num_locations}, backbone={c.backbone}, head={c.head}, K={c.history}"
+
+
+def make_model(
+    spec: Preset | str | tuple[int, int],
+    config: ModelConfig | Mapping[str, Any] | None = None,
+    logits_key: str = keys.LOGITS,
+    theta_key: str = keys.THETA_HAT,
+) -> PreferenceModel:
+    """The model for a preset (object, name or YAML path) or an explicit ``(num_objects, num_locations)`` pair."""
+    o, l = _dims(spec)
+    return PreferenceModel(o, l, config_from_dict(config if config is not None else ModelConfig()), logits_key, theta_key)
+
+
+def model_signature(model: PreferenceModel) -> dict[str, Any]:
+    """What a checkpoint must record to be reloaded into the same architecture (JSON-serialisable)."""
+    return {
+        "format": SIGNATURE_FORMAT,
+        "num_objects": model.num_objects,
+        "num_locations": model.num_locations,
+        "vocab_size": model.vocab.size,
+        "backbone": model.config.backbone,
+        "head": model.config.head,
+        "config": model.config.to_dict(),
+    }
+
+
+def check_model_signature(expected: Mapping[str, Any] | PreferenceModel, found: Mapping[str, Any]) -> None:
+    """Raise ``ValueError`` listing every field where ``found`` (e.g. a checkpoint's) differs from ``expected``."""
+    if isinstance(expected, PreferenceModel):
+        expected = model_signature(expected)
+    diffs = []
+    for key in sorted(set(expected) | set(found)):
+        a, b = expected.get(key), found.get(key)
+        if key == "config" and isinstance(a, Mapping) and isinstance(b, Mapping):
+            diffs += [
+                f"config.{f}: expected {a.get(f)!r}, found {b.get(f)!r}"
+                for f in sorted(set(a) | set(b))
+                if a.get(f) != b.get(f)
+            ]
+        elif a != b:
+            diffs.append(f"{key}: expected {a!r}, found {b!r}")
+    if diffs:
+        raise ValueError("model signature mismatch: " + "; ".join(diffs))

@@ -1,0 +1,154 @@
+"""The tokeniser phi: one shared vocabulary and the per-step embedding of (state, a_h, a_c).
+
+Vocabulary (paper Sec. "Zero-Shot Coordination", implementation details: one embedding space of 208 tokens, 0-7
+special, 8-107 locations, 108-207 objects). Here the sizes are derived from the preset instead of fixed::
+
+    0 .. 7                  special tokens (PAD, EMPTY, MASK, LAST, PLACED, 3 reserved)
+    8 .. 8 + L - 1          location l            -> Vocabulary.location(l)
+    8 + L .. 8 + L + O - 1  object type o         -> Vocabulary.object(o)
+
+so ``small`` (5 x 5) has 18 tokens and ``kitchen`` (12 objects, 8 locations) 28.
+
+:class:`StepEmbedding` embeds every history step with ONE ``nn.Embedding`` over this vocabulary and concatenates
+``[phi_s(s), phi_h(a_h), phi_r(a_c)]`` (paper Fig. 2) into a step feature of size ``3 * token_dim``:
+
+* ``phi_h(a_h)`` = E[object(a_h)]; ``phi_r(a_c)`` = E[location(a_c)], or E[MASK] at the current step, whose
+  correction is what the model must predict (``correction == -1`` on a valid step).
+* ``phi_s(s)``, the state (rack + remaining instances), is a *bound* bag of the rack plus a bag of what is left::
+
+      phi_s(s) = 1/sqrt(L) * sum_l E[location(l)] * E[content(l)]  +  sum_o r_o E[object(o)] / max(1, sum_o r_o)
+
+  with ``content(l)`` = object(o) when the rack holds type o at l, else EMPTY, ``*`` elementwise and r the
+  remaining counts. The elementwise product binds each location to what is in it, so the feature tells *which*
+  locations are vacant (where the person could have put a_h: the informative part of a correction) and what
+  sits where, at O(L * token_dim) cost and no parameters beyond the shared table. The plain alternative
+  ``mean_l (E[location(l)] + E[content(l)])`` is cheaper by nothing and is blind to the layout: its location
+  half is the same constant for every state and its content half only counts objects, so two racks with the
+  same objects in different places (different vacant sets) embed identically.
+* Left padding (``valid`` False) embeds as the PAD row, which is zero (``padding_idx``) and gets no gradient,
+  so a padded step is an all-zero feature whatever the padded fields hold.
+
+No step-index embedding: the step within the episode is the number of occupied locations, which phi_s already
+encodes; the transformer backbone adds a learned position embedding over the K window positions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+PAD = 0  #: left padding of a history window (and of anything absent)
+EMPTY = 1  #: a vacant location's content
+MASK = 2  #: the unknown correction a_c of the current step (what the model predicts)
+LAST = 3  #: reserved: marks the current step
+PLACED = 4  #: reserved: an already placed instance
+NUM_SPECIAL = 8  #: special tokens 0..7 (5..7 reserved), as in the paper
+
+
+def _positive(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+    return value
+
+
+class Vocabulary:
+    """Token ids of the shared phi vocabulary for O object types and L locations (see the module doc)."""
+
+    def __init__(self, num_objects: int, num_locations: int):
+        self.num_objects = _positive(num_objects, "num_objects")
+        self.num_locations = _positive(num_locations, "num_locations")
+        self.location_offset = NUM_SPECIAL
+        self.object_offset = NUM_SPECIAL + self.num_locations
+
+    @property
+    def size(self) -> int:
+        """Number of tokens: 8 special + L locations + O objects."""
+        return NUM_SPECIAL + self.num_locations + self.num_objects
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __repr__(self) -> str:
+        return f"Vocabulary(num_objects={self.num_objects}, num_locations={self.num_locations}, size={self.size})"
+
+    def location(self, loc: torch.Tensor | int) -> torch.Tensor:
+        """Token of location ``loc`` (any shape, values in [0, L)); negative values map to PAD."""
+        loc = torch.as_tensor(loc)
+        return torch.where(loc >= 0, loc + self.location_offset, torch.full_like(loc, PAD))
+
+    def object(self, obj: torch.Tensor | int) -> torch.Tensor:
+        """Token of object type ``obj`` (any shape, values in [0, O)); negative values map to PAD."""
+        obj = torch.as_tensor(obj)
+        return torch.where(obj >= 0, obj + self.object_offset, torch.full_like(obj, PAD))
+
+    def content(self, rack: torch.Tensor) -> torch.Tensor:
+        """Token of what each rack cell holds (rack: 0 = empty, o + 1 = type o) -> EMPTY or object(o)."""
+        return torch.where(rack > 0, rack - 1 + self.object_offset, torch.full_like(rack, EMPTY))
+
+    def correction(self, corr: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Token of a_c: location(a_c); MASK where a_c = -1 on a valid step (the current one); PAD on padding."""
+        known = torch.where(corr >= 0, corr + self.location_offset, torch.full_like(corr, MASK))
+        return torch.where(valid, known, torch.full_like(corr, PAD))
+
+
+class StepEmbedding(nn.Module):
+    """phi: per-step features ``[phi_s(state), phi_h(a_h), phi_r(a_c)]`` from one shared embedding table.
+
+    Args:
+        vocab: the :class:`Vocabulary` (or a ``(num_objects, num_locations)`` pair).
+        token_dim: width of each of the three parts; the step feature has ``out_dim = 3 * token_dim``.
+    """
+
+    def __init__(self, vocab: Vocabulary | tuple[int, int], token_dim: int):
+        super().__init__()
+        self.vocab = vocab if isinstance(vocab, Vocabulary) else Vocabulary(*vocab)
+        self.token_dim = _positive(token_dim, "token_dim")
+        self.embedding = nn.Embedding(self.vocab.size, self.token_dim, padding_idx=PAD)
+        self.register_buffer(
+            "location_tokens", self.vocab.location(torch.arange(self.vocab.num_locations)), persistent=False
+        )
+        self.register_buffer(
+            "object_tokens", self.vocab.object(torch.arange(self.vocab.num_objects)), persistent=False
+        )
+
+    @property
+    def out_dim(self) -> int:
+        return 3 * self.token_dim
+
+    def state(self, rack: torch.Tensor, remaining: torch.Tensor) -> torch.Tensor:
+        """phi_s: rack (..., L) and remaining (..., O) -> (..., token_dim); see the module doc."""
+        emb = self.embedding
+        bound = (emb(self.location_tokens) * emb(self.vocab.content(rack))).sum(-2)
+        bound = bound / math.sqrt(self.vocab.num_locations)
+        counts = remaining.to(bound.dtype)
+        left = counts @ emb(self.object_tokens) / counts.sum(-1, keepdim=True).clamp_min(1.0)
+        return bound + left
+
+    def action(self, obj: torch.Tensor) -> torch.Tensor:
+        """phi_h: object types (...) -> (..., token_dim) (PAD for negative entries)."""
+        return self.embedding(self.vocab.object(obj))
+
+    def current(self, obj: torch.Tensor, rack: torch.Tensor, remaining: torch.Tensor) -> torch.Tensor:
+        """``[phi_s(s), phi_h(a_h)]`` of the current decision: (B,), (B, L), (B, O) -> (B, 2 * token_dim)."""
+        return torch.cat([self.state(rack, remaining), self.action(obj)], dim=-1)
+
+    def forward(
+        self,
+        obj: torch.Tensor,
+        correction: torch.Tensor,
+        rack: torch.Tensor,
+        remaining: torch.Tensor,
+        valid: torch.Tensor,
+    ) -> torch.Tensor:
+        """History (B, K) of a_h, a_c, rack (B, K, L), remaining (B, K, O), valid -> (B, K, 3 * token_dim)."""
+        parts = torch.cat(
+            [
+                self.state(rack, remaining),
+                self.action(obj),
+                self.embedding(self.vocab.correction(correction, valid)),
+            ],
+            dim=-1,
+        )
+        return parts * valid.unsqueeze(-1).to(parts.dtype)

@@ -1,0 +1,100 @@
+"""Behaviour cloning of the person's corrections (paper Alg. 3, "Learning Priors for Online Linear Regression").
+
+:class:`BCLoss` runs the model on a batch of history windows and takes the cross-entropy between the masked
+location logits and the corrected location a_c: ``loss_bc = mean_b -log softmax(logits_b)[a_c_b]``. With the
+``prior`` head the logits are ``theta_hat[a_h, :]``, so this is the paper's ``p(a_c) log q(a_r)`` with
+``q(a_r) = phi_h(a_h) M(s, a_h, k) phi_r(A_r)``.
+
+Occupied locations carry -inf logits. Their probability is exactly 0, they add nothing to the loss and get a
+zero gradient; a label on an occupied location (which would make the loss infinite) is refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.objectives import LossModule
+
+from .. import keys
+
+
+class BCLoss(LossModule):
+    """Cross-entropy behaviour cloning over masked location logits.
+
+    Args:
+        model: the module that writes the logits (e.g. :func:`blrhac_rl.modules.make_model`); it is run on a
+            shallow copy of each batch, so the input tensordict is left as it was. ``None``: read logits
+            already present in the batch.
+
+    Reads ``logits`` (B, L) (written by the model), ``correction`` (B,) (a_c) and ``action_mask`` (B, L);
+    writes ``loss_bc`` (mean over B), and detached metrics ``accuracy`` (share of argmax == a_c) and
+    ``entropy`` (mean entropy of the policy over the vacant locations, nats). Remap any key with
+    :meth:`set_keys` (``loss.set_keys(logits="my_logits", correction="label")``).
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys."""
+
+        logits: NestedKey = keys.LOGITS
+        correction: NestedKey = keys.CORRECTION
+        action_mask: NestedKey = keys.ACTION_MASK
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    out_keys = ["loss_bc", "accuracy", "entropy"]
+
+    def __init__(self, model: TensorDictModuleBase | None):
+        super().__init__()
+        self.model = model
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        tk = self.tensor_keys
+        model_in = list(getattr(self.model, "in_keys", [])) if self.model is not None else [tk.logits]
+        return model_in + [k for k in (tk.correction, tk.action_mask) if k not in model_in]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        tk = self.tensor_keys
+        td = self.model(tensordict.copy()) if self.model is not None else tensordict
+        present = td.keys(include_nested=True)
+        missing = [k for k in (tk.logits, tk.correction, tk.action_mask) if k not in present]
+        if missing:
+            written = list(getattr(self.model, "out_keys", []))
+            raise KeyError(
+                f"BCLoss: no {missing} in the batch (the model writes {written}); remap key names with set_keys"
+            )
+        logits, corr, mask = td.get(tk.logits), td.get(tk.correction), td.get(tk.action_mask)
+        num_locations = logits.shape[-1]
+        if corr.shape != logits.shape[:-1] or corr.is_floating_point():
+            raise ValueError(
+                f"{tk.correction}: expected integer labels of shape {tuple(logits.shape[:-1])}, got {tuple(corr.shape)}"
+            )
+        corr = corr.long()
+        if bool(((corr < 0) | (corr >= num_locations)).any()):
+            raise ValueError(f"{tk.correction}: expected locations in [0, {num_locations})")
+        if not bool(mask.gather(-1, corr.unsqueeze(-1)).all()):
+            raise ValueError(f"{tk.correction}: a corrected location is occupied in {tk.action_mask}")
+        log_p = torch.log_softmax(logits, dim=-1)
+        nll = -log_p.gather(-1, corr.unsqueeze(-1)).squeeze(-1)
+        with torch.no_grad():
+            p = log_p.exp()
+            entropy = -(p * log_p.masked_fill(~mask, 0.0)).sum(-1)
+            accuracy = (logits.argmax(-1) == corr).float()
+        return TensorDict(
+            {"loss_bc": nll.mean(), "accuracy": accuracy.mean(), "entropy": entropy.mean()}, batch_size=[]
+        )
+
+
+#: Pretraining losses by name, so an ablation swaps them by config.
+BC_LOSSES: dict[str, type[LossModule]] = {"bc": BCLoss}
+
+
+def make_bc_loss(name: str, model: TensorDictModuleBase | None, **kwargs) -> LossModule:
+    """The pretraining loss registered as ``name`` (see :data:`BC_LOSSES`) around ``model``."""
+    if not isinstance(name, str) or name not in BC_LOSSES:
+        raise ValueError(f"loss: unknown pretraining loss {name!r}; expected one of {sorted(BC_LOSSES)}")
+    return BC_LOSSES[name](model, **kwargs)

@@ -1,0 +1,100 @@
+"""Table 1 (zero-shot accuracy) as markdown, laid out like the paper, and the paper's claims checked on it."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from .tables import markdown_table
+
+BACKBONE_ORDER = ("shallow_linear", "deep_linear", "mlp", "transformer")
+REFERENCE_ROWS = ("random", "population_mean")
+LINEAR = ("shallow_linear", "deep_linear")
+NONLINEAR = ("mlp", "transformer")
+
+
+def _index(rows: Sequence[dict]) -> dict:
+    return {(r["env"], r["backbone"], r["head"], r["split"], r["regime"]): r for r in rows}
+
+
+def _envs(rows: Sequence[dict]) -> list[str]:
+    seen = []
+    for r in rows:
+        if r["env"] not in seen:
+            seen.append(r["env"])
+    return seen
+
+
+def table1_markdown(rows: Sequence[dict], split: str = "test", regime: str = "zero_shot") -> str:
+    """Rows = backbones (+ reference rows, the same under both heads), column pairs no-prior / prior per env;
+    cells are accuracy [95% CI over people]."""
+    idx, envs = _index(rows), _envs(rows)
+    header = ["model"] + [f"{env} {head}" for env in envs for head in ("no-prior", "prior")]
+    body = []
+    for backbone in BACKBONE_ORDER + REFERENCE_ROWS:
+        cells = [backbone]
+        for env in envs:
+            for head in ("no_prior", "prior"):
+                r = idx.get((env, backbone, "-" if backbone in REFERENCE_ROWS else head, split, regime))
+                cells.append("" if r is None else f"{float(r['accuracy']):.3f} [{float(r['ci_low']):.3f}, {float(r['ci_high']):.3f}]")
+        if any(cells[1:]):
+            body.append(cells)
+    return markdown_table(header, body)
+
+
+def _acc(idx, env, backbone, head, split="test", regime="zero_shot"):
+    r = idx.get((env, backbone, head, split, regime))
+    return None if r is None else float(r["accuracy"])
+
+
+def table1_claims(rows: Sequence[dict], split: str = "test", regime: str = "zero_shot") -> list[tuple[str, bool | None, str]]:
+    """(claim, holds?, evidence) for the paper's three zero-shot claims; None when the table lacks the data."""
+    idx, envs = _index(rows), _envs(rows)
+    out = []
+
+    best_ok, evidence = True, []
+    for env in envs:
+        scores = {(b, h): _acc(idx, env, b, h, split, regime) for b in BACKBONE_ORDER for h in ("prior", "no_prior")}
+        scores = {k: v for k, v in scores.items() if v is not None}
+        if ("transformer", "prior") not in scores:
+            best_ok = None
+            continue
+        winner = max(scores, key=scores.get)
+        evidence.append(f"{env}: best is {winner[0]}/{winner[1]} ({scores[winner]:.3f}), transformer/prior {scores[('transformer', 'prior')]:.3f}")
+        if best_ok is not None:
+            best_ok = best_ok and winner == ("transformer", "prior")
+    out.append(("The Transformer with the prior head is the best zero-shot model in every env.", best_ok, "; ".join(evidence)))
+
+    prior_ok, gaps, evidence = True, [], []
+    for env in envs:
+        env_gaps = []
+        for b in BACKBONE_ORDER:
+            p, n = _acc(idx, env, b, "prior", split, regime), _acc(idx, env, b, "no_prior", split, regime)
+            if p is None or n is None:
+                continue
+            env_gaps.append(p - n)
+            prior_ok = prior_ok and p > n
+        if env_gaps:
+            gaps.append(sum(env_gaps) / len(env_gaps))
+            evidence.append(f"{env}: mean prior - no_prior = {gaps[-1]:+.3f} (min {min(env_gaps):+.3f})")
+    grows = all(b > a for a, b in zip(gaps, gaps[1:])) if len(gaps) > 1 else None
+    out.append(("The prior head beats no-prior for every backbone.", prior_ok if gaps else None, "; ".join(evidence)))
+    out.append(("The prior-vs-no-prior gap grows with env size.", grows, "gaps in env order: " + ", ".join(f"{g:+.3f}" for g in gaps)))
+
+    nonlin_ok, evidence = True, []
+    for env in envs:
+        for head in ("prior", "no_prior"):
+            lin = [_acc(idx, env, b, head, split, regime) for b in LINEAR]
+            non = [_acc(idx, env, b, head, split, regime) for b in NONLINEAR]
+            lin, non = [v for v in lin if v is not None], [v for v in non if v is not None]
+            if not lin or not non:
+                continue
+            ok = min(non) > max(lin)
+            nonlin_ok = nonlin_ok and ok
+            evidence.append(f"{env}/{head}: worst nonlinear {min(non):.3f} vs best linear {max(lin):.3f}")
+    out.append(("Nonlinear backbones (MLP, Transformer) beat linear ones.", nonlin_ok if evidence else None, "; ".join(evidence)))
+    return out
+
+
+def claims_markdown(claims) -> str:
+    verdict = {True: "holds", False: "does not hold", None: "not checkable (missing rows)"}
+    return "\n".join(f"- **{verdict[ok]}** — {claim} {evidence}" for claim, ok, evidence in claims)

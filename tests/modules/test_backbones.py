@@ -1,0 +1,103 @@
+"""The psi backbones: shapes, padding invariance, causality of the transformer, (non)linearity, registry."""
+
+import pytest
+import torch
+
+from blrhac_rl.modules.backbones import BACKBONES, CausalTransformer, make_backbone
+
+B, K, D, H = 5, 9, 12, 16
+
+
+def features(seed=0, pad=4):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(B, K, D, generator=g)
+    valid = torch.ones(B, K, dtype=torch.bool)
+    for b in range(B):
+        valid[b, : min(b, pad)] = False  # row 0 unpadded, the others left-padded by b steps
+    return x, valid
+
+
+def build(name, **kw):
+    torch.manual_seed(0)
+    args = dict(in_dim=D, history=K, d_model=H, num_layers=2, num_heads=2, mlp_ratio=2.0, dropout=0.0)
+    args.update(kw)
+    return make_backbone(name, **args).eval()
+
+
+@pytest.mark.parametrize("name", sorted(BACKBONES))
+def test_output_shape_and_padding_invariance(name):
+    psi = build(name)
+    x, valid = features()
+    out = psi(x, valid)
+    assert out.shape == (B, H) and psi.out_dim == H
+    assert torch.isfinite(out).all()
+    noisy = x.clone()
+    noisy[~valid] = torch.randn(int((~valid).sum()), D) * 100
+    assert torch.allclose(psi(noisy, valid), out, atol=1e-5)
+    changed = x.clone()
+    changed[:, -2] += 1.0  # a valid history step (never padding here)
+    assert not torch.allclose(psi(changed, valid), out, atol=1e-4)
+
+
+def test_transformer_is_causal_and_reads_out_the_last_position():
+    psi = build("transformer", num_layers=3)
+    x, valid = features()
+    seq = psi.forward_sequence(x, valid)
+    assert seq.shape == (B, K, H)
+    assert torch.equal(psi(x, valid), seq[:, -1])
+    later = x.clone()
+    later[:, 6:] = torch.randn(B, K - 6, D)
+    seq2 = psi.forward_sequence(later, valid)
+    assert torch.allclose(seq2[:, :6], seq[:, :6], atol=1e-6)  # positions before 6 do not see the future
+    assert not torch.allclose(seq2[:, -1], seq[:, -1], atol=1e-4)
+
+
+def test_transformer_position_matters_and_all_padding_but_current_is_finite():
+    psi = build("transformer")
+    x, valid = features()
+    only_current = torch.zeros_like(valid)
+    only_current[:, -1] = True
+    out = psi(x, only_current)
+    assert torch.isfinite(out).all()
+    # With only the current step valid, the output is that step's alone.
+    other = torch.randn(B, K, D)
+    other[:, -1] = x[:, -1]
+    assert torch.allclose(psi(other, only_current), out, atol=1e-5)
+    # Swapping two valid steps changes the output (learned positions).
+    swapped = x.clone()
+    swapped[0, [4, 5]] = x[0, [5, 4]]
+    assert not torch.allclose(psi(swapped, valid)[0], psi(x, valid)[0], atol=1e-5)
+
+
+def test_transformer_masks_padding_in_training_mode_without_nan():
+    psi = build("transformer", dropout=0.1).train()
+    x, valid = features()
+    out = psi(x, valid)
+    out.sum().backward()
+    assert torch.isfinite(out).all()
+    assert all(torch.isfinite(p.grad).all() for p in psi.parameters() if p.grad is not None)
+
+
+def test_deep_linear_is_linear_and_mlp_is_not():
+    x, valid = features(0, pad=0)
+    y, _ = features(1, pad=0)
+    zero = torch.zeros_like(x)
+    for name, linear in (("shallow_linear", True), ("deep_linear", True), ("mlp", False)):
+        psi = build(name, num_layers=3)
+        f = lambda v: psi(v, valid)  # noqa: E731
+        additive = torch.allclose(f(x + y) - f(zero), (f(x) - f(zero)) + (f(y) - f(zero)), atol=1e-4)
+        assert additive == linear, name
+    assert len(build("deep_linear", num_layers=3).layers) == 3
+
+
+def test_registry_and_errors():
+    assert set(BACKBONES) == {"shallow_linear", "deep_linear", "mlp", "transformer"}
+    with pytest.raises(ValueError, match="backbone.*'gru'.*deep_linear.*mlp.*shallow_linear.*transformer"):
+        make_backbone("gru", in_dim=D, history=K, d_model=H)
+    with pytest.raises(ValueError, match="d_model"):
+        CausalTransformer(D, K, d_model=15, num_layers=1, num_heads=2)
+    psi = build("mlp")
+    with pytest.raises(ValueError, match="history"):
+        psi(torch.zeros(B, K + 1, D), torch.ones(B, K + 1, dtype=torch.bool))
+    with pytest.raises(ValueError, match="history"):
+        build("transformer")(torch.zeros(B, K - 1, D), torch.ones(B, K - 1, dtype=torch.bool))

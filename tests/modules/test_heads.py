@@ -1,0 +1,59 @@
+"""The heads: prior = bilinear policy on theta_hat, no_prior = masked MLP logits; masking and registry."""
+
+import pytest
+import torch
+
+from blrhac_rl.modules.bilinear import bilinear_logits
+from blrhac_rl.modules.heads import HEADS, make_head
+
+B, H, C, O, L = 7, 10, 6, 12, 8
+
+
+def inputs(seed=0):
+    g = torch.Generator().manual_seed(seed)
+    feats = torch.randn(B, H, generator=g)
+    current = torch.randn(B, C, generator=g)
+    obj = torch.randint(O, (B,), generator=g)
+    mask = torch.rand(B, L, generator=g) < 0.5
+    mask[:, 3] = True
+    return feats, current, obj, mask
+
+
+def test_prior_head_outputs_theta_and_bilinear_logits():
+    torch.manual_seed(0)
+    head = make_head("prior", H, C, O, L, dropout=0.25).eval()
+    feats, current, obj, mask = inputs()
+    logits, theta = head(feats, current, obj, mask)
+    assert theta.shape == (B, O, L) and logits.shape == (B, L)
+    assert torch.equal(logits, bilinear_logits(theta, obj, mask))
+    assert torch.equal(theta, head.linear(feats).view(B, O, L))
+    assert torch.isneginf(logits[~mask]).all() and torch.isfinite(logits[mask]).all()
+    assert torch.softmax(logits, -1)[~mask].eq(0).all()
+    # The current-step embedding does not enter theta_hat (it only depends on psi's features).
+    assert torch.equal(head(feats, current * 0, obj, mask)[1], theta)
+
+
+def test_prior_head_dropout_is_active_in_training():
+    torch.manual_seed(0)
+    head = make_head("prior", H, C, O, L, dropout=0.25)
+    feats, current, obj, mask = inputs()
+    a = head(feats, current, obj, mask)[1]
+    b = head(feats, current, obj, mask)[1]
+    assert not torch.equal(a, b)
+
+
+def test_no_prior_head_masks_and_uses_the_current_step():
+    torch.manual_seed(0)
+    head = make_head("no_prior", H, C, O, L, dropout=0.0, hidden=16).eval()
+    feats, current, obj, mask = inputs()
+    logits, theta = head(feats, current, obj, mask)
+    assert theta is None and logits.shape == (B, L)
+    assert torch.isneginf(logits[~mask]).all() and torch.isfinite(logits[mask]).all()
+    assert not torch.allclose(head(feats, current + 1, obj, mask)[0][mask], logits[mask])
+
+
+def test_registry_and_unknown_head():
+    assert set(HEADS) == {"prior", "no_prior"}
+    assert HEADS["prior"].produces_theta and not HEADS["no_prior"].produces_theta
+    with pytest.raises(ValueError, match="head.*'linear'.*no_prior.*prior"):
+        make_head("linear", H, C, O, L)
