@@ -1,0 +1,148 @@
+"""BCLoss: exact cross-entropy, key remapping, masked logits without NaN, registry, and a real training run."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from blrhac_rl import keys
+from blrhac_rl.data import DatasetScale, SplitScale, generate_dataset, load_dataset
+from blrhac_rl.modules import ModelConfig, make_model
+from blrhac_rl.objectives import BC_LOSSES, ONLINE_LOSSES, BCLoss, make_bc_loss, make_online_loss
+
+K = 20
+SCALE = DatasetScale(
+    name="tiny",
+    train=SplitScale(preferences=100, episodes=8),
+    eval=SplitScale(preferences=20, episodes=4),
+    test=SplitScale(preferences=2, episodes=1),
+    test_far=SplitScale(preferences=2, episodes=1),
+)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    return load_dataset(generate_dataset("small", SCALE, 0, tmp_path_factory.mktemp("bc") / "d", progress=False))
+
+
+def cfg(**kw):
+    base = dict(backbone="transformer", head="prior", history=K, d_model=16, num_layers=1, num_heads=2)
+    base.update(kw)
+    return ModelConfig(**base)
+
+
+def batch_of(split, n=32, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return split.windows(torch.randint(len(split), (n,), generator=g), history=K)
+
+
+def test_loss_is_the_masked_cross_entropy_and_leaves_the_input_alone(data):
+    torch.manual_seed(0)
+    model = make_model("small", cfg()).eval()
+    loss = make_bc_loss("bc", model)
+    batch = batch_of(data["train"])
+    before = set(batch.keys(include_nested=True))
+    out = loss(batch)
+    assert set(out.keys()) == set(loss.out_keys) == {"loss_bc", "accuracy", "entropy"}
+    assert set(batch.keys(include_nested=True)) == before  # the model ran on a copy
+    logits = model(batch.clone())["logits"]
+    mask, corr = batch["action_mask"], batch["correction"]
+    finite = logits.masked_fill(~mask, -1e9)
+    expected = torch.nn.functional.cross_entropy(finite, corr)
+    assert torch.allclose(out["loss_bc"], expected, atol=1e-6)
+    assert out["accuracy"] == (finite.argmax(-1) == corr).float().mean()
+    p = torch.softmax(finite, -1)
+    assert torch.allclose(out["entropy"], -(p * p.clamp_min(1e-30).log()).sum(-1).mean(), atol=1e-5)
+    assert not out["accuracy"].requires_grad and out["loss_bc"].requires_grad
+
+
+def test_gradients_are_finite_with_many_occupied_locations():
+    torch.manual_seed(0)
+    logits = torch.randn(64, 6)
+    mask = torch.rand(64, 6) < 0.3
+    corr = torch.randint(6, (64,))
+    mask[torch.arange(64), corr] = True
+    assert (~mask).sum() > 100
+    logits = logits.masked_fill(~mask, -torch.inf).requires_grad_(True)
+    td = TensorDict({"logits": logits, "correction": corr, "action_mask": mask}, batch_size=[64])
+    out = BCLoss(None)(td)
+    out["loss_bc"].backward()
+    assert torch.isfinite(out["loss_bc"]) and torch.isfinite(out["entropy"])
+    assert torch.isfinite(logits.grad).all()
+    assert logits.grad[~mask].eq(0).all()
+
+
+def test_gradients_through_the_model_are_finite(data):
+    torch.manual_seed(0)
+    for head in ("prior", "no_prior"):
+        model = make_model("small", cfg(head=head, backbone="mlp"))
+        out = make_bc_loss("bc", model)(batch_of(data["train"], n=64))
+        out["loss_bc"].backward()
+        grads = [p.grad for p in model.parameters() if p.grad is not None]
+        assert grads and all(torch.isfinite(g).all() for g in grads)
+
+
+def test_set_keys_remaps_what_the_loss_reads(data):
+    model = make_model("small", cfg(), logits_key="my_logits")
+    batch = batch_of(data["train"])
+    batch["label"] = batch.pop("correction")
+    with pytest.raises(KeyError, match="logits.*my_logits.*set_keys"):
+        BCLoss(model)(batch)
+    loss = BCLoss(model)
+    loss.set_keys(logits="my_logits", correction="label")
+    assert loss.tensor_keys.logits == "my_logits" and loss.tensor_keys.correction == "label"
+    assert "label" in loss.in_keys
+    out = loss(batch)
+    assert torch.isfinite(out["loss_bc"])
+    # It really reads the label key: a different label gives a different loss.
+    other = batch.clone()
+    other["label"] = torch.where(
+        other["action_mask"].sum(-1) > 1, other["action_mask"].float().argmax(-1), other["label"]
+    )
+    model.eval()
+    assert not torch.equal(loss(other)["loss_bc"], loss(batch)["loss_bc"])
+    # Keys are per instance, and resetting restores the default.
+    assert BCLoss(model).tensor_keys.correction == keys.CORRECTION
+    loss.set_keys(correction=None)
+    assert loss.tensor_keys.correction == keys.CORRECTION
+    with pytest.raises(ValueError, match="not an accepted tensordict key"):
+        loss.set_keys(labels="x")
+
+
+def test_bad_labels_are_refused():
+    logits = torch.zeros(2, 3)
+    mask = torch.tensor([[True, False, True], [True, True, True]])
+    td = TensorDict({"logits": logits, "correction": torch.tensor([1, 0]), "action_mask": mask}, batch_size=[2])
+    with pytest.raises(ValueError, match="occupied"):
+        BCLoss(None)(td)
+    td["correction"] = torch.tensor([-1, 0])
+    with pytest.raises(ValueError, match="correction.*locations"):
+        BCLoss(None)(td)
+
+
+def test_registries():
+    assert BC_LOSSES["bc"] is BCLoss
+    with pytest.raises(ValueError, match="loss.*'dpo'.*bc"):
+        make_bc_loss("dpo", None)
+    assert set(ONLINE_LOSSES) == {"perceptron", "logistic"} and make_online_loss("logistic") is not None
+
+
+def test_short_training_run_beats_random_on_held_out_people(data):
+    """Alg. 3 in miniature: transformer + prior, 150 AdamW steps, accuracy on unseen eval people."""
+    torch.manual_seed(0)
+    train, held_out = data["train"], data["eval"]
+    model = make_model("small", cfg(d_model=32, num_layers=2, dropout=0.0, head_dropout=0.0))
+    loss = make_bc_loss("bc", model)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(150):
+        batch = train.windows(torch.randint(len(train), (64,), generator=g), history=K)
+        metrics = loss(batch)
+        opt.zero_grad()
+        metrics["loss_bc"].backward()
+        opt.step()
+    model.eval()
+    windows = held_out.windows(torch.arange(len(held_out)), history=K)
+    with torch.no_grad():
+        result = loss(windows)
+    random_baseline = (1.0 / windows["action_mask"].sum(-1).float()).mean().item()
+    assert result["accuracy"].item() > random_baseline + 0.15, (result["accuracy"].item(), random_baseline)
