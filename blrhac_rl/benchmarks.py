@@ -118,3 +118,115 @@ def machine() -> dict:
         "cuda": torch.cuda.is_available(),
         "python": sys.version.split()[0],
     }
+
+
+def _percentiles_us(samples_ns: list[int]) -> dict:
+    ordered = sorted(samples_ns)
+    return {
+        "median_us": ordered[len(ordered) // 2] / 1e3,
+        "p99_us": ordered[min(len(ordered) - 1, int(round(0.99 * (len(ordered) - 1))))] / 1e3,
+    }
+
+
+def training_benchmark(
+    preset: str = "small",
+    backbones=("shallow_linear", "deep_linear", "mlp", "transformer"),
+    steps: int = 20,
+    batch_size: int = 128,
+    seed: int = 0,
+) -> dict:
+    """Training samples/s per backbone (quick config), our data path vs a bare PyTorch loop, and batch-1
+    decision latency. Data come from a real quick dataset generated into a temp dir."""
+    import torch.nn.functional as F
+
+    from .data import generate_dataset, load_dataset
+    from .modules.model import ModelConfig, make_model
+    from .objectives import make_bc_loss
+    from .pretraining import sample_batch
+
+    out: dict = {"preset": preset, "batch_size": batch_size, "backbones": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        split = load_dataset(generate_dataset(preset, "quick", seed, Path(tmp) / "data", progress=False))["train"]
+        for backbone in backbones:
+            cfg = ModelConfig(backbone=backbone, head="prior")
+            k = cfg.history
+            torch.manual_seed(seed)
+            model = make_model(preset, cfg)
+            loss = make_bc_loss("bc", model)
+            opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
+
+            def ours(step: int) -> None:
+                batch = sample_batch(split, batch_size, k, seed, step)
+                out_td = loss(batch)
+                opt.zero_grad(set_to_none=True)
+                out_td["loss_bc"].backward()
+                opt.step()
+
+            # The bare loop a PyTorch user would write: every field already a plain in-RAM tensor, windows by
+            # the same index arithmetic, the same model through forward_tensors, F.cross_entropy.
+            flat = {key: torch.as_tensor(split.flat.get(key)).long().clone() for key in
+                    (keys.OBJECT, keys.CORRECTION, keys.RACK, keys.REMAINING)}
+            n_block = split.horizon * split.num_episodes
+            offsets = torch.arange(k - 1, -1, -1)
+
+            def bare(step: int) -> None:
+                gen = torch.Generator().manual_seed(step)
+                index = torch.randint(len(split), (batch_size,), generator=gen)
+                pos = index.unsqueeze(1) - offsets
+                valid = pos >= (index // n_block * n_block).unsqueeze(1)
+                pos = torch.where(valid, pos, index.unsqueeze(1))
+                h_obj = flat[keys.OBJECT][pos].masked_fill(~valid, -1)
+                h_corr = flat[keys.CORRECTION][pos].masked_fill(~valid, -1)
+                h_corr[:, -1] = -1
+                h_rack = flat[keys.RACK][pos].masked_fill(~valid.unsqueeze(-1), 0)
+                h_rem = flat[keys.REMAINING][pos].masked_fill(~valid.unsqueeze(-1), 0)
+                rack = flat[keys.RACK][index]
+                logits, _ = model.forward_tensors(
+                    h_obj, h_corr, h_rack, h_rem, valid, flat[keys.OBJECT][index], rack == 0, rack,
+                    flat[keys.REMAINING][index],
+                )
+                target = flat[keys.CORRECTION][index]
+                nll = F.cross_entropy(logits.masked_fill(torch.isinf(logits), -1e9), target)
+                opt.zero_grad(set_to_none=True)
+                nll.backward()
+                opt.step()
+
+            rates = {}
+            for name, fn in (("ours", ours), ("bare", bare)):
+                fn(0)
+                start = time.perf_counter()
+                for step in range(1, steps + 1):
+                    fn(step)
+                rates[name] = steps * batch_size / (time.perf_counter() - start)
+
+            model.eval()
+            window = split.windows(torch.tensor([len(split) // 2]), k, cross_episode=True)
+            samples = []
+            with torch.no_grad():
+                for _ in range(10):
+                    model(window.clone())
+                for _ in range(200):
+                    td = window.clone()
+                    t0 = time.perf_counter_ns()
+                    model(td)
+                    samples.append(time.perf_counter_ns() - t0)
+            out["backbones"][backbone] = {
+                "train_samples_per_s": rates["ours"],
+                "bare_samples_per_s": rates["bare"],
+                "data_path_overhead": rates["bare"] / rates["ours"] - 1.0,
+                "decision_latency": _percentiles_us(samples),
+            }
+    return out
+
+
+def zero_shot_wall_time(env: str = "small", seed: int = 0) -> dict:
+    """Wall time of ``recipes/zero_shot.py env=<env> scale=quick`` from scratch, in a fresh process."""
+    recipe = Path(__file__).resolve().parent.parent / "recipes" / "zero_shot.py"
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        subprocess.run(
+            [sys.executable, str(recipe), f"env={env}", "scale=quick", f"seed={seed}", f"out_dir={tmp}/zs",
+             "progress=false", "logger.backends=[csv]"],
+            check=True, capture_output=True, text=True,
+        )
+        return {"env": env, "wall_s": time.perf_counter() - start}

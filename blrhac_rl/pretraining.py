@@ -36,7 +36,7 @@ class OptimConfig:
 
     lr: float = 1e-3  #: AdamW learning rate
     weight_decay: float = 1e-4  #: AdamW weight decay
-    batch_size: int = 256  #: history windows per step
+    batch_size: int = 128  #: history windows per step (authors: 640)
     grad_clip: float = 1.0  #: max gradient norm (0 = no clipping)
 
 
@@ -44,9 +44,9 @@ class OptimConfig:
 class TrainConfig:
     """How long to train and when to evaluate."""
 
-    max_steps: int = 1500  #: optimiser steps at most
-    eval_interval: int = 100  #: steps between evaluations on the eval split (and `last` checkpoints)
-    eval_windows: int = 2048  #: eval-split decisions scored at every evaluation (a fixed random subset)
+    max_steps: int = 600  #: optimiser steps at most (quick CPU default; paper runs use far more)
+    eval_interval: int = 50  #: steps between evaluations on the eval split (and `last` checkpoints)
+    eval_windows: int = 1024  #: eval-split decisions scored at every evaluation (a fixed random subset)
     patience: int = 10  #: evaluations without improvement before early stopping
     interrupt_after: int = 0  #: stop as if interrupted after this many steps (0 = never); resume=true continues
 

@@ -49,7 +49,7 @@ class ModelConfig:
     num_layers: int = 2  #: transformer blocks / linear or hidden layers of deep_linear and mlp (shallow: 1)
     num_heads: int = 2  #: attention heads (transformer only; d_model must be a multiple)
     mlp_ratio: float = 4.0  #: transformer MLP width as a multiple of d_model
-    dropout: float = 0.1  #: embedding, attention and residual dropout of the transformer; mlp hidden dropout
+    dropout: float = 0.0  #: embedding/attention/residual dropout (transformer), hidden dropout (mlp); authors 0.1, 0 by default because CPU dropout masks cost more than the small model
     head_dropout: float = 0.25  #: dropout on psi's features before the head (paper: 0.25)
     token_dim: int | None = None  #: width of each phi part (step feature = 3 * token_dim); None = d_model
 

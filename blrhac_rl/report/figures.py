@@ -1,0 +1,57 @@
+"""Figures in the style of the paper's Figs 3-4: accuracy per episode, one panel per env, 95% CI bands."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+METHOD_STYLE = {
+    "linear": ("Linear (from zeros)", "tab:gray"),
+    "linear_population": ("Linear (population init)", "tab:olive"),
+    "blrhac": ("BLR-HAC", "tab:red"),
+    "blrhac_once": ("BLR-HAC (bootstrap once)", "tab:orange"),
+    "online_transformer": ("Online Transformer", "tab:blue"),
+}
+
+
+def adaptation_figure(rows: Sequence[dict], setting: str, path: str | Path, switch_after: int | None = None) -> Path:
+    """Accuracy vs episode for every method; rows = splits (test, test_far), columns = envs."""
+    rows = [r for r in rows if r["setting"] == setting]
+    envs = list(dict.fromkeys(r["env"] for r in rows))
+    splits = [s for s in ("test", "test_far") if any(r["split"] == s for r in rows)]
+    fig, axes = plt.subplots(len(splits), len(envs), figsize=(4.2 * len(envs), 3.2 * len(splits)), squeeze=False, sharey=True)
+    for i, split in enumerate(splits):
+        for j, env in enumerate(envs):
+            ax = axes[i][j]
+            methods = list(dict.fromkeys(r["method"] for r in rows if r["env"] == env and r["split"] == split))
+            for method in methods:
+                sel = sorted((r for r in rows if (r["env"], r["split"], r["method"]) == (env, split, method)), key=lambda r: int(r["episode"]))
+                x = [int(r["episode"]) for r in sel]
+                label, color = METHOD_STYLE.get(method, (method, None))
+                ax.plot(x, [float(r["accuracy"]) for r in sel], label=label, color=color, marker="o", markersize=3)
+                ax.fill_between(x, [float(r["ci_low"]) for r in sel], [float(r["ci_high"]) for r in sel], color=color, alpha=0.2)
+            if setting == "nonstationary" and switch_after is not None:
+                ax.axvline(switch_after + 0.5, color="black", linestyle="--", linewidth=1)
+                ax.text(switch_after + 0.6, 0.02, "switch", fontsize=8)
+            ax.set_title(f"{env} — {split}")
+            ax.set_xlabel("episode")
+            ax.set_ylim(0, 1.02)
+            ax.grid(alpha=0.3)
+            if j == 0:
+                ax.set_ylabel("accuracy")
+    axes[0][0].legend(loc="lower right", fontsize=8)
+    fig.suptitle(f"Online adaptation, {setting} preferences")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path

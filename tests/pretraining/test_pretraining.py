@@ -1,0 +1,120 @@
+"""BC pretraining: a real tiny run beats random, exact resume, checkpoints, loggers, bad input."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from blrhac_rl.checkpoint import CheckpointError, load_checkpoint
+from blrhac_rl.data import DatasetError, DatasetScale, SplitScale, generate_dataset
+from blrhac_rl.logging import LoggerConfig
+from blrhac_rl.modules.model import ModelConfig
+from blrhac_rl.pretraining import OptimConfig, TrainConfig, load_model, pretrain
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = DatasetScale(
+    name="tiny",
+    train=SplitScale(preferences=80, episodes=6),
+    eval=SplitScale(preferences=20, episodes=2),
+    test=SplitScale(preferences=20, episodes=2),
+    test_far=SplitScale(preferences=20, episodes=2),
+)
+MODEL = ModelConfig(backbone="transformer", head="prior", history=15, d_model=32, num_layers=1, num_heads=2)
+TRAIN = TrainConfig(max_steps=120, eval_interval=40, eval_windows=256, patience=10)
+OPTIM = OptimConfig(lr=3e-3, batch_size=64)
+CSV = LoggerConfig(backends=["csv"])
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    return generate_dataset("small", TINY, 0, tmp_path_factory.mktemp("data") / "small", progress=False)
+
+
+def run(data_dir, out, **kw):
+    args = dict(optim=OPTIM, train=TRAIN, logger=CSV, progress=False)
+    args.update(kw)
+    return pretrain("small", kw.pop("model", MODEL), data_dir, out, **{k: v for k, v in args.items() if k != "model"})
+
+
+def test_tiny_training_beats_random_and_writes_artifacts(data_dir, tmp_path):
+    result = run(data_dir, tmp_path / "run")
+    rows = {(r["split"], r["regime"]): r for r in result["zero_shot"]}
+    # random over vacant locations on small: E[1/#vacant] over the 5 steps = (1/5+1/4+1/3+1/2+1)/5 = 0.457
+    assert rows[("test", "with_history")]["accuracy"] > 0.457 + 0.15
+    assert rows[("test", "zero_shot")]["accuracy"] > 0.457 + 0.05
+    for name in ("best.pt", "last.pt", "metrics.json"):
+        assert (tmp_path / "run" / name).is_file()
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["zero_shot"] == result["zero_shot"]
+    payload = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
+    assert payload["signature"]["backbone"] == "transformer"
+    csv_files = list((tmp_path / "run").rglob("*.csv"))
+    assert any(f.parts[-2:] == ("eval", "accuracy.csv") for f in csv_files), csv_files
+
+
+def test_resume_gives_the_same_final_metrics(data_dir, tmp_path):
+    full = run(data_dir, tmp_path / "full")
+    first = run(data_dir, tmp_path / "split", train=TrainConfig(**{**TRAIN.__dict__, "interrupt_after": 70}))
+    assert first == {"interrupted_at": 70}
+    with pytest.raises(FileExistsError, match="resume=true"):
+        run(data_dir, tmp_path / "split")
+    resumed = run(data_dir, tmp_path / "split", resume=True)
+    assert resumed["zero_shot"] == full["zero_shot"]
+    assert resumed["best_eval_accuracy"] == full["best_eval_accuracy"] and resumed["steps"] == full["steps"]
+
+
+def test_checkpoint_errors(data_dir, tmp_path):
+    run(data_dir, tmp_path / "run", train=TrainConfig(max_steps=20, eval_interval=20, eval_windows=64))
+    best = tmp_path / "run" / "best.pt"
+    with pytest.raises(CheckpointError, match="backbone is 'transformer', expected 'mlp'"):
+        load_model(best, __import__("blrhac_rl").load_preset("small"), ModelConfig(backbone="mlp", head="prior", history=15, d_model=32))
+    with pytest.raises(CheckpointError, match="preset is 'small', expected 'medium'"):
+        load_model(best, __import__("blrhac_rl").load_preset("medium"))
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(best.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match="corrupted or truncated"):
+        load_checkpoint(broken)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "none.pt")
+
+
+def test_bad_input_is_refused_before_work(data_dir, tmp_path):
+    with pytest.raises(ValueError, match="backbone"):
+        run(data_dir, tmp_path / "a", model=ModelConfig(backbone="resnet", head="prior"))
+    with pytest.raises(ValueError, match="head"):
+        run(data_dir, tmp_path / "b", model=ModelConfig(backbone="mlp", head="maybe"))
+    with pytest.raises(ValueError, match="loss"):
+        run(data_dir, tmp_path / "c", loss="mse")
+    with pytest.raises(ValueError, match="optim.lr"):
+        run(data_dir, tmp_path / "d", optim=OptimConfig(lr=0))
+    with pytest.raises(DatasetError, match="made for preset 'small'"):
+        pretrain("medium", MODEL, data_dir, tmp_path / "e", optim=OPTIM, train=TRAIN, logger=CSV, progress=False)
+    for name in "abcde":
+        assert not list((tmp_path / name).glob("*.pt")) if (tmp_path / name).exists() else True
+
+
+def test_missing_split_is_a_clear_error(data_dir, tmp_path):
+    copy = tmp_path / "copy"
+    subprocess.run(["cp", "-r", str(data_dir), str(copy)], check=True)
+    subprocess.run(["rm", "-r", str(copy / "eval")], check=True)
+    with pytest.raises(DatasetError, match="eval"):
+        run(copy, tmp_path / "run")
+
+
+def test_recipe_with_wandb_offline(data_dir, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    env = {**__import__("os").environ, "WANDB_MODE": "offline"}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "pretrain.py"), "env=small", "backbone=mlp", "head=no_prior",
+         f"data_dir={data_dir}", f"out_dir={out}", "train.max_steps=20", "train.eval_interval=10",
+         "train.eval_windows=64", "model.history=15", "logger.backends=[wandb,csv,tensorboard]",
+         "logger.log_env_packages=false", "progress=false", "device=auto"],
+        capture_output=True, text=True, env=env, cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert list((out / "wandb").glob("offline-run-*")), "wandb offline run directory not written"
+    assert list(out.rglob("events.out.tfevents*")), "tensorboard events not written"
+    assert json.loads((out / "metrics.json").read_text())["signature"]["head"] == "no_prior"
