@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import json
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from .evaluation.adaptation_study import AdaptParams
 from .logging import LoggerConfig
 from .modules.model import AUTHORS, ModelConfig
+from .presets import load_preset
 from .pretraining import OptimConfig, TrainConfig
 
 #: Hydra settings shared by every recipe: run in the current directory (relative paths keep working), write
@@ -91,12 +96,85 @@ class ZeroShotConfig:
     hydra: Any = field(default_factory=lambda: dict(HYDRA_SETTINGS))
 
 
+@dataclass
+class AdaptConfig:
+    """recipes/adapt.py: online adaptation, Linear vs BLR-HAC vs Online Transformer (paper Figs 3-4)."""
+
+    env: str = "small"  #: a preset name, or "all" for small, medium and large
+    setting: str = "both"  #: stationary, nonstationary or both
+    scale: str = "quick"  #: dataset scale of the pretrained models (quick or paper)
+    seed: int = 0  #: seeds everything
+    out_dir: str = "results/adapt-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables, figures
+    device: str = "auto"  #: auto = CUDA when present, else CPU
+    progress: bool = True  #: show progress bars
+    adapt: AdaptParams = field(default_factory=AdaptParams)  #: methods and protocol
+    model: Any = MISSING  #: model sizes of the pretrained psi (group: model=small or model=authors)
+    optim: OptimConfig = field(default_factory=OptimConfig)  #: AdamW settings for pretraining
+    train: TrainConfig = field(default_factory=TrainConfig)  #: pretraining steps and early stopping
+    logger: LoggerConfig = field(default_factory=LoggerConfig)  #: wandb / csv / tensorboard
+    defaults: list[Any] = field(default_factory=lambda: [{"model": "small"}, *HYDRA_DEFAULTS])
+    hydra: Any = field(default_factory=lambda: dict(HYDRA_SETTINGS))
+
+
+@dataclass
+class ReproduceConfig:
+    """recipes/reproduce.py: generate, pretrain, Table 1, adaptation, compute, figures and report.md."""
+
+    env: str = "small"  #: small, medium, large, or all
+    scale: str = "quick"  #: quick (minutes on a laptop) or paper
+    seed: int = 0  #: seeds everything
+    out_dir: str = "results/reproduce-${env}-${scale}-seed${seed}"  #: everything goes here
+    setting: str = "both"  #: adaptation settings: stationary, nonstationary or both
+    device: str = "auto"  #: auto = CUDA when present, else CPU
+    progress: bool = True  #: show progress bars
+    backbones: list[str] = field(default_factory=lambda: ["shallow_linear", "deep_linear", "mlp", "transformer"])
+    heads: list[str] = field(default_factory=lambda: ["no_prior", "prior"])
+    adapt: AdaptParams = field(default_factory=AdaptParams)  #: methods and protocol
+    model: Any = MISSING  #: model sizes (group: model=small or model=authors)
+    optim: OptimConfig = field(default_factory=OptimConfig)  #: AdamW settings
+    train: TrainConfig = field(default_factory=TrainConfig)  #: pretraining steps and early stopping
+    logger: LoggerConfig = field(default_factory=LoggerConfig)  #: wandb / csv / tensorboard
+    defaults: list[Any] = field(default_factory=lambda: [{"model": "small"}, *HYDRA_DEFAULTS])
+    hydra: Any = field(default_factory=lambda: dict(HYDRA_SETTINGS))
+
+
+#: Config fields that do not change results; an out_dir may be reused with other values of these.
+NON_RESULT_FIELDS = ("out_dir", "device", "progress", "logger", "hydra", "defaults")
+
+
+def claim_out_dir(out_dir: str | Path, config: dict[str, Any]) -> None:
+    """Record ``config`` in ``out_dir/config.json``; refuse an out_dir that holds another config's results."""
+    out_dir = Path(out_dir)
+    wanted = {k: v for k, v in config.items() if k not in NON_RESULT_FIELDS}
+    path = out_dir / "config.json"
+    if path.is_file():
+        stored = json.loads(path.read_text())
+        if stored != wanted:
+            diff = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
+            raise FileExistsError(
+                f"out_dir {out_dir} holds results of another config (differs in {diff}); "
+                "choose another out_dir or remove it yourself"
+            )
+        return
+    if out_dir.exists() and any(out_dir.iterdir()):
+        raise FileExistsError(f"out_dir {out_dir} is not empty and has no config.json; choose another out_dir")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(".config.json.tmp")
+    tmp.write_text(json.dumps(wanted, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+
+
 PAPER_ENVS = ("small", "medium", "large")
 
 
 def expand_envs(env: str) -> list[str]:
-    """``all`` means the paper's three envs; otherwise a comma-separated list of presets."""
-    return list(PAPER_ENVS) if env == "all" else [e for e in env.split(",") if e]
+    """``all`` means the paper's three envs; otherwise a comma-separated list of presets (each validated)."""
+    envs = list(PAPER_ENVS) if env == "all" else [e for e in env.split(",") if e]
+    if not envs:
+        raise ValueError("env: expected a preset name, a comma-separated list, or all")
+    for name in envs:
+        load_preset(name)
+    return envs
 
 
 def register_configs() -> None:
@@ -106,3 +184,5 @@ def register_configs() -> None:
     cs.store(group="model", name="authors", node=AUTHORS)
     cs.store(name="pretrain", node=PretrainConfig)
     cs.store(name="zero_shot", node=ZeroShotConfig)
+    cs.store(name="adapt", node=AdaptConfig)
+    cs.store(name="reproduce", node=ReproduceConfig)

@@ -7,7 +7,7 @@
 import hydra
 from omegaconf import OmegaConf
 
-from blrhac_rl.config import ZeroShotConfig, expand_envs, register_configs, resolve_device
+from blrhac_rl.config import ZeroShotConfig, claim_out_dir, expand_envs, register_configs, resolve_device
 from blrhac_rl.evaluation.table1 import run_zero_shot_study, zero_shot_markdown
 
 register_configs()
@@ -15,8 +15,10 @@ register_configs()
 
 @hydra.main(config_path=None, config_name="zero_shot", version_base="1.3")
 def main(cfg: ZeroShotConfig) -> None:
+    envs = expand_envs(cfg.env)
+    claim_out_dir(cfg.out_dir, OmegaConf.to_container(cfg, resolve=True))
     rows = run_zero_shot_study(
-        expand_envs(cfg.env),
+        envs,
         cfg.out_dir,
         OmegaConf.to_object(cfg.model),
         seed=cfg.seed,

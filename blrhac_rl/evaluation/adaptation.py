@@ -65,7 +65,7 @@ def run_protocol(
     if agent.batch_size != p:
         raise ValueError(f"agent: built for batch_size {agent.batch_size}, the protocol runs {p} people")
     env = SurfaceRearrangementEnv(
-        population.preset, batch_size=p, seed=derive_seed(seed, "adapt", split, setting),
+        population.preset, batch_size=p, seed=derive_seed(seed, "adapt", split),
         split=split, population=population, device=device,
     )
     theta = people.theta[:p].to(env.device)
