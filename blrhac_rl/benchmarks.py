@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tensordict import TensorDict
+
 from . import keys
 from .envs.torchrl_env import ExpertPolicy, SurfaceRearrangementEnv
 from .presets import load_preset
@@ -230,3 +232,85 @@ def zero_shot_wall_time(env: str = "small", seed: int = 0) -> dict:
             check=True, capture_output=True, text=True,
         )
         return {"env": env, "wall_s": time.perf_counter() - start}
+
+
+def bilinear_decision_latency(preset: str = "large", repeats: int = 2000) -> dict:
+    """Batch-1 decision of the bilinear theta-policy alone (no psi): logits = theta_hat[a_h], mask, argmax."""
+    from .modules.bilinear import BilinearPolicy
+
+    p = load_preset(preset)
+    policy = BilinearPolicy(generator=torch.Generator().manual_seed(0))
+    td = TensorDict(
+        {
+            keys.THETA_HAT: torch.randn(1, p.num_objects, p.num_locations),
+            keys.OBJECT: torch.tensor([3]),
+            keys.ACTION_MASK: torch.rand(1, p.num_locations) > 0.3,
+        },
+        batch_size=[1],
+    )
+    samples = []
+    for i in range(repeats + 100):
+        t0 = time.perf_counter_ns()
+        policy(td)
+        if i >= 100:
+            samples.append(time.perf_counter_ns() - t0)
+    return {"preset": preset, **_percentiles_us(samples)}
+
+
+def adaptation_benchmark(preset: str = "large", people: int = 100, episodes: int = 3, seed: int = 0) -> dict:
+    """BLR-HAC update vs Online Transformer update wall time (batch 1, same run), and batched adaptation
+    throughput (person-steps/s) of Linear and BLR-HAC ``once`` through the TorchRL env.
+
+    psi is a transformer/prior model of the default (quick) size, freshly initialised: update and decision
+    costs depend on its size, not on what it learned."""
+    from .agents.blrhac import BLRHACAgent
+    from .agents.linear import LinearAgent
+    from .agents.online_transformer import OnlineTransformerAgent
+    from .evaluation.accounting import _play
+    from .evaluation.adaptation import run_protocol
+    from .modules.model import ModelConfig, make_model
+    from .population import make_population
+
+    p = load_preset(preset)
+    population = make_population(p, seed)
+    torch.manual_seed(seed)
+    model = make_model(p, ModelConfig(backbone="transformer", head="prior"))
+    out = {"preset": preset}
+
+    env = SurfaceRearrangementEnv(p, batch_size=1, seed=seed, split="test", population=population)
+    theta = population["test"].theta[:1]
+    timings = {}
+    for name, agent in (
+        ("blrhac", BLRHACAgent(model, 1, update="perceptron", lr=1.0, schedule="every_step", seed=seed)),
+        ("online_transformer", OnlineTransformerAgent(model, 1, lr=1e-2, sgd_steps=5, seed=seed)),
+    ):
+        agent.begin()
+        _play(agent, env, theta, episodes)
+        obs = env.reset(TensorDict({keys.THETA: theta}, batch_size=env.batch_size))
+        stepped = env.step(agent.act(obs.clone()))
+        update = agent.end_episode if name == "online_transformer" else (lambda a=agent: a.learn(stepped.clone()))
+        repeats = 5 if name == "online_transformer" else 500
+        update()
+        samples = []
+        for _ in range(repeats):
+            t0 = time.perf_counter_ns()
+            update()
+            samples.append(time.perf_counter_ns() - t0)
+        timings[name] = _percentiles_us(samples)
+    out["update_latency"] = timings
+    out["update_ratio_online_transformer_over_blrhac"] = (
+        timings["online_transformer"]["median_us"] / timings["blrhac"]["median_us"]
+    )
+
+    throughput = {}
+    for name, make in (
+        ("linear", lambda: LinearAgent(p, people, update="perceptron", lr=1.0, seed=seed)),
+        ("blrhac_once", lambda: BLRHACAgent(model, people, update="perceptron", lr=1.0, schedule="once", seed=seed)),
+    ):
+        agent = make()
+        start = time.perf_counter()
+        run_protocol(agent, population, "test", "stationary", episodes=episodes + 1, switch_after=1, seed=seed, num_people=people)
+        throughput[name] = people * (episodes + 1) * p.horizon / (time.perf_counter() - start)
+    out["person_steps_per_s"] = throughput
+    out["people"] = people
+    return out

@@ -11,6 +11,7 @@ from typing import Sequence
 import torch
 from tqdm.auto import tqdm
 
+from ..agents.factory import make_agent
 from ..logging import LoggerConfig, Loggers
 from ..modules.model import ModelConfig
 from ..population import make_population
@@ -44,6 +45,7 @@ class AdaptParams:
     schedule: str = "every_step"  #: BLR-HAC bootstrap schedule for method "blrhac": every_step or once
     ot_lr: float = 1e-2  #: Online Transformer SGD learning rate
     sgd_steps: int = 5  #: Online Transformer SGD steps between episodes
+    ot_batch: int = 16  #: Online Transformer decisions per SGD step (0 = all collected, as the paper; 16 keeps CPU runs short)
     episodes: int = 20  #: episodes with each person
     switch_episode: int = 10  #: nonstationary: the last episode before the switch
     seeds: int = 1  #: protocol seeds (seed, seed+1, ...); >= 3 adds CIs over seeds
@@ -72,6 +74,8 @@ def check_params(params: AdaptParams) -> None:
         value = getattr(params, name)
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"adapt.{name}: expected a positive integer, got {value!r}")
+    if isinstance(params.ot_batch, bool) or not isinstance(params.ot_batch, int) or params.ot_batch < 0:
+        raise ValueError(f"adapt.ot_batch: expected an integer >= 0, got {params.ot_batch!r}")
 
 
 def _agent_kwargs(method: str, params: AdaptParams, checkpoints: dict) -> dict:
@@ -82,7 +86,10 @@ def _agent_kwargs(method: str, params: AdaptParams, checkpoints: dict) -> dict:
     if method in ("blrhac", "blrhac_once"):
         schedule = "once" if method == "blrhac_once" else params.schedule
         return dict(name="blrhac", update=params.update, lr=params.lr, schedule=schedule, checkpoints=checkpoints)
-    return dict(name="online_transformer", lr=params.ot_lr, sgd_steps=params.sgd_steps, checkpoints=checkpoints)
+    return dict(
+        name="online_transformer", lr=params.ot_lr, sgd_steps=params.sgd_steps, batch_windows=params.ot_batch,
+        checkpoints=checkpoints,
+    )
 
 
 def run_adaptation_study(
@@ -101,8 +108,6 @@ def run_adaptation_study(
 ) -> dict[str, list[dict]]:
     """Run every method x split x setting x seed per env; write adaptation.csv, the switch summary,
     compute.csv and the two figures into ``out_dir``."""
-    from ..agents.factory import make_agent
-
     check_params(params)
     presets = [load_preset(env) for env in envs]
     out_dir = Path(out_dir)

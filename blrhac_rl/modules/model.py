@@ -45,7 +45,7 @@ class ModelConfig:
     backbone: str = "transformer"  #: psi: one of BACKBONES (shallow_linear, deep_linear, mlp, transformer)
     head: str = "prior"  #: pi: "prior" (theta_hat + bilinear policy, BLR-HAC) or "no_prior" (MLP to logits)
     history: int = 50  #: K, steps in the input window, the current one included (paper: 50)
-    d_model: int = 64  #: width H of psi (transformer residual stream, hidden layers of the flat backbones)
+    d_model: int = 32  #: width H of psi (transformer residual stream, hidden layers of the flat backbones); small for CPU quick runs
     num_layers: int = 2  #: transformer blocks / linear or hidden layers of deep_linear and mlp (shallow: 1)
     num_heads: int = 2  #: attention heads (transformer only; d_model must be a multiple)
     mlp_ratio: float = 4.0  #: transformer MLP width as a multiple of d_model

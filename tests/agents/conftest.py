@@ -1,0 +1,64 @@
+"""Tiny pretrained models shared by the agent tests (trained once per session on the ``small`` preset)."""
+
+from pathlib import Path
+
+import pytest
+
+from blrhac_rl.data import DatasetScale, SplitScale
+from blrhac_rl.logging import LoggerConfig
+from blrhac_rl.modules.model import ModelConfig
+from blrhac_rl.presets import load_preset
+from blrhac_rl.pretraining import TrainConfig, load_model, pretrain
+
+TINY = DatasetScale(
+    name="tiny",
+    train=SplitScale(preferences=60, episodes=4),
+    eval=SplitScale(preferences=10, episodes=2),
+    test=SplitScale(preferences=10, episodes=2),
+    test_far=SplitScale(preferences=10, episodes=2),
+)
+TRANSFORMER = ModelConfig(backbone="transformer", head="prior", history=10, d_model=32, num_layers=1, num_heads=2)
+SHALLOW = ModelConfig(backbone="shallow_linear", head="prior", history=10, d_model=32)
+
+
+def _train(preset, cfg, root: Path, max_steps: int) -> Path:
+    out = root / "models" / f"{cfg.backbone}-{cfg.head}"
+    pretrain(
+        preset,
+        cfg,
+        root / "data",
+        out,
+        scale=TINY,
+        train=TrainConfig(max_steps=max_steps, eval_interval=max_steps // 2, eval_windows=128),
+        logger=LoggerConfig(backends=["csv"]),
+        progress=False,
+    )
+    return out / "best.pt"
+
+
+@pytest.fixture(scope="session")
+def checkpoints(tmp_path_factory) -> dict[str, Path]:
+    """``{"transformer-prior": ..., "shallow_linear-prior": ...}`` best.pt paths for ``small``."""
+    root = tmp_path_factory.mktemp("agents-small")
+    return {
+        "transformer-prior": _train("small", TRANSFORMER, root, 60),
+        "shallow_linear-prior": _train("small", SHALLOW, root, 60),
+    }
+
+
+@pytest.fixture(scope="session")
+def transformer(checkpoints):
+    """The tiny pretrained transformer/prior model (eval mode)."""
+    return load_model(checkpoints["transformer-prior"], load_preset("small"))
+
+
+@pytest.fixture(scope="session")
+def shallow(checkpoints):
+    """The tiny pretrained shallow_linear/prior model (eval mode)."""
+    return load_model(checkpoints["shallow_linear-prior"], load_preset("small"))
+
+
+@pytest.fixture(scope="session")
+def medium_checkpoint(tmp_path_factory) -> Path:
+    """A transformer/prior checkpoint made for another preset (``medium``), trained for 2 steps."""
+    return _train("medium", TRANSFORMER, tmp_path_factory.mktemp("agents-medium"), 2)
