@@ -288,7 +288,7 @@ def adaptation_benchmark(preset: str = "large", people: int = 100, episodes: int
         _play(agent, env, theta, episodes)
         obs = env.reset(TensorDict({keys.THETA: theta}, batch_size=env.batch_size))
         stepped = env.step(agent.act(obs.clone()))
-        update = agent.end_episode if name == "online_transformer" else (lambda a=agent: a.learn(stepped.clone()))
+        update = agent.end_episode if name == "online_transformer" else (lambda a=agent: a.update(stepped))
         repeats = 5 if name == "online_transformer" else 500
         update()
         samples = []

@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tqdm.auto import tqdm
 
 from . import keys
 from .checkpoint import load_checkpoint, save_checkpoint
@@ -27,6 +26,7 @@ from .logging import LoggerConfig, Loggers
 from .modules.model import ModelConfig, make_model
 from .objectives import make_bc_loss
 from .presets import Preset, load_preset
+from .progress import progress_bar
 from .seeding import derive_seed
 
 
@@ -161,7 +161,7 @@ def pretrain(
     loggers = Loggers(logger, out_dir, run_name, config=config)
 
     model.train()
-    bar = tqdm(total=train.max_steps, initial=step, desc=run_name, disable=not progress, unit="step")
+    bar = progress_bar(progress, total=train.max_steps, initial=step, desc=run_name, unit="step")
     start = time.perf_counter() - elapsed
     while step < train.max_steps and not stopped_early:
         batch = sample_batch(train_split, optim.batch_size, k, seed, step).to(device)

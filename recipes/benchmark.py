@@ -3,6 +3,7 @@
     python recipes/benchmark.py                       # everything
     python recipes/benchmark.py --sections env        # only the environment figures
     python recipes/benchmark.py --skip-paper          # skip the 25 M-step paper-scale generation
+    python recipes/benchmark.py --sections training adaptation
 """
 
 import argparse
@@ -10,7 +11,7 @@ import json
 
 from blrhac_rl import benchmarks
 
-SECTIONS = ("env",)
+SECTIONS = ("env", "training", "adaptation", "zero_shot_wall")
 
 
 def main() -> None:
@@ -40,6 +41,33 @@ def main() -> None:
                 f"{paper['disk_mib']:.0f} MiB on disk"
             )
             results["paper_generation_large"] = paper
+    if "training" in args.sections:
+        training = benchmarks.training_benchmark()
+        print("training (small, quick config)  samples/s   bare loop   data-path overhead   decision p50/p99 (us)")
+        for name, row in training["backbones"].items():
+            lat = row["decision_latency"]
+            print(
+                f"  {name:<16} {row['train_samples_per_s']:>14,.0f} {row['bare_samples_per_s']:>11,.0f} "
+                f"{100 * row['data_path_overhead']:>+19.1f}% {lat['median_us']:>10,.0f} / {lat['p99_us']:,.0f}"
+            )
+        results["training"] = training
+    if "adaptation" in args.sections:
+        bilinear = benchmarks.bilinear_decision_latency("large")
+        print(f"bilinear decision (large, batch 1, no psi): p50 {bilinear['median_us']:.1f} us, p99 {bilinear['p99_us']:.1f} us")
+        adapt = benchmarks.adaptation_benchmark("large")
+        lat = adapt["update_latency"]
+        print(
+            f"update latency (large, batch 1): BLR-HAC {lat['blrhac']['median_us']:,.1f} us, Online Transformer "
+            f"{lat['online_transformer']['median_us']:,.0f} us -> ratio {adapt['update_ratio_online_transformer_over_blrhac']:,.0f}x"
+        )
+        for name, rate in adapt["person_steps_per_s"].items():
+            print(f"batched adaptation throughput (large, {adapt['people']} people): {name} {rate:,.0f} person-steps/s")
+        results["bilinear_decision"] = bilinear
+        results["adaptation"] = adapt
+    if "zero_shot_wall" in args.sections:
+        wall = benchmarks.zero_shot_wall_time("small")
+        print(f"recipes/zero_shot.py env=small scale=quick from scratch: {wall['wall_s']:.0f} s")
+        results["zero_shot_wall"] = wall
     print(f"wrote {benchmarks.write_json(results, args.out)}")
     print(json.dumps(results["machine"]))
 

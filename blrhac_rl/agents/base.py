@@ -24,7 +24,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from .. import keys
 from ..modules.bilinear import BilinearPolicy
-from ..objectives.online import OnlineLoss, check_lr, make_online_loss, online_grad
+from ..objectives.online import OnlineLoss, check_lr, make_online_loss
 from ..seeding import derive_seed
 
 
@@ -136,11 +136,25 @@ class OnlineAgent(Agent):
         """Subtract ``step`` = lr * grad (B, O, L) from the learned per-batch-element state."""
         raise NotImplementedError
 
+    def apply_row_step(self, obj: torch.Tensor, row_step: torch.Tensor) -> None:
+        """Subtract ``row_step`` (B, L) from row ``obj`` (B,) of the learned state (the rules' gradients live
+        on that row only). Subclasses override it to touch L entries; this default goes through apply_step."""
+        step = torch.zeros(self.batch_size, self.num_objects, self.num_locations, dtype=row_step.dtype, device=row_step.device)
+        step[torch.arange(self.batch_size, device=step.device), obj] = row_step
+        self.apply_step(step)
+
+    def update(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The online rule alone: one SGD step on the closed-form gradient (``loss.row_gradient``, equal to
+        autograd's); returns the row step taken (B, L). This is what compute accounting times as an update."""
+        obj, row = self.loss.gradient(tensordict)
+        step = self.lr * row
+        self.apply_row_step(obj, step)
+        return step
+
     def learn(self, tensordict: TensorDictBase) -> TensorDict:
         """Reads ``theta_hat``, ``object``, ``action_mask``, ``action`` and ``("next", "correction")`` (the
-        rule's keys); returns ``loss_online``, ``accuracy`` and ``update_norm``."""
-        grad, metrics = online_grad(self.loss, tensordict)
-        step = self.lr * grad
-        self.apply_step(step)
-        metrics.set("update_norm", step.flatten(1).norm(dim=1).mean())
-        return metrics
+        rule's keys); applies :meth:`update`; returns ``accuracy`` and ``update_norm``."""
+        step = self.update(tensordict)
+        tk = self.loss.tensor_keys
+        accuracy = (tensordict.get(tk.action) == tensordict.get(tk.correction)).float().mean()
+        return TensorDict({"accuracy": accuracy, "update_norm": step.norm(dim=1).mean()}, batch_size=[])

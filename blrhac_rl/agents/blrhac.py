@@ -151,6 +151,13 @@ class BLRHACAgent(OnlineAgent):
         else:
             self.theta_hat = self.theta_hat - step
 
+    def apply_row_step(self, obj: torch.Tensor, row_step: torch.Tensor) -> None:
+        rows = torch.arange(self.batch_size, device=row_step.device)
+        name = "delta" if self.schedule == "every_step" else "theta_hat"
+        state = getattr(self, name).clone()  # a new tensor: estimates already handed out stay as they were
+        state[rows, obj] -= row_step
+        setattr(self, name, state)
+
     def learn(self, tensordict: TensorDictBase) -> TensorDict:
         """The online rule's step (see :class:`~blrhac_rl.agents.base.OnlineAgent`), then the step is appended to
         the history: the observation it was decided on (``tensordict``'s root) and the person's correction."""

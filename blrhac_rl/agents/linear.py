@@ -84,3 +84,9 @@ class LinearAgent(OnlineAgent):
 
     def apply_step(self, step: torch.Tensor) -> None:
         self.theta_hat = self.theta_hat - step
+
+    def apply_row_step(self, obj: torch.Tensor, row_step: torch.Tensor) -> None:
+        rows = torch.arange(self.batch_size, device=row_step.device)
+        theta_hat = self.theta_hat.clone()  # a new tensor: estimates already handed out stay as they were
+        theta_hat[rows, obj] -= row_step
+        self.theta_hat = theta_hat

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict
-from tqdm.auto import tqdm
 
 from .. import keys
 from ..envs.torchrl_env import ExpertPolicy, SurfaceRearrangementEnv
 from ..population import make_population
+from ..progress import progress_bar
 from ..presets import SPLITS, Preset, PresetError, load_preset
 from ..seeding import derive_seed
 from .dataset import (
@@ -163,7 +163,7 @@ def generate_dataset(
     try:
         population = make_population(preset, seed)
         total = sum(c["transitions"] for c in counts.values())
-        with tqdm(total=total, unit="step", unit_scale=True, desc=f"generate {preset.name}", disable=not progress) as bar:
+        with progress_bar(progress, total=total, unit="step", unit_scale=True, desc=f"generate {preset.name}") as bar:
             for split in SPLITS:
                 _write_split(preset, population, split, counts[split], seed, tmp / split, chunk_size, device, bar)
         write_manifest(tmp, _manifest(preset, scale, seed, counts))

@@ -1,8 +1,9 @@
 """Compute accounting per method (``compute.csv``): FLOPs and batch-1 latency of one decision and one update.
 
 A *decision* is ``agent.act`` on one observation; an *update* is what the method does to adapt: for Linear and
-BLR-HAC one ``agent.learn`` (the online rule on theta_hat), for the Online Transformer one ``end_episode`` (its
-SGD steps over the data collected from the person so far). Measured after ``warm_episodes`` episodes with one
+BLR-HAC one ``agent.update`` (the online rule on theta_hat; BLR-HAC's ``learn`` also appends the step to psi's
+history, bookkeeping for the next decision), for the Online Transformer one ``end_episode`` (its SGD steps over
+the data collected from the person so far). Measured after ``warm_episodes`` episodes with one
 test person, so histories and the Online Transformer's data are of a realistic size.
 
 ``flops_decision``/``flops_update`` are FlopCounterMode's counts (matmuls only: 0 for the bilinear rule);
@@ -66,7 +67,7 @@ def compute_row(
         update_repeats = max(3, repeats // 10)
         analytic = dense = float("nan")
     else:
-        update = lambda: agent.learn(stepped.clone())  # noqa: E731
+        update = lambda: agent.update(stepped)  # noqa: E731
         update_repeats = repeats
         counts = count_update_flops(update_rule, preset.num_objects, preset.num_locations)
         analytic, dense = counts["analytic"], counts["dense_apply"]

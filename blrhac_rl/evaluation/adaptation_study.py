@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Sequence
 
 import torch
-from tqdm.auto import tqdm
 
 from ..agents.factory import make_agent
 from ..logging import LoggerConfig, Loggers
@@ -17,6 +16,7 @@ from ..modules.model import ModelConfig
 from ..population import make_population
 from ..pretraining import OptimConfig, TrainConfig, ensure_dataset
 from ..presets import load_preset
+from ..progress import progress_bar
 from ..report.figures import adaptation_figure
 from ..report.tables import write_csv
 from ..seeding import derive_seed
@@ -123,7 +123,7 @@ def run_adaptation_study(
             checkpoints[f"{backbone}-{head}"] = root / "models" / f"{backbone}-{head}" / "best.pt"
         population = make_population(preset, seed)
         jobs = [(m, s, st) for m in params.methods for s in params.splits for st in settings]
-        for method, split, setting in tqdm(jobs, desc=f"adapt {preset.name}", disable=not progress):
+        for method, split, setting in progress_bar(progress, iterable=jobs, desc=f"adapt {preset.name}"):
             people = min(params.num_people, len(population[split]))
             per_seed = []
             for k in range(params.seeds):

@@ -14,8 +14,9 @@ from .. import keys
 
 def bilinear_logits(theta_hat: torch.Tensor, obj: torch.Tensor, action_mask: torch.Tensor) -> torch.Tensor:
     """theta_hat (B, O, L), obj (B,), action_mask (B, L) -> logits (B, L) with -inf on occupied locations."""
-    rows = theta_hat[torch.arange(theta_hat.shape[0], device=theta_hat.device), obj]
-    return rows.masked_fill(~action_mask, -torch.inf)
+    # gather + where rather than advanced indexing and masked_fill(~mask): fewer ops on the batch-1 hot path.
+    index = obj.view(-1, 1, 1).expand(-1, 1, theta_hat.shape[-1])
+    return torch.where(action_mask, theta_hat.gather(1, index).squeeze(1), -torch.inf)
 
 
 def greedy_action(
@@ -25,9 +26,9 @@ def greedy_action(
     if not random_ties:
         return logits.argmax(dim=-1)
     best = logits.amax(dim=-1, keepdim=True)
-    ties = (logits == best) & torch.isfinite(logits)
     noise = torch.rand(logits.shape, generator=generator, device=logits.device)
-    return noise.masked_fill(~ties, -1.0).argmax(dim=-1)
+    # Only the maxima keep their noise; a decision always has a vacant (finite) location, so a maximum is finite.
+    return torch.where(logits == best, noise, -1.0).argmax(dim=-1)
 
 
 class BilinearPolicy(TensorDictModuleBase):

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from numbers import Real
 
 import torch
+import torch.nn.functional as F
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from torchrl.objectives import LossModule
 
@@ -56,10 +57,11 @@ class OnlineLoss(LossModule):
     def read(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, ...]:
         """theta_hat, object, action_mask, action, correction from ``tensordict``, shape-checked."""
         tk = self.tensor_keys
-        missing = [key for key in self.in_keys if key not in tensordict.keys(include_nested=True)]
+        values = [tensordict.get(key, None) for key in self.in_keys]
+        missing = [key for key, value in zip(self.in_keys, values) if value is None]
         if missing:
             raise KeyError(f"{type(self).__name__}: tensordict lacks {missing} (remap key names with set_keys)")
-        theta, obj, mask, action, corr = (tensordict.get(key) for key in self.in_keys)
+        theta, obj, mask, action, corr = values
         if theta.dim() != 3:
             raise ValueError(f"{tk.theta_hat}: expected shape (B, O, L), got {tuple(theta.shape)}")
         b, o, l = theta.shape
@@ -68,19 +70,31 @@ class OnlineLoss(LossModule):
                 raise ValueError(f"{name}: expected integer tensor of shape {shape}, got {tuple(value.shape)}")
         if mask.shape != (b, l) or mask.dtype != torch.bool:
             raise ValueError(f"{tk.action_mask}: expected bool tensor of shape {(b, l)}, got {tuple(mask.shape)}")
-        if bool(((corr < 0) | (corr >= l)).any()):
-            raise ValueError(
-                f"{tk.correction}: expected locations in [0, {l}) (read it after env.step, not after reset)"
-            )
-        if bool(((action < 0) | (action >= l)).any()):
-            raise ValueError(f"{tk.action}: expected locations in [0, {l})")
-        if bool(((obj < 0) | (obj >= o)).any()):
+        # One combined range check (one host sync) on the hot path; the message is worked out only on failure.
+        if bool(((corr < 0) | (corr >= l) | (action < 0) | (action >= l) | (obj < 0) | (obj >= o)).any()):
+            if bool(((corr < 0) | (corr >= l)).any()):
+                raise ValueError(
+                    f"{tk.correction}: expected locations in [0, {l}) (read it after env.step, not after reset)"
+                )
+            if bool(((action < 0) | (action >= l)).any()):
+                raise ValueError(f"{tk.action}: expected locations in [0, {l})")
             raise ValueError(f"{tk.object}: expected object types in [0, {o})")
         return theta, obj, mask, action, corr
 
     def per_element(self, theta, obj, mask, action, corr) -> torch.Tensor:
         """The loss of each batch element (B,), differentiable in theta."""
         raise NotImplementedError
+
+    def row_gradient(self, theta, obj, mask, action, corr) -> torch.Tensor:
+        """The loss's gradient in closed form. It is zero outside row a_h of each theta_hat, so only that row
+        (B, L) is returned: an agent's update then touches L entries, with no autograd graph. Tests check it
+        equals autograd's gradient of :meth:`forward`."""
+        raise NotImplementedError
+
+    def gradient(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """(a_h (B,), row gradient (B, L)) of the rule at the tensordict's theta_hat, from :meth:`row_gradient`."""
+        theta, obj, mask, action, corr = self.read(tensordict)
+        return obj, self.row_gradient(theta, obj, mask, action, corr)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         theta, obj, mask, action, corr = self.read(tensordict)
@@ -102,6 +116,10 @@ class PerceptronLoss(OnlineLoss):
         rows = torch.arange(theta.shape[0], device=theta.device)
         return theta[rows, obj, action] - theta[rows, obj, corr]
 
+    def row_gradient(self, theta, obj, mask, action, corr) -> torch.Tensor:
+        l = theta.shape[2]
+        return (F.one_hot(action, l) - F.one_hot(corr, l)).to(theta.dtype)
+
 
 class LogisticLoss(OnlineLoss):
     """Online logistic (softmax) regression: loss = -log softmax(theta_hat[a_h] over vacant locations)[a_c].
@@ -117,6 +135,16 @@ class LogisticLoss(OnlineLoss):
         logits = theta[rows, obj].masked_fill(~mask, -torch.inf)
         # logsumexp rather than log_softmax: same value, and far cheaper on small rows on a multi-threaded CPU.
         return torch.logsumexp(logits, dim=-1) - logits[rows, corr]
+
+    def row_gradient(self, theta, obj, mask, action, corr) -> torch.Tensor:
+        rows = torch.arange(theta.shape[0], device=theta.device)
+        if not bool(mask[rows, corr].all()):
+            raise ValueError(f"{self.tensor_keys.correction}: a corrected location is not vacant in action_mask")
+        logits = theta[rows, obj].masked_fill(~mask, -torch.inf)
+        probs = (logits - logits.amax(dim=-1, keepdim=True)).exp()
+        grad = probs / probs.sum(dim=-1, keepdim=True)
+        grad[rows, corr] -= 1.0
+        return grad
 
 
 ONLINE_LOSSES: dict[str, type[OnlineLoss]] = {"perceptron": PerceptronLoss, "logistic": LogisticLoss}

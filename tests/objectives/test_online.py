@@ -170,3 +170,36 @@ def test_bad_inputs_are_rejected():
     flat["theta_hat"] = torch.zeros(B, O * L)
     with pytest.raises(ValueError, match="theta_hat"):
         PerceptronLoss()(flat)
+
+
+@pytest.mark.parametrize("rule", ["perceptron", "logistic"])
+def test_closed_form_row_gradient_equals_autograd(rule):
+    """Agents update with the rule's closed-form row gradient; it must be autograd's gradient exactly."""
+    from blrhac_rl.objectives.online import make_online_loss, online_grad
+
+    gen = torch.Generator().manual_seed(3)
+    b, o, l = 16, 6, 7
+    mask = torch.rand(b, l, generator=gen) > 0.4
+    mask[:, 0] = True
+    corr = torch.multinomial(mask.float(), 1, generator=gen).squeeze(1)
+    action = torch.multinomial(mask.float(), 1, generator=gen).squeeze(1)
+    td = TensorDict(
+        {
+            "theta_hat": torch.randn(b, o, l, generator=gen),
+            "object": torch.randint(o, (b,), generator=gen),
+            "action_mask": mask,
+            "action": action,
+            ("next", "correction"): corr,
+        },
+        batch_size=[b],
+    )
+    loss = make_online_loss(rule)
+    dense, _ = online_grad(loss, td)
+    obj, row = loss.gradient(td)
+    closed = torch.zeros_like(dense)
+    closed[torch.arange(b), obj] = row
+    if rule == "perceptron":
+        assert torch.equal(closed, dense)
+    else:
+        torch.testing.assert_close(closed, dense, atol=1e-6, rtol=0)
+    assert (closed.abs().sum((1, 2)) > 0).any()
