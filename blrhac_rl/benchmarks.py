@@ -257,12 +257,13 @@ def bilinear_decision_latency(preset: str = "large", repeats: int = 2000) -> dic
     return {"preset": preset, **_percentiles_us(samples)}
 
 
-def adaptation_benchmark(preset: str = "large", people: int = 100, episodes: int = 3, seed: int = 0) -> dict:
+def adaptation_benchmark(preset: str = "large", people: int = 100, episodes: int = 10, seed: int = 0) -> dict:
     """BLR-HAC update vs Online Transformer update wall time (batch 1, same run), and batched adaptation
     throughput (person-steps/s) of Linear and BLR-HAC ``once`` through the TorchRL env.
 
     psi is a transformer/prior model of the default (quick) size, freshly initialised: update and decision
-    costs depend on its size, not on what it learned."""
+    costs depend on its size, not on what it learned. Updates are timed after ``episodes`` episodes with one
+    person (mid-protocol); the Online Transformer fine-tunes on all of that data, as in the paper."""
     from .agents.blrhac import BLRHACAgent
     from .agents.linear import LinearAgent
     from .agents.online_transformer import OnlineTransformerAgent
@@ -282,14 +283,14 @@ def adaptation_benchmark(preset: str = "large", people: int = 100, episodes: int
     timings = {}
     for name, agent in (
         ("blrhac", BLRHACAgent(model, 1, update="perceptron", lr=1.0, schedule="every_step", seed=seed)),
-        ("online_transformer", OnlineTransformerAgent(model, 1, lr=1e-2, sgd_steps=5, seed=seed)),
+        ("online_transformer", OnlineTransformerAgent(model, 1, lr=1e-2, sgd_steps=5, batch_windows=0, seed=seed)),
     ):
         agent.begin()
         _play(agent, env, theta, episodes)
         obs = env.reset(TensorDict({keys.THETA: theta}, batch_size=env.batch_size))
         stepped = env.step(agent.act(obs.clone()))
         update = agent.end_episode if name == "online_transformer" else (lambda a=agent: a.update(stepped))
-        repeats = 5 if name == "online_transformer" else 500
+        repeats = 3 if name == "online_transformer" else 500
         update()
         samples = []
         for _ in range(repeats):

@@ -95,9 +95,16 @@ def _fmt(value) -> str:
         v = float(value)
     except (TypeError, ValueError):
         return str(value)
-    if math.isnan(v):
-        return "—"
-    return f"{v:,.0f}" if abs(v) >= 100 else f"{v:.3f}"
+    return "—" if math.isnan(v) else f"{v:.3f}"
+
+
+def _count(value) -> str:
+    """FLOPs and microseconds: whole numbers with thousands separators."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    return "—" if math.isnan(v) else f"{v:,.0f}"
 
 
 def write_report(
@@ -127,10 +134,10 @@ def write_report(
               "FLOPs from `torch.utils.flop_counter.FlopCounterMode` (the paper used FVCore; both count matmuls only, "
               "so the bilinear update counts 0 there — `analytic` and `dense` count its elementwise work).", "",
               markdown_table(["env", "method", "FLOPs/decision", "FLOPs/update", "analytic", "dense", "µs/decision (p50)", "µs/update (p50)", "µs/update (p99)"],
-                             [[r["env"], r["method"], _fmt(r["flops_decision"]), _fmt(r["flops_update"]),
-                               _fmt(r["flops_update_analytic"]), _fmt(r["flops_update_dense"]),
-                               _fmt(r["latency_decision_us"]), _fmt(r["latency_update_us"]),
-                               _fmt(r["latency_update_p99_us"])] for r in compute]), ""]
+                             [[r["env"], r["method"], _count(r["flops_decision"]), _count(r["flops_update"]),
+                               _count(r["flops_update_analytic"]), _count(r["flops_update_dense"]),
+                               _count(r["latency_decision_us"]), _count(r["latency_update_us"]),
+                               _count(r["latency_update_p99_us"])] for r in compute]), ""]
     parts += ["## The paper's adaptation claims", ""]
     for title, (ok, text) in [
         ("BLR-HAC and the Online Transformer start above Linear, and the gap grows with env size.", start_claim(adaptation)),
