@@ -54,88 +54,63 @@ def resolve_device(device: str) -> torch.device:
 
 
 @dataclass
-class PretrainConfig:
+class TrainingStudyConfig:
+    """Fields shared by every recipe that pretrains psi (pretrain, zero_shot, adapt, reproduce)."""
+
+    env: str = "small"  #: a preset name or YAML path ("all" = small, medium, large where a recipe runs many)
+    scale: str = "quick"  #: dataset scale (quick or paper)
+    seed: int = 0  #: seeds data, initialisation, batches, dropout and the protocols
+    device: str = "auto"  #: auto = CUDA when present, else CPU
+    progress: bool = True  #: show progress bars
+    model: Any = MISSING  #: model sizes (group: model=small or model=authors)
+    optim: OptimConfig = field(default_factory=OptimConfig)  #: AdamW settings
+    train: TrainConfig = field(default_factory=TrainConfig)  #: steps, evaluation, early stopping
+    logger: LoggerConfig = field(default_factory=LoggerConfig)  #: wandb / csv / tensorboard
+    defaults: list[Any] = field(default_factory=lambda: [{"model": "small"}, *HYDRA_DEFAULTS])
+    hydra: Any = field(default_factory=lambda: dict(HYDRA_SETTINGS))
+
+
+def _all_backbones() -> list[str]:
+    return ["shallow_linear", "deep_linear", "mlp", "transformer"]
+
+
+@dataclass
+class PretrainConfig(TrainingStudyConfig):
     """recipes/pretrain.py: behaviour-cloning pretraining of one backbone x head (paper Alg. 3)."""
 
-    env: str = "small"  #: preset name or YAML path
     backbone: str = "transformer"  #: shallow_linear, deep_linear, mlp or transformer
     head: str = "prior"  #: prior (psi outputs theta_hat) or no_prior (psi outputs logits)
     loss: str = "bc"  #: behaviour-cloning loss module, by registry name
-    scale: str = "quick"  #: dataset scale (quick or paper)
-    seed: int = 0  #: seeds data, initialisation, batches and dropout
     data_dir: str = "results/${env}-${scale}-seed${seed}/data"  #: dataset (generated when missing)
     out_dir: str = "results/${env}-${scale}-seed${seed}/models/${backbone}-${head}"  #: checkpoints, metrics
     resume: bool = False  #: continue an interrupted run from out_dir/last.pt
-    device: str = "auto"  #: auto = CUDA when present, else CPU
-    progress: bool = True  #: show a progress bar
-    model: Any = MISSING  #: model sizes (group: model=small or model=authors)
-    optim: OptimConfig = field(default_factory=OptimConfig)  #: AdamW settings
-    train: TrainConfig = field(default_factory=TrainConfig)  #: steps, evaluation, early stopping
-    logger: LoggerConfig = field(default_factory=LoggerConfig)  #: wandb / csv / tensorboard
-    defaults: list[Any] = field(default_factory=lambda: [{"model": "small"}, *HYDRA_DEFAULTS])
-    hydra: Any = field(default_factory=lambda: dict(HYDRA_SETTINGS))
 
 
 @dataclass
-class ZeroShotConfig:
+class ZeroShotConfig(TrainingStudyConfig):
     """recipes/zero_shot.py: Table 1, every backbone x head per env, trained or reused."""
 
-    env: str = "small"  #: a preset name, or "all" for small, medium and large
-    scale: str = "quick"  #: dataset scale (quick or paper)
-    seed: int = 0  #: seeds everything
     out_dir: str = "results/zero_shot-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables
-    backbones: list[str] = field(default_factory=lambda: ["shallow_linear", "deep_linear", "mlp", "transformer"])
-    heads: list[str] = field(default_factory=lambda: ["no_prior", "prior"])
-    device: str = "auto"  #: auto = CUDA when present, else CPU
-    progress: bool = True  #: show progress bars
-    model: Any = MISSING  #: model sizes (group: model=small or model=authors)
-    optim: OptimConfig = field(default_factory=OptimConfig)  #: AdamW settings
-    train: TrainConfig = field(default_factory=TrainConfig)  #: steps, evaluation, early stopping
-    logger: LoggerConfig = field(default_factory=LoggerConfig)  #: wandb / csv / tensorboard
-    defaults: list[Any] = field(default_factory=lambda: [{"model": "small"}, *HYDRA_DEFAULTS])
-    hydra: Any = field(default_factory=lambda: dict(HYDRA_SETTINGS))
+    backbones: list[str] = field(default_factory=_all_backbones)  #: psi backbones of the table
+    heads: list[str] = field(default_factory=lambda: ["no_prior", "prior"])  #: heads of the table
 
 
 @dataclass
-class AdaptConfig:
+class AdaptConfig(TrainingStudyConfig):
     """recipes/adapt.py: online adaptation, Linear vs BLR-HAC vs Online Transformer (paper Figs 3-4)."""
 
-    env: str = "small"  #: a preset name, or "all" for small, medium and large
-    setting: str = "both"  #: stationary, nonstationary or both
-    scale: str = "quick"  #: dataset scale of the pretrained models (quick or paper)
-    seed: int = 0  #: seeds everything
     out_dir: str = "results/adapt-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables, figures
-    device: str = "auto"  #: auto = CUDA when present, else CPU
-    progress: bool = True  #: show progress bars
+    setting: str = "both"  #: stationary, nonstationary or both
     adapt: AdaptParams = field(default_factory=AdaptParams)  #: methods and protocol
-    model: Any = MISSING  #: model sizes of the pretrained psi (group: model=small or model=authors)
-    optim: OptimConfig = field(default_factory=OptimConfig)  #: AdamW settings for pretraining
-    train: TrainConfig = field(default_factory=TrainConfig)  #: pretraining steps and early stopping
-    logger: LoggerConfig = field(default_factory=LoggerConfig)  #: wandb / csv / tensorboard
-    defaults: list[Any] = field(default_factory=lambda: [{"model": "small"}, *HYDRA_DEFAULTS])
-    hydra: Any = field(default_factory=lambda: dict(HYDRA_SETTINGS))
 
 
 @dataclass
-class ReproduceConfig:
+class ReproduceConfig(ZeroShotConfig):
     """recipes/reproduce.py: generate, pretrain, Table 1, adaptation, compute, figures and report.md."""
 
-    env: str = "small"  #: small, medium, large, or all
-    scale: str = "quick"  #: quick (minutes on a laptop) or paper
-    seed: int = 0  #: seeds everything
     out_dir: str = "results/reproduce-${env}-${scale}-seed${seed}"  #: everything goes here
     setting: str = "both"  #: adaptation settings: stationary, nonstationary or both
-    device: str = "auto"  #: auto = CUDA when present, else CPU
-    progress: bool = True  #: show progress bars
-    backbones: list[str] = field(default_factory=lambda: ["shallow_linear", "deep_linear", "mlp", "transformer"])
-    heads: list[str] = field(default_factory=lambda: ["no_prior", "prior"])
     adapt: AdaptParams = field(default_factory=AdaptParams)  #: methods and protocol
-    model: Any = MISSING  #: model sizes (group: model=small or model=authors)
-    optim: OptimConfig = field(default_factory=OptimConfig)  #: AdamW settings
-    train: TrainConfig = field(default_factory=TrainConfig)  #: pretraining steps and early stopping
-    logger: LoggerConfig = field(default_factory=LoggerConfig)  #: wandb / csv / tensorboard
-    defaults: list[Any] = field(default_factory=lambda: [{"model": "small"}, *HYDRA_DEFAULTS])
-    hydra: Any = field(default_factory=lambda: dict(HYDRA_SETTINGS))
 
 
 #: Config fields that do not change results; an out_dir may be reused with other values of these.

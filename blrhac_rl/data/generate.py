@@ -51,6 +51,12 @@ class DatasetScale:
     test: SplitScale = field(default_factory=lambda: SplitScale(episodes=4))
     test_far: SplitScale = field(default_factory=lambda: SplitScale(episodes=4))
 
+    @classmethod
+    def of(cls, name: str, train: tuple[int, int], others: tuple[int, int]) -> "DatasetScale":
+        """A custom scale: (people, episodes) for train and for each of eval/test/test_far (tests, studies)."""
+        rest = SplitScale(*others)
+        return cls(name=name, train=SplitScale(*train), eval=rest, test=rest, test_far=rest)
+
 
 SCALES = {
     "quick": DatasetScale(),

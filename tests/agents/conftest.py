@@ -4,19 +4,13 @@ from pathlib import Path
 
 import pytest
 
-from blrhac_rl.data import DatasetScale, SplitScale
+from blrhac_rl.data import DatasetScale
 from blrhac_rl.logging import LoggerConfig
 from blrhac_rl.modules.model import ModelConfig
 from blrhac_rl.presets import load_preset
 from blrhac_rl.pretraining import TrainConfig, load_model, pretrain
 
-TINY = DatasetScale(
-    name="tiny",
-    train=SplitScale(preferences=60, episodes=4),
-    eval=SplitScale(preferences=10, episodes=2),
-    test=SplitScale(preferences=10, episodes=2),
-    test_far=SplitScale(preferences=10, episodes=2),
-)
+TINY = DatasetScale.of("tiny", train=(60, 4), others=(10, 2))
 TRANSFORMER = ModelConfig(backbone="transformer", head="prior", history=10, d_model=32, num_layers=1, num_heads=2)
 SHALLOW = ModelConfig(backbone="shallow_linear", head="prior", history=10, d_model=32)
 

@@ -15,13 +15,7 @@ from blrhac_rl.data import DatasetError, DatasetScale, SplitScale, generate_data
 from blrhac_rl.presets import PresetError
 
 ROOT = Path(__file__).resolve().parents[2]
-TINY = DatasetScale(
-    name="tiny",
-    train=SplitScale(preferences=12, episodes=3),
-    eval=SplitScale(preferences=4, episodes=2),
-    test=SplitScale(preferences=4, episodes=2),
-    test_far=SplitScale(preferences=4, episodes=2),
-)
+TINY = DatasetScale.of("tiny", train=(12, 3), others=(4, 2))
 
 
 def data_hashes(path: Path) -> dict[str, str]:

@@ -4,16 +4,10 @@ import torch
 from tensordict import TensorDict
 
 from blrhac_rl import keys
-from blrhac_rl.data import DatasetScale, SplitScale, generate_dataset, load_dataset
+from blrhac_rl.data import DatasetScale, generate_dataset, load_dataset
 from blrhac_rl.data.live import LiveHistory
 
-TINY = DatasetScale(
-    name="tiny",
-    train=SplitScale(preferences=3, episodes=3),
-    eval=SplitScale(preferences=1, episodes=1),
-    test=SplitScale(preferences=1, episodes=1),
-    test_far=SplitScale(preferences=1, episodes=1),
-)
+TINY = DatasetScale.of("tiny", train=(3, 3), others=(1, 1))
 
 
 def test_live_windows_match_stored_windows(tmp_path):

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from blrhac_rl import keys
-from blrhac_rl.data import DatasetScale, SplitScale, generate_dataset, load_dataset
+from blrhac_rl.data import DatasetScale, generate_dataset, load_dataset
 from blrhac_rl.modules import (
     AUTHORS,
     BACKBONES,
@@ -18,13 +18,7 @@ from blrhac_rl.modules import (
     model_signature,
 )
 
-TINY = DatasetScale(
-    name="tiny",
-    train=SplitScale(preferences=12, episodes=3),
-    eval=SplitScale(preferences=2, episodes=1),
-    test=SplitScale(preferences=2, episodes=1),
-    test_far=SplitScale(preferences=2, episodes=1),
-)
+TINY = DatasetScale.of("tiny", train=(12, 3), others=(2, 1))
 K = 12
 
 

@@ -9,19 +9,13 @@ import pytest
 import torch
 
 from blrhac_rl.checkpoint import CheckpointError, load_checkpoint
-from blrhac_rl.data import DatasetError, DatasetScale, SplitScale, generate_dataset
+from blrhac_rl.data import DatasetError, DatasetScale, generate_dataset
 from blrhac_rl.logging import LoggerConfig
 from blrhac_rl.modules.model import ModelConfig
 from blrhac_rl.pretraining import OptimConfig, TrainConfig, load_model, pretrain
 
 ROOT = Path(__file__).resolve().parents[2]
-TINY = DatasetScale(
-    name="tiny",
-    train=SplitScale(preferences=80, episodes=6),
-    eval=SplitScale(preferences=20, episodes=2),
-    test=SplitScale(preferences=20, episodes=2),
-    test_far=SplitScale(preferences=20, episodes=2),
-)
+TINY = DatasetScale.of("tiny", train=(80, 6), others=(20, 2))
 MODEL = ModelConfig(backbone="transformer", head="prior", history=15, d_model=32, num_layers=1, num_heads=2)
 TRAIN = TrainConfig(max_steps=120, eval_interval=40, eval_windows=256, patience=10)
 OPTIM = OptimConfig(lr=3e-3, batch_size=64)
