@@ -16,7 +16,7 @@ from .evaluation.adaptation_study import AdaptParams
 from .logging import LoggerConfig
 from .modules.model import AUTHORS, ModelConfig
 from .presets import load_preset
-from .pretraining import OptimConfig, TrainConfig
+from .pretraining import AUTHORS_OPTIM, OptimConfig, TrainConfig
 
 #: Hydra settings shared by every recipe: run in the current directory (relative paths keep working), write
 #: no hydra log/output folders; each recipe writes its own resolved config into its out_dir instead.
@@ -63,10 +63,10 @@ class TrainingStudyConfig:
     device: str = "auto"  #: auto = CUDA when present, else CPU
     progress: bool = True  #: show progress bars
     model: Any = MISSING  #: model sizes (group: model=small or model=authors)
-    optim: OptimConfig = field(default_factory=OptimConfig)  #: AdamW settings
+    optim: Any = MISSING  #: AdamW settings (group: optim=default or optim=authors, batch 640)
     train: TrainConfig = field(default_factory=TrainConfig)  #: steps, evaluation, early stopping
     logger: LoggerConfig = field(default_factory=LoggerConfig)  #: wandb / csv / tensorboard
-    defaults: list[Any] = field(default_factory=lambda: [{"model": "small"}, *HYDRA_DEFAULTS])
+    defaults: list[Any] = field(default_factory=lambda: [{"model": "small"}, {"optim": "default"}, *HYDRA_DEFAULTS])
     hydra: Any = field(default_factory=lambda: dict(HYDRA_SETTINGS))
 
 
@@ -157,6 +157,8 @@ def register_configs() -> None:
     cs.store(name="generate", node=GenerateConfig)
     cs.store(group="model", name="small", node=ModelConfig)
     cs.store(group="model", name="authors", node=AUTHORS)
+    cs.store(group="optim", name="default", node=OptimConfig)
+    cs.store(group="optim", name="authors", node=AUTHORS_OPTIM)
     cs.store(name="pretrain", node=PretrainConfig)
     cs.store(name="zero_shot", node=ZeroShotConfig)
     cs.store(name="adapt", node=AdaptConfig)

@@ -8,7 +8,6 @@ YAML path can be passed too.
 from __future__ import annotations
 
 import dataclasses
-import importlib.resources
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -178,14 +177,10 @@ def preset_from_dict(data: Mapping[str, Any], source: str = "preset") -> Preset:
 
 
 def _preset_dirs() -> list[Path]:
-    """Where shipped presets live: inside an installed wheel, else the source checkout's ``envs/``."""
-    dirs = []
-    try:
-        dirs.append(Path(str(importlib.resources.files("blrhac_rl._presets"))))
-    except (ModuleNotFoundError, TypeError):
-        pass
-    dirs.append(Path(__file__).resolve().parent.parent / "envs")
-    return [d for d in dirs if d.is_dir()]
+    """Where shipped presets live: ``blrhac_rl/_presets`` in an installed wheel (pyproject maps ``envs/``
+    there), else the source checkout's ``envs/`` (an editable install or a plain checkout)."""
+    here = Path(__file__).resolve().parent
+    return [d for d in (here / "_presets", here.parent / "envs") if d.is_dir()]
 
 
 def available_presets() -> list[str]:

@@ -40,6 +40,11 @@ class OptimConfig:
     grad_clip: float = 1.0  #: max gradient norm (0 = no clipping)
 
 
+#: The authors' optimiser settings: AdamW, batch 640, weight decay 1e-4 (their learning rate was swept in
+#: 1e-3..1e-6 per model and env and is not reported, so the default 1e-3 stays).
+AUTHORS_OPTIM = OptimConfig(batch_size=640, weight_decay=1e-4)
+
+
 @dataclass
 class TrainConfig:
     """How long to train and when to evaluate."""

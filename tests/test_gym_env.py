@@ -2,7 +2,6 @@
 
 import subprocess
 import sys
-from importlib.metadata import entry_points
 
 import gymnasium
 import numpy as np
@@ -61,19 +60,6 @@ def test_make_without_importing_the_package_first():
         "print(type(env.unwrapped).__name__, obs['remaining'].shape[0])\n"
     )
     assert out.split() == ["SurfaceRearrangementGymEnv", "12"]
-
-
-def test_plugin_entry_point_registers_the_env():
-    (entry,) = [e for e in entry_points(group="gymnasium.envs") if e.name == "blrhac_rl"]
-    assert entry.value == "blrhac_rl.envs.gym_env:register_envs"
-    out = _fresh_python(
-        "from importlib.metadata import entry_points\n"
-        "import gymnasium\n"
-        "(entry,) = [e for e in entry_points(group='gymnasium.envs') if e.name == 'blrhac_rl']\n"
-        "entry.load()()\n"
-        f"print(gymnasium.make('{ENV_ID}', preset='small').unwrapped.preset.name)\n"
-    )
-    assert out.strip() == "small"
 
 
 def test_spaces():

@@ -162,3 +162,34 @@ def test_split_size():
     assert [pop.split_size(s) for s in ("train", "eval", "test", "test_far")] == [1000, 100, 100, 100]
     with pytest.raises(PresetError, match="split"):
         pop.split_size("validation")
+
+
+def test_presets_ship_inside_the_wheel(tmp_path):
+    """A user who installs the wheel (no source checkout) still finds every shipped preset."""
+    import subprocess
+    import sys
+    import zipfile
+    from pathlib import Path
+
+    import shutil
+
+    root = Path(__file__).resolve().parents[1]
+    source = tmp_path / "source"  # build from a copy: setuptools writes build/ and *.egg-info next to the sources
+    shutil.copytree(root, source, ignore=shutil.ignore_patterns(".git", "results", "build", "*.egg-info", "wandb", "__pycache__", "outputs"))
+    build = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", str(tmp_path / "wheel"), str(source)],
+        capture_output=True, text=True, cwd=tmp_path,
+    )
+    assert build.returncode == 0, build.stderr[-2000:]
+    (wheel,) = (tmp_path / "wheel").glob("*.whl")
+    target = tmp_path / "site"
+    with zipfile.ZipFile(wheel) as zf:
+        names = zf.namelist()
+        zf.extractall(target)
+    assert {f"blrhac_rl/_presets/{p}.yaml" for p in ("small", "medium", "large", "kitchen")} <= set(names)
+    probe = subprocess.run(
+        [sys.executable, "-c", "import blrhac_rl; print(blrhac_rl.__file__); print(blrhac_rl.available_presets())"],
+        capture_output=True, text=True, cwd=tmp_path, env={"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"},
+    )
+    assert probe.returncode == 0, probe.stderr[-2000:]
+    assert str(target) in probe.stdout and "'kitchen', 'large', 'medium', 'small'" in probe.stdout

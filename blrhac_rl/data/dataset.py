@@ -202,7 +202,10 @@ def history_windows(split: SplitData, index: torch.Tensor, history: int, cross_e
     hist.get(keys.OBJECT).masked_fill_(~valid, -1)
     hist.get(keys.RACK).masked_fill_(~valid.unsqueeze(-1), 0)
     hist.get(keys.REMAINING).masked_fill_(~valid.unsqueeze(-1), 0)
-    current = flat[index]
+    current = flat.select(
+        keys.OBJECT, keys.RACK, keys.REMAINING, keys.STEP_INDEX, keys.CORRECTION, keys.PREFERENCE_ID, keys.MODE_ID,
+        keys.EPISODE_ID,
+    )[index]
     rack = current.get(keys.RACK).long()
     out = TensorDict(
         {

@@ -225,6 +225,7 @@ class SurfaceRearrangementGymEnv(gym.Env):
 
 
 def register_envs() -> None:
-    """Register ``blrhac_rl/SurfaceRearrangement-v0`` with Gymnasium (idempotent; also the plugin entry point)."""
+    """Register ``blrhac_rl/SurfaceRearrangement-v0`` with Gymnasium (idempotent; runs on ``import blrhac_rl``;
+    without that import, ``gymnasium.make("blrhac_rl:blrhac_rl/SurfaceRearrangement-v0")`` imports it)."""
     if ENV_ID not in gym.registry:
         gym.register(id=ENV_ID, entry_point="blrhac_rl.envs.gym_env:SurfaceRearrangementGymEnv")

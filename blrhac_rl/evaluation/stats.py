@@ -12,14 +12,13 @@ _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8
 
 
 def t95(df: int) -> float:
-    """The 97.5% quantile of Student's t with ``df`` degrees of freedom (nearest tabulated df below)."""
+    """The 97.5% quantile of Student's t with ``df`` degrees of freedom: the tabulated value at the nearest
+    df at or below (slightly conservative between table rows), 1.96 from 1000 on."""
     if df < 1:
         return math.nan
-    best = 1.96
-    for k in sorted(_T95, reverse=True):
-        if df >= k:
-            return _T95[k] if k < 120 or df < 1000 else 1.96
-    return best
+    if df >= 1000:
+        return 1.96
+    return _T95[max(k for k in _T95 if k <= df)]
 
 
 def mean_ci(values: torch.Tensor) -> tuple[float, float, float]:
