@@ -1,0 +1,40 @@
+"""Smoke tests of the zero_shot and adapt entry points with tiny overrides (reproduce has its own)."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from blrhac_rl.report.tables import read_csv
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY_TRAIN = ["train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "logger.backends=[csv]", "progress=false"]
+
+
+def run(recipe, *args, cwd):
+    env = {**os.environ, "WANDB_MODE": "offline"}
+    return subprocess.run([sys.executable, str(ROOT / "recipes" / recipe), *args], capture_output=True, text=True, env=env, cwd=cwd)
+
+
+def test_zero_shot_recipe(tmp_path):
+    out = tmp_path / "zs"
+    proc = run("zero_shot.py", "env=kitchen", "backbones=[mlp]", "heads=[prior,no_prior]", *TINY_TRAIN, f"out_dir={out}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = read_csv(out / "zero_shot.csv")
+    assert {(r["backbone"], r["head"]) for r in rows} == {("mlp", "prior"), ("mlp", "no_prior"), ("random", "-"), ("population_mean", "-")}
+    assert "| model | kitchen no-prior | kitchen prior |" in (out / "zero_shot.md").read_text()
+    assert (out / "kitchen" / "models" / "mlp-prior" / "best.pt").is_file()
+
+
+def test_adapt_recipe(tmp_path):
+    out = tmp_path / "adapt"
+    proc = run(
+        "adapt.py", "env=small", "setting=nonstationary", "adapt.methods=[linear,blrhac_once]", "adapt.num_people=8",
+        "adapt.episodes=3", "adapt.switch_episode=1", "adapt.update=logistic", *TINY_TRAIN, f"out_dir={out}", cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = read_csv(out / "adaptation.csv")
+    assert {r["method"] for r in rows} == {"linear", "blrhac_once"} and {r["setting"] for r in rows} == {"nonstationary"}
+    assert (out / "adaptation_nonstationary.png").is_file() and not (out / "adaptation_stationary.png").exists()
+    assert {r["method"] for r in read_csv(out / "compute.csv")} == {"linear", "blrhac_once"}
+    assert "drop at switch" in proc.stdout
