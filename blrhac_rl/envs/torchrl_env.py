@@ -146,12 +146,9 @@ class SurfaceRearrangementEnv(EnvBase):
         ranks = None
         if theta is not None:
             theta = torch.as_tensor(theta, device=self.device)
-            if theta.shape == (o, l):
-                theta = theta.expand(b, o, l)
             if theta.shape != (b, o, l):
                 raise PresetError(
-                    f"theta: expected shape ({b}, {o}, {l}) or ({o}, {l}) for preset {self.preset.name!r}, "
-                    f"got {tuple(theta.shape)}"
+                    f"theta: expected shape ({b}, {o}, {l}) for preset {self.preset.name!r}, got {tuple(theta.shape)}"
                 )
             if not theta.is_floating_point() or not torch.isfinite(theta).all():
                 raise PresetError("theta: expected finite floating-point values")
