@@ -41,9 +41,14 @@ def load_checkpoint(path: str | Path, expected_signature: dict[str, Any] | None 
     if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION or "model" not in payload:
         raise CheckpointError(f"checkpoint {path} is not a blrhac-rl checkpoint (format {FORMAT_VERSION})")
     if expected_signature is not None:
-        stored = payload.get("signature", {})
-        for key, want in expected_signature.items():
-            have = stored.get(key)
-            if have != want:
-                raise CheckpointError(f"checkpoint {path}: {key} is {have!r}, expected {want!r}")
+        check_signature(payload, expected_signature, path)
     return payload
+
+
+def check_signature(payload: dict[str, Any], expected: dict[str, Any], path: str | Path) -> None:
+    """Refuse a loaded checkpoint whose signature differs from ``expected`` in any field (named in the error)."""
+    stored = payload.get("signature", {})
+    for key, want in expected.items():
+        have = stored.get(key)
+        if have != want:
+            raise CheckpointError(f"checkpoint {path}: {key} is {have!r}, expected {want!r}")

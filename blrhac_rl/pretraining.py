@@ -18,7 +18,7 @@ from typing import Any
 import torch
 
 from . import keys
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import check_signature, load_checkpoint, save_checkpoint
 from .data import generate_dataset, load_dataset
 from .data.dataset import Dataset, SplitData
 from .evaluation.zero_shot import REGIMES, evaluate_policy, summary_row
@@ -104,10 +104,9 @@ def build_model(preset: Preset, model_cfg: ModelConfig, device: torch.device, se
 def load_model(path: str | Path, preset: Preset, model_cfg: ModelConfig | None = None, device="cpu"):
     """A trained model from a checkpoint, refusing one made for another preset, backbone or head."""
     payload = load_checkpoint(path)
-    stored = payload.get("signature", {})
-    cfg = model_cfg or ModelConfig(**stored.get("model", {}))
+    cfg = model_cfg or ModelConfig(**payload.get("signature", {}).get("model", {}))
     expected = {k: v for k, v in model_signature(preset, cfg).items() if model_cfg is not None or k != "model"}
-    payload = load_checkpoint(path, expected_signature=expected)
+    check_signature(payload, expected, path)
     model = make_model(preset, cfg)
     model.load_state_dict(payload["model"])
     return model.to(device).eval()
