@@ -183,7 +183,7 @@ def training_benchmark(
                 h_rack = flat[keys.RACK][pos].masked_fill(~valid.unsqueeze(-1), 0)
                 h_rem = flat[keys.REMAINING][pos].masked_fill(~valid.unsqueeze(-1), 0)
                 rack = flat[keys.RACK][index]
-                logits, _ = model.forward_tensors(
+                logits, _ = model.module(
                     h_obj, h_corr, h_rack, h_rem, valid, flat[keys.OBJECT][index], rack == 0, rack,
                     flat[keys.REMAINING][index],
                 )

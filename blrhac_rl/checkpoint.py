@@ -1,22 +1,39 @@
-"""Checkpoints: atomic writes, ``weights_only=True`` loads, and a signature that refuses the wrong model.
+"""Checkpoints: atomic writes, ``weights_only=True`` loads, and one signature that refuses the wrong model.
 
-A checkpoint is a plain dict of tensors and Python primitives: ``signature`` (preset dims, backbone, head,
-model config), ``model`` (state dict), and for training state ``optimizer``, ``step``, ``best``, ``extra``.
+This is the one place that reads or writes a model file. A checkpoint is a plain dict of tensors and Python
+primitives: ``signature`` (:func:`model_signature`), ``model`` (state dict), and for training state
+``optimizer``, ``step``, ``best``, ``extra``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 from typing import Any
 
 import torch
 
-FORMAT_VERSION = 1
+from .modules.model import ModelConfig, PreferenceModel, config_from_dict, make_model
+from .presets import Preset
+
+FORMAT_VERSION = 2
 
 
 class CheckpointError(ValueError):
     """A checkpoint is missing, corrupted or belongs to another model/preset."""
+
+
+def model_signature(preset: Preset, model_cfg: ModelConfig) -> dict[str, Any]:
+    """What a checkpoint records so that it is only ever loaded into the same preset and architecture."""
+    return {
+        "preset": preset.name,
+        "num_objects": preset.num_objects,
+        "num_locations": preset.num_locations,
+        "backbone": model_cfg.backbone,
+        "head": model_cfg.head,
+        "model": dataclasses.asdict(model_cfg),
+    }
 
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
@@ -52,3 +69,32 @@ def check_signature(payload: dict[str, Any], expected: dict[str, Any], path: str
         have = stored.get(key)
         if have != want:
             raise CheckpointError(f"checkpoint {path}: {key} is {have!r}, expected {want!r}")
+
+
+def load_model(
+    path: str | Path,
+    preset: Preset,
+    model_cfg: ModelConfig | None = None,
+    device: str | torch.device = "cpu",
+    backbone: str | None = None,
+    head: str | None = None,
+) -> PreferenceModel:
+    """A trained model from ``path`` in eval mode, refusing one made for another preset or architecture.
+
+    With ``model_cfg`` the whole architecture must match; without it the stored config is used, and
+    ``backbone``/``head`` (when given) must match.
+    """
+    payload = load_checkpoint(path)
+    stored = payload.get("signature", {}).get("model", {})
+    try:
+        cfg = model_cfg or config_from_dict(stored)
+    except ValueError as err:
+        raise CheckpointError(f"checkpoint {path}: its model config is invalid ({err})") from None
+    expected = model_signature(preset, cfg)
+    if model_cfg is None:
+        expected.pop("model")
+    expected.update({k: v for k, v in (("backbone", backbone), ("head", head)) if v is not None})
+    check_signature(payload, expected, path)
+    model = make_model(preset, cfg)
+    model.load_state_dict(payload["model"])
+    return model.to(device).eval()

@@ -18,7 +18,7 @@ from typing import Any
 import torch
 
 from . import keys
-from .checkpoint import check_signature, load_checkpoint, save_checkpoint
+from .checkpoint import load_checkpoint, load_model, model_signature, save_checkpoint
 from .data import generate_dataset, load_dataset
 from .data.dataset import Dataset, SplitData
 from .evaluation.zero_shot import REGIMES, evaluate_policy, summary_row
@@ -56,17 +56,6 @@ class TrainConfig:
     interrupt_after: int = 0  #: stop as if interrupted after this many steps (0 = never); resume=true continues
 
 
-def model_signature(preset: Preset, model_cfg: ModelConfig) -> dict[str, Any]:
-    return {
-        "preset": preset.name,
-        "num_objects": preset.num_objects,
-        "num_locations": preset.num_locations,
-        "backbone": model_cfg.backbone,
-        "head": model_cfg.head,
-        "model": dataclasses.asdict(model_cfg),
-    }
-
-
 def ensure_dataset(data_dir: str | Path, preset: Preset, scale: str, seed: int, progress: bool = True) -> Dataset:
     """Open the dataset in ``data_dir``, generating it first when the directory does not exist."""
     data_dir = Path(data_dir)
@@ -99,17 +88,6 @@ def evaluate_accuracy(model, split: SplitData, index: torch.Tensor, history: int
 def build_model(preset: Preset, model_cfg: ModelConfig, device: torch.device, seed: int):
     torch.manual_seed(derive_seed(seed, "init", model_cfg.backbone, model_cfg.head))
     return make_model(preset, model_cfg).to(device)
-
-
-def load_model(path: str | Path, preset: Preset, model_cfg: ModelConfig | None = None, device="cpu"):
-    """A trained model from a checkpoint, refusing one made for another preset, backbone or head."""
-    payload = load_checkpoint(path)
-    cfg = model_cfg or ModelConfig(**payload.get("signature", {}).get("model", {}))
-    expected = {k: v for k, v in model_signature(preset, cfg).items() if model_cfg is not None or k != "model"}
-    check_signature(payload, expected, path)
-    model = make_model(preset, cfg)
-    model.load_state_dict(payload["model"])
-    return model.to(device).eval()
 
 
 def pretrain(

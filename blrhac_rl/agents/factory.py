@@ -36,7 +36,7 @@ import torch
 from tensordict import TensorDict
 
 from .. import keys
-from ..checkpoint import CheckpointError, load_checkpoint
+from ..checkpoint import CheckpointError, load_model
 from ..data.live import LiveHistory
 from ..presets import Preset, load_preset
 from .blrhac import BLRHACAgent
@@ -78,12 +78,9 @@ def checkpoint_path(name: str, checkpoints: Mapping[str, Any] | None) -> Path:
 
 def load_agent_model(path: str | Path, preset: Preset, backbone: str, head: str, agent: str, device="cpu"):
     """The model stored at ``path``, refusing one that is not ``backbone``/``head`` for ``preset``."""
-    from ..pretraining import load_model  # late: pretraining imports the evaluation stack
-
     path = Path(path)
     try:
-        load_checkpoint(path, expected_signature={"backbone": backbone, "head": head})
-        return load_model(path, preset, device=device)
+        return load_model(path, preset, device=device, backbone=backbone, head=head)
     except CheckpointError as err:
         raise CheckpointError(
             f"{agent} agent: expected a {backbone}/{head} checkpoint for preset {preset.name!r}: {err}"

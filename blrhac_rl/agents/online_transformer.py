@@ -60,7 +60,7 @@ class _Tensors(torch.nn.Module):
         self.model = model
 
     def forward(self, *inputs: torch.Tensor):
-        return self.model.forward_tensors(*inputs)
+        return self.model.module(*inputs)
 
 
 class OnlineTransformerAgent(Agent):

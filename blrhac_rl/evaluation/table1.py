@@ -10,7 +10,8 @@ from typing import Any, Sequence
 from ..logging import LoggerConfig, Loggers
 from ..modules.model import ModelConfig
 from ..population import make_population
-from ..pretraining import OptimConfig, TrainConfig, ensure_dataset, model_signature, pretrain
+from ..checkpoint import model_signature
+from ..pretraining import OptimConfig, TrainConfig, ensure_dataset, pretrain
 from ..presets import load_preset
 from ..report.table1 import claims_markdown, table1_claims, table1_markdown
 from ..report.tables import write_csv, write_text

@@ -3,15 +3,7 @@
 from .backbones import BACKBONES, CausalTransformer, DeepLinear, MLP, ShallowLinear, make_backbone
 from .bilinear import BilinearPolicy, bilinear_logits, greedy_action
 from .heads import HEADS, NoPriorHead, PriorHead, make_head
-from .model import (
-    AUTHORS,
-    ModelConfig,
-    PreferenceModel,
-    check_model_signature,
-    config_from_dict,
-    make_model,
-    model_signature,
-)
+from .model import AUTHORS, IN_KEYS, ModelConfig, PreferenceModel, PreferenceNet, config_from_dict, make_model
 from .tokens import EMPTY, MASK, NUM_SPECIAL, PAD, StepEmbedding, Vocabulary
 
 __all__ = [
@@ -28,17 +20,17 @@ __all__ = [
     "DeepLinear",
     "ModelConfig",
     "NoPriorHead",
+    "IN_KEYS",
     "PreferenceModel",
+    "PreferenceNet",
     "PriorHead",
     "ShallowLinear",
     "StepEmbedding",
     "Vocabulary",
     "bilinear_logits",
-    "check_model_signature",
     "config_from_dict",
     "greedy_action",
     "make_backbone",
     "make_head",
     "make_model",
-    "model_signature",
 ]

@@ -11,8 +11,8 @@ Four levels of model complexity (paper Sec. "Zero-Shot Coordination"):
   multi-head self-attention, MLP of width ``mlp_ratio * d_model``), final LayerNorm, read out at the last
   (current) position. Padding keys are masked out, so the output does not depend on padded steps.
 
-Every backbone has ``out_dim`` (= ``d_model``) and ``forward(x, valid)``; build one by name with
-:func:`make_backbone`. All H = ``d_model``.
+Every backbone has ``out_dim`` (= ``d_model``), ``is_linear`` and ``forward(x, valid)``; build one by name with
+:func:`make_backbone`. All H = ``d_model``. A new backbone is one class with ``@BACKBONES.register(name)``.
 """
 
 from __future__ import annotations
@@ -20,6 +20,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+from ..registry import Registry
+
+#: psi by name (paper: ShallowLinear, DeepLinear, Multi-Layer Perceptron, Causal Transformer). Each class says
+#: whether it is a linear function of the window (``is_linear``), which Table 1's claims group by.
+BACKBONES: Registry[type[nn.Module]] = Registry("backbone")
 
 
 def _zero_padding(x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -42,8 +48,11 @@ class FlatBackbone(nn.Module):
         return _zero_padding(x, valid).flatten(-2)
 
 
+@BACKBONES.register("shallow_linear")
 class ShallowLinear(FlatBackbone):
     """psi(x) = W vec(x) + b, one linear map of the whole (zero-padded) window."""
+
+    is_linear = True
 
     def __init__(self, in_dim: int, history: int, d_model: int, **_):
         super().__init__(in_dim, history, d_model)
@@ -53,8 +62,11 @@ class ShallowLinear(FlatBackbone):
         return self.linear(self.flatten(x, valid))
 
 
+@BACKBONES.register("deep_linear")
 class DeepLinear(FlatBackbone):
     """``num_layers`` stacked linear maps, K * D -> d_model -> ... -> d_model, no nonlinearity."""
+
+    is_linear = True
 
     def __init__(self, in_dim: int, history: int, d_model: int, num_layers: int, **_):
         super().__init__(in_dim, history, d_model)
@@ -65,8 +77,11 @@ class DeepLinear(FlatBackbone):
         return self.layers(self.flatten(x, valid))
 
 
+@BACKBONES.register("mlp")
 class MLP(FlatBackbone):
     """``num_layers`` hidden layers Linear -> GELU -> Dropout over the flattened window."""
+
+    is_linear = False
 
     def __init__(self, in_dim: int, history: int, d_model: int, num_layers: int, dropout: float = 0.0, **_):
         super().__init__(in_dim, history, d_model)
@@ -118,12 +133,15 @@ class Block(nn.Module):
         return x + self.mlp(self.ln2(x))
 
 
+@BACKBONES.register("transformer")
 class CausalTransformer(nn.Module):
     """Decision-Transformer-style decoder-only causal Transformer over the K window steps (plain torch).
 
     Attention mask: query i may attend key j iff j <= i and step j is valid; every position may also attend
     itself, so a padded query never sees an all-masked row (no NaN), while no valid query ever sees padding.
     """
+
+    is_linear = False
 
     def __init__(
         self,
@@ -169,15 +187,6 @@ class CausalTransformer(nn.Module):
         return self.forward_sequence(x, valid)[:, -1]
 
 
-#: psi by name (paper: ShallowLinear, DeepLinear, Multi-Layer Perceptron, Causal Transformer).
-BACKBONES: dict[str, type[nn.Module]] = {
-    "shallow_linear": ShallowLinear,
-    "deep_linear": DeepLinear,
-    "mlp": MLP,
-    "transformer": CausalTransformer,
-}
-
-
 def make_backbone(
     name: str,
     in_dim: int,
@@ -189,8 +198,6 @@ def make_backbone(
     dropout: float = 0.0,
 ) -> nn.Module:
     """The backbone registered as ``name`` (see :data:`BACKBONES`); unused arguments are ignored."""
-    if not isinstance(name, str) or name not in BACKBONES:
-        raise ValueError(f"backbone: unknown backbone {name!r}; expected one of {sorted(BACKBONES)}")
     return BACKBONES[name](
         in_dim=in_dim,
         history=history,

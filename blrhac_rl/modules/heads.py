@@ -15,9 +15,14 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from ..registry import Registry
 from .bilinear import bilinear_logits
 
+#: pi by name (paper: linear model for the inductive bias, MLP without it).
+HEADS: Registry[type[nn.Module]] = Registry("head")
 
+
+@HEADS.register("prior")
 class PriorHead(nn.Module):
     """theta_hat = Linear(Dropout(features)) reshaped (B, O, L); logits = theta_hat[a_h] masked."""
 
@@ -34,6 +39,7 @@ class PriorHead(nn.Module):
         return bilinear_logits(theta_hat, obj, action_mask), theta_hat
 
 
+@HEADS.register("no_prior")
 class NoPriorHead(nn.Module):
     """logits = MLP([features, phi_s(s), phi_h(a_h)]) masked: Dropout -> Linear -> GELU -> Linear(L)."""
 
@@ -55,10 +61,6 @@ class NoPriorHead(nn.Module):
         return logits.masked_fill(~action_mask, -torch.inf), None
 
 
-#: pi by name (paper: linear model for the inductive bias, MLP without it).
-HEADS: dict[str, type[nn.Module]] = {"prior": PriorHead, "no_prior": NoPriorHead}
-
-
 def make_head(
     name: str,
     in_dim: int,
@@ -69,8 +71,6 @@ def make_head(
     hidden: int | None = None,
 ) -> nn.Module:
     """The head registered as ``name`` (see :data:`HEADS`); ``hidden`` defaults to ``in_dim``."""
-    if not isinstance(name, str) or name not in HEADS:
-        raise ValueError(f"head: unknown head {name!r}; expected one of {sorted(HEADS)}")
     return HEADS[name](
         in_dim=in_dim,
         current_dim=current_dim,

@@ -12,9 +12,10 @@ in_keys (fixed order)::
 out_keys: ``["logits", "theta_hat"]`` (prior) or ``["logits"]`` (no_prior); both names can be changed with
 ``logits_key`` / ``theta_key``.
 
-Checkpoints: :func:`model_signature` gives ``{format, num_objects, num_locations, vocab_size, backbone, head,
-config}``; :func:`check_model_signature` refuses a model/checkpoint pair that differs in any of them, and
-:func:`config_from_dict` rebuilds a validated :class:`ModelConfig` from the stored dict.
+The model is a :class:`~tensordict.nn.TensorDictModule` around :class:`PreferenceNet`, a plain ``nn.Module``
+on tensors (what ``torch.func``/``vmap`` and ``TensorDict.from_module`` work on). Checkpoints and their
+signature live in :mod:`blrhac_rl.checkpoint`; :func:`config_from_dict` rebuilds a validated
+:class:`ModelConfig` from a stored dict.
 """
 
 from __future__ import annotations
@@ -26,17 +27,14 @@ from numbers import Real
 from typing import Any, Mapping
 
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from torch import nn
+from tensordict.nn import TensorDictModule
 
 from .. import keys
 from ..presets import Preset, load_preset
 from .backbones import BACKBONES, make_backbone
 from .heads import HEADS, make_head
 from .tokens import StepEmbedding, Vocabulary
-
-SIGNATURE_FORMAT = 1
-
 
 @dataclass
 class ModelConfig:
@@ -65,10 +63,8 @@ class ModelConfig:
 
     def validate(self) -> "ModelConfig":
         """Raise ``ValueError`` naming the first bad field; returns ``self``."""
-        if not isinstance(self.backbone, str) or self.backbone not in BACKBONES:
-            raise ValueError(f"backbone: unknown backbone {self.backbone!r}; expected one of {sorted(BACKBONES)}")
-        if not isinstance(self.head, str) or self.head not in HEADS:
-            raise ValueError(f"head: unknown head {self.head!r}; expected one of {sorted(HEADS)}")
+        BACKBONES.check(self.backbone, "backbone")
+        HEADS.check(self.head, "head")
         for name in ("history", "d_model", "num_layers", "num_heads"):
             _check_positive_int(name, getattr(self, name))
         if self.token_dim is not None:
@@ -131,28 +127,16 @@ def _dims(spec) -> tuple[int, int]:
     return preset.num_objects, preset.num_locations
 
 
-class PreferenceModel(TensorDictModuleBase):
-    """M: phi (:class:`StepEmbedding`) -> psi (a backbone) -> head; see the module doc for the keys.
+class PreferenceNet(nn.Module):
+    """M on plain tensors: phi (:class:`StepEmbedding`) -> psi (a backbone) -> head.
 
-    Args:
-        num_objects: O.
-        num_locations: L.
-        config: the :class:`ModelConfig`.
-        logits_key: where to write the logits.
-        theta_key: where to write theta_hat (prior head only).
+    ``forward`` takes the inputs in :data:`IN_KEYS` order and returns ``(logits, theta_hat)`` for the prior
+    head, ``logits`` alone for no_prior.
     """
 
-    def __init__(
-        self,
-        num_objects: int,
-        num_locations: int,
-        config: ModelConfig | None = None,
-        logits_key: str = keys.LOGITS,
-        theta_key: str = keys.THETA_HAT,
-    ):
+    def __init__(self, num_objects: int, num_locations: int, config: ModelConfig):
         super().__init__()
-        self.config = config_from_dict(config if config is not None else ModelConfig())
-        cfg = self.config
+        self.config = cfg = config
         self.vocab = Vocabulary(num_objects, num_locations)
         self.num_objects, self.num_locations = num_objects, num_locations
         self.embed = StepEmbedding(self.vocab, cfg.resolved_token_dim)
@@ -175,25 +159,8 @@ class PreferenceModel(TensorDictModuleBase):
             dropout=cfg.head_dropout,
             hidden=cfg.d_model,
         )
-        h = keys.HISTORY
-        self.in_keys = [
-            (h, keys.OBJECT),
-            (h, keys.CORRECTION),
-            (h, keys.RACK),
-            (h, keys.REMAINING),
-            (h, keys.VALID),
-            keys.OBJECT,
-            keys.ACTION_MASK,
-            keys.RACK,
-            keys.REMAINING,
-        ]
-        self.out_keys = [logits_key] + ([theta_key] if self.head.produces_theta else [])
 
-    @property
-    def produces_theta(self) -> bool:
-        return self.head.produces_theta
-
-    def forward_tensors(
+    def forward(
         self,
         hist_object: torch.Tensor,
         hist_correction: torch.Tensor,
@@ -204,8 +171,7 @@ class PreferenceModel(TensorDictModuleBase):
         action_mask: torch.Tensor,
         rack: torch.Tensor,
         remaining: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """The model on plain tensors (in ``in_keys`` order): -> logits (..., L), theta_hat (..., O, L) or None."""
+    ):
         batch = obj.shape
         k, o, l = self.config.history, self.num_objects, self.num_locations
         if hist_object.shape != (*batch, k):
@@ -238,22 +204,63 @@ class PreferenceModel(TensorDictModuleBase):
         current = self.embed.current(obj_flat, rack.reshape(n, l).long(), remaining.reshape(n, o).long())
         logits, theta_hat = self.head(features, current, obj_flat, action_mask.reshape(n, l))
         logits = logits.reshape(*batch, l)
-        if theta_hat is not None:
-            theta_hat = theta_hat.reshape(*batch, o, l)
-        return logits, theta_hat
+        if theta_hat is None:
+            return logits
+        return logits, theta_hat.reshape(*batch, o, l)
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        missing = [key for key in self.in_keys if key not in tensordict.keys(include_nested=True)]
-        if missing:
-            raise KeyError(f"{type(self).__name__}: tensordict lacks {missing} (expected a history window)")
-        logits, theta_hat = self.forward_tensors(*(tensordict.get(key) for key in self.in_keys))
-        tensordict.set(self.out_keys[0], logits)
-        if theta_hat is not None:
-            tensordict.set(self.out_keys[1], theta_hat)
-        return tensordict
 
-    def signature(self) -> dict[str, Any]:
-        return model_signature(self)
+#: What the model reads, in :meth:`PreferenceNet.forward` order: the history window and the current decision.
+IN_KEYS = [
+    (keys.HISTORY, keys.OBJECT),
+    (keys.HISTORY, keys.CORRECTION),
+    (keys.HISTORY, keys.RACK),
+    (keys.HISTORY, keys.REMAINING),
+    (keys.HISTORY, keys.VALID),
+    keys.OBJECT,
+    keys.ACTION_MASK,
+    keys.RACK,
+    keys.REMAINING,
+]
+
+
+class PreferenceModel(TensorDictModule):
+    """M as a TensorDictModule: reads :data:`IN_KEYS`, writes ``logits`` (and ``theta_hat`` for the prior head).
+
+    ``model.module`` is the :class:`PreferenceNet`; ``config``, ``num_objects``, ``num_locations``, ``vocab`` and
+    ``produces_theta`` are read through from it.
+    """
+
+    def __init__(
+        self,
+        num_objects: int,
+        num_locations: int,
+        config: ModelConfig | None = None,
+        logits_key: str = keys.LOGITS,
+        theta_key: str = keys.THETA_HAT,
+    ):
+        net = PreferenceNet(num_objects, num_locations, config_from_dict(config if config is not None else ModelConfig()))
+        out_keys = [logits_key] + ([theta_key] if net.head.produces_theta else [])
+        super().__init__(net, in_keys=list(IN_KEYS), out_keys=out_keys)
+
+    @property
+    def config(self) -> ModelConfig:
+        return self.module.config
+
+    @property
+    def num_objects(self) -> int:
+        return self.module.num_objects
+
+    @property
+    def num_locations(self) -> int:
+        return self.module.num_locations
+
+    @property
+    def vocab(self) -> Vocabulary:
+        return self.module.vocab
+
+    @property
+    def produces_theta(self) -> bool:
+        return self.module.head.produces_theta
 
     def extra_repr(self) -> str:
         c = self.config
@@ -269,35 +276,3 @@ def make_model(
     """The model for a preset (object, name or YAML path) or an explicit ``(num_objects, num_locations)`` pair."""
     o, l = _dims(spec)
     return PreferenceModel(o, l, config_from_dict(config if config is not None else ModelConfig()), logits_key, theta_key)
-
-
-def model_signature(model: PreferenceModel) -> dict[str, Any]:
-    """What a checkpoint must record to be reloaded into the same architecture (JSON-serialisable)."""
-    return {
-        "format": SIGNATURE_FORMAT,
-        "num_objects": model.num_objects,
-        "num_locations": model.num_locations,
-        "vocab_size": model.vocab.size,
-        "backbone": model.config.backbone,
-        "head": model.config.head,
-        "config": model.config.to_dict(),
-    }
-
-
-def check_model_signature(expected: Mapping[str, Any] | PreferenceModel, found: Mapping[str, Any]) -> None:
-    """Raise ``ValueError`` listing every field where ``found`` (e.g. a checkpoint's) differs from ``expected``."""
-    if isinstance(expected, PreferenceModel):
-        expected = model_signature(expected)
-    diffs = []
-    for key in sorted(set(expected) | set(found)):
-        a, b = expected.get(key), found.get(key)
-        if key == "config" and isinstance(a, Mapping) and isinstance(b, Mapping):
-            diffs += [
-                f"config.{f}: expected {a.get(f)!r}, found {b.get(f)!r}"
-                for f in sorted(set(a) | set(b))
-                if a.get(f) != b.get(f)
-            ]
-        elif a != b:
-            diffs.append(f"{key}: expected {a!r}, found {b!r}")
-    if diffs:
-        raise ValueError("model signature mismatch: " + "; ".join(diffs))

@@ -8,7 +8,8 @@ from blrhac_rl.data import DatasetScale
 from blrhac_rl.logging import LoggerConfig
 from blrhac_rl.modules.model import ModelConfig
 from blrhac_rl.presets import load_preset
-from blrhac_rl.pretraining import TrainConfig, load_model, pretrain
+from blrhac_rl.checkpoint import load_model
+from blrhac_rl.pretraining import TrainConfig, pretrain
 
 TINY = DatasetScale.of("tiny", train=(60, 4), others=(10, 2))
 TRANSFORMER = ModelConfig(backbone="transformer", head="prior", history=10, d_model=32, num_layers=1, num_heads=2)

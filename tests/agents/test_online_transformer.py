@@ -89,7 +89,7 @@ def test_fine_tuning_is_plain_sgd_on_a_per_person_copy(transformer):
         opt = torch.optim.SGD(model.parameters(), lr=lr)
         person = data[i]
         for _ in range(steps):
-            logits, _ = model.forward_tensors(*(person.get(k) for k in model.in_keys))
+            logits, _ = model.module(*(person.get(k) for k in model.in_keys))
             loss = torch.nn.functional.cross_entropy(logits, person.get(keys.CORRECTION))
             opt.zero_grad()
             loss.backward()

@@ -92,7 +92,7 @@ def test_deep_linear_is_linear_and_mlp_is_not():
 
 def test_registry_and_errors():
     assert set(BACKBONES) == {"shallow_linear", "deep_linear", "mlp", "transformer"}
-    with pytest.raises(ValueError, match="backbone.*'gru'.*deep_linear.*mlp.*shallow_linear.*transformer"):
+    with pytest.raises(ValueError, match="backbone.*'gru'.*shallow_linear.*deep_linear.*mlp.*transformer"):
         make_backbone("gru", in_dim=D, history=K, d_model=H)
     with pytest.raises(ValueError, match="d_model"):
         CausalTransformer(D, K, d_model=15, num_layers=1, num_heads=2)

@@ -12,10 +12,8 @@ from blrhac_rl.modules import (
     BACKBONES,
     HEADS,
     ModelConfig,
-    check_model_signature,
     config_from_dict,
     make_model,
-    model_signature,
 )
 
 TINY = DatasetScale.of("tiny", train=(12, 3), others=(2, 1))
@@ -167,16 +165,22 @@ def test_transformer_width_must_split_into_heads_but_not_for_other_backbones():
         config_from_dict({"width": 3})
 
 
-def test_signature_round_trip_and_mismatch():
+def test_checkpoint_round_trip_and_signature_mismatch(tmp_path):
+    from blrhac_rl.checkpoint import CheckpointError, load_model, model_signature, save_checkpoint
+    from blrhac_rl.presets import load_preset
+
     cfg = small_cfg("transformer", "prior")
-    model = make_model("small", cfg)
-    sig = model_signature(model)
-    assert sig["num_objects"] == 5 and sig["num_locations"] == 5 and sig["vocab_size"] == 18
+    small = load_preset("small")
+    model = make_model(small, cfg)
+    sig = model_signature(small, cfg)
+    assert sig["num_objects"] == 5 and sig["num_locations"] == 5
     assert sig["backbone"] == "transformer" and sig["head"] == "prior"
-    assert config_from_dict(sig["config"]) == cfg == model.config
-    check_model_signature(model, sig)
-    rebuilt = make_model((sig["num_objects"], sig["num_locations"]), config_from_dict(sig["config"]))
-    rebuilt.load_state_dict(model.state_dict())
-    other = model_signature(make_model("kitchen", dataclasses.replace(cfg, head="no_prior")))
-    with pytest.raises(ValueError, match="num_objects.*config.head|config.head.*num_objects"):
-        check_model_signature(model, other)
+    assert config_from_dict(sig["model"]) == cfg == model.config
+    path = save_checkpoint(tmp_path / "best.pt", {"signature": sig, "model": model.state_dict()})
+    rebuilt = load_model(path, small)
+    for (name, a), b in zip(model.state_dict().items(), rebuilt.state_dict().values()):
+        assert torch.equal(a, b), name
+    with pytest.raises(CheckpointError, match="head is 'prior', expected 'no_prior'"):
+        load_model(path, small, dataclasses.replace(cfg, head="no_prior"))
+    with pytest.raises(CheckpointError, match="preset is 'small', expected 'kitchen'"):
+        load_model(path, load_preset("kitchen"))

@@ -12,7 +12,8 @@ from blrhac_rl.checkpoint import CheckpointError, load_checkpoint
 from blrhac_rl.data import DatasetError, DatasetScale, generate_dataset
 from blrhac_rl.logging import LoggerConfig
 from blrhac_rl.modules.model import ModelConfig
-from blrhac_rl.pretraining import OptimConfig, TrainConfig, load_model, pretrain
+from blrhac_rl.checkpoint import load_model
+from blrhac_rl.pretraining import OptimConfig, TrainConfig, pretrain
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = DatasetScale.of("tiny", train=(80, 6), others=(20, 2))
