@@ -20,8 +20,10 @@ import torch
 from tensordict import TensorDict
 
 from . import keys
+from .envs.runner import run_episode
 from .envs.torchrl_env import ExpertPolicy, SurfaceRearrangementEnv
 from .presets import load_preset
+from .timing import latency_us
 
 
 def peak_rss_mib() -> float:
@@ -36,9 +38,7 @@ def torchrl_steps_per_second(preset: str, batch_size: int = 8192, min_seconds: f
     n = env.preset.horizon
     steps, start = 0, time.perf_counter()
     while True:
-        td = env.reset()
-        for _ in range(n):
-            td = env.step(expert(td)).get("next")
+        run_episode(env, expert)
         steps += batch_size * n
         elapsed = time.perf_counter() - start
         if elapsed >= min_seconds:
@@ -122,12 +122,10 @@ def machine() -> dict:
     }
 
 
-def _percentiles_us(samples_ns: list[int]) -> dict:
-    ordered = sorted(samples_ns)
-    return {
-        "median_us": ordered[len(ordered) // 2] / 1e3,
-        "p99_us": ordered[min(len(ordered) - 1, int(round(0.99 * (len(ordered) - 1))))] / 1e3,
-    }
+def _latency(fn, warmup: int, repeats: int, no_grad: bool = False) -> dict:
+    """:func:`blrhac_rl.timing.latency_us` under the benchmark's key names."""
+    lat = latency_us(fn, warmup=warmup, repeats=repeats, no_grad=no_grad)
+    return {"median_us": lat["median"], "p99_us": lat["p99"]}
 
 
 def training_benchmark(
@@ -144,7 +142,7 @@ def training_benchmark(
     from .data import generate_dataset, load_dataset
     from .modules.model import ModelConfig, make_model
     from .objectives import make_bc_loss
-    from .pretraining import sample_batch
+    from .training.pretrain import make_replay_buffer
 
     out: dict = {"preset": preset, "batch_size": batch_size, "backbones": {}}
     with tempfile.TemporaryDirectory() as tmp:
@@ -157,8 +155,10 @@ def training_benchmark(
             loss = make_bc_loss("bc", model)
             opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
 
+            buffer = make_replay_buffer(split, batch_size, k, seed)
+
             def ours(step: int) -> None:
-                batch = sample_batch(split, batch_size, k, seed, step)
+                batch = buffer.sample(step)
                 out_td = loss(batch)
                 opt.zero_grad(set_to_none=True)
                 out_td["loss_bc"].backward()
@@ -203,20 +203,11 @@ def training_benchmark(
 
             model.eval()
             window = split.windows(torch.tensor([len(split) // 2]), k, cross_episode=True)
-            samples = []
-            with torch.no_grad():
-                for _ in range(10):
-                    model(window.clone())
-                for _ in range(200):
-                    td = window.clone()
-                    t0 = time.perf_counter_ns()
-                    model(td)
-                    samples.append(time.perf_counter_ns() - t0)
             out["backbones"][backbone] = {
                 "train_samples_per_s": rates["ours"],
                 "bare_samples_per_s": rates["bare"],
                 "data_path_overhead": rates["bare"] / rates["ours"] - 1.0,
-                "decision_latency": _percentiles_us(samples),
+                "decision_latency": _latency(lambda: model(window.clone()), warmup=10, repeats=200, no_grad=True),
             }
     return out
 
@@ -248,13 +239,7 @@ def bilinear_decision_latency(preset: str = "large", repeats: int = 2000) -> dic
         },
         batch_size=[1],
     )
-    samples = []
-    for i in range(repeats + 100):
-        t0 = time.perf_counter_ns()
-        policy(td)
-        if i >= 100:
-            samples.append(time.perf_counter_ns() - t0)
-    return {"preset": preset, **_percentiles_us(samples)}
+    return {"preset": preset, **_latency(lambda: policy(td), warmup=100, repeats=repeats)}
 
 
 def adaptation_benchmark(preset: str = "large", people: int = 100, episodes: int = 10, seed: int = 0) -> dict:
@@ -267,7 +252,7 @@ def adaptation_benchmark(preset: str = "large", people: int = 100, episodes: int
     from .agents.blrhac import BLRHACAgent
     from .agents.linear import LinearAgent
     from .agents.online_transformer import OnlineTransformerAgent
-    from .evaluation.accounting import _play
+    from .studies.accounting import play
     from .evaluation.adaptation import run_protocol
     from .modules.model import ModelConfig, make_model
     from .population import make_population
@@ -286,18 +271,11 @@ def adaptation_benchmark(preset: str = "large", people: int = 100, episodes: int
         ("online_transformer", OnlineTransformerAgent(model, 1, lr=1e-2, sgd_steps=5, batch_windows=0, seed=seed)),
     ):
         agent.begin()
-        _play(agent, env, theta, episodes)
+        play(agent, env, theta, episodes)
         obs = env.reset(TensorDict({keys.THETA: theta}, batch_size=env.batch_size))
         stepped = env.step(agent.act(obs.clone()))
-        update = agent.end_episode if name == "online_transformer" else (lambda a=agent: a.update(stepped))
-        repeats = 3 if name == "online_transformer" else 500
-        update()
-        samples = []
-        for _ in range(repeats):
-            t0 = time.perf_counter_ns()
-            update()
-            samples.append(time.perf_counter_ns() - t0)
-        timings[name] = _percentiles_us(samples)
+        update = agent.cost_calls(obs, stepped)["update"]
+        timings[name] = _latency(update, warmup=1, repeats=3 if agent.heavy_update else 500)
     out["update_latency"] = timings
     out["update_ratio_online_transformer_over_blrhac"] = (
         timings["online_transformer"]["median_us"] / timings["blrhac"]["median_us"]

@@ -4,24 +4,22 @@
 """
 
 import hydra
+from omegaconf import OmegaConf
 
-from blrhac_rl.config import GenerateConfig, register_configs, resolve_device
+from blrhac_rl.config import GenerateConfig, register_configs
 from blrhac_rl.data import generate_dataset, load_dataset
 from blrhac_rl.data.summary import dataset_summary
+from blrhac_rl.training import resolve_device
 
 register_configs()
 
 
 @hydra.main(config_path=None, config_name="generate", version_base="1.3")
-def main(cfg: GenerateConfig) -> None:
+def main(cfg) -> None:
+    config: GenerateConfig = OmegaConf.to_object(cfg)
     path = generate_dataset(
-        cfg.env,
-        cfg.scale,
-        cfg.seed,
-        cfg.out_dir,
-        chunk_size=cfg.chunk_size,
-        device=resolve_device(cfg.device),
-        progress=cfg.progress,
+        config.env, config.scale, config.seed, config.out_dir, chunk_size=config.chunk_size,
+        device=resolve_device(config.device), progress=config.progress,
     )
     print(dataset_summary(load_dataset(path)))
 

@@ -7,24 +7,18 @@
 import hydra
 from omegaconf import OmegaConf
 
-from blrhac_rl.config import ReproduceConfig, claim_out_dir, expand_envs, register_configs, resolve_device
-from blrhac_rl.evaluation.adaptation_study import check_params, expand_settings
-from blrhac_rl.reproduce import reproduce
+from blrhac_rl.config import ReproduceRecipe, register_configs
+from blrhac_rl.studies.layout import claim_out_dir
+from blrhac_rl.studies.reproduce import reproduce
 
 register_configs()
 
 
 @hydra.main(config_path=None, config_name="reproduce", version_base="1.3")
-def main(cfg: ReproduceConfig) -> None:
-    envs, settings, params = expand_envs(cfg.env), expand_settings(cfg.setting), OmegaConf.to_object(cfg.adapt)
-    check_params(params)
-    claim_out_dir(cfg.out_dir, OmegaConf.to_container(cfg, resolve=True))
-    report = reproduce(
-        envs, cfg.out_dir, OmegaConf.to_object(cfg.model), params, settings, seed=cfg.seed, scale=cfg.scale,
-        backbones=list(cfg.backbones), heads=list(cfg.heads), optim=OmegaConf.to_object(cfg.optim),
-        train=OmegaConf.to_object(cfg.train), logger=OmegaConf.to_object(cfg.logger),
-        device=resolve_device(cfg.device), progress=cfg.progress,
-    )
+def main(cfg) -> None:
+    config: ReproduceRecipe = OmegaConf.to_object(cfg)
+    claim_out_dir(config.out_dir, config)
+    report = reproduce(config)
     print(report.read_text())
     print(f"wrote {report}")
 

@@ -1,17 +1,19 @@
-"""Online agents: the interface the adaptation protocol drives, the linear learner, BLR-HAC, the Online
-Transformer baseline, and :func:`make_agent` to build any of them by name."""
+"""Online agents: the interface the protocols drive, the linear learner, BLR-HAC, the Online Transformer
+baseline, and the methods registry that names and builds them."""
 
 from .base import Agent, OnlineAgent
 from .blrhac import BLRHACAgent
-from .factory import AGENTS, make_agent, population_theta
 from .linear import LinearAgent
+from .methods import METHODS, AgentParams, Method, make_agent, population_theta
 from .online_transformer import OnlineTransformerAgent
 
 __all__ = [
-    "AGENTS",
+    "METHODS",
     "Agent",
+    "AgentParams",
     "BLRHACAgent",
     "LinearAgent",
+    "Method",
     "OnlineAgent",
     "OnlineTransformerAgent",
     "make_agent",

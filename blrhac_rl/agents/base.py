@@ -19,19 +19,15 @@ SGD on an :mod:`~blrhac_rl.objectives.online` rule: theta_hat itself for a linea
 
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from .. import keys
+from .. import checks, keys
 from ..modules.bilinear import BilinearPolicy
 from ..objectives.online import OnlineLoss, check_lr, make_online_loss
 from ..seeding import derive_seed
-
-
-def _positive_int(value, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
-    return value
 
 
 class Agent:
@@ -48,9 +44,9 @@ class Agent:
     def __init__(
         self, num_objects: int, num_locations: int, batch_size: int, seed: int = 0, device: str | torch.device = "cpu"
     ):
-        self.num_objects = _positive_int(num_objects, "num_objects")
-        self.num_locations = _positive_int(num_locations, "num_locations")
-        self.batch_size = _positive_int(batch_size, "batch_size")
+        self.num_objects = checks.positive_int(num_objects, "num_objects")
+        self.num_locations = checks.positive_int(num_locations, "num_locations")
+        self.batch_size = checks.positive_int(batch_size, "batch_size")
         self.device = torch.device(device)
         self.generator = torch.Generator(device=self.device).manual_seed(derive_seed(int(seed), "agent", "ties"))
         self.policy = BilinearPolicy(generator=self.generator)
@@ -104,6 +100,18 @@ class Agent:
     def end_episode(self) -> None:
         """Hook called once every batch element has finished its episode (learners between episodes)."""
 
+    # ------------------------------------------------------------------ cost
+    #: the online rule the agent applies per correction (its name in UPDATE_RULES), or None
+    update_rule: str | None = None
+    #: True when one update is expensive (compute accounting then times fewer repeats of it)
+    heavy_update: bool = False
+
+    def cost_calls(self, observation: TensorDictBase, stepped: TensorDictBase) -> dict[str, Callable[[], object]]:
+        """What compute accounting times: ``decision`` (one :meth:`act` on ``observation``) and ``update`` (what
+        this agent does to adapt, here :meth:`learn` on the ``stepped`` tensordict). Agents whose adaptation
+        happens elsewhere override ``update``."""
+        return {"decision": lambda: self.act(observation.clone()), "update": lambda: self.learn(stepped)}
+
 
 class OnlineAgent(Agent):
     """An agent that learns after every correction by one SGD step of an online rule on a stored tensor.
@@ -113,7 +121,7 @@ class OnlineAgent(Agent):
     per-batch-element tensor the subclass keeps.
 
     Args:
-        update: the online rule's name, one of :data:`~blrhac_rl.objectives.online.ONLINE_LOSSES`.
+        update: the online rule's name, one of :data:`~blrhac_rl.objectives.online.UPDATE_RULES`.
         lr: alpha, the SGD learning rate, >= 0 (0 freezes the agent).
         Other arguments as :class:`Agent`.
     """
@@ -130,6 +138,7 @@ class OnlineAgent(Agent):
     ):
         super().__init__(num_objects, num_locations, batch_size, seed=seed, device=device)
         self.loss: OnlineLoss = make_online_loss(update)
+        self.update_rule = update
         self.lr = check_lr(lr)
 
     def apply_step(self, step: torch.Tensor) -> None:
@@ -150,6 +159,10 @@ class OnlineAgent(Agent):
         step = self.lr * row
         self.apply_row_step(obj, step)
         return step
+
+    def cost_calls(self, observation: TensorDictBase, stepped: TensorDictBase) -> dict[str, Callable[[], object]]:
+        """An update is the rule alone (:meth:`update`); ``learn``'s bookkeeping is not part of it."""
+        return {**super().cost_calls(observation, stepped), "update": lambda: self.update(stepped)}
 
     def learn(self, tensordict: TensorDictBase) -> TensorDict:
         """Reads ``theta_hat``, ``object``, ``action_mask``, ``action`` and ``("next", "correction")`` (the

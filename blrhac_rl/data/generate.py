@@ -15,6 +15,7 @@ import torch
 from tensordict import TensorDict
 
 from .. import keys
+from ..envs.runner import run_episode
 from ..envs.torchrl_env import ExpertPolicy, SurfaceRearrangementEnv
 from ..population import make_population
 from ..progress import progress_bar
@@ -219,8 +220,7 @@ def _write_split(preset, population, split, counts, seed, path: Path, chunk_size
 def _play_episodes(env, expert, ids, episode, mode) -> TensorDict:
     """One episode per batch element with the expert acting, as a [B, N] block in the on-disk dtypes.
 
-    A plain reset/step loop rather than ``env.rollout``: each step is encoded into the compact block as it
-    comes, instead of stacking N full-width steps first.
+    Each step is encoded into the compact block as it comes, instead of stacking N full-width steps first.
     """
     b, n = env.batch_size[0], env.preset.horizon
     shapes = {keys.RACK: (env.preset.num_locations,), keys.REMAINING: (env.preset.num_objects,)}
@@ -231,12 +231,12 @@ def _play_episodes(env, expert, ids, episode, mode) -> TensorDict:
     block.get(keys.PREFERENCE_ID).copy_(ids.unsqueeze(1).expand(b, n))
     block.get(keys.MODE_ID).copy_(mode.unsqueeze(1).expand(b, n))
     block.get(keys.EPISODE_ID).copy_(episode.unsqueeze(1).expand(b, n))
-    td = env.reset(TensorDict({keys.PREFERENCE_ID: ids}, batch_size=env.batch_size))
-    for t in range(n):
-        td = expert(td)
+
+    def record(t, td):
         for key in (keys.OBJECT, keys.ACTION, keys.RACK, keys.REMAINING, keys.STEP_INDEX):
             block.get(key)[:, t] = td.get(key)
-        td = env.step(td).get("next")
-        block.get(keys.CORRECTION)[:, t] = td.get(keys.CORRECTION)
-        block.get(keys.REWARD)[:, t] = td.get(keys.REWARD).squeeze(-1)
+        block.get(keys.CORRECTION)[:, t] = td.get(("next", keys.CORRECTION))
+        block.get(keys.REWARD)[:, t] = td.get(("next", keys.REWARD)).squeeze(-1)
+
+    run_episode(env, expert, TensorDict({keys.PREFERENCE_ID: ids}, batch_size=env.batch_size), on_step=record)
     return block

@@ -15,6 +15,7 @@ from tensordict import TensorDict
 
 from .. import keys
 from ..agents.base import Agent
+from ..envs.runner import run_episode
 from ..envs.torchrl_env import SurfaceRearrangementEnv
 from ..population import Population
 from ..seeding import derive_seed, generator
@@ -74,15 +75,8 @@ def run_protocol(
     agent.begin()
     for episode in range(episodes):
         current = theta if episode < switch_after else after
-        td = env.reset(TensorDict({keys.THETA: current}, batch_size=env.batch_size))
-        correct = torch.zeros(p, dtype=torch.float64)
-        for _ in range(env.preset.horizon):
-            td = agent.act(td)
-            td = env.step(td)
-            agent.learn(td)
-            correct += td["next", keys.REWARD].squeeze(-1).double().cpu()
-            td = td["next"]
-        accuracy[:, episode] = correct / env.preset.horizon
+        reset = TensorDict({keys.THETA: current}, batch_size=env.batch_size)
+        accuracy[:, episode] = run_episode(env, agent.act, reset, learn=agent.learn) / env.preset.horizon
         agent.end_episode()
     return accuracy
 

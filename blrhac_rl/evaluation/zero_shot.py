@@ -24,6 +24,7 @@ from ..modules.bilinear import bilinear_logits, greedy_action
 from .stats import mean_ci
 
 REGIMES = ("zero_shot", "with_history")
+TEST_SPLITS = ("test", "test_far")
 TABLE_COLUMNS = ("env", "backbone", "head", "split", "regime", "accuracy", "ci_low", "ci_high", "regret", "people")
 
 Policy = Callable[[TensorDict], torch.Tensor]  #: window batch -> location logits (B, L), -inf where occupied
@@ -97,6 +98,16 @@ def fixed_theta_policy(theta: torch.Tensor) -> Policy:
         return bilinear_logits(theta.to(batch.device).expand(b, *theta.shape), batch[keys.OBJECT], batch[keys.ACTION_MASK])
 
     return policy
+
+
+def zero_shot_rows(policy: Policy, dataset, env: str, model_cfg, device="cpu") -> list[dict]:
+    """Table 1 rows of one model: both test splits x both regimes."""
+    rows = []
+    for split in TEST_SPLITS:
+        for regime in REGIMES:
+            per_person = evaluate_policy(policy, dataset[split], regime, model_cfg.history, device=device)
+            rows.append(summary_row(env, model_cfg.backbone, model_cfg.head, split, regime, per_person))
+    return rows
 
 
 def summary_row(env: str, backbone: str, head: str, split: str, regime: str, per_person: dict) -> dict:

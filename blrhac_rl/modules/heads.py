@@ -22,23 +22,6 @@ from .bilinear import bilinear_logits
 HEADS: Registry[type[nn.Module]] = Registry("head")
 
 
-@HEADS.register("prior")
-class PriorHead(nn.Module):
-    """theta_hat = Linear(Dropout(features)) reshaped (B, O, L); logits = theta_hat[a_h] masked."""
-
-    produces_theta = True
-
-    def __init__(self, in_dim: int, current_dim: int, num_objects: int, num_locations: int, dropout: float, **_):
-        super().__init__()
-        self.num_objects, self.num_locations = num_objects, num_locations
-        self.dropout = nn.Dropout(dropout)
-        self.linear = nn.Linear(in_dim, num_objects * num_locations)
-
-    def forward(self, features, current, obj, action_mask):
-        theta_hat = self.linear(self.dropout(features)).view(-1, self.num_objects, self.num_locations)
-        return bilinear_logits(theta_hat, obj, action_mask), theta_hat
-
-
 @HEADS.register("no_prior")
 class NoPriorHead(nn.Module):
     """logits = MLP([features, phi_s(s), phi_h(a_h)]) masked: Dropout -> Linear -> GELU -> Linear(L)."""
@@ -59,6 +42,23 @@ class NoPriorHead(nn.Module):
     def forward(self, features, current, obj, action_mask):
         logits = self.mlp(torch.cat([features, current], dim=-1))
         return logits.masked_fill(~action_mask, -torch.inf), None
+
+
+@HEADS.register("prior")
+class PriorHead(nn.Module):
+    """theta_hat = Linear(Dropout(features)) reshaped (B, O, L); logits = theta_hat[a_h] masked."""
+
+    produces_theta = True
+
+    def __init__(self, in_dim: int, current_dim: int, num_objects: int, num_locations: int, dropout: float, **_):
+        super().__init__()
+        self.num_objects, self.num_locations = num_objects, num_locations
+        self.dropout = nn.Dropout(dropout)
+        self.linear = nn.Linear(in_dim, num_objects * num_locations)
+
+    def forward(self, features, current, obj, action_mask):
+        theta_hat = self.linear(self.dropout(features)).view(-1, self.num_objects, self.num_locations)
+        return bilinear_logits(theta_hat, obj, action_mask), theta_hat
 
 
 def make_head(

@@ -1,11 +1,11 @@
 """Loss modules: behaviour cloning for pretraining (:mod:`.bc`) and the online update rules (:mod:`.online`)."""
 
 from .bc import BC_LOSSES, BCLoss, make_bc_loss
-from .online import ONLINE_LOSSES, LogisticLoss, OnlineLoss, PerceptronLoss, make_online_loss
+from .online import UPDATE_RULES, LogisticLoss, OnlineLoss, PerceptronLoss, make_online_loss
 
 __all__ = [
     "BC_LOSSES",
-    "ONLINE_LOSSES",
+    "UPDATE_RULES",
     "BCLoss",
     "LogisticLoss",
     "OnlineLoss",

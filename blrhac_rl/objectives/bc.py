@@ -19,6 +19,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule
 
 from .. import keys
+from ..registry import Registry
 
 
 class BCLoss(LossModule):
@@ -89,12 +90,11 @@ class BCLoss(LossModule):
         )
 
 
-#: Pretraining losses by name, so an ablation swaps them by config.
-BC_LOSSES: dict[str, type[LossModule]] = {"bc": BCLoss}
+#: Pretraining losses by name, so an ablation swaps them by config (``loss=...``).
+BC_LOSSES: Registry[type[LossModule]] = Registry("pretraining loss")
+BC_LOSSES.register("bc", BCLoss)
 
 
 def make_bc_loss(name: str, model: TensorDictModuleBase | None, **kwargs) -> LossModule:
     """The pretraining loss registered as ``name`` (see :data:`BC_LOSSES`) around ``model``."""
-    if not isinstance(name, str) or name not in BC_LOSSES:
-        raise ValueError(f"loss: unknown pretraining loss {name!r}; expected one of {sorted(BC_LOSSES)}")
-    return BC_LOSSES[name](model, **kwargs)
+    return BC_LOSSES[BC_LOSSES.check(name, "loss")](model, **kwargs)

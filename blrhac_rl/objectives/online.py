@@ -15,16 +15,15 @@ theta_hat unchanged, exactly) and negative or non-finite rates raise ``ValueErro
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from numbers import Real
 
 import torch
 import torch.nn.functional as F
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from torchrl.objectives import LossModule
 
-from .. import keys
+from .. import checks, keys
+from ..registry import Registry
 
 
 class OnlineLoss(LossModule):
@@ -85,6 +84,11 @@ class OnlineLoss(LossModule):
         """The loss of each batch element (B,), differentiable in theta."""
         raise NotImplementedError
 
+    @staticmethod
+    def analytic_flops(num_vacant: int) -> int:
+        """Elementwise FLOPs of one update computed sparsely, per person (see ``evaluation.compute``)."""
+        raise NotImplementedError
+
     def row_gradient(self, theta, obj, mask, action, corr) -> torch.Tensor:
         """The loss's gradient in closed form. It is zero outside row a_h of each theta_hat, so only that row
         (B, L) is returned: an agent's update then touches L entries, with no autograd graph. Tests check it
@@ -112,6 +116,11 @@ class PerceptronLoss(OnlineLoss):
     agent's location, -1 at the corrected one, exactly 0 everywhere when a_r == a_c.
     """
 
+    @staticmethod
+    def analytic_flops(num_vacant: int) -> int:
+        """2: theta[a_h, a_r] -= alpha; theta[a_h, a_c] += alpha (the +-1 one-hot products are free)."""
+        return 2
+
     def per_element(self, theta, obj, mask, action, corr) -> torch.Tensor:
         rows = torch.arange(theta.shape[0], device=theta.device)
         return theta[rows, obj, action] - theta[rows, obj, corr]
@@ -127,6 +136,13 @@ class LogisticLoss(OnlineLoss):
     Gradient = phi_h(a_h) (E_softmax[phi_r] - phi_r(a_c))^T on the vacant locations of the row a_h, 0 elsewhere.
     The agent's action does not enter the loss (only the ``accuracy`` metric).
     """
+
+    @staticmethod
+    def analytic_flops(num_vacant: int) -> int:
+        """6 V over the V vacant locations of row a_h: V to subtract the row max, V exponentials, V - 1 adds for
+        the normaliser, V divisions, 1 subtraction of phi_r(a_c), V multiplies by alpha, V adds into theta_hat
+        (comparisons for the max are not counted)."""
+        return 6 * num_vacant
 
     def per_element(self, theta, obj, mask, action, corr) -> torch.Tensor:
         rows = torch.arange(theta.shape[0], device=theta.device)
@@ -147,21 +163,21 @@ class LogisticLoss(OnlineLoss):
         return grad
 
 
-ONLINE_LOSSES: dict[str, type[OnlineLoss]] = {"perceptron": PerceptronLoss, "logistic": LogisticLoss}
+#: Online update rules by name. A new rule is one :class:`OnlineLoss` subclass with ``per_element`` (the loss,
+#: for autograd) and ``row_gradient`` (its closed form, what agents apply) plus its entry here.
+UPDATE_RULES: Registry[type[OnlineLoss]] = Registry("update rule")
+UPDATE_RULES.register("perceptron", PerceptronLoss)
+UPDATE_RULES.register("logistic", LogisticLoss)
 
 
 def make_online_loss(name: str) -> OnlineLoss:
-    """The online rule registered as ``name`` (see :data:`ONLINE_LOSSES`)."""
-    if not isinstance(name, str) or name not in ONLINE_LOSSES:
-        raise ValueError(f"update: unknown online rule {name!r}; expected one of {sorted(ONLINE_LOSSES)}")
-    return ONLINE_LOSSES[name]()
+    """The online rule registered as ``name`` (see :data:`UPDATE_RULES`)."""
+    return UPDATE_RULES.check(name, "update") and UPDATE_RULES[name]()
 
 
 def check_lr(lr, name: str = "lr") -> float:
     """``lr`` as a float; it must be a finite real >= 0 (0 freezes the learner)."""
-    if isinstance(lr, bool) or not isinstance(lr, Real) or not math.isfinite(lr) or lr < 0:
-        raise ValueError(f"{name}: expected a finite learning rate >= 0, got {lr!r}")
-    return float(lr)
+    return checks.learning_rate(lr, name)
 
 
 def online_grad(loss_module: OnlineLoss, tensordict: TensorDictBase) -> tuple[torch.Tensor, TensorDict]:
@@ -194,31 +210,3 @@ def sgd_step(loss_module: OnlineLoss, tensordict: TensorDictBase, lr: float) -> 
     new = tensordict.get(loss_module.tensor_keys.theta_hat).detach() - step
     metrics.set("update_norm", step.flatten(1).norm(dim=1).mean())
     return new, metrics
-
-
-def perceptron_update(
-    theta_hat: torch.Tensor, obj: torch.Tensor, action: torch.Tensor, correction: torch.Tensor, lr: float
-) -> torch.Tensor:
-    """Closed form of the paper's rule, written with one-hot phi exactly as in the paper."""
-    o, l = theta_hat.shape[-2:]
-    phi_h = torch.nn.functional.one_hot(obj, o).to(theta_hat.dtype)
-    phi_r = torch.nn.functional.one_hot(action, l).to(theta_hat.dtype)
-    phi_c = torch.nn.functional.one_hot(correction, l).to(theta_hat.dtype)
-    direction = phi_h.unsqueeze(-1) * phi_r.unsqueeze(-2) - phi_h.unsqueeze(-1) * phi_c.unsqueeze(-2)
-    return theta_hat - lr * direction
-
-
-def logistic_update(
-    theta_hat: torch.Tensor,
-    obj: torch.Tensor,
-    action_mask: torch.Tensor,
-    correction: torch.Tensor,
-    lr: float,
-) -> torch.Tensor:
-    """Closed form of the online logistic rule: theta_hat - lr phi_h(a_h) (softmax - phi_r(a_c))^T on vacant l."""
-    o, l = theta_hat.shape[-2:]
-    rows = torch.arange(theta_hat.shape[0], device=theta_hat.device)
-    probs = torch.softmax(theta_hat[rows, obj].masked_fill(~action_mask, -torch.inf), dim=-1)
-    phi_h = torch.nn.functional.one_hot(obj, o).to(theta_hat.dtype)
-    phi_c = torch.nn.functional.one_hot(correction, l).to(theta_hat.dtype)
-    return theta_hat - lr * phi_h.unsqueeze(-1) * (probs - phi_c).unsqueeze(-2)

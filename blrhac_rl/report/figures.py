@@ -11,13 +11,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-METHOD_STYLE = {
-    "linear": ("Linear (from zeros)", "tab:gray"),
-    "linear_population": ("Linear (population init)", "tab:olive"),
-    "blrhac": ("BLR-HAC", "tab:red"),
-    "blrhac_once": ("BLR-HAC (bootstrap once)", "tab:orange"),
-    "online_transformer": ("Online Transformer", "tab:blue"),
-}
+from ..agents.methods import METHODS  # noqa: E402
+
+
+def _style(method: str) -> tuple[str, str | None]:
+    """A method's label and colour from the methods registry (unknown names plot under their own name)."""
+    if method in METHODS:
+        return METHODS[method].label, METHODS[method].color
+    return method, None
 
 
 def adaptation_figure(rows: Sequence[dict], setting: str, path: str | Path, switch_after: int | None = None) -> Path:
@@ -33,7 +34,7 @@ def adaptation_figure(rows: Sequence[dict], setting: str, path: str | Path, swit
             for method in methods:
                 sel = sorted((r for r in rows if (r["env"], r["split"], r["method"]) == (env, split, method)), key=lambda r: int(r["episode"]))
                 x = [int(r["episode"]) for r in sel]
-                label, color = METHOD_STYLE.get(method, (method, None))
+                label, color = _style(method)
                 ax.plot(x, [float(r["accuracy"]) for r in sel], label=label, color=color, marker="o", markersize=3)
                 ax.fill_between(x, [float(r["ci_low"]) for r in sel], [float(r["ci_high"]) for r in sel], color=color, alpha=0.2)
             if setting == "nonstationary" and switch_after is not None:

@@ -4,12 +4,19 @@ from __future__ import annotations
 
 from typing import Sequence
 
+from ..modules.backbones import BACKBONES
+from ..modules.heads import HEADS
 from .tables import markdown_table
 
-BACKBONE_ORDER = ("shallow_linear", "deep_linear", "mlp", "transformer")
 REFERENCE_ROWS = ("random", "population_mean")
-LINEAR = ("shallow_linear", "deep_linear")
-NONLINEAR = ("mlp", "transformer")
+
+
+def _backbones() -> list[str]:
+    return BACKBONES.names()
+
+
+def _linear(linear: bool) -> list[str]:
+    return [name for name, cls in BACKBONES.items() if cls.is_linear == linear]
 
 
 def _index(rows: Sequence[dict]) -> dict:
@@ -28,12 +35,13 @@ def table1_markdown(rows: Sequence[dict], split: str = "test", regime: str = "ze
     """Rows = backbones (+ reference rows, the same under both heads), column pairs no-prior / prior per env;
     cells are accuracy [95% CI over people]."""
     idx, envs = _index(rows), _envs(rows)
-    header = ["model"] + [f"{env} {head}" for env in envs for head in ("no-prior", "prior")]
+    heads = HEADS.names()
+    header = ["model"] + [f"{env} {head.replace('_', '-')}" for env in envs for head in heads]
     body = []
-    for backbone in BACKBONE_ORDER + REFERENCE_ROWS:
+    for backbone in [*_backbones(), *REFERENCE_ROWS]:
         cells = [backbone]
         for env in envs:
-            for head in ("no_prior", "prior"):
+            for head in heads:
                 r = idx.get((env, backbone, "-" if backbone in REFERENCE_ROWS else head, split, regime))
                 cells.append("" if r is None else f"{float(r['accuracy']):.3f} [{float(r['ci_low']):.3f}, {float(r['ci_high']):.3f}]")
         if any(cells[1:]):
@@ -53,7 +61,7 @@ def table1_claims(rows: Sequence[dict], split: str = "test", regime: str = "zero
 
     best_ok, evidence = True, []
     for env in envs:
-        scores = {(b, h): _acc(idx, env, b, h, split, regime) for b in BACKBONE_ORDER for h in ("prior", "no_prior")}
+        scores = {(b, h): _acc(idx, env, b, h, split, regime) for b in _backbones() for h in ("prior", "no_prior")}
         scores = {k: v for k, v in scores.items() if v is not None}
         if ("transformer", "prior") not in scores:
             best_ok = None
@@ -67,7 +75,7 @@ def table1_claims(rows: Sequence[dict], split: str = "test", regime: str = "zero
     prior_ok, gaps, evidence = True, [], []
     for env in envs:
         env_gaps = []
-        for b in BACKBONE_ORDER:
+        for b in _backbones():
             p, n = _acc(idx, env, b, "prior", split, regime), _acc(idx, env, b, "no_prior", split, regime)
             if p is None or n is None:
                 continue
@@ -83,8 +91,8 @@ def table1_claims(rows: Sequence[dict], split: str = "test", regime: str = "zero
     nonlin_ok, evidence = True, []
     for env in envs:
         for head in ("prior", "no_prior"):
-            lin = [_acc(idx, env, b, head, split, regime) for b in LINEAR]
-            non = [_acc(idx, env, b, head, split, regime) for b in NONLINEAR]
+            lin = [_acc(idx, env, b, head, split, regime) for b in _linear(True)]
+            non = [_acc(idx, env, b, head, split, regime) for b in _linear(False)]
             lin, non = [v for v in lin if v is not None], [v for v in non if v is not None]
             if not lin or not non:
                 continue
@@ -98,3 +106,16 @@ def table1_claims(rows: Sequence[dict], split: str = "test", regime: str = "zero
 def claims_markdown(claims) -> str:
     verdict = {True: "holds", False: "does not hold", None: "not checkable (missing rows)"}
     return "\n".join(f"- **{verdict[ok]}** — {claim} {evidence}" for claim, ok, evidence in claims)
+
+
+def zero_shot_markdown(rows: Sequence[dict]) -> str:
+    """``zero_shot.md``: the three views of Table 1 and the paper's claims checked on it."""
+    parts = ["# Zero-shot coordination (Table 1)", ""]
+    for split, regime, title in [
+        ("test", "zero_shot", "Test people, first episode (zero-shot)"),
+        ("test_far", "zero_shot", "Far-mode people, first episode (zero-shot)"),
+        ("test", "with_history", "Test people, last episode with history across episodes"),
+    ]:
+        parts += [f"## {title}", "", "Accuracy [95% CI over people].", "", table1_markdown(rows, split, regime), ""]
+    parts += ["## The paper's claims, checked on the test split (zero-shot)", "", claims_markdown(table1_claims(rows)), ""]
+    return "\n".join(parts)

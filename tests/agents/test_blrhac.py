@@ -9,7 +9,7 @@ from blrhac_rl import keys
 from blrhac_rl.agents import BLRHACAgent
 from blrhac_rl.data.live import LiveHistory
 from blrhac_rl.modules.model import ModelConfig, make_model
-from blrhac_rl.objectives.online import logistic_update, perceptron_update
+from paper_rules import logistic_update, perceptron_update
 
 B = 16
 

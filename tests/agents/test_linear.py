@@ -6,7 +6,7 @@ from torchrl.envs.utils import step_mdp
 
 import blrhac_rl
 from blrhac_rl.agents import Agent, LinearAgent
-from blrhac_rl.objectives.online import perceptron_update
+from paper_rules import perceptron_update
 
 B = 64
 

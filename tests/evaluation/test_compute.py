@@ -6,7 +6,8 @@ import time
 import pytest
 import torch
 
-from blrhac_rl.evaluation.compute import count_flops, count_update_flops, latency_us
+from blrhac_rl.evaluation.compute import count_flops, count_update_flops
+from blrhac_rl.timing import latency_us
 
 
 def test_matmul_flops_are_two_m_n_k():

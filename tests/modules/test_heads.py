@@ -55,5 +55,5 @@ def test_no_prior_head_masks_and_uses_the_current_step():
 def test_registry_and_unknown_head():
     assert set(HEADS) == {"prior", "no_prior"}
     assert HEADS["prior"].produces_theta and not HEADS["no_prior"].produces_theta
-    with pytest.raises(ValueError, match="head.*'linear'.*prior.*no_prior"):
+    with pytest.raises(ValueError, match="head.*'linear'.*no_prior.*prior"):
         make_head("linear", H, C, O, L)

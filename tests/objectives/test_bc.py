@@ -7,7 +7,7 @@ from tensordict import TensorDict
 from blrhac_rl import keys
 from blrhac_rl.data import DatasetScale, SplitScale, generate_dataset, load_dataset
 from blrhac_rl.modules import ModelConfig, make_model
-from blrhac_rl.objectives import BC_LOSSES, ONLINE_LOSSES, BCLoss, make_bc_loss, make_online_loss
+from blrhac_rl.objectives import BC_LOSSES, UPDATE_RULES, BCLoss, make_bc_loss, make_online_loss
 
 K = 20
 SCALE = DatasetScale(
@@ -123,7 +123,7 @@ def test_registries():
     assert BC_LOSSES["bc"] is BCLoss
     with pytest.raises(ValueError, match="loss.*'dpo'.*bc"):
         make_bc_loss("dpo", None)
-    assert set(ONLINE_LOSSES) == {"perceptron", "logistic"} and make_online_loss("logistic") is not None
+    assert set(UPDATE_RULES) == {"perceptron", "logistic"} and make_online_loss("logistic") is not None
 
 
 def test_short_training_run_beats_random_on_held_out_people(data):

@@ -7,15 +7,14 @@ import torch
 from tensordict import TensorDict
 
 from blrhac_rl.objectives.online import (
-    ONLINE_LOSSES,
+    UPDATE_RULES,
     LogisticLoss,
     PerceptronLoss,
-    logistic_update,
     make_online_loss,
     online_grad,
-    perceptron_update,
     sgd_step,
 )
+from paper_rules import logistic_update, perceptron_update
 
 B, O, L = 32, 4, 6
 
@@ -82,7 +81,7 @@ def test_logistic_step_matches_closed_form():
 
 def test_each_element_gets_its_own_update():
     td = make_batch(seed=2)
-    for rule in ONLINE_LOSSES:
+    for rule in UPDATE_RULES:
         new, _ = sgd_step(make_online_loss(rule), td, 1.0)
         single, _ = sgd_step(make_online_loss(rule), td[3:4], 1.0)
         assert torch.allclose(new[3:4], single, atol=1e-7, rtol=0), rule
@@ -109,7 +108,7 @@ def test_set_keys_remaps_every_input():
         },
         batch_size=[B],
     )
-    for rule in ONLINE_LOSSES:
+    for rule in UPDATE_RULES:
         loss = make_online_loss(rule)
         loss.set_keys(theta_hat="th", object="obj", action_mask="vacant", action="a_r", correction=("next", "a_c"))
         assert loss.in_keys == ["th", "obj", "vacant", "a_r", ("next", "a_c")]
@@ -134,7 +133,7 @@ def test_sgd_step_leaves_input_untouched_and_works_without_grad_mode():
 
 def test_zero_learning_rate_keeps_theta_exactly():
     td = make_batch(seed=6)
-    for rule in ONLINE_LOSSES:
+    for rule in UPDATE_RULES:
         new, metrics = sgd_step(make_online_loss(rule), td, 0.0)
         assert torch.equal(new, td["theta_hat"])
         assert metrics["update_norm"].item() == 0.0
@@ -147,7 +146,7 @@ def test_bad_learning_rate_is_rejected(lr):
 
 
 def test_unknown_rule_lists_the_valid_names():
-    with pytest.raises(ValueError, match="logistic.*perceptron"):
+    with pytest.raises(ValueError, match="perceptron.*logistic"):
         make_online_loss("hinge")
 
 

@@ -10,7 +10,7 @@ import nbformat
 import pytest
 from nbclient import NotebookClient
 
-from blrhac_rl.evaluation.accounting import COMPUTE_COLUMNS
+from blrhac_rl.studies.accounting import COMPUTE_COLUMNS
 from blrhac_rl.evaluation.adaptation import ADAPTATION_COLUMNS
 from blrhac_rl.evaluation.zero_shot import TABLE_COLUMNS
 from blrhac_rl.report.tables import read_csv

@@ -7,34 +7,17 @@ laptop without an account still gets a run directory to ``wandb sync`` later.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
 from torchrl.record.loggers import get_logger
 
-BACKENDS = ("wandb", "csv", "tensorboard")
-
-
-@dataclass
-class LoggerConfig:
-    """Where metrics go."""
-
-    backends: list[str] = field(default_factory=lambda: ["wandb", "csv"])  #: any of wandb, csv, tensorboard
-    project: str = "blrhac-rl"  #: wandb project
-    wandb_mode: str = "offline"  #: offline (default, no account needed), online, or disabled
-    log_env_packages: bool = True  #: let wandb record installed packages (tests turn it off)
-
+from .config import LoggerConfig
 
 class Loggers:
     """Fan-out over torchrl loggers; metrics keep their ``train/``, ``eval/``, ``time/`` prefixes."""
 
     def __init__(self, cfg: LoggerConfig, log_dir: str | Path, run_name: str, config: dict[str, Any] | None = None):
-        unknown = set(cfg.backends) - set(BACKENDS)
-        if unknown:
-            raise ValueError(f"logger.backends: unknown {sorted(unknown)}; expected some of {list(BACKENDS)}")
-        if cfg.wandb_mode not in ("offline", "online", "disabled"):
-            raise ValueError(f"logger.wandb_mode: expected offline, online or disabled, got {cfg.wandb_mode!r}")
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.loggers = []
@@ -88,4 +71,17 @@ class Loggers:
         for backend, logger in self.loggers:
             if backend == "wandb":
                 logger.experiment.finish()
+            if backend == "csv":
+                _remove_empty_dirs(Path(logger.experiment.log_dir))
         self.loggers = []
+
+
+def _remove_empty_dirs(root: Path) -> None:
+    """TorchRL's CSV logger makes ``scalars/ texts/ videos/`` up front; drop the ones nothing was written to."""
+    if not root.is_dir():
+        return
+    for path in sorted(root.rglob("*"), key=lambda p: len(p.parts), reverse=True):
+        if path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
+    if not any(root.iterdir()):
+        root.rmdir()

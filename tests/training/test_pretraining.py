@@ -8,12 +8,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from blrhac_rl.checkpoint import CheckpointError, load_checkpoint
+from blrhac_rl.checkpoint import CheckpointError, load_checkpoint, load_model
 from blrhac_rl.data import DatasetError, DatasetScale, generate_dataset
-from blrhac_rl.logging import LoggerConfig
 from blrhac_rl.modules.model import ModelConfig
-from blrhac_rl.checkpoint import load_model
-from blrhac_rl.pretraining import OptimConfig, TrainConfig, pretrain
+from blrhac_rl.training import LoggerConfig, OptimConfig, PretrainConfig, TrainConfig, pretrain
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = DatasetScale.of("tiny", train=(80, 6), others=(20, 2))
@@ -28,10 +26,13 @@ def data_dir(tmp_path_factory):
     return generate_dataset("small", TINY, 0, tmp_path_factory.mktemp("data") / "small", progress=False)
 
 
+def config(data_dir, out, **kw):
+    args = dict(env="small", model=MODEL, scale=TINY, optim=OPTIM, train=TRAIN, logger=CSV, progress=False, device="cpu")
+    return PretrainConfig(**{**args, **kw}, data_dir=str(data_dir), out_dir=str(out))
+
+
 def run(data_dir, out, **kw):
-    args = dict(optim=OPTIM, train=TRAIN, logger=CSV, progress=False)
-    args.update(kw)
-    return pretrain("small", kw.pop("model", MODEL), data_dir, out, **{k: v for k, v in args.items() if k != "model"})
+    return pretrain(config(data_dir, out, **kw))
 
 
 def test_tiny_training_beats_random_and_writes_artifacts(data_dir, tmp_path):
@@ -85,9 +86,11 @@ def test_bad_input_is_refused_before_work(data_dir, tmp_path):
         run(data_dir, tmp_path / "c", loss="mse")
     with pytest.raises(ValueError, match="optim.lr"):
         run(data_dir, tmp_path / "d", optim=OptimConfig(lr=0))
-    with pytest.raises(DatasetError, match="made for preset 'small'"):
-        pretrain("medium", MODEL, data_dir, tmp_path / "e", optim=OPTIM, train=TRAIN, logger=CSV, progress=False)
-    for name in "abcde":
+    with pytest.raises(DatasetError, match="already holds something else"):
+        run(data_dir, tmp_path / "e", env="medium")
+    with pytest.raises(DatasetError, match="already holds something else"):
+        run(data_dir, tmp_path / "f", seed=1)
+    for name in "abcdef":
         assert not list((tmp_path / name).glob("*.pt")) if (tmp_path / name).exists() else True
 
 
@@ -103,8 +106,8 @@ def test_recipe_with_wandb_offline(data_dir, tmp_path, monkeypatch):
     out = tmp_path / "run"
     env = {**__import__("os").environ, "WANDB_MODE": "offline"}
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "pretrain.py"), "env=small", "backbone=mlp", "head=no_prior",
-         f"data_dir={data_dir}", f"out_dir={out}", "train.max_steps=20", "train.eval_interval=10",
+        [sys.executable, str(ROOT / "recipes" / "pretrain.py"), "env=small", "model.backbone=mlp", "model.head=no_prior", "scale=quick",
+         f"data_dir={tmp_path / 'data'}", f"out_dir={out}", "train.max_steps=20", "train.eval_interval=10",
          "train.eval_windows=64", "model.history=15", "logger.backends=[wandb,csv,tensorboard]",
          "logger.log_env_packages=false", "progress=false", "device=auto"],
         capture_output=True, text=True, env=env, cwd=tmp_path,

@@ -1,0 +1,190 @@
+"""The methods registry: every adaptation method by name, with its agent class, checkpoint and options.
+
+A *method* is what a study, a figure or a table names (``linear``, ``blrhac_once``, ...). Its entry says which
+agent class runs it, which pretrained model it needs (``(backbone, head)``, or none), the fixed options that make
+it that method (``schedule="once"``, ``init="population"``), and how figures label it. Adding a method is one
+:data:`METHODS` entry; configs, studies, accounting and figures read the registry.
+
+``checkpoints`` maps ``"<backbone>-<head>"`` (the model directory names of the studies) or a method name to a
+``best.pt``. A checkpoint of another backbone, head, preset or model config is refused with a
+:class:`~blrhac_rl.checkpoint.CheckpointError` naming the file and the field.
+
+Population initialisation of the linear learner (``linear_population``): theta_hat starts at what the pretrained
+shallow_linear/prior model emits with an *empty history*, i.e. for the window of the very first decision of an
+episode. A prior head's theta_hat still depends on that current step (the object a_h being placed and the
+remaining counts), so :func:`population_theta` takes row o of theta_hat from the window whose current object is
+o (row o is the only row the policy reads when a_h = o), with ``remaining`` = one of every type.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import torch
+from tensordict import TensorDict
+
+from .. import checks, keys
+from ..checkpoint import CheckpointError, load_model
+from ..data.live import LiveHistory
+from ..modules.model import ModelConfig
+from ..objectives.online import UPDATE_RULES
+from ..presets import Preset
+from ..registry import Registry
+from .base import Agent
+from .blrhac import SCHEDULES, BLRHACAgent
+from .linear import LinearAgent
+from .online_transformer import OnlineTransformerAgent
+
+
+@dataclass
+class AgentParams:
+    """How the adapting agents learn (paper: alpha in {1, 5, 10} for the linear rules, the largest kept; lr in
+    1e-2..1e-5 for the Online Transformer, the largest kept; 5 SGD steps between episodes)."""
+
+    update: str = "perceptron"  #: online rule of Linear and BLR-HAC (objectives.online.UPDATE_RULES)
+    lr: float = 10.0  #: online learning rate alpha of Linear and BLR-HAC
+    schedule: str = "every_step"  #: BLR-HAC bootstrap schedule for method "blrhac": every_step or once
+    ot_lr: float = 1e-2  #: Online Transformer SGD learning rate
+    sgd_steps: int = 5  #: Online Transformer SGD steps between episodes
+    ot_batch: int = 16  #: Online Transformer decisions per SGD step (0 = all collected, as the paper; 16 keeps CPU runs short)
+
+    def __post_init__(self):
+        UPDATE_RULES.check(self.update, "adapt.update")
+        checks.learning_rate(self.lr, "adapt.lr", allow_zero=False)
+        checks.choice(self.schedule, "adapt.schedule", SCHEDULES)
+        checks.learning_rate(self.ot_lr, "adapt.ot_lr", allow_zero=False)
+        checks.positive_int(self.sgd_steps, "adapt.sgd_steps")
+        checks.integer(self.ot_batch, "adapt.ot_batch", low=0)
+
+
+Builder = Callable[..., Agent]
+
+
+@dataclass(frozen=True)
+class Method:
+    """One adaptation method: its agent class, the model it loads, its fixed options and its figure style."""
+
+    agent: type[Agent]  #: the class that runs it
+    build: Builder  #: (preset, batch_size, model or None, params, seed, device, **options) -> agent
+    checkpoint: tuple[str, str] | None  #: (backbone, head) of the pretrained model it needs, or None
+    label: str  #: how figures and reports name it
+    color: str | None = None  #: its colour in figures
+    options: Mapping[str, Any] = field(default_factory=dict)  #: fixed options passed to ``build``
+
+
+@torch.no_grad()
+def population_theta(model) -> torch.Tensor:
+    """theta_hat (O, L) a ``prior``-head model emits with empty history (see the module doc)."""
+    if not getattr(model, "produces_theta", False):
+        raise ValueError("population_theta: expected a model with head='prior' (it must emit theta_hat)")
+    o, l = model.num_objects, model.num_locations
+    device = next(model.parameters()).device
+    history = LiveHistory(o, model.config.history, o, l, device=device)
+    obs = TensorDict(
+        {
+            keys.OBJECT: torch.arange(o, device=device),
+            keys.RACK: torch.zeros((o, l), dtype=torch.long, device=device),
+            keys.REMAINING: torch.ones((o, o), dtype=torch.long, device=device),
+            keys.STEP_INDEX: torch.zeros(o, dtype=torch.long, device=device),
+        },
+        batch_size=[o],
+        device=device,
+    )
+    was_training = model.training
+    model.eval()
+    theta = model(history.window(obs)).get(keys.THETA_HAT)  # (O, O, L): window of current object o
+    model.train(was_training)
+    rows = torch.arange(o, device=device)
+    return theta[rows, rows].clone()
+
+
+def _linear(preset, batch_size, model, params, seed, device, init="zeros"):
+    init = population_theta(model) if init == "population" else init
+    return LinearAgent(preset, batch_size, update=params.update, lr=params.lr, init=init, seed=seed, device=device)
+
+
+def _blrhac(preset, batch_size, model, params, seed, device, schedule=None):
+    return BLRHACAgent(
+        model, batch_size, update=params.update, lr=params.lr, schedule=schedule or params.schedule, seed=seed,
+        device=device,
+    )
+
+
+def _online_transformer(preset, batch_size, model, params, seed, device):
+    return OnlineTransformerAgent(
+        model, batch_size, lr=params.ot_lr, sgd_steps=params.sgd_steps, batch_windows=params.ot_batch, seed=seed,
+        device=device,
+    )
+
+
+TRANSFORMER_PRIOR = ("transformer", "prior")
+
+#: Adaptation methods by name (the paper's three, then two labelled ablations).
+METHODS: Registry[Method] = Registry("method")
+METHODS.register("linear", Method(LinearAgent, _linear, None, "Linear (from zeros)", "tab:gray"))
+METHODS.register(
+    "linear_population",
+    Method(LinearAgent, _linear, ("shallow_linear", "prior"), "Linear (population init)", "tab:olive", {"init": "population"}),
+)
+METHODS.register("blrhac", Method(BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC", "tab:red"))
+METHODS.register(
+    "blrhac_once",
+    Method(BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC (bootstrap once)", "tab:orange", {"schedule": "once"}),
+)
+METHODS.register(
+    "online_transformer", Method(OnlineTransformerAgent, _online_transformer, TRANSFORMER_PRIOR, "Online Transformer", "tab:blue")
+)
+
+
+def checkpoint_key(backbone: str, head: str) -> str:
+    """The model key of ``checkpoints`` maps: ``"<backbone>-<head>"``, also the studies' model directory name."""
+    return f"{backbone}-{head}"
+
+
+def checkpoint_path(method: str, checkpoints: Mapping[str, Any] | None) -> Path:
+    """The checkpoint ``method`` needs, looked up by method name, then by ``"<backbone>-<head>"``."""
+    backbone, head = METHODS[method].checkpoint
+    key = checkpoint_key(backbone, head)
+    for name in (method, key):
+        if checkpoints and checkpoints.get(name) is not None:
+            return Path(checkpoints[name])
+    given = sorted(checkpoints) if checkpoints else []
+    raise ValueError(
+        f"checkpoints: the {method} method needs a {backbone}/{head} checkpoint; pass checkpoints="
+        f"{{{key!r}: path/to/best.pt}} (got keys {given})"
+    )
+
+
+def make_agent(
+    method: str,
+    preset: Preset,
+    batch_size: int,
+    *,
+    params: AgentParams | None = None,
+    checkpoints: Mapping[str, str | Path] | None = None,
+    model_config: ModelConfig | None = None,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+) -> Agent:
+    """The agent of ``method`` (a :data:`METHODS` name) for ``batch_size`` people of ``preset``.
+
+    Only the checkpoint the method needs is read; with ``model_config`` its whole architecture (with the
+    method's backbone and head) must match.
+    """
+    entry = METHODS[method]
+    params = params if params is not None else AgentParams()
+    model = None
+    if entry.checkpoint is not None:
+        backbone, head = entry.checkpoint
+        path = checkpoint_path(method, checkpoints)
+        expected = dataclasses.replace(model_config, backbone=backbone, head=head) if model_config else None
+        try:
+            model = load_model(path, preset, expected, device=device, backbone=backbone, head=head)
+        except CheckpointError as err:
+            raise CheckpointError(
+                f"{method}: expected a {backbone}/{head} checkpoint for preset {preset.name!r}: {err}"
+            ) from None
+    return entry.build(preset, batch_size, model, params, seed, device, **entry.options)

@@ -1,0 +1,54 @@
+"""Field checks shared by every config and constructor: each raises ``ValueError`` naming the field.
+
+Configs call them once in ``__post_init__``; nothing downstream re-checks a validated config.
+"""
+
+from __future__ import annotations
+
+import math
+from numbers import Real
+from typing import Any
+
+
+def integer(value: Any, name: str, low: int | None = None) -> int:
+    """An ``int`` (not a bool) that is at least ``low``."""
+    if isinstance(value, bool) or not isinstance(value, int) or (low is not None and value < low):
+        bound = "" if low is None else f" >= {low}"
+        raise ValueError(f"{name}: expected an integer{bound}, got {value!r}")
+    return value
+
+
+def positive_int(value: Any, name: str) -> int:
+    return integer(value, name, low=1)
+
+
+def number(value: Any, name: str, low: float | None = None, strict: bool = False, high: float | None = None) -> float:
+    """A finite real; ``low`` is an inclusive bound (exclusive with ``strict``), ``high`` exclusive."""
+    ok = not isinstance(value, bool) and isinstance(value, Real) and math.isfinite(value)
+    ok = ok and (low is None or (value > low if strict else value >= low)) and (high is None or value < high)
+    if not ok:
+        parts = []
+        if low is not None:
+            parts.append(f"{'>' if strict else '>='} {low}")
+        if high is not None:
+            parts.append(f"< {high}")
+        bound = f" {' and '.join(parts)}" if parts else ""
+        raise ValueError(f"{name}: expected a finite number{bound}, got {value!r}")
+    return float(value)
+
+
+def learning_rate(value: Any, name: str = "lr", allow_zero: bool = True) -> float:
+    """A finite learning rate, >= 0 (0 freezes a learner) or > 0 where a study needs it to learn."""
+    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value) or value < 0 or (
+        value == 0 and not allow_zero
+    ):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name}: expected a finite learning rate {bound}, got {value!r}")
+    return float(value)
+
+
+def choice(value: Any, name: str, options) -> str:
+    options = list(options)
+    if not isinstance(value, str) or value not in options:
+        raise ValueError(f"{name}: expected one of {options}, got {value!r}")
+    return value

@@ -1,0 +1,1 @@
+"""Studies: Table 1, the adaptation study, compute accounting and the one-command reproduction."""

@@ -1,0 +1,87 @@
+"""Typed configs of the studies (Table 1, the adaptation study, reproduce), validated once, passed whole."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .. import checks
+from ..agents.methods import METHODS, AgentParams
+from ..evaluation.adaptation import SETTINGS, check_protocol
+from ..evaluation.zero_shot import TEST_SPLITS
+from ..modules.backbones import BACKBONES
+from ..modules.heads import HEADS
+from ..training.config import ExperimentConfig
+
+
+@dataclass
+class AdaptParams(AgentParams):
+    """Methods and protocol of the adaptation study (the agents' learning settings: :class:`AgentParams`)."""
+
+    methods: list[str] = field(default_factory=lambda: ["linear", "blrhac", "online_transformer"])  #: any of agents.METHODS
+    episodes: int = 20  #: episodes with each person
+    switch_episode: int = 10  #: nonstationary: the last episode before the switch
+    seeds: int = 1  #: protocol seeds (seed, seed+1, ...); >= 2 adds CIs over seeds
+    num_people: int = 100  #: test people per split (at most the split's size)
+    splits: list[str] = field(default_factory=lambda: list(TEST_SPLITS))  #: splits to run
+
+    def __post_init__(self):
+        super().__post_init__()
+        for method in self.methods:
+            METHODS.check(method, "adapt.methods")
+        if not self.methods:
+            raise ValueError(f"adapt.methods: expected at least one of {METHODS.names()}")
+        check_protocol("nonstationary", self.episodes, self.switch_episode)
+        for name in ("seeds", "num_people"):
+            checks.positive_int(getattr(self, name), f"adapt.{name}")
+        for split in self.splits:
+            checks.choice(split, "adapt.splits", TEST_SPLITS)
+
+
+def expand_settings(setting: str) -> list[str]:
+    """``both`` means stationary and nonstationary."""
+    if setting == "both":
+        return list(SETTINGS)
+    checks.choice(setting, "setting", [*SETTINGS, "both"])
+    return [setting]
+
+
+@dataclass
+class ZeroShotConfig(ExperimentConfig):
+    """recipes/zero_shot.py: Table 1, every backbone x head per env, trained or reused."""
+
+    out_dir: str = "results/zero_shot-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables
+    backbones: list[str] = field(default_factory=BACKBONES.names)  #: psi backbones of the table (registry order)
+    heads: list[str] = field(default_factory=HEADS.names)  #: heads of the table (registry order)
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name in self.backbones:
+            BACKBONES.check(name, "backbones")
+        for name in self.heads:
+            HEADS.check(name, "heads")
+
+
+@dataclass
+class AdaptConfig(ExperimentConfig):
+    """recipes/adapt.py: online adaptation, Linear vs BLR-HAC vs Online Transformer (paper Figs 3-4)."""
+
+    out_dir: str = "results/adapt-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables, figures
+    setting: str = "both"  #: stationary, nonstationary or both
+    adapt: AdaptParams = field(default_factory=AdaptParams)  #: methods and protocol
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.settings = expand_settings(self.setting)
+
+
+@dataclass
+class ReproduceConfig(ZeroShotConfig):
+    """recipes/reproduce.py: generate, pretrain, Table 1, adaptation, compute, figures and report.md."""
+
+    out_dir: str = "results/reproduce-${env}-${scale}-seed${seed}"  #: everything goes here
+    setting: str = "both"  #: adaptation settings: stationary, nonstationary or both
+    adapt: AdaptParams = field(default_factory=AdaptParams)  #: methods and protocol
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.settings = expand_settings(self.setting)

@@ -1,0 +1,69 @@
+"""The layout of a study's out_dir, built here and nowhere else::
+
+    <out_dir>/config.json                         the resolved config (claim_out_dir)
+    <out_dir>/<env>/data/                         the env's dataset
+    <out_dir>/<env>/models/<backbone>-<head>/     best.pt, last.pt, metrics.json, logs
+    <out_dir>/*.csv, *.md, *.png                  the study's tables and figures
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from ..agents.methods import checkpoint_key
+
+#: Config fields that do not change results; an out_dir may be reused with other values of these.
+NON_RESULT_FIELDS = ("out_dir", "device", "progress", "logger", "hydra", "defaults")
+
+
+def env_dir(out_dir: str | Path, env: str) -> Path:
+    return Path(out_dir) / env
+
+
+def data_dir(out_dir: str | Path, env: str) -> Path:
+    return env_dir(out_dir, env) / "data"
+
+
+def model_dir(out_dir: str | Path, env: str, backbone: str, head: str) -> Path:
+    return env_dir(out_dir, env) / "models" / checkpoint_key(backbone, head)
+
+
+def best_checkpoint(out_dir: str | Path, env: str, backbone: str, head: str) -> Path:
+    return model_dir(out_dir, env, backbone, head) / "best.pt"
+
+
+def result_fields(cfg) -> dict[str, Any]:
+    """The config's fields that change results, as JSON primitives (what config.json records)."""
+    fields = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in NON_RESULT_FIELDS}
+    return json.loads(json.dumps({k: _plain(v) for k, v in fields.items()}, default=str))
+
+
+def _plain(value):
+    return dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
+
+
+def claim_out_dir(out_dir: str | Path, cfg) -> None:
+    """Record ``cfg``'s result fields in ``out_dir/config.json``; refuse an out_dir that holds another config's
+    results."""
+    out_dir = Path(out_dir)
+    wanted = result_fields(cfg)
+    path = out_dir / "config.json"
+    if path.is_file():
+        stored = json.loads(path.read_text())
+        if stored != wanted:
+            diff = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
+            raise FileExistsError(
+                f"out_dir {out_dir} holds results of another config (differs in {diff}); "
+                "choose another out_dir or remove it yourself"
+            )
+        return
+    if out_dir.exists() and any(out_dir.iterdir()):
+        raise FileExistsError(f"out_dir {out_dir} is not empty and has no config.json; choose another out_dir")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".config.json.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(wanted, indent=2, sort_keys=True))
+    os.replace(tmp, path)

@@ -1,0 +1,72 @@
+"""The zero-shot study behind Table 1: every backbone x head per env, trained or reused, plus reference rows."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from ..checkpoint import model_signature
+from ..data import Dataset
+from ..evaluation.zero_shot import REGIMES, TABLE_COLUMNS, TEST_SPLITS, evaluate_policy, fixed_theta_policy, random_reference, summary_row
+from ..population import make_population
+from ..presets import Preset
+from ..report.table1 import zero_shot_markdown
+from ..report.tables import write_csv, write_text
+from ..training.config import ExperimentConfig, PretrainConfig
+from ..training.logger import Loggers
+from ..training.pretrain import make_dataset, pretrain
+from . import layout
+from .config import ZeroShotConfig
+
+
+def pretrain_config(cfg: ExperimentConfig, preset: Preset, backbone: str, head: str) -> PretrainConfig:
+    """The pretraining run of one backbone x head inside a study's out_dir (see :mod:`.layout`)."""
+    shared = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(ExperimentConfig)}
+    return PretrainConfig(
+        **{**shared, "env": preset.name, "model": dataclasses.replace(cfg.model, backbone=backbone, head=head)},
+        data_dir=str(layout.data_dir(cfg.out_dir, preset.name)),
+        out_dir=str(layout.model_dir(cfg.out_dir, preset.name, backbone, head)),
+    )
+
+
+def train_or_reuse(cfg: PretrainConfig) -> dict[str, Any]:
+    """metrics.json of the run: reused when it matches, resumed when interrupted, trained otherwise."""
+    metrics = Path(cfg.out_dir) / "metrics.json"
+    if metrics.is_file():
+        stored = json.loads(metrics.read_text())
+        if stored.get("signature") == model_signature(cfg.preset, cfg.model):
+            return stored
+        raise FileExistsError(f"{metrics} belongs to another model config; choose another out_dir")
+    return pretrain(dataclasses.replace(cfg, resume=(Path(cfg.out_dir) / "last.pt").exists()))
+
+
+def reference_rows(preset: Preset, dataset: Dataset, seed: int, history: int) -> list[dict]:
+    """``random`` and ``population_mean`` rows for both test splits and both regimes."""
+    mean_theta = make_population(preset, seed).mean_theta
+    rows = []
+    for split in TEST_SPLITS:
+        for regime in REGIMES:
+            rows.append(summary_row(preset.name, "random", "-", split, regime, random_reference(dataset[split], regime)))
+            per_person = evaluate_policy(fixed_theta_policy(mean_theta), dataset[split], regime, history, seed=seed)
+            rows.append(summary_row(preset.name, "population_mean", "-", split, regime, per_person))
+    return rows
+
+
+def run_zero_shot_study(cfg: ZeroShotConfig) -> list[dict]:
+    """Train (or reuse) every backbone x head per env; write zero_shot.csv and zero_shot.md into ``cfg.out_dir``."""
+    out_dir = Path(cfg.out_dir)
+    rows = []
+    for preset in cfg.presets:
+        dataset = make_dataset(cfg, layout.data_dir(out_dir, preset.name), preset)
+        for backbone in cfg.backbones:
+            for head in cfg.heads:
+                rows += train_or_reuse(pretrain_config(cfg, preset, backbone, head))["zero_shot"]
+        rows += reference_rows(preset, dataset, cfg.seed, cfg.model.history)
+    write_csv(out_dir / "zero_shot.csv", rows, TABLE_COLUMNS)
+    write_text(out_dir / "zero_shot.md", zero_shot_markdown(rows))
+    loggers = Loggers(cfg.logger, out_dir, f"zero-shot-{'-'.join(p.name for p in cfg.presets)}-seed{cfg.seed}")
+    loggers.log_table("zero_shot/table", TABLE_COLUMNS, [[r[c] for c in TABLE_COLUMNS] for r in rows])
+    loggers.close()
+    return rows

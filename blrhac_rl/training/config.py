@@ -1,0 +1,142 @@
+"""Typed configs of pretraining, validated once in ``__post_init__`` and passed whole.
+
+Hydra builds them from the command line (``blrhac_rl.config`` registers them); Python users construct them
+directly. A config that exists is a valid config: nothing downstream re-checks its fields.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from .. import checks
+from ..data.generate import SCALES, DatasetScale
+from ..modules.model import ModelConfig
+from ..objectives.bc import BC_LOSSES
+from ..presets import Preset, load_preset
+
+LOGGER_BACKENDS = ("wandb", "csv", "tensorboard")
+WANDB_MODES = ("offline", "online", "disabled")
+
+
+@dataclass
+class OptimConfig:
+    """AdamW settings (the authors: batch 640, weight decay 1e-4)."""
+
+    lr: float = 1e-3  #: AdamW learning rate
+    weight_decay: float = 1e-4  #: AdamW weight decay
+    batch_size: int = 128  #: history windows per step (authors: 640)
+    grad_clip: float = 1.0  #: max gradient norm (0 = no clipping)
+
+    def __post_init__(self):
+        checks.number(self.lr, "optim.lr", low=0, strict=True)
+        checks.number(self.weight_decay, "optim.weight_decay", low=0)
+        checks.positive_int(self.batch_size, "optim.batch_size")
+        checks.number(self.grad_clip, "optim.grad_clip", low=0)
+
+
+#: The authors' optimiser settings: AdamW, batch 640, weight decay 1e-4 (their learning rate was swept in
+#: 1e-3..1e-6 per model and env and is not reported, so the default 1e-3 stays).
+AUTHORS_OPTIM = OptimConfig(batch_size=640, weight_decay=1e-4)
+
+
+@dataclass
+class TrainConfig:
+    """How long to train and when to evaluate."""
+
+    max_steps: int = 600  #: optimiser steps at most (quick CPU default; paper runs use far more)
+    eval_interval: int = 50  #: steps between evaluations on the eval split (and `last` checkpoints)
+    eval_windows: int = 1024  #: eval-split decisions scored at every evaluation (a fixed random subset)
+    patience: int = 10  #: evaluations without improvement before early stopping
+    log_interval: int = 10  #: steps between train/ metric logs
+    interrupt_after: int = 0  #: stop as if interrupted after this many steps (0 = never); resume=true continues
+
+    def __post_init__(self):
+        for name in ("max_steps", "eval_interval", "eval_windows", "patience", "log_interval"):
+            checks.positive_int(getattr(self, name), f"train.{name}")
+        checks.integer(self.interrupt_after, "train.interrupt_after", low=0)
+
+
+@dataclass
+class LoggerConfig:
+    """Where metrics go."""
+
+    backends: list[str] = field(default_factory=lambda: ["wandb", "csv"])  #: any of wandb, csv, tensorboard
+    project: str = "blrhac-rl"  #: wandb project
+    wandb_mode: str = "offline"  #: offline (default, no account needed), online, or disabled
+    log_env_packages: bool = True  #: let wandb record installed packages (tests turn it off)
+
+    def __post_init__(self):
+        unknown = sorted(set(self.backends) - set(LOGGER_BACKENDS))
+        if unknown:
+            raise ValueError(f"logger.backends: unknown {unknown}; expected some of {list(LOGGER_BACKENDS)}")
+        checks.choice(self.wandb_mode, "logger.wandb_mode", WANDB_MODES)
+
+
+def resolve_device(device: str) -> torch.device:
+    """``auto`` means CUDA when present, else CPU; anything else is passed to torch."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        return torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"device: expected auto, cpu, cuda or cuda:N, got {device!r}") from None
+
+
+#: ``env=all`` in the studies: the paper's three envs.
+PAPER_ENVS = ("small", "medium", "large")
+
+
+@dataclass
+class ExperimentConfig:
+    """Fields shared by every recipe that pretrains psi (pretrain, zero_shot, adapt, reproduce)."""
+
+    env: str = "small"  #: a preset name or YAML path (studies: a comma-separated list, or all = small, medium, large)
+    scale: str = "quick"  #: dataset scale (quick or paper; Python callers may pass a DatasetScale)
+    seed: int = 0  #: seeds data, initialisation, batches, dropout and the protocols
+    device: str = "auto"  #: auto = CUDA when present, else CPU
+    progress: bool = True  #: show progress bars
+    model: ModelConfig = field(default_factory=ModelConfig)  #: model sizes (group: model=small or model=authors)
+    optim: OptimConfig = field(default_factory=OptimConfig)  #: AdamW settings (group: optim=default or optim=authors)
+    train: TrainConfig = field(default_factory=TrainConfig)  #: steps, evaluation, early stopping
+    logger: LoggerConfig = field(default_factory=LoggerConfig)  #: wandb / csv / tensorboard
+
+    def __post_init__(self):
+        if not isinstance(self.scale, DatasetScale):
+            checks.choice(self.scale, "scale", SCALES)
+        checks.integer(self.seed, "seed")
+        resolve_device(self.device)
+        names = list(PAPER_ENVS) if self.env == "all" else [e for e in str(self.env).split(",") if e]
+        if not names:
+            raise ValueError("env: expected a preset name, a comma-separated list, or all")
+        self._presets = [load_preset(name) for name in names]
+
+    @property
+    def presets(self) -> list[Preset]:
+        """The env's presets, loaded once when the config was made."""
+        return self._presets
+
+    @property
+    def torch_device(self) -> torch.device:
+        return resolve_device(self.device)
+
+
+@dataclass
+class PretrainConfig(ExperimentConfig):
+    """recipes/pretrain.py: behaviour-cloning pretraining of one backbone x head (paper Alg. 3)."""
+
+    loss: str = "bc"  #: pretraining loss module, by registry name (objectives.bc.BC_LOSSES)
+    data_dir: str = "results/${env}-${scale}-seed${seed}/data"  #: dataset (generated when missing)
+    out_dir: str = "results/${env}-${scale}-seed${seed}/models/${model.backbone}-${model.head}"  #: checkpoints, metrics
+    resume: bool = False  #: continue an interrupted run from out_dir/last.pt
+
+    def __post_init__(self):
+        super().__post_init__()
+        if len(self.presets) != 1:
+            raise ValueError(f"env: pretraining takes one preset, got {self.env!r}")
+        BC_LOSSES.check(self.loss, "loss")
+
+    @property
+    def preset(self) -> Preset:
+        return self.presets[0]

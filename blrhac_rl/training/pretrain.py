@@ -1,0 +1,214 @@
+"""Behaviour-cloning pretraining of psi (paper Alg. 3): the factories, ``train_step`` / ``evaluate``, and the loop.
+
+:func:`pretrain` reads like a pytorch/rl sota recipe: it wires :func:`make_dataset`, :func:`make_replay_buffer`,
+:func:`make_model`, :func:`make_loss`, :func:`make_optimizer` and :func:`make_logger`, then runs
+sample -> loss -> backward -> step -> evaluate -> checkpoint in plain sight. ``recipes/pretrain.py`` and the
+studies (Table 1, the adaptation study, reproduce) all pretrain through it, so there is one loop.
+
+Randomness is counter-based: the batch and the dropout masks of step ``t`` come from streams named by
+(seed, t), so a run resumed from its ``last`` checkpoint replays exactly what the uninterrupted run would have
+done, and the loop stays a plain single-process loop that DDP could wrap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torchrl.objectives import LossModule
+
+from .. import keys
+from ..checkpoint import load_checkpoint, load_model, model_signature, save_checkpoint
+from ..data import Dataset, generate_dataset, load_dataset
+from ..data.dataset import SplitData
+from ..evaluation.zero_shot import zero_shot_rows
+from ..modules.model import PreferenceModel
+from ..modules.model import make_model as build_model
+from ..objectives.bc import BC_LOSSES
+from ..presets import Preset
+from ..progress import progress_bar
+from ..seeding import derive_seed, generator
+from .config import ExperimentConfig, PretrainConfig
+from .logger import Loggers
+
+
+# ---------------------------------------------------------------------------------------------- factories
+def make_dataset(cfg: ExperimentConfig, data_dir: str | Path, preset: Preset) -> Dataset:
+    """The dataset of ``preset`` at ``cfg.scale`` / ``cfg.seed`` in ``data_dir``: generated when missing, reused when
+    its manifest matches, refused when it was made with another preset, scale or seed."""
+    generate_dataset(preset, cfg.scale, cfg.seed, data_dir, progress=cfg.progress)
+    return load_dataset(data_dir, preset=preset)
+
+
+def make_model(cfg: ExperimentConfig, preset: Preset, device: torch.device) -> PreferenceModel:
+    """psi for ``preset``, initialised from the seed stream named by its backbone and head."""
+    torch.manual_seed(derive_seed(cfg.seed, "init", cfg.model.backbone, cfg.model.head))
+    return build_model(preset, cfg.model).to(device)
+
+
+def make_loss(cfg: PretrainConfig, model: PreferenceModel) -> LossModule:
+    return BC_LOSSES[cfg.loss](model)
+
+
+def make_optimizer(cfg: ExperimentConfig, model: torch.nn.Module) -> torch.optim.Optimizer:
+    return torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+
+
+def make_logger(cfg: ExperimentConfig, log_dir: str | Path, run_name: str) -> Loggers:
+    return Loggers(cfg.logger, log_dir, run_name, config=_plain(cfg))
+
+
+def _plain(cfg) -> dict[str, Any]:
+    """The config as JSON-able primitives (what wandb records)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+
+
+class _Windows:
+    """Placeholder sampler (replaced by the replay buffer of data.sampler)."""
+
+    def __init__(self, split, batch_size, history, seed):
+        self.split, self.batch_size, self.history, self.seed = split, batch_size, history, seed
+
+    def sample(self, step):
+        index = torch.randint(len(self.split), (self.batch_size,), generator=generator(self.seed, "batch", step))
+        return self.split.windows(index, self.history, cross_episode=True)
+
+
+def make_replay_buffer(split, batch_size, history, seed):
+    return _Windows(split, batch_size, history, seed)
+
+
+# ---------------------------------------------------------------------------------------------- step / eval
+def train_step(loss_module: LossModule, optimizer: torch.optim.Optimizer, batch: TensorDict, grad_clip: float) -> TensorDict:
+    """One optimiser step on ``batch``; returns the loss module's detached outputs."""
+    out = loss_module(batch)
+    optimizer.zero_grad(set_to_none=True)
+    out["loss_bc"].backward()
+    if grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(loss_module.parameters(), grad_clip)
+    optimizer.step()
+    return out.detach()
+
+
+@torch.no_grad()
+def evaluate(model, split: SplitData, index: torch.Tensor, history: int, device, batch_size: int = 1024) -> float:
+    """Accuracy of the greedy (argmax) decision on fixed windows of ``split``; the model's mode is restored."""
+    was_training = model.training
+    model.eval()
+    correct = 0
+    for start in range(0, len(index), batch_size):
+        batch = split.windows(index[start : start + batch_size], history, cross_episode=True).to(device)
+        logits = model(batch)[keys.LOGITS]
+        correct += int((logits.argmax(-1) == batch[keys.CORRECTION]).sum())
+    model.train(was_training)
+    return correct / len(index)
+
+
+def eval_indices(split: SplitData, cfg: ExperimentConfig) -> torch.Tensor:
+    """The fixed eval-split decisions scored at every evaluation (the same for every run of one seed)."""
+    return torch.randperm(len(split), generator=generator(cfg.seed, "eval_windows"))[: cfg.train.eval_windows]
+
+
+@dataclass
+class TrainState:
+    """Where a run is: what ``last.pt`` stores beside the weights, so a resumed run continues exactly."""
+
+    step: int = 0
+    best: float = -1.0  #: best eval accuracy so far
+    since_best: int = 0  #: evaluations since it improved
+    elapsed: float = 0.0  #: training seconds before this process
+
+    def record(self, accuracy: float) -> bool:
+        """Count one evaluation; True when it is a new best."""
+        improved = accuracy > self.best
+        self.best, self.since_best = (accuracy, 0) if improved else (self.best, self.since_best + 1)
+        return improved
+
+    def save(self, path: Path, signature: dict, model, optimizer, elapsed: float) -> None:
+        extra = {"since_best": self.since_best, "elapsed": elapsed}
+        save_checkpoint(path, {"signature": signature, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                               "step": self.step, "best": self.best, "extra": extra})
+
+    @classmethod
+    def load(cls, path: Path, signature: dict, model, optimizer) -> "TrainState":
+        state = load_checkpoint(path, expected_signature=signature)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        return cls(state["step"], state["best"], state["extra"]["since_best"], state["extra"]["elapsed"])
+
+
+# ---------------------------------------------------------------------------------------------- the loop
+def pretrain(cfg: PretrainConfig) -> dict[str, Any]:
+    """Train psi by behaviour cloning; writes ``best.pt``, ``last.pt`` and ``metrics.json`` into ``cfg.out_dir``."""
+    preset, device, out_dir = cfg.preset, cfg.torch_device, Path(cfg.out_dir)
+    best_path, last_path = out_dir / "best.pt", out_dir / "last.pt"
+    if not cfg.resume and any(out_dir.glob("*.pt")):
+        raise FileExistsError(f"out_dir {out_dir} already holds checkpoints; pass resume=true to continue it or choose another out_dir")
+    signature = model_signature(preset, cfg.model)
+    k, patience = cfg.model.history, cfg.train.patience
+
+    dataset = make_dataset(cfg, cfg.data_dir, preset)
+    buffer = make_replay_buffer(dataset["train"], cfg.optim.batch_size, k, cfg.seed)
+    eval_split, eval_index = dataset["eval"], eval_indices(dataset["eval"], cfg)
+    model = make_model(cfg, preset, device)
+    loss_module = make_loss(cfg, model)
+    optimizer = make_optimizer(cfg, model)
+    state = TrainState.load(last_path, signature, model, optimizer) if cfg.resume and last_path.exists() else TrainState()
+    run_name = f"pretrain-{preset.name}-{cfg.model.backbone}-{cfg.model.head}-seed{cfg.seed}"
+    logger = make_logger(cfg, out_dir, run_name)
+
+    model.train()
+    start = time.perf_counter() - state.elapsed
+    bar = progress_bar(cfg.progress, total=cfg.train.max_steps, initial=state.step, desc=run_name, unit="step")
+    while state.step < cfg.train.max_steps and state.since_best < patience:
+        batch = buffer.sample(state.step).to(device)
+        torch.manual_seed(derive_seed(cfg.seed, "dropout", state.step))
+        out = train_step(loss_module, optimizer, batch, cfg.optim.grad_clip)
+        state.step += 1
+        bar.update(1)
+        if state.step % cfg.train.log_interval == 0:
+            logger.log_metrics({"train/loss": out["loss_bc"].item(), "train/accuracy": out["accuracy"].item()}, state.step)
+        if state.step % cfg.train.eval_interval == 0 or state.step == cfg.train.max_steps:
+            accuracy = evaluate(model, eval_split, eval_index, k, device)
+            improved = state.record(accuracy)
+            now = time.perf_counter() - start
+            logger.log_metrics({"eval/accuracy": accuracy, "eval/best_accuracy": state.best, "time/train_s": now}, state.step)
+            bar.set_postfix(eval_acc=f"{accuracy:.3f}", best=f"{state.best:.3f}")
+            if improved:
+                save_checkpoint(best_path, {"signature": signature, "model": model.state_dict(), "step": state.step})
+            state.save(last_path, signature, model, optimizer, now)
+        interrupted = cfg.train.interrupt_after and cfg.train.interrupt_after <= state.step < cfg.train.max_steps
+        if interrupted and state.since_best < patience:
+            bar.close()
+            logger.close()
+            return {"interrupted_at": state.step}
+    bar.close()
+
+    best = load_model(best_path, preset, cfg.model, device)
+    rows = zero_shot_rows(lambda b: best(b)[keys.LOGITS], dataset, preset.name, cfg.model, device)
+    for row in rows:
+        logger.log_metrics({f"eval/{row['split']}/{row['regime']}/accuracy": row["accuracy"]}, state.step)
+    logger.close()
+    result = {
+        "signature": signature,
+        "steps": state.step,
+        "best_eval_accuracy": state.best,
+        "stopped_early": state.since_best >= patience,
+        "train_seconds": time.perf_counter() - start,
+        "zero_shot": rows,
+    }
+    _write_json(out_dir / "metrics.json", result)
+    return result
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)

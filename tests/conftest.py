@@ -1,0 +1,6 @@
+"""Lets tests import the shared oracles in ``tests/paper_rules.py``."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
