@@ -4,31 +4,36 @@ parameters on the person's data between episodes, keep the per-decision computat
 During an episode the agent acts with its current copy of the pretrained ``prior``-head model on the live
 history (theta_hat = M(history)) and does not learn; it only stores every decision's window together with the
 person's correction. At :meth:`~OnlineTransformerAgent.end_episode` it takes ``sgd_steps`` plain SGD steps
-(``torch.optim.SGD``, no momentum or weight decay; the paper sweeps lr in 1e-2..1e-5 and uses five steps) on
-**all** of the model's parameters, each step on the full batch of everything collected from that person so
-far (every window of every episode), with the behaviour-cloning cross-entropy of
-:mod:`blrhac_rl.objectives.bc`: ``mean_t -log softmax(logits_t)[a_c_t]`` over the vacant locations.
+(``torch.optim.SGD``'s update without momentum or weight decay; the paper sweeps lr in 1e-2..1e-5 and uses
+five steps) on **all** of the model's parameters, each step on the full batch of everything collected from
+that person so far (every window of every episode), with the behaviour-cloning cross-entropy of
+:mod:`blrhac_rl.objectives.bc` (:func:`~blrhac_rl.objectives.bc.bc_nll`):
+``mean_t -log softmax(logits_t)[a_c_t]`` over the vacant locations.
 
 One model per person
 --------------------
-Each batch element is a different person, so each has its own copy of the parameters. The copies are stored
-*stacked*: every parameter of shape S is one tensor of shape (B, *S) (:attr:`OnlineTransformerAgent.params`).
-The model is run with ``torch.func.functional_call`` under ``torch.func.vmap`` over that leading dimension, both
-to act (one window per person) and to fine-tune (``vmap(grad(loss))``: person i's gradient is computed from
-person i's parameters and data only, so batch elements stay independent). The per-person gradients are written
-into the stacked tensors' ``.grad`` and one ``torch.optim.SGD`` step updates all people at once, which is
-exactly B independent SGD steps.
+Each batch element is a different person, so each has its own copy of the parameters: one TensorDict of batch
+size [B] (:attr:`OnlineTransformerAgent.params`, keys as ``model.state_dict()`` has them, nested), made by
+expanding ``TensorDict.from_module(model)``'s parameters to [B]. The model is run under ``torch.func.vmap`` over
+that batch dimension with ``params.to_module(model)`` inside the vmapped function, both to act (one window per
+person) and to fine-tune (``vmap(grad(loss))`` over the TensorDict: person i's gradient is computed from person
+i's parameters and data only, so batch elements stay independent). The loss is the shared
+:func:`~blrhac_rl.objectives.bc.bc_nll`, averaged over the person's (kept) decisions. One in-place
+``params.add_(grads, alpha=-lr)`` then updates all people at once: that is exactly what ``torch.optim.SGD``
+without momentum or weight decay does to each parameter, so it is B independent SGD steps, without the
+optimizer's requirement of leaf tensors carrying ``.grad``. Buffers (e.g. the causal mask, the token tables,
+non-persistent ones included) are not fine-tuned, so they are not copied per person: they stay on the model and
+every person's call reads them there.
 
 Cost: one update is ``sgd_steps`` forward+backward passes over B * T windows of K steps (T = decisions
 collected from each person so far), i.e. the compute of fine-tuning B separate models, but batched: no Python
 loop over people and no B deep copies of the module. Measured on the ``small`` preset (N = 5 steps per episode)
-with the default ``ModelConfig`` (transformer, d_model 64, 2 layers, K = 50) on 2 CPU cores, 5 SGD steps:
-B = 100 people, T = 5 / 10 / 20 windows each: about 2.9 / 5.7 / 12.7 s per update (~1.3 ms per window per SGD
-step, growing linearly with T, so a 20-episode protocol spends about 11 min in updates); B = 1: 0.15-0.2 s. A
-Python loop over per-person deep copies with ``torch.optim.SGD`` was 1.6-6x slower. Memory is bounded by running
-``vmap`` in chunks of people (``chunk_windows`` windows per chunk); the parameters take B times the model's
-size. On CPU the fused attention kernel has no vmap batching rule, so PyTorch loops over people inside that one
-kernel (its "performance drop" warning, silenced here); the result is the same.
+with the default ``ModelConfig`` (transformer, d_model 32, 2 layers, K = 50) on 2 shared CPU cores, 5 SGD
+steps: B = 100 people, T = 5 / 10 / 20 windows each: about 0.7 / 1.4 / 3.3 s per update (~0.3 ms per window
+per SGD step, growing about linearly with T); B = 1: 0.05-0.08 s. Memory is bounded by running ``vmap`` in
+chunks of people (``chunk_windows`` windows per chunk); the parameters take B times the model's size. On CPU
+the fused attention kernel has no vmap batching rule, so PyTorch loops over people inside that one kernel (its
+"performance drop" warning, silenced here); the result is the same.
 
 The model is fine-tuned in eval mode (no dropout): the update is a deterministic function of the person's
 data, which keeps people independent and runs reproducible.
@@ -41,26 +46,16 @@ import warnings
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torch.func import functional_call, grad, vmap
+from torch.func import grad, vmap
 
 from .. import keys
 from ..data.live import LiveHistory
+from ..objectives.bc import bc_nll
 from ..objectives.online import check_lr
 from .base import Agent
 from .blrhac import check_prior_model, correction_of
 
 _FALLBACK_WARNING = r".*performance drop because we have not yet implemented the batching rule.*"
-
-
-class _Tensors(torch.nn.Module):
-    """``model.forward_tensors`` as a module ``forward`` (what ``functional_call`` runs)."""
-
-    def __init__(self, model: torch.nn.Module):
-        super().__init__()
-        self.model = model
-
-    def forward(self, *inputs: torch.Tensor):
-        return self.model.module(*inputs)
 
 
 class OnlineTransformerAgent(Agent):
@@ -109,20 +104,16 @@ class OnlineTransformerAgent(Agent):
         self.sgd_steps, self.chunk_windows, self.batch_windows = sgd_steps, chunk_windows, batch_windows
         net = copy.deepcopy(model).to(self.device).eval()
         net.requires_grad_(False)
-        self.model = net  #: the architecture (its own weights stay the pretrained ones)
-        self._module = _Tensors(net)
+        self.model = net  #: the architecture and the buffers (its own weights stay the pretrained ones)
         self.in_keys = list(net.in_keys)
-        #: the pretrained weights, one (unbatched) tensor per parameter name
-        self.pretrained = {name: p.detach().clone() for name, p in self._module.named_parameters()}
-        self._buffers = {name: b for name, b in self._module.named_buffers()}
-        b = self.batch_size
-        #: per-person parameters: name -> leaf tensor (B, *shape)
-        self.params = {
-            name: p.unsqueeze(0).repeat(b, *([1] * p.dim())).requires_grad_(True)
-            for name, p in self.pretrained.items()
-        }
-        self.optimizer = torch.optim.SGD(list(self.params.values()), lr=self.lr) if self.lr > 0 else None
-        self.history = LiveHistory(b, net.config.history, self.num_objects, self.num_locations, device=self.device)
+        names = [tuple(name.split(".")) for name, _ in net.named_parameters()]
+        #: the pretrained weights: the model's parameters as an unbatched TensorDict (buffers stay on the model)
+        self.pretrained = TensorDict.from_module(net).select(*names).detach().clone()
+        #: per-person parameters: the pretrained TensorDict expanded to batch size [B] (one copy per person)
+        self.params = self.pretrained.expand(self.batch_size).clone()
+        self.history = LiveHistory(
+            self.batch_size, net.config.history, self.num_objects, self.num_locations, device=self.device
+        )
         self._window: TensorDict | None = None
         self._episode: list[TensorDict] = []  # this episode's (window, label) per decision, each (B,)
         self.data: TensorDict | None = None  #: everything collected so far, (B, T); ``weight`` False = forgotten
@@ -134,9 +125,7 @@ class OnlineTransformerAgent(Agent):
         rows = self._rows(mask)
         bool_mask = torch.zeros(self.batch_size, dtype=torch.bool, device=self.device)
         bool_mask[rows] = True
-        with torch.no_grad():
-            for name, p in self.params.items():
-                p[rows] = self.pretrained[name]
+        self.params[rows] = self.pretrained.expand(len(rows))
         self.history.clear(bool_mask)
         self._window = None
         for step in self._episode:
@@ -149,8 +138,10 @@ class OnlineTransformerAgent(Agent):
             self._episode = []
 
     # ------------------------------------------------------------------ the model, per person
-    def _run(self, params: dict[str, torch.Tensor], *inputs: torch.Tensor):
-        return functional_call(self._module, (params, self._buffers), inputs)
+    def _run(self, params: TensorDictBase, *inputs: torch.Tensor):
+        """One person's model: their parameters swapped into the shared module for this call only."""
+        with params.to_module(self.model):
+            return self.model.module(*inputs)
 
     def forward(self, inputs: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor]:
         """logits (B, T, L) and theta_hat (B, T, O, L) of every person's own model on their windows (B, T, ...)."""
@@ -183,9 +174,9 @@ class OnlineTransformerAgent(Agent):
         return TensorDict({"accuracy": accuracy}, batch_size=[])
 
     def _loss(self, params, inputs, label, weight):
-        """One person's BC cross-entropy: weighted mean over their windows of -log softmax(logits)[a_c]."""
+        """One person's BC loss: :func:`bc_nll` averaged over their kept (``weight``) windows."""
         logits, _ = self._run(params, *inputs)
-        nll = -torch.log_softmax(logits, dim=-1).gather(-1, label.unsqueeze(-1)).squeeze(-1)
+        nll = bc_nll(logits, label)
         w = weight.to(nll.dtype)
         loss = (nll * w).sum() / w.sum().clamp_min(1.0)
         return loss, loss.detach()
@@ -197,7 +188,7 @@ class OnlineTransformerAgent(Agent):
             block = torch.stack(self._episode, dim=1)
             self.data = block if self.data is None else torch.cat([self.data, block], dim=1)
             self._episode = []
-        if self.data is None or self.optimizer is None or self.sgd_steps == 0:
+        if self.data is None or self.lr == 0 or self.sgd_steps == 0:
             return
         self.fine_tune(self.data, self.sgd_steps)
 
@@ -215,17 +206,15 @@ class OnlineTransformerAgent(Agent):
                 batch = data[:, columns]
             inputs = tuple(batch.get(key) for key in self.in_keys)
             label, weight = batch.get(keys.CORRECTION), batch.get("weight")
-            params = {name: p.detach() for name, p in self.params.items()}
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message=_FALLBACK_WARNING)
-                grads, loss = per_person(params, inputs, label, weight)
-            for name, p in self.params.items():
-                p.grad = grads[name]
-            self.optimizer.step()
-            self.optimizer.zero_grad(set_to_none=True)
+                grads, loss = per_person(self.params, inputs, label, weight)
+            with torch.no_grad():
+                self.params.add_(grads, alpha=-self.lr)  # torch.optim.SGD's step (no momentum/decay), per person
             self.last_loss = loss
 
     def person_state(self, index: int) -> dict[str, torch.Tensor]:
-        """The current weights of person ``index``'s model (a state dict of the wrapped model)."""
-        prefix = "model."
-        return {name[len(prefix):]: p[index].detach().clone() for name, p in self.params.items()}
+        """Person ``index``'s current model as a state dict of the wrapped model (loads into a copy of it)."""
+        state = {name: value.clone() for name, value in self.model.state_dict().items()}
+        state.update(self.params[index].flatten_keys(".").clone().to_dict())
+        return state

@@ -1,6 +1,6 @@
 """Loss modules: behaviour cloning for pretraining (:mod:`.bc`) and the online update rules (:mod:`.online`)."""
 
-from .bc import BC_LOSSES, BCLoss, make_bc_loss
+from .bc import BC_LOSSES, BCLoss, bc_nll, make_bc_loss
 from .online import ONLINE_LOSSES, LogisticLoss, OnlineLoss, PerceptronLoss, make_online_loss
 
 __all__ = [
@@ -10,6 +10,7 @@ __all__ = [
     "LogisticLoss",
     "OnlineLoss",
     "PerceptronLoss",
+    "bc_nll",
     "make_bc_loss",
     "make_online_loss",
 ]

@@ -5,6 +5,9 @@ location logits and the corrected location a_c: ``loss_bc = mean_b -log softmax(
 ``prior`` head the logits are ``theta_hat[a_h, :]``, so this is the paper's ``p(a_c) log q(a_r)`` with
 ``q(a_r) = phi_h(a_h) M(s, a_h, k) phi_r(A_r)``.
 
+The per-decision term is :func:`bc_nll`, which the Online Transformer baseline
+(:mod:`blrhac_rl.agents.online_transformer`) fine-tunes with too.
+
 Occupied locations carry -inf logits. Their probability is exactly 0, they add nothing to the loss and get a
 zero gradient; a label on an occupied location (which would make the loss infinite) is refused.
 """
@@ -19,6 +22,16 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule
 
 from .. import keys
+
+
+def bc_nll(logits: torch.Tensor, correction: torch.Tensor) -> torch.Tensor:
+    """Per-decision BC loss ``-log softmax(logits)[a_c]`` of shape ``logits.shape[:-1]``.
+
+    The one definition shared by :class:`BCLoss` and the Online Transformer's per-person fine-tuning. It does no
+    validation (no data-dependent Python checks), so it runs under ``torch.func.vmap``/``grad``; callers check
+    the labels (``correction`` integer, in range, on a vacant location) themselves.
+    """
+    return -torch.log_softmax(logits, dim=-1).gather(-1, correction.unsqueeze(-1)).squeeze(-1)
 
 
 class BCLoss(LossModule):
@@ -78,9 +91,9 @@ class BCLoss(LossModule):
             raise ValueError(f"{tk.correction}: expected locations in [0, {num_locations})")
         if not bool(mask.gather(-1, corr.unsqueeze(-1)).all()):
             raise ValueError(f"{tk.correction}: a corrected location is occupied in {tk.action_mask}")
-        log_p = torch.log_softmax(logits, dim=-1)
-        nll = -log_p.gather(-1, corr.unsqueeze(-1)).squeeze(-1)
+        nll = bc_nll(logits, corr)
         with torch.no_grad():
+            log_p = torch.log_softmax(logits, dim=-1)
             p = log_p.exp()
             entropy = -(p * log_p.masked_fill(~mask, 0.0)).sum(-1)
             accuracy = (logits.argmax(-1) == corr).float()

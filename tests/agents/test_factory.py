@@ -28,8 +28,8 @@ def test_blrhac_and_online_transformer_load_the_transformer(checkpoints, transfo
         assert torch.equal(agent.psi.state_dict()[k], v), k
     ot = make_agent("online_transformer", "small", B, checkpoints=checkpoints, sgd_steps=3, seed=1)
     assert isinstance(ot, OnlineTransformerAgent) and ot.sgd_steps == 3 and ot.lr == 1e-3
-    for name, v in ot.pretrained.items():
-        assert torch.equal(v, transformer.state_dict()[name.removeprefix("model.")]), name
+    for name, v in ot.pretrained.flatten_keys(".").items():
+        assert torch.equal(v, transformer.state_dict()[name]), name
     # the agent's own name is accepted as the key too
     by_name = make_agent("blrhac", "small", B, checkpoints={"blrhac": checkpoints["transformer-prior"]})
     assert isinstance(by_name, BLRHACAgent)

@@ -4,6 +4,7 @@ import copy
 
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.envs.utils import step_mdp
 
 import blrhac_rl
@@ -12,8 +13,18 @@ from blrhac_rl.agents import OnlineTransformerAgent
 from blrhac_rl.data.live import LiveHistory
 from blrhac_rl.evaluation.compute import count_flops
 from blrhac_rl.modules.model import ModelConfig, make_model
+from blrhac_rl.objectives import BCLoss, bc_nll
 
 B = 4
+
+
+def leaves(params):
+    """name -> tensor of every parameter in a (stacked) parameter TensorDict."""
+    return dict(params.items(include_nested=True, leaves_only=True))
+
+
+def same(a, b) -> bool:
+    return bool((a == b).all())
 
 
 def make_env(batch_size=B, seed=0):
@@ -36,20 +47,22 @@ def test_runs_end_to_end_and_fine_tunes_between_episodes(transformer):
     env = make_env()
     agent = OnlineTransformerAgent(transformer, B, lr=1e-2, sgd_steps=5)
     agent.begin()
-    pretrained = {k: v.clone() for k, v in agent.params.items()}
+    assert agent.params.batch_size == (B,)
+    names = {tuple(name.split(".")) for name, _ in transformer.named_parameters()}
+    assert set(leaves(agent.params)) == names == set(leaves(agent.pretrained))  # parameters only, model's names
+    pretrained = agent.params.clone()
     for episode in range(2):
-        frozen = {k: v.detach().clone() for k, v in agent.params.items()}
+        frozen = agent.params.clone()
         _, accuracy = play_episode(env, agent)
         assert 0.0 <= accuracy <= 1.0
-        for k, v in agent.params.items():  # no learning during the episode
-            assert torch.equal(v, frozen[k]), k
+        assert same(agent.params, frozen)  # no learning during the episode
         agent.end_episode()
         assert agent.data.batch_size == (B, (episode + 1) * env.preset.horizon)
         assert agent.last_loss.shape == (B,) and bool(torch.isfinite(agent.last_loss).all())
-    moved = [k for k, v in agent.params.items() if not torch.equal(v, pretrained[k])]
-    assert len(moved) == len(pretrained)  # SGD on ALL the model's parameters (every one gets a gradient here)
+    moved = [k for k, v in leaves(agent.params).items() if not torch.equal(v, pretrained.get(k))]
+    assert len(moved) == len(names)  # SGD on ALL the model's parameters (every one gets a gradient here)
     for i in range(B):
-        assert any(not torch.equal(v[i], pretrained[k][i]) for k, v in agent.params.items())
+        assert not same(agent.params[i], pretrained[i])
 
 
 def test_acts_with_psi_on_the_history_before_fine_tuning(transformer):
@@ -71,6 +84,23 @@ def test_acts_with_psi_on_the_history_before_fine_tuning(transformer):
         mirror.new_episode()
 
 
+def sgd_on_a_copy(transformer, state, person, lr, batches):
+    """The oracle: torch.optim.SGD on a plain copy of the model loaded with ``state``, one step per batch of
+    ``person``'s decisions (column indices)."""
+    model = copy.deepcopy(transformer).eval()
+    model.load_state_dict(state)
+    model.requires_grad_(True)
+    opt = torch.optim.SGD(model.parameters(), lr=lr)
+    for columns in batches:
+        batch = person[columns]
+        logits, _ = model.module(*(batch.get(k) for k in model.in_keys))
+        loss = torch.nn.functional.cross_entropy(logits, batch.get(keys.CORRECTION))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return model.state_dict()
+
+
 def test_fine_tuning_is_plain_sgd_on_a_per_person_copy(transformer):
     """The vectorised update equals torch.optim.SGD on a deep copy of the model, person by person."""
     env = make_env()
@@ -81,22 +111,68 @@ def test_fine_tuning_is_plain_sgd_on_a_per_person_copy(transformer):
         play_episode(env, agent)
         before = [agent.person_state(i) for i in range(B)]
         agent.end_episode()
-    data = agent.data
+    assert set(before[0]) == set(transformer.state_dict())  # a state dict of the wrapped model
+    t = agent.data.shape[1]
     for i in range(B):
-        model = copy.deepcopy(transformer).eval()
-        model.load_state_dict(before[i])
-        model.requires_grad_(True)
-        opt = torch.optim.SGD(model.parameters(), lr=lr)
-        person = data[i]
-        for _ in range(steps):
-            logits, _ = model.module(*(person.get(k) for k in model.in_keys))
-            loss = torch.nn.functional.cross_entropy(logits, person.get(keys.CORRECTION))
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+        expected = sgd_on_a_copy(transformer, before[i], agent.data[i], lr, [torch.arange(t)] * steps)
         after = agent.person_state(i)
-        for k, v in model.state_dict().items():
+        for k, v in expected.items():
             torch.testing.assert_close(after[k], v, rtol=1e-4, atol=1e-6, msg=f"person {i}, {k}")
+
+
+def test_minibatch_option_is_sgd_on_the_drawn_columns_and_chunks_do_not_change_the_result(transformer):
+    """batch_windows: each step uses the same random decision times (the agent's generator) for every person."""
+    env = make_env()
+    lr, steps, size = 5e-2, 3, 3
+    kwargs = dict(lr=lr, sgd_steps=steps, batch_windows=size, seed=2)
+    agent = OnlineTransformerAgent(transformer, B, **kwargs)
+    chunked = OnlineTransformerAgent(transformer, B, chunk_windows=1, **kwargs)  # one person per vmap chunk
+    agent.begin()
+    chunked.begin()
+    for _ in range(2):
+        stepped, _ = play_episode(env, agent)
+        for td in stepped:
+            chunked.act(td.clone())
+            chunked.learn(td)
+        before = [agent.person_state(i) for i in range(B)]
+        stream = torch.Generator(device=agent.device)
+        stream.set_state(agent.generator.get_state())
+        agent.end_episode()
+        chunked.end_episode()
+    t = agent.data.shape[1]
+    assert size < t
+    batches = [torch.randperm(t, generator=stream)[:size] for _ in range(steps)]
+    for i in range(B):
+        expected = sgd_on_a_copy(transformer, before[i], agent.data[i], lr, batches)
+        after = agent.person_state(i)
+        for k, v in expected.items():
+            torch.testing.assert_close(after[k], v, rtol=1e-4, atol=1e-6, msg=f"person {i}, {k}")
+    for k, v in leaves(agent.params).items():
+        torch.testing.assert_close(chunked.params.get(k), v, rtol=1e-5, atol=1e-6, msg=str(k))
+
+
+def test_the_fine_tuning_loss_is_the_bc_loss(transformer):
+    """The agent's per-person loss and BCLoss share bc_nll: same numbers on the same model, logits and labels."""
+    torch.manual_seed(0)
+    logits = torch.randn(16, 5)
+    mask = torch.rand(16, 5) < 0.6
+    corr = torch.randint(5, (16,))
+    mask[torch.arange(16), corr] = True
+    logits = logits.masked_fill(~mask, -torch.inf)
+    td = TensorDict({"logits": logits, "correction": corr, "action_mask": mask}, batch_size=[16])
+    assert torch.equal(BCLoss(None)(td)["loss_bc"], bc_nll(logits, corr).mean())
+    torch.testing.assert_close(bc_nll(logits, corr), torch.nn.functional.cross_entropy(logits, corr, reduction="none"))
+
+    agent = OnlineTransformerAgent(transformer, B, lr=5e-2, sgd_steps=1)
+    agent.begin()
+    play_episode(make_env(), agent)
+    before = [agent.person_state(i) for i in range(B)]
+    agent.end_episode()  # last_loss: each person's loss at their weights before the step
+    for i in range(B):
+        model = copy.deepcopy(transformer)
+        model.load_state_dict(before[i])
+        expected = BCLoss(model)(agent.data[i])["loss_bc"]
+        torch.testing.assert_close(agent.last_loss[i], expected.detach(), rtol=1e-5, atol=1e-6)
 
 
 def test_people_are_independent(transformer):
@@ -122,11 +198,10 @@ def test_people_are_independent(transformer):
     assert not torch.equal(a.data[j].get(keys.CORRECTION), b.data[j].get(keys.CORRECTION)) or not torch.equal(
         a.data[j].get(keys.OBJECT), b.data[j].get(keys.OBJECT)
     )
-    for k in a.params:
-        for i in range(B):
-            if i != j:
-                assert torch.equal(a.params[k][i], b.params[k][i]), (k, i)
-    assert any(not torch.equal(a.params[k][j], b.params[k][j]) for k in a.params)
+    for i in range(B):
+        if i != j:
+            assert same(a.params[i], b.params[i]), i
+    assert not same(a.params[j], b.params[j])
 
 
 def test_new_person_restores_the_pretrained_weights_of_the_masked_rows(transformer):
@@ -134,22 +209,23 @@ def test_new_person_restores_the_pretrained_weights_of_the_masked_rows(transform
     agent.begin()
     play_episode(make_env(), agent)
     agent.end_episode()
-    tuned = {k: v.detach().clone() for k, v in agent.params.items()}
+    tuned = agent.params.clone()
     mask = torch.tensor([True, False, True, False])
+    assert not same(tuned[mask], agent.pretrained.expand(2))
     agent.new_person(mask)
-    for k, v in agent.params.items():
-        assert torch.equal(v[mask], agent.pretrained[k].expand_as(v[mask])), k
-        assert torch.equal(v[~mask], tuned[k][~mask]), k
+    assert same(agent.params[mask], agent.pretrained.expand(2))
+    assert same(agent.params[~mask], tuned[~mask])
     assert not agent.data.get("weight")[mask].any() and agent.data.get("weight")[~mask].all()
     assert not agent.history.steps[keys.VALID][mask].any()
     # a forgotten person has no data: the next update leaves them at the pretrained weights
     agent.end_episode()
-    for k, v in agent.params.items():
-        assert torch.equal(v[mask], agent.pretrained[k].expand_as(v[mask])), k
+    assert same(agent.params[mask], agent.pretrained.expand(2))
     agent.begin()
     assert agent.data is None
-    for k, v in agent.params.items():
-        assert torch.equal(v, agent.pretrained[k].expand_as(v)), k
+    assert same(agent.params, agent.pretrained.expand(B))
+    copy_ = copy.deepcopy(transformer)
+    copy_.load_state_dict(agent.person_state(0))  # strict: the keys of the wrapped model's state dict
+    assert all(torch.equal(v, transformer.state_dict()[k]) for k, v in copy_.state_dict().items())
 
 
 def test_zero_lr_or_steps_keep_the_weights_and_the_callers_model_is_untouched(transformer):
@@ -159,8 +235,8 @@ def test_zero_lr_or_steps_keep_the_weights_and_the_callers_model_is_untouched(tr
         agent.begin()
         play_episode(make_env(), agent)
         agent.end_episode()
-        for k, v in agent.params.items():
-            assert torch.equal(v, agent.pretrained[k].expand_as(v)), k
+        assert same(agent.params, agent.pretrained.expand(B))
+        assert same(agent.pretrained, TensorDict.from_module(transformer).select(*leaves(agent.pretrained)))
     for k, v in transformer.state_dict().items():
         assert torch.equal(v, original[k]), k
     assert not transformer.training
