@@ -23,6 +23,7 @@ from . import keys
 from .envs.runner import run_episode
 from .envs.torchrl_env import ExpertPolicy, SurfaceRearrangementEnv
 from .presets import load_preset
+from .seeding import derive_seed, generator
 from .timing import latency_us
 
 
@@ -150,7 +151,7 @@ def training_benchmark(
         for backbone in backbones:
             cfg = ModelConfig(backbone=backbone, head="prior")
             k = cfg.history
-            torch.manual_seed(seed)
+            torch.manual_seed(derive_seed(seed, "init", backbone, "prior"))
             model = make_model(preset, cfg)
             loss = make_bc_loss("bc", model)
             opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
@@ -172,7 +173,7 @@ def training_benchmark(
             offsets = torch.arange(k - 1, -1, -1)
 
             def bare(step: int) -> None:
-                gen = torch.Generator().manual_seed(step)
+                gen = generator(seed, "batch", step)
                 index = torch.randint(len(split), (batch_size,), generator=gen)
                 pos = index.unsqueeze(1) - offsets
                 valid = pos >= (index // n_block * n_block).unsqueeze(1)
@@ -225,12 +226,12 @@ def zero_shot_wall_time(env: str = "small", seed: int = 0) -> dict:
         return {"env": env, "wall_s": time.perf_counter() - start}
 
 
-def bilinear_decision_latency(preset: str = "large", repeats: int = 2000) -> dict:
+def bilinear_decision_latency(preset: str = "large", repeats: int = 2000, seed: int = 0) -> dict:
     """Batch-1 decision of the bilinear theta-policy alone (no psi): logits = theta_hat[a_h], mask, argmax."""
     from .modules.bilinear import BilinearPolicy
 
     p = load_preset(preset)
-    policy = BilinearPolicy(generator=torch.Generator().manual_seed(0))
+    policy = BilinearPolicy(generator=generator(seed, "benchmark", "ties"))
     td = TensorDict(
         {
             keys.THETA_HAT: torch.randn(1, p.num_objects, p.num_locations),
@@ -259,7 +260,7 @@ def adaptation_benchmark(preset: str = "large", people: int = 100, episodes: int
 
     p = load_preset(preset)
     population = make_population(p, seed)
-    torch.manual_seed(seed)
+    torch.manual_seed(derive_seed(seed, "init", "transformer", "prior"))
     model = make_model(p, ModelConfig(backbone="transformer", head="prior"))
     out = {"preset": preset}
 

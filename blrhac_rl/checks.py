@@ -19,7 +19,9 @@ def integer(value: Any, name: str, low: int | None = None) -> int:
 
 
 def positive_int(value: Any, name: str) -> int:
-    return integer(value, name, low=1)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+    return value
 
 
 def number(value: Any, name: str, low: float | None = None, strict: bool = False, high: float | None = None) -> float:

@@ -35,7 +35,7 @@ def check_prior_model(model, who: str) -> None:
     config = getattr(model, "config", None)
     if not isinstance(model, torch.nn.Module) or config is None or not hasattr(model, "num_objects"):
         raise TypeError(
-            f"{who}: expected a PreferenceModel (blrhac_rl.modules.make_model / pretraining.load_model), "
+            f"{who}: expected a PreferenceModel (blrhac_rl.modules.make_model / checkpoint.load_model), "
             f"got {type(model).__name__}"
         )
     if config.head != "prior" or not getattr(model, "produces_theta", False):

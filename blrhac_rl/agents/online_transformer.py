@@ -48,7 +48,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torch.func import grad, vmap
 
-from .. import keys
+from .. import checks, keys
 from ..data.live import LiveHistory
 from ..objectives.bc import bc_nll
 from ..objectives.online import check_lr
@@ -95,12 +95,9 @@ class OnlineTransformerAgent(Agent):
         check_prior_model(model, "OnlineTransformerAgent")
         super().__init__(model.num_objects, model.num_locations, batch_size, seed=seed, device=device)
         self.lr = check_lr(lr)
-        if isinstance(sgd_steps, bool) or not isinstance(sgd_steps, int) or sgd_steps < 0:
-            raise ValueError(f"sgd_steps: expected an integer >= 0, got {sgd_steps!r}")
-        if isinstance(chunk_windows, bool) or not isinstance(chunk_windows, int) or chunk_windows < 1:
-            raise ValueError(f"chunk_windows: expected a positive integer, got {chunk_windows!r}")
-        if isinstance(batch_windows, bool) or not isinstance(batch_windows, int) or batch_windows < 0:
-            raise ValueError(f"batch_windows: expected an integer >= 0, got {batch_windows!r}")
+        checks.integer(sgd_steps, "sgd_steps", low=0)
+        checks.positive_int(chunk_windows, "chunk_windows")
+        checks.integer(batch_windows, "batch_windows", low=0)
         self.sgd_steps, self.chunk_windows, self.batch_windows = sgd_steps, chunk_windows, batch_windows
         net = copy.deepcopy(model).to(self.device).eval()
         net.requires_grad_(False)
@@ -180,6 +177,12 @@ class OnlineTransformerAgent(Agent):
         w = weight.to(nll.dtype)
         loss = (nll * w).sum() / w.sum().clamp_min(1.0)
         return loss, loss.detach()
+
+    heavy_update = True
+
+    def cost_calls(self, observation: TensorDictBase, stepped: TensorDictBase):
+        """An update is :meth:`end_episode` (its SGD steps over everything collected); ``learn`` only stores data."""
+        return {**super().cost_calls(observation, stepped), "update": self.end_episode}
 
     def end_episode(self) -> None:
         """Append this episode's data, take ``sgd_steps`` SGD steps per person, start the next episode."""

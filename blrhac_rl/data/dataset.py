@@ -20,11 +20,16 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import gymnasium
+import numpy
+import tensordict
 import torch
+import torchrl
 from tensordict import TensorDict
 from torchrl.data import RandomSampler, TensorDictReplayBuffer, TensorStorage
 
 from .. import keys
+from .._version import __version__
 from ..presets import SPLITS, Preset, load_preset
 
 MANIFEST = "manifest.json"
@@ -50,13 +55,6 @@ class DatasetError(ValueError):
 
 
 def package_versions() -> dict[str, str]:
-    import gymnasium
-    import numpy
-    import tensordict
-    import torchrl
-
-    from .. import __version__
-
     return {
         "blrhac_rl": __version__,
         "torch": torch.__version__,

@@ -21,6 +21,7 @@ from tensordict import TensorDict
 from .. import keys
 from ..data.dataset import SplitData
 from ..modules.bilinear import bilinear_logits, greedy_action
+from ..seeding import generator
 from .stats import mean_ci
 
 REGIMES = ("zero_shot", "with_history")
@@ -48,17 +49,18 @@ def evaluate_policy(
     history: int,
     batch_size: int = 1024,
     device: str | torch.device = "cpu",
-    seed: int = 0,
+    *,
+    seed: int,
 ) -> dict[str, torch.Tensor]:
     """Per-person accuracy and regret (P,) of the greedy action of ``policy``."""
     index = decision_indices(split, regime)
     cross = regime == "with_history"
-    generator = torch.Generator().manual_seed(seed)
+    ties = generator(seed, "zero_shot", "ties")
     correct, regret = [], []
     for start in range(0, len(index), batch_size):
         batch = split.windows(index[start : start + batch_size], history, cross_episode=cross)
         logits = policy(batch.to(device)).cpu()
-        action = greedy_action(logits, generator)
+        action = greedy_action(logits, ties)
         pref, obj, target = batch[keys.PREFERENCE_ID], batch[keys.OBJECT], batch[keys.CORRECTION]
         theta = split.theta[pref]
         rows = torch.arange(len(pref))
@@ -100,14 +102,24 @@ def fixed_theta_policy(theta: torch.Tensor) -> Policy:
     return policy
 
 
-def zero_shot_rows(policy: Policy, dataset, env: str, model_cfg, device="cpu") -> list[dict]:
-    """Table 1 rows of one model: both test splits x both regimes."""
+def zero_shot_rows(policy: Policy, dataset, env: str, model_cfg, seed: int, device="cpu") -> list[dict]:
+    """Table 1 rows of one model: both test splits x both regimes (ties broken by the run's seed)."""
     rows = []
     for split in TEST_SPLITS:
         for regime in REGIMES:
-            per_person = evaluate_policy(policy, dataset[split], regime, model_cfg.history, device=device)
+            per_person = evaluate_policy(policy, dataset[split], regime, model_cfg.history, device=device, seed=seed)
             rows.append(summary_row(env, model_cfg.backbone, model_cfg.head, split, regime, per_person))
     return rows
+
+
+def zero_shot_scorer(env: str, model_cfg, seed: int, device="cpu"):
+    """The scorer pretraining runs on its best checkpoint: Table 1 rows, logged as ``eval/<split>/<regime>/accuracy``."""
+
+    def score(model, dataset):
+        rows = zero_shot_rows(lambda b: model(b)[keys.LOGITS], dataset, env, model_cfg, seed, device)
+        return rows, {f"eval/{r['split']}/{r['regime']}/accuracy": r["accuracy"] for r in rows}
+
+    return score
 
 
 def summary_row(env: str, backbone: str, head: str, split: str, regime: str, per_person: dict) -> dict:

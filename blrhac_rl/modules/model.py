@@ -21,16 +21,14 @@ signature live in :mod:`blrhac_rl.checkpoint`; :func:`config_from_dict` rebuilds
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
-from numbers import Real
 from typing import Any, Mapping
 
 import torch
 from torch import nn
 from tensordict.nn import TensorDictModule
 
-from .. import keys
+from .. import checks, keys
 from ..presets import Preset, load_preset
 from .backbones import BACKBONES, make_backbone
 from .heads import HEADS, make_head
@@ -66,26 +64,17 @@ class ModelConfig:
         BACKBONES.check(self.backbone, "backbone")
         HEADS.check(self.head, "head")
         for name in ("history", "d_model", "num_layers", "num_heads"):
-            _check_positive_int(name, getattr(self, name))
+            checks.positive_int(getattr(self, name), name)
         if self.token_dim is not None:
-            _check_positive_int("token_dim", self.token_dim)
-        m = self.mlp_ratio
-        if isinstance(m, bool) or not isinstance(m, Real) or not math.isfinite(m) or m <= 0:
-            raise ValueError(f"mlp_ratio: expected a finite number > 0, got {m!r}")
+            checks.positive_int(self.token_dim, "token_dim")
+        checks.number(self.mlp_ratio, "mlp_ratio", low=0, strict=True)
         for name in ("dropout", "head_dropout"):
-            p = getattr(self, name)
-            if isinstance(p, bool) or not isinstance(p, Real) or not 0.0 <= p < 1.0:
-                raise ValueError(f"{name}: expected a probability in [0, 1), got {p!r}")
+            checks.number(getattr(self, name), name, low=0.0, high=1.0)
         if self.backbone == "transformer" and self.d_model % self.num_heads:
             raise ValueError(
                 f"d_model: expected a multiple of num_heads ({self.num_heads}) for the transformer, got {self.d_model}"
             )
         return self
-
-
-def _check_positive_int(name: str, value) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
 
 
 #: The paper's (authors') configuration: causal transformer, theta prior, 10 layers of width 256, 2 heads.
@@ -120,8 +109,8 @@ def config_from_dict(data: Mapping[str, Any] | ModelConfig) -> ModelConfig:
 def _dims(spec) -> tuple[int, int]:
     if isinstance(spec, (tuple, list)) and len(spec) == 2:
         o, l = spec
-        _check_positive_int("num_objects", o)
-        _check_positive_int("num_locations", l)
+        checks.positive_int(o, "num_objects")
+        checks.positive_int(l, "num_locations")
         return o, l
     preset = load_preset(spec)
     return preset.num_objects, preset.num_locations

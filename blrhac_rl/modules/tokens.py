@@ -39,6 +39,8 @@ import math
 import torch
 from torch import nn
 
+from .. import checks
+
 PAD = 0  #: left padding of a history window (and of anything absent)
 EMPTY = 1  #: a vacant location's content
 MASK = 2  #: the unknown correction a_c of the current step (what the model predicts)
@@ -47,18 +49,12 @@ PLACED = 4  #: reserved: an already placed instance
 NUM_SPECIAL = 8  #: special tokens 0..7 (5..7 reserved), as in the paper
 
 
-def _positive(value, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
-    return value
-
-
 class Vocabulary:
     """Token ids of the shared phi vocabulary for O object types and L locations (see the module doc)."""
 
     def __init__(self, num_objects: int, num_locations: int):
-        self.num_objects = _positive(num_objects, "num_objects")
-        self.num_locations = _positive(num_locations, "num_locations")
+        self.num_objects = checks.positive_int(num_objects, "num_objects")
+        self.num_locations = checks.positive_int(num_locations, "num_locations")
         self.location_offset = NUM_SPECIAL
         self.object_offset = NUM_SPECIAL + self.num_locations
 
@@ -104,7 +100,7 @@ class StepEmbedding(nn.Module):
     def __init__(self, vocab: Vocabulary | tuple[int, int], token_dim: int):
         super().__init__()
         self.vocab = vocab if isinstance(vocab, Vocabulary) else Vocabulary(*vocab)
-        self.token_dim = _positive(token_dim, "token_dim")
+        self.token_dim = checks.positive_int(token_dim, "token_dim")
         self.embedding = nn.Embedding(self.vocab.size, self.token_dim, padding_idx=PAD)
         self.register_buffer(
             "location_tokens", self.vocab.location(torch.arange(self.vocab.num_locations)), persistent=False

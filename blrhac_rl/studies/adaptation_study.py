@@ -51,7 +51,7 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
             people = min(params.num_people, len(population[split]))
             per_seed = []
             for k in range(params.seeds):
-                run_seed = cfg.seed + k
+                run_seed = derive_seed(cfg.seed, "protocol", k)
                 agent = agent_for(method, people, derive_seed(run_seed, "agent", method), device)
                 per_seed.append(run_protocol(
                     agent, population, split, setting, params.episodes, params.switch_episode,

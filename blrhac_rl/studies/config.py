@@ -20,7 +20,7 @@ class AdaptParams(AgentParams):
     methods: list[str] = field(default_factory=lambda: ["linear", "blrhac", "online_transformer"])  #: any of agents.METHODS
     episodes: int = 20  #: episodes with each person
     switch_episode: int = 10  #: nonstationary: the last episode before the switch
-    seeds: int = 1  #: protocol seeds (seed, seed+1, ...); >= 2 adds CIs over seeds
+    seeds: int = 1  #: protocol seeds, each a stream named ("protocol", k) under seed; >= 2 adds CIs over seeds
     num_people: int = 100  #: test people per split (at most the split's size)
     splits: list[str] = field(default_factory=lambda: list(TEST_SPLITS))  #: splits to run
 

@@ -9,7 +9,7 @@ from typing import Any
 
 from ..checkpoint import model_signature
 from ..data import Dataset
-from ..evaluation.zero_shot import REGIMES, TABLE_COLUMNS, TEST_SPLITS, evaluate_policy, fixed_theta_policy, random_reference, summary_row
+from ..evaluation.zero_shot import REGIMES, TABLE_COLUMNS, TEST_SPLITS, evaluate_policy, fixed_theta_policy, random_reference, summary_row, zero_shot_scorer
 from ..population import make_population
 from ..presets import Preset
 from ..report.table1 import zero_shot_markdown
@@ -25,7 +25,7 @@ def pretrain_config(cfg: ExperimentConfig, preset: Preset, backbone: str, head: 
     """The pretraining run of one backbone x head inside a study's out_dir (see :mod:`.layout`)."""
     shared = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(ExperimentConfig)}
     return PretrainConfig(
-        **{**shared, "env": preset.name, "model": dataclasses.replace(cfg.model, backbone=backbone, head=head)},
+        **{**shared, "env": preset, "model": dataclasses.replace(cfg.model, backbone=backbone, head=head)},
         data_dir=str(layout.data_dir(cfg.out_dir, preset.name)),
         out_dir=str(layout.model_dir(cfg.out_dir, preset.name, backbone, head)),
     )
@@ -39,7 +39,8 @@ def train_or_reuse(cfg: PretrainConfig) -> dict[str, Any]:
         if stored.get("signature") == model_signature(cfg.preset, cfg.model):
             return stored
         raise FileExistsError(f"{metrics} belongs to another model config; choose another out_dir")
-    return pretrain(dataclasses.replace(cfg, resume=(Path(cfg.out_dir) / "last.pt").exists()))
+    resumed = dataclasses.replace(cfg, resume=(Path(cfg.out_dir) / "last.pt").exists())
+    return pretrain(resumed, score=zero_shot_scorer(cfg.preset.name, cfg.model, cfg.seed, cfg.torch_device))
 
 
 def reference_rows(preset: Preset, dataset: Dataset, seed: int, history: int) -> list[dict]:

@@ -107,6 +107,9 @@ class ExperimentConfig:
             checks.choice(self.scale, "scale", SCALES)
         checks.integer(self.seed, "seed")
         resolve_device(self.device)
+        if isinstance(self.env, Preset):  # a study hands its already-loaded preset to each pretraining run
+            self._presets = [self.env]
+            return
         names = list(PAPER_ENVS) if self.env == "all" else [e for e in str(self.env).split(",") if e]
         if not names:
             raise ValueError("env: expected a preset name, a comma-separated list, or all")

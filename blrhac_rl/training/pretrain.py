@@ -18,7 +18,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from tensordict import TensorDict
@@ -28,7 +28,6 @@ from .. import keys
 from ..checkpoint import load_checkpoint, load_model, model_signature, save_checkpoint
 from ..data import Dataset, generate_dataset, load_dataset
 from ..data.dataset import SplitData
-from ..evaluation.zero_shot import zero_shot_rows
 from ..modules.model import PreferenceModel
 from ..modules.model import make_model as build_model
 from ..objectives.bc import BC_LOSSES
@@ -145,8 +144,16 @@ class TrainState:
 
 
 # ---------------------------------------------------------------------------------------------- the loop
-def pretrain(cfg: PretrainConfig) -> dict[str, Any]:
-    """Train psi by behaviour cloning; writes ``best.pt``, ``last.pt`` and ``metrics.json`` into ``cfg.out_dir``."""
+#: Scores the best model after training: (model, dataset) -> (result rows, metrics to log). The studies pass the
+#: zero-shot evaluation (``evaluation.zero_shot.zero_shot_scorer``); training itself knows no test protocol.
+Scorer = Callable[[PreferenceModel, Dataset], "tuple[list[dict], dict[str, float]]"]
+
+
+def pretrain(cfg: PretrainConfig, score: Scorer | None = None) -> dict[str, Any]:
+    """Train psi by behaviour cloning; writes ``best.pt``, ``last.pt`` and ``metrics.json`` into ``cfg.out_dir``.
+
+    With ``score``, the best checkpoint is scored at the end and its rows go into ``metrics.json`` as
+    ``zero_shot``."""
     preset, device, out_dir = cfg.preset, cfg.torch_device, Path(cfg.out_dir)
     best_path, last_path = out_dir / "best.pt", out_dir / "last.pt"
     if not cfg.resume and any(out_dir.glob("*.pt")):
@@ -191,10 +198,10 @@ def pretrain(cfg: PretrainConfig) -> dict[str, Any]:
             return {"interrupted_at": state.step}
     bar.close()
 
-    best = load_model(best_path, preset, cfg.model, device)
-    rows = zero_shot_rows(lambda b: best(b)[keys.LOGITS], dataset, preset.name, cfg.model, device)
-    for row in rows:
-        logger.log_metrics({f"eval/{row['split']}/{row['regime']}/accuracy": row["accuracy"]}, state.step)
+    rows = []
+    if score is not None:
+        rows, metrics = score(load_model(best_path, preset, cfg.model, device), dataset)
+        logger.log_metrics(metrics, state.step)
     logger.close()
     result = {
         "signature": signature,

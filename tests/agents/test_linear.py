@@ -107,7 +107,7 @@ def test_new_person_resets_only_the_masked_rows():
 def test_bad_arguments_are_rejected():
     with pytest.raises(ValueError, match="lr"):
         LinearAgent("small", B, lr=-1.0)
-    with pytest.raises(ValueError, match="logistic.*perceptron"):
+    with pytest.raises(ValueError, match="perceptron.*logistic"):
         LinearAgent("small", B, update="sgd")
     with pytest.raises(ValueError, match=r"init: expected shape \(5, 5\) or \(64, 5, 5\)"):
         LinearAgent("small", B, init=torch.zeros(4, 5))

@@ -60,6 +60,8 @@ def test_reproduce_writes_every_artifact(reproduced):
     for needle in ("Table 1", "adaptation_nonstationary.png", "At the switch BLR-HAC drops least", "FlopCounterMode"):
         assert needle in report
     assert list(out.rglob("offline-run-*")), "no wandb offline run written"
+    empty = [p for p in out.rglob("*") if p.name in ("scalars", "texts", "videos") and not any(p.iterdir())]
+    assert not empty, f"the csv logger left empty folders: {empty}"
     assert "wrote" in proc.stdout
 
 

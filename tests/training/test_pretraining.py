@@ -10,6 +10,7 @@ import torch
 
 from blrhac_rl.checkpoint import CheckpointError, load_checkpoint, load_model
 from blrhac_rl.data import DatasetError, DatasetScale, generate_dataset
+from blrhac_rl.evaluation.zero_shot import zero_shot_scorer
 from blrhac_rl.modules.model import ModelConfig
 from blrhac_rl.training import LoggerConfig, OptimConfig, PretrainConfig, TrainConfig, pretrain
 
@@ -32,7 +33,8 @@ def config(data_dir, out, **kw):
 
 
 def run(data_dir, out, **kw):
-    return pretrain(config(data_dir, out, **kw))
+    cfg = config(data_dir, out, **kw)
+    return pretrain(cfg, score=zero_shot_scorer(cfg.preset.name, cfg.model, cfg.seed))
 
 
 def test_tiny_training_beats_random_and_writes_artifacts(data_dir, tmp_path):

@@ -1,0 +1,119 @@
+"""The methods registry and make_agent: methods by name, checkpoint checks, learning settings, population init."""
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from blrhac_rl import keys
+from blrhac_rl.agents import METHODS, AgentParams, BLRHACAgent, LinearAgent, OnlineTransformerAgent, make_agent, population_theta
+from blrhac_rl.checkpoint import CheckpointError
+from blrhac_rl.data.live import LiveHistory
+from blrhac_rl.presets import load_preset
+
+B = 3
+SMALL = load_preset("small")
+
+
+def test_linear_from_scratch_needs_no_checkpoint():
+    agent = make_agent("linear", SMALL, B, params=AgentParams(update="logistic", lr=5.0))
+    assert isinstance(agent, LinearAgent) and agent.lr == 5.0 and agent.loss.__class__.__name__ == "LogisticLoss"
+    assert agent.update_rule == "logistic" and torch.equal(agent.theta_hat, torch.zeros(B, 5, 5))
+    assert make_agent("linear", SMALL, B).lr == AgentParams().lr
+
+
+def test_blrhac_and_online_transformer_load_the_transformer(checkpoints, transformer):
+    params = AgentParams(schedule="once", update="logistic", lr=2.0, sgd_steps=3, ot_lr=1e-3)
+    agent = make_agent("blrhac", SMALL, B, params=params, checkpoints=checkpoints)
+    assert isinstance(agent, BLRHACAgent) and agent.schedule == "once" and agent.lr == 2.0
+    assert make_agent("blrhac", SMALL, B, checkpoints=checkpoints).schedule == "every_step"
+    assert make_agent("blrhac_once", SMALL, B, checkpoints=checkpoints).schedule == "once"
+    for k, v in transformer.state_dict().items():
+        assert torch.equal(agent.psi.state_dict()[k], v), k
+    ot = make_agent("online_transformer", SMALL, B, params=params, checkpoints=checkpoints, seed=1)
+    assert isinstance(ot, OnlineTransformerAgent) and ot.sgd_steps == 3 and ot.lr == 1e-3 and ot.heavy_update
+    for name, v in ot.pretrained.flatten_keys(".").items():
+        assert torch.equal(v, transformer.state_dict()[name]), name
+    # the method's own name is accepted as the key too
+    by_name = make_agent("blrhac", SMALL, B, checkpoints={"blrhac": checkpoints["transformer-prior"]})
+    assert isinstance(by_name, BLRHACAgent)
+
+
+def test_population_init_is_the_shallow_models_empty_history_estimate(checkpoints, shallow):
+    agent = make_agent("linear_population", SMALL, B, checkpoints=checkpoints)
+    theta = population_theta(shallow)
+    assert theta.shape == (5, 5) and theta.abs().sum() > 0
+    assert torch.equal(agent.theta_hat, theta.expand(B, 5, 5))
+    # row o: the model on the first decision of an episode (empty rack, no past step) with current object o
+    for o in range(5):
+        obs = TensorDict(
+            {
+                keys.OBJECT: torch.tensor([o]),
+                keys.RACK: torch.zeros(1, 5, dtype=torch.long),
+                keys.REMAINING: torch.ones(1, 5, dtype=torch.long),
+                keys.STEP_INDEX: torch.zeros(1, dtype=torch.long),
+            },
+            batch_size=[1],
+        )
+        window = LiveHistory(1, shallow.config.history, 5, 5).window(obs)
+        assert window[keys.HISTORY, keys.VALID].sum() == 1
+        torch.testing.assert_close(theta[o], shallow(window)["theta_hat"][0, o])
+
+
+def test_refuses_a_checkpoint_of_the_wrong_backbone(checkpoints):
+    wrong = checkpoints["shallow_linear-prior"]
+    with pytest.raises(CheckpointError) as err:
+        make_agent("blrhac", SMALL, B, checkpoints={"transformer-prior": wrong})
+    message = str(err.value)
+    assert str(wrong) in message and "backbone is 'shallow_linear', expected 'transformer'" in message
+    assert "blrhac" in message
+    with pytest.raises(CheckpointError, match="backbone is 'transformer', expected 'shallow_linear'"):
+        make_agent("linear_population", SMALL, B, checkpoints={"linear_population": checkpoints["transformer-prior"]})
+
+
+def test_refuses_a_checkpoint_made_for_another_preset(medium_checkpoint):
+    for name in ("blrhac", "online_transformer"):
+        with pytest.raises(CheckpointError) as err:
+            make_agent(name, SMALL, B, checkpoints={"transformer-prior": medium_checkpoint})
+        message = str(err.value)
+        assert str(medium_checkpoint) in message and "preset is 'medium', expected 'small'" in message
+
+
+def test_missing_or_broken_checkpoints(checkpoints, tmp_path):
+    with pytest.raises(ValueError, match="needs a transformer/prior checkpoint.*'transformer-prior'"):
+        make_agent("online_transformer", SMALL, B)
+    with pytest.raises(ValueError, match="shallow_linear/prior"):
+        make_agent("linear_population", SMALL, B, checkpoints={"transformer-prior": "x"})
+    with pytest.raises(CheckpointError, match="does not exist"):
+        make_agent("blrhac", SMALL, B, checkpoints={"transformer-prior": tmp_path / "nope.pt"})
+
+
+def test_a_model_config_must_match_the_whole_architecture(checkpoints):
+    from blrhac_rl.modules.model import ModelConfig
+
+    trained = ModelConfig(backbone="transformer", head="prior", history=10, d_model=32, num_layers=1, num_heads=2)
+    make_agent("blrhac", SMALL, B, checkpoints=checkpoints, model_config=trained)
+    with pytest.raises(CheckpointError, match="model is"):
+        make_agent("blrhac", SMALL, B, checkpoints=checkpoints, model_config=ModelConfig(history=10, d_model=64))
+
+
+@pytest.mark.parametrize("lr", [0, 0.0, -1.0, math.nan, math.inf, True, "1"])
+@pytest.mark.parametrize("field", ["lr", "ot_lr"])
+def test_user_facing_lr_must_be_positive(field, lr):
+    with pytest.raises(ValueError, match=f"adapt.{field}"):
+        AgentParams(**{field: lr})
+
+
+def test_unknown_names_and_the_registry():
+    assert METHODS.names() == ["linear", "linear_population", "blrhac", "blrhac_once", "online_transformer"]
+    assert METHODS["linear"].checkpoint is None and METHODS["blrhac"].checkpoint == ("transformer", "prior")
+    with pytest.raises(ValueError, match=r"unknown method 'blr'.*\['linear', 'linear_population', 'blrhac'"):
+        make_agent("blr", SMALL, B)
+
+
+def test_bad_schedule_and_update():
+    with pytest.raises(ValueError, match="adapt.schedule"):
+        AgentParams(schedule="never")
+    with pytest.raises(ValueError, match="adapt.update.*'hebbian'"):
+        AgentParams(update="hebbian")
