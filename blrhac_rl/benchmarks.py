@@ -142,9 +142,9 @@ def training_benchmark(
     import torch.nn.functional as F
 
     from .data import generate_dataset, load_dataset
+    from .data.sampler import make_replay_buffer
     from .modules.model import ModelConfig, make_model
     from .objectives import make_bc_loss
-    from .pretraining import sample_batch
 
     out: dict = {"preset": preset, "batch_size": batch_size, "backbones": {}}
     with tempfile.TemporaryDirectory() as tmp:
@@ -157,8 +157,11 @@ def training_benchmark(
             loss = make_bc_loss("bc", model)
             opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
 
+            replay_buffer = make_replay_buffer(split, batch_size, k, seed)
+
             def ours(step: int) -> None:
-                batch = sample_batch(split, batch_size, k, seed, step)
+                replay_buffer.sampler.set_step(step)
+                batch = replay_buffer.sample()
                 out_td = loss(batch)
                 opt.zero_grad(set_to_none=True)
                 out_td["loss_bc"].backward()

@@ -1,7 +1,9 @@
-"""Demonstration datasets: generation (Alg. 2), memory-mapped storage, loading and history windows."""
+"""Demonstration datasets: generation (Alg. 2), memory-mapped storage, loading, history windows and the
+pretraining replay buffer."""
 
 from .dataset import Dataset, DatasetError, SplitData, history_windows, load_dataset
 from .generate import SCALES, DatasetScale, SplitScale, generate_dataset
+from .sampler import WindowSampler, WindowStorage, make_replay_buffer
 
 __all__ = [
     "SCALES",
@@ -10,7 +12,10 @@ __all__ = [
     "DatasetScale",
     "SplitData",
     "SplitScale",
+    "WindowSampler",
+    "WindowStorage",
     "generate_dataset",
     "history_windows",
     "load_dataset",
+    "make_replay_buffer",
 ]

@@ -22,7 +22,6 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict
-from torchrl.data import RandomSampler, TensorDictReplayBuffer, TensorStorage
 
 from .. import keys
 from ..presets import SPLITS, Preset, load_preset
@@ -152,15 +151,6 @@ class SplitData:
         """The transitions as one flat storage of P * E * N rows (a view, nothing is read)."""
         return self.transitions.reshape(-1)
 
-    def replay_buffer(self, batch_size: int, generator: torch.Generator | None = None) -> TensorDictReplayBuffer:
-        """A TorchRL replay buffer over the memory-mapped transitions; samples carry their flat ``index``."""
-        rb = TensorDictReplayBuffer(
-            storage=TensorStorage(self.flat), sampler=RandomSampler(), batch_size=batch_size
-        )
-        if generator is not None:
-            rb.set_rng(generator)
-        return rb
-
     def flat_index(self, preference: torch.Tensor, episode: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
         return (preference * self.num_episodes + episode) * self.horizon + step
 
@@ -181,48 +171,71 @@ def history_windows(split: SplitData, index: torch.Tensor, history: int, cross_e
     """
     if history < 1:
         raise ValueError(f"history: expected K >= 1, got {history}")
+    return gather_windows(split.flat, index, history, window_block(split, cross_episode))
+
+
+def window_block(split: SplitData, cross_episode: bool) -> int:
+    """Rows a window may reach back over: one person's episodes (cross-episode) or one episode (zero-shot).
+
+    Blocks are aligned in the flat storage (preference-major layout): a window starts at ``index // block * block``.
+    """
+    return split.horizon * split.num_episodes if cross_episode else split.horizon
+
+
+#: The transition fields :func:`gather_windows` reads (``action`` and ``reward`` are never part of a window).
+WINDOW_FIELDS = (
+    keys.OBJECT, keys.CORRECTION, keys.RACK, keys.REMAINING, keys.STEP_INDEX, keys.PREFERENCE_ID, keys.MODE_ID,
+    keys.EPISODE_ID,
+)
+_HISTORY_FIELDS = (keys.OBJECT, keys.CORRECTION, keys.RACK, keys.REMAINING, keys.STEP_INDEX, keys.EPISODE_ID)
+
+
+def gather_windows(flat: TensorDict, index: torch.Tensor, history: int, block: int) -> TensorDict:
+    """:func:`history_windows` over flat transition rows laid out in aligned blocks of ``block`` rows.
+
+    Shared by :func:`history_windows` and the replay-buffer storage of :mod:`blrhac_rl.data.sampler`, which
+    holds the flat rows already. Every field is read with one ``index_select`` of the K window rows; the
+    current step is the window's last row (always valid), so it costs no second read.
+    """
     index = index.long()
-    k = torch.arange(history - 1, -1, -1, device=index.device)
-    pos = index.unsqueeze(1) - k  # (B, K), oldest first
-    n, e = split.horizon, split.num_episodes
-    block = n if not cross_episode else n * e
+    b, k = index.shape[0], history
+    offsets = torch.arange(k - 1, -1, -1, device=index.device)
+    pos = index.unsqueeze(1) - offsets  # (B, K), oldest first
     start = (index // block) * block
     valid = pos >= start.unsqueeze(1)
-    pos = torch.where(valid, pos, index.unsqueeze(1))
-    flat = split.flat
-    fields = (keys.OBJECT, keys.CORRECTION, keys.RACK, keys.REMAINING, keys.STEP_INDEX, keys.EPISODE_ID)
-    hist = TensorDict(
-        {f: flat.get(f)[pos.reshape(-1)].reshape(*pos.shape, *flat.get(f).shape[1:]).long() for f in fields},
-        batch_size=pos.shape,
-    )
-    hist.set(keys.VALID, valid)
-    correction = hist.get(keys.CORRECTION)
+    pos = torch.where(valid, pos, index.unsqueeze(1)).reshape(-1)
+    rows = {}
+    for f in _HISTORY_FIELDS:
+        src = flat.get(f)
+        rows[f] = src.index_select(0, pos).view(b, k, *src.shape[1:])
+    current = {f: rows[f][:, -1].to(torch.long, copy=True) for f in _HISTORY_FIELDS}
+    for f in (keys.PREFERENCE_ID, keys.MODE_ID):
+        current[f] = flat.get(f).index_select(0, index).to(torch.long, copy=True)
+    for f in (keys.RACK, keys.REMAINING):  # padding 0: a product with the mask, far cheaper than a broadcast fill
+        rows[f] = rows[f] * valid.unsqueeze(-1)
+    hist = {f: rows[f].long() for f in _HISTORY_FIELDS}
+    invalid = ~valid
+    correction = hist[keys.CORRECTION]
     correction[:, -1] = -1
-    correction.masked_fill_(~valid, -1)
-    hist.get(keys.OBJECT).masked_fill_(~valid, -1)
-    hist.get(keys.RACK).masked_fill_(~valid.unsqueeze(-1), 0)
-    hist.get(keys.REMAINING).masked_fill_(~valid.unsqueeze(-1), 0)
-    current = flat.select(
-        keys.OBJECT, keys.RACK, keys.REMAINING, keys.STEP_INDEX, keys.CORRECTION, keys.PREFERENCE_ID, keys.MODE_ID,
-        keys.EPISODE_ID,
-    )[index]
-    rack = current.get(keys.RACK).long()
-    out = TensorDict(
+    correction.masked_fill_(invalid, -1)
+    hist[keys.OBJECT].masked_fill_(invalid, -1)
+    hist[keys.VALID] = valid
+    rack = current[keys.RACK]
+    return TensorDict(
         {
-            keys.OBJECT: current.get(keys.OBJECT).long(),
+            keys.OBJECT: current[keys.OBJECT],
             keys.ACTION_MASK: rack == 0,
             keys.RACK: rack,
-            keys.REMAINING: current.get(keys.REMAINING).long(),
-            keys.STEP_INDEX: current.get(keys.STEP_INDEX).long(),
-            keys.CORRECTION: current.get(keys.CORRECTION).long(),
-            keys.PREFERENCE_ID: current.get(keys.PREFERENCE_ID).long(),
-            keys.MODE_ID: current.get(keys.MODE_ID).long(),
-            keys.EPISODE_ID: current.get(keys.EPISODE_ID).long(),
-            keys.HISTORY: hist,
+            keys.REMAINING: current[keys.REMAINING],
+            keys.STEP_INDEX: current[keys.STEP_INDEX],
+            keys.CORRECTION: current[keys.CORRECTION],
+            keys.PREFERENCE_ID: current[keys.PREFERENCE_ID],
+            keys.MODE_ID: current[keys.MODE_ID],
+            keys.EPISODE_ID: current[keys.EPISODE_ID],
+            keys.HISTORY: TensorDict(hist, batch_size=(b, k)),
         },
-        batch_size=index.shape,
+        batch_size=(b,),
     )
-    return out
 
 
 @dataclass

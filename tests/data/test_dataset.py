@@ -148,16 +148,6 @@ def test_history_windows_cross_episode_and_zero_shot(small_dataset):
     assert (zero[keys.HISTORY][keys.OBJECT][0, :5] == -1).all()
 
 
-def test_replay_buffer_samples_transitions_with_their_index(small_dataset):
-    data = load_dataset(small_dataset)["train"]
-    rb = data.replay_buffer(16, generator=torch.Generator().manual_seed(0))
-    batch = rb.sample()
-    assert batch.batch_size == (16,)
-    assert torch.equal(batch[keys.OBJECT], data.flat[keys.OBJECT][batch["index"]])
-    windows = data.windows(batch["index"], 4)
-    assert torch.equal(windows[keys.OBJECT], batch[keys.OBJECT].long())
-
-
 def test_generate_recipe_writes_and_prints(tmp_path):
     out = tmp_path / "data"
     proc = subprocess.run(

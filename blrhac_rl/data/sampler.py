@@ -1,0 +1,162 @@
+"""Pretraining batches through a TorchRL replay buffer over the memory-mapped dataset.
+
+:func:`make_replay_buffer` pairs a :class:`WindowStorage` (the split's flat transitions on disk, whose items are
+history windows) with a :class:`WindowSampler` (uniform flat indices, counter-based randomness). The batch of
+step ``t`` depends only on ``(seed, t)``::
+
+    torch.randint(len(split), (batch_size,), generator=torch.Generator().manual_seed(derive_seed(seed, "batch", t)))
+
+so a run resumed at step ``t`` (``rb.sampler.set_step(t)``, or ``load_state_dict`` of a saved
+``rb.sampler.state_dict()`` or ``rb.state_dict()``) draws exactly the batches the uninterrupted run would have.
+"""
+
+from __future__ import annotations
+
+import json
+from numbers import Integral
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import TensorDictReplayBuffer, TensorStorage
+from torchrl.data.replay_buffers.samplers import Sampler
+
+from ..seeding import derive_seed
+from .dataset import WINDOW_FIELDS, SplitData, gather_windows, window_block
+
+_METADATA = "window_metadata.json"
+
+
+def _check_int(name: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, Integral) or value < minimum:
+        raise ValueError(f"{name}: expected an int >= {minimum}, got {value!r}")
+    return int(value)
+
+
+class WindowSampler(Sampler):
+    """Uniform flat transition indices (where windows end), drawn from a generator seeded by (seed, step).
+
+    The sampler keeps the step counter and advances it by one per batch; its whole state is ``{seed, step}``.
+    The replay buffer's own generator (``set_rng``) is ignored: a shared stream would make the batch of step t
+    depend on every draw before it, and resuming would need to replay them.
+    """
+
+    def __init__(self, seed: int, step: int = 0):
+        self.seed = _check_int("seed", seed, 0)
+        self.step = _check_int("step", step, 0)
+
+    def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        n = len(storage)
+        if n == 0:
+            raise RuntimeError("WindowSampler: cannot sample from an empty storage")
+        generator = torch.Generator().manual_seed(derive_seed(self.seed, "batch", self.step))
+        index = torch.randint(n, (batch_size,), generator=generator)
+        self.step += 1
+        return index, {}
+
+    def set_step(self, step: int) -> None:
+        """Make the next batch the one of step ``step`` (e.g. the step a resumed run restarts at)."""
+        self.step = _check_int("step", step, 0)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"seed": self.seed, "step": self.step}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Restore the step; a state saved under another seed is refused (it would replay another run)."""
+        if state_dict.get("seed") != self.seed:
+            raise ValueError(
+                f"seed: the sampler state was saved with seed {state_dict.get('seed')!r}, this sampler has {self.seed}"
+            )
+        self.set_step(state_dict.get("step"))
+
+    def _empty(self) -> None:
+        """Nothing to forget: the step counts training steps, not stored data."""
+
+    def dumps(self, path) -> None:
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        (path / "sampler_metadata.json").write_text(json.dumps(self.state_dict()))
+
+    def loads(self, path) -> None:
+        self.load_state_dict(json.loads((Path(path) / "sampler_metadata.json").read_text()))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(seed={self.seed}, step={self.step})"
+
+
+class WindowStorage(TensorStorage):
+    """A read-only :class:`~torchrl.data.TensorStorage` over a split's flat transitions whose items are windows.
+
+    ``get(index)`` of flat indices (B,) returns ``split.windows(index, history, cross_episode)``
+    (:func:`~blrhac_rl.data.dataset.history_windows`). Only the fields a window reads are held, as views of the
+    memory-mapped files, so nothing is copied into RAM. The data belong to the dataset on disk: writes are
+    refused, and the storage's state (``state_dict``/``dumps``) is its shape and window settings, not a copy of
+    the data.
+    """
+
+    def __init__(self, split: SplitData, history: int, cross_episode: bool = True):
+        super().__init__(split.flat.select(*WINDOW_FIELDS))
+        self.history = _check_int("history", history, 1)
+        self.block = window_block(split, cross_episode)
+
+    def get(self, index) -> TensorDict:
+        index = torch.as_tensor(index)
+        if index.ndim != 1 or index.is_floating_point():
+            raise ValueError(
+                f"index: expected a 1-D integer tensor of flat transition indices, "
+                f"got {index.dtype} of shape {tuple(index.shape)}"
+            )
+        return gather_windows(self._storage, index, self.history, self.block)
+
+    def set(self, *args, **kwargs):
+        raise RuntimeError("WindowStorage is read-only: datasets are written by generate_dataset, not a replay buffer")
+
+    def _empty(self) -> None:
+        raise RuntimeError("WindowStorage is read-only: it cannot be emptied")
+
+    def _metadata(self) -> dict[str, int]:
+        return {"len": len(self), "history": self.history, "block": self.block}
+
+    def state_dict(self) -> dict[str, Any]:
+        return self._metadata()
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Check that a saved state describes this storage (same split size and window settings)."""
+        for name, value in self._metadata().items():
+            if state_dict.get(name) != value:
+                raise ValueError(
+                    f"{name}: the saved storage state has {state_dict.get(name)!r}, this WindowStorage has {value!r}"
+                )
+
+    def dumps(self, path) -> None:
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        (path / _METADATA).write_text(json.dumps(self._metadata()))
+
+    def loads(self, path) -> None:
+        self.load_state_dict(json.loads((Path(path) / _METADATA).read_text()))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(len={len(self)}, history={self.history}, block={self.block})"
+
+
+def make_replay_buffer(
+    split: SplitData, batch_size: int, history: int, seed: int, cross_episode: bool = True
+) -> TensorDictReplayBuffer:
+    """The pretraining replay buffer of ``split``: its t-th ``sample()`` is the batch of (seed, t).
+
+    Each sample is ``split.windows(index, history, cross_episode)`` for that step's ``index`` (B,) (see the module
+    docstring), plus the ``index`` entry that :class:`~torchrl.data.TensorDictReplayBuffer` adds. The sampler
+    starts at step 0; resume with ``rb.sampler.set_step(t)``.
+    """
+    _check_int("batch_size", batch_size, 1)
+    _check_int("history", history, 1)
+    _check_int("seed", seed, 0)
+    if not isinstance(cross_episode, bool):
+        raise ValueError(f"cross_episode: expected a bool, got {cross_episode!r}")
+    return TensorDictReplayBuffer(
+        storage=WindowStorage(split, history, cross_episode),
+        sampler=WindowSampler(seed),
+        batch_size=batch_size,
+    )
