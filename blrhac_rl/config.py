@@ -46,7 +46,7 @@ class GenerateConfig:
 
     def __post_init__(self):
         checks.choice(self.scale, "scale", SCALES)
-        checks.integer(self.seed, "seed")
+        checks.integer(self.seed, "seed", low=0)
         checks.positive_int(self.chunk_size, "chunk_size")
         resolve_device(self.device)
 

@@ -105,7 +105,7 @@ class ExperimentConfig:
     def __post_init__(self):
         if not isinstance(self.scale, DatasetScale):
             checks.choice(self.scale, "scale", SCALES)
-        checks.integer(self.seed, "seed")
+        checks.integer(self.seed, "seed", low=0)
         resolve_device(self.device)
         if isinstance(self.env, Preset):  # a study hands its already-loaded preset to each pretraining run
             self._presets = [self.env]

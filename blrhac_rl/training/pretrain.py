@@ -1,6 +1,7 @@
 """Behaviour-cloning pretraining of psi (paper Alg. 3): the factories, ``train_step`` / ``evaluate``, and the loop.
 
-:func:`pretrain` reads like a pytorch/rl sota recipe: it wires :func:`make_dataset`, :func:`make_replay_buffer`,
+:func:`pretrain` reads like a pytorch/rl sota recipe: it wires :func:`make_dataset`,
+:func:`~blrhac_rl.data.sampler.make_replay_buffer`,
 :func:`make_model`, :func:`make_loss`, :func:`make_optimizer` and :func:`make_logger`, then runs
 sample -> loss -> backward -> step -> evaluate -> checkpoint in plain sight. ``recipes/pretrain.py`` and the
 studies (Table 1, the adaptation study, reproduce) all pretrain through it, so there is one loop.
@@ -28,6 +29,7 @@ from .. import keys
 from ..checkpoint import load_checkpoint, load_model, model_signature, save_checkpoint
 from ..data import Dataset, generate_dataset, load_dataset
 from ..data.dataset import SplitData
+from ..data.sampler import make_replay_buffer
 from ..modules.model import PreferenceModel
 from ..modules.model import make_model as build_model
 from ..objectives.bc import BC_LOSSES
@@ -67,21 +69,6 @@ def make_logger(cfg: ExperimentConfig, log_dir: str | Path, run_name: str) -> Lo
 def _plain(cfg) -> dict[str, Any]:
     """The config as JSON-able primitives (what wandb records)."""
     return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
-
-
-class _Windows:
-    """Placeholder sampler (replaced by the replay buffer of data.sampler)."""
-
-    def __init__(self, split, batch_size, history, seed):
-        self.split, self.batch_size, self.history, self.seed = split, batch_size, history, seed
-
-    def sample(self, step):
-        index = torch.randint(len(self.split), (self.batch_size,), generator=generator(self.seed, "batch", step))
-        return self.split.windows(index, self.history, cross_episode=True)
-
-
-def make_replay_buffer(split, batch_size, history, seed):
-    return _Windows(split, batch_size, history, seed)
 
 
 # ---------------------------------------------------------------------------------------------- step / eval
@@ -168,6 +155,7 @@ def pretrain(cfg: PretrainConfig, score: Scorer | None = None) -> dict[str, Any]
     loss_module = make_loss(cfg, model)
     optimizer = make_optimizer(cfg, model)
     state = TrainState.load(last_path, signature, model, optimizer) if cfg.resume and last_path.exists() else TrainState()
+    buffer.sampler.set_step(state.step)  # the batch of step t depends on (seed, t) only: resume is exact
     run_name = f"pretrain-{preset.name}-{cfg.model.backbone}-{cfg.model.head}-seed{cfg.seed}"
     logger = make_logger(cfg, out_dir, run_name)
 
@@ -175,7 +163,7 @@ def pretrain(cfg: PretrainConfig, score: Scorer | None = None) -> dict[str, Any]
     start = time.perf_counter() - state.elapsed
     bar = progress_bar(cfg.progress, total=cfg.train.max_steps, initial=state.step, desc=run_name, unit="step")
     while state.step < cfg.train.max_steps and state.since_best < patience:
-        batch = buffer.sample(state.step).to(device)
+        batch = buffer.sample().to(device)
         torch.manual_seed(derive_seed(cfg.seed, "dropout", state.step))
         out = train_step(loss_module, optimizer, batch, cfg.optim.grad_clip)
         state.step += 1
