@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -135,9 +136,11 @@ def training_benchmark(
     steps: int = 20,
     batch_size: int = 128,
     seed: int = 0,
+    rounds: int = 15,
 ) -> dict:
-    """Training samples/s per backbone (quick config), our data path vs a bare PyTorch loop, and batch-1
-    decision latency. Data come from a real quick dataset generated into a temp dir."""
+    """Training samples/s per backbone (quick config), our data path (replay buffer + window sampler) vs a bare
+    in-RAM PyTorch loop, and batch-1 decision latency. Data come from a real quick dataset generated into a temp
+    dir; each side runs ``rounds`` interleaved rounds of ``steps`` steps and reports its median rate."""
     import torch.nn.functional as F
 
     from .data import generate_dataset, load_dataset
@@ -145,7 +148,7 @@ def training_benchmark(
     from .modules.model import ModelConfig, make_model
     from .objectives import make_bc_loss
 
-    out: dict = {"preset": preset, "batch_size": batch_size, "backbones": {}}
+    out: dict = {"preset": preset, "batch_size": batch_size, "steps_per_round": steps, "rounds": rounds, "backbones": {}}
     with tempfile.TemporaryDirectory() as tmp:
         split = load_dataset(generate_dataset(preset, "quick", seed, Path(tmp) / "data", progress=False))["train"]
         for backbone in backbones:
@@ -195,13 +198,18 @@ def training_benchmark(
                 nll.backward()
                 opt.step()
 
-            rates = {}
-            for name, fn in (("ours", ours), ("bare", bare)):
-                fn(0)
-                start = time.perf_counter()
-                for step in range(1, steps + 1):
-                    fn(step)
-                rates[name] = steps * batch_size / (time.perf_counter() - start)
+            # Interleaved rounds, median per side: a burst of load on a shared machine then hits one round of
+            # each, instead of the whole measurement of one side.
+            samples = {"ours": [], "bare": []}
+            ours(0)
+            bare(0)
+            for r in range(rounds):
+                for name, fn in (("ours", ours), ("bare", bare)) if r % 2 == 0 else (("bare", bare), ("ours", ours)):
+                    start = time.perf_counter()
+                    for step in range(1 + r * steps, 1 + (r + 1) * steps):
+                        fn(step)
+                    samples[name].append(steps * batch_size / (time.perf_counter() - start))
+            rates = {name: statistics.median(values) for name, values in samples.items()}
 
             model.eval()
             window = split.windows(torch.tensor([len(split) // 2]), k, cross_episode=True)
