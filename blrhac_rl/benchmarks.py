@@ -140,7 +140,7 @@ def training_benchmark(
 ) -> dict:
     """Training samples/s per backbone (quick config), our data path (replay buffer + window sampler) vs a bare
     in-RAM PyTorch loop, and batch-1 decision latency. Data come from a real quick dataset generated into a temp
-    dir; each side runs ``rounds`` interleaved rounds of ``steps`` steps and reports its median rate."""
+    dir; the two sides alternate step by step for ``steps * rounds`` steps each and report batch / median step time."""
     import torch.nn.functional as F
 
     from .data import generate_dataset, load_dataset
@@ -198,18 +198,17 @@ def training_benchmark(
                 nll.backward()
                 opt.step()
 
-            # Interleaved rounds, median per side: a burst of load on a shared machine then hits one round of
-            # each, instead of the whole measurement of one side.
-            samples = {"ours": [], "bare": []}
+            # Steps alternate between the two sides and each side's rate is batch / its median step time: a burst of
+            # load on a shared machine then costs both sides a few steps, not one side a whole block.
+            times = {"ours": [], "bare": []}
             ours(0)
             bare(0)
-            for r in range(rounds):
-                for name, fn in (("ours", ours), ("bare", bare)) if r % 2 == 0 else (("bare", bare), ("ours", ours)):
+            for step in range(1, steps * rounds + 1):
+                for name, fn in (("ours", ours), ("bare", bare)) if step % 2 else (("bare", bare), ("ours", ours)):
                     start = time.perf_counter()
-                    for step in range(1 + r * steps, 1 + (r + 1) * steps):
-                        fn(step)
-                    samples[name].append(steps * batch_size / (time.perf_counter() - start))
-            rates = {name: statistics.median(values) for name, values in samples.items()}
+                    fn(step)
+                    times[name].append(time.perf_counter() - start)
+            rates = {name: batch_size / statistics.median(values) for name, values in times.items()}
 
             model.eval()
             window = split.windows(torch.tensor([len(split) // 2]), k, cross_episode=True)

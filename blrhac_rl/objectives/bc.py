@@ -74,23 +74,25 @@ class BCLoss(LossModule):
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         tk = self.tensor_keys
         td = self.model(tensordict.copy()) if self.model is not None else tensordict
-        present = td.keys(include_nested=True)
-        missing = [k for k in (tk.logits, tk.correction, tk.action_mask) if k not in present]
-        if missing:
+        logits, corr, mask = (td.get(key, None) for key in (tk.logits, tk.correction, tk.action_mask))
+        if logits is None or corr is None or mask is None:
+            missing = [k for k, v in ((tk.logits, logits), (tk.correction, corr), (tk.action_mask, mask)) if v is None]
             written = list(getattr(self.model, "out_keys", []))
             raise KeyError(
                 f"BCLoss: no {missing} in the batch (the model writes {written}); remap key names with set_keys"
             )
-        logits, corr, mask = td.get(tk.logits), td.get(tk.correction), td.get(tk.action_mask)
         num_locations = logits.shape[-1]
         if corr.shape != logits.shape[:-1] or corr.is_floating_point():
             raise ValueError(
                 f"{tk.correction}: expected integer labels of shape {tuple(logits.shape[:-1])}, got {tuple(corr.shape)}"
             )
         corr = corr.long()
-        if bool(((corr < 0) | (corr >= num_locations)).any()):
-            raise ValueError(f"{tk.correction}: expected locations in [0, {num_locations})")
-        if not bool(mask.gather(-1, corr.unsqueeze(-1)).all()):
+        # One host sync on the hot path; which check failed is worked out only on failure.
+        in_range = (corr >= 0) & (corr < num_locations)
+        vacant = mask.gather(-1, corr.clamp(0, num_locations - 1).unsqueeze(-1)).squeeze(-1)
+        if not bool((in_range & vacant).all()):
+            if not bool(in_range.all()):
+                raise ValueError(f"{tk.correction}: expected locations in [0, {num_locations})")
             raise ValueError(f"{tk.correction}: a corrected location is occupied in {tk.action_mask}")
         nll = bc_nll(logits, corr)
         with torch.no_grad():
