@@ -33,9 +33,7 @@ class Registry(Generic[T]):
         self._entries.pop(name, None)
 
     def __getitem__(self, name: str) -> T:
-        if not isinstance(name, str) or name not in self._entries:
-            raise ValueError(f"{self.what}: unknown {self.what} {name!r}; expected one of {self.names()}")
-        return self._entries[name]
+        return self._entries[self.check(name)]
 
     def check(self, name: Any, field: str | None = None) -> str:
         """``name`` if registered, else a ValueError naming ``field`` (default: the registry's noun)."""

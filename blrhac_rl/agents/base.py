@@ -26,7 +26,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from .. import checks, keys
 from ..modules.bilinear import BilinearPolicy
-from ..objectives.online import OnlineLoss, check_lr, make_online_loss
+from ..objectives.online import OnlineLoss, make_online_loss
 from ..seeding import derive_seed
 
 
@@ -139,7 +139,7 @@ class OnlineAgent(Agent):
         super().__init__(num_objects, num_locations, batch_size, seed=seed, device=device)
         self.loss: OnlineLoss = make_online_loss(update)
         self.update_rule = update
-        self.lr = check_lr(lr)
+        self.lr = checks.learning_rate(lr)
 
     def apply_step(self, step: torch.Tensor) -> None:
         """Subtract ``step`` = lr * grad (B, O, L) from the learned per-batch-element state."""

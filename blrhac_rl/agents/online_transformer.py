@@ -51,7 +51,6 @@ from torch.func import grad, vmap
 from .. import checks, keys
 from ..data.live import LiveHistory
 from ..objectives.bc import bc_nll
-from ..objectives.online import check_lr
 from .base import Agent
 from .blrhac import check_prior_model, correction_of
 
@@ -94,7 +93,7 @@ class OnlineTransformerAgent(Agent):
     ):
         check_prior_model(model, "OnlineTransformerAgent")
         super().__init__(model.num_objects, model.num_locations, batch_size, seed=seed, device=device)
-        self.lr = check_lr(lr)
+        self.lr = checks.learning_rate(lr)
         checks.integer(sgd_steps, "sgd_steps", low=0)
         checks.positive_int(chunk_windows, "chunk_windows")
         checks.integer(batch_windows, "batch_windows", low=0)

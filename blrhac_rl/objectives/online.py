@@ -172,12 +172,7 @@ UPDATE_RULES.register("logistic", LogisticLoss)
 
 def make_online_loss(name: str) -> OnlineLoss:
     """The online rule registered as ``name`` (see :data:`UPDATE_RULES`)."""
-    return UPDATE_RULES.check(name, "update") and UPDATE_RULES[name]()
-
-
-def check_lr(lr, name: str = "lr") -> float:
-    """``lr`` as a float; it must be a finite real >= 0 (0 freezes the learner)."""
-    return checks.learning_rate(lr, name)
+    return UPDATE_RULES[UPDATE_RULES.check(name, "update")]()
 
 
 def online_grad(loss_module: OnlineLoss, tensordict: TensorDictBase) -> tuple[torch.Tensor, TensorDict]:
@@ -204,7 +199,7 @@ def sgd_step(loss_module: OnlineLoss, tensordict: TensorDictBase, lr: float) -> 
     metrics holds the loss's outputs plus ``update_norm``, the mean over the batch of the Frobenius norm of the
     applied step lr * grad.
     """
-    lr = check_lr(lr)
+    lr = checks.learning_rate(lr)
     grad, metrics = online_grad(loss_module, tensordict)
     step = lr * grad
     new = tensordict.get(loss_module.tensor_keys.theta_hat).detach() - step

@@ -35,9 +35,7 @@ def top_level(module: Path) -> str:
 def imported_layers(module: Path):
     """(line, top-level package name) of every intra-package import of ``module``, at any depth (late imports too)."""
     parts = module.relative_to(PACKAGE).with_suffix("").parts
-    package = parts[:-1] if parts[-1] != "__init__" else parts[:-1]
-    if parts[-1] == "__init__":
-        package = parts[:-1]
+    package = parts[:-1]
     tree = ast.parse(module.read_text())
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
