@@ -251,18 +251,21 @@ def bilinear_decision_latency(preset: str = "large", repeats: int = 2000, seed: 
     return {"preset": preset, **_latency(lambda: policy(td), warmup=100, repeats=repeats)}
 
 
-def adaptation_benchmark(preset: str = "large", people: int = 100, episodes: int = 10, seed: int = 0) -> dict:
-    """BLR-HAC update vs Online Transformer update wall time (batch 1, same run), and batched adaptation
-    throughput (person-steps/s) of Linear and BLR-HAC ``once`` through the TorchRL env.
+def adaptation_benchmark(preset: str = "large", people: int = 100, ot_people: int = 20, episodes: int = 10, seed: int = 0) -> dict:
+    """BLR-HAC vs the Online Transformer on one warm machine: decision latency after the warm-up (BLR-HAC: the
+    bilinear policy alone), update wall time (batch 1, same run), and batched adaptation throughput
+    (person-steps/s) through the TorchRL env.
 
-    psi is a transformer/prior model of the default (quick) size, freshly initialised: update and decision
-    costs depend on its size, not on what it learned. Updates are timed after ``episodes`` episodes with one
-    person (mid-protocol); the Online Transformer fine-tunes on all of that data, as in the paper."""
+    psi is a transformer/prior model of the default (quick) size, freshly initialised: costs depend on its size,
+    not on what it learned. Updates are timed after a warm-up + ``episodes`` episodes with one person; the
+    Online Transformer's update is its 5 SGD steps on the person's last K decisions (the authors' protocol).
+    Its throughput is measured twice, with the copies' attention fused (PyTorch's kernel, which vmap runs as a
+    loop over people: the code before this benchmark's change) and unfused (batched matmuls, the default)."""
     from .agents.blrhac import BLRHACAgent
     from .agents.linear import LinearAgent
     from .agents.online_transformer import OnlineTransformerAgent
     from .studies.accounting import play
-    from .evaluation.adaptation import run_protocol
+    from .evaluation.adaptation import Protocol, run_protocol
     from .modules.model import ModelConfig, make_model
     from .population import make_population
 
@@ -274,31 +277,46 @@ def adaptation_benchmark(preset: str = "large", people: int = 100, episodes: int
 
     env = SurfaceRearrangementEnv(p, batch_size=1, seed=seed, split="test", population=population)
     theta = population["test"].theta[:1]
-    timings = {}
+    timings, decisions = {}, {}
     for name, agent in (
-        ("blrhac", BLRHACAgent(model, 1, update="perceptron", lr=1.0, schedule="every_step", seed=seed)),
+        ("blrhac", BLRHACAgent(model, 1, update="perceptron", lr=1.0, schedule="warm_start", seed=seed)),
         ("online_transformer", OnlineTransformerAgent(model, 1, lr=1e-2, sgd_steps=5, batch_windows=0, seed=seed)),
     ):
         agent.begin()
-        play(agent, env, theta, episodes)
-        obs = env.reset(TensorDict({keys.THETA: theta}, batch_size=env.batch_size))
+        play(agent, env, theta, 1 + episodes)
+        obs = env.reset(TensorDict({keys.THETA: theta}, batch_size=env.batch_size)).exclude(keys.THETA)
         stepped = env.step(agent.act(obs.clone()))
+        decisions[name] = _latency(lambda: agent.act(obs.clone()), warmup=5, repeats=200 if name == "blrhac" else 50)
         update = agent.cost_calls(obs, stepped)["update"]
         timings[name] = _latency(update, warmup=1, repeats=3 if agent.heavy_update else 500)
+    out["decision_latency_after_warmup"] = decisions
     out["update_latency"] = timings
     out["update_ratio_online_transformer_over_blrhac"] = (
         timings["online_transformer"]["median_us"] / timings["blrhac"]["median_us"]
     )
 
+    def ot(fused: bool):
+        agent = OnlineTransformerAgent(model, ot_people, lr=1e-2, sgd_steps=5, seed=seed)
+        for module in agent.models.model.modules():
+            if hasattr(module, "fused"):
+                module.fused = fused
+        return agent
+
+    protocol = Protocol("stationary", episodes=episodes, switch_after=1)
     throughput = {}
-    for name, make in (
-        ("linear", lambda: LinearAgent(p, people, update="perceptron", lr=1.0, seed=seed)),
-        ("blrhac_once", lambda: BLRHACAgent(model, people, update="perceptron", lr=1.0, schedule="once", seed=seed)),
+    for name, make, n in (
+        ("linear", lambda: LinearAgent(p, people, update="perceptron", lr=1.0, seed=seed), people),
+        ("blrhac", lambda: BLRHACAgent(model, people, update="perceptron", lr=1.0, seed=seed), people),
+        ("online_transformer_fused_attention", lambda: ot(True), ot_people),
+        ("online_transformer", lambda: ot(False), ot_people),
     ):
         agent = make()
         start = time.perf_counter()
-        run_protocol(agent, population, "test", "stationary", episodes=episodes + 1, switch_after=1, seed=seed, num_people=people)
-        throughput[name] = people * (episodes + 1) * p.horizon / (time.perf_counter() - start)
+        run_protocol(agent, population, "test", protocol, seed=seed, num_people=n)
+        throughput[name] = n * protocol.total_episodes * p.horizon / (time.perf_counter() - start)
     out["person_steps_per_s"] = throughput
-    out["people"] = people
+    out["online_transformer_speedup_unfused_over_fused"] = (
+        throughput["online_transformer"] / throughput["online_transformer_fused_attention"]
+    )
+    out["people"] = {"linear": people, "blrhac": people, "online_transformer": ot_people}
     return out

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import OmegaConf
 
 from .data.generate import SCALES
 from .modules.model import AUTHORS, ModelConfig
@@ -69,13 +70,21 @@ class AdaptRecipe(AdaptConfig):
     hydra: Any = _hydra()
 
 
+def seed_tag(seed, seeds) -> str:
+    """``seed0`` for one seed, ``seeds0-1-2`` for several: the default out_dir names what it holds."""
+    return f"seed{seed}" if seeds is None else "seeds" + "-".join(str(s) for s in seeds)
+
+
 @dataclass
 class ReproduceRecipe(ReproduceConfig):
+    out_dir: str = "results/reproduce-${env}-${scale}-${seed_tag:${seed},${seeds}}"  #: everything goes here
     defaults: list[Any] = _defaults()
     hydra: Any = _hydra()
 
 
 def register_configs() -> None:
+    if not OmegaConf.has_resolver("seed_tag"):
+        OmegaConf.register_new_resolver("seed_tag", seed_tag)
     cs = ConfigStore.instance()
     cs.store(name="generate", node=GenerateConfig)
     cs.store(group="model", name="small", node=ModelConfig)

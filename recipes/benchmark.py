@@ -60,8 +60,16 @@ def main() -> None:
             f"update latency (large, batch 1): BLR-HAC {lat['blrhac']['median_us']:,.1f} us, Online Transformer "
             f"{lat['online_transformer']['median_us']:,.0f} us -> ratio {adapt['update_ratio_online_transformer_over_blrhac']:,.0f}x"
         )
+        dec = adapt["decision_latency_after_warmup"]
+        print(
+            f"decision latency after the warm-up (large, batch 1): BLR-HAC p50 {dec['blrhac']['median_us']:,.1f} / "
+            f"p99 {dec['blrhac']['p99_us']:,.1f} us, Online Transformer p50 {dec['online_transformer']['median_us']:,.0f} / "
+            f"p99 {dec['online_transformer']['p99_us']:,.0f} us"
+        )
         for name, rate in adapt["person_steps_per_s"].items():
-            print(f"batched adaptation throughput (large, {adapt['people']} people): {name} {rate:,.0f} person-steps/s")
+            people = adapt["people"]["online_transformer" if name.startswith("online") else name]
+            print(f"batched adaptation throughput (large, {people} people): {name} {rate:,.0f} person-steps/s")
+        print(f"Online Transformer protocol, unfused over fused attention: {adapt['online_transformer_speedup_unfused_over_fused']:.2f}x")
         results["bilinear_decision"] = bilinear
         results["adaptation"] = adapt
     if "zero_shot_wall" in args.sections:

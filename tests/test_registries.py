@@ -8,7 +8,7 @@ from blrhac_rl import make_population
 from blrhac_rl.agents import AgentParams, make_agent
 from blrhac_rl.checkpoint import load_model
 from blrhac_rl.data import DatasetScale
-from blrhac_rl.evaluation.adaptation import run_protocol
+from blrhac_rl.evaluation.adaptation import Protocol, run_protocol
 from blrhac_rl.evaluation.zero_shot import zero_shot_scorer
 from blrhac_rl.modules.backbones import BACKBONES
 from blrhac_rl.modules.model import ModelConfig
@@ -83,7 +83,7 @@ def test_a_registered_update_rule_matches_autograd_and_adapts(toy_rule):
     agent = make_agent("linear", preset, 16, params=AgentParams(update=toy_rule, lr=1.0))
     assert agent.update_rule == toy_rule
     assert "toy_half" in str(pytest.raises(ValueError, AgentParams, update="nope").value)
-    accuracy = run_protocol(agent, population, "test", "stationary", episodes=6, switch_after=3, seed=0, num_people=16)
+    accuracy = run_protocol(agent, population, "test", Protocol("stationary", 6, 3), seed=0, num_people=16).accuracy
     assert accuracy[:, -1].mean() > accuracy[:, 0].mean()
 
     from tensordict import TensorDict

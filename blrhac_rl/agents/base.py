@@ -50,6 +50,8 @@ class Agent:
         self.device = torch.device(device)
         self.generator = torch.Generator(device=self.device).manual_seed(derive_seed(int(seed), "agent", "ties"))
         self.policy = BilinearPolicy(generator=self.generator)
+        self.decisions = 0  #: act calls so far (each serves all B people)
+        self.psi_calls = 0  #: act calls that ran a network (psi or the agent's own model); compute accounting reads it
 
     # ------------------------------------------------------------------ people
     def begin(self) -> None:
@@ -83,6 +85,7 @@ class Agent:
             )
         with torch.no_grad():
             theta = self.estimate(tensordict)
+        self.decisions += 1
         shape = (self.batch_size, self.num_objects, self.num_locations)
         if theta.shape != shape:
             raise RuntimeError(f"{type(self).__name__}.estimate: expected shape {shape}, got {tuple(theta.shape)}")
@@ -106,11 +109,22 @@ class Agent:
     #: True when one update is expensive (compute accounting then times fewer repeats of it)
     heavy_update: bool = False
 
+    def psi_call(self, observation: TensorDictBase) -> Callable[[], object] | None:
+        """One forward of the network the agent runs in some decisions, on ``observation``; None without one."""
+        return None
+
     def cost_calls(self, observation: TensorDictBase, stepped: TensorDictBase) -> dict[str, Callable[[], object]]:
-        """What compute accounting times: ``decision`` (one :meth:`act` on ``observation``) and ``update`` (what
-        this agent does to adapt, here :meth:`learn` on the ``stepped`` tensordict). Agents whose adaptation
-        happens elsewhere override ``update``."""
-        return {"decision": lambda: self.act(observation.clone()), "update": lambda: self.learn(stepped)}
+        """What compute accounting times: ``policy`` (the bilinear policy on the agent's current estimate, what
+        every decision costs), ``psi`` (one network forward, what the decisions that run one add; absent without
+        one) and ``update`` (what this agent does to adapt, here :meth:`learn` on ``stepped``). Agents whose
+        adaptation happens elsewhere override ``update``."""
+        with torch.no_grad():
+            acted = self.policy(observation.clone().set(keys.THETA_HAT, self.estimate(observation.clone())))
+        calls = {"policy": lambda: self.policy(acted.clone()), "update": lambda: self.learn(stepped)}
+        psi = self.psi_call(observation)
+        if psi is not None:
+            calls["psi"] = psi
+        return calls
 
 
 class OnlineAgent(Agent):

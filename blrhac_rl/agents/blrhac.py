@@ -5,15 +5,21 @@ The pretrained ``prior``-head model M = head(psi(phi(history))) maps the person'
 theta_hat (B, O, L) of their preference; the agent acts greedily with the bilinear policy on that estimate and
 adapts it online with the paper's rule after every correction,
 ``theta_hat <- theta_hat - alpha (phi_h(a_h) phi_r(a_r)^T - phi_h(a_h) phi_r(a_c)^T)`` (or the online logistic
-rule). psi itself is never trained at test time. Two schedules:
+rule). psi itself is never trained at test time (except by the ``authors`` warm start, below). In every schedule
+``theta_hat = base + Delta``: the online steps accumulate in Delta (theta_hat is linear in Delta, so the rule's
+gradient with respect to Delta is its gradient with respect to theta_hat), and the schedule says what ``base`` is.
 
-* ``every_step`` (default): psi is re-run on the live history at every decision and the online updates
-  accumulate in an additive correction Delta: ``theta_hat_t = psi(history_t) + Delta_t``. Because theta_hat is
-  linear in Delta, the online rule's gradient with respect to Delta is its gradient with respect to theta_hat, so
-  :meth:`apply_step` subtracts ``lr * grad`` from Delta.
-* ``once``: psi initialises theta_hat from the history at the person's first decision (after
-  :meth:`~blrhac_rl.agents.base.Agent.begin` / :meth:`new_person`) and is not called again; from then on theta_hat
-  is a plain online linear learner. Cheapest per decision (no network in the loop).
+* ``warm_start`` (default, the paper's method as the authors' evaluator runs it): during the person's first
+  ``warm_episodes`` episode(s) psi runs at every decision, ``base = psi(history_t)``; when the warm-up ends,
+  ``base`` is frozen at psi's last output and psi never runs again: from then on every decision is the bilinear
+  policy alone (O x L work) and every correction a rank-one update. ``init="authors"`` freezes ``base``
+  as the authors' evaluator does instead: 5 plain SGD steps on (a per-person copy of) psi over the warm-up
+  decisions, then the mean of the fine-tuned psi's outputs over those decisions; during the warm-up it acts with
+  psi alone and Delta is added when the warm-up ends, as theirs does.
+* ``once``: psi initialises ``base`` at the person's first decision and is not called again (an ablation).
+* ``every_step``: psi re-runs on the live history at every decision, ``theta_hat_t = psi(history_t) + Delta_t``:
+  in-context adaptation by the transformer on top of the online rule, at a transformer forward per decision.
+  An extension, not the paper's method (the paper's BLR-HAC has the O x L inference cost of the linear model).
 """
 
 from __future__ import annotations
@@ -23,11 +29,13 @@ import copy
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from .. import keys
+from .. import checks, keys
 from ..data.live import LiveHistory
 from .base import OnlineAgent
+from .per_person import PersonModels
 
-SCHEDULES = ("every_step", "once")
+SCHEDULES = ("warm_start", "once", "every_step")
+WARM_START_INITS = ("last", "authors")
 
 
 def check_prior_model(model, who: str) -> None:
@@ -64,7 +72,7 @@ def correction_of(tensordict: TensorDictBase) -> torch.Tensor:
 
 
 class BLRHACAgent(OnlineAgent):
-    """theta_hat = psi(history) + Delta (``every_step``) or psi's first estimate moved online (``once``).
+    """theta_hat = base + Delta, with ``base`` from psi as the schedule says (see the module doc).
 
     Args:
         model: the pretrained ``prior``-head :class:`~blrhac_rl.modules.model.PreferenceModel` (psi); the paper's
@@ -72,17 +80,21 @@ class BLRHACAgent(OnlineAgent):
             deep copy (eval mode, ``requires_grad=False``) as :attr:`psi`; it never changes.
         batch_size: B, one person per batch element.
         update: the online rule, ``"perceptron"`` (the paper's) or ``"logistic"``.
-        lr: alpha >= 0 (0 keeps theta_hat at psi's output: ``every_step`` then acts with psi(history) exactly,
-            ``once`` with psi's first estimate exactly).
-        schedule: ``"every_step"`` or ``"once"`` (see the module doc).
+        lr: alpha >= 0 (0 keeps theta_hat at ``base``).
+        schedule: ``"warm_start"``, ``"once"`` or ``"every_step"``.
         seed: seeds the tie-breaking stream.
         device: where psi, the history and the estimates live.
+        warm_episodes: ``warm_start``: episodes per person during which psi runs (the authors: 1).
+        init: ``warm_start``: ``"last"`` (psi's last output) or ``"authors"`` (fine-tune, then mean output).
+        psi_lr: ``init="authors"``: the SGD learning rate of the fine-tuning (the authors use their Online
+            Transformer's).
+        psi_steps: ``init="authors"``: SGD steps (the authors: 5).
 
     State per batch element: a :class:`~blrhac_rl.data.live.LiveHistory` of the last K - 1 steps (K =
-    ``model.config.history``; it spans episodes, like the cross-episode windows psi was trained on) and Delta
-    (``every_step``) or theta_hat (``once``). ``act`` reads ``object``, ``action_mask``, ``rack``, ``remaining``
-    and ``step_index``; ``learn`` (after ``env.step``) applies the online rule and records the step into the
-    history.
+    ``model.config.history``; it spans episodes, like the cross-episode windows psi was trained on), ``base``,
+    Delta, and whether psi still runs for that person (:attr:`live`). ``act`` reads ``object``, ``action_mask``,
+    ``rack``, ``remaining`` and ``step_index``; ``learn`` (after ``env.step``) applies the online rule and
+    records the step into the history.
     """
 
     def __init__(
@@ -91,25 +103,36 @@ class BLRHACAgent(OnlineAgent):
         batch_size: int,
         update: str = "perceptron",
         lr: float = 1.0,
-        schedule: str = "every_step",
+        schedule: str = "warm_start",
         seed: int = 0,
         device: str | torch.device = "cpu",
+        warm_episodes: int = 1,
+        init: str = "last",
+        psi_lr: float = 1e-2,
+        psi_steps: int = 5,
     ):
         check_prior_model(model, "BLRHACAgent")
-        if not isinstance(schedule, str) or schedule not in SCHEDULES:
-            raise ValueError(f"schedule: expected one of {list(SCHEDULES)}, got {schedule!r}")
+        checks.choice(schedule, "schedule", SCHEDULES)
+        checks.choice(init, "init", WARM_START_INITS)
         super().__init__(
             model.num_objects, model.num_locations, batch_size, update=update, lr=lr, seed=seed, device=device
         )
-        self.schedule = schedule
+        self.schedule, self.init = schedule, init
+        self.warm_episodes = checks.positive_int(warm_episodes, "warm_episodes")
+        self.psi_lr = checks.learning_rate(psi_lr, "psi_lr")
+        self.psi_steps = checks.integer(psi_steps, "psi_steps", low=0)
         self.psi = frozen_copy(model, self.device)
         self.history = LiveHistory(
             self.batch_size, self.psi.config.history, self.num_objects, self.num_locations, device=self.device
         )
         shape = (self.batch_size, self.num_objects, self.num_locations)
-        self.delta = torch.zeros(shape, dtype=torch.float32, device=self.device)  #: every_step: online correction
-        self.theta_hat = torch.zeros(shape, dtype=torch.float32, device=self.device)  #: once: the estimate
-        self._fresh = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)  #: once: psi not run yet
+        self.delta = torch.zeros(shape, dtype=torch.float32, device=self.device)  #: the online steps, summed
+        self.base = torch.zeros(shape, dtype=torch.float32, device=self.device)  #: what Delta is added to
+        self.live = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)  #: psi runs for this person
+        self.episodes = torch.zeros(self.batch_size, dtype=torch.long, device=self.device)  #: finished, per person
+        self._last_prior = torch.zeros(shape, dtype=torch.float32, device=self.device)
+        self._warm: list[TensorDict] = []  # init="authors": the warm-up decisions (window + correction), each (B,)
+        self._window: TensorDict | None = None
 
     # ------------------------------------------------------------------ people
     def new_person(self, mask: torch.Tensor | None = None) -> None:
@@ -117,51 +140,92 @@ class BLRHACAgent(OnlineAgent):
         bool_mask = torch.zeros(self.batch_size, dtype=torch.bool, device=self.device)
         bool_mask[rows] = True
         self.history.clear(bool_mask)
-        self.delta = self.delta.clone()
-        self.delta[rows] = 0.0
-        self.theta_hat = self.theta_hat.clone()
-        self.theta_hat[rows] = 0.0
-        self._fresh = self._fresh.clone()
-        self._fresh[rows] = True
+        for name in ("delta", "base", "episodes"):
+            state = getattr(self, name).clone()  # a new tensor: estimates already handed out stay as they were
+            state[rows] = 0
+            setattr(self, name, state)
+        self.live = self.live | bool_mask
+        for step in self._warm:
+            step.set("weight", step.get("weight") & ~bool_mask)
 
     def end_episode(self) -> None:
-        """The same people start another episode; their history stays visible to psi across episodes."""
+        """The same people start another episode; their history stays visible to psi across episodes. A
+        ``warm_start`` person whose warm-up just ended gets their frozen ``base``; psi stops running for them."""
         self.history.new_episode()
+        self.episodes = self.episodes + 1
+        if self.schedule != "warm_start":
+            return
+        ending = self.live & (self.episodes >= self.warm_episodes)
+        if not bool(ending.any()):
+            return
+        base = self._authors_base() if self.init == "authors" else self._last_prior
+        self.base = torch.where(ending.view(-1, 1, 1), base, self.base)
+        self.live = self.live & ~ending
+        if not bool(self.live.any()):
+            self._warm = []
+
+    @torch.no_grad()
+    def _authors_base(self) -> torch.Tensor:
+        """The authors' warm-start estimate: psi fine-tuned per person on the warm-up, its mean output there."""
+        if not self._warm:
+            return self._last_prior
+        data = torch.stack(self._warm, dim=1)
+        models = PersonModels(self.psi, self.batch_size, self.device)
+        with torch.enable_grad():
+            models.fine_tune(data, self.psi_steps, self.psi_lr)
+        _, theta = models(data)
+        w = data.get("weight").to(theta.dtype).view(*data.shape, 1, 1)
+        return (theta * w).sum(1) / w.sum(1).clamp_min(1.0)
 
     # ------------------------------------------------------------------ acting
     @torch.no_grad()
     def prior(self, tensordict: TensorDictBase) -> torch.Tensor:
         """psi(history) (B, O, L) for the current decision of ``tensordict`` (the env observation)."""
         window = self.history.window(tensordict)
+        self._window = window
         return self.psi(window).get(keys.THETA_HAT)
+
+    def psi_call(self, observation: TensorDictBase):
+        window = self.history.window(observation)
+        return lambda: self.psi(window)
 
     def estimate(self, tensordict: TensorDictBase) -> torch.Tensor:
         if self.schedule == "every_step":
+            self.psi_calls += 1
             return self.prior(tensordict) + self.delta
-        if bool(self._fresh.any()):
-            fresh = self._fresh.view(-1, 1, 1)
-            self.theta_hat = torch.where(fresh, self.prior(tensordict), self.theta_hat)
-            self._fresh = torch.zeros_like(self._fresh)
-        return self.theta_hat
+        if not bool(self.live.any()):
+            return self.base + self.delta
+        self.psi_calls += 1
+        prior = self.prior(tensordict)
+        self._last_prior = prior
+        live = self.live.view(-1, 1, 1)
+        if self.schedule == "once":
+            self.base = torch.where(live, prior, self.base)
+            self.live = torch.zeros_like(self.live)
+            return self.base + self.delta
+        during = prior if self.init == "authors" else prior + self.delta
+        return torch.where(live, during, self.base + self.delta)
 
     # ------------------------------------------------------------------ learning
     def apply_step(self, step: torch.Tensor) -> None:
-        if self.schedule == "every_step":
-            self.delta = self.delta - step
-        else:
-            self.theta_hat = self.theta_hat - step
+        self.delta = self.delta - step
 
     def apply_row_step(self, obj: torch.Tensor, row_step: torch.Tensor) -> None:
         rows = torch.arange(self.batch_size, device=row_step.device)
-        name = "delta" if self.schedule == "every_step" else "theta_hat"
-        state = getattr(self, name).clone()  # a new tensor: estimates already handed out stay as they were
-        state[rows, obj] -= row_step
-        setattr(self, name, state)
+        delta = self.delta.clone()  # a new tensor: estimates already handed out stay as they were
+        delta[rows, obj] -= row_step
+        self.delta = delta
 
     def learn(self, tensordict: TensorDictBase) -> TensorDict:
         """The online rule's step (see :class:`~blrhac_rl.agents.base.OnlineAgent`), then the step is appended to
         the history: the observation it was decided on (``tensordict``'s root) and the person's correction."""
         correction = correction_of(tensordict)
         metrics = super().learn(tensordict)
+        if self.init == "authors" and self.schedule == "warm_start" and self._window is not None and bool(self.live.any()):
+            sample = self._window.select(*self.psi.in_keys)
+            sample.set(keys.CORRECTION, correction.to(self.device).long())
+            sample.set("weight", self.live.clone())
+            self._warm.append(sample)
+        self._window = None
         self.history.record(tensordict, correction)
         return metrics

@@ -34,30 +34,44 @@ from ..objectives.online import UPDATE_RULES
 from ..presets import Preset
 from ..registry import Registry
 from .base import Agent
-from .blrhac import SCHEDULES, BLRHACAgent
+from .blrhac import SCHEDULES, WARM_START_INITS, BLRHACAgent
 from .linear import LinearAgent
 from .online_transformer import OnlineTransformerAgent
+
+
+#: the paper's sweep of the Online Transformer's SGD learning rate
+OT_LR_SWEEP = (1e-2, 1e-3, 1e-4, 1e-5)
 
 
 @dataclass
 class AgentParams:
     """How the adapting agents learn (paper: alpha in {1, 5, 10} for the linear rules, the largest kept; lr in
-    1e-2..1e-5 for the Online Transformer, the largest kept; 5 SGD steps between episodes)."""
+    1e-2..1e-5 for the Online Transformer; 5 SGD steps between episodes)."""
 
     update: str = "perceptron"  #: online rule of Linear and BLR-HAC (objectives.online.UPDATE_RULES)
     lr: float = 10.0  #: online learning rate alpha of Linear and BLR-HAC
-    schedule: str = "every_step"  #: BLR-HAC bootstrap schedule for method "blrhac": every_step or once
-    ot_lr: float = 1e-2  #: Online Transformer SGD learning rate
-    sgd_steps: int = 5  #: Online Transformer SGD steps between episodes
-    ot_batch: int = 16  #: Online Transformer decisions per SGD step (0 = all collected, as the paper; 16 keeps CPU runs short)
+    schedule: str = "warm_start"  #: BLR-HAC schedule of method "blrhac": warm_start (the paper's), once or every_step
+    warm_start_init: str = "last"  #: warm_start: base = psi's last output (last) or the authors' 5 SGD steps + mean (authors)
+    ot_lr: float | None = None  #: Online Transformer SGD learning rate; None = chosen from OT_LR_SWEEP on the eval split
+    sgd_steps: int = 5  #: Online Transformer SGD steps after every episode (authors: 5)
+    ot_batch: int = 0  #: Online Transformer decisions per SGD step: 0 = all of the last K (the authors); >0 a random minibatch
 
     def __post_init__(self):
         UPDATE_RULES.check(self.update, "adapt.update")
         checks.learning_rate(self.lr, "adapt.lr", allow_zero=False)
         checks.choice(self.schedule, "adapt.schedule", SCHEDULES)
-        checks.learning_rate(self.ot_lr, "adapt.ot_lr", allow_zero=False)
+        checks.choice(self.warm_start_init, "adapt.warm_start_init", WARM_START_INITS)
+        if self.ot_lr is not None:
+            checks.learning_rate(self.ot_lr, "adapt.ot_lr", allow_zero=False)
         checks.positive_int(self.sgd_steps, "adapt.sgd_steps")
         checks.integer(self.ot_batch, "adapt.ot_batch", low=0)
+
+    @property
+    def psi_lr(self) -> float:
+        """The SGD learning rate of psi fine-tuning (the Online Transformer, BLR-HAC's authors warm start)."""
+        if self.ot_lr is None:
+            raise ValueError("adapt.ot_lr: not chosen yet; the adaptation study sweeps it on the eval split")
+        return self.ot_lr
 
 
 Builder = Callable[..., Agent]
@@ -73,6 +87,7 @@ class Method:
     label: str  #: how figures and reports name it
     color: str | None = None  #: its colour in figures
     options: Mapping[str, Any] = field(default_factory=dict)  #: fixed options passed to ``build``
+    group: str = "paper"  #: paper (the paper's methods), ablation or extension: figures and tables group by it
 
 
 @torch.no_grad()
@@ -107,35 +122,51 @@ def _linear(preset, batch_size, model, params, seed, device, init="zeros"):
 
 
 def _blrhac(preset, batch_size, model, params, seed, device, schedule=None):
+    schedule = schedule or params.schedule
+    authors = schedule == "warm_start" and params.warm_start_init == "authors"
     return BLRHACAgent(
-        model, batch_size, update=params.update, lr=params.lr, schedule=schedule or params.schedule, seed=seed,
-        device=device,
+        model, batch_size, update=params.update, lr=params.lr, schedule=schedule, seed=seed, device=device,
+        init=params.warm_start_init, psi_lr=params.psi_lr if authors else 1e-2, psi_steps=params.sgd_steps,
     )
 
 
 def _online_transformer(preset, batch_size, model, params, seed, device):
     return OnlineTransformerAgent(
-        model, batch_size, lr=params.ot_lr, sgd_steps=params.sgd_steps, batch_windows=params.ot_batch, seed=seed,
+        model, batch_size, lr=params.psi_lr, sgd_steps=params.sgd_steps, batch_windows=params.ot_batch, seed=seed,
         device=device,
     )
 
 
 TRANSFORMER_PRIOR = ("transformer", "prior")
 
-#: Adaptation methods by name (the paper's three, then two labelled ablations).
+GROUPS = ("paper", "ablation", "extension")
+
+#: Adaptation methods by name: the paper's three, two ablations and one extension, each labelled as such.
 METHODS: Registry[Method] = Registry("method")
 METHODS.register("linear", Method(LinearAgent, _linear, None, "Linear (from zeros)", "tab:gray"))
-METHODS.register(
-    "linear_population",
-    Method(LinearAgent, _linear, ("shallow_linear", "prior"), "Linear (population init)", "tab:olive", {"init": "population"}),
-)
 METHODS.register("blrhac", Method(BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC", "tab:red"))
 METHODS.register(
-    "blrhac_once",
-    Method(BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC (bootstrap once)", "tab:orange", {"schedule": "once"}),
+    "online_transformer", Method(OnlineTransformerAgent, _online_transformer, TRANSFORMER_PRIOR, "Online Transformer", "tab:blue")
 )
 METHODS.register(
-    "online_transformer", Method(OnlineTransformerAgent, _online_transformer, TRANSFORMER_PRIOR, "Online Transformer", "tab:blue")
+    "linear_population",
+    Method(
+        LinearAgent, _linear, ("shallow_linear", "prior"), "Linear (population init)", "tab:olive", {"init": "population"},
+        group="ablation",
+    ),
+)
+METHODS.register(
+    "blrhac_once",
+    Method(
+        BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC (ψ once)", "tab:orange", {"schedule": "once"}, group="ablation"
+    ),
+)
+METHODS.register(
+    "blrhac_every_step",
+    Method(
+        BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC (ψ every step)", "tab:purple", {"schedule": "every_step"},
+        group="extension",
+    ),
 )
 
 

@@ -4,57 +4,29 @@ parameters on the person's data between episodes, keep the per-decision computat
 During an episode the agent acts with its current copy of the pretrained ``prior``-head model on the live
 history (theta_hat = M(history)) and does not learn; it only stores every decision's window together with the
 person's correction. At :meth:`~OnlineTransformerAgent.end_episode` it takes ``sgd_steps`` plain SGD steps
-(``torch.optim.SGD``'s update without momentum or weight decay; the paper sweeps lr in 1e-2..1e-5 and uses
-five steps) on **all** of the model's parameters, each step on the full batch of everything collected from
-that person so far (every window of every episode), with the behaviour-cloning cross-entropy of
-:mod:`blrhac_rl.objectives.bc` (:func:`~blrhac_rl.objectives.bc.bc_nll`):
-``mean_t -log softmax(logits_t)[a_c_t]`` over the vacant locations.
+(``torch.optim.SGD``'s update without momentum or weight decay) on **all** of the model's parameters, each step
+on the person's last K decisions (K = the model's context window, ``model.config.history``), with the
+behaviour-cloning cross-entropy of :mod:`blrhac_rl.objectives.bc` (:func:`~blrhac_rl.objectives.bc.bc_nll`):
+``mean_t -log softmax(logits_t)[a_c_t]`` over the vacant locations. That is the authors' evaluator
+(``facebookresearch/blr-hac``, ``eval_online_sgd``: 5 SGD steps after every episode on the last K steps; the
+paper sweeps the learning rate over 1e-2..1e-5).
 
-One model per person
---------------------
-Each batch element is a different person, so each has its own copy of the parameters: one TensorDict of batch
-size [B] (:attr:`OnlineTransformerAgent.params`, keys as ``model.state_dict()`` has them, nested), made by
-expanding ``TensorDict.from_module(model)``'s parameters to [B]. The model is run under ``torch.func.vmap`` over
-that batch dimension with ``params.to_module(model)`` inside the vmapped function, both to act (one window per
-person) and to fine-tune (``vmap(grad(loss))`` over the TensorDict: person i's gradient is computed from person
-i's parameters and data only, so batch elements stay independent). The loss is the shared
-:func:`~blrhac_rl.objectives.bc.bc_nll`, averaged over the person's (kept) decisions. One in-place
-``params.add_(grads, alpha=-lr)`` then updates all people at once: that is exactly what ``torch.optim.SGD``
-without momentum or weight decay does to each parameter, so it is B independent SGD steps, without the
-optimizer's requirement of leaf tensors carrying ``.grad``. Buffers (e.g. the causal mask, the token tables,
-non-persistent ones included) are not fine-tuned, so they are not copied per person: they stay on the model and
-every person's call reads them there.
-
-Cost: one update is ``sgd_steps`` forward+backward passes over B * T windows of K steps (T = decisions
-collected from each person so far), i.e. the compute of fine-tuning B separate models, but batched: no Python
-loop over people and no B deep copies of the module. Measured on the ``small`` preset (N = 5 steps per episode)
-with the default ``ModelConfig`` (transformer, d_model 32, 2 layers, K = 50) on 2 shared CPU cores, 5 SGD
-steps: B = 100 people, T = 5 / 10 / 20 windows each: about 0.7 / 1.4 / 3.3 s per update (~0.3 ms per window
-per SGD step, growing about linearly with T); B = 1: 0.05-0.08 s. Memory is bounded by running ``vmap`` in
-chunks of people (``chunk_windows`` windows per chunk); the parameters take B times the model's size. On CPU
-the fused attention kernel has no vmap batching rule, so PyTorch loops over people inside that one kernel (its
-"performance drop" warning, silenced here); the result is the same.
-
-The model is fine-tuned in eval mode (no dropout): the update is a deterministic function of the person's
-data, which keeps people independent and runs reproducible.
+Every person has their own copy of the weights, run and fine-tuned for all people at once under ``vmap``
+(:class:`~blrhac_rl.agents.per_person.PersonModels`). Cost: one update is ``sgd_steps`` forward+backward passes
+over B * min(T, K) windows of K steps (T = decisions seen so far), i.e. the compute of fine-tuning B separate
+models, batched: no Python loop over people and no B deep copies of the module.
 """
 
 from __future__ import annotations
 
-import copy
-import warnings
-
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torch.func import grad, vmap
 
 from .. import checks, keys
 from ..data.live import LiveHistory
-from ..objectives.bc import bc_nll
 from .base import Agent
 from .blrhac import check_prior_model, correction_of
-
-_FALLBACK_WARNING = r".*performance drop because we have not yet implemented the batching rule.*"
+from .per_person import PersonModels
 
 
 class OnlineTransformerAgent(Agent):
@@ -67,18 +39,19 @@ class OnlineTransformerAgent(Agent):
         batch_size: B, one person per batch element.
         lr: SGD learning rate >= 0 (0, or ``sgd_steps=0``, never changes the weights).
         sgd_steps: SGD steps per :meth:`end_episode` (paper: 5).
-        seed: seeds the tie-breaking stream.
+        seed: seeds the tie-breaking stream (and the minibatches of ``batch_windows``).
         device: where the parameters, the history and the collected data live.
-        chunk_windows: at most this many windows go through one vectorised fine-tuning pass (people are
-            processed in chunks of ``max(1, chunk_windows // T)``); bounds memory, not the result.
-        batch_windows: 0 (default, the paper) fine-tunes each SGD step on everything collected; a positive
-            value uses a random minibatch of that many of the collected decisions per step (the same decision
-            times for every person, so people stay independent) — it bounds the update's cost on a CPU.
+        chunk_windows: at most this many windows go through one vectorised fine-tuning pass; bounds memory.
+        batch_windows: 0 (default, the authors) fine-tunes each SGD step on all of the last K decisions; a
+            positive value uses a random minibatch of that many of them per step (cheaper, weaker).
+        context: how many of the person's latest decisions the fine-tuning sees (default: the model's K).
 
     ``act`` reads ``object``, ``action_mask``, ``rack``, ``remaining``, ``step_index``; ``learn`` (after
     ``env.step``) reads ``("next", "correction")``, stores (window, correction) and records the step into the
     history.
     """
+
+    heavy_update = True
 
     def __init__(
         self,
@@ -90,6 +63,7 @@ class OnlineTransformerAgent(Agent):
         device: str | torch.device = "cpu",
         chunk_windows: int = 8192,
         batch_windows: int = 0,
+        context: int | None = None,
     ):
         check_prior_model(model, "OnlineTransformerAgent")
         super().__init__(model.num_objects, model.num_locations, batch_size, seed=seed, device=device)
@@ -97,23 +71,34 @@ class OnlineTransformerAgent(Agent):
         checks.integer(sgd_steps, "sgd_steps", low=0)
         checks.positive_int(chunk_windows, "chunk_windows")
         checks.integer(batch_windows, "batch_windows", low=0)
-        self.sgd_steps, self.chunk_windows, self.batch_windows = sgd_steps, chunk_windows, batch_windows
-        net = copy.deepcopy(model).to(self.device).eval()
-        net.requires_grad_(False)
-        self.model = net  #: the architecture and the buffers (its own weights stay the pretrained ones)
-        self.in_keys = list(net.in_keys)
-        names = [tuple(name.split(".")) for name, _ in net.named_parameters()]
-        #: the pretrained weights: the model's parameters as an unbatched TensorDict (buffers stay on the model)
-        self.pretrained = TensorDict.from_module(net).select(*names).detach().clone()
-        #: per-person parameters: the pretrained TensorDict expanded to batch size [B] (one copy per person)
-        self.params = self.pretrained.expand(self.batch_size).clone()
+        self.context = checks.positive_int(context if context is not None else model.config.history, "context")
+        self.sgd_steps, self.batch_windows = sgd_steps, batch_windows
+        self.models = PersonModels(model, self.batch_size, self.device, chunk_windows)
         self.history = LiveHistory(
-            self.batch_size, net.config.history, self.num_objects, self.num_locations, device=self.device
+            self.batch_size, model.config.history, self.num_objects, self.num_locations, device=self.device
         )
         self._window: TensorDict | None = None
         self._episode: list[TensorDict] = []  # this episode's (window, label) per decision, each (B,)
-        self.data: TensorDict | None = None  #: everything collected so far, (B, T); ``weight`` False = forgotten
-        self.last_loss: torch.Tensor | None = None  #: per-person fine-tuning loss before the last SGD step (B,)
+        self.data: TensorDict | None = None  #: the last ``context`` decisions, (B, T); ``weight`` False = forgotten
+
+    @property
+    def params(self) -> TensorDict:
+        """Every person's weights, a TensorDict of batch size [B]."""
+        return self.models.params
+
+    @property
+    def pretrained(self) -> TensorDict:
+        """The pretrained weights, unbatched."""
+        return self.models.pretrained
+
+    @property
+    def model(self):
+        """The wrapped architecture (its own weights stay the pretrained ones)."""
+        return self.models.model
+
+    @property
+    def last_loss(self) -> torch.Tensor | None:
+        return self.models.last_loss
 
     # ------------------------------------------------------------------ people
     def new_person(self, mask: torch.Tensor | None = None) -> None:
@@ -121,7 +106,7 @@ class OnlineTransformerAgent(Agent):
         rows = self._rows(mask)
         bool_mask = torch.zeros(self.batch_size, dtype=torch.bool, device=self.device)
         bool_mask[rows] = True
-        self.params[rows] = self.pretrained.expand(len(rows))
+        self.models.reset(rows)
         self.history.clear(bool_mask)
         self._window = None
         for step in self._episode:
@@ -133,23 +118,12 @@ class OnlineTransformerAgent(Agent):
         if bool(bool_mask.all()):
             self._episode = []
 
-    # ------------------------------------------------------------------ the model, per person
-    def _run(self, params: TensorDictBase, *inputs: torch.Tensor):
-        """One person's model: their parameters swapped into the shared module for this call only."""
-        with params.to_module(self.model):
-            return self.model.module(*inputs)
-
-    def forward(self, inputs: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor]:
-        """logits (B, T, L) and theta_hat (B, T, O, L) of every person's own model on their windows (B, T, ...)."""
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=_FALLBACK_WARNING)
-            return vmap(self._run)(self.params, *inputs)
-
+    # ------------------------------------------------------------------ acting
     def estimate(self, tensordict: TensorDictBase) -> torch.Tensor:
         window = self.history.window(tensordict)
         self._window = window
-        inputs = tuple(window.get(key).unsqueeze(1) for key in self.in_keys)
-        _, theta_hat = self.forward(inputs)
+        self.psi_calls += 1
+        _, theta_hat = self.models(window.select(*self.models.in_keys).unsqueeze(1))
         return theta_hat.squeeze(1)
 
     # ------------------------------------------------------------------ learning
@@ -160,7 +134,7 @@ class OnlineTransformerAgent(Agent):
         correction = correction_of(tensordict)
         if self._window is None:
             raise RuntimeError("OnlineTransformerAgent.learn: call act on this step's observation first")
-        sample = self._window.select(*self.in_keys)
+        sample = self._window.select(*self.models.in_keys)
         sample.set(keys.CORRECTION, correction.to(self.device).long())
         sample.set("weight", torch.ones(self.batch_size, dtype=torch.bool, device=self.device))
         self._episode.append(sample)
@@ -169,54 +143,26 @@ class OnlineTransformerAgent(Agent):
         accuracy = (tensordict.get(keys.ACTION).to(correction.device) == correction).float().mean()
         return TensorDict({"accuracy": accuracy}, batch_size=[])
 
-    def _loss(self, params, inputs, label, weight):
-        """One person's BC loss: :func:`bc_nll` averaged over their kept (``weight``) windows."""
-        logits, _ = self._run(params, *inputs)
-        nll = bc_nll(logits, label)
-        w = weight.to(nll.dtype)
-        loss = (nll * w).sum() / w.sum().clamp_min(1.0)
-        return loss, loss.detach()
-
-    heavy_update = True
-
     def cost_calls(self, observation: TensorDictBase, stepped: TensorDictBase):
-        """An update is :meth:`end_episode` (its SGD steps over everything collected); ``learn`` only stores data."""
+        """An update is :meth:`end_episode` (its SGD steps on the last K decisions); ``learn`` only stores data."""
         return {**super().cost_calls(observation, stepped), "update": self.end_episode}
 
+    def psi_call(self, observation: TensorDictBase):
+        window = self.history.window(observation).select(*self.models.in_keys).unsqueeze(1)
+        return lambda: self.models(window)
+
     def end_episode(self) -> None:
-        """Append this episode's data, take ``sgd_steps`` SGD steps per person, start the next episode."""
+        """Keep the last ``context`` decisions, take ``sgd_steps`` SGD steps per person, start the next episode."""
         self.history.new_episode()
         if self._episode:
             block = torch.stack(self._episode, dim=1)
             self.data = block if self.data is None else torch.cat([self.data, block], dim=1)
+            self.data = self.data[:, -self.context:]
             self._episode = []
         if self.data is None or self.lr == 0 or self.sgd_steps == 0:
             return
-        self.fine_tune(self.data, self.sgd_steps)
-
-    def fine_tune(self, data: TensorDict, steps: int) -> None:
-        """``steps`` SGD steps of every person's model on their rows of ``data`` (B, T): full batch, or a
-        random minibatch of ``batch_windows`` decision times per step."""
-        t = data.shape[1]
-        size = t if not self.batch_windows else min(t, self.batch_windows)
-        chunk = max(1, self.chunk_windows // max(1, size))
-        per_person = vmap(grad(self._loss, has_aux=True), chunk_size=chunk)
-        for _ in range(steps):
-            batch = data
-            if size < t:
-                columns = torch.randperm(t, generator=self.generator, device=self.device)[:size]
-                batch = data[:, columns]
-            inputs = tuple(batch.get(key) for key in self.in_keys)
-            label, weight = batch.get(keys.CORRECTION), batch.get("weight")
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=_FALLBACK_WARNING)
-                grads, loss = per_person(self.params, inputs, label, weight)
-            with torch.no_grad():
-                self.params.add_(grads, alpha=-self.lr)  # torch.optim.SGD's step (no momentum/decay), per person
-            self.last_loss = loss
+        self.models.fine_tune(self.data, self.sgd_steps, self.lr, self.batch_windows, self.generator)
 
     def person_state(self, index: int) -> dict[str, torch.Tensor]:
         """Person ``index``'s current model as a state dict of the wrapped model (loads into a copy of it)."""
-        state = {name: value.clone() for name, value in self.model.state_dict().items()}
-        state.update(self.params[index].flatten_keys(".").clone().to_dict())
-        return state
+        return self.models.person_state(index)

@@ -17,6 +17,9 @@ from .. import keys
 
 StepHook = Callable[[int, TensorDictBase], object]
 
+#: keys of the env's hidden state that a reset tensordict may carry in; agents never see them
+HIDDEN = (keys.THETA, keys.PREFERENCE_ID)
+
 
 def run_episode(
     env,
@@ -29,8 +32,10 @@ def run_episode(
 
     ``reset`` is passed to ``env.reset`` (e.g. the people's theta). After each ``env.step``, ``learn(td)`` and
     then ``on_step(t, td)`` see the stepped tensordict (the observation acted on, with ``("next", ...)``).
+    The hidden preference never reaches ``act`` or ``learn``: TorchRL's reset hands the input tensordict back,
+    ``theta`` included, so it is dropped here.
     """
-    td = env.reset(reset)
+    td = env.reset(reset).exclude(*HIDDEN)
     correct = torch.zeros(env.batch_size[0], dtype=torch.float64)
     for t in range(env.preset.horizon):
         td = env.step(act(td))

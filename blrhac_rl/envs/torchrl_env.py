@@ -38,7 +38,11 @@ class SurfaceRearrangementEnv(EnvBase):
     A reset tensordict may carry ``theta`` (B, O, L), or ``preference_id`` (B,) indexing ``split``, and
     ``objects`` (B, N) to fix the instances of the new episodes. theta stays hidden: it is part of the state
     and never an observation. The current people are readable as :attr:`theta` and :attr:`preference_id`
-    (-1 for a person given as an explicit theta).
+    (-1 for a person given as an explicit theta). Regret, theta[a_h, a_c] - theta[a_h, a_r], is computed from
+    theta, so it is not an observation either: like the Gymnasium env's ``info``, the last step's regret is
+    :attr:`last_regret` (B,), for evaluators. TorchRL's ``reset`` returns the input tensordict with the
+    observations written into it, so a ``theta`` passed in comes back out: drive agents with
+    :func:`~blrhac_rl.envs.runner.run_episode`, which strips it.
     """
 
     batch_locked = True
@@ -87,7 +91,6 @@ class SurfaceRearrangementEnv(EnvBase):
                 keys.REMAINING: Bounded(0, n, shape=(b, o), dtype=torch.int64),
                 keys.STEP_INDEX: Bounded(0, n, shape=shape, dtype=torch.int64),
                 keys.CORRECTION: Bounded(-1, l - 1, shape=shape, dtype=torch.int64),
-                keys.REGRET: Unbounded(shape=shape, dtype=torch.float32),
             },
             shape=shape,
         )
@@ -213,7 +216,7 @@ class SurfaceRearrangementEnv(EnvBase):
             self._step_index[rows] = 0
         out = self._observation()
         out.set(keys.CORRECTION, torch.full((b,), -1, dtype=torch.int64, device=self.device))
-        out.set(keys.REGRET, torch.zeros((b,), dtype=torch.float32, device=self.device))
+        self.last_regret = torch.zeros((b,), dtype=torch.float32, device=self.device)
         done = torch.zeros((b, 1), dtype=torch.bool, device=self.device)
         out.set(keys.DONE, done)
         out.set(keys.TERMINATED, done.clone())
@@ -259,7 +262,7 @@ class SurfaceRearrangementEnv(EnvBase):
         obj, corr = self._pending
         theta = self._person.theta
         reward = (action == corr).to(torch.float32).unsqueeze(-1)
-        regret = theta[rows, obj, corr] - theta[rows, obj, action]
+        self.last_regret = theta[rows, obj, corr] - theta[rows, obj, action]
         self._rack[rows, corr] = obj + 1
         self._person.place(obj, corr)
         self._step_index += 1
@@ -279,7 +282,6 @@ class SurfaceRearrangementEnv(EnvBase):
                 self._pending[0][active], self._pending[1][active] = sub.choose(self._generator)
         out = self._observation()
         out.set(keys.CORRECTION, corr.clone())
-        out.set(keys.REGRET, regret)
         out.set(keys.REWARD, reward)
         out.set(keys.DONE, done)
         out.set(keys.TERMINATED, done.clone())

@@ -1,19 +1,34 @@
-"""Test-time adaptation protocol (paper Figs 3-4): 20 episodes with each test person, all people in parallel.
+"""Test-time adaptation protocol (paper Figs 3-4): warm-up, then 20 episodes with each test person, all people
+in parallel.
 
-*Stationary*: every person keeps their preference for all episodes. *Nonstationary*: after episode
+*Warm-up*: the authors' evaluator plays ``num_eval + 1`` episodes per person and drops the first (BLR-HAC's warm
+start) from the curves; :attr:`Protocol.warmup_episodes` (default 1) such episodes come first here too. Every
+method acts and learns in them; they are kept in the result as episodes ``1 - warmup .. 0`` and left out of the
+figures and claims, which use episodes ``1 .. episodes``.
+
+*Stationary*: every person keeps their preference for all episodes. *Nonstationary*: after scored episode
 ``switch_after`` every person switches, without any signal, to the preference of another person of the same
-split (a random derangement, so nobody "switches" to themselves). Each batch element of the batched TorchRL
-env is one person, with one agent state per element.
+split. ``switch="random"`` draws a uniform random derangement of the split (nobody "switches" to themselves;
+whether the partner shares the person's mode is left to chance, as it is for a random other person);
+``switch="cross_mode"`` gives every person a uniformly drawn person of *another* mode (independent draws, so a
+preference may be taken by several people). :attr:`ProtocolResult.same_mode_share` reports how many partners
+share the person's mode.
+
+Each batch element of the batched TorchRL env is one person, with one agent state per element. Two accuracies
+per person and episode: ``accuracy`` over every decision (the paper's online curves) and ``accuracy_choice``
+over the decisions with at least two vacant locations (the paper's zero-shot metric: it skips the forced last
+placement, where every agent is right).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Sequence
 
 import torch
 from tensordict import TensorDict
 
-from .. import keys
+from .. import checks, keys
 from ..agents.base import Agent
 from ..envs.runner import run_episode
 from ..envs.torchrl_env import SurfaceRearrangementEnv
@@ -22,16 +37,20 @@ from ..seeding import derive_seed, generator
 from .stats import mean_ci
 
 SETTINGS = ("stationary", "nonstationary")
+SWITCHES = ("random", "cross_mode")
+METRICS = ("accuracy", "accuracy_choice")
 ADAPTATION_COLUMNS = (
-    "env", "split", "setting", "method", "episode", "accuracy", "ci_low", "ci_high", "seed_ci_low", "seed_ci_high",
-    "people", "seeds",
+    "env", "split", "setting", "method", "episode", "accuracy", "ci_low", "ci_high", "accuracy_choice",
+    "choice_ci_low", "choice_ci_high", "seed_ci_low", "seed_ci_high", "people", "seeds",
 )
-SUMMARY_COLUMNS = ("env", "split", "method", "before_switch", "after_switch", "drop", "final", "recovery")
+SUMMARY_COLUMNS = (
+    "env", "split", "method", "before_switch", "after_switch", "drop", "final", "recovery", "switch",
+    "same_mode_share",
+)
 
 
 def check_protocol(setting: str, episodes: int, switch_after: int) -> None:
-    if setting not in SETTINGS:
-        raise ValueError(f"setting: expected one of {list(SETTINGS)}, got {setting!r}")
+    checks.choice(setting, "setting", SETTINGS)
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 2:
         raise ValueError(f"episodes: expected an integer >= 2, got {episodes!r}")
     if isinstance(switch_after, bool) or not isinstance(switch_after, int) or not 1 <= switch_after < episodes:
@@ -40,27 +59,78 @@ def check_protocol(setting: str, episodes: int, switch_after: int) -> None:
         )
 
 
-def switch_partners(num_people: int, seed: int) -> torch.Tensor:
-    """For every person, the index of a *different* person of the split (a random cyclic shift)."""
+@dataclass(frozen=True)
+class Protocol:
+    """One run of the adaptation protocol, validated on construction."""
+
+    setting: str = "stationary"  #: stationary or nonstationary
+    episodes: int = 20  #: scored episodes with each person (paper: 20)
+    switch_after: int = 10  #: nonstationary: the last scored episode before the switch
+    warmup_episodes: int = 1  #: unscored episodes first (the authors' warm start: 1; 0 allowed)
+    switch: str = "random"  #: nonstationary partners: random (a derangement) or cross_mode
+
+    def __post_init__(self):
+        check_protocol(self.setting, self.episodes, self.switch_after)
+        checks.integer(self.warmup_episodes, "adapt.warmup_episodes", low=0)
+        checks.choice(self.switch, "adapt.switch", SWITCHES)
+
+    @property
+    def total_episodes(self) -> int:
+        return self.warmup_episodes + self.episodes
+
+    @property
+    def labels(self) -> list[int]:
+        """The episode number of every played episode: warm-up ones are <= 0, scored ones 1..episodes."""
+        return list(range(1 - self.warmup_episodes, self.episodes + 1))
+
+
+@dataclass
+class ProtocolResult:
+    """Per person and played episode (P, warmup + episodes): both accuracies; the switch's partners."""
+
+    accuracy: torch.Tensor
+    accuracy_choice: torch.Tensor
+    partners: torch.Tensor | None  #: nonstationary: whose preference each person takes after the switch
+    same_mode_share: float  #: share of partners of the person's own mode (nan when stationary)
+
+
+def random_derangement(num_people: int, seed: int) -> torch.Tensor:
+    """A uniformly drawn permutation without fixed points (rejection sampling: ~e draws expected)."""
     if num_people < 2:
         raise ValueError("nonstationary: needs at least 2 people in the split to switch between")
-    offset = int(torch.randint(1, num_people, (1,), generator=generator(seed, "switch")))
-    return (torch.arange(num_people) + offset) % num_people
+    gen = generator(seed, "switch", "derangement")
+    while True:
+        perm = torch.randperm(num_people, generator=gen)
+        if bool((perm != torch.arange(num_people)).all()):
+            return perm
+
+
+def switch_partners(mode_id: torch.Tensor, seed: int, switch: str = "random") -> torch.Tensor:
+    """For every person (their modes ``mode_id`` (P,)), the index of the *other* person whose preference they take."""
+    checks.choice(switch, "adapt.switch", SWITCHES)
+    p = len(mode_id)
+    if switch == "random":
+        return random_derangement(p, seed)
+    gen = generator(seed, "switch", "cross_mode")
+    partners = torch.empty(p, dtype=torch.long)
+    for i in range(p):
+        others = (mode_id != mode_id[i]).nonzero().squeeze(1)
+        if len(others) == 0:
+            raise ValueError("adapt.switch: cross_mode needs people of at least 2 modes in the split")
+        partners[i] = others[torch.randint(len(others), (1,), generator=gen)]
+    return partners
 
 
 def run_protocol(
     agent: Agent,
     population: Population,
     split: str,
-    setting: str = "stationary",
-    episodes: int = 20,
-    switch_after: int = 10,
+    protocol: Protocol = Protocol(),
     seed: int = 0,
     device: str | torch.device = "cpu",
     num_people: int | None = None,
-) -> torch.Tensor:
-    """Accuracy (P, E) of ``agent`` with every person of ``split``, episode by episode."""
-    check_protocol(setting, episodes, switch_after)
+) -> ProtocolResult:
+    """Both accuracies (P, warmup + episodes) of ``agent`` with every person of ``split``, episode by episode."""
     people = population[split]
     p = len(people) if num_people is None else min(num_people, len(people))
     if agent.batch_size != p:
@@ -70,46 +140,80 @@ def run_protocol(
         split=split, population=population, device=device,
     )
     theta = people.theta[:p].to(env.device)
-    after = theta[switch_partners(p, derive_seed(seed, split))] if setting == "nonstationary" else theta
-    accuracy = torch.zeros((p, episodes), dtype=torch.float64)
+    partners, share = None, float("nan")
+    after = theta
+    if protocol.setting == "nonstationary":
+        modes = people.mode_id[:p]
+        partners = switch_partners(modes, derive_seed(seed, split), protocol.switch)
+        share = float((modes[partners] == modes).double().mean())
+        after = theta[partners.to(env.device)]
+    total = protocol.total_episodes
+    accuracy = torch.zeros((p, total), dtype=torch.float64)
+    choice = torch.zeros((p, total), dtype=torch.float64)
+    choices = torch.zeros((p, total), dtype=torch.float64)
+
+    def count_choices(t, td):
+        real = td.get(keys.ACTION_MASK).sum(-1).cpu() >= 2  # the decision had at least two vacant locations
+        choices[:, episode] += real.double()
+        choice[:, episode] += (td.get(("next", keys.REWARD)).squeeze(-1).cpu() * real).double()
+
     agent.begin()
-    for episode in range(episodes):
-        current = theta if episode < switch_after else after
+    for episode in range(total):
+        current = theta if episode < protocol.warmup_episodes + protocol.switch_after else after
         reset = TensorDict({keys.THETA: current}, batch_size=env.batch_size)
-        accuracy[:, episode] = run_episode(env, agent.act, reset, learn=agent.learn) / env.preset.horizon
+        accuracy[:, episode] = run_episode(env, agent.act, reset, learn=agent.learn, on_step=count_choices)
         agent.end_episode()
-    return accuracy
+    accuracy /= env.preset.horizon
+    choice /= choices.clamp_min(1)
+    return ProtocolResult(accuracy, choice, partners, share)
 
 
-def adaptation_rows(env: str, split: str, setting: str, method: str, accuracy: torch.Tensor) -> list[dict]:
-    """``adaptation.csv`` rows from accuracy (S seeds, P people, E episodes): CI over people (seeds pooled),
-    and over the seeds' means when there are at least 2 seeds."""
-    s, p, e = accuracy.shape
+def adaptation_rows(
+    env: str, split: str, setting: str, method: str, results: Sequence[ProtocolResult], labels: Sequence[int]
+) -> list[dict]:
+    """``adaptation.csv`` rows from one :class:`ProtocolResult` per protocol seed (the same people each time).
+
+    The people are the independent units: each person's accuracy is averaged over the seeds first, and the 95%
+    CI is over people (pooling seeds x people would count every person S times and narrow the interval by up to
+    sqrt(S)). ``seed_ci_*`` is the spread over the seeds' means, when there are at least 2 seeds.
+    """
+    by_metric = {m: torch.stack([getattr(r, m) for r in results]) for m in METRICS}  # (S, P, E)
+    s, p, e = by_metric["accuracy"].shape
+    if len(labels) != e:
+        raise ValueError(f"labels: expected {e} episode numbers, got {len(labels)}")
     rows = []
-    for episode in range(e):
-        mean, low, high = mean_ci(accuracy[:, :, episode].reshape(-1))
+    for index, label in enumerate(labels):
+        acc = by_metric["accuracy"][:, :, index]
+        mean, low, high = mean_ci(acc.mean(0))
+        choice_mean, choice_low, choice_high = mean_ci(by_metric["accuracy_choice"][:, :, index].mean(0))
         seed_low = seed_high = float("nan")
         if s >= 2:
-            _, seed_low, seed_high = mean_ci(accuracy[:, :, episode].mean(1))
+            _, seed_low, seed_high = mean_ci(acc.mean(1))
         rows.append({
-            "env": env, "split": split, "setting": setting, "method": method, "episode": episode + 1,
-            "accuracy": mean, "ci_low": low, "ci_high": high, "seed_ci_low": seed_low, "seed_ci_high": seed_high,
-            "people": p, "seeds": s,
+            "env": env, "split": split, "setting": setting, "method": method, "episode": int(label),
+            "accuracy": mean, "ci_low": low, "ci_high": high, "accuracy_choice": choice_mean,
+            "choice_ci_low": choice_low, "choice_ci_high": choice_high, "seed_ci_low": seed_low,
+            "seed_ci_high": seed_high, "people": p, "seeds": s,
         })
     return rows
 
 
-def switch_summary(rows: Sequence[dict], switch_after: int) -> list[dict]:
-    """Per (env, split, method) of the nonstationary rows: accuracy before/after the switch, drop, recovery."""
+def switch_summary(rows: Sequence[dict], switch_after: int, switches: dict | None = None) -> list[dict]:
+    """Per (env, split, method) of the nonstationary rows: accuracy before/after the switch, drop, recovery.
+
+    ``switches`` maps (env, split) to (switch mode, same-mode share) for the columns that describe the switch.
+    """
     groups: dict[tuple, dict[int, float]] = {}
     for r in rows:
-        if r["setting"] == "nonstationary":
+        if r["setting"] == "nonstationary" and int(r["episode"]) >= 1:
             groups.setdefault((r["env"], r["split"], r["method"]), {})[int(r["episode"])] = float(r["accuracy"])
     out = []
     for (env, split, method), acc in groups.items():
         before, after, final = acc[switch_after], acc[switch_after + 1], acc[max(acc)]
+        switch, share = (switches or {}).get((env, split), ("", float("nan")))
         out.append({
             "env": env, "split": split, "method": method, "before_switch": before, "after_switch": after,
-            "drop": before - after, "final": final, "recovery": final - after,
+            "drop": before - after, "final": final, "recovery": final - after, "switch": switch,
+            "same_mode_share": share,
         })
     return out

@@ -7,6 +7,9 @@ Two regimes over a split's people:
   person's earlier episodes (up to K steps).
 
 Accuracy and regret are averaged per person first; the table reports the mean over people with a 95% CI.
+``accuracy`` counts every decision; ``accuracy_choice`` only those with at least two vacant locations, the
+authors' zero-shot metric (their evaluator skips the last step, where one location is left and every agent is
+right); it is the one to set beside the paper's Table 1.
 Reference rows computed directly from theta: ``random`` (uniform over vacant locations, in expectation) and
 ``population_mean`` (argmax of the mean train theta).
 """
@@ -26,7 +29,10 @@ from .stats import mean_ci
 
 REGIMES = ("zero_shot", "with_history")
 TEST_SPLITS = ("test", "test_far")
-TABLE_COLUMNS = ("env", "backbone", "head", "split", "regime", "accuracy", "ci_low", "ci_high", "regret", "people")
+TABLE_COLUMNS = (
+    "env", "backbone", "head", "split", "regime", "accuracy", "ci_low", "ci_high", "accuracy_choice", "choice_ci_low",
+    "choice_ci_high", "regret", "people",
+)
 
 Policy = Callable[[TensorDict], torch.Tensor]  #: window batch -> location logits (B, L), -inf where occupied
 
@@ -56,7 +62,7 @@ def evaluate_policy(
     index = decision_indices(split, regime)
     cross = regime == "with_history"
     ties = generator(seed, "zero_shot", "ties")
-    correct, regret = [], []
+    correct, regret, choice = [], [], []
     for start in range(0, len(index), batch_size):
         batch = split.windows(index[start : start + batch_size], history, cross_episode=cross)
         logits = policy(batch.to(device)).cpu()
@@ -65,10 +71,13 @@ def evaluate_policy(
         theta = split.theta[pref]
         rows = torch.arange(len(pref))
         correct.append((action == target).double())
+        choice.append((batch[keys.ACTION_MASK].sum(-1) >= 2).double())
         regret.append((theta[rows, obj, target] - theta[rows, obj, action]).double())
     n = split.horizon
+    correct, choice = torch.cat(correct).view(-1, n), torch.cat(choice).view(-1, n)
     return {
-        "accuracy": torch.cat(correct).view(-1, n).mean(1),
+        "accuracy": correct.mean(1),
+        "accuracy_choice": (correct * choice).sum(1) / choice.sum(1).clamp_min(1),
         "regret": torch.cat(regret).view(-1, n).mean(1),
     }
 
@@ -86,8 +95,10 @@ def random_reference(split: SplitData, regime: str) -> dict[str, torch.Tensor]:
     count = vacant.sum(1).double()
     mean_value = (values.double() * vacant).sum(1) / count
     n = split.horizon
+    real = (count >= 2).double().view(-1, n)
     return {
         "accuracy": (1.0 / count).view(-1, n).mean(1),
+        "accuracy_choice": ((1.0 / count).view(-1, n) * real).sum(1) / real.sum(1).clamp_min(1),
         "regret": (values[rows, target].double() - mean_value).view(-1, n).mean(1),
     }
 
@@ -125,6 +136,7 @@ def zero_shot_scorer(env: str, model_cfg, seed: int, device="cpu"):
 def summary_row(env: str, backbone: str, head: str, split: str, regime: str, per_person: dict) -> dict:
     """One row of ``zero_shot.csv``: mean accuracy with its 95% CI over people, mean regret."""
     mean, low, high = mean_ci(per_person["accuracy"])
+    choice, choice_low, choice_high = mean_ci(per_person["accuracy_choice"])
     return {
         "env": env,
         "backbone": backbone,
@@ -134,6 +146,9 @@ def summary_row(env: str, backbone: str, head: str, split: str, regime: str, per
         "accuracy": mean,
         "ci_low": low,
         "ci_high": high,
+        "accuracy_choice": choice,
+        "choice_ci_low": choice_low,
+        "choice_ci_high": choice_high,
         "regret": float(per_person["regret"].mean()),
         "people": int(per_person["accuracy"].numel()),
     }

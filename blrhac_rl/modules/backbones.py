@@ -96,7 +96,14 @@ class MLP(FlatBackbone):
 
 
 class CausalSelfAttention(nn.Module):
-    """Multi-head self-attention under a boolean mask (B, 1, K, K), True = may attend."""
+    """Multi-head self-attention under a boolean mask (B, 1, K, K), True = may attend.
+
+    ``fused`` (default) uses PyTorch's fused ``scaled_dot_product_attention``; ``fused = False`` spells the same
+    softmax(q k^T / sqrt(d)) v out in matmuls, which ``torch.func.vmap`` batches (the fused CPU kernel has no
+    batching rule, so under vmap it would loop over the batch). Only the fused path applies attention dropout.
+    """
+
+    fused = True
 
     def __init__(self, d_model: int, num_heads: int, dropout: float):
         super().__init__()
@@ -109,9 +116,13 @@ class CausalSelfAttention(nn.Module):
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         b, k, d = x.shape
         q, kk, v = self.qkv(x).view(b, k, 3, self.num_heads, d // self.num_heads).permute(2, 0, 3, 1, 4)
-        y = F.scaled_dot_product_attention(
-            q, kk, v, attn_mask=mask, dropout_p=self.attn_dropout if self.training else 0.0
-        )
+        if self.fused:
+            y = F.scaled_dot_product_attention(
+                q, kk, v, attn_mask=mask, dropout_p=self.attn_dropout if self.training else 0.0
+            )
+        else:
+            scores = (q @ kk.transpose(-2, -1)) * (q.shape[-1] ** -0.5)
+            y = scores.masked_fill(~mask, float("-inf")).softmax(-1) @ v
         return self.resid_dropout(self.proj(y.transpose(1, 2).reshape(b, k, d)))
 
 

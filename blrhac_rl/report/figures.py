@@ -21,9 +21,34 @@ def _style(method: str) -> tuple[str, str | None]:
     return method, None
 
 
-def adaptation_figure(rows: Sequence[dict], setting: str, path: str | Path, switch_after: int | None = None) -> Path:
-    """Accuracy vs episode for every method; rows = splits (test, test_far), columns = envs."""
-    rows = [r for r in rows if r["setting"] == setting]
+def _group(method: str) -> str:
+    return METHODS[method].group if method in METHODS else "extension"
+
+
+def adaptation_figures(
+    rows: Sequence[dict], settings: Sequence[str], out_dir: str | Path, switch_after: int | None = None
+) -> dict[str, Path]:
+    """Per setting: ``adaptation_<setting>.png`` with the paper's methods, and, when the rows hold ablations or
+    extensions, ``adaptation_<setting>_variants.png`` with them beside BLR-HAC (never mixed into the paper's)."""
+    out, out_dir = {}, Path(out_dir)
+    for setting in settings:
+        paper = [r for r in rows if _group(r["method"]) == "paper"]
+        out[setting] = adaptation_figure(paper, setting, out_dir / f"adaptation_{setting}.png", switch_after)
+        variants = [r for r in rows if _group(r["method"]) != "paper" or r["method"] == "blrhac"]
+        if any(_group(r["method"]) != "paper" for r in variants):
+            out[f"{setting}_variants"] = adaptation_figure(
+                variants, setting, out_dir / f"adaptation_{setting}_variants.png", switch_after,
+                title="ablations and extensions beside BLR-HAC",
+            )
+    return out
+
+
+def adaptation_figure(
+    rows: Sequence[dict], setting: str, path: str | Path, switch_after: int | None = None, title: str = ""
+) -> Path:
+    """Accuracy vs scored episode (1..E; warm-up episodes <= 0 are left out) for every method; rows = splits
+    (test, test_far), columns = envs."""
+    rows = [r for r in rows if r["setting"] == setting and int(r["episode"]) >= 1]
     envs = list(dict.fromkeys(r["env"] for r in rows))
     splits = [s for s in ("test", "test_far") if any(r["split"] == s for r in rows)]
     fig, axes = plt.subplots(len(splits), len(envs), figsize=(4.2 * len(envs), 3.2 * len(splits)), squeeze=False, sharey=True)
@@ -47,7 +72,7 @@ def adaptation_figure(rows: Sequence[dict], setting: str, path: str | Path, swit
             if j == 0:
                 ax.set_ylabel("accuracy")
     axes[0][0].legend(loc="lower right", fontsize=8)
-    fig.suptitle(f"Online adaptation, {setting} preferences")
+    fig.suptitle(f"Online adaptation, {setting} preferences" + (f" — {title}" if title else ""))
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

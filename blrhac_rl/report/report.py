@@ -1,16 +1,36 @@
-"""``report.md``: the tables and figures of a reproduction, with one paragraph per paper claim saying whether
-it holds here. Claims are checked from the result tables only, so the report can be rebuilt from the CSVs."""
+"""``report.md``: the tables and figures of a reproduction, the paper's numbers beside ours, every claim judged
+(over seeds when there are several), and where we differ from the paper, by how much and why (with the
+experiment that shows it). Built from the result CSVs only, so it can be rebuilt from a finished out_dir."""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
-from .table1 import claims_markdown, table1_claims, table1_markdown
-from .tables import markdown_table, write_text
+from ..agents.methods import METHODS
+from ..training.logger import Loggers
+from . import paper
+from .figures import adaptation_figures
+from .seeds import INTERVALS, judged, over_seeds
+from .table1 import REFERENCE_ROWS, claims_over_seeds, paper_markdown, table1_markdown
+from .tables import markdown_table, read_csv, write_csv, write_text
 
-VERDICT = {True: "**Holds here.**", False: "**Does not hold here.**", None: "**Not checkable** (missing rows)."}
+#: what each seed folder holds (name -> file); the report reads these only
+RESULT_FILES = {
+    "zero_shot": "zero_shot.csv", "adaptation": "adaptation.csv", "switch": "adaptation_switch.csv",
+    "compute": "compute.csv", "sweep": "ot_lr_sweep.csv", "population": "evidence_population.csv",
+    "alpha": "evidence_linear_alpha.csv",
+}
+ZERO_SHOT_KEY = ("env", "backbone", "head", "split", "regime")
+ADAPT_KEY = ("env", "split", "setting", "method", "episode")
+SWITCH_KEY = ("env", "split", "method")
+
+
+def load_results(out_dir: str | Path) -> dict[str, list[dict]]:
+    """Every result table of one seed's folder (missing files give empty tables)."""
+    out_dir = Path(out_dir)
+    return {name: read_csv(out_dir / f) if (out_dir / f).is_file() else [] for name, f in RESULT_FILES.items()}
 
 
 def _acc(rows, env, split, setting, method, episode):
@@ -35,15 +55,15 @@ def start_claim(rows: Sequence[dict], split: str = "test") -> tuple[bool | None,
             return None, "needs linear, blrhac and online_transformer stationary rows"
         ok = ok and bl > lin and ot > lin
         gaps.append(min(bl, ot) - lin)
-        lines.append(f"{env}: episode 1 accuracy Linear {lin:.3f}, BLR-HAC {bl:.3f}, Online Transformer {ot:.3f}")
+        lines.append(f"{env}: episode 1 Linear {lin:.3f}, BLR-HAC {bl:.3f}, Online Transformer {ot:.3f}")
     grows = all(b > a for a, b in zip(gaps, gaps[1:])) if len(gaps) > 1 else None
     text = "; ".join(lines)
     if len(gaps) > 1:
-        text += f". Gap (smaller of the two minus Linear) per env: {', '.join(f'{g:+.3f}' for g in gaps)}"
-        text += " — grows with env size." if grows else " — does not grow monotonically with env size."
+        text += f"; gap (smaller of the two minus Linear) {', '.join(f'{g:+.3f}' for g in gaps)}"
+        text += " — grows with env size" if grows else " — does not grow monotonically with env size"
         ok = ok and bool(grows)
     else:
-        text += ". (The growth with env size needs more than one env: run env=all.)"
+        text += " (the growth with env size needs env=all)"
     return ok, text
 
 
@@ -51,9 +71,10 @@ def tracking_claim(rows: Sequence[dict], compute: Sequence[dict], split: str = "
     """BLR-HAC tracks the Online Transformer (mean |difference| <= tolerance) at a tiny fraction of the
     update compute."""
     lines, ok = [], True
+    episodes = [e for e in sorted({int(r["episode"]) for r in rows}) if e >= 1]
     for env in _envs(rows):
         diffs = []
-        for episode in range(1, 1 + max(int(r["episode"]) for r in rows)):
+        for episode in episodes:
             bl = _acc(rows, env, split, "stationary", "blrhac", episode)
             ot = _acc(rows, env, split, "stationary", "online_transformer", episode)
             if bl is None or ot is None:
@@ -64,27 +85,24 @@ def tracking_claim(rows: Sequence[dict], compute: Sequence[dict], split: str = "
         if "blrhac" not in c or "online_transformer" not in c:
             return None, "needs compute rows of blrhac and online_transformer"
         lat_ratio = float(c["online_transformer"]["latency_update_us"]) / max(float(c["blrhac"]["latency_update_us"]), 1e-9)
-        flops_ot = float(c["online_transformer"]["flops_update"])
-        flops_bl = float(c["blrhac"]["flops_update_dense"])
         ok = ok and mean_abs <= tolerance and lat_ratio > 10
         lines.append(
-            f"{env}: mean |BLR-HAC − Online Transformer| accuracy over episodes {mean_abs:.3f} "
-            f"(mean signed {sum(diffs) / len(diffs):+.3f}); update cost {flops_ot:,.0f} matmul FLOPs vs "
-            f"{flops_bl:,.0f} dense elementwise FLOPs, latency ratio {lat_ratio:,.0f}×"
+            f"{env}: mean |BLR-HAC − OT| {mean_abs:.3f} (signed {sum(diffs) / len(diffs):+.3f}), update latency ratio "
+            f"{lat_ratio:,.0f}×"
         )
-    return ok, "; ".join(lines) + f" (tracking means a mean gap ≤ {tolerance})."
+    return ok, "; ".join(lines) + f" (tracking: mean gap ≤ {tolerance})"
 
 
-def switch_claim(summary: Sequence[dict], split: str = "test") -> tuple[bool | None, str]:
+def switch_claim(summary: Sequence[dict], split: str = "test", switch_after: int = 10) -> tuple[bool | None, str]:
     """At the switch BLR-HAC drops least."""
     lines, ok = [], True
-    for env in list(dict.fromkeys(r["env"] for r in summary)):
-        drops = {r["method"]: float(r["drop"]) for r in summary if r["env"] == env and r["split"] == split}
+    for env in _envs(summary):
+        drops = {r["method"]: float(r["drop"]) for r in summary if r["env"] == env and r["split"] == split
+                 and r["method"] in METHODS and METHODS[r["method"]].group == "paper"}
         if "blrhac" not in drops or len(drops) < 2:
-            return None, "needs nonstationary rows of blrhac and another method"
-        least = min(drops, key=drops.get)
-        ok = ok and least == "blrhac"
-        lines.append(f"{env}: drop episode 10→11 " + ", ".join(f"{m} {d:+.3f}" for m, d in drops.items()))
+            return None, "needs nonstationary rows of blrhac and another of the paper's methods"
+        ok = ok and min(drops, key=drops.get) == "blrhac"
+        lines.append(f"{env}: drop {switch_after}→{switch_after + 1} " + ", ".join(f"{m} {d:+.3f}" for m, d in drops.items()))
     if not lines:
         return None, "no nonstationary rows"
     return ok, "; ".join(lines)
@@ -107,42 +125,201 @@ def _count(value) -> str:
     return "—" if math.isnan(v) else f"{v:,.0f}"
 
 
+def _ci(row, metric="accuracy") -> str:
+    low, high = INTERVALS[metric]
+    return f"{_fmt(row[metric])} [{_fmt(row[low])}, {_fmt(row[high])}]"
+
+
+def _mean_over_episodes(rows, env, split, setting, method) -> float | None:
+    values = [float(r["accuracy"]) for r in rows if (r["env"], r["split"], r["setting"], r["method"]) ==
+              (env, split, setting, method) and int(r["episode"]) >= 1]
+    return sum(values) / len(values) if values else None
+
+
+def differences_markdown(zero_shot: Sequence[dict], population: Sequence[dict], alpha: Sequence[dict]) -> list[str]:
+    """Where we differ from the paper: Table 1 cell by cell, and the experiments that explain it."""
+    lines = []
+    cells = []
+    for r in zero_shot:
+        if r["split"] != "test" or r["regime"] != "zero_shot":
+            continue
+        theirs = paper.table1(r["env"], r["backbone"], r["head"])
+        if theirs is not None:
+            cells.append((r["env"], r["backbone"], r["head"], float(r["accuracy_choice"]), theirs))
+    if cells:
+        for head in ("no_prior", "prior"):
+            diffs = [(e, b, o - t) for e, b, h, o, t in cells if h == head]
+            if diffs:
+                mean = sum(d for *_, d in diffs) / len(diffs)
+                worst = max(diffs, key=lambda x: abs(x[2]))
+                lines.append(
+                    f"- **{head.replace('_', '-')} heads**: ours − paper averages {mean:+.3f} over {len(diffs)} cells "
+                    f"(largest {worst[2]:+.3f}, {worst[0]} {worst[1]})."
+                )
+        means = {(r["env"]): float(r["accuracy_choice"]) for r in zero_shot if r["backbone"] == "population_mean"
+                 and r["split"] == "test" and r["regime"] == "zero_shot"}
+        no_prior = {}
+        for e, b, h, o, t in cells:
+            if h == "no_prior":
+                no_prior.setdefault(e, []).append((o, t))
+        for env, pairs in no_prior.items():
+            if env in means:
+                ours = sum(o for o, _ in pairs) / len(pairs)
+                theirs = sum(t for _, t in pairs) / len(pairs)
+                lines.append(
+                    f"  - {env}: our no-prior heads average {ours:.3f}, the fixed population-mean policy scores "
+                    f"{means[env]:.3f} on the same decisions, the paper's no-prior heads {theirs:.3f}. A no-prior head "
+                    "that has learned the population prior scores about the population-mean policy; ours do"
+                    + (", the paper's fall below it — the most likely cause of the gap is that theirs did not learn "
+                       "it (in our populations it is worth that much)." if theirs < means[env] - 0.05 else ".")
+                )
+    if population:
+        by_env: dict[str, list[float]] = {}
+        for r in population:
+            by_env.setdefault(r["env"], []).append(float(r["margin"]))
+        lines.append(
+            "- **How far is `test_far`?** The far mode's mean distance to the other modes exceeds the next-farthest "
+            "mode's by " + ", ".join(f"{env} {100 * sum(v) / len(v):.1f}%" for env, v in by_env.items())
+            + " (mean over seeds, `evidence_population.csv`). Where that margin is small, far people are barely "
+            "farther than the rest, so `test_far` cannot show a large out-of-distribution gap there."
+        )
+    if alpha:
+        by_env = {}
+        for r in alpha:
+            by_env.setdefault(r["env"], []).append(r)
+        parts = []
+        for env, rows in by_env.items():
+            same = all(str(r["same_decisions_as_first"]) == "True" for r in rows)
+            accs = ", ".join(f"α={float(r['lr']):g}: {float(r['accuracy']):.3f}" for r in rows[:3])
+            parts.append(f"{env} ({accs}; identical decisions: {'yes' if same else 'no'})")
+        lines.append(
+            "- **The Linear learning-rate sweep changes nothing.** From θ̂ = 0 the perceptron keeps θ̂ = α × (a sum "
+            "of ±1 updates) and the argmax ignores that positive scale, so α ∈ {1, 5, 10} (the paper's sweep) gives "
+            "the same decisions: " + "; ".join(parts) + "."
+        )
+    return lines
+
+
 def write_report(
     out_dir: str | Path,
-    zero_shot: Sequence[dict],
-    adaptation: Sequence[dict],
-    summary: Sequence[dict],
-    compute: Sequence[dict],
+    per_seed: Mapping[int, Mapping[str, Sequence[dict]]],
     header: str = "",
+    logger=None,
+    switch_after: int = 10,
 ) -> Path:
+    """report.md (+ the tables over seeds and the figures) in ``out_dir`` from every seed's result tables."""
     out_dir = Path(out_dir)
+    seeds = list(per_seed)
+    several = len(seeds) > 1
+    table = lambda name: {s: per_seed[s][name] for s in seeds}  # noqa: E731
+    zero_shot = over_seeds(table("zero_shot"), ZERO_SHOT_KEY, {m: INTERVALS[m] for m in INTERVALS} | {"regret": None})
+    adaptation = over_seeds(table("adaptation"), ADAPT_KEY, dict(INTERVALS))
+    switch = over_seeds(table("switch"), SWITCH_KEY, {c: None for c in ("before_switch", "after_switch", "drop", "final",
+                                                                        "recovery", "same_mode_share")})
+    compute = per_seed[seeds[0]]["compute"]
+    interval = "95% CI over seeds" if several else "95% CI over people"
+    if several:
+        write_csv(out_dir / "zero_shot_seeds.csv", zero_shot, list(zero_shot[0]) if zero_shot else [])
+        write_csv(out_dir / "adaptation_seeds.csv", adaptation, list(adaptation[0]) if adaptation else [])
+        write_csv(out_dir / "adaptation_switch_seeds.csv", switch, list(switch[0]) if switch else [])
+    settings = [s for s in ("stationary", "nonstationary") if any(r["setting"] == s for r in adaptation)]
+    figures = adaptation_figures(adaptation, settings, out_dir, switch_after)
+
     parts = ["# BLR-HAC reproduction report", "", header, ""]
-    parts += ["## Zero-shot coordination (Table 1)", "", "Test people, first episode, accuracy [95% CI over people]:", "",
+    if several:
+        parts += [f"{len(seeds)} seeds, each a whole reproduction (population, data, models, protocols) in `seed<k>/`. "
+                  "Every number below is the mean over seeds with a 95% t-interval over the seeds' values; per-person "
+                  "intervals are in each seed's folder.", ""]
+    parts += ["## Zero-shot coordination (Table 1) beside the paper", "",
+              "Test people, first episode, no-prior / prior. The paper's zero-shot metric skips the forced last "
+              "placement (one location left), so ours here is `accuracy_choice` (decisions with ≥ 2 vacant locations)"
+              + (", mean over seeds." if several else "."), "", paper_markdown(zero_shot), ""]
+    parts += [f"All decisions (`accuracy`), test people, first episode [{interval}]:", "",
               table1_markdown(zero_shot, "test", "zero_shot"), "", "Far-mode people (`test_far`), first episode:", "",
-              table1_markdown(zero_shot, "test_far", "zero_shot"), "", "Full table: `zero_shot.csv`, `zero_shot.md`.", ""]
-    parts += ["### Claims", "", claims_markdown(table1_claims(zero_shot)), ""]
-    parts += ["## Online adaptation (Figs 3–4)", ""]
-    for png in ("adaptation_stationary.png", "adaptation_nonstationary.png"):
-        if (out_dir / png).is_file():
-            parts += [f"![{png}]({png})", ""]
-    if summary:
-        parts += ["Switch (nonstationary): accuracy at episode 10, 11 and 20.", "",
-                  markdown_table(["env", "split", "method", "ep 10", "ep 11", "drop", "ep 20", "recovery"],
+              table1_markdown(zero_shot, "test_far", "zero_shot"), ""]
+    parts += ["### Claims", "", claims_over_seeds({s: per_seed[s]["zero_shot"] for s in seeds}), ""]
+    parts += ["## Online adaptation (Figs 3–4)", "",
+              f"Episodes 1–20 after the warm-up episode(s) (the CSVs keep them as episode ≤ 0); accuracy over all "
+              f"decisions, as the paper's curves; bands: {interval}. BLR-HAC is the paper's warm-start schedule (ψ "
+              "runs only during the warm-up, then the bilinear policy alone); the ablation (ψ once) and the extension "
+              "(ψ every step: in-context adaptation by the transformer at a transformer forward per decision) are "
+              "in their own figures.", ""]
+    for name, path in figures.items():
+        parts += [f"![{name}]({path.name})", ""]
+    rows = []
+    for env in _envs(adaptation):
+        for method in dict.fromkeys(r["method"] for r in adaptation if r["env"] == env):
+            for setting in settings:
+                first = [r for r in adaptation if (r["env"], r["split"], r["setting"], r["method"], int(r["episode"]))
+                         == (env, "test", setting, method, 1)]
+                last = [r for r in adaptation if (r["env"], r["split"], r["setting"], r["method"]) == (env, "test", setting, method)
+                        and int(r["episode"]) >= 1]
+                if first and last:
+                    final = max(last, key=lambda r: int(r["episode"]))
+                    group = METHODS[method].group if method in METHODS else "?"
+                    rows.append([env, setting, method, group, _ci(first[0]), _ci(final),
+                                 _fmt(_mean_over_episodes(adaptation, env, "test", setting, method))])
+    parts += ["Test people, accuracy at episode 1 and 20, and the mean over episodes 1–20:", "",
+              markdown_table(["env", "setting", "method", "group", "episode 1", "episode 20", "mean 1–20"], rows), ""]
+    if switch:
+        parts += [f"Switch (nonstationary, partners: {switch[0].get('switch') or '?'}): accuracy at episode "
+                  f"{switch_after}, {switch_after + 1} and the last; `same-mode` is the share of people whose new "
+                  "preference is of their own mode.", "",
+                  markdown_table(["env", "split", "method", f"ep {switch_after}", f"ep {switch_after + 1}", "drop", "last",
+                                  "recovery", "same-mode"],
                                  [[r["env"], r["split"], r["method"], _fmt(r["before_switch"]), _fmt(r["after_switch"]),
-                                   _fmt(r["drop"]), _fmt(r["final"]), _fmt(r["recovery"])] for r in summary]), ""]
-    parts += ["## Compute per decision and per update (batch 1, CPU)", "",
-              "FLOPs from `torch.utils.flop_counter.FlopCounterMode` (the paper used FVCore; both count matmuls only, "
-              "so the bilinear update counts 0 there — `analytic` and `dense` count its elementwise work).", "",
-              markdown_table(["env", "method", "FLOPs/decision", "FLOPs/update", "analytic", "dense", "µs/decision (p50)", "µs/update (p50)", "µs/update (p99)"],
-                             [[r["env"], r["method"], _count(r["flops_decision"]), _count(r["flops_update"]),
-                               _count(r["flops_update_analytic"]), _count(r["flops_update_dense"]),
-                               _count(r["latency_decision_us"]), _count(r["latency_update_us"]),
+                                   _fmt(r["drop"]), _fmt(r["final"]), _fmt(r["recovery"]), _fmt(r["same_mode_share"])]
+                                  for r in switch]), ""]
+    sweep = [r for s in seeds for r in per_seed[s]["sweep"]]
+    if sweep:
+        chosen = {}
+        for s in seeds:
+            for r in per_seed[s]["sweep"]:
+                if str(r["chosen"]) == "True":
+                    chosen.setdefault(r["env"], []).append(f"seed {s}: {float(r['ot_lr']):g}")
+        parts += ["Online Transformer learning rate, chosen from the paper's sweep (1e-2 … 1e-5) on the **eval** "
+                  "split (`ot_lr_sweep.csv`): " + "; ".join(f"{env} {', '.join(v)}" for env, v in chosen.items()) + ".", ""]
+    parts += ["## Compute per decision and per update (batch 1, CPU)" + (f", seed {seeds[0]}" if several else ""), "",
+              "A decision costs the bilinear policy plus, in the share `ψ share` of decisions that run one, a network "
+              "forward: amortised over the whole protocol (warm-up + 20 episodes). FLOPs from "
+              "`torch.utils.flop_counter.FlopCounterMode` (matmuls only, so the bilinear rule counts 0 there — "
+              "`dense` counts its O×L elementwise work). `paper` columns: the paper's text (inference ≈ O×L for both, "
+              "update 2·O·L for BLR-HAC and ≈ 400 M for the Online Transformer).", "",
+              markdown_table(["env", "method", "ψ share", "FLOPs/decision", "paper", "FLOPs/update", "dense", "paper",
+                              "µs/decision", "µs policy p50", "µs policy p99", "µs ψ", "µs/update p50", "µs/update p99"],
+                             [[r["env"], r["method"], _fmt(r["psi_share"]), _count(r["flops_decision"]),
+                               _count(r["paper_flops_decision"]), _count(r["flops_update"]), _count(r["flops_update_dense"]),
+                               _count(r["paper_flops_update"]), _count(r["latency_decision_us"]),
+                               _count(r["latency_policy_us"]), _count(r["latency_policy_p99_us"]),
+                               _count(r["latency_psi_us"]), _count(r["latency_update_us"]),
                                _count(r["latency_update_p99_us"])] for r in compute]), ""]
     parts += ["## The paper's adaptation claims", ""]
-    for title, (ok, text) in [
-        ("BLR-HAC and the Online Transformer start above Linear, and the gap grows with env size.", start_claim(adaptation)),
-        ("BLR-HAC tracks the Online Transformer over 20 episodes at a tiny fraction of the update compute.", tracking_claim(adaptation, compute)),
-        ("At the switch BLR-HAC drops least.", switch_claim(summary)),
+    for title, check in [
+        ("BLR-HAC and the Online Transformer start above Linear, and the gap grows with env size.",
+         lambda s: start_claim(per_seed[s]["adaptation"])),
+        ("BLR-HAC tracks the Online Transformer over 20 episodes at a tiny fraction of the update compute.",
+         lambda s: tracking_claim(per_seed[s]["adaptation"], per_seed[s]["compute"])),
+        ("At the switch BLR-HAC drops least.", lambda s: switch_claim(per_seed[s]["switch"], switch_after=switch_after)),
     ]:
-        parts += [f"**{title}** {VERDICT[ok]} {text}", ""]
-    return write_text(out_dir / "report.md", "\n".join(parts))
+        verdict, evidence = judged([check(s) for s in seeds], seeds)
+        parts += [f"**{title}** **{verdict[0].upper() + verdict[1:]}.** {evidence}", ""]
+    parts += ["## Where we differ from the paper, and why", ""]
+    parts += differences_markdown(
+        zero_shot, [r for s in seeds for r in per_seed[s]["population"]], [r for s in seeds for r in per_seed[s]["alpha"]]
+    ) or ["(no paper env in this run)"]
+    parts += ["", "Protocol notes (from the authors' `evaluators.py`): their online evaluator replays stored test "
+              "episodes, so the person's corrections do not depend on the robot's placements; ours are live simulated "
+              "people whose corrections do not depend on them either, so the two agree. Their warm-start estimate is "
+              "kept per step index of the episode (θ̂ used at step i is updated only by corrections at step i); ours "
+              "is one θ̂ per person, as the paper's text describes.", ""]
+    path = write_text(out_dir / "report.md", "\n".join(parts))
+    if logger is not None:
+        loggers = Loggers(logger, out_dir, f"report-{out_dir.name}")
+        for name, rows_ in (("report/zero_shot", zero_shot), ("report/adaptation", adaptation), ("report/compute", compute)):
+            if rows_:
+                columns = list(rows_[0])
+                loggers.log_table(name, columns, [[r.get(c) for c in columns] for r in rows_])
+        for name, fig in figures.items():
+            loggers.log_image(f"report/{name}", fig)
+        loggers.close()
+    return path

@@ -6,6 +6,8 @@ from typing import Sequence
 
 from ..modules.backbones import BACKBONES
 from ..modules.heads import HEADS
+from . import paper
+from .seeds import judged
 from .tables import markdown_table
 
 REFERENCE_ROWS = ("random", "population_mean")
@@ -101,6 +103,39 @@ def table1_claims(rows: Sequence[dict], split: str = "test", regime: str = "zero
             evidence.append(f"{env}/{head}: worst nonlinear {min(non):.3f} vs best linear {max(lin):.3f}")
     out.append(("Nonlinear backbones (MLP, Transformer) beat linear ones.", nonlin_ok if evidence else None, "; ".join(evidence)))
     return out
+
+
+def paper_markdown(rows: Sequence[dict], split: str = "test", regime: str = "zero_shot") -> str:
+    """Ours beside the paper's Table 1: per env, ``ours`` and ``paper`` as no-prior / prior (``accuracy_choice``,
+    the paper's metric). Envs the paper does not have show ours only."""
+    idx, envs = _index(rows), _envs(rows)
+    header = ["model"]
+    for env in envs:
+        header += [f"{env} ours", f"{env} paper"] if any((env, b) in paper.TABLE1 for b in _backbones()) else [f"{env} ours"]
+    body = []
+    for backbone in [*_backbones(), *REFERENCE_ROWS]:
+        cells = [backbone]
+        for env in envs:
+            heads = ["-", "-"] if backbone in REFERENCE_ROWS else ["no_prior", "prior"]
+            ours = [idx.get((env, backbone, h, split, regime)) for h in heads]
+            text = " / ".join("—" if r is None else f"{float(r['accuracy_choice']):.3f}" for r in ours)
+            cells.append(text if backbone not in REFERENCE_ROWS else text.split(" / ")[0])
+            if any((env, b) in paper.TABLE1 for b in _backbones()):
+                theirs = [paper.table1(env, backbone, h) for h in ("no_prior", "prior")]
+                cells.append("" if None in theirs else f"{theirs[0]:.3f} / {theirs[1]:.3f}")
+        body.append(cells)
+    return markdown_table(header, body)
+
+
+def claims_over_seeds(per_seed: dict[int, Sequence[dict]]) -> str:
+    """The zero-shot claims, each judged in every seed: "holds in k/S seeds" and every seed's evidence."""
+    seeds = list(per_seed)
+    by_seed = [table1_claims(per_seed[s]) for s in seeds]
+    lines = []
+    for i, (claim, _, _) in enumerate(by_seed[0]):
+        verdict, evidence = judged([(claims[i][1], claims[i][2]) for claims in by_seed], seeds)
+        lines.append(f"- **{verdict}** — {claim} {evidence}")
+    return "\n".join(lines)
 
 
 def claims_markdown(claims) -> str:

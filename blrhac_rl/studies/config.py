@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 from .. import checks
 from ..agents.methods import METHODS, AgentParams
-from ..evaluation.adaptation import SETTINGS, check_protocol
+from ..evaluation.adaptation import SETTINGS, SWITCHES, Protocol, check_protocol
 from ..evaluation.zero_shot import TEST_SPLITS
 from ..modules.backbones import BACKBONES
 from ..modules.heads import HEADS
@@ -17,12 +17,17 @@ from ..training.config import ExperimentConfig
 class AdaptParams(AgentParams):
     """Methods and protocol of the adaptation study (the agents' learning settings: :class:`AgentParams`)."""
 
-    methods: list[str] = field(default_factory=lambda: ["linear", "blrhac", "online_transformer"])  #: any of agents.METHODS
-    episodes: int = 20  #: episodes with each person
-    switch_episode: int = 10  #: nonstationary: the last episode before the switch
+    methods: list[str] = field(
+        default_factory=lambda: ["linear", "blrhac", "online_transformer", "blrhac_once", "blrhac_every_step"]
+    )  #: any of agents.METHODS (the paper's three, then an ablation and an extension)
+    episodes: int = 20  #: scored episodes with each person (paper: 20)
+    switch_episode: int = 10  #: nonstationary: the last scored episode before the switch
+    warmup_episodes: int = 1  #: unscored episodes first, every method acting and learning (authors: 1; CSV episode <= 0)
+    switch: str = "random"  #: nonstationary partners: random (a derangement of the split) or cross_mode
     seeds: int = 1  #: protocol seeds, each a stream named ("protocol", k) under seed; >= 2 adds CIs over seeds
     num_people: int = 100  #: test people per split (at most the split's size)
     splits: list[str] = field(default_factory=lambda: list(TEST_SPLITS))  #: splits to run
+    sweep_people: int = 25  #: eval-split people per learning rate when ot_lr is chosen by the sweep
 
     def __post_init__(self):
         super().__post_init__()
@@ -31,10 +36,15 @@ class AdaptParams(AgentParams):
         if not self.methods:
             raise ValueError(f"adapt.methods: expected at least one of {METHODS.names()}")
         check_protocol("nonstationary", self.episodes, self.switch_episode)
-        for name in ("seeds", "num_people"):
+        checks.integer(self.warmup_episodes, "adapt.warmup_episodes", low=0)
+        checks.choice(self.switch, "adapt.switch", SWITCHES)
+        for name in ("seeds", "num_people", "sweep_people"):
             checks.positive_int(getattr(self, name), f"adapt.{name}")
         for split in self.splits:
             checks.choice(split, "adapt.splits", TEST_SPLITS)
+
+    def protocol(self, setting: str) -> Protocol:
+        return Protocol(setting, self.episodes, self.switch_episode, self.warmup_episodes, self.switch)
 
 
 def expand_settings(setting: str) -> list[str]:
@@ -81,7 +91,18 @@ class ReproduceConfig(ZeroShotConfig):
     out_dir: str = "results/reproduce-${env}-${scale}-seed${seed}"  #: everything goes here
     setting: str = "both"  #: adaptation settings: stationary, nonstationary or both
     adapt: AdaptParams = field(default_factory=AdaptParams)  #: methods and protocol
+    seeds: list[int] | None = None  #: several whole reproductions (data, models, protocols), one per seed, in out_dir/seed<k>/; None = just ``seed``
 
     def __post_init__(self):
         super().__post_init__()
         self.settings = expand_settings(self.setting)
+        if self.seeds is not None:
+            seeds = list(self.seeds)
+            if not seeds:
+                raise ValueError("seeds: expected at least one seed, e.g. seeds=[0,1,2] (or leave it out for seed=N)")
+            for value in seeds:
+                checks.integer(value, "seeds", low=0)
+            repeated = sorted({v for v in seeds if seeds.count(v) > 1})
+            if repeated:
+                raise ValueError(f"seeds: expected distinct seeds, got {repeated} more than once in {seeds}")
+            self.seeds = seeds

@@ -4,6 +4,10 @@
     <out_dir>/<env>/data/                         the env's dataset
     <out_dir>/<env>/models/<backbone>-<head>/     best.pt, last.pt, metrics.json, logs
     <out_dir>/*.csv, *.md, *.png                  the study's tables and figures
+
+A multi-seed reproduction (``seeds=[...]``) holds one such folder per seed, ``<out_dir>/seed<k>/``, and the
+tables over seeds, the figures and ``report.md`` at its top; its ``config.json`` records every result field but
+the seeds, so adding a seed reuses the finished ones.
 """
 
 from __future__ import annotations
@@ -36,9 +40,18 @@ def best_checkpoint(out_dir: str | Path, env: str, backbone: str, head: str) -> 
     return model_dir(out_dir, env, backbone, head) / "best.pt"
 
 
+def seed_dir(out_dir: str | Path, seed: int) -> Path:
+    """One seed's whole reproduction inside a multi-seed out_dir."""
+    return Path(out_dir) / f"seed{seed}"
+
+
 def result_fields(cfg) -> dict[str, Any]:
-    """The config's fields that change results, as JSON primitives (what config.json records)."""
+    """The config's fields that change results, as JSON primitives (what config.json records). A multi-seed
+    config records its layout instead of its seeds (each seed folder records its own seed)."""
     fields = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in NON_RESULT_FIELDS}
+    if fields.get("seeds") is not None:
+        fields = {k: v for k, v in fields.items() if k not in ("seed", "seeds")}
+        fields["layout"] = "one folder per seed"
     return json.loads(json.dumps({k: _plain(v) for k, v in fields.items()}, default=str))
 
 

@@ -66,6 +66,8 @@ class LoggerConfig:
     project: str = "blrhac-rl"  #: wandb project
     wandb_mode: str = "offline"  #: offline (default, no account needed), online, or disabled
     log_env_packages: bool = True  #: let wandb record installed packages (tests turn it off)
+    group: str | None = None  #: wandb group (reproduce: the out_dir's name, so its runs share one dashboard)
+    wandb_dir: str | None = None  #: where wandb writes its runs (default: each run's own log dir; reproduce: its out_dir)
 
     def __post_init__(self):
         unknown = sorted(set(self.backends) - set(LOGGER_BACKENDS))

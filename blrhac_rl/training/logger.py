@@ -26,15 +26,17 @@ class Loggers:
                 if cfg.wandb_mode == "disabled":
                     continue
                 os.environ.setdefault("WANDB_SILENT", "true")
+                extra = {"group": cfg.group} if cfg.group else {}
                 logger = get_logger(
                     "wandb",
-                    logger_name=str(self.log_dir),
+                    logger_name=str(cfg.wandb_dir or self.log_dir),
                     experiment_name=run_name,
                     wandb_kwargs={
                         "offline": os.environ.get("WANDB_MODE", cfg.wandb_mode) != "online",
                         "project": cfg.project,
                         "config": config or {},
                         "log_env_packages": cfg.log_env_packages,
+                        **extra,
                     },
                 )
             else:

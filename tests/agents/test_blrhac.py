@@ -48,7 +48,7 @@ def test_refuses_a_model_without_the_prior_head():
 
 
 def test_refuses_an_unknown_schedule(transformer):
-    with pytest.raises(ValueError, match="schedule.*every_step.*once"):
+    with pytest.raises(ValueError, match="schedule.*warm_start.*once.*every_step"):
         BLRHACAgent(transformer, B, schedule="sometimes")
     with pytest.raises(ValueError, match="lr"):
         BLRHACAgent(transformer, B, lr=-1.0)
@@ -139,11 +139,10 @@ def test_once_updates_theta_hat_by_the_closed_form(transformer):
     agent = BLRHACAgent(transformer, B, lr=1.0, schedule="once")
     agent.begin()
     td = agent.act(env.reset())
-    before = agent.theta_hat.clone()
+    before = td["theta_hat"].clone()
     td = env.step(td)
     agent.learn(td)
     expected = perceptron_update(before, td["object"], td["action"], td["next", "correction"], 1.0)
-    assert torch.equal(agent.theta_hat, expected)
     assert torch.equal(agent.act(step_mdp(td))["theta_hat"], expected)
 
 
@@ -199,3 +198,96 @@ def test_every_step_improves_over_episodes(transformer):
     accuracy = run_episodes(make_env(batch_size=64), agent, 8)
     late = sum(accuracy[4:]) / 4
     assert late > accuracy[0] + 0.15, accuracy
+
+
+def count_psi_calls(agent):
+    """A forward hook on the agent's psi: every call and its output (counted by PyTorch, not by the agent)."""
+    calls = []
+    agent.psi.register_forward_hook(lambda module, args, out: calls.append(out.get("theta_hat").clone()))
+    return calls
+
+
+def test_warm_start_runs_psi_only_during_the_warm_up_episode(transformer):
+    env = make_env()
+    agent = BLRHACAgent(transformer, B, lr=0.0)  # the default schedule is the paper's warm start
+    assert agent.schedule == "warm_start"
+    calls = count_psi_calls(agent)
+    seen = []
+    run_episodes(env, agent, 4, lambda td: seen.append(td["theta_hat"].clone()))
+    n = env.preset.horizon
+    assert len(calls) == n, "psi runs at every decision of the warm-up episode and never after"
+    assert agent.psi_calls == n and agent.decisions == 4 * n
+    for theta, psi_out in zip(seen[:n], calls):
+        assert torch.equal(theta, psi_out)  # during the warm-up: psi(history_t) (+ Delta, zero here)
+    for theta in seen[n:]:
+        assert torch.equal(theta, calls[-1])  # after it: psi's last output, frozen
+
+
+def test_warm_start_adds_the_online_steps_to_psis_last_output(transformer):
+    env = make_env()
+    agent = BLRHACAgent(transformer, B, update="perceptron", lr=1.0)
+    calls = count_psi_calls(agent)
+    agent.begin()
+    run_episodes(env, agent, 1)
+    agent_delta = agent.delta.clone()
+    assert agent_delta.abs().sum() > 0
+    td = agent.act(env.reset())
+    assert torch.equal(td["theta_hat"], calls[-1] + agent_delta)
+    td = env.step(td)
+    agent.learn(td)
+    expected = perceptron_update(td["theta_hat"], td["object"], td["action"], td["next", "correction"], 1.0)
+    assert torch.equal(agent.act(step_mdp(td))["theta_hat"], expected)
+    assert len(calls) == env.preset.horizon
+
+
+def test_warm_start_new_person_runs_psi_again_for_that_row_only(transformer):
+    env = make_env()
+    agent = BLRHACAgent(transformer, B, lr=1.0)
+    run_episodes(env, agent, 2)
+    assert not agent.live.any()
+    mask = torch.zeros(B, dtype=torch.bool)
+    mask[2] = True
+    agent.new_person(mask)
+    assert torch.equal(agent.live, mask) and agent.delta[2].abs().sum() == 0
+    calls = count_psi_calls(agent)
+    episodes = []
+    for _ in range(2):
+        seen = []
+        td = env.reset()
+        for _ in range(env.preset.horizon):
+            td = agent.act(td)
+            seen.append(td["theta_hat"].clone())
+            td = env.step(td)
+            agent.learn(td)
+            td = step_mdp(td)
+        agent.end_episode()
+        episodes.append(seen)
+    assert len(calls) == env.preset.horizon  # the new person's warm-up only
+    assert not agent.live.any()
+
+
+def test_authors_warm_start_with_no_sgd_is_the_mean_psi_output_plus_the_steps(transformer):
+    """init="authors", psi_steps=0: base = mean over the warm-up decisions of psi's outputs, Delta added after."""
+    env = make_env()
+    agent = BLRHACAgent(transformer, B, update="perceptron", lr=1.0, init="authors", psi_steps=0)
+    calls = count_psi_calls(agent)
+    seen = []
+    run_episodes(env, agent, 1, lambda td: seen.append(td["theta_hat"].clone()))
+    for theta, psi_out in zip(seen, calls):
+        assert torch.equal(theta, psi_out)  # the authors act with psi alone during the warm-up
+    expected = torch.stack(calls).mean(0) + agent.delta
+    td = agent.act(env.reset())
+    torch.testing.assert_close(td["theta_hat"], expected)
+    assert len(calls) == env.preset.horizon
+
+
+def test_authors_warm_start_fine_tunes_a_copy_of_psi(transformer):
+    env = make_env()
+    plain = BLRHACAgent(transformer, B, lr=0.0, init="authors", psi_steps=0)
+    tuned = BLRHACAgent(transformer, B, lr=0.0, init="authors", psi_steps=5, psi_lr=1e-1)
+    before = {k: v.clone() for k, v in tuned.psi.state_dict().items()}
+    run_episodes(env, plain, 1)
+    run_episodes(make_env(), tuned, 1)
+    assert not torch.allclose(plain.base, tuned.base)  # the 5 SGD steps moved the estimate
+    for k, v in tuned.psi.state_dict().items():
+        assert torch.equal(v, before[k]), k  # on a copy: psi itself stays frozen

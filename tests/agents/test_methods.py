@@ -27,8 +27,13 @@ def test_blrhac_and_online_transformer_load_the_transformer(checkpoints, transfo
     params = AgentParams(schedule="once", update="logistic", lr=2.0, sgd_steps=3, ot_lr=1e-3)
     agent = make_agent("blrhac", SMALL, B, params=params, checkpoints=checkpoints)
     assert isinstance(agent, BLRHACAgent) and agent.schedule == "once" and agent.lr == 2.0
-    assert make_agent("blrhac", SMALL, B, checkpoints=checkpoints).schedule == "every_step"
+    assert make_agent("blrhac", SMALL, B, checkpoints=checkpoints, params=AgentParams(ot_lr=1e-2)).schedule == "warm_start"
     assert make_agent("blrhac_once", SMALL, B, checkpoints=checkpoints).schedule == "once"
+    assert make_agent("blrhac_every_step", SMALL, B, checkpoints=checkpoints).schedule == "every_step"
+    authors = make_agent("blrhac", SMALL, B, checkpoints=checkpoints, params=AgentParams(warm_start_init="authors", ot_lr=1e-3))
+    assert authors.init == "authors" and authors.psi_lr == 1e-3 and authors.psi_steps == 5
+    with pytest.raises(ValueError, match="adapt.ot_lr"):
+        make_agent("online_transformer", SMALL, B, checkpoints=checkpoints)  # the study chooses it first
     for k, v in transformer.state_dict().items():
         assert torch.equal(agent.psi.state_dict()[k], v), k
     ot = make_agent("online_transformer", SMALL, B, params=params, checkpoints=checkpoints, seed=1)
@@ -106,9 +111,12 @@ def test_user_facing_lr_must_be_positive(field, lr):
 
 
 def test_unknown_names_and_the_registry():
-    assert METHODS.names() == ["linear", "linear_population", "blrhac", "blrhac_once", "online_transformer"]
+    assert METHODS.names() == [
+        "linear", "blrhac", "online_transformer", "linear_population", "blrhac_once", "blrhac_every_step"
+    ]
+    assert [METHODS[m].group for m in METHODS.names()] == ["paper"] * 3 + ["ablation"] * 2 + ["extension"]
     assert METHODS["linear"].checkpoint is None and METHODS["blrhac"].checkpoint == ("transformer", "prior")
-    with pytest.raises(ValueError, match=r"unknown method 'blr'.*\['linear', 'linear_population', 'blrhac'"):
+    with pytest.raises(ValueError, match=r"unknown method 'blr'.*\['linear', 'blrhac', 'online_transformer'"):
         make_agent("blr", SMALL, B)
 
 

@@ -57,7 +57,7 @@ def test_runs_end_to_end_and_fine_tunes_between_episodes(transformer):
         assert 0.0 <= accuracy <= 1.0
         assert same(agent.params, frozen)  # no learning during the episode
         agent.end_episode()
-        assert agent.data.batch_size == (B, (episode + 1) * env.preset.horizon)
+        assert agent.data.batch_size == (B, min((episode + 1) * env.preset.horizon, agent.context))
         assert agent.last_loss.shape == (B,) and bool(torch.isfinite(agent.last_loss).all())
     moved = [k for k, v in leaves(agent.params).items() if not torch.equal(v, pretrained.get(k))]
     assert len(moved) == len(names)  # SGD on ALL the model's parameters (every one gets a gradient here)
@@ -269,3 +269,22 @@ def test_flop_counter_sees_the_decision_and_the_update(transformer):
     decision = count_flops(lambda: agent.act(obs.clone()))
     update = count_flops(agent.end_episode)
     assert decision > 0 and update > decision
+
+
+def test_fine_tunes_on_the_last_k_decisions(transformer):
+    """The authors' protocol: the SGD steps see the person's last K decisions (K = the model's window)."""
+    env = make_env()
+    agent = OnlineTransformerAgent(transformer, B, lr=1e-2, sgd_steps=1)
+    assert agent.context == transformer.config.history == 10
+    corrections = []
+    agent.begin()
+    for _ in range(4):
+        td = env.reset()
+        for _ in range(env.preset.horizon):
+            td = env.step(agent.act(td))
+            agent.learn(td)
+            corrections.append(td["next", "correction"].clone())
+            td = step_mdp(td)
+        agent.end_episode()
+    assert agent.data.shape == (B, 10)
+    assert torch.equal(agent.data.get(keys.CORRECTION), torch.stack(corrections[-10:], 1))

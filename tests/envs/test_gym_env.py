@@ -277,7 +277,7 @@ def test_same_trajectories_as_the_torchrl_env(preset):
 
     # The agent: expert half the time, else a pseudo-random legal location.
     rng = np.random.default_rng(0)
-    steps = []
+    steps, regrets = [], []
     for _ in range(n):
         mask = td[keys.ACTION_MASK].numpy()
         random_legal = [int(rng.choice(np.flatnonzero(mask[i]))) for i in range(b)]
@@ -286,8 +286,10 @@ def test_same_trajectories_as_the_torchrl_env(preset):
         td.set(keys.ACTION, torch.as_tensor(action))
         td = torch_env.step(td)
         steps.append(td.clone())
+        regrets.append(torch_env.last_regret.clone())
         td = torch_env.step_mdp(td)
     traj = torch.stack(steps, dim=1)
+    regret = torch.stack(regrets, dim=1)
     assert traj["next", keys.DONE][:, -1].all()
 
     gym_env = SurfaceRearrangementGymEnv(preset, seed=123)
@@ -302,7 +304,7 @@ def test_same_trajectories_as_the_torchrl_env(preset):
             assert reward == float(nxt[keys.REWARD])
             assert info[keys.CORRECTION] == int(nxt[keys.CORRECTION])
             assert info[keys.OBJECT] == int(step[keys.OBJECT])
-            assert info[keys.REGRET] == float(nxt[keys.REGRET])
+            assert info[keys.REGRET] == float(regret[i, t])
             assert terminated == bool(nxt[keys.DONE]) and not truncated
     rewards = traj["next", keys.REWARD]
     assert 0 < rewards.mean() < 1

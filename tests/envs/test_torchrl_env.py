@@ -110,13 +110,30 @@ def test_reward_correction_regret_and_rack(preset):
     nxt = traj["next"]
     action, corr = traj[keys.ACTION], nxt[keys.CORRECTION]
     assert torch.equal(nxt[keys.REWARD].squeeze(-1), (action == corr).float())
-    assert (nxt[keys.REGRET] >= 0).all()
-    assert (nxt[keys.REGRET][action == corr] == 0).all()
-    assert (nxt[keys.REGRET][action != corr] > 0).all()
     # The object always ends where the person wants it, whatever the agent did.
     placed = nxt[keys.RACK].gather(-1, corr.unsqueeze(-1)).squeeze(-1)
     assert torch.equal(placed, traj[keys.OBJECT] + 1)
     assert not nxt[keys.ACTION_MASK].gather(-1, corr.unsqueeze(-1)).any()
+
+
+@pytest.mark.parametrize("preset", ["small", "large"])
+def test_regret_is_hidden_state_read_as_last_regret(preset):
+    """Regret is computed from theta, so it is no observation: not in the specs, not in the step output."""
+    env = make_env(preset, batch_size=8, seed=2)
+    assert keys.REGRET not in env.full_observation_spec.keys(True, True)
+    td = env.reset()
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(env.preset.horizon):
+        mask = td[keys.ACTION_MASK]
+        action = torch.multinomial(mask.float(), 1, generator=gen).squeeze(1)
+        obj, corr = td[keys.OBJECT], env.pending_correction.clone()
+        theta = env.theta
+        td = env.step(td.set(keys.ACTION, action))
+        assert keys.REGRET not in td.keys(True, True) and ("next", keys.REGRET) not in td.keys(True, True)
+        rows = torch.arange(8)
+        assert torch.equal(env.last_regret, theta[rows, obj, corr] - theta[rows, obj, action])
+        assert (env.last_regret[action == corr] == 0).all() and (env.last_regret[action != corr] > 0).all()
+        td = env.step_mdp(td)
 
 
 def test_expert_actions_earn_full_reward():
@@ -125,7 +142,7 @@ def test_expert_actions_earn_full_reward():
     for _ in range(10):
         td.set(keys.ACTION, env.pending_correction.clone())
         td = env.step(td)
-        assert (td["next", keys.REWARD] == 1).all() and (td["next", keys.REGRET] == 0).all()
+        assert (td["next", keys.REWARD] == 1).all() and (env.last_regret == 0).all()
         td = env.step_mdp(td)
 
 

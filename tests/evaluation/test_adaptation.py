@@ -1,16 +1,20 @@
-"""The adaptation protocol: stationary vs nonstationary, the switch, CSV rows, the summary, bad input."""
+"""The adaptation protocol: warm-up, stationary vs nonstationary, the switch's partners, both accuracies, CSV
+rows with per-person seed averaging, the summary, bad input, and that agents never see the hidden preference."""
 
 import math
 
 import pytest
 import torch
 
-from blrhac_rl import make_population
+from blrhac_rl import keys, make_population
 from blrhac_rl.agents import LinearAgent
 from blrhac_rl.evaluation.adaptation import (
     ADAPTATION_COLUMNS,
+    Protocol,
+    ProtocolResult,
     adaptation_rows,
     check_protocol,
+    random_derangement,
     run_protocol,
     switch_partners,
     switch_summary,
@@ -30,58 +34,151 @@ def agent(people=100, lr=1.0):
 
 
 def test_stationary_learning_and_the_switch(population):
-    stationary = run_protocol(agent(), population, "test", "stationary", episodes=8, switch_after=4, seed=0)
-    nonstationary = run_protocol(agent(), population, "test", "nonstationary", episodes=8, switch_after=4, seed=0)
-    assert stationary.shape == (100, 8)
+    stationary = run_protocol(agent(), population, "test", Protocol("stationary", 8, 4, warmup_episodes=0), seed=0)
+    nonstationary = run_protocol(agent(), population, "test", Protocol("nonstationary", 8, 4, warmup_episodes=0), seed=0)
+    assert stationary.accuracy.shape == (100, 8)
     # same people, same draws before the switch: identical first four episodes
-    assert torch.equal(stationary[:, :4], nonstationary[:, :4])
-    mean_s, mean_n = stationary.mean(0), nonstationary.mean(0)
+    assert torch.equal(stationary.accuracy[:, :4], nonstationary.accuracy[:, :4])
+    mean_s, mean_n = stationary.accuracy.mean(0), nonstationary.accuracy.mean(0)
     assert mean_s[3] > mean_s[0] + 0.2, "learning from corrections should raise accuracy"
     assert mean_n[4] < mean_s[4] - 0.2, "the unannounced switch should cost accuracy"
     assert mean_n[7] > mean_n[4], "and the agent should recover"
 
 
-def test_switch_partners_are_other_people():
-    for seed in range(5):
-        partners = switch_partners(100, seed)
-        assert (partners != torch.arange(100)).all() and sorted(partners.tolist()) == list(range(100))
+def test_warmup_episodes_come_first_and_are_labelled_up_to_zero(population):
+    with_warmup = run_protocol(agent(30), population, "test", Protocol("stationary", 5, 2, warmup_episodes=2), num_people=30)
+    without = run_protocol(agent(30), population, "test", Protocol("stationary", 7, 2, warmup_episodes=0), num_people=30)
+    assert with_warmup.accuracy.shape == (30, 7)
+    assert torch.equal(with_warmup.accuracy, without.accuracy)  # the warm-up is played like any other episode
+    assert Protocol("stationary", 5, 2, warmup_episodes=2).labels == [-1, 0, 1, 2, 3, 4, 5]
+    # the switch counts scored episodes: after warm-up 1 + switch_after 2, i.e. in played episode index 3
+    ns = run_protocol(agent(30), population, "test", Protocol("nonstationary", 5, 2, warmup_episodes=1), num_people=30)
+    st = run_protocol(agent(30), population, "test", Protocol("stationary", 5, 2, warmup_episodes=1), num_people=30)
+    assert torch.equal(ns.accuracy[:, :3], st.accuracy[:, :3]) and not torch.equal(ns.accuracy[:, 3], st.accuracy[:, 3])
+
+
+def test_accuracy_choice_skips_the_forced_last_placement(population):
+    """small: 5 objects into 5 locations, so the last of the 5 decisions is forced (always right)."""
+    result = run_protocol(agent(40), population, "test", Protocol("stationary", 3, 1, warmup_episodes=0), num_people=40)
+    # every episode: accuracy = (4 * accuracy_choice + 1) / 5
+    torch.testing.assert_close(result.accuracy, (4 * result.accuracy_choice + 1) / 5)
+    assert (result.accuracy_choice < result.accuracy).any()
+
+
+def test_random_derangement_has_no_fixed_points_and_is_seeded():
+    for seed in range(20):
+        perm = random_derangement(100, seed)
+        assert (perm != torch.arange(100)).all() and sorted(perm.tolist()) == list(range(100))
+    assert torch.equal(random_derangement(50, 3), random_derangement(50, 3))
+    assert not torch.equal(random_derangement(50, 3), random_derangement(50, 4))
+
+
+def test_random_switch_mixes_same_and_cross_mode_partners(population):
+    """The bug this replaces: a cyclic shift over round-robin modes made every partner same-mode or none."""
+    modes = population["test"].mode_id
+    shares = []
+    for seed in range(12):
+        partners = switch_partners(modes, seed, "random")
+        same = modes[partners] == modes
+        assert same.any() and (~same).any(), f"seed {seed}: partners all of one kind"
+        shares.append(float(same.double().mean()))
+    near = len(population.near_modes)
+    assert abs(sum(shares) / len(shares) - 1 / near) < 0.1  # ~ chance that a random other person shares the mode
+
+
+def test_cross_mode_switch_never_stays_in_the_mode(population):
+    modes = population["test"].mode_id
+    partners = switch_partners(modes, 0, "cross_mode")
+    assert (modes[partners] != modes).all()
+    result = run_protocol(agent(), population, "test", Protocol("nonstationary", 4, 2, switch="cross_mode"), seed=0)
+    assert result.same_mode_share == 0.0
+    result = run_protocol(agent(), population, "test", Protocol("nonstationary", 4, 2), seed=0)
+    assert 0.0 < result.same_mode_share < 1.0
+    assert result.same_mode_share == float((modes[result.partners] == modes).double().mean())
 
 
 def test_protocol_is_deterministic(population):
-    a = run_protocol(agent(20), population, "test_far", "nonstationary", 6, 3, seed=1, num_people=20)
-    b = run_protocol(agent(20), population, "test_far", "nonstationary", 6, 3, seed=1, num_people=20)
-    assert torch.equal(a, b)
+    protocol = Protocol("nonstationary", 6, 3)
+    a = run_protocol(agent(20), population, "test_far", protocol, seed=1, num_people=20)
+    b = run_protocol(agent(20), population, "test_far", protocol, seed=1, num_people=20)
+    assert torch.equal(a.accuracy, b.accuracy) and torch.equal(a.partners, b.partners)
+
+
+class Probe(LinearAgent):
+    """A real Linear agent that records every key it is handed (what an agent could read)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.seen = set()
+
+    def act(self, tensordict):
+        self.seen |= set(tensordict.keys(True, True))
+        return super().act(tensordict)
+
+    def learn(self, tensordict):
+        self.seen |= set(tensordict.keys(True, True))
+        return super().learn(tensordict)
+
+
+def test_agents_never_receive_theta_or_regret(population):
+    probe = Probe("small", 10, update="perceptron", lr=1.0)
+    run_protocol(probe, population, "test", Protocol("nonstationary", 3, 1), num_people=10)
+    leaves = {k if isinstance(k, str) else k[-1] for k in probe.seen}
+    assert keys.OBJECT in leaves and keys.CORRECTION in leaves
+    assert keys.THETA not in leaves and keys.REGRET not in leaves and keys.PREFERENCE_ID not in leaves
 
 
 @pytest.mark.parametrize(
-    "setting, episodes, switch, match",
-    [("sometimes", 20, 10, "setting"), ("nonstationary", 20, 0, "switch_episode"),
-     ("nonstationary", 20, 20, "switch_episode"), ("stationary", 1, 1, "episodes")],
+    "kwargs, match",
+    [(dict(setting="sometimes"), "setting"), (dict(setting="nonstationary", switch_after=0), "switch_episode"),
+     (dict(episodes=20, switch_after=20), "switch_episode"), (dict(episodes=1, switch_after=1), "episodes"),
+     (dict(warmup_episodes=-1), "adapt.warmup_episodes"), (dict(switch="nearest"), "adapt.switch")],
 )
-def test_bad_protocol_input(setting, episodes, switch, match):
+def test_bad_protocol_input(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        check_protocol(setting, episodes, switch)
+        Protocol(**kwargs)
+
+
+def test_check_protocol_names_the_field():
+    with pytest.raises(ValueError, match="setting"):
+        check_protocol("sometimes", 20, 10)
 
 
 def test_agent_batch_must_match_people(population):
     with pytest.raises(ValueError, match="batch_size"):
-        run_protocol(agent(10), population, "test", "stationary", 4, 2)
+        run_protocol(agent(10), population, "test", Protocol("stationary", 4, 2))
+
+
+def test_rows_average_seeds_per_person_then_ci_over_people():
+    """Seeds repeat the same people: the CI is over people of their seed-averaged accuracy, never over S*P."""
+    gen = torch.Generator().manual_seed(0)
+    person = torch.rand(30, 1, generator=gen, dtype=torch.float64)
+    results = [ProtocolResult((person + 0.05 * torch.randn(30, 4, generator=gen, dtype=torch.float64)).clamp(0, 1),
+                              person.expand(30, 4).clone(), None, float("nan")) for _ in range(3)]
+    rows = adaptation_rows("small", "test", "stationary", "linear", results, [0, 1, 2, 3])
+    assert [r["episode"] for r in rows] == [0, 1, 2, 3] and set(ADAPTATION_COLUMNS) <= set(rows[0])
+    stacked = torch.stack([r.accuracy for r in results])
+    mean, low, high = mean_ci(stacked[:, :, 1].mean(0))
+    assert rows[1]["accuracy"] == pytest.approx(mean) and rows[1]["ci_low"] == pytest.approx(low)
+    _, pooled_low, _ = mean_ci(stacked[:, :, 1].reshape(-1))
+    assert rows[1]["ci_low"] < pooled_low  # honest: wider than pooling seeds x people
+    _, seed_low, seed_high = mean_ci(stacked[:, :, 1].mean(1))
+    assert rows[1]["seed_ci_low"] == pytest.approx(seed_low) and rows[1]["seeds"] == 3 and rows[1]["people"] == 30
+    assert rows[1]["accuracy_choice"] == pytest.approx(float(person.mean()))
 
 
 def test_rows_summary_csv_and_figure(population, tmp_path):
-    acc = torch.stack([run_protocol(agent(30), population, "test", s, 6, 3, seed=k, num_people=30)
-                       for k, s in enumerate(["nonstationary"] * 3)])
-    rows = adaptation_rows("small", "test", "nonstationary", "linear", acc)
-    assert [r["episode"] for r in rows] == [1, 2, 3, 4, 5, 6]
-    assert set(ADAPTATION_COLUMNS) <= set(rows[0])
-    mean, low, high = mean_ci(acc[:, :, 0].reshape(-1))
-    assert rows[0]["accuracy"] == pytest.approx(mean) and rows[0]["ci_low"] == pytest.approx(low)
+    protocol = Protocol("nonstationary", 6, 3)
+    results = [run_protocol(agent(30), population, "test", protocol, seed=k, num_people=30) for k in range(3)]
+    rows = adaptation_rows("small", "test", "nonstationary", "linear", results, protocol.labels)
+    assert [r["episode"] for r in rows] == [0, 1, 2, 3, 4, 5, 6]
     assert not math.isnan(rows[0]["seed_ci_low"]) and rows[0]["seeds"] == 3
-    summary = switch_summary(rows, 3)
-    assert summary[0]["drop"] == pytest.approx(rows[2]["accuracy"] - rows[3]["accuracy"])
+    summary = switch_summary(rows, 3, {("small", "test"): ("random", 0.25)})
+    assert summary[0]["drop"] == pytest.approx(rows[3]["accuracy"] - rows[4]["accuracy"])
+    assert summary[0]["switch"] == "random" and summary[0]["same_mode_share"] == 0.25
     path = write_csv(tmp_path / "adaptation.csv", rows, ADAPTATION_COLUMNS)
     back = read_csv(path)
-    assert list(back[0]) == list(ADAPTATION_COLUMNS) and len(back) == 6
+    assert list(back[0]) == list(ADAPTATION_COLUMNS) and len(back) == 7
     png = adaptation_figure(back, "nonstationary", tmp_path / "fig.png", switch_after=3)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 

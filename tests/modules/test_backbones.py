@@ -101,3 +101,22 @@ def test_registry_and_errors():
         psi(torch.zeros(B, K + 1, D), torch.ones(B, K + 1, dtype=torch.bool))
     with pytest.raises(ValueError, match="history"):
         build("transformer")(torch.zeros(B, K - 1, D), torch.ones(B, K - 1, dtype=torch.bool))
+
+
+def test_unfused_attention_is_the_fused_kernel_and_vmaps():
+    """The Online Transformer runs its per-person copies unfused (vmap has no batching rule for the fused CPU
+    kernel): the same function, valid and padded positions alike."""
+    from blrhac_rl.modules.backbones import CausalTransformer
+
+    torch.manual_seed(0)
+    net = CausalTransformer(in_dim=12, history=7, d_model=16, num_layers=2, num_heads=2).eval()
+    x = torch.randn(5, 7, 12)
+    valid = torch.rand(5, 7) > 0.3
+    valid[:, -1] = True
+    fused = net(x, valid)
+    for module in net.modules():
+        if hasattr(module, "fused"):
+            module.fused = False
+    torch.testing.assert_close(net(x, valid), fused, rtol=1e-5, atol=1e-6)
+    batched = torch.func.vmap(net)(x.unsqueeze(1), valid.unsqueeze(1)).squeeze(1)
+    torch.testing.assert_close(batched, fused, rtol=1e-5, atol=1e-6)

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[2]
 TINY = [
     "env=small", "scale=quick", "seed=0", "backbones=[shallow_linear,transformer]",
     "train.max_steps=20", "train.eval_interval=10", "train.eval_windows=64",
-    "adapt.num_people=12", "adapt.episodes=4", "adapt.switch_episode=2", "adapt.ot_batch=4",
+    "adapt.num_people=12", "adapt.episodes=4", "adapt.switch_episode=2", "adapt.ot_batch=4", "adapt.sweep_people=3",
     "logger.backends=[wandb,csv]", "logger.log_env_packages=false", "progress=false",
 ]
 
@@ -41,7 +41,9 @@ def reproduced(tmp_path_factory):
 def test_reproduce_writes_every_artifact(reproduced):
     out, proc = reproduced
     for name in ("report.md", "zero_shot.csv", "zero_shot.md", "adaptation.csv", "adaptation_switch.csv",
-                 "compute.csv", "adaptation_stationary.png", "adaptation_nonstationary.png", "config.json"):
+                 "compute.csv", "adaptation_stationary.png", "adaptation_nonstationary.png", "config.json",
+                 "adaptation_stationary_variants.png", "ot_lr_sweep.csv", "evidence_population.csv",
+                 "evidence_linear_alpha.csv"):
         assert (out / name).is_file(), name
     zero_shot = read_csv(out / "zero_shot.csv")
     assert set(TABLE_COLUMNS) <= set(zero_shot[0])
@@ -49,16 +51,26 @@ def test_reproduce_writes_every_artifact(reproduced):
     assert {r["split"] for r in zero_shot} == {"test", "test_far"}
     adaptation = read_csv(out / "adaptation.csv")
     assert list(adaptation[0])[: len(ADAPTATION_COLUMNS)] == list(ADAPTATION_COLUMNS)
-    assert {r["method"] for r in adaptation} == {"linear", "blrhac", "online_transformer"}
+    assert {r["method"] for r in adaptation} == {"linear", "blrhac", "online_transformer", "blrhac_once", "blrhac_every_step"}
     assert {r["setting"] for r in adaptation} == {"stationary", "nonstationary"}
-    assert sorted({int(r["episode"]) for r in adaptation}) == [1, 2, 3, 4]
+    assert sorted({int(r["episode"]) for r in adaptation}) == [0, 1, 2, 3, 4]  # the warm-up is episode 0
+    switch = read_csv(out / "adaptation_switch.csv")
+    assert {r["switch"] for r in switch} == {"random"} and all(0 <= float(r["same_mode_share"]) <= 1 for r in switch)
+    sweep = read_csv(out / "ot_lr_sweep.csv")
+    assert [float(r["ot_lr"]) for r in sweep] == [1e-2, 1e-3, 1e-4, 1e-5] and [r["chosen"] for r in sweep].count("True") == 1
     compute = {r["method"]: r for r in read_csv(out / "compute.csv")}
     assert set(COMPUTE_COLUMNS) <= set(next(iter(compute.values())))
     assert float(compute["online_transformer"]["flops_update"]) > 1e5 * max(1.0, float(compute["blrhac"]["flops_update"]))
     assert float(compute["blrhac"]["flops_update_dense"]) == 2 * 5 * 5
+    # psi in the decision cost, amortised over warm-up + 4 episodes of 5 decisions
+    shares = {m: float(r["psi_share"]) for m, r in compute.items()}
+    assert shares == {"linear": 0.0, "blrhac": 5 / 25, "blrhac_once": 1 / 25, "blrhac_every_step": 1.0, "online_transformer": 1.0}
+    bl = compute["blrhac"]
+    assert float(bl["flops_decision"]) == pytest.approx(float(bl["flops_policy"]) + 0.2 * float(bl["flops_psi"]))
     report = (out / "report.md").read_text()
-    for needle in ("Table 1", "adaptation_nonstationary.png", "At the switch BLR-HAC drops least", "FlopCounterMode"):
-        assert needle in report
+    for needle in ("Table 1", "beside the paper", "0.729 / 0.771", "adaptation_nonstationary.png", "At the switch BLR-HAC drops least",
+                   "FlopCounterMode", "holds in", "Where we differ from the paper", "identical decisions: yes"):
+        assert needle in report, needle
     assert list(out.rglob("offline-run-*")), "no wandb offline run written"
     empty = [p for p in out.rglob("*") if p.name in ("scalars", "texts", "videos") and not any(p.iterdir())]
     assert not empty, f"the csv logger left empty folders: {empty}"
@@ -76,7 +88,39 @@ def test_rerun_reuses_and_other_config_is_refused(reproduced, tmp_path):
     assert json.loads((out / "config.json").read_text())["seed"] == 0
 
 
+SEEDS_TINY = [a for a in TINY if not a.startswith(("seed=", "backbones="))] + [
+    "backbones=[transformer]", "heads=[prior]", "adapt.methods=[linear,blrhac]", "setting=stationary",
+]
+
+
+def test_several_seeds_one_report_and_adding_a_seed_reuses_the_others(reproduced, tmp_path):
+    out = tmp_path / "seeds"
+    first = run_recipe("reproduce.py", *SEEDS_TINY, "seeds=[1]", f"out_dir={out}", cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-3000:]
+    before = {p: p.stat().st_mtime_ns for p in (out / "seed1").rglob("*.pt")}
+    both = run_recipe("reproduce.py", *SEEDS_TINY, "seeds=[0,1]", f"out_dir={out}", cwd=tmp_path)
+    assert both.returncode == 0, both.stderr[-3000:]
+    assert {p: p.stat().st_mtime_ns for p in (out / "seed1").rglob("*.pt")} == before, "seed 1 was retrained"
+    assert json.loads((out / "seed0" / "config.json").read_text())["seed"] == 0
+    assert "seed" not in json.loads((out / "config.json").read_text())
+    rows = read_csv(out / "adaptation_seeds.csv")
+    assert {r["seeds"] for r in rows} == {"2"} and all(len(r["accuracy_per_seed"].split()) == 2 for r in rows)
+    report = (out / "report.md").read_text()
+    assert "2 seeds" in report and "/2 seeds" in report and "95% CI over seeds" in report
+    # a single-seed out_dir is not a multi-seed one: refused, nothing overwritten
+    single, _ = reproduced
+    stamp = (single / "report.md").stat().st_mtime_ns
+    refused = run_recipe("reproduce.py", *SEEDS_TINY, "seeds=[0,1]", f"out_dir={single}", cwd=tmp_path)
+    assert refused.returncode != 0 and "another config" in refused.stderr
+    assert (single / "report.md").stat().st_mtime_ns == stamp and not (single / "seed0").exists()
+
+
 @pytest.mark.parametrize("args, match", [
+    (["seeds=[]"], "seeds: expected at least one seed"),
+    (["seeds=[0,2,0]"], "seeds: expected distinct seeds"),
+    (["adapt.warmup_episodes=-1"], "adapt.warmup_episodes"),
+    (["adapt.schedule=sometimes"], "adapt.schedule"),
+    (["adapt.switch=nearest"], "adapt.switch"),
     (["adapt.lr=0"], "adapt.lr"),
     (["adapt.switch_episode=4"], "switch_episode"),
     (["env=attic"], "unknown preset"),

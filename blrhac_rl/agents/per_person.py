@@ -1,0 +1,115 @@
+"""One copy of a pretrained model per person, run and fine-tuned for all people at once.
+
+Each batch element is a different person, so each has its own copy of the parameters: one TensorDict of batch
+size [B] (:attr:`PersonModels.params`, keys as ``model.state_dict()`` has them, nested), made by expanding
+``TensorDict.from_module(model)``'s parameters to [B]. The model is run under ``torch.func.vmap`` over that batch
+dimension with ``params.to_module(model)`` inside the vmapped function, both to act (one window per person) and to
+fine-tune (``vmap(grad(loss))`` over the TensorDict: person i's gradient is computed from person i's parameters
+and data only, so batch elements stay independent). One in-place ``params.add_(grads, alpha=-lr)`` then updates
+all people at once: exactly what ``torch.optim.SGD`` without momentum or weight decay does to each parameter, so
+it is B independent SGD steps, without the optimizer's requirement of leaf tensors carrying ``.grad``. Buffers
+(the causal mask, the token tables) are not fine-tuned, so they are not copied per person.
+
+The copy's attention runs unfused (:attr:`~blrhac_rl.modules.backbones.CausalSelfAttention.fused` = False): the
+fused CPU kernel has no vmap batching rule, so under vmap PyTorch would loop over people inside it; the unfused
+form is the same computation as batched matmuls. The models run in eval mode (no dropout): an update is a
+deterministic function of the person's data, which keeps people independent and runs reproducible.
+"""
+
+from __future__ import annotations
+
+import copy
+import warnings
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch.func import grad, vmap
+
+from .. import keys
+from ..objectives.bc import bc_nll
+
+_FALLBACK_WARNING = r".*performance drop because we have not yet implemented the batching rule.*"
+
+
+class PersonModels:
+    """B copies of ``model`` (a PreferenceModel): act with, and fine-tune, every person's own copy.
+
+    Args:
+        model: the pretrained model; it is deep-copied, the caller's is never modified.
+        batch_size: B.
+        device: where the parameters live.
+        chunk_windows: at most this many windows go through one vectorised fine-tuning pass (people are
+            processed in chunks); bounds memory, not the result.
+    """
+
+    def __init__(self, model, batch_size: int, device: str | torch.device = "cpu", chunk_windows: int = 8192):
+        net = copy.deepcopy(model).to(device).eval()
+        net.requires_grad_(False)
+        for module in net.modules():
+            if hasattr(module, "fused"):
+                module.fused = False
+        self.model = net  #: the architecture and the buffers (its own weights stay the pretrained ones)
+        self.batch_size, self.chunk_windows = batch_size, chunk_windows
+        self.in_keys = list(net.in_keys)
+        names = [tuple(name.split(".")) for name, _ in net.named_parameters()]
+        #: the pretrained weights: the model's parameters as an unbatched TensorDict (buffers stay on the model)
+        self.pretrained = TensorDict.from_module(net).select(*names).detach().clone()
+        #: per-person parameters: the pretrained TensorDict expanded to batch size [B] (one copy per person)
+        self.params = self.pretrained.expand(batch_size).clone()
+        self.last_loss: torch.Tensor | None = None  #: per-person loss before the last SGD step (B,)
+
+    def reset(self, rows: torch.Tensor) -> None:
+        """Restore the pretrained weights of ``rows``."""
+        self.params[rows] = self.pretrained.expand(len(rows))
+
+    def _run(self, params: TensorDictBase, *inputs: torch.Tensor):
+        """One person's model: their parameters swapped into the shared module for this call only."""
+        with params.to_module(self.model):
+            return self.model.module(*inputs)
+
+    def inputs(self, windows: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        return tuple(windows.get(key) for key in self.in_keys)
+
+    @torch.no_grad()
+    def __call__(self, windows: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """logits (B, T, L) and theta_hat (B, T, O, L) of every person's own model on their windows (B, T)."""
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=_FALLBACK_WARNING)
+            return vmap(self._run)(self.params, *self.inputs(windows))
+
+    def _loss(self, params, inputs, label, weight):
+        """One person's BC loss: :func:`bc_nll` averaged over their kept (``weight``) windows."""
+        logits, _ = self._run(params, *inputs)
+        nll = bc_nll(logits, label)
+        w = weight.to(nll.dtype)
+        loss = (nll * w).sum() / w.sum().clamp_min(1.0)
+        return loss, loss.detach()
+
+    def fine_tune(
+        self, data: TensorDict, steps: int, lr: float, batch_windows: int = 0, generator: torch.Generator | None = None
+    ) -> None:
+        """``steps`` SGD steps of every person's model on their rows of ``data`` (B, T: the model's inputs,
+        ``correction`` and a bool ``weight``): full batch, or ``batch_windows`` random decision times per step
+        (the same times for every person, so people stay independent)."""
+        t = data.shape[1]
+        size = t if not batch_windows else min(t, batch_windows)
+        chunk = max(1, self.chunk_windows // max(1, size))
+        per_person = vmap(grad(self._loss, has_aux=True), chunk_size=chunk)
+        for _ in range(steps):
+            batch = data
+            if size < t:
+                columns = torch.randperm(t, generator=generator, device=data.device)[:size]
+                batch = data[:, columns]
+            label, weight = batch.get(keys.CORRECTION), batch.get("weight")
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=_FALLBACK_WARNING)
+                grads, loss = per_person(self.params, self.inputs(batch), label, weight)
+            with torch.no_grad():
+                self.params.add_(grads, alpha=-lr)  # torch.optim.SGD's step (no momentum/decay), per person
+            self.last_loss = loss
+
+    def person_state(self, index: int) -> dict[str, torch.Tensor]:
+        """Person ``index``'s current model as a state dict of the wrapped model (loads into a copy of it)."""
+        state = {name: value.clone() for name, value in self.model.state_dict().items()}
+        state.update(self.params[index].flatten_keys(".").clone().to_dict())
+        return state

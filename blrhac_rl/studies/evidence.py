@@ -1,0 +1,58 @@
+"""Small experiments the report cites where our numbers differ from the paper's (evidence, not guesses).
+
+* ``population_rows``: how far the held-out *far* mode is from the others, against the next-farthest mode. The
+  ``test_far`` split is only "far" by that margin; where it is small, far people are barely harder than test
+  people.
+* ``linear_alpha_rows``: the Linear baseline from zeros under the paper's alpha sweep {1, 5, 10}. The perceptron
+  rule from theta_hat = 0 makes theta_hat = alpha x (a sum of +-1 updates), and the argmax is invariant to that
+  positive scale, so the sweep cannot change a single decision; the rows show it does not.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from ..agents.methods import make_agent
+from ..evaluation.adaptation import run_protocol
+from ..population import Population
+from ..seeding import derive_seed
+
+LINEAR_ALPHAS = (1.0, 5.0, 10.0)
+POPULATION_COLUMNS = ("env", "seed", "far_mode", "far_distance", "next_distance", "margin")
+ALPHA_COLUMNS = ("env", "seed", "method", "lr", "accuracy", "people", "same_decisions_as_first")
+
+
+def population_rows(population: Population, seed: int) -> list[dict]:
+    """Mean Frobenius distance of every mode centre to the others: the far mode's, the next largest, the ratio."""
+    centres = population.centres.flatten(1).double()
+    dist = torch.cdist(centres, centres)
+    mean = dist.sum(1) / (len(centres) - 1)
+    order = mean.argsort(descending=True)
+    far, nxt = float(mean[order[0]]), float(mean[order[1]])
+    return [{
+        "env": population.preset.name, "seed": seed, "far_mode": int(order[0]), "far_distance": far,
+        "next_distance": nxt, "margin": far / nxt - 1.0,
+    }]
+
+
+def linear_alpha_rows(cfg, preset, population: Population, params, seed: int) -> list[dict]:
+    """Linear from zeros, stationary test protocol, for every alpha of the paper's sweep."""
+    protocol = params.protocol("stationary")
+    people = min(params.num_people, len(population["test"]))
+    rows, first = [], None
+    for alpha in LINEAR_ALPHAS:
+        agent = make_agent(
+            "linear", preset, people, params=dataclasses.replace(params, lr=alpha), seed=derive_seed(seed, "alpha"),
+            device=cfg.torch_device,
+        )
+        result = run_protocol(agent, population, "test", protocol, seed=derive_seed(seed, "alpha"), device=cfg.torch_device,
+                              num_people=people)
+        acc = result.accuracy[:, protocol.warmup_episodes:]
+        first = acc if first is None else first
+        rows.append({
+            "env": preset.name, "seed": seed, "method": "linear", "lr": alpha, "accuracy": float(acc.mean()),
+            "people": people, "same_decisions_as_first": bool(torch.equal(acc, first)),
+        })
+    return rows
