@@ -14,13 +14,15 @@ from typing import Any
 
 import torch
 
+from . import checks
+from .errors import ConfigError
 from .modules.model import ModelConfig, PreferenceModel, config_from_dict, make_model
 from .presets import Preset
 
 FORMAT_VERSION = 2
 
 
-class CheckpointError(ValueError):
+class CheckpointError(ConfigError):
     """A checkpoint is missing, corrupted or belongs to another model/preset."""
 
 
@@ -65,10 +67,13 @@ def load_checkpoint(path: str | Path, expected_signature: dict[str, Any] | None 
 def check_signature(payload: dict[str, Any], expected: dict[str, Any], path: str | Path) -> None:
     """Refuse a loaded checkpoint whose signature differs from ``expected`` in any field (named in the error)."""
     stored = payload.get("signature", {})
+    if not isinstance(stored, dict):
+        raise CheckpointError(f"checkpoint {path}: signature: expected a mapping, got {type(stored).__name__}")
     for key, want in expected.items():
-        have = stored.get(key)
-        if have != want:
-            raise CheckpointError(f"checkpoint {path}: {key} is {have!r}, expected {want!r}")
+        diff = checks.differences(stored.get(key), want, key)
+        if diff:
+            name, have, want_value = diff[0]
+            raise CheckpointError(f"checkpoint {path}: {name} is {have!r}, expected {want_value!r}")
 
 
 def load_model(
@@ -96,5 +101,9 @@ def load_model(
     expected.update({k: v for k, v in (("backbone", backbone), ("head", head)) if v is not None})
     check_signature(payload, expected, path)
     model = make_model(preset, cfg)
-    model.load_state_dict(payload["model"])
+    try:
+        model.load_state_dict(payload["model"])
+    except (RuntimeError, TypeError, AttributeError) as err:  # weights of another architecture than the signature says
+        first = str(err).strip().splitlines()[:2]
+        raise CheckpointError(f"checkpoint {path}: model weights do not fit its model config ({' '.join(first)})") from None
     return model.to(device).eval()

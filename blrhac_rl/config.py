@@ -1,17 +1,24 @@
 """The recipes' hydra configs: the library's typed configs plus hydra's defaults list and run settings,
 registered with the ConfigStore (YAML files would only set values). ``OmegaConf.to_object(cfg)`` gives the
-validated library config that the recipe passes whole."""
+validated library config that the recipe passes whole; :func:`recipe` wraps every recipe main: validate
+everything, then hold the out_dir's lock for the run, and print our own errors as one line."""
 
 from __future__ import annotations
 
+import functools
+import sys
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import OmegaConf
 
-from .data.generate import SCALES
+from .data.generate import SCALES, expected_manifest
+from .errors import ConfigError
+from .locks import check_out_dir, hold_out_dir
 from .modules.model import AUTHORS, ModelConfig
 from .studies.config import AdaptConfig, ReproduceConfig, ZeroShotConfig
+from .studies.preflight import check_study
 from .training.config import AUTHORS_OPTIM, OptimConfig, PretrainConfig, resolve_device
 from . import checks
 
@@ -86,3 +93,47 @@ def register_configs() -> None:
     cs.store(name="zero_shot", node=ZeroShotRecipe)
     cs.store(name="adapt", node=AdaptRecipe)
     cs.store(name="reproduce", node=ReproduceRecipe)
+
+
+def check_recipe(config) -> None:
+    """Everything a recipe's run would find wrong in its config, raised before anything touches the disk."""
+    if isinstance(config, GenerateConfig):
+        check_out_dir(config.out_dir)
+        expected_manifest(config.env, config.scale, config.seed)
+    elif isinstance(config, PretrainConfig):
+        check_out_dir(config.out_dir)
+        check_out_dir(config.data_dir, "data_dir")
+        expected_manifest(config.preset, config.scale, config.seed)
+    else:
+        check_study(config)
+
+
+def fail(err: BaseException) -> None:
+    """Exit with one line, ``error: <field>: <what was expected>``, and status 2 (a usage error)."""
+    message = " ".join(str(err).split())
+    print(f"error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
+def recipe(task: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """Wrap a recipe main (under ``hydra.main``): the hydra config becomes the validated library config, the
+    whole config is checked (:func:`check_recipe`), then ``task(config)`` runs holding ``config.out_dir``'s lock.
+
+    Any ``ValueError`` while validating is a config error (every field check raises one naming the field); while
+    running only our own :class:`~blrhac_rl.errors.ConfigError` is, and real crashes keep their tracebacks.
+    """
+
+    @functools.wraps(task)
+    def main(cfg) -> Any:
+        try:
+            config = OmegaConf.to_object(cfg)
+            check_recipe(config)
+        except ValueError as err:
+            fail(err)
+        try:
+            with hold_out_dir(config.out_dir):
+                return task(config)
+        except ConfigError as err:
+            fail(err)
+
+    return main

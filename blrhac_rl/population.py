@@ -72,5 +72,10 @@ def make_population(preset: str | Preset, seed: int) -> Population:
         else:
             mode_id = torch.tensor(near, dtype=torch.int64).repeat(size // len(near) + 1)[:size]
         noise = torch.randn((size, *shape), generator=generator(seed, "population", split))
-        splits[split] = Split(split, centres[mode_id] + cfg.sigma * noise, mode_id)
+        theta = centres[mode_id] + cfg.sigma * noise
+        if not torch.isfinite(theta).all():
+            raise PresetError(
+                f"population.sigma: expected a value that keeps every theta finite in float32, got {cfg.sigma!r}"
+            )
+        splits[split] = Split(split, theta, mode_id)
     return Population(preset, seed, centres, far, near, splits)

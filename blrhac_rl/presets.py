@@ -8,23 +8,35 @@ YAML path can be passed too.
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+import numpy
 import yaml
+
+from . import checks
+from .errors import ConfigError
 
 #: Largest number of object types / locations. Object and location codes are stored as ``uint8`` on disk
 #: (rack cells hold ``object + 1``, 0 = empty), which keeps a paper-scale ``large`` dataset near 1 GB; and a
 #: batch of B people holds B x O x L floats of hidden preference, which stays small below this bound.
 MAX_OBJECTS = 250
 MAX_LOCATIONS = 250
+#: Largest number of mode centres and of people in one split: each is an (O, L) float32 matrix drawn at once,
+#: so beyond these a typo would exhaust memory rather than describe a population.
+MAX_MODES = 1000
+MAX_PEOPLE = 1_000_000
 
 SPLITS = ("train", "eval", "test", "test_far")
+#: Smallest positive person.temperature: below it theta / temperature overflows float32 (and the person is an
+#: argmax person in all but name).
+MIN_TEMPERATURE = 1e-6
 PICKS = ("greedy", "uniform")
 
 
-class PresetError(ValueError):
+class PresetError(ConfigError):
     """A preset file or field is invalid; the message names the field and what was expected."""
 
 
@@ -95,6 +107,17 @@ def _check_int(name: str, value: Any, low: int, high: int | None = None) -> int:
     return value
 
 
+def _check_float(name: str, value: Any) -> float:
+    """A finite number >= 0 that stays finite in float32 (theta and the person's temperature are float32)."""
+    try:
+        value = checks.number(value, name, low=0)
+    except ConfigError as err:
+        raise PresetError(str(err)) from None
+    if value > float(numpy.finfo(numpy.float32).max) / 16:
+        raise PresetError(f"{name}: expected a number small enough to stay finite in float32, got {value!r}")
+    return value
+
+
 def _check_names(name: str, value: Any, length: int) -> tuple[str, ...] | None:
     if value is None:
         return None
@@ -121,8 +144,11 @@ def preset_from_dict(data: Mapping[str, Any], source: str = "preset") -> Preset:
         num_locations = data["num_locations"]
     except KeyError as err:
         raise PresetError(f"{source}: missing required field {err.args[0]!r}") from None
-    if not isinstance(name, str) or not name:
-        raise PresetError(f"{source}: name: expected a non-empty string, got {name!r}")
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]*", name):
+        raise PresetError(
+            f"{source}: name: expected a non-empty name of letters, digits, '_', '.', '-' (it names folders), "
+            f"got {name!r}"
+        )
     o = _check_int(f"{source}: num_objects", num_objects, 1, MAX_OBJECTS)
     l = _check_int(f"{source}: num_locations", num_locations, 1, MAX_LOCATIONS)
     n = data.get("num_instances")
@@ -139,29 +165,35 @@ def preset_from_dict(data: Mapping[str, Any], source: str = "preset") -> Preset:
             f"{source}: replacement: false needs num_objects >= N, got O = {o} < N = {horizon}"
         )
 
-    pop_raw = dict(data.get("population") or {})
+    pop_raw = {} if data.get("population") is None else data["population"]
+    if not isinstance(pop_raw, Mapping):
+        raise PresetError(f"{source}: population: expected a mapping of fields, got {pop_raw!r}")
+    pop_raw = dict(pop_raw)
     pop_known = {f.name for f in dataclasses.fields(PopulationConfig)}
     if set(pop_raw) - pop_known:
         raise PresetError(f"{source}: population: unknown field(s) {sorted(set(pop_raw) - pop_known)}")
     pop = PopulationConfig(**pop_raw)
-    _check_int(f"{source}: population.num_modes", pop.num_modes, 2)
+    _check_int(f"{source}: population.num_modes", pop.num_modes, 2, MAX_MODES)
     for split in SPLITS:
-        _check_int(f"{source}: population.{split}", getattr(pop, split), 1)
-    if isinstance(pop.sigma, bool) or not isinstance(pop.sigma, (int, float)) or pop.sigma < 0:
-        raise PresetError(f"{source}: population.sigma: expected a number >= 0, got {pop.sigma!r}")
-    pop = dataclasses.replace(pop, sigma=float(pop.sigma))
+        _check_int(f"{source}: population.{split}", getattr(pop, split), 1, MAX_PEOPLE)
+    pop = dataclasses.replace(pop, sigma=_check_float(f"{source}: population.sigma", pop.sigma))
 
-    person_raw = dict(data.get("person") or {})
+    person_raw = {} if data.get("person") is None else data["person"]
+    if not isinstance(person_raw, Mapping):
+        raise PresetError(f"{source}: person: expected a mapping of fields, got {person_raw!r}")
+    person_raw = dict(person_raw)
     person_known = {f.name for f in dataclasses.fields(PersonConfig)}
     if set(person_raw) - person_known:
         raise PresetError(f"{source}: person: unknown field(s) {sorted(set(person_raw) - person_known)}")
     person = PersonConfig(**person_raw)
-    if person.pick not in PICKS:
+    if not isinstance(person.pick, str) or person.pick not in PICKS:
         raise PresetError(f"{source}: person.pick: expected one of {list(PICKS)}, got {person.pick!r}")
-    t = person.temperature
-    if isinstance(t, bool) or not isinstance(t, (int, float)) or t < 0:
-        raise PresetError(f"{source}: person.temperature: expected a number >= 0, got {t!r}")
-    person = dataclasses.replace(person, temperature=float(t))
+    t = _check_float(f"{source}: person.temperature", person.temperature)
+    if 0 < t < MIN_TEMPERATURE:
+        raise PresetError(
+            f"{source}: person.temperature: expected 0 (argmax person) or a number >= {MIN_TEMPERATURE}, got {t!r}"
+        )
+    person = dataclasses.replace(person, temperature=t)
 
     return Preset(
         name=name,
@@ -210,7 +242,11 @@ def load_preset(preset: str | Path | Preset | Mapping[str, Any]) -> Preset:
         else:
             raise PresetError(f"unknown preset {text!r}; available presets: {available_presets()}")
     try:
-        raw = yaml.safe_load(path.read_text())
+        raw = yaml.safe_load(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError:
+        raise PresetError(f"preset file {str(path)!r}: expected a UTF-8 YAML text file, got binary data") from None
+    except OSError as err:
+        raise PresetError(f"preset file {str(path)!r}: cannot be read ({err.strerror})") from None
     except yaml.YAMLError as err:
         raise PresetError(f"preset file {str(path)!r} is not valid YAML: {err}") from None
     return preset_from_dict(raw, source=f"preset file {str(path)!r}")

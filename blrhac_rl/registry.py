@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from typing import Any, Generic, Iterator, TypeVar
 
+from .errors import ConfigError
+
 T = TypeVar("T")
 
 
@@ -38,7 +40,7 @@ class Registry(Generic[T]):
     def check(self, name: Any, field: str | None = None) -> str:
         """``name`` if registered, else a ValueError naming ``field`` (default: the registry's noun)."""
         if not isinstance(name, str) or name not in self._entries:
-            raise ValueError(f"{field or self.what}: unknown {self.what} {name!r}; expected one of {self.names()}")
+            raise ConfigError(f"{field or self.what}: unknown {self.what} {name!r}; expected one of {self.names()}")
         return name
 
     def names(self) -> list[str]:

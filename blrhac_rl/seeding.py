@@ -6,14 +6,19 @@ numbers another one draws.
 
 from __future__ import annotations
 
+import numbers
 import zlib
 
 import numpy as np
 import torch
 
+from .errors import ConfigError
+
 
 def derive_seed(seed: int, *names: str | int) -> int:
     """A 63-bit seed for the stream ``names`` under ``seed`` (stable across runs and platforms)."""
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise ConfigError(f"seed: expected an integer >= 0, got {seed!r}")
     key = [zlib.crc32(str(n).encode()) for n in names]
     state = np.random.SeedSequence(entropy=int(seed), spawn_key=key).generate_state(2, dtype=np.uint32)
     return int((int(state[0]) << 31) ^ int(state[1])) & ((1 << 63) - 1)

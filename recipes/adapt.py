@@ -5,9 +5,8 @@
 """
 
 import hydra
-from omegaconf import OmegaConf
 
-from blrhac_rl.config import AdaptRecipe, register_configs
+from blrhac_rl.config import AdaptRecipe, recipe, register_configs
 from blrhac_rl.studies.adaptation_study import run_adaptation_study
 from blrhac_rl.studies.layout import claim_out_dir
 
@@ -15,8 +14,8 @@ register_configs()
 
 
 @hydra.main(config_path=None, config_name="adapt", version_base="1.3")
-def main(cfg) -> None:
-    config: AdaptRecipe = OmegaConf.to_object(cfg)
+@recipe
+def main(config: AdaptRecipe) -> None:
     claim_out_dir(config.out_dir, config)
     result = run_adaptation_study(config)
     for row in result["switch"]:

@@ -4,9 +4,8 @@
 """
 
 import hydra
-from omegaconf import OmegaConf
 
-from blrhac_rl.config import GenerateConfig, register_configs
+from blrhac_rl.config import GenerateConfig, recipe, register_configs
 from blrhac_rl.data import generate_dataset, load_dataset
 from blrhac_rl.data.summary import dataset_summary
 from blrhac_rl.training import resolve_device
@@ -15,8 +14,8 @@ register_configs()
 
 
 @hydra.main(config_path=None, config_name="generate", version_base="1.3")
-def main(cfg) -> None:
-    config: GenerateConfig = OmegaConf.to_object(cfg)
+@recipe
+def main(config: GenerateConfig) -> None:
     path = generate_dataset(
         config.env, config.scale, config.seed, config.out_dir, chunk_size=config.chunk_size,
         device=resolve_device(config.device), progress=config.progress,

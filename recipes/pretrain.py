@@ -11,9 +11,8 @@ one screen, shared with the studies that pretrain.
 import json
 
 import hydra
-from omegaconf import OmegaConf
 
-from blrhac_rl.config import PretrainRecipe, register_configs
+from blrhac_rl.config import PretrainRecipe, recipe, register_configs
 from blrhac_rl.evaluation.zero_shot import zero_shot_scorer
 from blrhac_rl.training import pretrain
 
@@ -21,8 +20,8 @@ register_configs()
 
 
 @hydra.main(config_path=None, config_name="pretrain", version_base="1.3")
-def main(cfg) -> None:
-    config: PretrainRecipe = OmegaConf.to_object(cfg)  # typed and validated once, before any work
+@recipe
+def main(config: PretrainRecipe) -> None:
     result = pretrain(config, score=zero_shot_scorer(config.preset.name, config.model, config.seed, config.torch_device))
     print(json.dumps({k: v for k, v in result.items() if k != "signature"}, indent=2))
 

@@ -5,9 +5,8 @@
 """
 
 import hydra
-from omegaconf import OmegaConf
 
-from blrhac_rl.config import ReproduceRecipe, register_configs
+from blrhac_rl.config import ReproduceRecipe, recipe, register_configs
 from blrhac_rl.studies.layout import claim_out_dir
 from blrhac_rl.studies.reproduce import reproduce
 
@@ -15,8 +14,8 @@ register_configs()
 
 
 @hydra.main(config_path=None, config_name="reproduce", version_base="1.3")
-def main(cfg) -> None:
-    config: ReproduceRecipe = OmegaConf.to_object(cfg)
+@recipe
+def main(config: ReproduceRecipe) -> None:
     claim_out_dir(config.out_dir, config)
     report = reproduce(config)
     print(report.read_text())

@@ -5,9 +5,8 @@
 """
 
 import hydra
-from omegaconf import OmegaConf
 
-from blrhac_rl.config import ZeroShotRecipe, register_configs
+from blrhac_rl.config import ZeroShotRecipe, recipe, register_configs
 from blrhac_rl.report.table1 import zero_shot_markdown
 from blrhac_rl.studies.layout import claim_out_dir
 from blrhac_rl.studies.table1 import run_zero_shot_study
@@ -16,8 +15,8 @@ register_configs()
 
 
 @hydra.main(config_path=None, config_name="zero_shot", version_base="1.3")
-def main(cfg) -> None:
-    config: ZeroShotRecipe = OmegaConf.to_object(cfg)
+@recipe
+def main(config: ZeroShotRecipe) -> None:
     claim_out_dir(config.out_dir, config)
     rows = run_zero_shot_study(config)
     print(zero_shot_markdown(rows))

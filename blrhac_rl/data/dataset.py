@@ -2,17 +2,23 @@
 
 Layout of a dataset directory::
 
-    manifest.json                      preset, scale, seed, package versions, counts, files
+    manifest.json                      preset, scale, seed, package versions, counts, sha256 of every file
     <split>/transitions/               memory-mapped TensorDict, batch [P, E, N] (preference, episode, step)
     <split>/preferences/               memory-mapped TensorDict, batch [P]: theta (O, L), mode_id
 
 Transitions are stored preference-major, so the last K steps of one person, across its episodes, are K
 consecutive rows of the flattened storage: a history window is index arithmetic, never a search. Codes are
 stored in the smallest integer type that holds them (see ``MAX_OBJECTS`` in :mod:`blrhac_rl.presets`).
+
+Datasets are shared, so loading one never runs code and never trusts it: the folder must hold exactly the
+files the manifest lists with their sha256 (checked on every load, about 1 GB/s), each memmap folder exactly
+the tensor fields of the format with their dtypes and shapes, tensors are opened with pickling off, and the
+stored preferences must be those the manifest's preset and seed draw.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -27,12 +33,14 @@ import torch
 import torchrl
 from tensordict import TensorDict
 
-from .. import keys
+from .. import checks, keys
 from .._version import __version__
+from ..errors import ConfigError
+from ..population import make_population
 from ..presets import SPLITS, Preset, load_preset
 
 MANIFEST = "manifest.json"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  #: 2: the manifest lists every file with its sha256
 
 #: Per-transition fields and their on-disk dtypes (codes < 256 by the preset limits).
 TRANSITION_DTYPES = {
@@ -47,9 +55,12 @@ TRANSITION_DTYPES = {
     keys.MODE_ID: torch.uint8,
     keys.EPISODE_ID: torch.int32,
 }
+#: Per-preference fields and their on-disk dtypes.
+PREFERENCE_DTYPES = {keys.THETA: torch.float32, keys.MODE_ID: torch.int64}
+_TD_TYPE = "<class 'tensordict._td.TensorDict'>"
 
 
-class DatasetError(ValueError):
+class DatasetError(ConfigError):
     """A dataset directory is missing, incomplete, corrupted or made for another config."""
 
 
@@ -95,29 +106,92 @@ def temp_dir_for(out_dir: Path) -> Path:
     return tmp
 
 
-def _check_files(td_dir: Path, what: str) -> None:
-    """Fail clearly when a memmap directory is missing or a file is shorter than its declared shape."""
+def file_hashes(root: Path) -> dict[str, str]:
+    """sha256 of every file under ``root`` but the manifest, by path relative to ``root`` (what the manifest lists)."""
+    out = {}
+    for file in sorted(root.rglob("*")):
+        if file.is_file() and file.relative_to(root) != Path(MANIFEST):
+            out[file.relative_to(root).as_posix()] = _sha256(file)
+    return out
+
+
+def _sha256(file: Path) -> str:
+    digest = hashlib.sha256()
+    with open(file, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def split_fields(preset: Preset, prefs: int, episodes: int) -> dict[str, dict[str, tuple[torch.dtype, tuple]]]:
+    """The tensor fields (dtype, shape) of one split's ``transitions`` and ``preferences`` memmap folders."""
+    o, l, n = preset.num_objects, preset.num_locations, preset.horizon
+    extra = {keys.RACK: (l,), keys.REMAINING: (o,)}
+    return {
+        "transitions": {k: (d, (prefs, episodes, n, *extra.get(k, ()))) for k, d in TRANSITION_DTYPES.items()},
+        "preferences": {
+            keys.THETA: (PREFERENCE_DTYPES[keys.THETA], (prefs, o, l)),
+            keys.MODE_ID: (PREFERENCE_DTYPES[keys.MODE_ID], (prefs,)),
+        },
+    }
+
+
+def _check_memmap_dir(td_dir: Path, fields: dict, batch: tuple, what: str) -> None:
+    """Accept only the format's tensor fields: exactly these files, these dtypes and shapes, plain TensorDicts."""
+    if not td_dir.is_dir():
+        raise DatasetError(f"{what}: missing {td_dir}")
     meta_path = td_dir / "meta.json"
     if not meta_path.is_file():
         raise DatasetError(f"{what}: missing {meta_path}")
     try:
         meta = json.loads(meta_path.read_text())
-    except json.JSONDecodeError as err:
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise DatasetError(f"{what}: corrupted {meta_path}: {err}") from None
-    for name, info in meta.items():
-        if not isinstance(info, dict) or "dtype" not in info:
-            continue
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{what}: {meta_path}: expected a mapping of fields")
+    entries = set(meta) - {"shape", "device", "_type"}
+    if entries != set(fields):
+        raise DatasetError(
+            f"{what}: {meta_path}: expected exactly the fields {sorted(fields)}, got {sorted(entries)} "
+            "(a dataset holds tensors only; anything else is refused)"
+        )
+    if meta.get("_type") != _TD_TYPE or meta.get("shape") != list(batch):
+        raise DatasetError(f"{what}: {meta_path}: expected a TensorDict of batch {list(batch)}")
+    for name, (dtype, shape) in fields.items():
+        info = meta[name]
+        want = {"dtype": str(dtype), "shape": list(shape)}
+        if not isinstance(info, dict) or info.get("is_nested", False) or {k: info.get(k) for k in want} != want:
+            raise DatasetError(f"{what}: {meta_path}: field {name!r} expected {want}, got {info!r}")
         file = td_dir / f"{name}.memmap"
-        dtype = getattr(torch, info["dtype"].removeprefix("torch."))
-        numel = 1
-        for s in info["shape"]:
-            numel *= s
-        expected = numel * torch.empty((), dtype=dtype).element_size()
         if not file.is_file():
             raise DatasetError(f"{what}: missing data file {file}")
+        expected = torch.Size(shape).numel() * torch.empty((), dtype=dtype).element_size()
         size = file.stat().st_size
         if size != expected:
             raise DatasetError(f"{what}: {file} has {size} bytes, expected {expected} (truncated or corrupted)")
+
+
+def _check_listed_files(path: Path, listed: dict) -> None:
+    """The folder holds exactly the manifest's files (:func:`_check_hashes` then checks their sha256)."""
+    present = {
+        f.relative_to(path).as_posix() for f in path.rglob("*") if not f.is_dir() and f.relative_to(path) != Path(MANIFEST)
+    }
+    extra = sorted(present - set(listed))
+    if extra:
+        raise DatasetError(
+            f"dataset {path}: unexpected file {extra[0]} (not in {MANIFEST}; a dataset holds its listed tensor files only)"
+        )
+    missing = sorted(set(listed) - present)
+    if missing:
+        raise DatasetError(f"dataset {path}: missing data file {path / missing[0]}")
+
+
+def _check_hashes(path: Path, listed: dict) -> None:
+    for name in sorted(listed):
+        if _sha256(path / name) != listed[name]:
+            raise DatasetError(
+                f"dataset {path}: {name} does not match its sha256 in {MANIFEST} (corrupted or edited)"
+            )
 
 
 @dataclass
@@ -253,9 +327,8 @@ class Dataset:
         return self.splits[split]
 
 
-def load_dataset(path: str | Path, preset: str | Preset | None = None, splits=SPLITS) -> Dataset:
-    """Open the dataset at ``path``; with ``preset`` given, refuse a dataset made for another preset."""
-    path = Path(path)
+def read_manifest(path: Path) -> dict:
+    """The manifest of the dataset at ``path``, refused unless it is a manifest of this format."""
     manifest_path = path / MANIFEST
     if not path.is_dir():
         raise DatasetError(f"dataset directory {path} does not exist")
@@ -263,33 +336,84 @@ def load_dataset(path: str | Path, preset: str | Preset | None = None, splits=SP
         raise DatasetError(f"dataset {path}: missing {MANIFEST} (not a dataset, or not fully written)")
     try:
         manifest = json.loads(manifest_path.read_text())
-    except json.JSONDecodeError as err:
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise DatasetError(f"dataset {path}: corrupted {MANIFEST}: {err}") from None
-    stored = load_preset(manifest["preset"])
+    if not isinstance(manifest, dict):
+        raise DatasetError(f"dataset {path}: corrupted {MANIFEST}: expected a mapping")
+    version = manifest.get("format_version")
+    if version != FORMAT_VERSION:
+        raise DatasetError(
+            f"format_version: dataset {path} has format {version!r}, expected {FORMAT_VERSION} "
+            "(made by another blrhac-rl version; generate it again)"
+        )
+    for key, kind in (("preset", dict), ("counts", dict), ("files", dict), ("seed", int), ("scale", str)):
+        if not isinstance(manifest.get(key), kind) or isinstance(manifest.get(key), bool):
+            raise DatasetError(f"dataset {path}: corrupted {MANIFEST}: {key}: expected a {kind.__name__}")
+    return manifest
+
+
+def check_manifest(manifest: dict, path: Path, expected: dict, existing: bool = False) -> None:
+    """Refuse a manifest whose fields differ from ``expected`` (preset, scale, seed, counts), naming the first;
+    ``existing``: the dataset is in the way of a new one (generation), not one being opened."""
+    for key, want in expected.items():
+        diff = checks.differences(manifest.get(key), want, key)
+        if diff:
+            name, have, want_value = diff[0]
+            if existing:
+                raise DatasetError(
+                    f"{name}: {path} already holds a dataset made with {have!r}, expected {want_value!r}; "
+                    "choose another directory or remove it yourself"
+                )
+            raise DatasetError(f"{name}: dataset {path} was made with {have!r}, expected {want_value!r}")
+
+
+def load_dataset(
+    path: str | Path, preset: str | Preset | None = None, splits=SPLITS, expected: dict | None = None
+) -> Dataset:
+    """Open the dataset at ``path`` after checking every file (see the module doc).
+
+    With ``preset`` given, refuse a dataset made for another preset; ``expected`` maps manifest fields (``scale``,
+    ``seed``, ``counts``, ...) to the values the caller's config implies, each mismatch named by field.
+    """
+    path = Path(path)
+    manifest = read_manifest(path)
+    try:
+        stored = load_preset(manifest["preset"])
+    except ConfigError as err:
+        raise DatasetError(f"dataset {path}: {MANIFEST}: {err}") from None
+    wanted = dict(expected or {})
     if preset is not None:
-        wanted = load_preset(preset)
-        if wanted != stored:
-            raise DatasetError(
-                f"dataset {path} was made for preset {stored.name!r} "
-                f"({stored.num_objects} objects x {stored.num_locations} locations), "
-                f"not for the requested preset {wanted.name!r} "
-                f"({wanted.num_objects} x {wanted.num_locations})"
-            )
+        wanted = {"preset": json.loads(json.dumps(load_preset(preset).to_dict())), **wanted}
+    check_manifest(manifest, path, wanted)
+    _check_listed_files(path, manifest["files"])
+    population = None
     out = {}
     for split in splits:
-        if split not in manifest["counts"]:
+        counts = manifest["counts"].get(split)
+        if not isinstance(counts, dict):
             raise DatasetError(f"dataset {path}: manifest has no split {split!r}")
-        counts = manifest["counts"][split]
+        try:
+            prefs = checks.positive_int(counts["preferences"], "preferences")
+            episodes = checks.positive_int(counts["episodes"], "episodes")
+        except (KeyError, ConfigError) as err:
+            raise DatasetError(f"dataset {path}: corrupted {MANIFEST}: counts.{split}: {err}") from None
+        fields = split_fields(stored, prefs, episodes)
+        what = f"dataset {path}, split {split!r}"
         t_dir, p_dir = path / split / "transitions", path / split / "preferences"
-        _check_files(t_dir, f"dataset {path}, split {split!r}")
-        _check_files(p_dir, f"dataset {path}, split {split!r}")
-        transitions = TensorDict.load_memmap(t_dir)
-        prefs = TensorDict.load_memmap(p_dir)
-        expected = (counts["preferences"], counts["episodes"], stored.horizon)
-        if tuple(transitions.batch_size) != expected:
+        _check_memmap_dir(t_dir, fields["transitions"], (prefs, episodes, stored.horizon), what)
+        _check_memmap_dir(p_dir, fields["preferences"], (prefs,), what)
+        _check_hashes(path, {k: v for k, v in manifest["files"].items() if k.startswith(f"{split}/")})
+        transitions = TensorDict.load_memmap(t_dir, allow_pickle=False)
+        prefs_td = TensorDict.load_memmap(p_dir, allow_pickle=False)
+        population = population or make_population(stored, manifest["seed"])
+        people = population[split]
+        if prefs > len(people) or not (
+            torch.equal(prefs_td.get(keys.THETA), people.theta[:prefs])
+            and torch.equal(prefs_td.get(keys.MODE_ID), people.mode_id[:prefs])
+        ):
             raise DatasetError(
-                f"dataset {path}, split {split!r}: transitions have shape {tuple(transitions.batch_size)}, "
-                f"manifest says {expected}"
+                f"seed: dataset {path}, split {split!r}: the stored preferences are not those of the manifest's "
+                f"preset and seed {manifest['seed']} (manifest edited, or data of another dataset)"
             )
-        out[split] = SplitData(split, transitions, prefs.get(keys.THETA), prefs.get(keys.MODE_ID))
+        out[split] = SplitData(split, transitions, prefs_td.get(keys.THETA), prefs_td.get(keys.MODE_ID))
     return Dataset(path, manifest, stored, out)

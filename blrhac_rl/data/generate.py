@@ -14,10 +14,11 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from .. import keys
+from .. import checks, keys
 from ..envs.runner import run_episode
 from ..envs.torchrl_env import ExpertPolicy, SurfaceRearrangementEnv
 from ..population import make_population
+from ..locks import check_out_dir, clean_stale_temps, hold_out_dir
 from ..progress import progress_bar
 from ..presets import SPLITS, Preset, PresetError, load_preset
 from ..seeding import derive_seed
@@ -26,9 +27,13 @@ from .dataset import (
     MANIFEST,
     TRANSITION_DTYPES,
     DatasetError,
+    check_manifest,
     empty_split,
+    file_hashes,
     finalize,
+    load_dataset,
     package_versions,
+    read_manifest,
     temp_dir_for,
     write_manifest,
 )
@@ -105,25 +110,32 @@ def split_counts(preset: Preset, scale: DatasetScale) -> dict[str, dict[str, int
     return counts
 
 
-def _manifest(preset: Preset, scale: DatasetScale, seed: int, counts: dict) -> dict:
-    return {
-        "format_version": FORMAT_VERSION,
-        "preset": preset.to_dict(),
-        "scale": scale.name,
-        "seed": seed,
-        "counts": counts,
-        "versions": package_versions(),
-    }
+def expected_manifest(preset: str | Preset, scale: str | DatasetScale, seed: int) -> dict:
+    """The manifest fields a dataset of this config holds: every preset field (sigma included), scale, seed,
+    counts. Pretraining and generation refuse a dataset whose manifest differs, naming the field."""
+    preset, scale = load_preset(preset), resolve_scale(scale)
+    fields = {"preset": preset.to_dict(), "scale": scale.name, "seed": seed, "counts": split_counts(preset, scale)}
+    return json.loads(json.dumps(fields))  # as the manifest stores them (tuples are lists)
 
 
-def same_config(manifest: dict, preset: Preset, scale: DatasetScale, seed: int, counts: dict) -> bool:
-    """Whether an existing dataset's manifest describes exactly this config."""
-    return (
-        manifest.get("format_version") == FORMAT_VERSION
-        and load_preset(manifest.get("preset", {})) == preset
-        and manifest.get("seed") == seed
-        and manifest.get("counts") == counts
-    )
+def _manifest(expected: dict, files: dict) -> dict:
+    return {"format_version": FORMAT_VERSION, **expected, "files": files, "versions": package_versions()}
+
+
+def _existing(out_dir: Path, expected: dict) -> bool:
+    """True when ``out_dir`` holds a complete dataset of this config; refuses one of another config."""
+    if not out_dir.exists():
+        return False
+    if (out_dir / MANIFEST).is_file():
+        check_manifest(read_manifest(out_dir), out_dir, expected, existing=True)
+        load_dataset(out_dir, expected=expected)  # every file checked: reused data are this config's data
+        return True
+    if any(out_dir.iterdir()):
+        raise DatasetError(
+            f"out_dir: {out_dir} already holds something else (files but no {MANIFEST}); "
+            "choose another out_dir or remove it yourself"
+        )
+    return False
 
 
 def generate_dataset(
@@ -137,47 +149,39 @@ def generate_dataset(
 ) -> Path:
     """Write the demonstration dataset of ``preset`` at ``scale`` to ``out_dir`` and return it.
 
-    An existing dataset with the same config is reused as it is; one with another config is refused. The data
-    are written into a temporary sibling directory and renamed into place at the end, so ``out_dir`` only
-    ever holds a complete dataset. Same seed and config give byte-identical data files.
+    An existing dataset with the same config is reused as it is; one with another config is refused, naming the
+    differing field. Writing holds ``out_dir``'s lock (:mod:`blrhac_rl.locks`: a second run is refused), first
+    removes the temp folders of killed runs, and goes into a temporary sibling directory renamed into place at
+    the end, so ``out_dir`` only ever holds a complete dataset. Same seed and config give byte-identical data
+    files.
     """
     preset = load_preset(preset)
     scale = resolve_scale(scale)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise PresetError(f"seed: expected an integer, got {seed!r}")
-    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
-        raise PresetError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
-    counts = split_counts(preset, scale)
-    out_dir = Path(out_dir)
-    if out_dir.exists():
-        manifest_path = out_dir / MANIFEST
-        if manifest_path.is_file():
-            try:
-                manifest = json.loads(manifest_path.read_text())
-            except json.JSONDecodeError:
-                manifest = {}
-            if same_config(manifest, preset, scale, seed, counts):
-                return out_dir
-        if any(out_dir.iterdir()):
-            raise DatasetError(
-                f"out_dir {out_dir} already holds something else (another config's dataset or other files); "
-                "choose another out_dir or remove it yourself"
-            )
-        out_dir.rmdir()
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-
-    tmp = temp_dir_for(out_dir)
-    try:
-        population = make_population(preset, seed)
-        total = sum(c["transitions"] for c in counts.values())
-        with progress_bar(progress, total=total, unit="step", unit_scale=True, desc=f"generate {preset.name}") as bar:
-            for split in SPLITS:
-                _write_split(preset, population, split, counts[split], seed, tmp / split, chunk_size, device, bar)
-        write_manifest(tmp, _manifest(preset, scale, seed, counts))
-        finalize(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    checks.integer(seed, "seed", low=0)
+    checks.positive_int(chunk_size, "chunk_size")
+    expected = expected_manifest(preset, scale, seed)
+    counts = expected["counts"]
+    out_dir = check_out_dir(out_dir)
+    if _existing(out_dir, expected):  # a complete dataset is immutable: reading it needs no lock
+        return out_dir
+    with hold_out_dir(out_dir):
+        if _existing(out_dir, expected):  # another run finished it while we waited for the lock
+            return out_dir
+        if out_dir.exists():
+            out_dir.rmdir()
+        clean_stale_temps(out_dir)
+        tmp = temp_dir_for(out_dir)
+        try:
+            population = make_population(preset, seed)
+            total = sum(c["transitions"] for c in counts.values())
+            with progress_bar(progress, total=total, unit="step", unit_scale=True, desc=f"generate {preset.name}") as bar:
+                for split in SPLITS:
+                    _write_split(preset, population, split, counts[split], seed, tmp / split, chunk_size, device, bar)
+            write_manifest(tmp, _manifest(expected, file_hashes(tmp)))
+            finalize(tmp, out_dir)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
     return out_dir
 
 

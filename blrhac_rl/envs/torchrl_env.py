@@ -21,6 +21,10 @@ from ..presets import SPLITS, Preset, PresetError, load_preset
 from ..seeding import derive_seed
 
 
+#: Tensor dtypes an action (a location index) may have: integers, never bool (a mask) or floating point.
+_INDEX_DTYPES = (torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64)
+
+
 class SurfaceRearrangementEnv(EnvBase):
     """Batch-locked TorchRL env of B surface-rearrangement episodes.
 
@@ -150,9 +154,11 @@ class SurfaceRearrangementEnv(EnvBase):
                 raise PresetError(
                     f"theta: expected shape ({b}, {o}, {l}) for preset {self.preset.name!r}, got {tuple(theta.shape)}"
                 )
-            if not theta.is_floating_point() or not torch.isfinite(theta).all():
-                raise PresetError("theta: expected finite floating-point values")
+            if not theta.is_floating_point():
+                raise PresetError(f"theta: expected floating-point values, got dtype {theta.dtype}")
             theta = theta[rows].to(torch.float32)
+            if not torch.isfinite(theta).all():
+                raise PresetError("theta: expected finite values (in float32)")
             pref = torch.full((len(rows),), -1, dtype=torch.int64, device=self.device)
             ranks = rank_pairs(theta, self._generator)
         elif pref is not None:
@@ -241,18 +247,20 @@ class SurfaceRearrangementEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         self._require_reset()
         b, l, n = self.batch_size[0], self.preset.num_locations, self.preset.horizon
-        action = tensordict.get(keys.ACTION)
-        if action.shape != (b,) or action.is_floating_point():
-            raise ValueError(f"action: expected {b} integer locations of shape ({b},), got {tuple(action.shape)}")
+        action = tensordict.get(keys.ACTION, None)
+        if not isinstance(action, torch.Tensor) or action.shape != (b,) or action.dtype not in _INDEX_DTYPES:
+            got = f"{action.dtype} of shape {tuple(action.shape)}" if isinstance(action, torch.Tensor) else repr(action)
+            raise PresetError(f"action: expected {b} integer locations, a tensor of shape ({b},), got {got}")
+        action = action.to(device=self.device, dtype=torch.long)  # uint8 would index as a mask
         if bool((self._step_index >= n).any()):
             raise RuntimeError("SurfaceRearrangementEnv: an episode is finished; reset it before stepping")
         if bool(((action < 0) | (action >= l)).any()):
             bad = action[(action < 0) | (action >= l)]
-            raise ValueError(f"action: location out of range [0, {l}): got {bad.tolist()[:5]}")
+            raise PresetError(f"action: location out of range [0, {l}): got {bad.tolist()[:5]}")
         rows = torch.arange(b, device=self.device)
         if not bool(self._person.vacant[rows, action].all()):
             bad = (~self._person.vacant[rows, action]).nonzero().squeeze(1)
-            raise ValueError(
+            raise PresetError(
                 f"action: location is occupied in batch element(s) {bad.tolist()[:5]} "
                 f"(locations {action[bad].tolist()[:5]}); only locations with action_mask=True are allowed"
             )

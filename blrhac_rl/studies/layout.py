@@ -14,7 +14,10 @@ import os
 from pathlib import Path
 from typing import Any
 
+from .. import checks
 from ..agents.methods import checkpoint_key
+from ..errors import OutDirError
+from ..locks import check_out_dir
 
 #: Config fields that do not change results; an out_dir may be reused with other values of these.
 NON_RESULT_FIELDS = ("out_dir", "device", "progress", "logger", "hydra", "defaults")
@@ -48,21 +51,26 @@ def _plain(value):
 
 def claim_out_dir(out_dir: str | Path, cfg) -> None:
     """Record ``cfg``'s result fields in ``out_dir/config.json``; refuse an out_dir that holds another config's
-    results."""
-    out_dir = Path(out_dir)
+    results, naming the differing fields."""
+    out_dir = check_out_dir(out_dir)
     wanted = result_fields(cfg)
     path = out_dir / "config.json"
     if path.is_file():
-        stored = json.loads(path.read_text())
-        if stored != wanted:
-            diff = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
-            raise FileExistsError(
-                f"out_dir {out_dir} holds results of another config (differs in {diff}); "
-                "choose another out_dir or remove it yourself"
+        try:
+            stored = json.loads(path.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise OutDirError(f"out_dir: {path} is corrupted ({err}); choose another out_dir") from None
+        diff = checks.differences(stored, wanted)
+        if diff:
+            name, have, want = diff[0]
+            fields = sorted({d[0].split(".")[0] for d in diff})
+            raise OutDirError(
+                f"{name}: out_dir {out_dir} holds results of another config ({have!r} there, {want!r} now; "
+                f"differs in {fields}); choose another out_dir or remove it yourself"
             )
         return
     if out_dir.exists() and any(out_dir.iterdir()):
-        raise FileExistsError(f"out_dir {out_dir} is not empty and has no config.json; choose another out_dir")
+        raise OutDirError(f"out_dir: {out_dir} is not empty and has no config.json; choose another out_dir")
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".config.json.tmp-{os.getpid()}")
     tmp.write_text(json.dumps(wanted, indent=2, sort_keys=True))

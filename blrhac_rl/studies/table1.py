@@ -7,8 +7,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from ..checkpoint import model_signature
+from ..checkpoint import load_checkpoint, model_signature
 from ..data import Dataset
+from ..errors import OutDirError
 from ..evaluation.zero_shot import REGIMES, TABLE_COLUMNS, TEST_SPLITS, evaluate_policy, fixed_theta_policy, random_reference, summary_row, zero_shot_scorer
 from ..population import make_population
 from ..presets import Preset
@@ -35,10 +36,12 @@ def train_or_reuse(cfg: PretrainConfig) -> dict[str, Any]:
     """metrics.json of the run: reused when it matches, resumed when interrupted, trained otherwise."""
     metrics = Path(cfg.out_dir) / "metrics.json"
     if metrics.is_file():
+        signature = model_signature(cfg.preset, cfg.model)
         stored = json.loads(metrics.read_text())
-        if stored.get("signature") == model_signature(cfg.preset, cfg.model):
-            return stored
-        raise FileExistsError(f"{metrics} belongs to another model config; choose another out_dir")
+        if stored.get("signature") != signature:
+            raise OutDirError(f"out_dir: {metrics} belongs to another model config; choose another out_dir")
+        load_checkpoint(Path(cfg.out_dir) / "best.pt", expected_signature=signature)  # the reused rows are its rows
+        return stored
     resumed = dataclasses.replace(cfg, resume=(Path(cfg.out_dir) / "last.pt").exists())
     return pretrain(resumed, score=zero_shot_scorer(cfg.preset.name, cfg.model, cfg.seed, cfg.torch_device))
 

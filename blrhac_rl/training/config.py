@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import torch
 
 from .. import checks
+from ..errors import ConfigError
 from ..data.generate import SCALES, DatasetScale
 from ..modules.model import ModelConfig
 from ..objectives.bc import BC_LOSSES
@@ -70,7 +71,7 @@ class LoggerConfig:
     def __post_init__(self):
         unknown = sorted(set(self.backends) - set(LOGGER_BACKENDS))
         if unknown:
-            raise ValueError(f"logger.backends: unknown {unknown}; expected some of {list(LOGGER_BACKENDS)}")
+            raise ConfigError(f"logger.backends: unknown {unknown}; expected some of {list(LOGGER_BACKENDS)}")
         checks.choice(self.wandb_mode, "logger.wandb_mode", WANDB_MODES)
 
 
@@ -79,9 +80,16 @@ def resolve_device(device: str) -> torch.device:
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:
-        return torch.device(device)
+        resolved = torch.device(device)
     except (RuntimeError, TypeError):
-        raise ValueError(f"device: expected auto, cpu, cuda or cuda:N, got {device!r}") from None
+        raise ConfigError(f"device: expected auto, cpu, cuda or cuda:N, got {device!r}") from None
+    if resolved.type not in ("cpu", "cuda"):
+        raise ConfigError(f"device: expected auto, cpu, cuda or cuda:N, got {device!r}")
+    if resolved.type == "cuda" and not (
+        torch.cuda.is_available() and (resolved.index is None or resolved.index < torch.cuda.device_count())
+    ):
+        raise ConfigError(f"device: expected auto, cpu or an available GPU, got {device!r} (no such CUDA device here)")
+    return resolved
 
 
 #: ``env=all`` in the studies: the paper's three envs.
@@ -112,7 +120,7 @@ class ExperimentConfig:
             return
         names = list(PAPER_ENVS) if self.env == "all" else [e for e in str(self.env).split(",") if e]
         if not names:
-            raise ValueError("env: expected a preset name, a comma-separated list, or all")
+            raise ConfigError("env: expected a preset name, a comma-separated list, or all")
         self._presets = [load_preset(name) for name in names]
 
     @property
@@ -137,7 +145,7 @@ class PretrainConfig(ExperimentConfig):
     def __post_init__(self):
         super().__post_init__()
         if len(self.presets) != 1:
-            raise ValueError(f"env: pretraining takes one preset, got {self.env!r}")
+            raise ConfigError(f"env: pretraining takes one preset, got {self.env!r}")
         BC_LOSSES.check(self.loss, "loss")
 
     @property

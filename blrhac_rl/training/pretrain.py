@@ -14,6 +14,7 @@ done, and the loop stays a plain single-process loop that DDP could wrap.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import time
@@ -25,10 +26,13 @@ import torch
 from tensordict import TensorDict
 from torchrl.objectives import LossModule
 
-from .. import keys
+from .. import checks, keys
 from ..checkpoint import load_checkpoint, load_model, model_signature, save_checkpoint
 from ..data import Dataset, generate_dataset, load_dataset
 from ..data.dataset import SplitData
+from ..data.generate import expected_manifest
+from ..errors import ConfigError, OutDirError
+from ..locks import check_out_dir, hold_out_dir
 from ..data.sampler import make_replay_buffer
 from ..modules.model import PreferenceModel
 from ..modules.model import make_model as build_model
@@ -43,9 +47,10 @@ from .logger import Loggers
 # ---------------------------------------------------------------------------------------------- factories
 def make_dataset(cfg: ExperimentConfig, data_dir: str | Path, preset: Preset) -> Dataset:
     """The dataset of ``preset`` at ``cfg.scale`` / ``cfg.seed`` in ``data_dir``: generated when missing, reused when
-    its manifest matches, refused when it was made with another preset, scale or seed."""
+    its manifest matches, refused (naming the field) when it was made with another preset, scale or seed."""
+    check_out_dir(data_dir, "data_dir")
     generate_dataset(preset, cfg.scale, cfg.seed, data_dir, progress=cfg.progress)
-    return load_dataset(data_dir, preset=preset)
+    return load_dataset(data_dir, expected=expected_manifest(preset, cfg.scale, cfg.seed))
 
 
 def make_model(cfg: ExperimentConfig, preset: Preset, device: torch.device) -> PreferenceModel:
@@ -69,6 +74,70 @@ def make_logger(cfg: ExperimentConfig, log_dir: str | Path, run_name: str) -> Lo
 def _plain(cfg) -> dict[str, Any]:
     """The config as JSON-able primitives (what wandb records)."""
     return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+
+
+# ---------------------------------------------------------------------------------------------- the run's config
+RUN_CONFIG = "config.json"
+#: Pretraining fields that do not change the result: where things go and how progress is shown. ``data_dir``
+#: is recorded by content instead (``data``, a digest of the dataset's file hashes), so a resume may read the
+#: same data from another folder but never other data.
+FREE_FIELDS = ("out_dir", "data_dir", "device", "progress", "logger", "resume", "defaults", "hydra")
+FREE_TRAIN_FIELDS = ("interrupt_after", "log_interval")
+#: The one result field a resume may change: raising it extends a finished or interrupted run.
+EXTENSIBLE = "train.max_steps"
+
+
+def run_config(cfg: PretrainConfig) -> dict[str, Any]:
+    """The result-relevant fields of ``cfg`` as JSON primitives (the preset in full, every population field)."""
+    fields = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in FREE_FIELDS}
+    fields["env"] = cfg.preset
+    record = json.loads(json.dumps({k: _plain(v) if dataclasses.is_dataclass(v) else v for k, v in fields.items()}, default=str))
+    for name in FREE_TRAIN_FIELDS:
+        record["train"].pop(name, None)
+    return record
+
+
+def dataset_digest(dataset: Dataset) -> str:
+    """One sha256 over the dataset's per-file hashes: the identity of its content."""
+    return hashlib.sha256(json.dumps(dataset.manifest["files"], sort_keys=True).encode()).hexdigest()
+
+
+def check_resume(out_dir: Path, record: dict[str, Any]) -> None:
+    """Refuse to resume a run started with other result-relevant fields (all named); only ``train.max_steps`` may
+    change. Called before any work."""
+    path = out_dir / RUN_CONFIG
+    if not path.is_file():
+        raise ConfigError(
+            f"resume: {out_dir} has last.pt but no {RUN_CONFIG} recording the config it was started with "
+            "(made by an older blrhac-rl); start it again in another out_dir"
+        )
+    try:
+        stored = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ConfigError(f"resume: {path} is corrupted ({err})") from None
+    stored = {k: v for k, v in stored.items() if k != "data"}
+    diffs = [d for d in checks.differences(stored, record) if d[0] != EXTENSIBLE]
+    if diffs:
+        name, have, want = diffs[0]
+        others = f" (also differs: {', '.join(d[0] for d in diffs[1:])})" if diffs[1:] else ""
+        raise ConfigError(
+            f"{name}: resume=true continues the run in {out_dir}, started with {have!r}, but got {want!r}{others}; "
+            f"resume with the run's config (only {EXTENSIBLE} may change) or choose another out_dir"
+        )
+
+
+def record_run(out_dir: Path, record: dict[str, Any], dataset: Dataset, resuming: bool) -> None:
+    """Write ``config.json`` (the config and the dataset's digest); a resume must read the same dataset."""
+    digest = dataset_digest(dataset)
+    path = out_dir / RUN_CONFIG
+    if resuming:
+        stored = json.loads(path.read_text()).get("data")
+        if stored != digest:
+            raise ConfigError(
+                f"data_dir: the dataset at {dataset.path} is not the one the run in {out_dir} started with "
+                "(its files differ); resume with that dataset or choose another out_dir"
+            )
+    _write_json(path, {**record, "data": digest})
 
 
 # ---------------------------------------------------------------------------------------------- step / eval
@@ -140,11 +209,25 @@ def pretrain(cfg: PretrainConfig, score: Scorer | None = None) -> dict[str, Any]
     """Train psi by behaviour cloning; writes ``best.pt``, ``last.pt`` and ``metrics.json`` into ``cfg.out_dir``.
 
     With ``score``, the best checkpoint is scored at the end and its rows go into ``metrics.json`` as
-    ``zero_shot``."""
+    ``zero_shot``. The run holds ``out_dir``'s lock throughout (a second run on it is refused) and records its
+    result-relevant config in ``config.json`` at the first start; ``resume=true`` refuses any other config
+    (naming the fields) except a changed ``train.max_steps``, and refuses other data."""
+    check_out_dir(cfg.data_dir, "data_dir")
+    with hold_out_dir(cfg.out_dir):
+        return _pretrain(cfg, score)
+
+
+def _pretrain(cfg: PretrainConfig, score: Scorer | None) -> dict[str, Any]:
     preset, device, out_dir = cfg.preset, cfg.torch_device, Path(cfg.out_dir)
     best_path, last_path = out_dir / "best.pt", out_dir / "last.pt"
     if not cfg.resume and any(out_dir.glob("*.pt")):
-        raise FileExistsError(f"out_dir {out_dir} already holds checkpoints; pass resume=true to continue it or choose another out_dir")
+        raise OutDirError(
+            f"out_dir: {out_dir} already holds checkpoints; pass resume=true to continue it or choose another out_dir"
+        )
+    resuming = cfg.resume and last_path.exists()
+    record = run_config(cfg)
+    if resuming:
+        check_resume(out_dir, record)
     signature = model_signature(preset, cfg.model)
     k, patience = cfg.model.history, cfg.train.patience
 
@@ -154,7 +237,14 @@ def pretrain(cfg: PretrainConfig, score: Scorer | None = None) -> dict[str, Any]
     model = make_model(cfg, preset, device)
     loss_module = make_loss(cfg, model)
     optimizer = make_optimizer(cfg, model)
-    state = TrainState.load(last_path, signature, model, optimizer) if cfg.resume and last_path.exists() else TrainState()
+    state = TrainState.load(last_path, signature, model, optimizer) if resuming else TrainState()
+    if state.step > cfg.train.max_steps:
+        raise ConfigError(
+            f"train.max_steps: expected at least {state.step}, the step the run in {out_dir} already reached, "
+            f"got {cfg.train.max_steps}"
+        )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    record_run(out_dir, record, dataset, resuming)
     buffer.sampler.set_step(state.step)  # the batch of step t depends on (seed, t) only: resume is exact
     run_name = f"pretrain-{preset.name}-{cfg.model.backbone}-{cfg.model.head}-seed{cfg.seed}"
     logger = make_logger(cfg, out_dir, run_name)

@@ -97,7 +97,7 @@ def test_loader_errors(tmp_path, small_dataset):
     (tmp_path / "empty").mkdir()
     with pytest.raises(DatasetError, match="manifest.json"):
         load_dataset(tmp_path / "empty")
-    with pytest.raises(DatasetError, match="made for preset 'small'"):
+    with pytest.raises(DatasetError, match="preset.name: dataset .* was made with 'small', expected 'medium'"):
         load_dataset(small_dataset, preset="medium")
     copy = tmp_path / "copy"
     subprocess.run(["cp", "-r", str(small_dataset), str(copy)], check=True)

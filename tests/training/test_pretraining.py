@@ -88,9 +88,9 @@ def test_bad_input_is_refused_before_work(data_dir, tmp_path):
         run(data_dir, tmp_path / "c", loss="mse")
     with pytest.raises(ValueError, match="optim.lr"):
         run(data_dir, tmp_path / "d", optim=OptimConfig(lr=0))
-    with pytest.raises(DatasetError, match="already holds something else"):
+    with pytest.raises(DatasetError, match="preset.name: .* already holds a dataset made with 'small', expected 'medium'"):
         run(data_dir, tmp_path / "e", env="medium")
-    with pytest.raises(DatasetError, match="already holds something else"):
+    with pytest.raises(DatasetError, match="seed: .* already holds a dataset made with 0, expected 1"):
         run(data_dir, tmp_path / "f", seed=1)
     for name in "abcdef":
         assert not list((tmp_path / name).glob("*.pt")) if (tmp_path / name).exists() else True
