@@ -291,7 +291,7 @@ def test_fuzz_preset_fields_give_a_preset_error_or_a_working_preset():
             continue
         env = make_env(preset, batch_size=2, seed=0)
         td = env.rollout(preset.horizon, break_when_any_done=False)
-        assert torch.isfinite(td[("next", keys.REGRET)]).all()
+        assert torch.isfinite(env.last_regret).all()
 
 
 def test_fuzz_env_actions_give_a_clear_error_or_a_legal_step():
