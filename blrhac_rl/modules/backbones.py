@@ -113,9 +113,13 @@ class CausalSelfAttention(nn.Module):
         self.attn_dropout = dropout
         self.resid_dropout = nn.Dropout(dropout)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, mask: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+        """(B, K, d) -> (B, K, d), or (B, 1, d) for the last query alone (``last_only``: keys and values of every
+        position, one query row: what the read-out at the last position needs)."""
         b, k, d = x.shape
         q, kk, v = self.qkv(x).view(b, k, 3, self.num_heads, d // self.num_heads).permute(2, 0, 3, 1, 4)
+        if last_only:
+            q, mask, k = q[:, :, -1:], mask[:, :, -1:], 1
         if self.fused:
             y = F.scaled_dot_product_attention(
                 q, kk, v, attn_mask=mask, dropout_p=self.attn_dropout if self.training else 0.0
@@ -139,8 +143,13 @@ class Block(nn.Module):
             nn.Linear(d_model, hidden), nn.GELU(), nn.Linear(hidden, d_model), nn.Dropout(dropout)
         )
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        x = x + self.attn(self.ln1(x), mask)
+    def forward(self, x: torch.Tensor, mask: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+        """``last_only``: the block's output at the last position alone (B, 1, d), the same numbers as
+        ``forward(x, mask)[:, -1:]`` without the work for the other positions."""
+        if last_only:
+            x = x[:, -1:] + self.attn(self.ln1(x), mask, last_only=True)
+        else:
+            x = x + self.attn(self.ln1(x), mask)
         return x + self.mlp(self.ln2(x))
 
 
@@ -181,13 +190,16 @@ class CausalTransformer(nn.Module):
         eye = torch.eye(self.history, dtype=torch.bool, device=valid.device)
         return (self.causal & (valid.unsqueeze(-2) | eye)).unsqueeze(1)  # (B, 1, K, K)
 
-    def forward_sequence(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """Features at every position (B, K, d_model); position i depends on valid steps <= i only."""
+    def _check(self, x: torch.Tensor) -> None:
         if x.shape[-2:] != (self.history, self.in_dim):
             raise ValueError(
                 f"CausalTransformer: expected step features (B, {self.history}, {self.in_dim}), "
                 f"got {tuple(x.shape)} (history length must equal the model's `history`)"
             )
+
+    def forward_sequence(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Features at every position (B, K, d_model); position i depends on valid steps <= i only."""
+        self._check(x)
         mask = self.attention_mask(valid)
         h = self.drop(self.embed(x) + self.position)
         for block in self.blocks:
@@ -195,7 +207,15 @@ class CausalTransformer(nn.Module):
         return self.ln_f(h)
 
     def forward(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        return self.forward_sequence(x, valid)[:, -1]
+        """Features at the last position (B, d_model): the last block computes that query only."""
+        self._check(x)
+        mask = self.attention_mask(valid)
+        h = self.drop(self.embed(x) + self.position)
+        for block in self.blocks[:-1]:
+            h = block(h, mask)
+        if len(self.blocks):
+            h = self.blocks[-1](h, mask, last_only=True)
+        return self.ln_f(h[:, -1])
 
 
 def make_backbone(

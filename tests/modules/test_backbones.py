@@ -44,7 +44,7 @@ def test_transformer_is_causal_and_reads_out_the_last_position():
     x, valid = features()
     seq = psi.forward_sequence(x, valid)
     assert seq.shape == (B, K, H)
-    assert torch.equal(psi(x, valid), seq[:, -1])
+    torch.testing.assert_close(psi(x, valid), seq[:, -1], rtol=1e-5, atol=1e-6)  # forward computes the last query only
     later = x.clone()
     later[:, 6:] = torch.randn(B, K - 6, D)
     seq2 = psi.forward_sequence(later, valid)
@@ -120,3 +120,18 @@ def test_unfused_attention_is_the_fused_kernel_and_vmaps():
     torch.testing.assert_close(net(x, valid), fused, rtol=1e-5, atol=1e-6)
     batched = torch.func.vmap(net)(x.unsqueeze(1), valid.unsqueeze(1)).squeeze(1)
     torch.testing.assert_close(batched, fused, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_the_last_position_read_out_skips_no_information(fused):
+    """forward computes the last block for the last query only: the same features as the full sequence's last."""
+    from blrhac_rl.modules.backbones import CausalTransformer
+
+    torch.manual_seed(1)
+    net = CausalTransformer(in_dim=9, history=6, d_model=16, num_layers=3, num_heads=4).eval()
+    for module in net.modules():
+        if hasattr(module, "fused"):
+            module.fused = fused
+    x, valid = torch.randn(8, 6, 9), torch.rand(8, 6) > 0.4
+    valid[:, -1] = True
+    torch.testing.assert_close(net(x, valid), net.forward_sequence(x, valid)[:, -1], rtol=1e-5, atol=1e-6)
