@@ -163,16 +163,31 @@ def differences_markdown(zero_shot: Sequence[dict], population: Sequence[dict], 
             if h == "no_prior":
                 no_prior.setdefault(e, []).append((o, t))
         for env, pairs in no_prior.items():
-            if env in means:
-                ours = sum(o for o, _ in pairs) / len(pairs)
-                theirs = sum(t for _, t in pairs) / len(pairs)
-                lines.append(
-                    f"  - {env}: our no-prior heads average {ours:.3f}, the fixed population-mean policy scores "
-                    f"{means[env]:.3f} on the same decisions, the paper's no-prior heads {theirs:.3f}. A no-prior head "
-                    "that has learned the population prior scores about the population-mean policy; ours do"
-                    + (", the paper's fall below it — the most likely cause of the gap is that theirs did not learn "
-                       "it (in our populations it is worth that much)." if theirs < means[env] - 0.05 else ".")
-                )
+            if env not in means:
+                continue
+            ours = sum(o for o, _ in pairs) / len(pairs)
+            theirs = sum(t for _, t in pairs) / len(pairs)
+            text = (f"  - {env}: our no-prior heads average {ours:.3f}; the fixed population-mean policy (one θ for "
+                    f"everybody, no inference about the person) scores {means[env]:.3f} on the same decisions; the "
+                    f"paper's no-prior heads average {theirs:.3f}. ")
+            if theirs < means[env] - 0.05:
+                text += ("The paper's fall below even that fixed policy in our populations, so the most likely cause "
+                         "of the gap is that theirs did not learn the population prior.")
+            elif abs(theirs - means[env]) <= 0.05:
+                text += (f"The paper's sit at what that fixed policy scores in our populations, ours "
+                         f"{ours - means[env]:+.3f} above it: ours also infer the person from the episode's earlier "
+                         "corrections. That inference is the gap; whether the paper's heads lacked it or their "
+                         "populations leave less to infer, these runs cannot tell.")
+            else:
+                text += "The paper's sit above the population-mean policy too."
+            lines.append(text)
+        prior = [(o, t) for e, b, h, o, t in cells if h == "prior"]
+        if prior and sum(o - t for o, t in prior) / len(prior) < -0.03:
+            lines.append(
+                "  - Our prior heads score below the paper's. Not tested here: the quick scale trains on 20 episodes "
+                "per train person for 600 steps of a 32-wide model (the paper: 1000 episodes, a 256-wide model), the "
+                "first suspect; `scale=paper model=authors optim=authors` is the run that would settle it."
+            )
     if population:
         by_env: dict[str, list[float]] = {}
         for r in population:

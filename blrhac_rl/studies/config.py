@@ -42,6 +42,11 @@ class AdaptParams(AgentParams):
             checks.positive_int(getattr(self, name), f"adapt.{name}")
         for split in self.splits:
             checks.choice(split, "adapt.splits", TEST_SPLITS)
+        if self.switch == "cross_mode" and "test_far" in self.splits:
+            raise ValueError(
+                "adapt.switch: cross_mode needs people of at least 2 modes in every split, but test_far holds the "
+                "far mode only; run it with adapt.splits=[test]"
+            )
 
     def protocol(self, setting: str) -> Protocol:
         return Protocol(setting, self.episodes, self.switch_episode, self.warmup_episodes, self.switch)

@@ -68,6 +68,8 @@ def reproduce(cfg: ReproduceConfig) -> Path:
             layout.claim_out_dir(one.out_dir, one)
             reproduce_seed(one)
             per_seed[seed] = load_results(Path(one.out_dir))
+            write_report(one.out_dir, {seed: per_seed[seed]}, f"seed {seed} of a multi-seed reproduction", None,
+                         cfg.adapt.switch_episode)
     params = cfg.adapt
     header = (
         f"envs {', '.join(p.name for p in cfg.presets)} · scale {cfg.scale} · seeds {', '.join(map(str, per_seed))} · "

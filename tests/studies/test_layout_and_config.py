@@ -59,3 +59,16 @@ def test_layout_and_claim(tmp_path):
     layout.claim_out_dir(cfg.out_dir, ReproduceConfig(out_dir=cfg.out_dir, progress=False))
     with pytest.raises(FileExistsError, match=r"differs in \['seed'\]"):
         layout.claim_out_dir(cfg.out_dir, ReproduceConfig(out_dir=cfg.out_dir, seed=1))
+
+
+def test_adaptation_protocol_fields_and_the_default_out_dir_names_the_seeds():
+    cfg = config("reproduce", ["seeds=[2,0,1]"])
+    assert cfg.seeds == [2, 0, 1] and cfg.out_dir == "results/reproduce-small-quick-seeds2-0-1"
+    assert config("reproduce", []).out_dir == "results/reproduce-small-quick-seed0"
+    adapt = config("adapt", []).adapt
+    assert (adapt.schedule, adapt.warmup_episodes, adapt.switch, adapt.ot_batch, adapt.ot_lr) == ("warm_start", 1, "random", 0, None)
+    assert config("adapt", ["adapt.switch=cross_mode", "adapt.splits=[test]"]).adapt.switch == "cross_mode"
+    with pytest.raises(Exception, match="adapt.switch: cross_mode.*test_far holds the far mode only"):
+        config("adapt", ["adapt.switch=cross_mode"])
+    with pytest.raises(Exception, match="adapt.warm_start_init"):
+        config("adapt", ["adapt.warm_start_init=first"])
