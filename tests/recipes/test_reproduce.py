@@ -66,7 +66,7 @@ def test_reproduce_writes_every_artifact(reproduced):
     shares = {m: float(r["psi_share"]) for m, r in compute.items()}
     assert shares == {"linear": 0.0, "blrhac": 5 / 25, "blrhac_once": 1 / 25, "blrhac_every_step": 1.0, "online_transformer": 1.0}
     bl = compute["blrhac"]
-    assert float(bl["flops_decision"]) == pytest.approx(float(bl["flops_policy"]) + 0.2 * float(bl["flops_psi"]))
+    assert float(bl["flops_decision"]) == pytest.approx(float(bl["flops_policy"]) + 0.2 * float(bl["flops_psi"]), rel=1e-5)  # CSV keeps 6 digits
     report = (out / "report.md").read_text()
     for needle in ("Table 1", "beside the paper", "0.729 / 0.771", "adaptation_nonstationary.png", "At the switch BLR-HAC drops least",
                    "FlopCounterMode", "holds in", "Where we differ from the paper", "identical decisions: yes"):
