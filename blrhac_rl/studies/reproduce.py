@@ -74,7 +74,7 @@ def reproduce(cfg: ReproduceConfig) -> Path:
     header = (
         f"envs {', '.join(p.name for p in cfg.presets)} · scale {cfg.scale} · seeds {', '.join(map(str, per_seed))} · "
         f"{len(cfg.backbones)} backbones × {len(cfg.heads)} heads · adaptation: {', '.join(params.methods)}, "
-        f"{params.warmup_episodes} warm-up + {params.episodes} episodes, switch ({params.switch}) after episode "
+        f"{params.num_people} people per test split, {params.warmup_episodes} warm-up + {params.episodes} episodes, switch ({params.switch}) after episode "
         f"{params.switch_episode}, {params.seeds} protocol seed(s) per seed, update {params.update} (α = {params.lr}), "
         f"BLR-HAC schedule {params.schedule} (init {params.warm_start_init}), Online Transformer "
         f"{params.sgd_steps} SGD steps on the last K decisions"
