@@ -57,7 +57,7 @@ def choose_ot_lr(cfg: AdaptConfig, preset, population, checkpoints) -> tuple[flo
     protocol = params.protocol("stationary")
     seed = derive_seed(cfg.seed, "ot_lr_sweep")
     rows = []
-    for lr in OT_LR_SWEEP:
+    for lr in progress_bar(cfg.progress, iterable=OT_LR_SWEEP, desc=f"ot_lr sweep {preset.name} (eval)"):
         trial = dataclasses.replace(params, ot_lr=lr)
         agent = make_agent(
             "online_transformer", preset, people, params=trial, checkpoints=checkpoints, model_config=cfg.model,
