@@ -72,7 +72,7 @@ def adaptation_figure(
             if j == 0:
                 ax.set_ylabel("accuracy")
     axes[0][0].legend(loc="lower right", fontsize=8)
-    fig.suptitle(f"Online adaptation, {setting} preferences" + (f" — {title}" if title else ""))
+    fig.suptitle(f"Online adaptation, {setting} preferences" + (f"\n{title}" if title else ""))
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
