@@ -5,6 +5,7 @@ everything, then hold the out_dir's lock for the run, and print our own errors a
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import sys
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from .locks import check_out_dir, hold_out_dir
 from .modules.model import AUTHORS, ModelConfig
 from .studies.config import AdaptConfig, ReproduceConfig, ZeroShotConfig
 from .studies.preflight import check_study
+from .training.distributed import is_main_process, world
 from .training.config import AUTHORS_OPTIM, OptimConfig, PretrainConfig, resolve_device
 from . import checks
 
@@ -109,10 +111,17 @@ def check_recipe(config) -> None:
         check_out_dir(config.out_dir)
         expected_manifest(config.env, config.scale, config.seed)
     elif isinstance(config, PretrainConfig):
-        check_out_dir(config.out_dir)
-        check_out_dir(config.data_dir, "data_dir")
+        if is_main_process():  # under torchrun rank 0 holds the locks; the other ranks never take them
+            check_out_dir(config.out_dir)
+            check_out_dir(config.data_dir, "data_dir")
         expected_manifest(config.preset, config.scale, config.seed)
     else:
+        if world().distributed:
+            raise ConfigError(
+                f"torchrun: {type(config).__name__} runs in one process; pretrain each model with "
+                "`torchrun ... recipes/pretrain.py` into the study's models/<backbone>-<head> folder first, "
+                "then run the study with python: it reuses those checkpoints (README, \"Scaling out\")"
+            )
         check_study(config)
 
 
@@ -139,7 +148,7 @@ def recipe(task: Callable[[Any], Any]) -> Callable[[Any], Any]:
         except ValueError as err:
             fail(err)
         try:
-            with hold_out_dir(config.out_dir):
+            with hold_out_dir(config.out_dir) if is_main_process() else contextlib.nullcontext():
                 return task(config)
         except ConfigError as err:
             fail(err)

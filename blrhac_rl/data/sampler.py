@@ -8,6 +8,8 @@ step ``t`` depends only on ``(seed, t)``::
 
 so a run resumed at step ``t`` (``rb.sampler.set_step(t)``, or ``load_state_dict`` of a saved
 ``rb.sampler.state_dict()`` or ``rb.state_dict()``) draws exactly the batches the uninterrupted run would have.
+Under data parallelism (``world_size`` N ranks) every rank draws that same global batch of N x its share and
+keeps rank r's contiguous slice, so the ranks' shares are disjoint parts of the single-process batch.
 """
 
 from __future__ import annotations
@@ -33,21 +35,26 @@ class WindowSampler(Sampler):
 
     The sampler keeps the step counter and advances it by one per batch; its whole state is ``{seed, step}``.
     The replay buffer's own generator (``set_rng``) is ignored: a shared stream would make the batch of step t
-    depend on every draw before it, and resuming would need to replay them.
+    depend on every draw before it, and resuming would need to replay them. With ``world_size`` N, a call for
+    ``batch_size`` b draws the global batch of N x b and returns rank ``rank``'s slice ``[rank b, (rank + 1) b)``.
     """
 
-    def __init__(self, seed: int, step: int = 0):
+    def __init__(self, seed: int, step: int = 0, rank: int = 0, world_size: int = 1):
         self.seed = checks.integer(seed, "seed", low=0)
         self.step = checks.integer(step, "step", low=0)
+        self.world_size = checks.positive_int(world_size, "world_size")
+        self.rank = checks.integer(rank, "rank", low=0)
+        if self.rank >= self.world_size:
+            raise ValueError(f"rank: expected 0 <= rank < world_size ({self.world_size}), got {rank}")
 
     def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
         n = len(storage)
         if n == 0:
             raise RuntimeError("WindowSampler: cannot sample from an empty storage")
         generator = torch.Generator().manual_seed(derive_seed(self.seed, "batch", self.step))
-        index = torch.randint(n, (batch_size,), generator=generator)
+        index = torch.randint(n, (batch_size * self.world_size,), generator=generator)
         self.step += 1
-        return index, {}
+        return index[self.rank * batch_size : (self.rank + 1) * batch_size], {}
 
     def set_step(self, step: int) -> None:
         """Make the next batch the one of step ``step`` (e.g. the step a resumed run restarts at)."""
@@ -86,16 +93,19 @@ class WindowStorage(TensorStorage):
     (:func:`~blrhac_rl.data.dataset.history_windows`). Only the fields a window reads are held, as views of the
     memory-mapped files, so nothing is copied into RAM. The data belong to the dataset on disk: writes are
     refused, and the storage's state (``state_dict``/``dumps``) is its shape and window settings, not a copy of
-    the data.
+    the data. ``device``: copy the window fields there once (the GPU path: windows are then gathered on the GPU, with no
+    host round trip per batch); None keeps the memory-mapped views.
     """
 
-    def __init__(self, split: SplitData, history: int, cross_episode: bool = True):
-        super().__init__(split.flat.select(*WINDOW_FIELDS))
+    def __init__(self, split: SplitData, history: int, cross_episode: bool = True, device: torch.device | None = None):
+        fields = split.flat.select(*WINDOW_FIELDS)
+        super().__init__(fields if device is None else fields.to(device))
         self.history = checks.integer(history, "history", low=1)
         self.block = window_block(split, cross_episode)
+        self.device = torch.device("cpu") if device is None else torch.device(device)
 
     def get(self, index) -> TensorDict:
-        index = torch.as_tensor(index)
+        index = torch.as_tensor(index).to(self.device, non_blocking=True)
         if index.ndim != 1 or index.is_floating_point():
             raise ValueError(
                 f"index: expected a 1-D integer tensor of flat transition indices, "
@@ -136,21 +146,33 @@ class WindowStorage(TensorStorage):
 
 
 def make_replay_buffer(
-    split: SplitData, batch_size: int, history: int, seed: int, cross_episode: bool = True
+    split: SplitData,
+    batch_size: int,
+    history: int,
+    seed: int,
+    cross_episode: bool = True,
+    rank: int = 0,
+    world_size: int = 1,
+    device: torch.device | None = None,
 ) -> TensorDictReplayBuffer:
     """The pretraining replay buffer of ``split``: its t-th ``sample()`` is the batch of (seed, t).
 
     Each sample is ``split.windows(index, history, cross_episode)`` for that step's ``index`` (B,) (see the module
     docstring), plus the ``index`` entry that :class:`~torchrl.data.TensorDictReplayBuffer` adds. The sampler
-    starts at step 0; resume with ``rb.sampler.set_step(t)``.
+    starts at step 0; resume with ``rb.sampler.set_step(t)``. ``batch_size`` is the global batch: with
+    ``world_size`` N each sample is rank ``rank``'s share of batch_size / N. ``device``: see
+    :class:`WindowStorage`.
     """
     checks.integer(batch_size, "batch_size", low=1)
     checks.integer(history, "history", low=1)
     checks.integer(seed, "seed", low=0)
     if not isinstance(cross_episode, bool):
         raise ValueError(f"cross_episode: expected a bool, got {cross_episode!r}")
+    checks.positive_int(world_size, "world_size")
+    if batch_size % world_size:
+        raise ValueError(f"batch_size: the global batch {batch_size} must be divisible by world_size {world_size}")
     return TensorDictReplayBuffer(
-        storage=WindowStorage(split, history, cross_episode),
-        sampler=WindowSampler(seed),
-        batch_size=batch_size,
+        storage=WindowStorage(split, history, cross_episode, device),
+        sampler=WindowSampler(seed, rank=rank, world_size=world_size),
+        batch_size=batch_size // world_size,
     )

@@ -1,6 +1,6 @@
 """Models: the tokeniser phi, the psi backbones, the heads and the bilinear theta-policy."""
 
-from .backbones import BACKBONES, CausalTransformer, DeepLinear, MLP, ShallowLinear, make_backbone
+from .backbones import BACKBONES, CausalTransformer, DeepLinear, MLP, ShallowLinear, make_backbone, set_activation_checkpointing
 from .bilinear import BilinearPolicy, bilinear_logits, greedy_action
 from .heads import HEADS, NoPriorHead, PriorHead, make_head
 from .model import AUTHORS, IN_KEYS, ModelConfig, PreferenceModel, PreferenceNet, config_from_dict, make_model
@@ -31,6 +31,7 @@ __all__ = [
     "config_from_dict",
     "greedy_action",
     "make_backbone",
+    "set_activation_checkpointing",
     "make_head",
     "make_model",
 ]

@@ -20,6 +20,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 from torch.nn import functional as F
+from torch.utils.checkpoint import checkpoint
 
 from ..registry import Registry
 
@@ -162,6 +163,11 @@ class CausalTransformer(nn.Module):
     """
 
     is_linear = False
+    #: Recompute each block's activations in the backward pass instead of storing them
+    #: (:func:`torch.utils.checkpoint.checkpoint`, RNG state preserved: the same numbers, ~1/3 more block
+    #: FLOPs, and only the blocks' inputs kept: at the authors' size 10 x 32 MB instead of ~6 GB). Set by
+    #: training (``train.activation_checkpointing``); it does not change the model, only how it is trained.
+    checkpoint = False
 
     def __init__(
         self,
@@ -203,7 +209,7 @@ class CausalTransformer(nn.Module):
         mask = self.attention_mask(valid)
         h = self.drop(self.embed(x) + self.position)
         for block in self.blocks:
-            h = block(h, mask)
+            h = self._run(block, h, mask)
         return self.ln_f(h)
 
     def forward(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -212,10 +218,26 @@ class CausalTransformer(nn.Module):
         mask = self.attention_mask(valid)
         h = self.drop(self.embed(x) + self.position)
         for block in self.blocks[:-1]:
-            h = block(h, mask)
+            h = self._run(block, h, mask)
         if len(self.blocks):
-            h = self.blocks[-1](h, mask, last_only=True)
+            h = self._run(self.blocks[-1], h, mask, True)
         return self.ln_f(h[:, -1])
+
+    def _run(self, block: Block, h: torch.Tensor, mask: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+        if self.checkpoint and torch.is_grad_enabled():
+            return checkpoint(block, h, mask, last_only, use_reentrant=False)
+        return block(h, mask, last_only)
+
+
+def set_activation_checkpointing(module: nn.Module, enabled: bool) -> int:
+    """Turn activation checkpointing on or off in every backbone of ``module`` that supports it; returns how
+    many did (0: the model has none, e.g. a flat backbone, whose activations are small anyway)."""
+    count = 0
+    for sub in module.modules():
+        if isinstance(sub, CausalTransformer):
+            sub.checkpoint = bool(enabled)
+            count += 1
+    return count
 
 
 def make_backbone(

@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .. import checks
@@ -116,11 +117,22 @@ class StepEmbedding(nn.Module):
     def state(self, rack: torch.Tensor, remaining: torch.Tensor) -> torch.Tensor:
         """phi_s: rack (..., L) and remaining (..., O) -> (..., token_dim); see the module doc."""
         emb = self.embedding
-        bound = (emb(self.location_tokens) * emb(self.vocab.content(rack))).sum(-2)
-        bound = bound / math.sqrt(self.vocab.num_locations)
+        bound = self.bound_bag(rack) / math.sqrt(self.vocab.num_locations)
         counts = remaining.to(bound.dtype)
         left = counts @ emb(self.object_tokens) / counts.sum(-1, keepdim=True).clamp_min(1.0)
         return bound + left
+
+    def bound_bag(self, rack: torch.Tensor) -> torch.Tensor:
+        """sum_l E[location(l)] * E[content(l)] for rack (..., L) -> (..., token_dim).
+
+        The products of every (location, token) pair form a small (L * vocab, token_dim) table, and the sum is
+        one ``embedding_bag`` over it: the same numbers as the explicit product without its (..., L, token_dim)
+        intermediate, which at the authors' size (batch 640 x K 50 x L 25 x 256) is 0.8 GB per copy."""
+        weight = self.embedding.weight
+        table = (weight[self.location_tokens].unsqueeze(1) * weight.unsqueeze(0)).flatten(0, 1)
+        offsets = torch.arange(self.vocab.num_locations, device=rack.device) * self.vocab.size
+        index = (self.vocab.content(rack) + offsets).reshape(-1, rack.shape[-1])
+        return F.embedding_bag(index, table, mode="sum").view(*rack.shape[:-1], -1)
 
     def action(self, obj: torch.Tensor) -> torch.Tensor:
         """phi_h: object types (...) -> (..., token_dim) (PAD for negative entries)."""

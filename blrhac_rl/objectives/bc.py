@@ -87,10 +87,13 @@ class BCLoss(LossModule):
                 f"{tk.correction}: expected integer labels of shape {tuple(logits.shape[:-1])}, got {tuple(corr.shape)}"
             )
         corr = corr.long()
-        # One host sync on the hot path; which check failed is worked out only on failure.
+        # One host sync on the hot path on CPU; which check failed is worked out only on failure. On a GPU the
+        # check is asynchronous (a failing label stops the run at the next sync), so a step never waits for it.
         in_range = (corr >= 0) & (corr < num_locations)
         vacant = mask.gather(-1, corr.clamp(0, num_locations - 1).unsqueeze(-1)).squeeze(-1)
-        if not bool((in_range & vacant).all()):
+        if logits.is_cuda:
+            torch._assert_async((in_range & vacant).all(), f"{tk.correction}: out of range or on an occupied location")
+        elif not bool((in_range & vacant).all()):
             if not bool(in_range.all()):
                 raise ValueError(f"{tk.correction}: expected locations in [0, {num_locations})")
             raise ValueError(f"{tk.correction}: a corrected location is occupied in {tk.action_mask}")

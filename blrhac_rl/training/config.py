@@ -16,8 +16,11 @@ from ..data.generate import SCALES, DatasetScale
 from ..modules.model import ModelConfig
 from ..objectives.bc import BC_LOSSES
 from ..presets import Preset, load_preset
+from .distributed import world
 
 LOGGER_BACKENDS = ("wandb", "csv", "tensorboard")
+#: train.precision -> autocast dtype
+PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
 WANDB_MODES = ("offline", "online", "disabled")
 
 
@@ -52,11 +55,24 @@ class TrainConfig:
     patience: int = 10  #: evaluations without improvement before early stopping
     log_interval: int = 10  #: steps between train/ metric logs
     interrupt_after: int = 0  #: stop as if interrupted after this many steps (0 = never); resume=true continues
+    precision: str = "fp32"  #: fp32, or bf16 (autocast of the forward pass; weights and optimiser stay fp32)
+    compile: bool = False  #: run the model through torch.compile (inductor; needs a C++ compiler on CPU)
+    activation_checkpointing: bool = False  #: recompute transformer blocks in backward: ~10x less activation memory, ~1/3 more block FLOPs
+    data_on_device: bool = True  #: on a GPU, copy the train split there once when it fits (windows gathered on the GPU)
 
     def __post_init__(self):
         for name in ("max_steps", "eval_interval", "eval_windows", "patience", "log_interval"):
             checks.positive_int(getattr(self, name), f"train.{name}")
         checks.integer(self.interrupt_after, "train.interrupt_after", low=0)
+        checks.choice(self.precision, "train.precision", PRECISIONS)
+        for name in ("compile", "activation_checkpointing", "data_on_device"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"train.{name}: expected true or false, got {getattr(self, name)!r}")
+
+    @property
+    def autocast_dtype(self) -> torch.dtype | None:
+        """The autocast dtype of ``precision`` (None: plain fp32)."""
+        return PRECISIONS[self.precision]
 
 
 @dataclass
@@ -149,6 +165,7 @@ class PretrainConfig(ExperimentConfig):
         if len(self.presets) != 1:
             raise ConfigError(f"env: pretraining takes one preset, got {self.env!r}")
         BC_LOSSES.check(self.loss, "loss")
+        world().share(self.optim.batch_size)
 
     @property
     def preset(self) -> Preset:

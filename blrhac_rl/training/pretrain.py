@@ -8,7 +8,9 @@ studies (Table 1, the adaptation study, reproduce) all pretrain through it, so t
 
 Randomness is counter-based: the batch and the dropout masks of step ``t`` come from streams named by
 (seed, t), so a run resumed from its ``last`` checkpoint replays exactly what the uninterrupted run would have
-done, and the loop stays a plain single-process loop that DDP could wrap.
+done. Under ``torchrun`` the same loop runs on every rank with the model under DDP
+(:mod:`~blrhac_rl.training.distributed`): each rank takes its share of the global batch of (seed, t), draws
+its dropout masks from (seed, t, rank), evaluates a share of the eval windows, and rank 0 alone writes.
 """
 
 from __future__ import annotations
@@ -24,32 +26,39 @@ from typing import Any, Callable
 
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
 from torchrl.objectives import LossModule
 
 from .. import checks, keys
 from ..checkpoint import load_checkpoint, load_model, model_signature, save_checkpoint
 from ..data import Dataset, generate_dataset, load_dataset
-from ..data.dataset import SplitData
+from ..data.dataset import WINDOW_FIELDS, SplitData
 from ..data.generate import expected_manifest
 from ..errors import ConfigError, OutDirError
 from ..locks import check_out_dir, hold_out_dir
 from ..data.sampler import make_replay_buffer
+from ..modules import set_activation_checkpointing
 from ..modules.model import PreferenceModel
 from ..modules.model import make_model as build_model
 from ..objectives.bc import BC_LOSSES
 from ..presets import Preset
 from ..progress import progress_bar
 from ..seeding import derive_seed, generator
-from .config import ExperimentConfig, PretrainConfig
+from . import distributed
+from .config import ExperimentConfig, LoggerConfig, PretrainConfig, TrainConfig
+from .distributed import World
 from .logger import Loggers
 
 
 # ---------------------------------------------------------------------------------------------- factories
-def make_dataset(cfg: ExperimentConfig, data_dir: str | Path, preset: Preset) -> Dataset:
+def make_dataset(cfg: ExperimentConfig, data_dir: str | Path, preset: Preset, where: World = World()) -> Dataset:
     """The dataset of ``preset`` at ``cfg.scale`` / ``cfg.seed`` in ``data_dir``: generated when missing, reused when
-    its manifest matches, refused (naming the field) when it was made with another preset, scale or seed."""
-    check_out_dir(data_dir, "data_dir")
-    generate_dataset(preset, cfg.scale, cfg.seed, data_dir, progress=cfg.progress)
+    its manifest matches, refused (naming the field) when it was made with another preset, scale or seed.
+    Under DDP rank 0 generates it while the others wait, then every rank opens it."""
+    if where.is_main:
+        check_out_dir(data_dir, "data_dir")
+        generate_dataset(preset, cfg.scale, cfg.seed, data_dir, progress=cfg.progress)
+    distributed.barrier(where)
     return load_dataset(data_dir, expected=expected_manifest(preset, cfg.scale, cfg.seed))
 
 
@@ -67,8 +76,23 @@ def make_optimizer(cfg: ExperimentConfig, model: torch.nn.Module) -> torch.optim
     return torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
 
 
-def make_logger(cfg: ExperimentConfig, log_dir: str | Path, run_name: str) -> Loggers:
-    return Loggers(cfg.logger, log_dir, run_name, config=_plain(cfg))
+def make_logger(cfg: ExperimentConfig, log_dir: str | Path, run_name: str, where: World = World()) -> Loggers:
+    """The run's loggers; under DDP only rank 0 logs (the others get none)."""
+    logger_cfg = cfg.logger if where.is_main else LoggerConfig(backends=[])
+    return Loggers(logger_cfg, log_dir, run_name, config=_plain(cfg))
+
+
+def make_train_module(model: PreferenceModel, train: TrainConfig, where: World, device: torch.device):
+    """What the loss runs in training: ``model``'s network under DDP (several ranks) and ``torch.compile``
+    (``train.compile``), with activation checkpointing as configured. Its parameters are ``model``'s, so the
+    optimiser, the evaluation and the checkpoints use ``model`` itself."""
+    set_activation_checkpointing(model, train.activation_checkpointing)
+    if not (where.distributed or train.compile):
+        return model
+    net = distributed.wrap(model.module, where, device)
+    if train.compile:
+        net = torch.compile(net)
+    return TensorDictModule(net, in_keys=model.in_keys, out_keys=model.out_keys)
 
 
 def _plain(cfg) -> dict[str, Any]:
@@ -82,15 +106,17 @@ RUN_CONFIG = "config.json"
 #: is recorded by content instead (``data``, a digest of the dataset's file hashes), so a resume may read the
 #: same data from another folder but never other data.
 FREE_FIELDS = ("out_dir", "data_dir", "device", "progress", "logger", "resume", "defaults", "hydra")
-FREE_TRAIN_FIELDS = ("interrupt_after", "log_interval")
+FREE_TRAIN_FIELDS = ("interrupt_after", "log_interval", "compile", "activation_checkpointing", "data_on_device")
 #: The one result field a resume may change: raising it extends a finished or interrupted run.
 EXTENSIBLE = "train.max_steps"
 
 
-def run_config(cfg: PretrainConfig) -> dict[str, Any]:
-    """The result-relevant fields of ``cfg`` as JSON primitives (the preset in full, every population field)."""
+def run_config(cfg: PretrainConfig, world_size: int = 1) -> dict[str, Any]:
+    """The result-relevant fields of ``cfg`` as JSON primitives (the preset in full, every population field), and
+    the world size (ranks draw their own dropout masks, so it is part of the result)."""
     fields = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in FREE_FIELDS}
     fields["env"] = cfg.preset
+    fields["world_size"] = world_size
     record = json.loads(json.dumps({k: _plain(v) if dataclasses.is_dataclass(v) else v for k, v in fields.items()}, default=str))
     for name in FREE_TRAIN_FIELDS:
         record["train"].pop(name, None)
@@ -141,9 +167,17 @@ def record_run(out_dir: Path, record: dict[str, Any], dataset: Dataset, resuming
 
 
 # ---------------------------------------------------------------------------------------------- step / eval
-def train_step(loss_module: LossModule, optimizer: torch.optim.Optimizer, batch: TensorDict, grad_clip: float) -> TensorDict:
-    """One optimiser step on ``batch``; returns the loss module's detached outputs."""
-    out = loss_module(batch)
+def train_step(
+    loss_module: LossModule,
+    optimizer: torch.optim.Optimizer,
+    batch: TensorDict,
+    grad_clip: float,
+    autocast: torch.dtype | None = None,
+) -> TensorDict:
+    """One optimiser step on ``batch`` (the forward under ``autocast`` when given, e.g. bf16); returns the loss
+    module's detached outputs."""
+    with torch.autocast(batch.device.type, dtype=autocast, enabled=autocast is not None):
+        out = loss_module(batch)
     optimizer.zero_grad(set_to_none=True)
     out["loss_bc"].backward()
     if grad_clip > 0:
@@ -153,17 +187,21 @@ def train_step(loss_module: LossModule, optimizer: torch.optim.Optimizer, batch:
 
 
 @torch.no_grad()
-def evaluate(model, split: SplitData, index: torch.Tensor, history: int, device, batch_size: int = 1024) -> float:
-    """Accuracy of the greedy (argmax) decision on fixed windows of ``split``; the model's mode is restored."""
+def evaluate(
+    model, split: SplitData, index: torch.Tensor, history: int, device, batch_size: int = 1024, where: World = World()
+) -> float:
+    """Accuracy of the greedy (argmax) decision on fixed windows of ``split``, in chunks of ``batch_size``; the
+    model's mode is restored. Under DDP each rank scores every N-th window and the counts are summed."""
     was_training = model.training
     model.eval()
-    correct = 0
-    for start in range(0, len(index), batch_size):
-        batch = split.windows(index[start : start + batch_size], history, cross_episode=True).to(device)
+    mine = index[where.rank :: where.world_size]
+    correct = torch.zeros((), dtype=torch.long, device=device)
+    for start in range(0, len(mine), batch_size):
+        batch = split.windows(mine[start : start + batch_size], history, cross_episode=True).to(device)
         logits = model(batch)[keys.LOGITS]
-        correct += int((logits.argmax(-1) == batch[keys.CORRECTION]).sum())
+        correct += (logits.argmax(-1) == batch[keys.CORRECTION]).sum()
     model.train(was_training)
-    return correct / len(index)
+    return int(distributed.all_sum(correct, where)) / len(index)
 
 
 def eval_indices(split: SplitData, cfg: ExperimentConfig) -> torch.Tensor:
@@ -211,31 +249,51 @@ def pretrain(cfg: PretrainConfig, score: Scorer | None = None) -> dict[str, Any]
     With ``score``, the best checkpoint is scored at the end and its rows go into ``metrics.json`` as
     ``zero_shot``. The run holds ``out_dir``'s lock throughout (a second run on it is refused) and records its
     result-relevant config in ``config.json`` at the first start; ``resume=true`` refuses any other config
-    (naming the fields) except a changed ``train.max_steps``, and refuses other data."""
+    (naming the fields) except a changed ``train.max_steps``, and refuses other data.
+
+    Under ``torchrun`` every rank calls this: it joins the process group (gloo on CPU, nccl on CUDA), rank 0
+    holds the lock and writes, and the others return ``{"rank": r}`` when training ends."""
+    where = distributed.world()
+    where.share(cfg.optim.batch_size)
+    if not where.is_main:
+        return _pretrain(cfg, score, where)
     check_out_dir(cfg.data_dir, "data_dir")
     with hold_out_dir(cfg.out_dir):
-        return _pretrain(cfg, score)
+        return _pretrain(cfg, score, where)
 
 
-def _pretrain(cfg: PretrainConfig, score: Scorer | None) -> dict[str, Any]:
-    preset, device, out_dir = cfg.preset, cfg.torch_device, Path(cfg.out_dir)
-    best_path, last_path = out_dir / "best.pt", out_dir / "last.pt"
-    if not cfg.resume and any(out_dir.glob("*.pt")):
+def _pretrain(cfg: PretrainConfig, score: Scorer | None, where: World) -> dict[str, Any]:
+    preset, out_dir = cfg.preset, Path(cfg.out_dir)
+    device = distributed.device_for(cfg.torch_device, where)
+    last_path = out_dir / "last.pt"
+    if where.is_main and not cfg.resume and any(out_dir.glob("*.pt")):
         raise OutDirError(
             f"out_dir: {out_dir} already holds checkpoints; pass resume=true to continue it or choose another out_dir"
         )
     resuming = cfg.resume and last_path.exists()
-    record = run_config(cfg)
+    record = run_config(cfg, where.world_size)
     if resuming:
         check_resume(out_dir, record)
     signature = model_signature(preset, cfg.model)
-    k, patience = cfg.model.history, cfg.train.patience
+    started = distributed.start(where, device)
+    try:
+        return _train(cfg, score, where, device, record, resuming, signature)
+    finally:
+        distributed.stop(started)
 
-    dataset = make_dataset(cfg, cfg.data_dir, preset)
-    buffer = make_replay_buffer(dataset["train"], cfg.optim.batch_size, k, cfg.seed)
+
+def _train(cfg, score, where: World, device, record, resuming: bool, signature: dict) -> dict[str, Any]:
+    preset, out_dir = cfg.preset, Path(cfg.out_dir)
+    best_path, last_path = out_dir / "best.pt", out_dir / "last.pt"
+    k, patience = cfg.model.history, cfg.train.patience
+    dataset = make_dataset(cfg, cfg.data_dir, preset, where)
+    buffer = make_replay_buffer(
+        dataset["train"], cfg.optim.batch_size, k, cfg.seed, rank=where.rank, world_size=where.world_size,
+        device=data_device(dataset["train"], device, cfg.train),
+    )
     eval_split, eval_index = dataset["eval"], eval_indices(dataset["eval"], cfg)
     model = make_model(cfg, preset, device)
-    loss_module = make_loss(cfg, model)
+    loss_module = make_loss(cfg, make_train_module(model, cfg.train, where, device))
     optimizer = make_optimizer(cfg, model)
     state = TrainState.load(last_path, signature, model, optimizer) if resuming else TrainState()
     if state.step > cfg.train.max_steps:
@@ -243,38 +301,45 @@ def _pretrain(cfg: PretrainConfig, score: Scorer | None) -> dict[str, Any]:
             f"train.max_steps: expected at least {state.step}, the step the run in {out_dir} already reached, "
             f"got {cfg.train.max_steps}"
         )
-    out_dir.mkdir(parents=True, exist_ok=True)
-    record_run(out_dir, record, dataset, resuming)
+    if where.is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        record_run(out_dir, record, dataset, resuming)
     buffer.sampler.set_step(state.step)  # the batch of step t depends on (seed, t) only: resume is exact
     run_name = f"pretrain-{preset.name}-{cfg.model.backbone}-{cfg.model.head}-seed{cfg.seed}"
-    logger = make_logger(cfg, out_dir, run_name)
+    logger = make_logger(cfg, out_dir, run_name, where)
+    save = where.is_main
 
     model.train()
     start = time.perf_counter() - state.elapsed
-    bar = progress_bar(cfg.progress, total=cfg.train.max_steps, initial=state.step, desc=run_name, unit="step")
+    bar = progress_bar(cfg.progress and save, total=cfg.train.max_steps, initial=state.step, desc=run_name, unit="step")
     while state.step < cfg.train.max_steps and state.since_best < patience:
-        batch = buffer.sample().to(device)
-        torch.manual_seed(derive_seed(cfg.seed, "dropout", state.step))
-        out = train_step(loss_module, optimizer, batch, cfg.optim.grad_clip)
+        batch = buffer.sample().to(device, non_blocking=True)
+        torch.manual_seed(dropout_seed(cfg.seed, state.step, where))
+        out = train_step(loss_module, optimizer, batch, cfg.optim.grad_clip, cfg.train.autocast_dtype)
         state.step += 1
         bar.update(1)
         if state.step % cfg.train.log_interval == 0:
-            logger.log_metrics({"train/loss": out["loss_bc"].item(), "train/accuracy": out["accuracy"].item()}, state.step)
+            loss, accuracy = (distributed.all_sum(torch.stack([out["loss_bc"], out["accuracy"]]), where) / where.world_size).tolist()
+            logger.log_metrics({"train/loss": loss, "train/accuracy": accuracy}, state.step)
         if state.step % cfg.train.eval_interval == 0 or state.step == cfg.train.max_steps:
-            accuracy = evaluate(model, eval_split, eval_index, k, device)
+            accuracy = evaluate(model, eval_split, eval_index, k, device, where=where)
             improved = state.record(accuracy)
             now = time.perf_counter() - start
             logger.log_metrics({"eval/accuracy": accuracy, "eval/best_accuracy": state.best, "time/train_s": now}, state.step)
             bar.set_postfix(eval_acc=f"{accuracy:.3f}", best=f"{state.best:.3f}")
-            if improved:
+            if improved and save:
                 save_checkpoint(best_path, {"signature": signature, "model": model.state_dict(), "step": state.step})
-            state.save(last_path, signature, model, optimizer, now)
+            if save:
+                state.save(last_path, signature, model, optimizer, now)
         interrupted = cfg.train.interrupt_after and cfg.train.interrupt_after <= state.step < cfg.train.max_steps
         if interrupted and state.since_best < patience:
             bar.close()
             logger.close()
             return {"interrupted_at": state.step}
     bar.close()
+    if not where.is_main:
+        logger.close()
+        return {"rank": where.rank, "steps": state.step}
 
     rows = []
     if score is not None:
@@ -287,10 +352,30 @@ def _pretrain(cfg: PretrainConfig, score: Scorer | None) -> dict[str, Any]:
         "best_eval_accuracy": state.best,
         "stopped_early": state.since_best >= patience,
         "train_seconds": time.perf_counter() - start,
+        "world_size": where.world_size,
         "zero_shot": rows,
     }
     _write_json(out_dir / "metrics.json", result)
     return result
+
+
+def dropout_seed(seed: int, step: int, where: World) -> int:
+    """The dropout stream of step ``step``: (seed, step) in one process, (seed, step, rank) under DDP, so the
+    ranks' shares draw independent masks."""
+    if where.distributed:
+        return derive_seed(seed, "dropout", step, where.rank)
+    return derive_seed(seed, "dropout", step)
+
+
+def data_device(split: SplitData, device: torch.device, train: TrainConfig) -> torch.device | None:
+    """Where the train split's window fields live: the GPU when training there, ``train.data_on_device`` is set
+    and they fit in half of its free memory (the paper-scale ``large`` split is ~1.5 GB); otherwise the CPU's
+    memory-mapped files (None)."""
+    if device.type != "cuda" or not train.data_on_device:
+        return None
+    need = sum(t.numel() * t.element_size() for t in split.flat.select(*WINDOW_FIELDS).values())
+    free, _ = torch.cuda.mem_get_info(device)
+    return device if need <= free // 2 else None
 
 
 def _write_json(path: Path, data: dict) -> None:

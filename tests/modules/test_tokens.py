@@ -83,6 +83,22 @@ def test_state_embedding_binds_contents_to_locations():
     assert not torch.allclose(phi.state(rack[:1], torch.tensor([[1, 0, 0]])), s[:1])
 
 
+def test_bound_bag_equals_the_explicit_product_and_its_gradient():
+    """The embedding_bag form of sum_l E[loc l] * E[content l] is the explicit product, value and gradient."""
+    torch.manual_seed(0)
+    phi = StepEmbedding((4, 6), 8)
+    rack = torch.randint(0, 5, (3, 7, 6))
+    bag = phi.bound_bag(rack)
+    emb = phi.embedding
+    explicit = (emb(phi.location_tokens) * emb(phi.vocab.content(rack))).sum(-2)
+    assert bag.shape == (3, 7, 8)
+    torch.testing.assert_close(bag, explicit)
+    weights = torch.randn_like(bag)
+    (grad_bag,) = torch.autograd.grad((bag * weights).sum(), emb.weight)
+    (grad_explicit,) = torch.autograd.grad((explicit * weights).sum(), emb.weight)
+    torch.testing.assert_close(grad_bag, grad_explicit)
+
+
 def test_step_embedding_gradients_reach_the_shared_table():
     phi = StepEmbedding((5, 5), 4)
     obj, corr, rack, remaining, valid = random_history(5, 5)

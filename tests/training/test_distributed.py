@@ -1,0 +1,119 @@
+"""Data-parallel pretraining under the real ``torchrun`` (gloo on CPU, 2 processes spawned by the test).
+
+The exactness oracle: 2 ranks x batch B/2 give the parameters of 1 process x batch B (allclose) and the same
+checkpoint (keys, signature, step), because every rank draws its share of the same global batch and DDP averages
+the shares' gradients. Dropout is off here: under DDP each rank draws its own masks from (seed, step, rank).
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from blrhac_rl.checkpoint import load_checkpoint
+
+ROOT = Path(__file__).resolve().parents[2]
+PRETRAIN = str(ROOT / "recipes" / "pretrain.py")
+TINY = [
+    "env=small", "scale=quick", "seed=3", "model.backbone=transformer", "model.head=prior", "model.head_dropout=0",
+    "model.d_model=16", "model.history=8", "optim.batch_size=32", "train.max_steps=6", "train.eval_interval=2",
+    "train.eval_windows=64", "train.log_interval=1", "logger.backends=[csv]", "progress=false",
+]
+
+
+def run(cmd, cwd, **extra_env):
+    env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1", **extra_env}
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
+
+
+def torchrun(nproc: int, *args, cwd):
+    return run([sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}", PRETRAIN, *args], cwd)
+
+
+def weights(path: Path) -> dict:
+    return load_checkpoint(path)
+
+
+def comparable(name: str, value: torch.Tensor) -> torch.Tensor:
+    """The parameter without the attention's key bias: softmax ignores a shift shared by every key, so that
+    bias's gradient is exactly zero in exact arithmetic; in floats it is rounding noise (~1e-9) that AdamW's
+    m / sqrt(v) scales up to lr-sized steps of random sign, in one process as in two. Everything else is compared."""
+    if name.endswith("attn.qkv.bias"):
+        q, _, v = value.chunk(3)
+        return torch.cat([q, v])
+    return value
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """One single-process run and one 2-rank torchrun run of the same config on the same data."""
+    tmp = tmp_path_factory.mktemp("ddp")
+    data = tmp / "data"
+    single = run([sys.executable, PRETRAIN, *TINY, f"data_dir={data}", f"out_dir={tmp / 'single'}"], tmp)
+    assert single.returncode == 0, single.stderr[-3000:]
+    ddp = torchrun(2, *TINY, f"data_dir={data}", f"out_dir={tmp / 'ddp'}", cwd=tmp)
+    assert ddp.returncode == 0, ddp.stderr[-3000:]
+    return tmp
+
+
+def test_two_ranks_with_half_batches_equal_one_process_with_the_whole_batch(runs):
+    single, ddp = weights(runs / "single" / "last.pt"), weights(runs / "ddp" / "last.pt")
+    assert single["signature"] == ddp["signature"] and single["step"] == ddp["step"] == 6
+    assert single["model"].keys() == ddp["model"].keys()  # the unwrapped model's keys: no "module." prefix
+    for name, value in single["model"].items():
+        torch.testing.assert_close(comparable(name, ddp["model"][name]), comparable(name, value), rtol=1e-5, atol=1e-6, msg=name)
+    # The optimiser states (AdamW moments) agree too: the same averaged gradient reached both.
+    for a, b in zip(single["optimizer"]["state"].values(), ddp["optimizer"]["state"].values()):
+        torch.testing.assert_close(a["exp_avg"], b["exp_avg"], rtol=1e-4, atol=1e-7)
+
+
+def test_rank_zero_alone_writes_into_the_one_out_dir(runs):
+    out = runs / "ddp"
+    metrics = json.loads((out / "metrics.json").read_text())
+    single = json.loads((runs / "single" / "metrics.json").read_text())
+    assert metrics["world_size"] == 2 and single["world_size"] == 1
+    assert metrics["best_eval_accuracy"] == pytest.approx(single["best_eval_accuracy"])  # eval shards summed
+    assert json.loads((out / "config.json").read_text())["world_size"] == 2
+    # One csv log (rank 0's), no per-rank folders, no lock left behind.
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == sorted(p.name for p in (runs / "single").iterdir() if p.is_dir())
+    assert not (runs / ".ddp.lock").exists()
+    logged = [p for p in out.rglob("*.csv")]
+    assert logged, "rank 0 logs csv metrics"
+
+
+def test_resume_under_torchrun_continues_exactly(runs):
+    out = runs / "resumed"
+    first = torchrun(2, *TINY, f"data_dir={runs / 'data'}", f"out_dir={out}", "train.interrupt_after=2", cwd=runs)
+    assert first.returncode == 0, first.stderr[-3000:]
+    assert load_checkpoint(out / "last.pt")["step"] == 2
+    second = torchrun(2, *TINY, f"data_dir={runs / 'data'}", f"out_dir={out}", "resume=true", cwd=runs)
+    assert second.returncode == 0, second.stderr[-3000:]
+    resumed, straight = weights(out / "last.pt"), weights(runs / "ddp" / "last.pt")
+    for name, value in straight["model"].items():
+        torch.testing.assert_close(resumed["model"][name], value, rtol=0, atol=0, msg=name)  # resume is exact
+    # A resume with another world size is another run: refused, naming the field.
+    third = run([sys.executable, PRETRAIN, *TINY, f"data_dir={runs / 'data'}", f"out_dir={out}", "resume=true",
+                 "train.max_steps=8"], runs)
+    assert third.returncode == 2 and "world_size: resume=true continues the run" in third.stderr
+
+
+def test_a_world_size_that_does_not_divide_the_batch_is_refused_before_any_work(tmp_path):
+    proc = run([sys.executable, PRETRAIN, *TINY, "optim.batch_size=33", f"data_dir={tmp_path / 'data'}",
+                f"out_dir={tmp_path / 'out'}"], tmp_path, RANK="0", WORLD_SIZE="2", LOCAL_RANK="0")
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1] == (
+        "error: optim.batch_size: the global batch 33 must be divisible by the world size 2 "
+        "(torchrun --nproc-per-node x --nnodes); choose a multiple of 2"
+    )
+    assert not (tmp_path / "data").exists() and not (tmp_path / "out").exists()
+
+
+def test_studies_refuse_torchrun_and_say_how(tmp_path):
+    proc = run([sys.executable, str(ROOT / "recipes" / "zero_shot.py"), "env=small", f"out_dir={tmp_path / 'zs'}"],
+               tmp_path, RANK="0", WORLD_SIZE="2", LOCAL_RANK="0")
+    assert proc.returncode == 2 and "torchrun: ZeroShotRecipe runs in one process" in proc.stderr
+    assert not (tmp_path / "zs").exists()
