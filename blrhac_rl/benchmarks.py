@@ -141,8 +141,6 @@ def training_benchmark(
     """Training samples/s per backbone (quick config), our data path (replay buffer + window sampler) vs a bare
     in-RAM PyTorch loop, and batch-1 decision latency. Data come from a real quick dataset generated into a temp
     dir; the two sides alternate step by step for ``steps * rounds`` steps each and report batch / median step time."""
-    import torch.nn.functional as F
-
     from .data import generate_dataset, load_dataset
     from .data.sampler import make_replay_buffer
     from .modules.model import ModelConfig, make_model
@@ -169,34 +167,7 @@ def training_benchmark(
                 out_td["loss_bc"].backward()
                 opt.step()
 
-            # The bare loop a PyTorch user would write: every field already a plain in-RAM tensor, windows by
-            # the same index arithmetic, the same model through forward_tensors, F.cross_entropy.
-            flat = {key: torch.as_tensor(split.flat.get(key)).long().clone() for key in
-                    (keys.OBJECT, keys.CORRECTION, keys.RACK, keys.REMAINING)}
-            n_block = split.horizon * split.num_episodes
-            offsets = torch.arange(k - 1, -1, -1)
-
-            def bare(step: int) -> None:
-                gen = generator(seed, "batch", step)
-                index = torch.randint(len(split), (batch_size,), generator=gen)
-                pos = index.unsqueeze(1) - offsets
-                valid = pos >= (index // n_block * n_block).unsqueeze(1)
-                pos = torch.where(valid, pos, index.unsqueeze(1))
-                h_obj = flat[keys.OBJECT][pos].masked_fill(~valid, -1)
-                h_corr = flat[keys.CORRECTION][pos].masked_fill(~valid, -1)
-                h_corr[:, -1] = -1
-                h_rack = flat[keys.RACK][pos].masked_fill(~valid.unsqueeze(-1), 0)
-                h_rem = flat[keys.REMAINING][pos].masked_fill(~valid.unsqueeze(-1), 0)
-                rack = flat[keys.RACK][index]
-                logits, _ = model.module(
-                    h_obj, h_corr, h_rack, h_rem, valid, flat[keys.OBJECT][index], rack == 0, rack,
-                    flat[keys.REMAINING][index],
-                )
-                target = flat[keys.CORRECTION][index]
-                nll = F.cross_entropy(logits.masked_fill(torch.isinf(logits), -1e9), target)
-                opt.zero_grad(set_to_none=True)
-                nll.backward()
-                opt.step()
+            bare = bare_step(split, model, opt, batch_size, k, seed)
 
             # Steps alternate between the two sides and each side's rate is batch / its median step time: a burst of
             # load on a shared machine then costs both sides a few steps, not one side a whole block.
@@ -219,6 +190,38 @@ def training_benchmark(
                 "decision_latency": _latency(lambda: model(window.clone()), warmup=10, repeats=200, no_grad=True),
             }
     return out
+
+
+def bare_step(split, model, optimizer, batch_size: int, k: int, seed: int):
+    """The training step a PyTorch user would write: every field already a plain in-RAM tensor, windows by the
+    same index arithmetic, the same network through its plain-tensor forward, ``F.cross_entropy``."""
+    import torch.nn.functional as F
+
+    flat = {key: torch.as_tensor(split.flat.get(key)).long().clone() for key in
+            (keys.OBJECT, keys.CORRECTION, keys.RACK, keys.REMAINING)}
+    n_block = split.horizon * split.num_episodes
+    offsets = torch.arange(k - 1, -1, -1)
+
+    def step(t: int) -> None:
+        index = torch.randint(len(split), (batch_size,), generator=generator(seed, "batch", t))
+        pos = index.unsqueeze(1) - offsets
+        valid = pos >= (index // n_block * n_block).unsqueeze(1)
+        pos = torch.where(valid, pos, index.unsqueeze(1))
+        h_obj = flat[keys.OBJECT][pos].masked_fill(~valid, -1)
+        h_corr = flat[keys.CORRECTION][pos].masked_fill(~valid, -1)
+        h_corr[:, -1] = -1
+        h_rack = flat[keys.RACK][pos].masked_fill(~valid.unsqueeze(-1), 0)
+        h_rem = flat[keys.REMAINING][pos].masked_fill(~valid.unsqueeze(-1), 0)
+        rack = flat[keys.RACK][index]
+        logits, _ = model.module(
+            h_obj, h_corr, h_rack, h_rem, valid, flat[keys.OBJECT][index], rack == 0, rack, flat[keys.REMAINING][index],
+        )
+        nll = F.cross_entropy(logits.masked_fill(torch.isinf(logits), -1e9), flat[keys.CORRECTION][index])
+        optimizer.zero_grad(set_to_none=True)
+        nll.backward()
+        optimizer.step()
+
+    return step
 
 
 def zero_shot_wall_time(env: str = "small", seed: int = 0) -> dict:
@@ -319,4 +322,121 @@ def adaptation_benchmark(preset: str = "large", people: int = 100, ot_people: in
         throughput["online_transformer"] / throughput["online_transformer_fused_attention"]
     )
     out["people"] = {"linear": people, "blrhac": people, "online_transformer": ot_people}
+    return out
+
+
+#: The authors' code (facebookresearch/blr-hac) at model=authors optim=authors on env large, measured on this kind
+#: of machine (2 CPU cores), as issue 10 reports it: the reference the targets are ratios of.
+AUTHORS_CODE = {"samples_per_s": 7.0, "peak_rss_gib": 22.5}
+#: Issue 10's targets at the authors' size on a 2-core CPU.
+SCALE_TARGETS = {"speedup_over_authors": 3.0, "peak_rss_mib": 2.3 * 1024, "mfu": 0.35}
+
+
+def matmul_peak_gflops(n: int = 2048, seconds: float = 2.0) -> float:
+    """This CPU's fp32 matmul rate (GFLOP/s) on an n x n product, at this process's thread count."""
+    import torch.utils.benchmark as tb
+
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    timer = tb.Timer("a @ b", globals={"a": a, "b": b}, num_threads=torch.get_num_threads())
+    return 2 * n**3 / timer.blocked_autorange(min_run_time=seconds).median / 1e9
+
+
+def _measured(cmd: list[str], threads: int, cwd: Path | None = None) -> dict:
+    """Run ``cmd`` in a fresh process with ``threads`` threads: its exit status, wall time and peak RSS (of the
+    largest process it started, e.g. a torchrun worker)."""
+    code = (
+        "import json, resource, subprocess, sys, time\n"
+        "t = time.perf_counter()\n"
+        "r = subprocess.run(sys.argv[1:], capture_output=True, text=True)\n"
+        "sys.stderr.write(r.stderr[-4000:] if r.returncode else '')\n"
+        "print(json.dumps({'rc': r.returncode, 'wall_s': time.perf_counter() - t, 'stdout': r.stdout[-2000:],\n"
+        "                  'peak_rss_mib': resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}))\n"
+    )
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "WANDB_MODE": "offline"}
+    proc = subprocess.run([sys.executable, "-c", code, *cmd], capture_output=True, text=True, env=env, cwd=cwd)
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    if result["rc"]:
+        raise RuntimeError(f"{' '.join(cmd[:4])} ... failed:\n{proc.stderr}")
+    return result
+
+
+def _logged_rate(out_dir: Path) -> float:
+    """Median ``time/samples_per_s`` over the run's logged steps after the first (which pays the warm-up)."""
+    (csv,) = out_dir.glob("*/scalars/time/samples_per_s.csv")
+    values = [float(line.split(",")[1]) for line in csv.read_text().split()[1:]]
+    return statistics.median(values)
+
+
+_BARE_RUN = """
+import json, resource, statistics, sys, time, torch
+from torch.utils.flop_counter import FlopCounterMode
+from blrhac_rl.benchmarks import bare_step
+from blrhac_rl.data import load_dataset
+from blrhac_rl.modules.model import AUTHORS, make_model
+from blrhac_rl.seeding import derive_seed
+data, steps, batch, seed = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+split = load_dataset(data)["train"]
+torch.manual_seed(derive_seed(seed, "init", AUTHORS.backbone, AUTHORS.head))
+model = make_model(sys.argv[5], AUTHORS)
+with torch.no_grad(), FlopCounterMode(display=False) as flops:
+    model(split.windows(torch.arange(batch), AUTHORS.history, cross_episode=True))
+forward_flops = flops.get_total_flops()
+model.train()
+opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
+step = bare_step(split, model, opt, batch, AUTHORS.history, seed)
+times = []
+for t in range(steps):
+    start = time.perf_counter(); step(t); times.append(time.perf_counter() - start)
+print(json.dumps({"samples_per_s": batch / statistics.median(times[1:]), "forward_flops": forward_flops,
+                  "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def scale_benchmark(preset: str = "large", steps: int = 4, seed: int = 0, threads: int | None = None) -> dict:
+    """Pretraining at the authors' size (``model=authors optim=authors``, batch 640) on this CPU, every figure
+    from one run: the recipe (``train.activation_checkpointing=true``: samples/s from its own step logs, its
+    peak RSS and wall time for a ``steps``-step run, end-of-run scoring included), a bare PyTorch loop of the
+    same model (samples/s, peak RSS), model FLOPs utilisation against a 2048^2 fp32 matmul measured here, the
+    authors' code (issue 10's figures), and DDP over 2 gloo processes at the same global batch vs 1 process."""
+    threads = threads or os.cpu_count() or 1
+    recipe = str(Path(__file__).resolve().parent.parent / "recipes" / "pretrain.py")
+    torch.set_num_threads(threads)
+    peak = matmul_peak_gflops()
+    out: dict = {"preset": preset, "steps": steps, "threads": threads, "matmul_peak_gflops": peak,
+                 "authors_code": AUTHORS_CODE, "targets": SCALE_TARGETS}
+    common = [f"env={preset}", "model=authors", "optim=authors", "scale=quick", f"seed={seed}", f"train.max_steps={steps}",
+              "train.log_interval=1", f"train.eval_interval={steps}", "train.patience=1000", "logger.backends=[csv]",
+              "progress=false", "device=cpu"]
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        data = tmp / "data"
+        _measured([sys.executable, "-c", f"from blrhac_rl.data import generate_dataset; "
+                   f"generate_dataset({preset!r}, 'quick', {seed}, {str(data)!r}, progress=False)"], threads)
+        ours = _measured([sys.executable, recipe, *common, "train.activation_checkpointing=true", f"data_dir={data}",
+                          f"out_dir={tmp / 'ours'}"], threads)
+        rate = _logged_rate(tmp / "ours")
+        out["ours"] = {"samples_per_s": rate, "peak_rss_mib": ours["peak_rss_mib"], "wall_s": ours["wall_s"],
+                       "fixed_s": ours["wall_s"] - steps * 640 / rate}
+        bare = json.loads(_measured([sys.executable, "-c", _BARE_RUN, str(data), str(steps), "640", str(seed), preset],
+                                    threads)["stdout"].strip().splitlines()[-1])
+        out["bare"] = bare
+        train_flops_per_sample = 3 * bare["forward_flops"] / 640
+        out["model_gflops_per_sample"] = train_flops_per_sample / 1e9
+        out["ours"]["mfu"] = rate * train_flops_per_sample / (peak * 1e9)
+        out["bare"]["mfu"] = bare["samples_per_s"] * train_flops_per_sample / (peak * 1e9)
+        out["speedup_over_authors"] = rate / AUTHORS_CODE["samples_per_s"]
+        out["rss_over_authors"] = ours["peak_rss_mib"] / (AUTHORS_CODE["peak_rss_gib"] * 1024)
+        out["ours_over_bare"] = rate / bare["samples_per_s"]
+        torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node=2", recipe]
+        ddp = _measured([*torchrun, *common, "train.activation_checkpointing=true", "score=false",
+                         f"data_dir={data}", f"out_dir={tmp / 'ddp'}"], max(1, threads // 2))
+        ddp_rate = _logged_rate(tmp / "ddp")
+        out["ddp"] = {"processes": 2, "threads_per_process": max(1, threads // 2), "samples_per_s": ddp_rate,
+                      "peak_rss_mib_per_process": ddp["peak_rss_mib"],
+                      "scaling_efficiency": ddp_rate / rate}
+    out["met"] = {
+        "speedup_over_authors": out["speedup_over_authors"] >= SCALE_TARGETS["speedup_over_authors"],
+        "peak_rss": out["ours"]["peak_rss_mib"] <= SCALE_TARGETS["peak_rss_mib"],
+        "mfu": out["ours"]["mfu"] >= SCALE_TARGETS["mfu"],
+    }
     return out

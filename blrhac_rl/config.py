@@ -62,6 +62,7 @@ class GenerateConfig:
 
 @dataclass
 class PretrainRecipe(PretrainConfig):
+    score: bool = True  #: score the best checkpoint on the test splits at the end (Table 1 rows in metrics.json)
     defaults: list[Any] = _defaults()
     hydra: Any = _hydra()
 

@@ -4,6 +4,7 @@
     python recipes/benchmark.py --sections env        # only the environment figures
     python recipes/benchmark.py --skip-paper          # skip the 25 M-step paper-scale generation
     python recipes/benchmark.py --sections training adaptation
+    python recipes/benchmark.py --sections scale      # the authors' model size: samples/s, peak RSS, MFU, DDP
 """
 
 import argparse
@@ -11,7 +12,7 @@ import json
 
 from blrhac_rl import benchmarks
 
-SECTIONS = ("env", "training", "adaptation", "zero_shot_wall")
+SECTIONS = ("env", "training", "adaptation", "zero_shot_wall", "scale")
 
 
 def main() -> None:
@@ -21,6 +22,8 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0, help="measuring time per throughput figure")
     parser.add_argument("--batch-size", type=int, default=8192, help="parallel episodes of the TorchRL path")
     parser.add_argument("--skip-paper", action="store_true", help="skip the paper-scale large generation")
+    parser.add_argument("--scale-preset", default="large", help="env of the authors-size training figures")
+    parser.add_argument("--scale-steps", type=int, default=4, help="training steps per run of the scale section")
     args = parser.parse_args()
 
     results = {"machine": benchmarks.machine()}
@@ -76,6 +79,21 @@ def main() -> None:
         wall = benchmarks.zero_shot_wall_time("small")
         print(f"recipes/zero_shot.py env=small scale=quick from scratch: {wall['wall_s']:.0f} s")
         results["zero_shot_wall"] = wall
+    if "scale" in args.sections:
+        scale = benchmarks.scale_benchmark(args.scale_preset, steps=args.scale_steps)
+        ours, bare, ddp, ref = scale["ours"], scale["bare"], scale["ddp"], scale["authors_code"]
+        print(f"authors-size pretraining ({scale['preset']}, batch 640, {scale['threads']} threads; "
+              f"fp32 matmul peak {scale['matmul_peak_gflops']:.0f} GFLOP/s, {scale['model_gflops_per_sample']:.2f} GFLOP per sample)")
+        print("                      samples/s   peak RSS MiB    MFU")
+        print(f"  ours (recipe)       {ours['samples_per_s']:>9.1f} {ours['peak_rss_mib']:>14,.0f} {100 * ours['mfu']:>5.0f}%"
+              f"   wall {ours['wall_s']:.0f} s for {scale['steps']} steps, fixed cost {ours['fixed_s']:.0f} s")
+        print(f"  bare PyTorch loop   {bare['samples_per_s']:>9.1f} {bare['peak_rss_mib']:>14,.0f} {100 * bare['mfu']:>5.0f}%")
+        print(f"  authors' code       {ref['samples_per_s']:>9.1f} {ref['peak_rss_gib'] * 1024:>14,.0f}")
+        print(f"  -> {scale['speedup_over_authors']:.1f}x the authors' samples/s (target >= 3x), "
+              f"{100 * scale['rss_over_authors']:.1f}% of their memory (target <= 10%), MFU target >= 35%: met {scale['met']}")
+        print(f"  DDP, 2 gloo processes x {ddp['threads_per_process']} thread: {ddp['samples_per_s']:.1f} samples/s, "
+              f"scaling efficiency {100 * ddp['scaling_efficiency']:.0f}% of 1 process x {scale['threads']} threads")
+        results["scale"] = scale
     print(f"wrote {benchmarks.write_json(results, args.out)}")
     print(json.dumps(results["machine"]))
 

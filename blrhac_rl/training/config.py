@@ -57,7 +57,7 @@ class TrainConfig:
     interrupt_after: int = 0  #: stop as if interrupted after this many steps (0 = never); resume=true continues
     precision: str = "fp32"  #: fp32, or bf16 (autocast of the forward pass; weights and optimiser stay fp32)
     compile: bool = False  #: run the model through torch.compile (inductor; needs a C++ compiler on CPU)
-    activation_checkpointing: bool = False  #: recompute transformer blocks in backward: ~10x less activation memory, ~1/3 more block FLOPs
+    activation_checkpointing: bool = False  #: recompute transformer blocks in backward and return freed memory to the OS: ~5x less peak RSS at the authors' size, ~1/3 more block FLOPs
     data_on_device: bool = True  #: on a GPU, copy the train split there once when it fits (windows gathered on the GPU)
 
     def __post_init__(self):

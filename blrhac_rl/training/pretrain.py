@@ -36,6 +36,7 @@ from ..data.dataset import WINDOW_FIELDS, SplitData
 from ..data.generate import expected_manifest
 from ..errors import ConfigError, OutDirError
 from ..locks import check_out_dir, hold_out_dir
+from ..memory import return_freed_memory
 from ..data.sampler import make_replay_buffer
 from ..modules import set_activation_checkpointing
 from ..modules.model import PreferenceModel
@@ -87,6 +88,8 @@ def make_train_module(model: PreferenceModel, train: TrainConfig, where: World, 
     (``train.compile``), with activation checkpointing as configured. Its parameters are ``model``'s, so the
     optimiser, the evaluation and the checkpoints use ``model`` itself."""
     set_activation_checkpointing(model, train.activation_checkpointing)
+    if train.activation_checkpointing:
+        return_freed_memory()
     if not (where.distributed or train.compile):
         return model
     net = distributed.wrap(model.module, where, device)
@@ -105,7 +108,7 @@ RUN_CONFIG = "config.json"
 #: Pretraining fields that do not change the result: where things go and how progress is shown. ``data_dir``
 #: is recorded by content instead (``data``, a digest of the dataset's file hashes), so a resume may read the
 #: same data from another folder but never other data.
-FREE_FIELDS = ("out_dir", "data_dir", "device", "progress", "logger", "resume", "defaults", "hydra")
+FREE_FIELDS = ("out_dir", "data_dir", "device", "progress", "logger", "resume", "score", "defaults", "hydra")
 FREE_TRAIN_FIELDS = ("interrupt_after", "log_interval", "compile", "activation_checkpointing", "data_on_device")
 #: The one result field a resume may change: raising it extends a finished or interrupted run.
 EXTENSIBLE = "train.max_steps"
@@ -176,7 +179,8 @@ def train_step(
 ) -> TensorDict:
     """One optimiser step on ``batch`` (the forward under ``autocast`` when given, e.g. bf16); returns the loss
     module's detached outputs."""
-    with torch.autocast(batch.device.type, dtype=autocast, enabled=autocast is not None):
+    device_type = next(loss_module.parameters()).device.type
+    with torch.autocast(device_type, dtype=autocast, enabled=autocast is not None):
         out = loss_module(batch)
     optimizer.zero_grad(set_to_none=True)
     out["loss_bc"].backward()
@@ -312,6 +316,7 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
     model.train()
     start = time.perf_counter() - state.elapsed
     bar = progress_bar(cfg.progress and save, total=cfg.train.max_steps, initial=state.step, desc=run_name, unit="step")
+    logged_at = (time.perf_counter(), state.step)  #: (time, step) of the last train/ log: samples/s in between
     while state.step < cfg.train.max_steps and state.since_best < patience:
         batch = buffer.sample().to(device, non_blocking=True)
         torch.manual_seed(dropout_seed(cfg.seed, state.step, where))
@@ -320,7 +325,10 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
         bar.update(1)
         if state.step % cfg.train.log_interval == 0:
             loss, accuracy = (distributed.all_sum(torch.stack([out["loss_bc"], out["accuracy"]]), where) / where.world_size).tolist()
-            logger.log_metrics({"train/loss": loss, "train/accuracy": accuracy}, state.step)
+            now, steps = time.perf_counter(), state.step - logged_at[1]
+            rate = steps * cfg.optim.batch_size / (now - logged_at[0])
+            logged_at = (now, state.step)
+            logger.log_metrics({"train/loss": loss, "train/accuracy": accuracy, "time/samples_per_s": rate}, state.step)
         if state.step % cfg.train.eval_interval == 0 or state.step == cfg.train.max_steps:
             accuracy = evaluate(model, eval_split, eval_index, k, device, where=where)
             improved = state.record(accuracy)

@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from blrhac_rl.checkpoint import load_checkpoint
+from parameters import assert_same_parameters
 
 ROOT = Path(__file__).resolve().parents[2]
 PRETRAIN = str(ROOT / "recipes" / "pretrain.py")
@@ -38,16 +39,6 @@ def weights(path: Path) -> dict:
     return load_checkpoint(path)
 
 
-def comparable(name: str, value: torch.Tensor) -> torch.Tensor:
-    """The parameter without the attention's key bias: softmax ignores a shift shared by every key, so that
-    bias's gradient is exactly zero in exact arithmetic; in floats it is rounding noise (~1e-9) that AdamW's
-    m / sqrt(v) scales up to lr-sized steps of random sign, in one process as in two. Everything else is compared."""
-    if name.endswith("attn.qkv.bias"):
-        q, _, v = value.chunk(3)
-        return torch.cat([q, v])
-    return value
-
-
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """One single-process run and one 2-rank torchrun run of the same config on the same data."""
@@ -64,8 +55,7 @@ def test_two_ranks_with_half_batches_equal_one_process_with_the_whole_batch(runs
     single, ddp = weights(runs / "single" / "last.pt"), weights(runs / "ddp" / "last.pt")
     assert single["signature"] == ddp["signature"] and single["step"] == ddp["step"] == 6
     assert single["model"].keys() == ddp["model"].keys()  # the unwrapped model's keys: no "module." prefix
-    for name, value in single["model"].items():
-        torch.testing.assert_close(comparable(name, ddp["model"][name]), comparable(name, value), rtol=1e-5, atol=1e-6, msg=name)
+    assert_same_parameters(ddp["model"], single["model"])
     # The optimiser states (AdamW moments) agree too: the same averaged gradient reached both.
     for a, b in zip(single["optimizer"]["state"].values(), ddp["optimizer"]["state"].values()):
         torch.testing.assert_close(a["exp_avg"], b["exp_avg"], rtol=1e-4, atol=1e-7)
