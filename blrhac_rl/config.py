@@ -1,32 +1,56 @@
 """The recipes' hydra configs: the library's typed configs plus hydra's defaults list and run settings,
 registered with the ConfigStore (YAML files would only set values). ``OmegaConf.to_object(cfg)`` gives the
 validated library config that the recipe passes whole; :func:`recipe` wraps every recipe main: validate
-everything, then hold the out_dir's lock for the run, and print our own errors as one line."""
+everything, then hold the out_dir's lock for the run, and print our own errors as one line.
+
+Sweeps (``--multirun``): hydra's sweep dir is ``results/sweeps/<recipe>-<time>`` (or ``hydra.sweep.dir``), each
+job's out_dir is its own folder there, named by the job's overrides (``hydra.sweep.subdir``), unless the command
+line sets ``out_dir``; the jobs of one sweep share a wandb group (the sweep dir's name), with the recipe as job
+type. ``hydra/launcher=submitit_local`` / ``submitit_slurm`` carry this project's resource defaults and need
+the ``cluster`` extra; ``+sweep=paper`` is the paper's sweep of the online learning rates (adapt.py).
+"""
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import functools
 import sys
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable
 
 from hydra.core.config_store import ConfigStore
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.plugins import Plugins
+from hydra.types import RunMode
 from omegaconf import OmegaConf
 
 from .data.generate import SCALES, expected_manifest
 from .errors import ConfigError
 from .locks import check_out_dir, hold_out_dir
 from .modules.model import AUTHORS, ModelConfig
-from .studies.config import AdaptConfig, ReproduceConfig, ZeroShotConfig
+from .studies.config import AdaptConfig, ReproduceConfig, SummarizeConfig, ZeroShotConfig
 from .studies.preflight import check_study
-from .training.config import AUTHORS_OPTIM, OptimConfig, PretrainConfig, resolve_device
+from .studies.sweep import check_sweep_dir
+from .agents.methods import ALPHA_SWEEP, OT_LR_SWEEP
+from .training.config import AUTHORS_OPTIM, LoggerConfig, OptimConfig, PretrainConfig, resolve_device
 from . import checks
 
 #: ``_self_`` first, so ``model=authors`` / ``optim=authors`` replace the dataclass defaults; then no hydra
 #: log/output folders: each recipe writes its own resolved config into its out_dir.
 GROUP_DEFAULTS = ["_self_", {"model": "small"}, {"optim": "default"}]
 QUIET = [{"override hydra/job_logging": "none"}, {"override hydra/hydra_logging": "none"}]
-HYDRA_SETTINGS = {"run": {"dir": "."}, "output_subdir": None, "job": {"chdir": False}}
+#: Overrides that never change a result, left out of a job's folder name.
+NOT_IN_JOB_NAMES = ["progress", "device", *(f"logger.{f.name}" for f in dataclasses.fields(LoggerConfig))]
+#: A sweep's jobs go under ``results/sweeps/<recipe>-<time>/``, each in a folder named by its overrides (stable
+#: across reruns of the same sweep, unlike the job number, so a rerun reuses finished jobs).
+HYDRA_SETTINGS = {
+    "run": {"dir": "."},
+    "sweep": {"dir": "results/sweeps/${hydra.job.name}-${now:%Y-%m-%d_%H-%M-%S}", "subdir": "${hydra.job.override_dirname}"},
+    "output_subdir": None,
+    "job": {"chdir": False, "config": {"override_dirname": {"exclude_keys": NOT_IN_JOB_NAMES}}},
+}
 
 
 def _defaults(groups: bool = True):
@@ -34,7 +58,35 @@ def _defaults(groups: bool = True):
 
 
 def _hydra():
-    return field(default_factory=lambda: dict(HYDRA_SETTINGS))
+    return field(default_factory=lambda: copy.deepcopy(HYDRA_SETTINGS))
+
+
+def _multirun() -> bool:
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+
+
+def job_dir(default: str) -> str:
+    """Resolver ``${job_dir:<default>}``: in a multirun, this job's own folder in the sweep dir (the sweep dir
+    itself never: a sweep without overrides names its job by number); otherwise ``default``."""
+    if not _multirun():
+        return default
+    hydra_cfg = HydraConfig.get()
+    return str(Path(hydra_cfg.sweep.dir) / (str(hydra_cfg.sweep.subdir or "") or f"job{hydra_cfg.job.num}"))
+
+
+def sweep_group() -> str | None:
+    """Resolver ``${sweep_group:}``: the sweep dir's name in a multirun (the wandb group of its jobs), else None."""
+    return Path(HydraConfig.get().sweep.dir).name if _multirun() else None
+
+
+def per_job(default: str) -> str:
+    """An out_dir default that becomes the job's own folder in a multirun (see :func:`job_dir`)."""
+    return f"${{job_dir:'{default}'}}"
+
+
+def _sweep_logger():
+    """The recipes' logger: a sweep's runs share one wandb group, each typed by its recipe (``hydra.job.name``)."""
+    return field(default_factory=lambda: LoggerConfig(group="${sweep_group:}", job_type="${hydra:job.name}"))
 
 
 @dataclass
@@ -60,18 +112,24 @@ class GenerateConfig:
 
 @dataclass
 class PretrainRecipe(PretrainConfig):
+    out_dir: str = per_job(PretrainConfig.out_dir)  #: checkpoints, metrics (a multirun: the job's folder)
+    logger: LoggerConfig = _sweep_logger()  #: wandb / csv / tensorboard
     defaults: list[Any] = _defaults()
     hydra: Any = _hydra()
 
 
 @dataclass
 class ZeroShotRecipe(ZeroShotConfig):
+    out_dir: str = per_job(ZeroShotConfig.out_dir)  #: per-env data/ and models/, the tables (a multirun: the job's folder)
+    logger: LoggerConfig = _sweep_logger()  #: wandb / csv / tensorboard
     defaults: list[Any] = _defaults()
     hydra: Any = _hydra()
 
 
 @dataclass
 class AdaptRecipe(AdaptConfig):
+    out_dir: str = per_job(AdaptConfig.out_dir)  #: per-env data/ and models/, tables, figures (a multirun: the job's folder)
+    logger: LoggerConfig = _sweep_logger()  #: wandb / csv / tensorboard
     defaults: list[Any] = _defaults()
     hydra: Any = _hydra()
 
@@ -83,15 +141,97 @@ def seed_tag(seed, seeds) -> str:
 
 @dataclass
 class ReproduceRecipe(ReproduceConfig):
-    out_dir: str = "results/reproduce-${env}-${scale}-${seed_tag:${seed},${seeds}}"  #: everything goes here
+    out_dir: str = per_job("results/reproduce-${env}-${scale}-${seed_tag:${seed},${seeds}}")  #: everything goes here
+    logger: LoggerConfig = _sweep_logger()  #: wandb / csv / tensorboard
     defaults: list[Any] = _defaults()
     hydra: Any = _hydra()
 
 
+#: ``pip install`` of what the submitit launchers need (the ``cluster`` extra of pyproject.toml).
+CLUSTER_FIX = 'pip install -e ".[cluster]"'
+#: The launchers of hydra-submitit-launcher, shipped with this project's defaults when it is installed.
+SUBMITIT_LAUNCHERS = ("submitit_local", "submitit_slurm")
+
+try:
+    from hydra_plugins.hydra_submitit_launcher.config import LocalQueueConf, SlurmQueueConf
+except ImportError:  # the cluster extra is not installed: check_launcher says so
+    LocalQueueConf = SlurmQueueConf = None
+
+if SlurmQueueConf is not None:
+
+    @dataclass
+    class SlurmLauncher(SlurmQueueConf):
+        """``hydra/launcher=submitit_slurm``: one SLURM job per sweep job, sized for paper-scale pretraining."""
+
+        gpus_per_node: int = 1  #: GPUs per job (device=auto then trains on CUDA)
+        cpus_per_task: int = 8  #: CPU cores per job (dataset generation, data loading)
+        mem_gb: int = 32  #: memory per job in GB (the paper-scale large train split is about 1.5 GB)
+        timeout_min: int = 720  #: wall-time limit per job in minutes
+        partition: str | None = None  #: SLURM partition (None: the cluster's default)
+
+    @dataclass
+    class LocalLauncher(LocalQueueConf):
+        """``hydra/launcher=submitit_local``: the sweep's jobs as parallel processes on this machine."""
+
+        gpus_per_node: int = 0  #: GPUs per job (0: the jobs see no GPU; 1 on a GPU machine)
+        timeout_min: int = 720  #: wall-time limit per job in minutes
+
+
+def check_launcher(argv: list[str]) -> None:
+    """Refuse ``hydra/launcher=submitit_*`` without the cluster extra, before hydra runs (its own error would not
+    name the fix)."""
+    for arg in argv:
+        group, _, name = arg.lstrip("+~").partition("=")
+        if group == "hydra/launcher" and name in SUBMITIT_LAUNCHERS and SlurmQueueConf is None:
+            raise ConfigError(
+                f"hydra/launcher: {name} needs the cluster extra (hydra-submitit-launcher), which is not installed; "
+                f"install it with {CLUSTER_FIX}"
+            )
+
+
+def _format_lr(lr: float) -> str:
+    return f"{lr:.0e}"
+
+
+#: ``+sweep=paper`` runs one job per entry (``+paper_trial=<name>``): the online rule's alpha for the linear
+#: methods, the Online Transformer's learning rate for it; each method only in the jobs that vary its own setting.
+PAPER_TRIALS = {
+    **{f"alpha{alpha:g}": {"methods": ["linear", "blrhac"], "lr": alpha} for alpha in ALPHA_SWEEP},
+    **{f"ot_lr{_format_lr(lr)}": {"methods": ["online_transformer"], "ot_lr": lr} for lr in OT_LR_SWEEP},
+}
+#: The paper's sweep: stationary protocol on the eval split (where settings are chosen, as for ``adapt.ot_lr``).
+PAPER_SWEEP = {
+    "setting": "stationary",
+    "adapt": {"splits": ["eval"]},
+    "hydra": {"sweeper": {"params": {"+paper_trial": ",".join(PAPER_TRIALS)}}},
+}
+
+
+@dataclass
+class SummarizeRecipe(SummarizeConfig):
+    defaults: list[Any] = _defaults(groups=False)
+    hydra: Any = _hydra()
+
+
 def register_configs() -> None:
-    if not OmegaConf.has_resolver("seed_tag"):
-        OmegaConf.register_new_resolver("seed_tag", seed_tag)
+    """Register the recipes' configs with hydra's ConfigStore (and refuse a launcher that is not installed)."""
+    try:
+        check_launcher(sys.argv[1:])
+    except ConfigError as err:
+        fail(err)
+    for name, resolver in (("seed_tag", seed_tag), ("job_dir", job_dir), ("sweep_group", sweep_group)):
+        if not OmegaConf.has_resolver(name):
+            OmegaConf.register_new_resolver(name, resolver)
     cs = ConfigStore.instance()
+    if SlurmQueueConf is not None:
+        # hydra's plugin scan re-runs the plugin's config module (storing its own launcher configs): scan now,
+        # then store ours under the same names, so ours win
+        Plugins.instance()
+        cs.store(group="hydra/launcher", name="submitit_slurm", node=SlurmLauncher, provider="blrhac_rl")
+        cs.store(group="hydra/launcher", name="submitit_local", node=LocalLauncher, provider="blrhac_rl")
+    cs.store(group="sweep", name="paper", node=PAPER_SWEEP, package="_global_")
+    for name, adapt in PAPER_TRIALS.items():
+        cs.store(group="paper_trial", name=name, node={"adapt": adapt}, package="_global_")
     cs.store(name="generate", node=GenerateConfig)
     cs.store(group="model", name="small", node=ModelConfig)
     cs.store(group="model", name="authors", node=AUTHORS)
@@ -101,6 +241,7 @@ def register_configs() -> None:
     cs.store(name="zero_shot", node=ZeroShotRecipe)
     cs.store(name="adapt", node=AdaptRecipe)
     cs.store(name="reproduce", node=ReproduceRecipe)
+    cs.store(name="summarize", node=SummarizeRecipe)
 
 
 def check_recipe(config) -> None:
@@ -112,6 +253,8 @@ def check_recipe(config) -> None:
         check_out_dir(config.out_dir)
         check_out_dir(config.data_dir, "data_dir")
         expected_manifest(config.preset, config.scale, config.seed)
+    elif isinstance(config, SummarizeConfig):
+        check_sweep_dir(config.sweep_dir)
     else:
         check_study(config)
 

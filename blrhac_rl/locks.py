@@ -6,7 +6,9 @@ non-empty and survives the atomic rename a dataset is finished with. A second ru
 name. A lock is *stale* when its host is this host and its PID no longer runs; it is then taken over, with a
 message. A lock of another host is never taken over (its PID cannot be checked from here): the message names
 the file to remove once that run is known to be gone. Locks are re-entrant within one process, so a recipe
-can hold its out_dir while the library functions it calls lock the same directory again.
+can hold its out_dir while the library functions it calls lock the same directory again. A caller that
+only needs what the holder is making (a dataset: the jobs of a sweep share one) may wait for the lock instead,
+for a bounded time.
 """
 
 from __future__ import annotations
@@ -69,28 +71,42 @@ def _describe(holder: dict) -> str:
     return f"PID {holder['pid']} on host {holder['host']!r} (since {holder.get('started', '?')})"
 
 
-def _acquire(out_dir: Path, field: str) -> Path:
+#: Seconds between two looks at a lock being waited for.
+POLL_S = 1.0
+
+
+def _acquire(out_dir: Path, field: str, wait: float = 0.0) -> Path:
     path = lock_path(out_dir)
     path.parent.mkdir(parents=True, exist_ok=True)
     me = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
           "argv": sys.argv}
-    for _ in range(3):
+    deadline, takeovers, waited = time.monotonic() + wait, 0, False
+    while takeovers < 3:
         try:
             fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
         except FileExistsError:
             holder = _holder(path)
+            if holder is not None and holder["host"] == me["host"] and not pid_running(holder["pid"]):
+                _take_over(path, holder, out_dir)
+                takeovers += 1
+                continue
+            if time.monotonic() < deadline:
+                if not waited:
+                    who = _describe(holder) if holder is not None else f"the writer of {path}"
+                    print(f"waiting up to {wait:.0f} s for {out_dir}: in use by {who}", file=sys.stderr)
+                    waited = True
+                time.sleep(POLL_S)
+                continue
+            after = f" (waited {wait:.0f} s)" if wait else ""
             if holder is None:
                 raise OutDirError(
                     f"{field}: {out_dir} is locked by {path}, which names no holder (being written, or left by a "
-                    "crash); remove that file once no run uses the out_dir"
+                    f"crash){after}; remove that file once no run uses the out_dir"
                 ) from None
-            if holder["host"] != me["host"] or pid_running(holder["pid"]):
-                raise OutDirError(
-                    f"{field}: {out_dir} is in use by another run, {_describe(holder)}; wait for it to finish or "
-                    f"choose another out_dir (if that run is gone, remove {path})"
-                ) from None
-            _take_over(path, holder, out_dir)
-            continue
+            raise OutDirError(
+                f"{field}: {out_dir} is in use by another run, {_describe(holder)}{after}; wait for it to finish or "
+                f"choose another out_dir (if that run is gone, remove {path})"
+            ) from None
         with os.fdopen(fd, "w") as f:
             json.dump(me, f)
         return path
@@ -121,8 +137,9 @@ def _release(path: Path) -> None:
 
 
 @contextlib.contextmanager
-def hold_out_dir(out_dir: str | Path, field: str = "out_dir") -> Iterator[Path]:
-    """Hold the lock of ``out_dir`` for the ``with`` block; refuse with a message naming the current holder."""
+def hold_out_dir(out_dir: str | Path, field: str = "out_dir", wait: float = 0.0) -> Iterator[Path]:
+    """Hold the lock of ``out_dir`` for the ``with`` block; refuse with a message naming the current holder, or,
+    with ``wait`` seconds, first wait (saying for whom) until the holder lets go."""
     out_dir = check_out_dir(out_dir, field).absolute()
     if _HELD.get(out_dir):
         _HELD[out_dir] += 1
@@ -131,7 +148,7 @@ def hold_out_dir(out_dir: str | Path, field: str = "out_dir") -> Iterator[Path]:
         finally:
             _HELD[out_dir] -= 1
         return
-    path = _acquire(out_dir, field)
+    path = _acquire(out_dir, field, wait)
     _HELD[out_dir] = 1
     try:
         yield out_dir

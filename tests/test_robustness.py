@@ -142,7 +142,7 @@ def test_2_a_lock_of_another_host_is_never_taken_over(tmp_path):
     out = tmp_path / "out"
     lock_path(out).write_text(json.dumps({"pid": dead_pid(), "host": "elsewhere", "started": "earlier"}))
     with pytest.raises(OutDirError, match=f"host 'elsewhere'.*remove {lock_path(out)}"):
-        generate_dataset("small", TINY, 0, out, progress=False)
+        generate_dataset("small", TINY, 0, out, progress=False, wait_s=0)
 
 
 # ---------------------------------------------------------------------------------------------- 3. resume

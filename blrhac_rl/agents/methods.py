@@ -41,6 +41,8 @@ from .online_transformer import OnlineTransformerAgent
 
 #: the paper's sweep of the Online Transformer's SGD learning rate
 OT_LR_SWEEP = (1e-2, 1e-3, 1e-4, 1e-5)
+#: the paper's sweep of the online rule's learning rate alpha (Linear and BLR-HAC)
+ALPHA_SWEEP = (1.0, 5.0, 10.0)
 
 
 @dataclass

@@ -138,6 +138,11 @@ def _existing(out_dir: Path, expected: dict) -> bool:
     return False
 
 
+#: How long a run waits for another live run generating the same dataset (the jobs of a sweep share it), then
+#: reuses it; a paper-scale ``large`` dataset takes well under this.
+GENERATION_WAIT_S = 4 * 3600
+
+
 def generate_dataset(
     preset: str | Preset,
     scale: str | DatasetScale,
@@ -146,11 +151,13 @@ def generate_dataset(
     chunk_size: int = 8192,
     device: str | torch.device = "cpu",
     progress: bool = True,
+    wait_s: float = GENERATION_WAIT_S,
 ) -> Path:
     """Write the demonstration dataset of ``preset`` at ``scale`` to ``out_dir`` and return it.
 
     An existing dataset with the same config is reused as it is; one with another config is refused, naming the
-    differing field. Writing holds ``out_dir``'s lock (:mod:`blrhac_rl.locks`: a second run is refused), first
+    differing field. Writing holds ``out_dir``'s lock (:mod:`blrhac_rl.locks`: a second run waits for the first,
+    up to ``wait_s`` seconds, then reuses its dataset), first
     removes the temp folders of killed runs, and goes into a temporary sibling directory renamed into place at
     the end, so ``out_dir`` only ever holds a complete dataset. Same seed and config give byte-identical data
     files.
@@ -164,7 +171,7 @@ def generate_dataset(
     out_dir = check_out_dir(out_dir)
     if _existing(out_dir, expected):  # a complete dataset is immutable: reading it needs no lock
         return out_dir
-    with hold_out_dir(out_dir):
+    with hold_out_dir(out_dir, wait=wait_s):
         if _existing(out_dir, expected):  # another run finished it while we waited for the lock
             return out_dir
         if out_dir.exists():

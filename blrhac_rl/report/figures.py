@@ -47,10 +47,10 @@ def adaptation_figure(
     rows: Sequence[dict], setting: str, path: str | Path, switch_after: int | None = None, title: str = ""
 ) -> Path:
     """Accuracy vs scored episode (1..E; warm-up episodes <= 0 are left out) for every method; rows = splits
-    (test, test_far), columns = envs."""
+    (eval, test, test_far), columns = envs."""
     rows = [r for r in rows if r["setting"] == setting and int(r["episode"]) >= 1]
     envs = list(dict.fromkeys(r["env"] for r in rows))
-    splits = [s for s in ("test", "test_far") if any(r["split"] == s for r in rows)]
+    splits = [s for s in ("eval", "test", "test_far") if any(r["split"] == s for r in rows)]
     fig, axes = plt.subplots(len(splits), len(envs), figsize=(4.2 * len(envs), 3.2 * len(splits)), squeeze=False, sharey=True)
     for i, split in enumerate(splits):
         for j, env in enumerate(envs):

@@ -25,11 +25,10 @@ from ..training.logger import Loggers
 from ..training.pretrain import make_dataset
 from . import layout
 from .accounting import COMPUTE_COLUMNS, compute_row
-from .config import AdaptConfig
+from .config import SWEEP_SPLIT, AdaptConfig
 from .table1 import pretrain_config, train_or_reuse
 
 SWEEP_COLUMNS = ("env", "ot_lr", "accuracy", "people", "episodes", "chosen")
-SWEEP_SPLIT = "eval"
 
 
 def pretrain_needed(cfg: AdaptConfig, preset) -> dict[str, Path]:
@@ -67,9 +66,15 @@ def choose_ot_lr(cfg: AdaptConfig, preset, population, checkpoints) -> tuple[flo
         scored = result.accuracy[:, protocol.warmup_episodes:]
         rows.append({"env": preset.name, "ot_lr": lr, "accuracy": float(scored.mean()), "people": people,
                      "episodes": protocol.episodes, "chosen": False})
-    best = max(rows, key=lambda r: (r["accuracy"], r["ot_lr"]))
+    best = choose_on_eval(rows, lambda r: r["ot_lr"])
     best["chosen"] = True
     return best["ot_lr"], rows
+
+
+def choose_on_eval(candidates, setting):
+    """The candidate with the highest eval-split ``accuracy``; ties go to the larger ``setting(candidate)`` (the
+    larger learning rate). The one rule behind the ot_lr choice and a sweep summary's best per method."""
+    return max(candidates, key=lambda c: (c["accuracy"], setting(c)))
 
 
 def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from .. import checks
 from ..agents.methods import METHODS, AgentParams
@@ -10,7 +12,10 @@ from ..evaluation.adaptation import SETTINGS, SWITCHES, Protocol, check_protocol
 from ..evaluation.zero_shot import TEST_SPLITS
 from ..modules.backbones import BACKBONES
 from ..modules.heads import HEADS
-from ..training.config import ExperimentConfig
+from ..training.config import ExperimentConfig, LoggerConfig
+
+#: The split on which settings are chosen (the Online Transformer's lr, a sweep's best per method): never a test split.
+SWEEP_SPLIT = "eval"
 
 
 @dataclass
@@ -26,7 +31,7 @@ class AdaptParams(AgentParams):
     switch: str = "random"  #: nonstationary partners: random (a derangement of the split) or cross_mode
     seeds: int = 1  #: protocol seeds, each a stream named ("protocol", k) under seed; >= 2 adds CIs over seeds
     num_people: int = 100  #: test people per split (at most the split's size)
-    splits: list[str] = field(default_factory=lambda: list(TEST_SPLITS))  #: splits to run
+    splits: list[str] = field(default_factory=lambda: list(TEST_SPLITS))  #: splits to run (test, test_far; eval for sweeps that choose settings)
     sweep_people: int = 25  #: eval-split people per learning rate when ot_lr is chosen by the sweep
 
     def __post_init__(self):
@@ -41,7 +46,7 @@ class AdaptParams(AgentParams):
         for name in ("seeds", "num_people", "sweep_people"):
             checks.positive_int(getattr(self, name), f"adapt.{name}")
         for split in self.splits:
-            checks.choice(split, "adapt.splits", TEST_SPLITS)
+            checks.choice(split, "adapt.splits", [*TEST_SPLITS, SWEEP_SPLIT])
         if self.switch == "cross_mode" and "test_far" in self.splits:
             raise ValueError(
                 "adapt.switch: cross_mode needs people of at least 2 modes in every split, but test_far holds the "
@@ -111,3 +116,25 @@ class ReproduceConfig(ZeroShotConfig):
             if repeated:
                 raise ValueError(f"seeds: expected distinct seeds, got {repeated} more than once in {seeds}")
             self.seeds = seeds
+
+
+@dataclass
+class SummarizeConfig:
+    """recipes/summarize.py: one summary (summary.csv, summary.md, summary.png) of a multirun's jobs."""
+
+    sweep_dir: str = ""  #: the folder a --multirun run wrote (hydra.sweep.dir)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)  #: where the summary table goes (wandb: the sweep's group)
+
+    def __post_init__(self):
+        if not str(self.sweep_dir):
+            raise ValueError("sweep_dir: expected the folder of a --multirun run, e.g. sweep_dir=results/sweeps/adapt-<time>")
+
+    @property
+    def out_dir(self) -> str:
+        """What the summary writes into (and the recipe holds): the sweep dir."""
+        return self.sweep_dir
+
+    def logger_for(self, sweep_dir: Path) -> LoggerConfig:
+        """The logger with the sweep's wandb group (the sweep dir's name) and job type unless configured."""
+        return dataclasses.replace(self.logger, group=self.logger.group or Path(sweep_dir).name,
+                                   job_type=self.logger.job_type or "summarize")

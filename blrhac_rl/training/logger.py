@@ -26,7 +26,7 @@ class Loggers:
                 if cfg.wandb_mode == "disabled":
                     continue
                 os.environ.setdefault("WANDB_SILENT", "true")
-                extra = {"group": cfg.group} if cfg.group else {}
+                extra = {k: v for k, v in (("group", cfg.group), ("job_type", cfg.job_type)) if v}
                 logger = get_logger(
                     "wandb",
                     logger_name=str(cfg.wandb_dir or self.log_dir),
