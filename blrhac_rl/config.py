@@ -79,14 +79,19 @@ def sweep_group() -> str | None:
     return Path(HydraConfig.get().sweep.dir).name if _multirun() else None
 
 
+def recipe_name() -> str | None:
+    """Resolver ``${recipe_name:}``: the running recipe (``hydra.job.name``, e.g. ``pretrain``); None outside one."""
+    return HydraConfig.get().job.name if HydraConfig.initialized() else None
+
+
 def per_job(default: str) -> str:
     """An out_dir default that becomes the job's own folder in a multirun (see :func:`job_dir`)."""
     return f"${{job_dir:'{default}'}}"
 
 
 def _sweep_logger():
-    """The recipes' logger: a sweep's runs share one wandb group, each typed by its recipe (``hydra.job.name``)."""
-    return field(default_factory=lambda: LoggerConfig(group="${sweep_group:}", job_type="${hydra:job.name}"))
+    """The recipes' logger: a sweep's runs share one wandb group, each typed by its recipe."""
+    return field(default_factory=lambda: LoggerConfig(group="${sweep_group:}", job_type="${recipe_name:}"))
 
 
 @dataclass
@@ -219,7 +224,7 @@ def register_configs() -> None:
         check_launcher(sys.argv[1:])
     except ConfigError as err:
         fail(err)
-    for name, resolver in (("seed_tag", seed_tag), ("job_dir", job_dir), ("sweep_group", sweep_group)):
+    for name, resolver in (("seed_tag", seed_tag), ("job_dir", job_dir), ("sweep_group", sweep_group), ("recipe_name", recipe_name)):
         if not OmegaConf.has_resolver(name):
             OmegaConf.register_new_resolver(name, resolver)
     cs = ConfigStore.instance()

@@ -1,0 +1,194 @@
+"""Sweeps: real hydra multiruns (basic and submitit_local launchers), the paper's sweep, summarize.py, wandb groups."""
+
+import json
+import os
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from blrhac_rl.agents.methods import ALPHA_SWEEP, OT_LR_SWEEP
+from blrhac_rl.data.generate import generate_dataset
+from blrhac_rl.errors import OutDirError
+from blrhac_rl.locks import hold_out_dir, lock_path
+from blrhac_rl.report.tables import read_csv
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ["train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "progress=false"]
+TINY_ADAPT = ["env=small", "adapt.num_people=4", "adapt.episodes=2", "adapt.switch_episode=1", *TINY]
+CSV = "logger.backends=[csv]"
+WANDB = ["logger.backends=[wandb,csv]", "logger.log_env_packages=false"]
+
+
+def run(recipe, *args, cwd, python=(sys.executable,)):
+    env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1"}
+    return subprocess.run([*python, str(ROOT / "recipes" / recipe), *args], capture_output=True, text=True, env=env, cwd=cwd)
+
+
+def ok(proc):
+    assert proc.returncode == 0, (proc.stdout[-2000:], proc.stderr[-3000:])
+    return proc
+
+
+def one_line_error(proc) -> str:
+    assert proc.returncode == 2, (proc.stdout[-1000:], proc.stderr[-2000:])
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    return lines[0]
+
+
+def jobs_of(sweep: Path) -> dict[str, Path]:
+    return {p.parent.name: p.parent for p in sweep.glob("*/config.json")}
+
+
+def wandb_run(run_dir: Path):
+    """The run record (group, job type) of an offline wandb run, read from its ``run-*.wandb`` log (LevelDB log
+    format: 32 KiB blocks of chunks with a 7-byte header; a 7-byte W&B header first)."""
+    from wandb.proto import wandb_internal_pb2
+
+    (path,) = run_dir.glob("run-*.wandb")
+    data, pos, block, record = path.read_bytes(), 7, 32768, b""
+    while pos + 7 <= len(data):
+        if block - pos % block < 7:
+            pos += block - pos % block
+            continue
+        _, length, kind = struct.unpack("<IHB", data[pos : pos + 7])
+        record += data[pos + 7 : pos + 7 + length]
+        pos += 7 + length
+        if kind in (1, 4):  # a full record, or the last chunk of one
+            parsed = wandb_internal_pb2.Record()
+            parsed.ParseFromString(record)
+            if parsed.WhichOneof("record_type") == "run":
+                return parsed.run
+            record = b""
+    raise AssertionError(f"no run record in {path}")
+
+
+def test_pretrain_multirun_gives_each_job_its_out_dir_one_wandb_group_and_summarize_collects_it(tmp_path):
+    ok(run("pretrain.py", "--multirun", "seed=0", "optim.lr=1e-3,1e-4", *TINY, *WANDB, cwd=tmp_path))
+    (sweep,) = (tmp_path / "results" / "sweeps").glob("pretrain-*")  # the default sweep dir
+    jobs = jobs_of(sweep)
+    assert set(jobs) == {f"optim.lr={lr},seed=0,train.eval_interval=10,train.eval_windows=64,train.max_steps=10"
+                         for lr in ("0.001", "0.0001")}  # named by the result fields only (not progress, logger)
+    lrs = set()
+    for job in jobs.values():
+        assert (job / "best.pt").is_file() and (job / "metrics.json").is_file()
+        lrs.add(json.loads((job / "config.json").read_text())["optim"]["lr"])
+        (run_dir,) = (job / "wandb").glob("offline-run-*")
+        record = wandb_run(run_dir)
+        assert (record.run_group, record.job_type) == (sweep.name, "pretrain")
+    assert lrs == {1e-3, 1e-4}
+    assert [p.parent.name for p in (tmp_path / "results").glob("*/data/manifest.json")] == ["data"]  # one dataset, shared
+
+    proc = ok(run("summarize.py", f"sweep_dir={sweep}", *WANDB, cwd=tmp_path))
+    rows = read_csv(sweep / "summary.csv")
+    assert sorted(float(r["optim.lr"]) for r in rows) == [1e-4, 1e-3]
+    accuracy = {r["optim.lr"]: float(json.loads((sweep / r["job"] / "metrics.json").read_text())["best_eval_accuracy"]) for r in rows}
+    assert {r["optim.lr"]: float(r["accuracy"]) for r in rows} == accuracy
+    best = max(accuracy, key=lambda lr: (accuracy[lr], float(lr)))
+    assert [r["optim.lr"] for r in rows if r["chosen"] == "True"] == [best]
+    md = (sweep / "summary.md").read_text()
+    assert "2 finished jobs of `recipes/pretrain.py`; swept: `optim.lr`." in md
+    assert f"| small | pretrain | transformer-prior | optim.lr={float(best):g} |" in md
+    assert (sweep / "summary.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert f"wrote {sweep}/summary.csv, {sweep}/summary.md, {sweep}/summary.png" in proc.stdout
+    (run_dir,) = (sweep / "wandb").glob("offline-run-*")
+    record = wandb_run(run_dir)
+    assert (record.run_group, record.job_type) == (sweep.name, "summarize")
+
+
+def test_submitit_local_runs_a_two_job_sweep_over_one_dataset(tmp_path):
+    sweep = tmp_path / "sweep"
+    ok(run("pretrain.py", "--multirun", "hydra/launcher=submitit_local", f"hydra.sweep.dir={sweep}", "seed=1",
+           "optim.lr=1e-3,1e-4", *TINY, CSV, cwd=tmp_path))
+    jobs = jobs_of(sweep)
+    assert len(jobs) == 2
+    for job in jobs.values():
+        metrics = json.loads((job / "metrics.json").read_text())
+        assert metrics["steps"] == 10 and (job / "best.pt").is_file()
+    assert len(list((sweep / ".submitit").glob("*/*_result.pkl"))) == 2  # the jobs ran under submitit
+    assert (tmp_path / "results" / "small-quick-seed1" / "data" / "manifest.json").is_file()
+    assert not list(tmp_path.rglob(".*.lock"))
+
+
+def test_a_run_waits_for_the_live_run_generating_the_same_dataset_then_reuses_it(tmp_path, capfd):
+    data = tmp_path / "data"
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import sys, time; from blrhac_rl.locks import hold_out_dir\n"
+        f"with hold_out_dir({str(data)!r}):\n    print('held', flush=True); time.sleep(3)"
+    )], stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert holder.stdout.readline() == "held\n"
+    with pytest.raises(OutDirError, match=rf"in use by another run, PID {holder.pid} .*\(waited 1 s\)"):
+        generate_dataset("small", "quick", 0, data, progress=False, wait_s=1)
+    start = time.monotonic()
+    generate_dataset("small", "quick", 0, data, progress=False, wait_s=60)
+    assert time.monotonic() - start < 30 and (data / "manifest.json").is_file()
+    assert holder.wait() == 0
+    assert f"waiting up to 60 s for {data}: in use by PID {holder.pid}" in capfd.readouterr().err
+    assert not lock_path(data).exists()
+
+
+def test_the_paper_sweep_chooses_alpha_and_the_ot_lr_per_method_on_eval(tmp_path):
+    sweep = tmp_path / "paper"
+    ok(run("adapt.py", "--multirun", "+sweep=paper", f"hydra.sweep.dir={sweep}", *TINY_ADAPT, CSV, cwd=tmp_path))
+    jobs = jobs_of(sweep)
+    trials = {name.split(",")[0].removeprefix("+paper_trial=") for name in jobs}
+    assert trials == {f"alpha{a:g}" for a in ALPHA_SWEEP} | {f"ot_lr{lr:.0e}" for lr in OT_LR_SWEEP}
+    scored = {}
+    for name, job in jobs.items():
+        config = json.loads((job / "config.json").read_text())
+        rows = read_csv(job / "adaptation.csv")
+        assert {(r["split"], r["setting"]) for r in rows} == {("eval", "stationary")}  # never a test split
+        for method in {r["method"] for r in rows}:
+            acc = [float(r["accuracy"]) for r in rows if r["method"] == method and int(r["episode"]) >= 1]
+            value = config["adapt"]["ot_lr" if method == "online_transformer" else "lr"]
+            scored.setdefault(method, {})[value] = sum(acc) / len(acc)
+    assert {m: sorted(v) for m, v in scored.items()} == {
+        "linear": sorted(ALPHA_SWEEP), "blrhac": sorted(ALPHA_SWEEP), "online_transformer": sorted(OT_LR_SWEEP)}
+
+    proc = ok(run("summarize.py", f"sweep_dir={sweep}", CSV, cwd=tmp_path))
+    md = (sweep / "summary.md").read_text()
+    assert "7 finished jobs of `recipes/adapt.py`" in md
+    for method, by_value in scored.items():
+        best = max(by_value, key=lambda v: (round(by_value[v], 9), v))
+        field = "adapt.ot_lr" if method == "online_transformer" else "adapt.lr"
+        assert f"| small | stationary | {method} | {field}={best:g} |" in md, md
+        assert f"{method}: {field}={best}" in proc.stdout
+    rows = read_csv(sweep / "summary.csv")
+    assert len(rows) == 3 * 2 + 4 and sum(r["chosen"] == "True" for r in rows) == 3
+
+
+def test_the_slurm_launcher_carries_the_project_defaults_and_takes_overrides(tmp_path):
+    proc = ok(run("pretrain.py", "--cfg", "hydra", "hydra/launcher=submitit_slurm", "hydra.launcher.partition=gpu",
+                  "hydra.launcher.gpus_per_node=2", cwd=tmp_path))
+    launcher = yaml.safe_load(proc.stdout)["hydra"]["launcher"]
+    assert launcher["_target_"].endswith("SlurmLauncher")
+    assert {k: launcher[k] for k in ("partition", "gpus_per_node", "cpus_per_task", "mem_gb", "timeout_min")} == {
+        "partition": "gpu", "gpus_per_node": 2, "cpus_per_task": 8, "mem_gb": 32, "timeout_min": 720}
+    local = yaml.safe_load(ok(run("pretrain.py", "--cfg", "hydra", "hydra/launcher=submitit_local", cwd=tmp_path)).stdout)
+    assert local["hydra"]["launcher"]["_target_"].endswith("LocalLauncher") and local["hydra"]["launcher"]["timeout_min"] == 720
+
+
+@pytest.mark.parametrize("launcher", ["submitit_slurm", "submitit_local"])
+def test_a_submitit_launcher_without_the_cluster_extra_is_one_error_naming_the_fix(tmp_path, launcher):
+    hide = ("-c", "import sys, runpy; sys.modules['hydra_plugins.hydra_submitit_launcher'] = None; "
+            "sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')")
+    proc = run("pretrain.py", "--multirun", f"hydra/launcher={launcher}", "seed=0,1", cwd=tmp_path, python=(sys.executable, *hide))
+    line = one_line_error(proc)
+    assert line == (f"error: hydra/launcher: {launcher} needs the cluster extra (hydra-submitit-launcher), which is not "
+                    'installed; install it with pip install -e ".[cluster]"')
+    assert not any(tmp_path.iterdir()), "work started before the launcher was checked"
+
+
+def test_summarize_refuses_a_folder_that_is_not_a_sweep(tmp_path):
+    (tmp_path / "run").mkdir()
+    line = one_line_error(run("summarize.py", f"sweep_dir={tmp_path / 'run'}", cwd=tmp_path))
+    assert line.startswith("error: sweep_dir: expected the folder of a --multirun run") and "holds no multirun.yaml" in line
+    assert "sweep_dir" in one_line_error(run("summarize.py", cwd=tmp_path))
+    (tmp_path / "run" / "multirun.yaml").write_text("hydra: {job: {name: pretrain}}\n")
+    line = one_line_error(run("summarize.py", f"sweep_dir={tmp_path / 'run'}", CSV, cwd=tmp_path))
+    assert line.startswith(f"error: sweep_dir: {tmp_path / 'run'} holds no finished job")
