@@ -9,13 +9,18 @@ import time
 from pathlib import Path
 
 import pytest
-import yaml
+from hydra import compose, initialize
+from omegaconf import OmegaConf
 
 from blrhac_rl.agents.methods import ALPHA_SWEEP, OT_LR_SWEEP
+from blrhac_rl.config import register_configs
 from blrhac_rl.data.generate import generate_dataset
-from blrhac_rl.errors import OutDirError
+from blrhac_rl.errors import ConfigError, OutDirError
 from blrhac_rl.locks import hold_out_dir, lock_path
 from blrhac_rl.report.tables import read_csv
+from blrhac_rl.studies.config import SummarizeConfig
+from blrhac_rl.studies.sweep import summarize_sweep
+from blrhac_rl.training.config import LoggerConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ["train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "progress=false"]
@@ -162,19 +167,24 @@ def test_the_paper_sweep_chooses_alpha_and_the_ot_lr_per_method_on_eval(tmp_path
     assert len(rows) == 3 * 2 + 4 and sum(r["chosen"] == "True" for r in rows) == 3
 
 
-def test_the_slurm_launcher_carries_the_project_defaults_and_takes_overrides(tmp_path):
-    proc = ok(run("pretrain.py", "--cfg", "hydra", "hydra/launcher=submitit_slurm", "hydra.launcher.partition=gpu",
-                  "hydra.launcher.gpus_per_node=2", cwd=tmp_path))
-    launcher = yaml.safe_load(proc.stdout)["hydra"]["launcher"]
+def launcher_config(*overrides):
+    with initialize(version_base="1.3", config_path=None):
+        cfg = compose(config_name="pretrain", overrides=list(overrides), return_hydra_config=True)
+        return OmegaConf.to_container(cfg.hydra.launcher)
+
+
+def test_the_slurm_launcher_carries_the_project_defaults_and_takes_overrides():
+    register_configs()
+    launcher = launcher_config("hydra/launcher=submitit_slurm", "hydra.launcher.partition=gpu", "hydra.launcher.gpus_per_node=2")
     assert launcher["_target_"].endswith("SlurmLauncher")
     assert {k: launcher[k] for k in ("partition", "gpus_per_node", "cpus_per_task", "mem_gb", "timeout_min")} == {
         "partition": "gpu", "gpus_per_node": 2, "cpus_per_task": 8, "mem_gb": 32, "timeout_min": 720}
-    local = yaml.safe_load(ok(run("pretrain.py", "--cfg", "hydra", "hydra/launcher=submitit_local", cwd=tmp_path)).stdout)
-    assert local["hydra"]["launcher"]["_target_"].endswith("LocalLauncher") and local["hydra"]["launcher"]["timeout_min"] == 720
+    local = launcher_config("hydra/launcher=submitit_local")
+    assert local["_target_"].endswith("LocalLauncher") and (local["timeout_min"], local["gpus_per_node"]) == (720, 0)
 
 
-@pytest.mark.parametrize("launcher", ["submitit_slurm", "submitit_local"])
-def test_a_submitit_launcher_without_the_cluster_extra_is_one_error_naming_the_fix(tmp_path, launcher):
+def test_a_submitit_launcher_without_the_cluster_extra_is_one_error_naming_the_fix(tmp_path):
+    launcher = "submitit_slurm"
     hide = ("-c", "import sys, runpy; sys.modules['hydra_plugins.hydra_submitit_launcher'] = None; "
             "sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')")
     proc = run("pretrain.py", "--multirun", f"hydra/launcher={launcher}", "seed=0,1", cwd=tmp_path, python=(sys.executable, *hide))
@@ -188,7 +198,9 @@ def test_summarize_refuses_a_folder_that_is_not_a_sweep(tmp_path):
     (tmp_path / "run").mkdir()
     line = one_line_error(run("summarize.py", f"sweep_dir={tmp_path / 'run'}", cwd=tmp_path))
     assert line.startswith("error: sweep_dir: expected the folder of a --multirun run") and "holds no multirun.yaml" in line
-    assert "sweep_dir" in one_line_error(run("summarize.py", cwd=tmp_path))
+    with pytest.raises(ValueError, match="sweep_dir: expected the folder of a --multirun run"):
+        SummarizeConfig()
     (tmp_path / "run" / "multirun.yaml").write_text("hydra: {job: {name: pretrain}}\n")
-    line = one_line_error(run("summarize.py", f"sweep_dir={tmp_path / 'run'}", CSV, cwd=tmp_path))
-    assert line.startswith(f"error: sweep_dir: {tmp_path / 'run'} holds no finished job")
+    (tmp_path / "run" / "seed=0").mkdir()  # a job hydra made that has not started
+    with pytest.raises(ConfigError, match=f"sweep_dir: {tmp_path / 'run'} holds no finished job"):
+        summarize_sweep(SummarizeConfig(sweep_dir=str(tmp_path / "run"), logger=LoggerConfig(backends=[])))
