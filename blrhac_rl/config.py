@@ -35,14 +35,18 @@ from .studies.preflight import check_study
 from .studies.sweep import check_sweep_dir
 from .agents.methods import ALPHA_SWEEP, OT_LR_SWEEP
 from .training.config import AUTHORS_OPTIM, LoggerConfig, OptimConfig, PretrainConfig, resolve_device
+from .training.pretrain import FREE_TRAIN_FIELDS
 from . import checks
 
 #: ``_self_`` first, so ``model=authors`` / ``optim=authors`` replace the dataclass defaults; then no hydra
 #: log/output folders: each recipe writes its own resolved config into its out_dir.
 GROUP_DEFAULTS = ["_self_", {"model": "small"}, {"optim": "default"}]
 QUIET = [{"override hydra/job_logging": "none"}, {"override hydra/hydra_logging": "none"}]
-#: Overrides that never change a result, left out of a job's folder name.
-NOT_IN_JOB_NAMES = ["progress", "device", *(f"logger.{f.name}" for f in dataclasses.fields(LoggerConfig))]
+#: Overrides that never change a result, left out of a job's folder name (so ``resume=true`` finds the job again).
+NOT_IN_JOB_NAMES = [
+    "progress", "device", "resume", *(f"train.{name}" for name in FREE_TRAIN_FIELDS),
+    *(f"logger.{f.name}" for f in dataclasses.fields(LoggerConfig)),
+]
 #: A sweep's jobs go under ``results/sweeps/<recipe>-<time>/``, each in a folder named by its overrides (stable
 #: across reruns of the same sweep, unlike the job number, so a rerun reuses finished jobs).
 HYDRA_SETTINGS = {

@@ -50,7 +50,7 @@ def check_sweep_dir(sweep_dir: str | Path) -> Path:
 def find_jobs(sweep_dir: Path) -> list[Path]:
     """The jobs' folders: the top-most ones holding ``config.json`` (models inside an adapt job are not jobs)."""
     jobs = []
-    for config in sorted(sweep_dir.rglob("config.json")):
+    for config in sorted(sweep_dir.rglob("config.json"), key=lambda p: (len(p.parts), p)):
         job = config.parent
         parts = job.relative_to(sweep_dir).parts
         if any(p.startswith(".") for p in parts) or any(job.is_relative_to(j) for j in jobs):

@@ -74,14 +74,17 @@ def wandb_run(run_dir: Path):
 
 
 def test_pretrain_multirun_gives_each_job_its_out_dir_one_wandb_group_and_summarize_collects_it(tmp_path):
-    ok(run("pretrain.py", "--multirun", "seed=0", "optim.lr=1e-3,1e-4", *TINY, *WANDB, cwd=tmp_path))
+    args = ["--multirun", "seed=0", "optim.lr=1e-3,1e-4", *TINY, "train.eval_interval=5"]
+    for line in ok(run("pretrain.py", *args, "train.interrupt_after=5", CSV, cwd=tmp_path)).stdout.splitlines():
+        assert '"steps"' not in line, "a job was not interrupted"
     (sweep,) = (tmp_path / "results" / "sweeps").glob("pretrain-*")  # the default sweep dir
+    ok(run("pretrain.py", *args, f"hydra.sweep.dir={sweep}", "resume=true", *WANDB, cwd=tmp_path))
     jobs = jobs_of(sweep)
-    assert set(jobs) == {f"optim.lr={lr},seed=0,train.eval_interval=10,train.eval_windows=64,train.max_steps=10"
-                         for lr in ("0.001", "0.0001")}  # named by the result fields only (not progress, logger)
+    assert set(jobs) == {f"optim.lr={lr},seed=0,train.eval_interval=5,train.eval_windows=64,train.max_steps=10"
+                         for lr in ("0.001", "0.0001")}  # result fields only: resume=true finds its job again
     lrs = set()
     for job in jobs.values():
-        assert (job / "best.pt").is_file() and (job / "metrics.json").is_file()
+        assert json.loads((job / "metrics.json").read_text())["steps"] == 10 and (job / "best.pt").is_file()
         lrs.add(json.loads((job / "config.json").read_text())["optim"]["lr"])
         (run_dir,) = (job / "wandb").glob("offline-run-*")
         record = wandb_run(run_dir)
