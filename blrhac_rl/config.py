@@ -26,6 +26,7 @@ from hydra.core.plugins import Plugins
 from hydra.types import RunMode
 from omegaconf import OmegaConf
 
+from .agents.methods import ALPHA_SWEEP, OT_LR_SWEEP
 from .data.generate import SCALES, expected_manifest
 from .errors import ConfigError
 from .locks import check_out_dir, hold_out_dir
@@ -33,7 +34,6 @@ from .modules.model import AUTHORS, ModelConfig
 from .studies.config import AdaptConfig, ReproduceConfig, SummarizeConfig, ZeroShotConfig
 from .studies.preflight import check_study
 from .studies.sweep import check_sweep_dir
-from .agents.methods import ALPHA_SWEEP, OT_LR_SWEEP
 from .training.config import AUTHORS_OPTIM, LoggerConfig, OptimConfig, PretrainConfig, resolve_device
 from .training.pretrain import FREE_TRAIN_FIELDS
 from . import checks
@@ -198,15 +198,11 @@ def check_launcher(argv: list[str]) -> None:
             )
 
 
-def _format_lr(lr: float) -> str:
-    return f"{lr:.0e}"
-
-
 #: ``+sweep=paper`` runs one job per entry (``+paper_trial=<name>``): the online rule's alpha for the linear
 #: methods, the Online Transformer's learning rate for it; each method only in the jobs that vary its own setting.
 PAPER_TRIALS = {
     **{f"alpha{alpha:g}": {"methods": ["linear", "blrhac"], "lr": alpha} for alpha in ALPHA_SWEEP},
-    **{f"ot_lr{_format_lr(lr)}": {"methods": ["online_transformer"], "ot_lr": lr} for lr in OT_LR_SWEEP},
+    **{f"ot_lr{lr:.0e}": {"methods": ["online_transformer"], "ot_lr": lr} for lr in OT_LR_SWEEP},
 }
 #: The paper's sweep: stationary protocol on the eval split (where settings are chosen, as for ``adapt.ot_lr``).
 PAPER_SWEEP = {
