@@ -48,7 +48,8 @@ class Agent:
         self.num_locations = checks.positive_int(num_locations, "num_locations")
         self.batch_size = checks.positive_int(batch_size, "batch_size")
         self.device = torch.device(device)
-        self.generator = torch.Generator(device=self.device).manual_seed(derive_seed(int(seed), "agent", "ties"))
+        self._tie_seed = derive_seed(int(seed), "agent", "ties")
+        self.generator = torch.Generator(device=self.device).manual_seed(self._tie_seed)
         self.policy = BilinearPolicy(generator=self.generator)
         self.decisions = 0  #: act calls so far (each serves all B people)
         self.psi_calls = 0  #: act calls that ran a network (psi or the agent's own model); compute accounting reads it
@@ -102,6 +103,22 @@ class Agent:
 
     def end_episode(self) -> None:
         """Hook called once every batch element has finished its episode (learners between episodes)."""
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, object]:
+        """What the agent has learned about its B people, as tensors and integers (never the model weights), so
+        that :meth:`load_state_dict` on an agent built the same way continues exactly: same estimates, same ties.
+        The base part is the decision count, which fixes the tie-breaking stream's position."""
+        return {"decisions": self.decisions}
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        """Restore :meth:`state_dict`'s output; the tie stream is re-seeded and advanced past the decisions made
+        (each decision draws B x L uniforms), so a restored agent breaks ties as the uninterrupted one would."""
+        decisions = checks.integer(state["decisions"], "decisions", low=0)
+        self.generator.manual_seed(self._tie_seed)
+        if decisions:
+            torch.rand(decisions * self.batch_size * self.num_locations, generator=self.generator, device=self.device)
+        self.decisions = decisions
 
     # ------------------------------------------------------------------ cost
     #: the online rule the agent applies per correction (its name in UPDATE_RULES), or None

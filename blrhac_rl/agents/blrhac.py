@@ -25,6 +25,7 @@ gradient with respect to Delta is its gradient with respect to theta_hat), and t
 from __future__ import annotations
 
 import copy
+import weakref
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -53,13 +54,21 @@ def check_prior_model(model, who: str) -> None:
         )
 
 
+_FROZEN: "weakref.WeakSet[torch.nn.Module]" = weakref.WeakSet()
+
+
 def frozen_copy(model: torch.nn.Module, device) -> torch.nn.Module:
     """A deep copy of ``model`` on ``device``, in eval mode, every parameter with ``requires_grad=False``.
 
-    The caller's model is left as it was (mode and ``requires_grad`` included).
+    The caller's model is left as it was (mode and ``requires_grad`` included). A model this function made is
+    returned as it is when already on ``device``: it is read-only, so agents built from it (the assistant's
+    many one-person agents) share one copy instead of holding one each.
     """
+    if model in _FROZEN and next(model.parameters()).device == torch.device(device):
+        return model
     frozen = copy.deepcopy(model).to(device).eval()
     frozen.requires_grad_(False)
+    _FROZEN.add(frozen)
     return frozen
 
 
@@ -176,6 +185,41 @@ class BLRHACAgent(OnlineAgent):
         _, theta = models(data)
         w = data.get("weight").to(theta.dtype).view(*data.shape, 1, 1)
         return (theta * w).sum(1) / w.sum(1).clamp_min(1.0)
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, object]:
+        """Delta, ``prior`` (what Delta is added to: theta_hat = prior + Delta; psi's last output while psi still
+        runs for the person), ``live``, ``episodes``, the history window and the decision count."""
+        if self.init == "authors":
+            raise NotImplementedError("state_dict: init='authors' keeps the warm-up decisions; use init='last'")
+        prior = torch.where(self.live.view(-1, 1, 1), self._last_prior, self.base)
+        return {
+            **super().state_dict(), "delta": self.delta, "prior": prior, "live": self.live,
+            "episodes": self.episodes, "history": self.history.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        if self.init == "authors":
+            raise NotImplementedError("load_state_dict: init='authors' keeps the warm-up decisions; use init='last'")
+        shape = self.delta.shape
+        matrices = {}
+        for name in ("delta", "prior"):
+            value = torch.as_tensor(state[name], dtype=torch.float32, device=self.device)
+            if value.shape != shape or not bool(torch.isfinite(value).all()):
+                raise ValueError(f"{name}: expected finite values of shape {tuple(shape)}")
+            matrices[name] = value.clone()
+        live = torch.as_tensor(state["live"], device=self.device)
+        episodes = torch.as_tensor(state["episodes"], device=self.device)
+        if live.shape != (self.batch_size,) or episodes.shape != (self.batch_size,):
+            raise ValueError(f"live, episodes: expected shape ({self.batch_size},)")
+        self.history.load_state_dict(state["history"])
+        super().load_state_dict(state)
+        self.live, self.episodes = live.to(torch.bool).clone(), episodes.to(torch.long).clone()
+        mask = self.live.view(-1, 1, 1)
+        self.delta = matrices["delta"]
+        self._last_prior = torch.where(mask, matrices["prior"], 0.0)
+        self.base = torch.where(mask, 0.0, matrices["prior"])
+        self._window = None
 
     # ------------------------------------------------------------------ acting
     @torch.no_grad()

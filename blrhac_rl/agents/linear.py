@@ -82,6 +82,17 @@ class LinearAgent(OnlineAgent):
     def estimate(self, tensordict: TensorDictBase) -> torch.Tensor:
         return self.theta_hat
 
+    def state_dict(self) -> dict[str, object]:
+        """theta_hat (B, O, L) and the decision count."""
+        return {**super().state_dict(), "theta_hat": self.theta_hat}
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        theta_hat = torch.as_tensor(state["theta_hat"], dtype=torch.float32, device=self.device)
+        if theta_hat.shape != self.theta_hat.shape or not bool(torch.isfinite(theta_hat).all()):
+            raise ValueError(f"theta_hat: expected finite values of shape {tuple(self.theta_hat.shape)}")
+        super().load_state_dict(state)
+        self.theta_hat = theta_hat.clone()
+
     def apply_step(self, step: torch.Tensor) -> None:
         self.theta_hat = self.theta_hat - step
 

@@ -86,6 +86,21 @@ class LiveHistory:
             device=self.device,
         )
 
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """The buffered steps (one tensor per field, (B, K - 1, ...)) and the episode counter (B,)."""
+        return {**{key: value for key, value in self.steps.items()}, "episode": self.episode}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`state_dict`'s output, refusing a field of another dtype or shape (named)."""
+        fields = {key: torch.as_tensor(state[key], device=self.device) for key in (*self.steps.keys(), "episode")}
+        for key, value in fields.items():
+            want = self.episode if key == "episode" else self.steps.get(key)
+            if value.shape != want.shape:
+                raise ValueError(f"history.{key}: expected shape {tuple(want.shape)}, got {tuple(value.shape)}")
+            fields[key] = value.to(want.dtype)
+        self.episode = fields.pop("episode").clone()
+        self.steps = TensorDict({k: v.clone() for k, v in fields.items()}, batch_size=self.steps.batch_size, device=self.device)
+
     def record(self, obs: TensorDictBase, correction: torch.Tensor) -> None:
         """Append the step just completed: the observation it was decided on and the person's correction."""
         if self.history == 1:

@@ -1,0 +1,349 @@
+"""The agent as a library object: one :class:`Assistant` (a checkpoint + a preset), one :class:`Session` per person.
+
+A robotics engineer's loop, or the web app, drives a session with the person's own choices::
+
+    assistant = Assistant.load("kitchen", checkpoint="best.pt")        # method "blrhac" (or "linear")
+    session = assistant.session(seed=0)
+    session.begin_episode([0, 3, 3, 7, ...])                             # the objects to put away (types)
+    proposal = session.propose(3)                                        # the person picked a mug
+    step = session.correct(proposal.location or where_it_really_goes)    # the online rule learns from it
+    ...
+    session.end_episode()                                                # after the rack is empty
+
+A session wraps the very agent the adaptation study runs (the :data:`~blrhac_rl.agents.methods.METHODS`
+builder, batch size 1): it only turns the person's clicks into the observation tensordict the agent reads, and
+the correction into the stepped tensordict its ``learn`` reads. All sessions share one read-only copy of psi.
+:meth:`Session.state_dict` is JSON: the agent's estimate, Delta, history window and decision count, and the
+episode's progress; a few kilobytes, never model weights.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import torch
+from tensordict import TensorDict
+
+from .. import keys
+from ..agents.base import Agent
+from ..agents.blrhac import frozen_copy
+from ..agents.methods import METHODS, AgentParams
+from ..checkpoint import load_model
+from ..errors import ConfigError
+from ..presets import Preset, load_preset
+
+#: the methods a session can run: the paper's BLR-HAC (its warm_start schedule) and the linear learner
+SESSION_METHODS = ("blrhac", "linear")
+STATE_FORMAT = 1
+
+
+class SessionError(ValueError):
+    """A request the session's state does not allow (unknown object, occupied location, no pending proposal...);
+    ``field`` names the input at fault. The session is unchanged when it is raised."""
+
+    def __init__(self, field: str, message: str, conflict: bool = False):
+        super().__init__(f"{field}: {message}")
+        self.field, self.message = field, message
+        self.conflict = conflict  #: True: the request is valid but not now (HTTP 409), else the input is (422)
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """Where the agent would place ``object``, and its score theta_hat[object, l] of every vacant location."""
+
+    object: int
+    location: int
+    scores: dict[int, float]
+
+
+@dataclass(frozen=True)
+class Step:
+    """One finished placement: what the agent proposed, where the person put the object."""
+
+    object: int
+    proposal: int
+    location: int
+    step_index: int  #: t, 0-based within the episode
+
+    @property
+    def accepted(self) -> bool:
+        return self.proposal == self.location
+
+
+class Assistant:
+    """A pretrained model (weights only) and a preset, from which per-person :class:`Session` objects are made.
+
+    Args:
+        preset: the env preset (name, YAML path or :class:`~blrhac_rl.presets.Preset`).
+        method: ``"blrhac"`` (needs ``checkpoint``, a transformer/prior ``best.pt``) or ``"linear"``.
+        checkpoint: the pretrained model, loaded with ``weights_only=True`` and checked against the preset.
+        params: the online rule and its learning rate (:class:`~blrhac_rl.agents.methods.AgentParams`); BLR-HAC
+            runs the paper's ``warm_start`` schedule with ``warm_start_init="last"``.
+        device: where psi and the sessions' tensors live.
+    """
+
+    def __init__(
+        self,
+        preset: str | Path | Preset,
+        method: str = "blrhac",
+        checkpoint: str | Path | None = None,
+        params: AgentParams | None = None,
+        device: str | torch.device = "cpu",
+    ):
+        if method not in SESSION_METHODS:
+            raise ConfigError(f"method: expected one of {list(SESSION_METHODS)}, got {method!r}")
+        self.preset = load_preset(preset)
+        self.method = method
+        self.params = params if params is not None else AgentParams()
+        if self.params.warm_start_init != "last":
+            raise ConfigError("adapt.warm_start_init: a session keeps kilobytes of state; expected last")
+        self.device = torch.device(device)
+        self.entry = METHODS[method]
+        self.model = None
+        if self.entry.checkpoint is not None:
+            if checkpoint is None:
+                backbone, head = self.entry.checkpoint
+                raise ConfigError(f"checkpoint: the {method} method needs a {backbone}/{head} checkpoint (best.pt)")
+            backbone, head = self.entry.checkpoint
+            loaded = load_model(checkpoint, self.preset, device=self.device, backbone=backbone, head=head)
+            self.model = frozen_copy(loaded, self.device)  # one read-only psi, shared by every session's agent
+
+    @classmethod
+    def load(cls, preset, checkpoint=None, method: str = "blrhac", **kwargs) -> "Assistant":
+        return cls(preset, method=method, checkpoint=checkpoint, **kwargs)
+
+    def agent(self, seed: int) -> Agent:
+        """The study's agent of this method for one person (batch size 1), built by the methods registry."""
+        return self.entry.build(self.preset, 1, self.model, self.params, seed, self.device, **self.entry.options)
+
+    def session(self, seed: int = 0) -> "Session":
+        """A new person; ``seed`` seeds the agent's tie-breaking stream, as the study's agent seed does."""
+        return Session(self, seed)
+
+    def restore(self, state: dict[str, Any]) -> "Session":
+        """A session from :meth:`Session.state_dict`'s output."""
+        seed = state.get("seed") if isinstance(state, dict) else None
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise SessionError("state.seed", f"expected an integer >= 0, got {seed!r}")
+        session = Session(self, seed)
+        session.load_state_dict(state)
+        return session
+
+
+class Session:
+    """One person working with the agent, episode after episode (see the module doc)."""
+
+    def __init__(self, assistant: Assistant, seed: int = 0):
+        self.assistant = assistant
+        self.preset = assistant.preset
+        self.seed = seed
+        self.agent = assistant.agent(seed)
+        self.episodes = 0  #: finished episodes
+        self.rack: list[int] | None = None  #: the current episode's objects (types), None between episodes
+        self.placed: list[Step] = []  #: the current episode's placements so far
+        self._pending: tuple[TensorDict, Proposal] | None = None
+
+    # ------------------------------------------------------------------ what the person sees
+    @property
+    def in_episode(self) -> bool:
+        return self.rack is not None
+
+    @property
+    def pending(self) -> Proposal | None:
+        """The proposal waiting for the person's correction, if any."""
+        return self._pending[1] if self._pending is not None else None
+
+    @property
+    def occupancy(self) -> list[int]:
+        """Per location: 0 when vacant, else the placed object's type + 1 (the env's ``rack`` code)."""
+        cells = [0] * self.preset.num_locations
+        for step in self.placed:
+            cells[step.location] = step.object + 1
+        return cells
+
+    @property
+    def remaining(self) -> list[int]:
+        """Per object type: instances of the rack still to place."""
+        counts = [0] * self.preset.num_objects
+        for obj in self.rack or ():
+            counts[obj] += 1
+        for step in self.placed:
+            counts[step.object] -= 1
+        return counts
+
+    @property
+    def done(self) -> bool:
+        """Every object of the current episode is placed (:meth:`end_episode` is due)."""
+        return self.rack is not None and len(self.placed) == len(self.rack)
+
+    def accuracy(self) -> float:
+        """Share of the current episode's placements the person accepted as proposed."""
+        return sum(s.accepted for s in self.placed) / len(self.placed) if self.placed else math.nan
+
+    # ------------------------------------------------------------------ the loop
+    def begin_episode(self, rack: Sequence[int]) -> None:
+        """Start an episode with the objects ``rack`` (N object types, repeats allowed when the preset draws with
+        replacement); N is the preset's horizon, the episode length psi was trained on."""
+        if self.rack is not None:
+            raise SessionError("rack", "an episode is in progress; finish it (end_episode) first", conflict=True)
+        self.rack = self._check_rack(rack)
+        self.placed = []
+
+    def _check_rack(self, rack) -> list[int]:
+        o, n = self.preset.num_objects, self.preset.horizon
+        if not isinstance(rack, (list, tuple)) or not all(_is_int(x) and 0 <= x < o for x in rack):
+            raise SessionError("rack", f"expected a list of object types, integers in [0, {o}), got {rack!r}")
+        if len(rack) != n:
+            raise SessionError("rack", f"expected {n} objects (the preset's episode length), got {len(rack)}")
+        if not self.preset.replacement and len(set(rack)) != len(rack):
+            raise SessionError("rack", "the preset draws objects without replacement, but the rack repeats a type")
+        return [int(x) for x in rack]
+
+    def observation(self, obj: int) -> TensorDict:
+        """The env observation of the decision for ``obj``, exactly as the TorchRL env would emit it (batch 1)."""
+        occupancy = torch.tensor([self.occupancy], dtype=torch.long, device=self.agent.device)
+        return TensorDict(
+            {
+                keys.OBJECT: torch.tensor([obj], dtype=torch.long, device=self.agent.device),
+                keys.ACTION_MASK: occupancy == 0,
+                keys.RACK: occupancy,
+                keys.REMAINING: torch.tensor([self.remaining], dtype=torch.long, device=self.agent.device),
+                keys.STEP_INDEX: torch.tensor([len(self.placed)], dtype=torch.long, device=self.agent.device),
+            },
+            batch_size=[1],
+            device=self.agent.device,
+        )
+
+    def propose(self, obj: int) -> Proposal:
+        """The agent's placement for ``obj`` (an object type still on the rack) and its scores over vacant
+        locations. Asking again for the pending object returns the same proposal; another object is refused
+        until the pending one is corrected."""
+        if self.rack is None:
+            raise SessionError("object", "no episode in progress; begin one first", conflict=True)
+        if self._pending is not None:
+            if _is_int(obj) and obj == self._pending[1].object:
+                return self._pending[1]
+            raise SessionError(
+                "object", f"a proposal for object {self._pending[1].object} is pending; correct it first", conflict=True
+            )
+        if not _is_int(obj) or not 0 <= obj < self.preset.num_objects:
+            raise SessionError("object", f"expected an object type, an integer in [0, {self.preset.num_objects}), got {obj!r}")
+        if self.remaining[obj] <= 0:
+            raise SessionError("object", f"object {obj} is not on the rack (none left to place)")
+        td = self.agent.act(self.observation(int(obj)))
+        logits = td.get(keys.LOGITS)[0]
+        vacant = td.get(keys.ACTION_MASK)[0]
+        scores = {int(l): float(logits[l]) for l in vacant.nonzero().squeeze(1).tolist()}
+        proposal = Proposal(int(obj), int(td.get(keys.ACTION)[0]), scores)
+        self._pending = (td, proposal)
+        return proposal
+
+    def correct(self, location: int) -> Step:
+        """The person put the pending object at ``location`` (the proposal itself when they accepted it): the
+        agent learns from it with its online rule, and the object lands there."""
+        if self._pending is None:
+            raise SessionError("location", "no pending proposal to correct; propose an object first", conflict=True)
+        l = self.preset.num_locations
+        if not _is_int(location) or not 0 <= location < l:
+            raise SessionError("location", f"expected a location, an integer in [0, {l}), got {location!r}")
+        if self.occupancy[location] != 0:
+            raise SessionError("location", f"location {location} is occupied")
+        td, proposal = self._pending
+        td.set(("next", keys.CORRECTION), torch.tensor([int(location)], dtype=torch.long, device=self.agent.device))
+        self.agent.learn(td)
+        self._pending = None
+        step = Step(proposal.object, proposal.location, int(location), len(self.placed))
+        self.placed.append(step)
+        return step
+
+    def end_episode(self) -> float:
+        """Close the finished episode (every object placed); returns its accuracy. The agent's between-episode
+        hook runs (BLR-HAC: the warm-up ends after the first episode, psi stops running)."""
+        if self.rack is None:
+            raise SessionError("episode", "no episode in progress", conflict=True)
+        if not self.done:
+            raise SessionError(
+                "episode", f"{len(self.rack) - len(self.placed)} object(s) are still on the rack", conflict=True
+            )
+        accuracy = self.accuracy()
+        self.agent.end_episode()
+        self.episodes += 1
+        self.rack, self.placed = None, []
+        return accuracy
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        """The session as JSON-serialisable primitives: the agent's learned state (theta_hat or prior + Delta,
+        the history window, the tie stream's position) and the episode's progress. Refused while a proposal
+        is pending (its estimate belongs to a decision in flight)."""
+        if self._pending is not None:
+            raise SessionError("state", "a proposal is pending; correct it before saving the session", conflict=True)
+        return {
+            "format": STATE_FORMAT,
+            "method": self.assistant.method,
+            "preset": self.preset.name,
+            "seed": self.seed,
+            "episodes": self.episodes,
+            "rack": self.rack,
+            "placed": [[s.object, s.proposal, s.location] for s in self.placed],
+            "agent": _to_json(self.agent.state_dict()),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`'s output (of a session of the same method and preset)."""
+        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+            raise SessionError("state.format", f"expected a session state of format {STATE_FORMAT}")
+        for name, want in (("method", self.assistant.method), ("preset", self.preset.name), ("seed", self.seed)):
+            if state.get(name) != want:
+                raise SessionError(f"state.{name}", f"expected {want!r}, got {state.get(name)!r}")
+        episodes = state.get("episodes")
+        if not _is_int(episodes) or episodes < 0:
+            raise SessionError("state.episodes", f"expected an integer >= 0, got {episodes!r}")
+        rack = None if state.get("rack") is None else self._check_rack(state["rack"])
+        placed = state.get("placed") or []
+        steps = []
+        for t, item in enumerate(placed):
+            if not (isinstance(item, list) and len(item) == 3 and all(_is_int(x) for x in item)):
+                raise SessionError("state.placed", f"expected [object, proposal, location] triples, got {item!r}")
+            steps.append(Step(item[0], item[1], item[2], t))
+        try:
+            self.agent.load_state_dict(_from_json(state.get("agent")))
+        except (KeyError, TypeError, ValueError) as err:
+            raise SessionError("state.agent", f"not a {self.assistant.method} agent state ({err})") from None
+        self.episodes, self.rack, self.placed, self._pending = episodes, rack, steps, None
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _to_json(value):
+    """Tensors as ``{"dtype", "shape", "data"}``; float32 values pass through Python floats exactly."""
+    if isinstance(value, torch.Tensor):
+        return {"dtype": str(value.dtype).removeprefix("torch."), "shape": list(value.shape), "data": value.reshape(-1).tolist()}
+    if isinstance(value, dict):
+        return {str(k): _to_json(v) for k, v in value.items()}
+    return value
+
+
+_DTYPES = {"float32": torch.float32, "int64": torch.int64, "bool": torch.bool}
+
+
+def _from_json(value):
+    if isinstance(value, dict) and set(value) == {"dtype", "shape", "data"}:
+        dtype = _DTYPES.get(value["dtype"])
+        shape = value["shape"]
+        if dtype is None or not isinstance(shape, list) or not all(_is_int(s) and s >= 0 for s in shape):
+            raise SessionError("state.agent", f"expected a tensor of dtype {sorted(_DTYPES)}, got {value['dtype']!r}")
+        try:
+            return torch.tensor(value["data"], dtype=dtype).reshape(shape)
+        except (TypeError, RuntimeError, ValueError) as err:
+            raise SessionError("state.agent", f"a tensor does not fit its shape {shape} ({err})") from None
+    if isinstance(value, dict):
+        return {k: _from_json(v) for k, v in value.items()}
+    return value
+
+
