@@ -120,10 +120,15 @@ def _release(path: Path) -> None:
         path.unlink(missing_ok=True)
 
 
-@contextlib.contextmanager
-def hold_out_dir(out_dir: str | Path, field: str = "out_dir") -> Iterator[Path]:
+def hold_out_dir(out_dir: str | Path, field: str = "out_dir"):
     """Hold the lock of ``out_dir`` for the ``with`` block; refuse with a message naming the current holder."""
-    out_dir = check_out_dir(out_dir, field).absolute()
+    return hold_path(check_out_dir(out_dir, field), field)
+
+
+@contextlib.contextmanager
+def hold_path(out_dir: str | Path, field: str = "out_dir") -> Iterator[Path]:
+    """:func:`hold_out_dir` for any path, a file too (a server's database: one server per database)."""
+    out_dir = Path(out_dir).absolute()
     if _HELD.get(out_dir):
         _HELD[out_dir] += 1
         try:

@@ -1,0 +1,297 @@
+"""The web app: a JSON API over the :class:`~.recorder.Recorder` and one page of plain HTML/CSS/JS (no build
+step, no CDN, works offline).
+
+Routes (a person's routes take ``Authorization: Bearer <token>``; the researcher's HTTP Basic auth with the
+server's password, and do not exist when the server has none):
+
+=========================================  =====================================================================
+``GET /``                                   the person's page
+``GET /api/config``                         preset names, episode length, method
+``POST /api/sessions``                      a new session: ``{"seed"?}`` -> ``{"token", "session"}`` (201)
+``GET /api/session``                        the session: rack, surface, pending proposal, accuracy per episode
+``POST /api/session/episodes``              the next episode: ``{"rack"?: [object types]}`` (201)
+``POST /api/session/propose``               ``{"object"}`` -> ``{"location", "scores"}`` over vacant locations
+``POST /api/session/correct``               ``{"location"}`` (the proposal to accept it) -> the step, and the
+                                            episode's accuracy when it placed the last object
+``GET /researcher``                         sessions with their accuracy curves
+``GET /api/researcher/sessions``            the same as JSON
+``GET /api/researcher/steps.csv``           every recorded step as CSV
+=========================================  =====================================================================
+
+Every bad request gets a 4xx JSON ``{"error": {"field", "message"}}`` and changes nothing: 400 malformed body,
+401 unknown token or password, 404 unknown route, 409 valid but not now (no pending proposal, an episode in
+progress), 413 body too large, 422 a value the session refuses (object not on the rack, occupied location).
+Nothing a client sends is unpickled or loaded as a model.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import csv
+import hmac
+import io
+import json
+import logging
+from importlib import resources
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
+from starlette.exceptions import HTTPException
+
+from .config import ServeConfig
+from .recorder import Live, Recorder, UnknownSession
+from .session import Assistant, SessionError
+from .store import Store
+
+log = logging.getLogger("blrhac_rl.assistant")
+
+#: served with every page: nothing but this origin may provide scripts, styles or connections
+PAGE_HEADERS = {
+    "Content-Security-Policy": "default-src 'self'; img-src 'self' data:; frame-ancestors 'none'; base-uri 'none'",
+    "X-Content-Type-Options": "nosniff",
+    "Cache-Control": "no-cache",
+    "Referrer-Policy": "no-referrer",
+}
+STATIC = {
+    "/": ("index.html", "text/html; charset=utf-8"),
+    "/static/app.js": ("app.js", "text/javascript; charset=utf-8"),
+    "/static/style.css": ("style.css", "text/css; charset=utf-8"),
+    "/static/researcher.js": ("researcher.js", "text/javascript; charset=utf-8"),
+}
+MAX_SEED = 2**63 - 1
+
+
+class ApiError(Exception):
+    """A 4xx answer naming the field at fault."""
+
+    def __init__(self, status: int, field: str, message: str, headers: dict[str, str] | None = None):
+        super().__init__(f"{field}: {message}")
+        self.status, self.field, self.message, self.headers = status, field, message, headers
+
+
+def error_response(status: int, field: str, message: str, headers: dict[str, str] | None = None) -> JSONResponse:
+    return JSONResponse({"error": {"field": field, "message": message}}, status_code=status, headers=headers)
+
+
+def _static(name: str) -> bytes:
+    return (resources.files(__package__) / "static" / name).read_bytes()
+
+
+async def read_json(request: Request, limit: int, fields: dict[str, bool]) -> dict[str, Any]:
+    """The request body as a JSON object of the known ``fields`` (name -> required), at most ``limit`` bytes."""
+    length = request.headers.get("content-length")
+    if length is not None and (not length.isdigit() or int(length) > limit):
+        raise ApiError(413, "body", f"expected at most {limit} bytes")
+    body = bytearray()
+    async for chunk in request.stream():
+        body += chunk
+        if len(body) > limit:
+            raise ApiError(413, "body", f"expected at most {limit} bytes")
+    if not body.strip():
+        data: Any = {}
+    else:
+        try:
+            data = json.loads(body)
+        except (UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise ApiError(400, "body", f"malformed JSON ({err})") from None
+    if not isinstance(data, dict):
+        raise ApiError(400, "body", f"expected a JSON object, got {type(data).__name__}")
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ApiError(400, unknown[0], f"unknown field; expected some of {sorted(fields)}")
+    for name, required in fields.items():
+        if required and name not in data:
+            raise ApiError(400, name, "missing")
+    return data
+
+
+def _integer(data: dict, name: str, low: int, high: int) -> int:
+    value = data[name]
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value < high:
+        raise ApiError(422, name, f"expected an integer in [{low}, {high}), got {value!r}")
+    return value
+
+
+def session_view(live: Live, assistant: Assistant) -> dict[str, Any]:
+    """What the page draws: the rack still to place, the surface, the pending proposal, the accuracy curve."""
+    session = live.session
+    pending = session.pending
+    return {
+        "id": live.id,
+        "method": assistant.method,
+        "episodes": session.episodes,
+        "in_episode": session.in_episode,
+        "rack": session.rack,
+        "remaining": session.remaining if session.in_episode else None,
+        "placed": [{"object": s.object, "proposal": s.proposal, "location": s.location} for s in session.placed],
+        "occupancy": session.occupancy,
+        "pending": None if pending is None else _proposal(pending),
+        "accuracy": live.accuracy,
+    }
+
+
+def _proposal(proposal) -> dict[str, Any]:
+    return {
+        "object": proposal.object,
+        "location": proposal.location,
+        "scores": [{"location": l, "score": s} for l, s in proposal.scores.items()],
+    }
+
+
+def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI:
+    """The app of ``config``: loads the model (unless ``assistant`` is given), opens the database, and serves."""
+    assistant = assistant or Assistant(
+        config.preset, method=config.method, checkpoint=config.checkpoint, params=config.adapt, device=config.device
+    )
+    meta = {"preset": assistant.preset.to_dict(), "method": assistant.method}
+    store = Store(config.db, meta=meta, sync=config.sync)
+    recorder = Recorder(assistant, store, seed=config.seed)
+    preset = assistant.preset
+    limit = config.max_body_bytes
+    app = FastAPI(title="blrhac-rl assistant", docs_url=None, redoc_url=None, openapi_url=None)
+    app.state.recorder, app.state.store, app.state.assistant = recorder, store, assistant
+    pages = {path: (_static(name), kind) for path, (name, kind) in STATIC.items()}
+    names = {
+        "objects": list(preset.object_names or [str(o) for o in range(preset.num_objects)]),
+        "locations": list(preset.location_names or [str(l) for l in range(preset.num_locations)]),
+    }
+
+    # ------------------------------------------------------------------ errors: always JSON, never 500 for input
+    @app.exception_handler(ApiError)
+    async def _api_error(request, err: ApiError):
+        return error_response(err.status, err.field, err.message, err.headers)
+
+    @app.exception_handler(SessionError)
+    async def _session_error(request, err: SessionError):
+        return error_response(409 if err.conflict else 422, err.field, err.message)
+
+    @app.exception_handler(UnknownSession)
+    async def _unknown(request, err):
+        return error_response(401, "authorization", "unknown session token", {"WWW-Authenticate": "Bearer"})
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request, err: RequestValidationError):
+        first = (err.errors() or [{}])[0]
+        field = ".".join(str(p) for p in first.get("loc", ["request"]))
+        return error_response(422, field, str(first.get("msg", "invalid request")))
+
+    @app.exception_handler(HTTPException)
+    async def _http(request, err: HTTPException):
+        return error_response(err.status_code, "path", str(err.detail), getattr(err, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _bug(request, err: Exception):
+        log.exception("internal error on %s %s", request.method, request.url.path)
+        return error_response(500, "server", f"internal error ({type(err).__name__}); see the server log")
+
+    # ------------------------------------------------------------------ auth
+    def person(request: Request) -> Live:
+        scheme, _, token = request.headers.get("authorization", "").partition(" ")
+        if scheme.lower() != "bearer" or not token:
+            raise ApiError(401, "authorization", "expected 'Bearer <session token>'", {"WWW-Authenticate": "Bearer"})
+        return recorder.get(token.strip())
+
+    def researcher(request: Request) -> None:
+        if config.password is None:
+            raise ApiError(404, "path", "Not Found")
+        challenge = {"WWW-Authenticate": 'Basic realm="blrhac-rl researcher", charset="UTF-8"'}
+        scheme, _, encoded = request.headers.get("authorization", "").partition(" ")
+        try:
+            password = base64.b64decode(encoded, validate=True).decode().partition(":")[2]
+        except (binascii.Error, UnicodeDecodeError):
+            password = ""
+        if scheme.lower() != "basic" or not hmac.compare_digest(password.encode(), config.password.encode()):
+            raise ApiError(401, "authorization", "expected the researcher password (HTTP Basic)", challenge)
+
+    # ------------------------------------------------------------------ pages
+    def page(path: str) -> Response:
+        body, kind = pages[path]
+        return Response(body, media_type=kind, headers=PAGE_HEADERS)
+
+    def page_route(path: str):
+        def route() -> Response:
+            return page(path)
+
+        return route
+
+    for path in ("/", "/static/app.js", "/static/style.css"):
+        app.add_api_route(path, page_route(path), methods=["GET"], include_in_schema=False)
+
+    @app.get("/researcher", include_in_schema=False)
+    def researcher_page(request: Request):
+        researcher(request)
+        return Response(_static("researcher.html"), media_type="text/html; charset=utf-8", headers=PAGE_HEADERS)
+
+    @app.get("/static/researcher.js", include_in_schema=False)
+    def researcher_script(request: Request):
+        researcher(request)
+        return page("/static/researcher.js")
+
+    # ------------------------------------------------------------------ the person's API
+    @app.get("/api/config")
+    def get_config():
+        return {
+            "preset": preset.name, **names, "num_instances": preset.horizon, "method": assistant.method,
+            "researcher": config.password is not None,
+        }
+
+    @app.post("/api/sessions", status_code=201)
+    async def create_session(request: Request):
+        data = await read_json(request, limit, {"seed": False})
+        seed = _integer(data, "seed", 0, MAX_SEED) if "seed" in data else None
+        token, live = recorder.create(seed)
+        return JSONResponse({"token": token, "session": session_view(live, assistant)}, status_code=201)
+
+    @app.get("/api/session")
+    def get_session(request: Request):
+        return session_view(person(request), assistant)
+
+    @app.post("/api/session/episodes", status_code=201)
+    async def begin_episode(request: Request):
+        data = await read_json(request, limit, {"rack": False})
+        live = person(request)
+        recorder.begin_episode(live, data.get("rack"))
+        return JSONResponse(session_view(live, assistant), status_code=201)
+
+    @app.post("/api/session/propose")
+    async def propose(request: Request):
+        data = await read_json(request, limit, {"object": True})
+        live = person(request)
+        return _proposal(recorder.propose(live, data["object"]))
+
+    @app.post("/api/session/correct")
+    async def correct(request: Request):
+        data = await read_json(request, limit, {"location": True})
+        live = person(request)
+        step, accuracy = recorder.correct(live, data["location"])
+        return {
+            "object": step.object, "proposal": step.proposal, "location": step.location, "accepted": step.accepted,
+            "step_index": step.step_index, "episode_done": accuracy is not None, "accuracy": accuracy,
+            "episodes": live.session.episodes,
+        }
+
+    # ------------------------------------------------------------------ the researcher's API
+    @app.get("/api/researcher/sessions")
+    def researcher_sessions(request: Request):
+        researcher(request)
+        return {"preset": preset.name, "method": assistant.method, "sessions": store.session_summaries()}
+
+    @app.get("/api/researcher/steps.csv")
+    def researcher_csv(request: Request):
+        researcher(request)
+        out = io.StringIO()
+        writer = csv.writer(out)
+        writer.writerow(["session", "episode", "step", "object", "object_name", "proposal", "proposal_name",
+                         "location", "location_name", "accepted", "proposed_at", "corrected_at"])
+        obj_names, loc_names = names["objects"], names["locations"]
+        for sid, episode, t, obj, proposal, location, proposed, corrected in store.step_rows():
+            writer.writerow([sid, episode + 1, t, obj, obj_names[obj], proposal, loc_names[proposal], location,
+                             loc_names[location], int(proposal == location), f"{proposed:.6f}", f"{corrected:.6f}"])
+        headers = {"Content-Disposition": 'attachment; filename="steps.csv"', "Cache-Control": "no-store"}
+        return Response(out.getvalue(), media_type="text/csv; charset=utf-8", headers=headers)
+
+    return app
+

@@ -1,0 +1,141 @@
+"""Typed configs of the assistant's recipes (serve, simulate_clients, export_sessions), validated in
+``__post_init__``; ``blrhac_rl/config.py`` registers them with hydra."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import urlparse
+
+from .. import checks
+from ..agents.methods import AgentParams
+from ..errors import ConfigError
+from ..locks import check_out_dir, hold_out_dir, hold_path
+from ..presets import load_preset
+from .session import SESSION_METHODS
+from .store import SYNC_MODES
+
+
+@dataclass
+class ServeConfig:
+    """recipes/serve.py: the web app of one preset and model, recording into one SQLite database."""
+
+    env: str = "kitchen"  #: preset name or YAML path
+    checkpoint: str | None = None  #: the transformer/prior best.pt (method blrhac); read here, never from a client
+    method: str = "blrhac"  #: blrhac (the paper's warm_start schedule) or linear
+    db: str = "sessions.sqlite"  #: the SQLite database (WAL) every session and step is written to
+    host: str = "127.0.0.1"  #: interface to bind; 127.0.0.1 keeps the app on this machine
+    port: int = 8000  #: TCP port
+    password: str | None = None  #: researcher page and CSV export; unset = those routes are disabled (404)
+    seed: int = 0  #: seeds the sessions' tie-breaking streams and drawn racks
+    sync: str = "normal"  #: SQLite synchronous: normal (survives a killed server) or full (an fsync per step)
+    max_body_bytes: int = 16384  #: larger request bodies are refused (413)
+    device: str = "cpu"  #: where psi runs
+    log_level: str = "warning"  #: uvicorn's log level
+    adapt: AgentParams = field(default_factory=AgentParams)  #: the online rule and learning rate
+
+    def __post_init__(self):
+        self.preset = load_preset(self.env)
+        checks.choice(self.method, "method", SESSION_METHODS)
+        if self.method == "blrhac" and not self.checkpoint:
+            raise ConfigError("checkpoint: method blrhac needs a transformer/prior best.pt (checkpoint=PATH)")
+        if self.checkpoint is not None and not Path(self.checkpoint).is_file():
+            raise ConfigError(f"checkpoint: {self.checkpoint} does not exist")
+        if not self.db or Path(self.db).is_dir():
+            raise ConfigError(f"db: expected a database file path, got {self.db!r}")
+        if not isinstance(self.host, str) or not self.host:
+            raise ConfigError(f"host: expected an interface address, got {self.host!r}")
+        if not isinstance(self.port, int) or isinstance(self.port, bool) or not 0 <= self.port <= 65535:
+            raise ConfigError(f"port: expected an integer in [0, 65535], got {self.port!r}")
+        if self.password is not None and (not isinstance(self.password, str) or len(self.password) < 8):
+            raise ConfigError("password: expected at least 8 characters (or leave it unset to disable the researcher routes)")
+        checks.integer(self.seed, "seed", low=0)
+        checks.choice(self.sync, "sync", SYNC_MODES)
+        checks.integer(self.max_body_bytes, "max_body_bytes", low=256)
+        checks.choice(self.log_level, "log_level", ("critical", "error", "warning", "info", "debug"))
+        if self.adapt.warm_start_init != "last":
+            raise ConfigError("adapt.warm_start_init: the assistant runs warm_start with last; expected last")
+
+    @property
+    def out_dir(self) -> str:
+        return self.db
+
+    def lock(self):
+        """One server per database: the lock file beside it."""
+        return hold_path(self.db, "db")
+
+
+def _check_url(url: str) -> str:
+    parsed = urlparse(url) if isinstance(url, str) else None
+    if parsed is None or parsed.scheme not in ("http", "https") or not parsed.netloc:
+        raise ConfigError(f"url: expected http://host:port of a running serve.py, got {url!r}")
+    return url.rstrip("/")
+
+
+@dataclass
+class SimulateConfig:
+    """recipes/simulate_clients.py: simulated people of a preset's split, playing the server over HTTP at once,
+    episode by episode as the in-process adaptation protocol plays them (same seed, same people)."""
+
+    url: str = "http://127.0.0.1:8000"  #: the server
+    env: str = "kitchen"  #: the server's preset (its name or YAML path)
+    people: int = 50  #: simulated people, the first of the split
+    episodes: int = 20  #: scored episodes per person
+    warmup_episodes: int = 1  #: unscored episodes first, as the protocol's warm-up
+    split: str = "test"  #: the population split people come from
+    seed: int = 0  #: the protocol's seed (population, env draws)
+    concurrency: int = 50  #: requests in flight at most
+    timeout_s: float = 30.0  #: per request
+    out_dir: str | None = None  #: when set: writes simulate_clients.json (accuracy per episode) there
+
+    def __post_init__(self):
+        self.url = _check_url(self.url)
+        self.preset = load_preset(self.env)
+        checks.positive_int(self.people, "people")
+        checks.positive_int(self.episodes, "episodes")
+        checks.integer(self.warmup_episodes, "warmup_episodes", low=0)
+        size = self.preset.population.split_size(self.split)
+        if self.people > size:
+            raise ConfigError(f"people: the {self.split} split of {self.preset.name!r} has {size} people, asked for {self.people}")
+        checks.integer(self.seed, "seed", low=0)
+        checks.positive_int(self.concurrency, "concurrency")
+        checks.number(self.timeout_s, "timeout_s", low=0, strict=True)
+        if self.out_dir is not None:
+            check_out_dir(self.out_dir)
+
+    def lock(self):
+        return hold_out_dir(self.out_dir) if self.out_dir is not None else contextlib.nullcontext()
+
+
+@dataclass
+class ExportConfig:
+    """recipes/export_sessions.py: recorded sessions as a dataset in generate.py's format, for pretrain.py."""
+
+    db: str = "sessions.sqlite"  #: the server's SQLite database (read only)
+    out_dir: str = "results/sessions-data"  #: the dataset directory (written atomically; never overwritten)
+    episodes_per_person: int = 1  #: E: each person's finished episodes in blocks of E (history windows cross episodes within a block); leftovers are dropped
+    eval_share: float = 0.2  #: share of the people (at least one) whose blocks form the eval split (test and test_far hold the same)
+    seed: int = 0  #: seeds the people's assignment to splits
+    mix_dir: str | None = None  #: a generated dataset of the same preset to mix into the train split
+    mix_weight: float = 0.0  #: share of the train split's transitions that come from mix_dir (0 <= w < 1)
+
+    def __post_init__(self):
+        if not Path(self.db).is_file():
+            raise ConfigError(f"db: {self.db} does not exist")
+        check_out_dir(self.out_dir)
+        checks.positive_int(self.episodes_per_person, "episodes_per_person")
+        checks.number(self.eval_share, "eval_share", low=0, strict=True, high=1)
+        checks.integer(self.seed, "seed", low=0)
+        checks.number(self.mix_weight, "mix_weight", low=0, high=1)
+        if (self.mix_dir is None) != (self.mix_weight == 0):
+            raise ConfigError("mix_weight: give mix_dir and a mix_weight in (0, 1) together, or neither")
+        if self.mix_dir is not None and not Path(self.mix_dir).is_dir():
+            raise ConfigError(f"mix_dir: {self.mix_dir} is not a dataset directory")
+        if not math.isfinite(self.mix_weight):
+            raise ConfigError("mix_weight: expected a finite number")
+
+    def lock(self):
+        return hold_out_dir(self.out_dir)
+

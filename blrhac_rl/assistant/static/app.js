@@ -1,0 +1,174 @@
+// The person's page: pick an object, see the agent's proposal, accept it or click where it really goes.
+"use strict";
+
+const TOKEN_KEY = "blrhac-session-token";
+const $ = (id) => document.getElementById(id);
+let config = null;
+let view = null;
+let selected = null; // the object (type) whose proposal is pending
+let busy = false;
+
+function label(text) {
+  return text.replace(/_/g, " ");
+}
+
+async function api(method, path, body) {
+  const headers = { "Content-Type": "application/json" };
+  const token = localStorage.getItem(TOKEN_KEY);
+  if (token) headers.Authorization = "Bearer " + token;
+  const response = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+  const data = await response.json();
+  if (!response.ok) {
+    const error = new Error(data.error ? data.error.field + ": " + data.error.message : response.statusText);
+    error.status = response.status;
+    throw error;
+  }
+  return data;
+}
+
+async function start() {
+  config = await api("GET", "/api/config");
+  const columns = Math.ceil(Math.sqrt(config.locations.length));
+  $("surface").style.gridTemplateColumns = "repeat(" + columns + ", minmax(0, 1fr))";
+  try {
+    view = localStorage.getItem(TOKEN_KEY) ? await api("GET", "/api/session") : null;
+  } catch (error) {
+    if (error.status !== 401) throw error;
+    view = null;
+  }
+  if (view === null) {
+    const created = await api("POST", "/api/sessions", {});
+    localStorage.setItem(TOKEN_KEY, created.token);
+    view = created.session;
+  }
+  if (!view.in_episode && view.episodes === 0) view = await api("POST", "/api/session/episodes", {});
+  selected = view.pending ? view.pending.object : null;
+  render();
+}
+
+function render() {
+  const pending = view.pending;
+  $("episode-label").textContent = view.in_episode
+    ? "Episode " + (view.episodes + 1) + " \u00b7 " + view.placed.length + " of " + view.rack.length + " placed"
+    : "Episode " + view.episodes + " finished";
+  renderRack();
+  renderSurface(pending);
+  $("accept").disabled = !pending || busy;
+  $("rack-hint").textContent = pending ? "Place the " + label(config.objects[pending.object]) + " first." : "Click the object you pick up next.";
+  $("surface-hint").textContent = pending
+    ? "Suggested: " + label(config.locations[pending.location]) + ". Accept it, or click the free spot you want."
+    : "\u00a0";
+  const finished = !view.in_episode && view.episodes > 0;
+  $("summary").hidden = !finished;
+  if (finished) {
+    const last = view.accuracy[view.accuracy.length - 1];
+    $("summary-text").textContent =
+      "The assistant placed " + Math.round(100 * last) + "% of the objects where you wanted them in episode " + view.episodes + ".";
+    drawChart(view.accuracy);
+  }
+}
+
+function renderRack() {
+  const rack = $("rack");
+  rack.replaceChildren();
+  if (!view.in_episode) return;
+  view.remaining.forEach((count, object) => {
+    for (let i = 0; i < count; i++) {
+      const button = document.createElement("button");
+      button.type = "button";
+      button.className = "object" + (selected === object ? " selected" : "");
+      button.dataset.object = object;
+      button.setAttribute("role", "listitem");
+      button.textContent = label(config.objects[object]);
+      button.disabled = busy || (view.pending !== null && view.pending.object !== object);
+      button.addEventListener("click", () => pick(object));
+      rack.appendChild(button);
+    }
+  });
+}
+
+function renderSurface(pending) {
+  const surface = $("surface");
+  surface.replaceChildren();
+  const outcome = {};
+  view.placed.forEach((step) => { outcome[step.location] = step.location === step.proposal ? "accepted" : "corrected"; });
+  config.locations.forEach((name, location) => {
+    const cell = document.createElement("button");
+    cell.type = "button";
+    cell.dataset.location = location;
+    const content = view.occupancy[location];
+    const classes = ["cell", content ? "occupied" : "vacant"];
+    if (content) classes.push(outcome[location] || "accepted");
+    if (!content && pending) classes.push("choosable");
+    if (pending && pending.location === location) classes.push("proposed");
+    cell.className = classes.join(" ");
+    cell.disabled = busy || Boolean(content) || !pending;
+    const title = document.createElement("span");
+    title.className = "name";
+    title.textContent = label(name);
+    const item = document.createElement("span");
+    item.className = "item";
+    item.textContent = content ? label(config.objects[content - 1]) : "";
+    cell.append(title, item);
+    cell.addEventListener("click", () => place(location));
+    surface.appendChild(cell);
+  });
+}
+
+function drawChart(accuracy) {
+  const svg = $("chart");
+  const ns = "http://www.w3.org/2000/svg";
+  svg.replaceChildren();
+  const x0 = 30, y0 = 120, width = 280, height = 100;
+  const add = (tag, attrs, text) => {
+    const node = document.createElementNS(ns, tag);
+    Object.entries(attrs).forEach(([k, v]) => node.setAttribute(k, v));
+    if (text !== undefined) node.textContent = text;
+    svg.appendChild(node);
+    return node;
+  };
+  add("line", { x1: x0, y1: y0, x2: x0 + width, y2: y0, class: "axis" });
+  add("line", { x1: x0, y1: y0, x2: x0, y2: y0 - height, class: "axis" });
+  add("text", { x: 2, y: y0 - height + 4 }, "100%");
+  add("text", { x: 12, y: y0 + 3 }, "0%");
+  add("text", { x: x0 + width - 40, y: y0 + 14 }, "episode");
+  const step = accuracy.length > 1 ? width / (accuracy.length - 1) : 0;
+  const points = accuracy.map((a, i) => [x0 + (accuracy.length > 1 ? i * step : width / 2), y0 - a * height]);
+  add("polyline", { points: points.map((p) => p.join(",")).join(" "), class: "line" });
+  points.forEach(([x, y], i) => add("circle", { cx: x, cy: y, r: 3, class: "dot" }, undefined).setAttribute("data-episode", i + 1));
+}
+
+async function guarded(action) {
+  if (busy) return;
+  busy = true;
+  $("status").textContent = "";
+  try {
+    await action();
+  } catch (error) {
+    $("status").textContent = error.message;
+  } finally {
+    busy = false;
+    render();
+  }
+}
+
+function pick(object) {
+  return guarded(async () => {
+    const proposal = await api("POST", "/api/session/propose", { object });
+    selected = object;
+    view.pending = proposal;
+  });
+}
+
+function place(location) {
+  return guarded(async () => {
+    const step = await api("POST", "/api/session/correct", { location });
+    selected = null;
+    view = await api("GET", "/api/session");
+    if (step.episode_done) $("next").focus();
+  });
+}
+
+$("accept").addEventListener("click", () => { if (view.pending) place(view.pending.location); });
+$("next").addEventListener("click", () => guarded(async () => { view = await api("POST", "/api/session/episodes", {}); }));
+start().catch((error) => { $("status").textContent = "Could not start: " + error.message; });

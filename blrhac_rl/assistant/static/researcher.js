@@ -1,0 +1,39 @@
+// The researcher's page: every session with its accuracy curve (the browser sends the Basic-auth password).
+"use strict";
+
+function sparkline(values) {
+  const ns = "http://www.w3.org/2000/svg";
+  const svg = document.createElementNS(ns, "svg");
+  svg.setAttribute("viewBox", "0 0 120 30");
+  svg.setAttribute("width", "120");
+  svg.setAttribute("height", "30");
+  svg.setAttribute("class", "chart");
+  const step = values.length > 1 ? 116 / (values.length - 1) : 0;
+  const line = document.createElementNS(ns, "polyline");
+  line.setAttribute("points", values.map((v, i) => (2 + i * step) + "," + (28 - 26 * v)).join(" "));
+  line.setAttribute("class", "line");
+  svg.appendChild(line);
+  return svg;
+}
+
+async function load() {
+  const response = await fetch("/api/researcher/sessions");
+  const data = await response.json();
+  if (!response.ok) throw new Error(data.error.message);
+  document.getElementById("summary").textContent =
+    data.sessions.length + " sessions \u00b7 preset " + data.preset + " \u00b7 method " + data.method;
+  const body = document.getElementById("sessions");
+  data.sessions.forEach((s) => {
+    const row = document.createElement("tr");
+    const cells = [s.id, new Date(s.created * 1000).toLocaleString(), s.episodes, s.steps];
+    cells.forEach((text) => { const td = document.createElement("td"); td.textContent = text; row.appendChild(td); });
+    const curve = document.createElement("td");
+    curve.appendChild(sparkline(s.accuracy));
+    const last = document.createElement("td");
+    last.textContent = s.accuracy.length ? Math.round(100 * s.accuracy[s.accuracy.length - 1]) + "%" : "";
+    row.append(curve, last);
+    body.appendChild(row);
+  });
+}
+
+load().catch((error) => { document.getElementById("summary").textContent = "Could not load: " + error.message; });

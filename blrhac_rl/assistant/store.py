@@ -1,0 +1,210 @@
+"""The SQLite record of every session, episode and step (WAL journal), written before each answer is sent.
+
+Tables: ``meta`` (the preset and method the database was made for: a server with another one is refused),
+``sessions`` (public id, sha256 of the secret token, seed, the session state at its last episode boundary),
+``episodes`` (rack, accuracy once finished) and ``steps`` (object, proposal, correction; the correction is NULL
+while the proposal is pending). Every change is one transaction; a killed server loses nothing it answered.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+from ..errors import ConfigError
+
+SCHEMA_VERSION = 1
+SYNC_MODES = ("normal", "full")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS sessions (
+    id TEXT PRIMARY KEY, token_sha256 TEXT NOT NULL, seed INTEGER NOT NULL, created REAL NOT NULL,
+    state TEXT NOT NULL, state_episodes INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS episodes (
+    session TEXT NOT NULL REFERENCES sessions(id), episode INTEGER NOT NULL, rack TEXT NOT NULL,
+    started REAL NOT NULL, finished REAL, correct INTEGER, PRIMARY KEY (session, episode)
+) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS steps (
+    session TEXT NOT NULL, episode INTEGER NOT NULL, t INTEGER NOT NULL, object INTEGER NOT NULL,
+    proposal INTEGER NOT NULL, correction INTEGER, proposed REAL NOT NULL, corrected REAL,
+    PRIMARY KEY (session, episode, t)
+) WITHOUT ROWID;
+"""
+
+
+class StoreError(ConfigError):
+    """The database is not a sessions database, or was made for another preset or method."""
+
+
+@dataclass(frozen=True)
+class SessionRow:
+    id: str
+    token_sha256: str
+    seed: int
+    state: str  #: JSON of the session state at its last episode boundary
+    state_episodes: int  #: finished episodes in that state
+
+
+class Store:
+    """One connection to the sessions database (the server's one thread uses it).
+
+    Args:
+        path: the database file (created with its tables when missing).
+        meta: what the database is for (preset, method); an existing database must hold the same.
+        sync: ``normal`` (WAL: a killed server loses nothing; a power cut may lose the last answers) or
+            ``full`` (an fsync per step: nothing answered is lost even then).
+    """
+
+    def __init__(self, path: str | Path, meta: dict[str, Any] | None = None, sync: str = "normal"):
+        if sync not in SYNC_MODES:
+            raise StoreError(f"sync: expected one of {list(SYNC_MODES)}, got {sync!r}")
+        self.path = Path(path)
+        if self.path.exists() and not self.path.is_file():
+            raise StoreError(f"db: {self.path} is not a file")
+        try:
+            self.db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute(f"PRAGMA synchronous={sync.upper()}")
+            self.db.executescript(_SCHEMA)
+        except sqlite3.DatabaseError as err:
+            raise StoreError(f"db: {self.path} is not a sessions database ({err})") from None
+        if meta is not None:
+            self._check_meta(meta)
+
+    def _check_meta(self, meta: dict[str, Any]) -> None:
+        stored = dict(self.db.execute("SELECT key, value FROM meta"))
+        want = {"schema": str(SCHEMA_VERSION), **{k: json.dumps(v, sort_keys=True) for k, v in meta.items()}}
+        if not stored:
+            with self.transaction():
+                self.db.executemany("INSERT INTO meta VALUES (?, ?)", sorted(want.items()))
+            return
+        for key, value in want.items():
+            if stored.get(key) != value:
+                raise StoreError(
+                    f"{key}: {self.path} records sessions of {stored.get(key)}, not {value}; "
+                    "use another db for another preset or method"
+                )
+
+    def meta(self) -> dict[str, Any]:
+        return {k: json.loads(v) for k, v in self.db.execute("SELECT key, value FROM meta")}
+
+    def transaction(self):
+        """``with store.transaction():`` one atomic write (BEGIN IMMEDIATE ... COMMIT, ROLLBACK on error)."""
+        return _Transaction(self.db)
+
+    def close(self) -> None:
+        self.db.close()
+
+    # ------------------------------------------------------------------ writes (one transaction each)
+    def create_session(self, sid: str, token_sha256: str, seed: int, state: str) -> None:
+        with self.transaction():
+            self.db.execute(
+                "INSERT INTO sessions VALUES (?, ?, ?, ?, ?, 0)", (sid, token_sha256, seed, time.time(), state)
+            )
+
+    def begin_episode(self, sid: str, episode: int, rack: list[int]) -> None:
+        with self.transaction():
+            self.db.execute("INSERT INTO episodes VALUES (?, ?, ?, ?, NULL, NULL)", (sid, episode, json.dumps(rack), time.time()))
+
+    def propose(self, sid: str, episode: int, t: int, obj: int, proposal: int) -> None:
+        with self.transaction():
+            self.db.execute(
+                "INSERT INTO steps VALUES (?, ?, ?, ?, ?, NULL, ?, NULL)", (sid, episode, t, obj, proposal, time.time())
+            )
+
+    def correct(self, sid: str, episode: int, t: int, location: int, finished: tuple[int, str, int] | None) -> None:
+        """The correction of step t; ``finished`` = (correct placements, the session state, finished episodes)
+        when it ended the episode, stored in the same transaction."""
+        now = time.time()
+        with self.transaction():
+            self.db.execute(
+                "UPDATE steps SET correction = ?, corrected = ? WHERE session = ? AND episode = ? AND t = ?",
+                (location, now, sid, episode, t),
+            )
+            if finished is not None:
+                correct, state, episodes = finished
+                self.db.execute(
+                    "UPDATE episodes SET finished = ?, correct = ? WHERE session = ? AND episode = ?",
+                    (now, correct, sid, episode),
+                )
+                self.db.execute("UPDATE sessions SET state = ?, state_episodes = ? WHERE id = ?", (state, episodes, sid))
+
+    # ------------------------------------------------------------------ reads
+    def sessions(self) -> list[SessionRow]:
+        return [SessionRow(*row) for row in self.db.execute("SELECT id, token_sha256, seed, state, state_episodes FROM sessions")]
+
+    def open_episode(self, sid: str, episode: int) -> tuple[list[int], list[tuple[int, int, int | None]]] | None:
+        """The rack and steps (object, proposal, correction or None) of episode ``episode`` if it was begun."""
+        row = self.db.execute("SELECT rack FROM episodes WHERE session = ? AND episode = ?", (sid, episode)).fetchone()
+        if row is None:
+            return None
+        steps = self.db.execute(
+            "SELECT object, proposal, correction FROM steps WHERE session = ? AND episode = ? ORDER BY t", (sid, episode)
+        ).fetchall()
+        return json.loads(row[0]), steps
+
+    def accuracies(self, sid: str | None = None) -> dict[str, list[float]]:
+        """Accuracy of every finished episode, per session, in episode order."""
+        query = "SELECT e.session, e.episode, e.correct, json_array_length(e.rack) FROM episodes e WHERE finished IS NOT NULL"
+        args: tuple = ()
+        if sid is not None:
+            query += " AND e.session = ?"
+            args = (sid,)
+        out: dict[str, list[float]] = {}
+        for session, _, correct, n in self.db.execute(query + " ORDER BY e.session, e.episode", args):
+            out.setdefault(session, []).append(correct / n)
+        return out
+
+    def session_summaries(self) -> list[dict[str, Any]]:
+        """Per session: id, created, finished episodes, steps, accuracy per episode (the researcher page)."""
+        curves = self.accuracies()
+        steps = dict(self.db.execute("SELECT session, COUNT(*) FROM steps WHERE correction IS NOT NULL GROUP BY session"))
+        return [
+            {"id": sid, "created": created, "episodes": len(curves.get(sid, [])), "steps": steps.get(sid, 0),
+             "accuracy": curves.get(sid, [])}
+            for sid, created in self.db.execute("SELECT id, created FROM sessions ORDER BY created, id")
+        ]
+
+    def step_rows(self) -> Iterator[tuple]:
+        """Every corrected step: session, episode, t, object, proposal, correction, proposed, corrected."""
+        yield from self.db.execute(
+            "SELECT session, episode, t, object, proposal, correction, proposed, corrected FROM steps "
+            "WHERE correction IS NOT NULL ORDER BY session, episode, t"
+        )
+
+    def finished_episodes(self) -> Iterator[tuple[str, int, str, list[tuple[int, int, int]]]]:
+        """Every finished episode in (session, episode) order: session, episode, rack JSON, and its steps as
+        (object, proposal, correction) in step order (what an export reads)."""
+        episodes = self.db.execute(
+            "SELECT session, episode, rack FROM episodes WHERE finished IS NOT NULL ORDER BY session, episode"
+        )
+        steps = self.db.execute(
+            "SELECT s.session, s.episode, s.object, s.proposal, s.correction FROM steps s JOIN episodes e "
+            "ON e.session = s.session AND e.episode = s.episode WHERE e.finished IS NOT NULL "
+            "ORDER BY s.session, s.episode, s.t"
+        )
+        pending = next(steps, None)
+        for sid, episode, rack in episodes:
+            rows = []
+            while pending is not None and pending[0] == sid and pending[1] == episode:
+                rows.append(pending[2:])
+                pending = next(steps, None)
+            yield sid, episode, rack, rows
+
+
+class _Transaction:
+    def __init__(self, db: sqlite3.Connection):
+        self.db = db
+
+    def __enter__(self):
+        self.db.execute("BEGIN IMMEDIATE")
+
+    def __exit__(self, kind, value, tb):
+        self.db.execute("COMMIT" if kind is None else "ROLLBACK")
+        return False

@@ -1,0 +1,169 @@
+"""The JSON API through FastAPI's TestClient: the person's loop, every bad request a 4xx naming the field with the
+state unchanged, tokens reach their own session only, the researcher routes need the password."""
+
+import base64
+import csv
+import io
+import json
+import sqlite3
+
+import pytest
+from fastapi.testclient import TestClient
+
+from blrhac_rl.assistant.app import make_app
+from blrhac_rl.assistant.config import ServeConfig
+from blrhac_rl.errors import ConfigError
+
+PASSWORD = "correct horse"
+
+
+@pytest.fixture()
+def make_client(tmp_path, kitchen_checkpoint):
+    def make(**overrides):
+        fields = {"env": "kitchen", "checkpoint": str(kitchen_checkpoint), "db": str(tmp_path / "s.sqlite"), **overrides}
+        return TestClient(make_app(ServeConfig(**fields)), raise_server_exceptions=False)
+
+    return make
+
+
+def bearer(token):
+    return {"Authorization": f"Bearer {token}"}
+
+
+def basic(password):
+    return {"Authorization": "Basic " + base64.b64encode(f"researcher:{password}".encode()).decode()}
+
+
+def new_session(client, **body):
+    r = client.post("/api/sessions", json=body)
+    assert r.status_code == 201, r.text
+    return r.json()["token"]
+
+
+def play_episode(client, token, accept_every=2):
+    """One whole episode: pick objects in rack order, accept every other proposal, else the first other vacant spot."""
+    view = client.post("/api/session/episodes", json={}, headers=bearer(token)).json()
+    for t, obj in enumerate(view["rack"]):
+        p = client.post("/api/session/propose", json={"object": obj}, headers=bearer(token)).json()
+        others = [s["location"] for s in p["scores"] if s["location"] != p["location"]]
+        where = p["location"] if t % accept_every == 0 or not others else others[0]
+        step = client.post("/api/session/correct", json={"location": where}, headers=bearer(token)).json()
+    return step
+
+
+def test_a_person_plays_episodes(make_client):
+    client = make_client()
+    assert client.get("/").status_code == 200 and "Content-Security-Policy" in client.get("/").headers
+    cfg = client.get("/api/config").json()
+    assert cfg["objects"][:2] == ["plate", "bowl"] and cfg["locations"][-1] == "drawer" and cfg["num_instances"] == 8
+    token = new_session(client)
+    for episode in range(1, 3):
+        step = play_episode(client, token)
+        assert step["episode_done"] and step["episodes"] == episode and 0.5 <= step["accuracy"] <= 1
+    view = client.get("/api/session", headers=bearer(token)).json()
+    assert len(view["accuracy"]) == 2 and not view["in_episode"]
+    db = sqlite3.connect(client.app.state.store.path)
+    assert db.execute("SELECT COUNT(*) FROM steps WHERE correction IS NOT NULL").fetchone() == (16,)
+    assert db.execute("PRAGMA journal_mode").fetchone() == ("wal",)
+
+
+def error_of(response, status, field):
+    assert response.status_code == status, response.text
+    body = response.json()
+    assert body["error"]["field"] == field, body
+    return body["error"]["message"]
+
+
+def test_bad_requests_are_4xx_naming_the_field_and_change_nothing(make_client):
+    client = make_client()
+    token = new_session(client)
+    h = bearer(token)
+    view = client.post("/api/session/episodes", json={"rack": [0, 0, 1, 2, 3, 4, 5, 6]}, headers=h).json()
+    before = client.get("/api/session", headers=h).json()
+    p = client.post("/api/session/propose", json={"object": 0}, headers=h).json()
+    client.post("/api/session/correct", json={"location": p["location"]}, headers=h)
+    before = client.get("/api/session", headers=h).json()
+    occupied = p["location"]
+    cases = [
+        (client.post("/api/session/correct", json={"location": 1}, headers=h), 409, "location"),  # nothing pending
+        (client.post("/api/session/propose", json={"object": 7}, headers=h), 422, "object"),  # not on the rack
+        (client.post("/api/session/propose", json={"object": 12}, headers=h), 422, "object"),  # unknown object
+        (client.post("/api/session/propose", json={"object": "mug"}, headers=h), 422, "object"),
+        (client.post("/api/session/propose", json={}, headers=h), 400, "object"),
+        (client.post("/api/session/propose", json={"object": 0, "x": 1}, headers=h), 400, "x"),
+        (client.post("/api/session/propose", content=b"{not json", headers=h), 400, "body"),
+        (client.post("/api/session/propose", content=b"[1, 2]", headers=h), 400, "body"),
+        (client.post("/api/session/propose", content=b"\xff\xfe", headers=h), 400, "body"),
+        (client.post("/api/session/propose", content=b" " * 20000, headers=h), 413, "body"),
+        (client.post("/api/session/episodes", json={}, headers=h), 409, "episode"),  # one in progress
+        (client.post("/api/session/propose", json={"object": 0}), 401, "authorization"),
+        (client.post("/api/session/propose", json={"object": 0}, headers=bearer("nope")), 401, "authorization"),
+        (client.post("/api/session/propose", json={"object": 0}, headers=bearer(token[:-1] + "x")), 401, "authorization"),
+        (client.get("/api/nothing"), 404, "path"),
+        (client.put("/api/session/propose", json={"object": 0}, headers=h), 405, "path"),
+        (client.post("/api/sessions", json={"seed": -1}), 422, "seed"),
+    ]
+    for response, status, field in cases:
+        error_of(response, status, field)
+    assert client.get("/api/session", headers=h).json() == before
+    p = client.post("/api/session/propose", json={"object": 1}, headers=h).json()
+    before = client.get("/api/session", headers=h).json()
+    for response, status, field in [
+        (client.post("/api/session/correct", json={"location": occupied}, headers=h), 422, "location"),
+        (client.post("/api/session/correct", json={"location": 8}, headers=h), 422, "location"),
+        (client.post("/api/session/correct", json={"location": None}, headers=h), 422, "location"),
+        (client.post("/api/session/propose", json={"object": 2}, headers=h), 409, "object"),  # another is pending
+    ]:
+        error_of(response, status, field)
+    assert client.get("/api/session", headers=h).json() == before
+    assert client.post("/api/session/propose", json={"object": 1}, headers=h).json() == p  # the same, not a new one
+    rows = sqlite3.connect(client.app.state.store.path).execute("SELECT COUNT(*) FROM steps").fetchone()
+    assert rows == (2,)
+
+
+def test_a_token_reaches_its_own_session_only(make_client):
+    client = make_client()
+    alice, bob = new_session(client), new_session(client)
+    assert alice.split(".")[0] != bob.split(".")[0] and len(alice.split(".")[1]) >= 40
+    client.post("/api/session/episodes", json={}, headers=bearer(alice))
+    assert client.get("/api/session", headers=bearer(bob)).json()["in_episode"] is False
+    forged = alice.split(".")[0] + "." + bob.split(".")[1]  # Alice's id with Bob's secret
+    error_of(client.get("/api/session", headers=bearer(forged)), 401, "authorization")
+    stored = sqlite3.connect(client.app.state.store.path).execute("SELECT token_sha256 FROM sessions").fetchall()
+    assert all(alice.split(".")[1] not in row[0] for row in stored)  # only digests are stored
+
+
+def test_researcher_routes_need_the_password(make_client, tmp_path):
+    closed = make_client()
+    for path in ("/researcher", "/api/researcher/sessions", "/api/researcher/steps.csv"):
+        error_of(closed.get(path, headers=basic(PASSWORD)), 404, "path")
+    closed.app.state.store.close()
+    client = make_client(password=PASSWORD)
+    token = new_session(client)
+    play_episode(client, token)
+    for path in ("/researcher", "/api/researcher/sessions", "/api/researcher/steps.csv"):
+        error_of(client.get(path), 401, "authorization")
+        error_of(client.get(path, headers=basic("wrong password")), 401, "authorization")
+        assert client.get(path).headers["WWW-Authenticate"].startswith("Basic")
+        error_of(client.get(path, headers=bearer(token)), 401, "authorization")
+    listing = client.get("/api/researcher/sessions", headers=basic(PASSWORD)).json()
+    assert [s["id"] for s in listing["sessions"]] == [token.split(".")[0]]
+    assert listing["sessions"][0]["episodes"] == 1 and len(listing["sessions"][0]["accuracy"]) == 1
+    rows = list(csv.DictReader(io.StringIO(client.get("/api/researcher/steps.csv", headers=basic(PASSWORD)).text)))
+    assert len(rows) == 8 and rows[0]["object_name"] in client.get("/api/config").json()["objects"]
+    assert sum(int(r["accepted"]) for r in rows) / 8 == listing["sessions"][0]["accuracy"][0]
+    assert "researcher.js" in client.get("/researcher", headers=basic(PASSWORD)).text
+
+
+def test_serve_config_refuses_what_would_go_wrong(tmp_path, kitchen_checkpoint):
+    with pytest.raises(ConfigError, match="checkpoint: method blrhac needs"):
+        ServeConfig(env="kitchen", db=str(tmp_path / "a.sqlite"))
+    with pytest.raises(ConfigError, match="password: expected at least 8"):
+        ServeConfig(env="kitchen", checkpoint=str(kitchen_checkpoint), password="short")
+    assert ServeConfig(env="kitchen", checkpoint=str(kitchen_checkpoint)).host == "127.0.0.1"
+
+
+def test_a_database_of_another_preset_or_method_is_refused(make_client, tmp_path):
+    make_client(method="linear").app.state.store.close()
+    with pytest.raises(ConfigError, match="method: .* records sessions of"):
+        make_client()
