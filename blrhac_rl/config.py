@@ -13,6 +13,7 @@ from typing import Any, Callable
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
+from .assistant.config import ExportConfig, ServeConfig, SimulateConfig
 from .data.generate import SCALES, expected_manifest
 from .errors import ConfigError
 from .locks import check_out_dir, hold_out_dir
@@ -88,6 +89,28 @@ class ReproduceRecipe(ReproduceConfig):
     hydra: Any = _hydra()
 
 
+@dataclass
+class ServeRecipe(ServeConfig):
+    defaults: list[Any] = _defaults(groups=False)
+    hydra: Any = _hydra()
+
+
+@dataclass
+class SimulateRecipe(SimulateConfig):
+    defaults: list[Any] = _defaults(groups=False)
+    hydra: Any = _hydra()
+
+
+@dataclass
+class ExportRecipe(ExportConfig):
+    defaults: list[Any] = _defaults(groups=False)
+    hydra: Any = _hydra()
+
+
+#: the assistant's recipes: validated by their own ``__post_init__``, each holding the lock its ``lock()`` names
+ASSISTANT_RECIPES = (ServeConfig, SimulateConfig, ExportConfig)
+
+
 def register_configs() -> None:
     if not OmegaConf.has_resolver("seed_tag"):
         OmegaConf.register_new_resolver("seed_tag", seed_tag)
@@ -101,6 +124,9 @@ def register_configs() -> None:
     cs.store(name="zero_shot", node=ZeroShotRecipe)
     cs.store(name="adapt", node=AdaptRecipe)
     cs.store(name="reproduce", node=ReproduceRecipe)
+    cs.store(name="serve", node=ServeRecipe)
+    cs.store(name="simulate_clients", node=SimulateRecipe)
+    cs.store(name="export_sessions", node=ExportRecipe)
 
 
 def check_recipe(config) -> None:
@@ -112,6 +138,8 @@ def check_recipe(config) -> None:
         check_out_dir(config.out_dir)
         check_out_dir(config.data_dir, "data_dir")
         expected_manifest(config.preset, config.scale, config.seed)
+    elif isinstance(config, ASSISTANT_RECIPES):
+        return  # their __post_init__ checked every field
     else:
         check_study(config)
 
@@ -139,7 +167,7 @@ def recipe(task: Callable[[Any], Any]) -> Callable[[Any], Any]:
         except ValueError as err:
             fail(err)
         try:
-            with hold_out_dir(config.out_dir):
+            with config.lock() if isinstance(config, ASSISTANT_RECIPES) else hold_out_dir(config.out_dir):
                 return task(config)
         except ConfigError as err:
             fail(err)

@@ -1,0 +1,31 @@
+"""The live assistant: a person works with the adapting agent in a browser; every step goes to SQLite.
+
+    python recipes/serve.py env=kitchen checkpoint=PATH/best.pt db=sessions.sqlite host=127.0.0.1 port=8000
+    python recipes/serve.py env=kitchen checkpoint=PATH/best.pt password=SECRET     # + /researcher and the CSV
+    python recipes/serve.py env=kitchen method=linear                                # no checkpoint needed
+
+Binds 127.0.0.1 unless ``host=`` says otherwise. Needs the serve extra: ``pip install -e ".[serve]"``.
+"""
+
+import hydra
+import uvicorn
+
+from blrhac_rl.assistant.app import make_app
+from blrhac_rl.config import ServeRecipe, recipe, register_configs
+
+register_configs()
+
+
+@hydra.main(config_path=None, config_name="serve", version_base="1.3")
+@recipe
+def main(config: ServeRecipe) -> None:
+    app = make_app(config)
+    sessions = len(app.state.recorder)
+    print(f"serving {config.preset.name} ({config.method}, {sessions} recorded sessions in {config.db}) on "
+          f"http://{config.host}:{config.port}/" + (" (researcher page at /researcher)" if config.password else ""),
+          flush=True)
+    uvicorn.run(app, host=config.host, port=config.port, log_level=config.log_level, access_log=False)
+
+
+if __name__ == "__main__":
+    main()
