@@ -116,9 +116,14 @@ def _integer(data: dict, name: str, low: int, high: int) -> int:
 
 
 def session_view(live: Live, assistant: Assistant) -> dict[str, Any]:
-    """What the page draws: the rack still to place, the surface, the pending proposal, the accuracy curve."""
+    """What the page draws: the rack still to place, the surface (between episodes: the last one's), the
+    pending proposal, the accuracy curve."""
     session = live.session
     pending = session.pending
+    placed = session.placed if session.in_episode else live.last_episode  # a finished episode stays in view
+    occupancy = [0] * assistant.preset.num_locations
+    for step in placed:
+        occupancy[step.location] = step.object + 1
     return {
         "id": live.id,
         "method": assistant.method,
@@ -126,8 +131,8 @@ def session_view(live: Live, assistant: Assistant) -> dict[str, Any]:
         "in_episode": session.in_episode,
         "rack": session.rack,
         "remaining": session.remaining if session.in_episode else None,
-        "placed": [{"object": s.object, "proposal": s.proposal, "location": s.location} for s in session.placed],
-        "occupancy": session.occupancy,
+        "placed": [{"object": s.object, "proposal": s.proposal, "location": s.location} for s in placed],
+        "occupancy": occupancy,
         "pending": None if pending is None else _proposal(pending),
         "accuracy": live.accuracy,
     }

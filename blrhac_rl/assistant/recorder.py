@@ -38,6 +38,7 @@ class Live:
     id: str
     session: Session
     accuracy: list[float] = field(default_factory=list)
+    last_episode: list[Step] = field(default_factory=list)  #: the finished episode's placements (shown until the next)
 
 
 class Recorder:
@@ -87,6 +88,9 @@ class Recorder:
     def _restore(self, row) -> Live:
         session = self.assistant.restore(json.loads(row.state))
         live = Live(row.id, session, self.store.accuracies(row.id).get(row.id, []))
+        previous = self.store.open_episode(row.id, session.episodes - 1) if session.episodes else None
+        if previous is not None:
+            live.last_episode = [Step(o, p, c, t) for t, (o, p, c) in enumerate(previous[1])]
         opened = self.store.open_episode(row.id, session.episodes)
         if opened is not None:
             rack, steps = opened
@@ -134,6 +138,7 @@ class Recorder:
         if session.done:
             correct = sum(s.accepted for s in session.placed)
             episode = session.episodes
+            live.last_episode = list(session.placed)
             accuracy = session.end_episode()
             live.accuracy.append(accuracy)
             finished = (correct, json.dumps(session.state_dict()), session.episodes)

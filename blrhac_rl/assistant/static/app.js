@@ -59,11 +59,14 @@ function render() {
     ? "Suggested: " + label(config.locations[pending.location]) + ". Accept it, or click the free spot you want."
     : "\u00a0";
   const finished = !view.in_episode && view.episodes > 0;
-  $("summary").hidden = !finished;
-  if (finished) {
+  $("summary").hidden = view.accuracy.length === 0;
+  $("summary-title").textContent = finished ? "Episode " + view.episodes + " finished" : "Your episodes so far";
+  $("next").hidden = !finished;
+  if (view.accuracy.length) {
     const last = view.accuracy[view.accuracy.length - 1];
     $("summary-text").textContent =
-      "The assistant placed " + Math.round(100 * last) + "% of the objects where you wanted them in episode " + view.episodes + ".";
+      "The assistant placed " + Math.round(100 * last) + "% of the objects where you wanted them in episode " +
+      view.accuracy.length + ".";
     drawChart(view.accuracy);
   }
 }
@@ -108,7 +111,7 @@ function renderSurface(pending) {
     title.textContent = label(name);
     const item = document.createElement("span");
     item.className = "item";
-    item.textContent = content ? label(config.objects[content - 1]) : "";
+    item.textContent = content ? label(config.objects[content - 1]) : pending && pending.location === location ? "suggested for the " + label(config.objects[pending.object]) : "";
     cell.append(title, item);
     cell.addEventListener("click", () => place(location));
     surface.appendChild(cell);
