@@ -60,6 +60,17 @@ PREFERENCE_DTYPES = {keys.THETA: torch.float32, keys.MODE_ID: torch.int64}
 _TD_TYPE = "<class 'tensordict._td.TensorDict'>"
 
 
+#: ``manifest["source"]["kind"]`` (and ``scale``) of a dataset of recorded people (:mod:`.recorded`)
+RECORDED = "sessions"
+
+
+def is_recorded(manifest: dict) -> bool:
+    """A dataset of recorded people: its preset is checked, not the simulated-generation fields (scale, seed,
+    counts), and its people's theta is unknown (NaN), so the population is not redrawn to check it."""
+    source = manifest.get("source")
+    return isinstance(source, dict) and source.get("kind") == RECORDED
+
+
 class DatasetError(ConfigError):
     """A dataset directory is missing, incomplete, corrupted or made for another config."""
 
@@ -354,7 +365,10 @@ def read_manifest(path: Path) -> dict:
 
 def check_manifest(manifest: dict, path: Path, expected: dict, existing: bool = False) -> None:
     """Refuse a manifest whose fields differ from ``expected`` (preset, scale, seed, counts), naming the first;
-    ``existing``: the dataset is in the way of a new one (generation), not one being opened."""
+    ``existing``: the dataset is in the way of a new one (generation), not one being opened. A recorded
+    dataset is checked for its preset only (:func:`is_recorded`)."""
+    if is_recorded(manifest):
+        expected = {key: want for key, want in expected.items() if key == "preset"}
     for key, want in expected.items():
         diff = checks.differences(manifest.get(key), want, key)
         if diff:
@@ -405,6 +419,9 @@ def load_dataset(
         _check_hashes(path, {k: v for k, v in manifest["files"].items() if k.startswith(f"{split}/")})
         transitions = TensorDict.load_memmap(t_dir, allow_pickle=False)
         prefs_td = TensorDict.load_memmap(p_dir, allow_pickle=False)
+        if is_recorded(manifest):
+            out[split] = SplitData(split, transitions, prefs_td.get(keys.THETA), prefs_td.get(keys.MODE_ID))
+            continue
         population = population or make_population(stored, manifest["seed"])
         people = population[split]
         if prefs > len(people) or not (

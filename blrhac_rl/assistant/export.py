@@ -1,0 +1,38 @@
+"""Recorded sessions are data: the server's database as a dataset ``pretrain.py data_dir=DIR`` trains on."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from ..data.recorded import RecordedEpisode, write_recorded_dataset
+from ..presets import preset_from_dict
+from .config import ExportConfig
+from .store import Store, StoreError
+
+
+def recorded_episodes(store: Store) -> Iterator[RecordedEpisode]:
+    """Every finished episode of the database, each person's in order."""
+    for sid, _, _, steps in store.finished_episodes():
+        codes = np.asarray(steps, dtype=np.int64).reshape(-1, 3)
+        yield RecordedEpisode(sid, codes[:, 0], codes[:, 1], codes[:, 2])
+
+
+def export_sessions(config: ExportConfig) -> dict[str, Any]:
+    """Write ``config.db``'s finished episodes as a dataset at ``config.out_dir``; returns its manifest."""
+    store = Store(config.db)
+    try:
+        meta = store.meta()
+        if "preset" not in meta:
+            raise StoreError(f"db: {config.db} records no sessions (no preset in its meta table)")
+        preset = preset_from_dict(meta["preset"], source=f"db {config.db}")
+        source = {"db": str(Path(config.db).absolute()), "method": meta.get("method"), "exported": time.time()}
+        return write_recorded_dataset(
+            preset, recorded_episodes(store), config.out_dir, source, config.episodes_per_person, config.eval_share,
+            config.seed, config.mix_dir, config.mix_weight,
+        )
+    finally:
+        store.close()

@@ -1,0 +1,29 @@
+"""Recorded sessions as a dataset in generate.py's format (manifest.json names the source), for pretrain.py.
+
+    python recipes/export_sessions.py db=sessions.sqlite out_dir=results/sessions-data
+    python recipes/export_sessions.py db=sessions.sqlite out_dir=DIR episodes_per_person=5   # windows span 5 episodes
+    python recipes/export_sessions.py db=sessions.sqlite out_dir=DIR mix_dir=results/kitchen-quick-seed0/data mix_weight=0.5
+    python recipes/pretrain.py env=kitchen data_dir=DIR out_dir=results/real-model
+"""
+
+import hydra
+
+from blrhac_rl.assistant.export import export_sessions
+from blrhac_rl.config import ExportRecipe, recipe, register_configs
+
+register_configs()
+
+
+@hydra.main(config_path=None, config_name="export_sessions", version_base="1.3")
+@recipe
+def main(config: ExportRecipe) -> None:
+    manifest = export_sessions(config)
+    source = manifest["source"]
+    train = manifest["counts"]["train"]
+    mixed = f", {source['mix']['achieved_weight']:.0%} of train simulated" if source["mix"] else ""
+    print(f"wrote {config.out_dir}: {source['episodes_used']} of {source['episodes']} recorded episodes, "
+          f"{source['people']['train']} people in train ({train['preferences']} blocks), {source['people']['eval']} in eval{mixed}")
+
+
+if __name__ == "__main__":
+    main()
