@@ -41,7 +41,14 @@ def latency_us(
             fn(*args, **kwargs)
             _synchronize()
             times.append((time.perf_counter_ns() - start) / 1e3)
-    times.sort()
+    return latency_summary(times)
+
+
+def latency_summary(times) -> dict[str, float]:
+    """``median`` and nearest-rank ``p99`` of measured times (any unit; also the served round trips')."""
+    times = sorted(times)
+    if not times:
+        raise ValueError("latency_summary: no times measured")
     return {
         "median": float(statistics.median(times)),
         "p99": float(times[max(0, math.ceil(0.99 * len(times)) - 1)]),

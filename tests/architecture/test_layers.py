@@ -21,6 +21,7 @@ LAYERS = [
     ["training"],
     ["agents"],
     ["evaluation"],
+    ["assistant"],
     ["report"],
     ["studies"],
     ["config", "benchmarks", "__init__"],
@@ -86,3 +87,28 @@ def test_no_import_inside_a_function_dodges_a_cycle():
                         late.append(f"{module.relative_to(PACKAGE)}:{inner.lineno}")
     allowed = {"benchmarks.py"}  # the benchmark imports each section's pieces where it measures them
     assert [m for m in late if m.split(":")[0] not in allowed] == []
+
+
+def test_studies_and_report_never_import_the_assistant():
+    """The assistant sits above agents, checkpoint and evaluation; results never depend on the web app."""
+    bad = [
+        f"{m.relative_to(PACKAGE)} line {line}"
+        for m in MODULES
+        if top_level(m) in ("studies", "report")
+        for line, name in imported_layers(m)
+        if name == "assistant"
+    ]
+    assert not bad, bad
+
+
+def test_the_core_package_imports_without_the_serve_extra():
+    """fastapi / uvicorn / httpx are the serve extra: only the app and the clients import them."""
+    heavy = ("fastapi", "uvicorn", "httpx", "starlette")
+    users = sorted(
+        str(m.relative_to(PACKAGE))
+        for m in MODULES
+        for node in ast.walk(ast.parse(m.read_text()))
+        if isinstance(node, (ast.Import, ast.ImportFrom))
+        and any((a.name if isinstance(node, ast.Import) else node.module or "").split(".")[0] in heavy for a in node.names)
+    )
+    assert users == ["assistant/app.py", "assistant/clients.py"], users
