@@ -104,11 +104,11 @@ def test_studies_and_report_never_import_the_assistant():
 def test_the_core_package_imports_without_the_serve_extra():
     """fastapi / uvicorn / httpx are the serve extra: only the app and the clients import them."""
     heavy = ("fastapi", "uvicorn", "httpx", "starlette")
-    users = sorted(
+    users = sorted({
         str(m.relative_to(PACKAGE))
         for m in MODULES
         for node in ast.walk(ast.parse(m.read_text()))
         if isinstance(node, (ast.Import, ast.ImportFrom))
         and any((a.name if isinstance(node, ast.Import) else node.module or "").split(".")[0] in heavy for a in node.names)
-    )
+    })
     assert users == ["assistant/app.py", "assistant/clients.py"], users
