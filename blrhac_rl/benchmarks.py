@@ -320,3 +320,12 @@ def adaptation_benchmark(preset: str = "large", people: int = 100, ot_people: in
     )
     out["people"] = {"linear": people, "blrhac": people, "online_transformer": ot_people}
     return out
+
+
+def assistant_benchmark(preset: str = "large", people: int = 50, episodes: int = 4, live_sessions: int = 1000,
+                        export_episodes: int = 10_000, sync: str = "normal") -> dict:
+    """The live assistant's figures (``serve/`` metrics): 50 concurrent clients against one server process,
+    its RSS with 1,000 live sessions, exporting 10,000 recorded episodes. Needs the serve extra."""
+    from .assistant.benchmark import serve_benchmark
+
+    return serve_benchmark(preset, people, episodes, live_sessions, export_episodes, sync)

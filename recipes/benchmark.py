@@ -4,6 +4,7 @@
     python recipes/benchmark.py --sections env        # only the environment figures
     python recipes/benchmark.py --skip-paper          # skip the 25 M-step paper-scale generation
     python recipes/benchmark.py --sections training adaptation
+    python recipes/benchmark.py --sections assistant  # the live assistant (needs the serve extra)
 """
 
 import argparse
@@ -11,7 +12,7 @@ import json
 
 from blrhac_rl import benchmarks
 
-SECTIONS = ("env", "training", "adaptation", "zero_shot_wall")
+SECTIONS = ("env", "training", "adaptation", "zero_shot_wall", "assistant")
 
 
 def main() -> None:
@@ -76,6 +77,18 @@ def main() -> None:
         wall = benchmarks.zero_shot_wall_time("small")
         print(f"recipes/zero_shot.py env=small scale=quick from scratch: {wall['wall_s']:.0f} s")
         results["zero_shot_wall"] = wall
+    if "assistant" in args.sections:
+        serve = benchmarks.assistant_benchmark()
+        print(
+            f"assistant ({serve['serve/preset']}, {serve['serve/clients']} concurrent clients, BLR-HAC, one server process): "
+            f"round trip p50 {serve['serve/round_trip_ms_p50']:.1f} ms, p99 {serve['serve/round_trip_ms_p99']:.1f} ms after "
+            f"the warm-up (with it: {serve['serve/round_trip_ms_p50_with_warmup']:.1f} / "
+            f"{serve['serve/round_trip_ms_p99_with_warmup']:.1f} ms), {serve['serve/corrections_per_s']:,.0f} corrections/s, "
+            f"{serve['serve/durable_steps']:,} of {serve['serve/corrections']:,} steps in SQLite; RSS "
+            f"{serve['serve/rss_mib_live_sessions']:.0f} MiB with {serve['serve/live_sessions']:,} live sessions; export of "
+            f"{serve['serve/export_episodes']:,} episodes {serve['serve/export_s']:.1f} s"
+        )
+        results["assistant"] = serve
     print(f"wrote {benchmarks.write_json(results, args.out)}")
     print(json.dumps(results["machine"]))
 

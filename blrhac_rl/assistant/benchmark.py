@@ -1,0 +1,163 @@
+"""The assistant's speed and memory figures (``recipes/benchmark.py --sections assistant``); measured, never
+asserted by tests. Metric names carry the ``serve/`` prefix.
+
+* 50 concurrent simulated clients (:mod:`.clients`) against one ``recipes/serve.py`` process on ``large``,
+  BLR-HAC: propose + correct round trip p50 / p99 and corrections per second, after the warm-up episode
+  (where psi runs at every decision) and overall; then every step is counted in SQLite.
+* The server's RSS with ``live_sessions`` sessions in memory (each has begun an episode and holds a proposal).
+* Exporting ``export_episodes`` recorded episodes of ``large`` as a dataset.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import socket
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from ..data.generate import DatasetScale
+from ..modules.model import ModelConfig
+from ..presets import load_preset
+from ..timing import latency_summary
+from ..training.config import LoggerConfig, PretrainConfig, TrainConfig
+from ..training.pretrain import pretrain
+from .clients import simulate
+from .config import ExportConfig, SimulateConfig
+from .export import export_sessions
+from .store import Store
+
+RECIPES = Path(__file__).resolve().parents[2] / "recipes"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rss_mib(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _start_server(*args: str) -> tuple[subprocess.Popen, str]:
+    port = _free_port()
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(RECIPES.parent)}
+    process = subprocess.Popen([sys.executable, str(RECIPES / "serve.py"), f"port={port}", *args], env=env,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise RuntimeError(f"serve.py exited: {process.stderr.read()}")
+        try:
+            httpx.get(url + "/api/config", timeout=1)
+            return process, url
+        except httpx.TransportError:
+            time.sleep(0.2)
+    process.kill()
+    raise RuntimeError("serve.py did not start")
+
+
+def _checkpoint(preset: str, root: Path) -> Path:
+    """A transformer/prior model of the default size (d 32, 2 layers, K 50) trained briefly: latency does not
+    depend on how well it predicts."""
+    out = root / "model"
+    pretrain(PretrainConfig(
+        env=preset, model=ModelConfig(backbone="transformer", head="prior"), data_dir=str(root / "data"),
+        out_dir=str(out), scale=DatasetScale.of("bench", train=(20, 2), others=(4, 2)), device="cpu",
+        train=TrainConfig(max_steps=4, eval_interval=2, eval_windows=16), logger=LoggerConfig(backends=["csv"]),
+        progress=False,
+    ))
+    return out / "best.pt"
+
+
+async def _fill_sessions(url: str, count: int, horizon: int, concurrency: int = 50) -> None:
+    """``count`` sessions, each with a begun episode and a pending proposal (what a live person holds)."""
+    gate = asyncio.Semaphore(concurrency)
+    async with httpx.AsyncClient(base_url=url, timeout=60) as client:
+        async def one(i: int):
+            async with gate:
+                token = (await client.post("/api/sessions", json={})).json()["token"]
+                h = {"Authorization": f"Bearer {token}"}
+                rack = (await client.post("/api/session/episodes", json={}, headers=h)).json()["rack"]
+                await client.post("/api/session/propose", json={"object": rack[0]}, headers=h)
+
+        await asyncio.gather(*(one(i) for i in range(count)))
+
+
+def _fake_recording(db: Path, preset, episodes: int, seed: int = 0) -> None:
+    """``episodes`` finished episodes of valid placements, written straight into a sessions database (what the
+    export reads; how the steps got there does not matter to its speed)."""
+    store = Store(db, meta={"preset": preset.to_dict(), "method": "blrhac"})
+    rng = np.random.default_rng(seed)
+    n, o, l = preset.horizon, preset.num_objects, preset.num_locations
+    people = max(2, episodes // 20)
+    with store.transaction():
+        store.db.executemany("INSERT INTO sessions VALUES (?, '', 0, 0, '{}', 0)", [(f"p{i}",) for i in range(people)])
+        episode_rows, step_rows = [], []
+        for e in range(episodes):
+            sid, index = f"p{e % people}", e // people
+            objects = rng.integers(o, size=n)
+            where = rng.permutation(l)[:n]
+            proposal = np.where(rng.random(n) < 0.7, where, rng.integers(l, size=n))
+            episode_rows.append((sid, index, json.dumps(objects.tolist()), 0.0, 1.0, int((proposal == where).sum())))
+            step_rows.extend((sid, index, t, int(objects[t]), int(proposal[t]), int(where[t]), 0.0, 1.0) for t in range(n))
+        store.db.executemany("INSERT INTO episodes VALUES (?, ?, ?, ?, ?, ?)", episode_rows)
+        store.db.executemany("INSERT INTO steps VALUES (?, ?, ?, ?, ?, ?, ?, ?)", step_rows)
+    store.close()
+
+
+def serve_benchmark(
+    preset: str = "large", people: int = 50, episodes: int = 4, live_sessions: int = 1000,
+    export_episodes: int = 10_000, sync: str = "normal", seed: int = 0,
+) -> dict:
+    """The figures above; ``episodes`` scored episodes per person follow the warm-up one."""
+    spec = load_preset(preset)
+    out: dict = {"serve/preset": preset, "serve/method": "blrhac", "serve/clients": people, "serve/sync": sync}
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        checkpoint = _checkpoint(preset, root)
+        db = root / "sessions.sqlite"
+        process, url = _start_server(f"env={preset}", f"checkpoint={checkpoint}", f"db={db}", f"sync={sync}")
+        try:
+            result = asyncio.run(simulate(SimulateConfig(url=url, env=preset, people=people, episodes=episodes,
+                                                         seed=seed, concurrency=people)))
+            warm = people * spec.horizon  # the warm-up episode's round trips come first
+            after = result["latency_ms"][warm:]
+            overall = latency_summary(result["latency_ms"])
+            steady = latency_summary(after)
+            durable = sqlite3.connect(db).execute("SELECT COUNT(*) FROM steps WHERE correction IS NOT NULL").fetchone()[0]
+            out.update({
+                "serve/round_trip_ms_p50": steady["median"], "serve/round_trip_ms_p99": steady["p99"],
+                "serve/round_trip_ms_p50_with_warmup": overall["median"],
+                "serve/round_trip_ms_p99_with_warmup": overall["p99"],
+                "serve/corrections": result["corrections"], "serve/wall_s": result["wall_s"],
+                "serve/corrections_per_s": result["corrections"] / result["wall_s"],
+                "serve/durable_steps": durable, "serve/every_step_durable": durable == result["corrections"],
+                "serve/rss_mib_after_clients": _rss_mib(process.pid),
+            })
+            asyncio.run(_fill_sessions(url, live_sessions - people, spec.horizon))
+            out["serve/live_sessions"] = live_sessions
+            out["serve/rss_mib_live_sessions"] = _rss_mib(process.pid)
+        finally:
+            process.kill()
+            process.wait()
+        recorded = root / "recorded.sqlite"
+        _fake_recording(recorded, spec, export_episodes, seed)
+        start = time.perf_counter()
+        export_sessions(ExportConfig(db=str(recorded), out_dir=str(root / "export")))
+        out["serve/export_episodes"] = export_episodes
+        out["serve/export_s"] = time.perf_counter() - start
+    return out
