@@ -24,7 +24,8 @@ def main(config: ServeRecipe) -> None:
     print(f"serving {config.preset.name} ({config.method}, {sessions} recorded sessions in {config.db}) on "
           f"http://{config.host}:{config.port}/" + (" (researcher page at /researcher)" if config.password else ""),
           flush=True)
-    uvicorn.run(app, host=config.host, port=config.port, log_level=config.log_level, access_log=False)
+    uvicorn.run(app, host=config.host, port=config.port, log_level=config.log_level, access_log=False,
+                timeout_keep_alive=30)
 
 
 if __name__ == "__main__":

@@ -51,16 +51,16 @@ def _rss_mib(pid: int) -> float:
     return float("nan")
 
 
-def _start_server(*args: str) -> tuple[subprocess.Popen, str]:
+def _start_server(log, *args: str) -> tuple[subprocess.Popen, str]:
     port = _free_port()
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(RECIPES.parent)}
     process = subprocess.Popen([sys.executable, str(RECIPES / "serve.py"), f"port={port}", *args], env=env,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                               stdout=subprocess.DEVNULL, stderr=log, text=True)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         if process.poll() is not None:
-            raise RuntimeError(f"serve.py exited: {process.stderr.read()}")
+            raise RuntimeError(f"serve.py exited (its log: {log.name})")
         try:
             httpx.get(url + "/api/config", timeout=1)
             return process, url
@@ -130,7 +130,8 @@ def serve_benchmark(
         root = Path(tmp)
         checkpoint = _checkpoint(preset, root)
         db = root / "sessions.sqlite"
-        process, url = _start_server(f"env={preset}", f"checkpoint={checkpoint}", f"db={db}", f"sync={sync}")
+        log = open(root / "server.log", "w")
+        process, url = _start_server(log, f"env={preset}", f"checkpoint={checkpoint}", f"db={db}", f"sync={sync}")
         try:
             result = asyncio.run(simulate(SimulateConfig(url=url, env=preset, people=people, episodes=episodes,
                                                          seed=seed, concurrency=people)))
@@ -154,6 +155,7 @@ def serve_benchmark(
         finally:
             process.kill()
             process.wait()
+            log.close()
         recorded = root / "recorded.sqlite"
         _fake_recording(recorded, spec, export_episodes, seed)
         start = time.perf_counter()
