@@ -28,6 +28,7 @@ from hydra.types import RunMode
 from omegaconf import OmegaConf
 
 from .agents.methods import ALPHA_SWEEP, OT_LR_SWEEP
+from .assistant.config import ExportConfig, ServeConfig, SimulateConfig
 from .data.generate import SCALES, expected_manifest
 from .errors import ConfigError
 from .locks import check_out_dir, hold_out_dir
@@ -221,6 +222,28 @@ class SummarizeRecipe(SummarizeConfig):
     hydra: Any = _hydra()
 
 
+@dataclass
+class ServeRecipe(ServeConfig):
+    defaults: list[Any] = _defaults(groups=False)
+    hydra: Any = _hydra()
+
+
+@dataclass
+class SimulateRecipe(SimulateConfig):
+    defaults: list[Any] = _defaults(groups=False)
+    hydra: Any = _hydra()
+
+
+@dataclass
+class ExportRecipe(ExportConfig):
+    defaults: list[Any] = _defaults(groups=False)
+    hydra: Any = _hydra()
+
+
+#: the assistant's recipes: validated by their own ``__post_init__``, each holding the lock its ``lock()`` names
+ASSISTANT_RECIPES = (ServeConfig, SimulateConfig, ExportConfig)
+
+
 def register_configs() -> None:
     """Register the recipes' configs with hydra's ConfigStore (and refuse a launcher that is not installed)."""
     try:
@@ -250,6 +273,9 @@ def register_configs() -> None:
     cs.store(name="adapt", node=AdaptRecipe)
     cs.store(name="reproduce", node=ReproduceRecipe)
     cs.store(name="summarize", node=SummarizeRecipe)
+    cs.store(name="serve", node=ServeRecipe)
+    cs.store(name="simulate_clients", node=SimulateRecipe)
+    cs.store(name="export_sessions", node=ExportRecipe)
 
 
 def check_recipe(config) -> None:
@@ -264,6 +290,8 @@ def check_recipe(config) -> None:
         expected_manifest(config.preset, config.scale, config.seed)
     elif isinstance(config, SummarizeConfig):
         check_sweep_dir(config.sweep_dir)
+    elif isinstance(config, ASSISTANT_RECIPES):
+        return  # their __post_init__ checked every field
     else:
         if world().distributed:
             raise ConfigError(
@@ -279,6 +307,14 @@ def fail(err: BaseException) -> None:
     message = " ".join(str(err).split())
     print(f"error: {message}", file=sys.stderr)
     sys.exit(2)
+
+
+def lock_of(config):
+    """The lock a recipe holds for its run: the assistant's own (its database or export), else the out_dir's;
+    under torchrun only rank 0 holds it (the other ranks of the job write nothing)."""
+    if isinstance(config, ASSISTANT_RECIPES):
+        return config.lock()
+    return hold_out_dir(config.out_dir) if is_main_process() else contextlib.nullcontext()
 
 
 def recipe(task: Callable[[Any], Any]) -> Callable[[Any], Any]:
@@ -297,7 +333,7 @@ def recipe(task: Callable[[Any], Any]) -> Callable[[Any], Any]:
         except ValueError as err:
             fail(err)
         try:
-            with hold_out_dir(config.out_dir) if is_main_process() else contextlib.nullcontext():
+            with lock_of(config):
                 return task(config)
         except ConfigError as err:
             fail(err)

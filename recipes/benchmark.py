@@ -5,6 +5,7 @@
     python recipes/benchmark.py --skip-paper          # skip the 25 M-step paper-scale generation
     python recipes/benchmark.py --sections training adaptation
     python recipes/benchmark.py --sections scale      # the authors' model size: samples/s, peak RSS, MFU, DDP
+    python recipes/benchmark.py --sections assistant  # the live assistant (needs the serve extra)
 """
 
 import argparse
@@ -12,7 +13,7 @@ import json
 
 from blrhac_rl import benchmarks
 
-SECTIONS = ("env", "training", "adaptation", "zero_shot_wall", "scale")
+SECTIONS = ("env", "training", "adaptation", "zero_shot_wall", "scale", "assistant")
 
 
 def main() -> None:
@@ -94,6 +95,18 @@ def main() -> None:
         print(f"  DDP, 2 gloo processes x {ddp['threads_per_process']} thread: {ddp['samples_per_s']:.1f} samples/s, "
               f"scaling efficiency {100 * ddp['scaling_efficiency']:.0f}% of 1 process x {scale['threads']} threads")
         results["scale"] = scale
+    if "assistant" in args.sections:
+        serve = benchmarks.assistant_benchmark()
+        print(
+            f"assistant ({serve['serve/preset']}, {serve['serve/clients']} concurrent clients, BLR-HAC, one server process): "
+            f"round trip p50 {serve['serve/round_trip_ms_p50']:.1f} ms, p99 {serve['serve/round_trip_ms_p99']:.1f} ms after "
+            f"the warm-up (with it: {serve['serve/round_trip_ms_p50_with_warmup']:.1f} / "
+            f"{serve['serve/round_trip_ms_p99_with_warmup']:.1f} ms), {serve['serve/corrections_per_s']:,.0f} corrections/s, "
+            f"{serve['serve/durable_steps']:,} of {serve['serve/corrections']:,} steps in SQLite; RSS "
+            f"{serve['serve/rss_mib_live_sessions']:.0f} MiB with {serve['serve/live_sessions']:,} live sessions; export of "
+            f"{serve['serve/export_episodes']:,} episodes {serve['serve/export_s']:.1f} s"
+        )
+        results["assistant"] = serve
     print(f"wrote {benchmarks.write_json(results, args.out)}")
     print(json.dumps(results["machine"]))
 
