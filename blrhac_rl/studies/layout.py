@@ -62,6 +62,19 @@ def _plain(value):
     return dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
 
 
+def _prepared(out_dir: Path, cfg) -> bool:
+    """True when ``out_dir`` is empty or holds only what this layout puts in a study's env folders (``<env>/data``,
+    ``<env>/models``) for the study's envs: datasets and models made beforehand, e.g. pretrained with torchrun,
+    which the study then reuses (each checked against its own manifest or signature)."""
+    envs = {preset.name for preset in getattr(cfg, "presets", [])}
+    for entry in out_dir.iterdir():
+        if entry.name not in envs or not entry.is_dir():
+            return False
+        if any(part.name not in ("data", "models") for part in entry.iterdir()):
+            return False
+    return True
+
+
 def claim_out_dir(out_dir: str | Path, cfg) -> None:
     """Record ``cfg``'s result fields in ``out_dir/config.json``; refuse an out_dir that holds another config's
     results, naming the differing fields."""
@@ -82,7 +95,7 @@ def claim_out_dir(out_dir: str | Path, cfg) -> None:
                 f"differs in {fields}); choose another out_dir or remove it yourself"
             )
         return
-    if out_dir.exists() and any(out_dir.iterdir()):
+    if out_dir.exists() and not _prepared(out_dir, cfg):
         raise OutDirError(f"out_dir: {out_dir} is not empty and has no config.json; choose another out_dir")
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".config.json.tmp-{os.getpid()}")

@@ -7,6 +7,7 @@ the shares' gradients. Dropout is off here: under DDP each rank draws its own ma
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +16,7 @@ import pytest
 import torch
 
 from blrhac_rl.checkpoint import load_checkpoint
+from blrhac_rl.report.tables import read_csv
 from parameters import assert_same_parameters
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -107,3 +109,26 @@ def test_studies_refuse_torchrun_and_say_how(tmp_path):
                tmp_path, RANK="0", WORLD_SIZE="2", LOCAL_RANK="0")
     assert proc.returncode == 2 and "torchrun: ZeroShotRecipe runs in one process" in proc.stderr
     assert not (tmp_path / "zs").exists()
+
+
+def test_a_study_reuses_a_model_pretrained_with_torchrun(runs):
+    """The README's route: torchrun pretrain.py into the study's models/<backbone>-<head> folder, then the study."""
+    study = runs / "zs"
+    shutil.copytree(runs / "data", study / "small" / "data")
+    shutil.copytree(runs / "ddp", study / "small" / "models" / "transformer-prior")
+    best = study / "small" / "models" / "transformer-prior" / "best.pt"
+    before = best.stat().st_mtime_ns
+    tiny = [a for a in TINY if not a.startswith(("model.backbone", "model.head="))]
+    proc = run([sys.executable, str(ROOT / "recipes" / "zero_shot.py"), *tiny, "backbones=[transformer]", "heads=[prior]",
+                f"out_dir={study}"], runs)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert best.stat().st_mtime_ns == before  # reused, not retrained
+    reused = json.loads((study / "small" / "models" / "transformer-prior" / "metrics.json").read_text())["zero_shot"]
+    rows = [r for r in read_csv(study / "zero_shot.csv") if r["backbone"] == "transformer"]
+    assert sorted(float(r["accuracy"]) for r in rows) == pytest.approx(sorted(r["accuracy"] for r in reused), abs=1e-3)
+    # A folder holding anything else is still refused.
+    other = runs / "zs-other"
+    shutil.copytree(study / "small", other / "small")
+    (other / "notes.txt").write_text("mine")
+    proc = run([sys.executable, str(ROOT / "recipes" / "zero_shot.py"), *tiny, f"out_dir={other}"], runs)
+    assert proc.returncode == 2 and "is not empty and has no config.json" in proc.stderr
