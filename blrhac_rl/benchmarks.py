@@ -392,9 +392,11 @@ print(json.dumps({"samples_per_s": batch / statistics.median(times[1:]), "forwar
 """
 
 
-def scale_benchmark(preset: str = "large", steps: int = 4, seed: int = 0, threads: int | None = None) -> dict:
+def scale_benchmark(
+    preset: str = "large", steps: int = 4, seed: int = 0, threads: int | None = None, micro_batch: int = 80
+) -> dict:
     """Pretraining at the authors' size (``model=authors optim=authors``, batch 640) on this CPU, every figure
-    from one run: the recipe (``train.activation_checkpointing=true``: samples/s from its own step logs, its
+    from one run: the recipe (``train.micro_batch=80``: samples/s from its own step logs, its
     peak RSS and wall time for a ``steps``-step run, end-of-run scoring included), a bare PyTorch loop of the
     same model (samples/s, peak RSS), model FLOPs utilisation against a 2048^2 fp32 matmul measured here, the
     authors' code (issue 10's figures), and DDP over 2 gloo processes at the same global batch vs 1 process."""
@@ -402,7 +404,7 @@ def scale_benchmark(preset: str = "large", steps: int = 4, seed: int = 0, thread
     recipe = str(Path(__file__).resolve().parent.parent / "recipes" / "pretrain.py")
     torch.set_num_threads(threads)
     peak = matmul_peak_gflops()
-    out: dict = {"preset": preset, "steps": steps, "threads": threads, "matmul_peak_gflops": peak,
+    out: dict = {"preset": preset, "steps": steps, "threads": threads, "micro_batch": micro_batch, "matmul_peak_gflops": peak,
                  "authors_code": AUTHORS_CODE, "targets": SCALE_TARGETS}
     common = [f"env={preset}", "model=authors", "optim=authors", "scale=quick", f"seed={seed}", f"train.max_steps={steps}",
               "train.log_interval=1", f"train.eval_interval={steps}", "train.patience=1000", "logger.backends=[csv]",
@@ -412,7 +414,7 @@ def scale_benchmark(preset: str = "large", steps: int = 4, seed: int = 0, thread
         data = tmp / "data"
         _measured([sys.executable, "-c", f"from blrhac_rl.data import generate_dataset; "
                    f"generate_dataset({preset!r}, 'quick', {seed}, {str(data)!r}, progress=False)"], threads)
-        ours = _measured([sys.executable, recipe, *common, "train.activation_checkpointing=true", f"data_dir={data}",
+        ours = _measured([sys.executable, recipe, *common, f"train.micro_batch={micro_batch}", f"data_dir={data}",
                           f"out_dir={tmp / 'ours'}"], threads)
         rate = _logged_rate(tmp / "ours")
         out["ours"] = {"samples_per_s": rate, "peak_rss_mib": ours["peak_rss_mib"], "wall_s": ours["wall_s"],
@@ -428,7 +430,7 @@ def scale_benchmark(preset: str = "large", steps: int = 4, seed: int = 0, thread
         out["rss_over_authors"] = ours["peak_rss_mib"] / (AUTHORS_CODE["peak_rss_gib"] * 1024)
         out["ours_over_bare"] = rate / bare["samples_per_s"]
         torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node=2", recipe]
-        ddp = _measured([*torchrun, *common, "train.activation_checkpointing=true", "score=false",
+        ddp = _measured([*torchrun, *common, f"train.micro_batch={micro_batch}", "score=false",
                          f"data_dir={data}", f"out_dir={tmp / 'ddp'}"], max(1, threads // 2))
         ddp_rate = _logged_rate(tmp / "ddp")
         out["ddp"] = {"processes": 2, "threads_per_process": max(1, threads // 2), "samples_per_s": ddp_rate,

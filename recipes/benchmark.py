@@ -83,7 +83,7 @@ def main() -> None:
     if "scale" in args.sections:
         scale = benchmarks.scale_benchmark(args.scale_preset, steps=args.scale_steps)
         ours, bare, ddp, ref = scale["ours"], scale["bare"], scale["ddp"], scale["authors_code"]
-        print(f"authors-size pretraining ({scale['preset']}, batch 640, {scale['threads']} threads; "
+        print(f"authors-size pretraining ({scale['preset']}, batch 640 in micro-batches of {scale['micro_batch']}, {scale['threads']} threads; "
               f"fp32 matmul peak {scale['matmul_peak_gflops']:.0f} GFLOP/s, {scale['model_gflops_per_sample']:.2f} GFLOP per sample)")
         print("                      samples/s   peak RSS MiB    MFU")
         print(f"  ours (recipe)       {ours['samples_per_s']:>9.1f} {ours['peak_rss_mib']:>14,.0f} {100 * ours['mfu']:>5.0f}%"

@@ -57,13 +57,15 @@ class TrainConfig:
     interrupt_after: int = 0  #: stop as if interrupted after this many steps (0 = never); resume=true continues
     precision: str = "fp32"  #: fp32, or bf16 (autocast of the forward pass; weights and optimiser stay fp32)
     compile: bool = False  #: run the model through torch.compile (inductor; needs a C++ compiler on CPU)
-    activation_checkpointing: bool = False  #: recompute transformer blocks in backward and return freed memory to the OS: ~5x less peak RSS at the authors' size, ~1/3 more block FLOPs
+    activation_checkpointing: bool = False  #: recompute transformer blocks in backward: activations of one block at a time, ~1/3 more block FLOPs
+    micro_batch: int = 0  #: accumulate gradients over chunks of this many windows (0 = the whole batch): the same step, ~batch/micro_batch less activation memory
     data_on_device: bool = True  #: on a GPU, copy the train split there once when it fits (windows gathered on the GPU)
 
     def __post_init__(self):
         for name in ("max_steps", "eval_interval", "eval_windows", "patience", "log_interval"):
             checks.positive_int(getattr(self, name), f"train.{name}")
         checks.integer(self.interrupt_after, "train.interrupt_after", low=0)
+        checks.integer(self.micro_batch, "train.micro_batch", low=0)
         checks.choice(self.precision, "train.precision", PRECISIONS)
         for name in ("compile", "activation_checkpointing", "data_on_device"):
             if not isinstance(getattr(self, name), bool):

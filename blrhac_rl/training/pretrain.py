@@ -15,6 +15,7 @@ its dropout masks from (seed, t, rank), evaluates a share of the eval windows, a
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -36,7 +37,6 @@ from ..data.dataset import WINDOW_FIELDS, SplitData
 from ..data.generate import expected_manifest
 from ..errors import ConfigError, OutDirError
 from ..locks import check_out_dir, hold_out_dir
-from ..memory import return_freed_memory
 from ..data.sampler import make_replay_buffer
 from ..modules import set_activation_checkpointing
 from ..modules.model import PreferenceModel
@@ -88,8 +88,6 @@ def make_train_module(model: PreferenceModel, train: TrainConfig, where: World, 
     (``train.compile``), with activation checkpointing as configured. Its parameters are ``model``'s, so the
     optimiser, the evaluation and the checkpoints use ``model`` itself."""
     set_activation_checkpointing(model, train.activation_checkpointing)
-    if train.activation_checkpointing:
-        return_freed_memory()
     if not (where.distributed or train.compile):
         return model
     net = distributed.wrap(model.module, where, device)
@@ -176,18 +174,32 @@ def train_step(
     batch: TensorDict,
     grad_clip: float,
     autocast: torch.dtype | None = None,
+    micro_batch: int = 0,
 ) -> TensorDict:
-    """One optimiser step on ``batch`` (the forward under ``autocast`` when given, e.g. bf16); returns the loss
-    module's detached outputs."""
+    """One optimiser step on ``batch``; returns the loss module's detached outputs (means over the batch).
+
+    ``autocast``: run the forward under that dtype (e.g. bf16). ``micro_batch``: accumulate the gradient over
+    chunks of that many windows (each chunk's loss weighted by its share of the batch, so the step is the
+    whole batch's), holding one chunk's activations at a time; under DDP the gradients are all-reduced once,
+    after the last chunk."""
+    size = batch.batch_size[0]
+    chunks = batch.split(micro_batch) if 0 < micro_batch < size else [batch]
+    ddp = next((m for m in loss_module.modules() if isinstance(m, torch.nn.parallel.DistributedDataParallel)), None)
     device_type = next(loss_module.parameters()).device.type
-    with torch.autocast(device_type, dtype=autocast, enabled=autocast is not None):
-        out = loss_module(batch)
     optimizer.zero_grad(set_to_none=True)
-    out["loss_bc"].backward()
+    outs = []
+    for i, chunk in enumerate(chunks):
+        last = i == len(chunks) - 1
+        with contextlib.nullcontext() if ddp is None or last else ddp.no_sync():
+            with torch.autocast(device_type, dtype=autocast, enabled=autocast is not None):
+                out = loss_module(chunk)
+            weight = chunk.batch_size[0] / size
+            (out["loss_bc"] * weight).backward()
+        outs.append(out.detach() * weight)
     if grad_clip > 0:
         torch.nn.utils.clip_grad_norm_(loss_module.parameters(), grad_clip)
     optimizer.step()
-    return out.detach()
+    return outs[0] if len(outs) == 1 and len(chunks) == 1 else torch.stack(outs).sum(0)
 
 
 @torch.no_grad()
@@ -320,7 +332,7 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
     while state.step < cfg.train.max_steps and state.since_best < patience:
         batch = buffer.sample().to(device, non_blocking=True)
         torch.manual_seed(dropout_seed(cfg.seed, state.step, where))
-        out = train_step(loss_module, optimizer, batch, cfg.optim.grad_clip, cfg.train.autocast_dtype)
+        out = train_step(loss_module, optimizer, batch, cfg.optim.grad_clip, cfg.train.autocast_dtype, cfg.train.micro_batch)
         state.step += 1
         bar.update(1)
         if state.step % cfg.train.log_interval == 0:

@@ -33,6 +33,10 @@ def run(cmd, cwd, **extra_env):
     return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
 
 
+#: The DDP runs also accumulate over 2 micro-batches per rank, so the oracle covers DDP's no_sync path too.
+MICRO = "train.micro_batch=8"
+
+
 def torchrun(nproc: int, *args, cwd):
     return run([sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}", PRETRAIN, *args], cwd)
 
@@ -48,7 +52,7 @@ def runs(tmp_path_factory):
     data = tmp / "data"
     single = run([sys.executable, PRETRAIN, *TINY, f"data_dir={data}", f"out_dir={tmp / 'single'}"], tmp)
     assert single.returncode == 0, single.stderr[-3000:]
-    ddp = torchrun(2, *TINY, f"data_dir={data}", f"out_dir={tmp / 'ddp'}", cwd=tmp)
+    ddp = torchrun(2, *TINY, MICRO, f"data_dir={data}", f"out_dir={tmp / 'ddp'}", cwd=tmp)
     assert ddp.returncode == 0, ddp.stderr[-3000:]
     return tmp
 
@@ -79,16 +83,16 @@ def test_rank_zero_alone_writes_into_the_one_out_dir(runs):
 
 def test_resume_under_torchrun_continues_exactly(runs):
     out = runs / "resumed"
-    first = torchrun(2, *TINY, f"data_dir={runs / 'data'}", f"out_dir={out}", "train.interrupt_after=2", cwd=runs)
+    first = torchrun(2, *TINY, MICRO, f"data_dir={runs / 'data'}", f"out_dir={out}", "train.interrupt_after=2", cwd=runs)
     assert first.returncode == 0, first.stderr[-3000:]
     assert load_checkpoint(out / "last.pt")["step"] == 2
-    second = torchrun(2, *TINY, f"data_dir={runs / 'data'}", f"out_dir={out}", "resume=true", cwd=runs)
+    second = torchrun(2, *TINY, MICRO, f"data_dir={runs / 'data'}", f"out_dir={out}", "resume=true", cwd=runs)
     assert second.returncode == 0, second.stderr[-3000:]
     resumed, straight = weights(out / "last.pt"), weights(runs / "ddp" / "last.pt")
     for name, value in straight["model"].items():
         torch.testing.assert_close(resumed["model"][name], value, rtol=0, atol=0, msg=name)  # resume is exact
     # A resume with another world size is another run: refused, naming the field.
-    third = run([sys.executable, PRETRAIN, *TINY, f"data_dir={runs / 'data'}", f"out_dir={out}", "resume=true",
+    third = run([sys.executable, PRETRAIN, *TINY, MICRO, f"data_dir={runs / 'data'}", f"out_dir={out}", "resume=true",
                  "train.max_steps=8"], runs)
     assert third.returncode == 2 and "world_size: resume=true continues the run" in third.stderr
 

@@ -38,7 +38,8 @@ def trained(split, steps: int = 3, model_cfg: ModelConfig = MODEL, **train):
     losses = []
     for step in range(steps):
         torch.manual_seed(100 + step)
-        out = train_step(loss, optimizer, buffer.sample(), grad_clip=1.0, autocast=TrainConfig(**train).autocast_dtype)
+        cfg = TrainConfig(**train)
+        out = train_step(loss, optimizer, buffer.sample(), grad_clip=1.0, autocast=cfg.autocast_dtype, micro_batch=cfg.micro_batch)
         losses.append(out["loss_bc"].item())
     return copy.deepcopy(model.state_dict()), losses
 
@@ -53,6 +54,17 @@ def test_activation_checkpointing_gives_the_same_numbers_with_dropout_on(split, 
     assert losses == reference[1]
     for name, value in reference[0].items():
         assert torch.equal(params[name], value), name
+
+
+def test_micro_batches_accumulate_the_whole_batch_step(split):
+    """Chunks of 8 (and an uneven 12 + 12 + 8) of a 32-window batch: the same step as the whole batch (dropout off:
+    the chunks draw their masks in another order), and the same reported means."""
+    no_dropout = dataclasses.replace(MODEL, dropout=0.0, head_dropout=0.0)
+    whole = trained(split, model_cfg=no_dropout)
+    for micro in (8, 12):
+        params, losses = trained(split, model_cfg=no_dropout, micro_batch=micro)
+        assert losses == pytest.approx(whole[1], rel=1e-5)
+        assert_same_parameters(params, whole[0], rtol=1e-5, atol=1e-6)
 
 
 def test_bf16_autocast_stays_close_and_keeps_fp32_weights(split, reference):
