@@ -22,29 +22,32 @@ class LiveHistory:
         self.num_objects, self.num_locations = num_objects, num_locations
         self.device = torch.device(device)
         b, k = batch_size, history - 1
-        self.steps = TensorDict(
-            {
-                keys.OBJECT: torch.full((b, k), -1, dtype=torch.long),
-                keys.CORRECTION: torch.full((b, k), -1, dtype=torch.long),
-                keys.RACK: torch.zeros((b, k, num_locations), dtype=torch.long),
-                keys.REMAINING: torch.zeros((b, k, num_objects), dtype=torch.long),
-                keys.STEP_INDEX: torch.zeros((b, k), dtype=torch.long),
-                keys.EPISODE_ID: torch.zeros((b, k), dtype=torch.long),
-                keys.VALID: torch.zeros((b, k), dtype=torch.bool),
-            },
-            batch_size=[b, k],
-            device=self.device,
-        )
+        # plain tensors, not a TensorDict: record() runs after every correction, and rebuilding a TensorDict
+        # there cost more than the rest of a served step; steps() assembles one when a window is read
+        self._fields = {
+            keys.OBJECT: torch.full((b, k), -1, dtype=torch.long, device=self.device),
+            keys.CORRECTION: torch.full((b, k), -1, dtype=torch.long, device=self.device),
+            keys.RACK: torch.zeros((b, k, num_locations), dtype=torch.long, device=self.device),
+            keys.REMAINING: torch.zeros((b, k, num_objects), dtype=torch.long, device=self.device),
+            keys.STEP_INDEX: torch.zeros((b, k), dtype=torch.long, device=self.device),
+            keys.EPISODE_ID: torch.zeros((b, k), dtype=torch.long, device=self.device),
+            keys.VALID: torch.zeros((b, k), dtype=torch.bool, device=self.device),
+        }
         self.episode = torch.zeros((b,), dtype=torch.long, device=self.device)
+
+    @property
+    def steps(self) -> TensorDict:
+        """The buffered steps (B, K - 1), oldest first, as a TensorDict sharing the buffers' storage."""
+        return TensorDict(dict(self._fields), batch_size=[self.batch_size, self.history - 1], device=self.device)
 
     def clear(self, mask: torch.Tensor | None = None) -> None:
         """Forget the past of the people where ``mask`` is true (all by default): a new person."""
         mask = torch.ones(self.batch_size, dtype=torch.bool, device=self.device) if mask is None else mask
-        self.steps[keys.VALID][mask] = False
-        self.steps[keys.OBJECT][mask] = -1
-        self.steps[keys.CORRECTION][mask] = -1
-        self.steps[keys.RACK][mask] = 0
-        self.steps[keys.REMAINING][mask] = 0
+        self._fields[keys.VALID][mask] = False
+        self._fields[keys.OBJECT][mask] = -1
+        self._fields[keys.CORRECTION][mask] = -1
+        self._fields[keys.RACK][mask] = 0
+        self._fields[keys.REMAINING][mask] = 0
         self.episode[mask] = 0
 
     def new_episode(self) -> None:
@@ -88,23 +91,30 @@ class LiveHistory:
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         """The buffered steps (one tensor per field, (B, K - 1, ...)) and the episode counter (B,)."""
-        return {**{key: value for key, value in self.steps.items()}, "episode": self.episode}
+        return {**self._fields, "episode": self.episode}
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
         """Restore :meth:`state_dict`'s output, refusing a field of another dtype or shape (named)."""
-        fields = {key: torch.as_tensor(state[key], device=self.device) for key in (*self.steps.keys(), "episode")}
+        fields = {key: torch.as_tensor(state[key], device=self.device) for key in (*self._fields, "episode")}
         for key, value in fields.items():
-            want = self.episode if key == "episode" else self.steps.get(key)
+            want = self.episode if key == "episode" else self._fields[key]
             if value.shape != want.shape:
                 raise ValueError(f"history.{key}: expected shape {tuple(want.shape)}, got {tuple(value.shape)}")
             fields[key] = value.to(want.dtype)
         self.episode = fields.pop("episode").clone()
-        self.steps = TensorDict({k: v.clone() for k, v in fields.items()}, batch_size=self.steps.batch_size, device=self.device)
+        self._fields = {k: v.clone() for k, v in fields.items()}
 
     def record(self, obs: TensorDictBase, correction: torch.Tensor) -> None:
         """Append the step just completed: the observation it was decided on and the person's correction."""
         if self.history == 1:
             return
-        obs = obs.to(self.device)
-        step = self._current(obs, correction.to(self.device))
-        self.steps = torch.cat([self.steps[:, 1:], step.unsqueeze(1)], dim=1)
+        now = {
+            keys.OBJECT: obs[keys.OBJECT], keys.CORRECTION: correction, keys.RACK: obs[keys.RACK],
+            keys.REMAINING: obs[keys.REMAINING], keys.STEP_INDEX: obs[keys.STEP_INDEX], keys.EPISODE_ID: self.episode,
+            keys.VALID: torch.ones(self.batch_size, dtype=torch.bool, device=self.device),
+        }
+        # new tensors, as before: a state_dict() handed out earlier keeps its values
+        self._fields = {
+            key: torch.cat([old[:, 1:], now[key].to(self.device, old.dtype).unsqueeze(1)], dim=1)
+            for key, old in self._fields.items()
+        }
