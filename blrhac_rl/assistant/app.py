@@ -13,6 +13,10 @@ server's password, and do not exist when the server has none):
 ``POST /api/session/propose``               ``{"object"}`` -> ``{"location", "scores"}`` over vacant locations
 ``POST /api/session/correct``               ``{"location"}`` (the proposal to accept it) -> the step, and the
                                             episode's accuracy when it placed the last object
+``POST /api/session/step``                  ``{"location"?, "object"?}``: correct the pending proposal and propose
+                                            the next object in one request (what a robot loop sends when the
+                                            person picks the next object) -> ``{"step", "proposal"}``, each null
+                                            when its half was not asked for; both halves are checked first
 ``GET /researcher``                         sessions with their accuracy curves
 ``GET /api/researcher/sessions``            the same as JSON
 ``GET /api/researcher/steps.csv``           every recorded step as CSV
@@ -146,6 +150,14 @@ def _proposal(proposal) -> dict[str, Any]:
     }
 
 
+def _step(live: Live, step, accuracy: float | None) -> dict[str, Any]:
+    return {
+        "object": step.object, "proposal": step.proposal, "location": step.location, "accepted": step.accepted,
+        "step_index": step.step_index, "episode_done": accuracy is not None, "accuracy": accuracy,
+        "episodes": live.session.episodes,
+    }
+
+
 def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI:
     """The app of ``config``: loads the model (unless ``assistant`` is given), opens the database, and serves."""
     assistant = assistant or Assistant(
@@ -265,18 +277,26 @@ def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI
     async def propose(request: Request):
         data = await read_json(request, limit, {"object": True})
         live = person(request)
-        return _proposal(recorder.propose(live, data["object"]))
+        return JSONResponse(_proposal(recorder.propose(live, data["object"])))
 
     @app.post("/api/session/correct")
     async def correct(request: Request):
         data = await read_json(request, limit, {"location": True})
         live = person(request)
         step, accuracy = recorder.correct(live, data["location"])
-        return {
-            "object": step.object, "proposal": step.proposal, "location": step.location, "accepted": step.accepted,
-            "step_index": step.step_index, "episode_done": accuracy is not None, "accuracy": accuracy,
-            "episodes": live.session.episodes,
-        }
+        return JSONResponse(_step(live, step, accuracy))
+
+    @app.post("/api/session/step")
+    async def step(request: Request):
+        data = await read_json(request, limit, {"location": False, "object": False})
+        if not data:
+            raise ApiError(400, "body", "expected location (the correction), object (the next proposal) or both")
+        live = person(request)
+        done, accuracy, proposal = recorder.step(live, data.get("location"), data.get("object"))
+        return JSONResponse({
+            "step": None if done is None else _step(live, done, accuracy),
+            "proposal": None if proposal is None else _proposal(proposal),
+        })
 
     # ------------------------------------------------------------------ the researcher's API
     @app.get("/api/researcher/sessions")

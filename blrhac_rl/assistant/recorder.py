@@ -147,4 +147,18 @@ class Recorder:
             self.store.correct(live.id, session.episodes, step.step_index, step.location, None)
         return step, accuracy
 
-
+    def step(self, live: Live, location: int | None, obj: int | None) -> tuple[Step | None, float | None, Proposal | None]:
+        """Correct the pending proposal with ``location`` and propose ``obj`` next, either one alone or both (what
+        a robot loop sends when the person picks the next object). Both halves are checked before either is
+        applied, so a refused step changes nothing; both are written in one transaction."""
+        session = live.session
+        if location is None:
+            return None, None, self.propose(live, obj)
+        if obj is None:
+            return (*self.correct(live, location), None)
+        session.check_correction(location)
+        session.check_next(obj)
+        step = session.correct(location)
+        proposal = session.propose(obj)
+        self.store.step(live.id, session.episodes, step.step_index, step.location, proposal.object, proposal.location)
+        return step, None, proposal

@@ -229,10 +229,7 @@ class Session:
             raise SessionError(
                 "object", f"a proposal for object {self._pending[1].object} is pending; correct it first", conflict=True
             )
-        if not _is_int(obj) or not 0 <= obj < self.preset.num_objects:
-            raise SessionError("object", f"expected an object type, an integer in [0, {self.preset.num_objects}), got {obj!r}")
-        if self.remaining[obj] <= 0:
-            raise SessionError("object", f"object {obj} is not on the rack (none left to place)")
+        self._check_object(obj, self.remaining)
         td = self.agent.act(self.observation(int(obj)))
         logits = td.get(keys.LOGITS)[0]
         vacant = td.get(keys.ACTION_MASK)[0]
@@ -244,13 +241,7 @@ class Session:
     def correct(self, location: int) -> Step:
         """The person put the pending object at ``location`` (the proposal itself when they accepted it): the
         agent learns from it with its online rule, and the object lands there."""
-        if self._pending is None:
-            raise SessionError("location", "no pending proposal to correct; propose an object first", conflict=True)
-        l = self.preset.num_locations
-        if not _is_int(location) or not 0 <= location < l:
-            raise SessionError("location", f"expected a location, an integer in [0, {l}), got {location!r}")
-        if self.occupancy[location] != 0:
-            raise SessionError("location", f"location {location} is occupied")
+        self.check_correction(location)
         td, proposal = self._pending
         td.set(("next", keys.CORRECTION), torch.tensor([int(location)], dtype=torch.long, device=self.agent.device))
         self.agent.learn(td)
@@ -258,6 +249,33 @@ class Session:
         step = Step(proposal.object, proposal.location, int(location), len(self.placed))
         self.placed.append(step)
         return step
+
+    def check_correction(self, location: int) -> None:
+        """Raise the :class:`SessionError` :meth:`correct` would raise for ``location``; changes nothing."""
+        if self._pending is None:
+            raise SessionError("location", "no pending proposal to correct; propose an object first", conflict=True)
+        l = self.preset.num_locations
+        if not _is_int(location) or not 0 <= location < l:
+            raise SessionError("location", f"expected a location, an integer in [0, {l}), got {location!r}")
+        if self.occupancy[location] != 0:
+            raise SessionError("location", f"location {location} is occupied")
+
+    def check_next(self, obj: int) -> None:
+        """Raise the :class:`SessionError` :meth:`propose` would raise for ``obj`` once the pending proposal is
+        corrected (a combined step checks both halves before doing either); changes nothing."""
+        remaining = self.remaining
+        if self._pending is not None:
+            remaining[self._pending[1].object] -= 1
+        if sum(remaining) == 0:
+            raise SessionError("object", "this correction places the episode's last object; nothing is left to propose",
+                               conflict=True)
+        self._check_object(obj, remaining)
+
+    def _check_object(self, obj, remaining: list[int]) -> None:
+        if not _is_int(obj) or not 0 <= obj < self.preset.num_objects:
+            raise SessionError("object", f"expected an object type, an integer in [0, {self.preset.num_objects}), got {obj!r}")
+        if remaining[obj] <= 0:
+            raise SessionError("object", f"object {obj} is not on the rack (none left to place)")
 
     def end_episode(self) -> float:
         """Close the finished episode (every object placed); returns its accuracy. The agent's between-episode

@@ -114,26 +114,37 @@ class Store:
 
     def propose(self, sid: str, episode: int, t: int, obj: int, proposal: int) -> None:
         with self.transaction():
-            self.db.execute(
-                "INSERT INTO steps VALUES (?, ?, ?, ?, ?, NULL, ?, NULL)", (sid, episode, t, obj, proposal, time.time())
-            )
+            self._propose(sid, episode, t, obj, proposal, time.time())
 
     def correct(self, sid: str, episode: int, t: int, location: int, finished: tuple[int, str, int] | None) -> None:
         """The correction of step t; ``finished`` = (correct placements, the session state, finished episodes)
         when it ended the episode, stored in the same transaction."""
+        with self.transaction():
+            self._correct(sid, episode, t, location, finished, time.time())
+
+    def step(self, sid: str, episode: int, t: int, location: int, obj: int, proposal: int) -> None:
+        """The correction of step t and the proposal of step t + 1 of the same episode, in one transaction (one
+        commit per combined request)."""
         now = time.time()
         with self.transaction():
+            self._correct(sid, episode, t, location, None, now)
+            self._propose(sid, episode, t + 1, obj, proposal, now)
+
+    def _propose(self, sid: str, episode: int, t: int, obj: int, proposal: int, now: float) -> None:
+        self.db.execute("INSERT INTO steps VALUES (?, ?, ?, ?, ?, NULL, ?, NULL)", (sid, episode, t, obj, proposal, now))
+
+    def _correct(self, sid, episode, t, location, finished, now: float) -> None:
+        self.db.execute(
+            "UPDATE steps SET correction = ?, corrected = ? WHERE session = ? AND episode = ? AND t = ?",
+            (location, now, sid, episode, t),
+        )
+        if finished is not None:
+            correct, state, episodes = finished
             self.db.execute(
-                "UPDATE steps SET correction = ?, corrected = ? WHERE session = ? AND episode = ? AND t = ?",
-                (location, now, sid, episode, t),
+                "UPDATE episodes SET finished = ?, correct = ? WHERE session = ? AND episode = ?",
+                (now, correct, sid, episode),
             )
-            if finished is not None:
-                correct, state, episodes = finished
-                self.db.execute(
-                    "UPDATE episodes SET finished = ?, correct = ? WHERE session = ? AND episode = ?",
-                    (now, correct, sid, episode),
-                )
-                self.db.execute("UPDATE sessions SET state = ?, state_episodes = ? WHERE id = ?", (state, episodes, sid))
+            self.db.execute("UPDATE sessions SET state = ?, state_episodes = ? WHERE id = ?", (state, episodes, sid))
 
     # ------------------------------------------------------------------ reads
     def sessions(self) -> list[SessionRow]:

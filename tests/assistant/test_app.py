@@ -167,3 +167,64 @@ def test_a_database_of_another_preset_or_method_is_refused(make_client, tmp_path
     make_client(method="linear").app.state.store.close()
     with pytest.raises(ConfigError, match="method: .* records sessions of"):
         make_client()
+
+
+def test_a_combined_step_is_a_correction_then_a_proposal(make_client):
+    """The same person twice (same seed, same choices): propose/correct requests and combined steps give the same
+    proposals, the same record, the same accuracy."""
+    client = make_client()
+    rack = [0, 0, 1, 2, 3, 4, 5, 6]
+    apart, together = new_session(client, seed=3), new_session(client, seed=3)
+    for token in (apart, together):
+        client.post("/api/session/episodes", json={"rack": rack}, headers=bearer(token))
+    choices, last = [], None
+    for t, obj in enumerate(rack):
+        p = client.post("/api/session/propose", json={"object": obj}, headers=bearer(apart)).json()
+        others = [s["location"] for s in p["scores"] if s["location"] != p["location"]]
+        choices.append(p["location"] if t % 2 == 0 or not others else others[0])
+        last = client.post("/api/session/correct", json={"location": choices[-1]}, headers=bearer(apart)).json()
+    h = bearer(together)
+    r = client.post("/api/session/step", json={"object": rack[0]}, headers=h).json()
+    assert r["step"] is None and r["proposal"]["object"] == rack[0]
+    for t in range(1, len(rack)):
+        r = client.post("/api/session/step", json={"location": choices[t - 1], "object": rack[t]}, headers=h).json()
+        assert r["step"]["location"] == choices[t - 1] and r["step"]["step_index"] == t - 1
+    r = client.post("/api/session/step", json={"location": choices[-1]}, headers=h).json()
+    assert r["proposal"] is None and r["step"] == last and last["episode_done"]
+    db = sqlite3.connect(client.app.state.store.path)
+    rows = {
+        token: db.execute("SELECT object, proposal, correction FROM steps WHERE session = ? ORDER BY t",
+                          (token.split(".")[0],)).fetchall()
+        for token in (apart, together)
+    }
+    assert rows[apart] == rows[together] and [row[2] for row in rows[apart]] == choices
+
+
+def test_a_refused_combined_step_changes_nothing(make_client):
+    client = make_client()
+    token = new_session(client)
+    h = bearer(token)
+    client.post("/api/session/episodes", json={"rack": [0, 0, 1, 2, 3, 4, 5, 6]}, headers=h)
+    error_of(client.post("/api/session/step", json={}, headers=h), 400, "body")
+    error_of(client.post("/api/session/step", json={"location": 0, "object": 0}, headers=h), 409, "location")
+    p = client.post("/api/session/step", json={"object": 1}, headers=h).json()["proposal"]  # the only 1
+    before = client.get("/api/session", headers=h).json()
+    for body, status, field in [
+        ({"location": p["location"], "object": 1}, 422, "object"),  # none left once this one is placed
+        ({"location": p["location"], "object": 7}, 422, "object"),
+        ({"location": p["location"], "object": "mug"}, 422, "object"),
+        ({"location": 8, "object": 0}, 422, "location"),
+        ({"location": p["location"], "object": 0, "extra": 1}, 400, "extra"),
+    ]:
+        error_of(client.post("/api/session/step", json=body, headers=h), status, field)
+    assert client.get("/api/session", headers=h).json() == before
+    assert sqlite3.connect(client.app.state.store.path).execute("SELECT COUNT(*) FROM steps").fetchone() == (1,)
+    rack = [0, 0, 2, 3, 4, 5, 6]
+    for t, obj in enumerate(rack):
+        where = client.get("/api/session", headers=h).json()["pending"]["location"]
+        client.post("/api/session/step", json={"location": where, "object": obj}, headers=h)
+    where = client.get("/api/session", headers=h).json()["pending"]["location"]
+    before = client.get("/api/session", headers=h).json()
+    error_of(client.post("/api/session/step", json={"location": where, "object": 0}, headers=h), 409, "object")
+    assert client.get("/api/session", headers=h).json() == before
+    assert client.post("/api/session/step", json={"location": where}, headers=h).json()["step"]["episode_done"]
