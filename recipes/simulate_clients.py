@@ -2,6 +2,7 @@
 
     python recipes/simulate_clients.py url=http://127.0.0.1:8000 people=50 episodes=20 seed=0
     python recipes/simulate_clients.py url=... env=kitchen people=50 episodes=20 seed=0 out_dir=results/clients
+    python recipes/simulate_clients.py url=... env=large people=50 episodes=4 rate=1000   # people who think
 """
 
 import json
@@ -23,8 +24,10 @@ def main(config: SimulateRecipe) -> None:
     for label, acc in zip(result["episodes"], result["mean_accuracy"]):
         print(f"episode {label:>3}: accuracy {acc:.3f}")
     lat = latency_summary(result["latency_ms"])
-    print(f"{result['corrections']} propose + correct round trips in {result['wall_s']:.1f} s "
-          f"({result['corrections'] / result['wall_s']:,.0f}/s), p50 {lat['median']:.1f} ms, p99 {lat['p99']:.1f} ms")
+    offered = "no think time" if config.rate is None else f"{config.rate:,.0f} steps/s offered"
+    print(f"{result['scored_corrections']} corrections after the warm-up in {result['wall_s']:.1f} s "
+          f"({result['scored_corrections'] / result['wall_s']:,.0f}/s, {offered}); step (correct + propose) round trips "
+          f"p50 {lat['median']:.1f} ms, p99 {lat['p99']:.1f} ms")
     if config.out_dir is not None:
         out = Path(config.out_dir)
         out.mkdir(parents=True, exist_ok=True)

@@ -87,6 +87,7 @@ class SimulateConfig:
     split: str = "test"  #: the population split people come from
     seed: int = 0  #: the protocol's seed (population, env draws)
     concurrency: int = 50  #: requests in flight at most
+    rate: float | None = None  #: steps/s all people offer together (seeded think times); None = no think time
     timeout_s: float = 30.0  #: per request
     out_dir: str | None = None  #: when set: writes simulate_clients.json (accuracy per episode) there
 
@@ -101,6 +102,8 @@ class SimulateConfig:
             raise ConfigError(f"people: the {self.split} split of {self.preset.name!r} has {size} people, asked for {self.people}")
         checks.integer(self.seed, "seed", low=0)
         checks.positive_int(self.concurrency, "concurrency")
+        if self.rate is not None:
+            checks.number(self.rate, "rate", low=0, strict=True)
         checks.number(self.timeout_s, "timeout_s", low=0, strict=True)
         if self.out_dir is not None:
             check_out_dir(self.out_dir)
