@@ -1,11 +1,20 @@
 """The assistant's speed and memory figures (``recipes/benchmark.py --sections assistant``); measured, never
 asserted by tests. Metric names carry the ``serve/`` prefix.
 
-* 50 concurrent simulated clients (:mod:`.clients`) against one ``recipes/serve.py`` process on ``large``,
-  BLR-HAC: propose + correct round trip p50 / p99 and corrections per second, after the warm-up episode
-  (where psi runs at every decision) and overall; then every step is counted in SQLite.
-* The server's RSS with ``live_sessions`` sessions in memory (each has begun an episode and holds a proposal).
-* Exporting ``export_episodes`` recorded episodes of ``large`` as a dataset.
+Latency and throughput, 50 simulated people (:mod:`.clients`) against one ``recipes/serve.py`` process on
+``large``, BLR-HAC, one ``POST /api/session/step`` (correct + propose) per click:
+
+* paced (the targets): the people think between clicks, seeded exponential think times offering ``rate``
+  (1,000) steps/s in all. Closed-loop clients without think time cannot show both figures at once: by
+  Little's law their latency is people / throughput (50 ms at 1,000/s) whatever the server does. Reported:
+  step round trip p50 / p99 after the warm-up, the completed corrections/s (keeping up means the offered
+  rate) and how late clicks were sent behind their schedule (a client that cannot keep up shows here).
+* saturated: the same people with no think time, the server's capacity in corrections/s.
+* the warm-up episode (psi runs at every decision) is timed apart in both runs; afterwards every step is
+  counted in SQLite.
+
+Then the server's RSS with ``live_sessions`` sessions in memory (each has begun an episode and holds a
+proposal), and exporting ``export_episodes`` recorded episodes of ``large`` as a dataset.
 """
 
 from __future__ import annotations
@@ -92,7 +101,7 @@ async def _fill_sessions(url: str, count: int, horizon: int, concurrency: int = 
                 token = (await client.post("/api/sessions", json={})).json()["token"]
                 h = {"Authorization": f"Bearer {token}"}
                 rack = (await client.post("/api/session/episodes", json={}, headers=h)).json()["rack"]
-                await client.post("/api/session/propose", json={"object": rack[0]}, headers=h)
+                await client.post("/api/session/step", json={"object": rack[0]}, headers=h)
 
         await asyncio.gather(*(one(i) for i in range(count)))
 
@@ -119,13 +128,19 @@ def _fake_recording(db: Path, preset, episodes: int, seed: int = 0) -> None:
     store.close()
 
 
+def _cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def serve_benchmark(
     preset: str = "large", people: int = 50, episodes: int = 4, live_sessions: int = 1000,
-    export_episodes: int = 10_000, sync: str = "normal", seed: int = 0,
+    export_episodes: int = 10_000, sync: str = "normal", seed: int = 0, rate: float = 1000.0,
 ) -> dict:
     """The figures above; ``episodes`` scored episodes per person follow the warm-up one."""
     spec = load_preset(preset)
-    out: dict = {"serve/preset": preset, "serve/method": "blrhac", "serve/clients": people, "serve/sync": sync}
+    out: dict = {"serve/preset": preset, "serve/method": "blrhac", "serve/clients": people, "serve/sync": sync,
+                 "serve/offered_per_s": rate}
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         checkpoint = _checkpoint(preset, root)
@@ -133,23 +148,32 @@ def serve_benchmark(
         log = open(root / "server.log", "w")
         process, url = _start_server(log, f"env={preset}", f"checkpoint={checkpoint}", f"db={db}", f"sync={sync}")
         try:
-            result = asyncio.run(simulate(SimulateConfig(url=url, env=preset, people=people, episodes=episodes,
-                                                         seed=seed, concurrency=people)))
-            warm = people * spec.horizon  # the warm-up episode's round trips come first
-            after = result["latency_ms"][warm:]
-            overall = latency_summary(result["latency_ms"])
-            steady = latency_summary(after)
+            corrections = 0
+            for name, pace in (("paced", rate), ("saturated", None)):
+                cpu = _cpu_s(process.pid)
+                result = asyncio.run(simulate(SimulateConfig(url=url, env=preset, people=people, episodes=episodes,
+                                                             seed=seed, concurrency=people, rate=pace)))
+                corrections += result["corrections"]
+                steady, warm = latency_summary(result["latency_ms"]), latency_summary(result["warmup_latency_ms"])
+                prefix = "serve/" if name == "paced" else "serve/saturated_"
+                out.update({
+                    f"{prefix}round_trip_ms_p50": steady["median"], f"{prefix}round_trip_ms_p99": steady["p99"],
+                    f"{prefix}warmup_round_trip_ms_p50": warm["median"], f"{prefix}warmup_round_trip_ms_p99": warm["p99"],
+                    f"{prefix}corrections": result["scored_corrections"], f"{prefix}wall_s": result["wall_s"],
+                    f"{prefix}corrections_per_s": result["scored_corrections"] / result["wall_s"],
+                    f"{prefix}server_cpu_ms_per_correction": 1000 * (_cpu_s(process.pid) - cpu) / result["corrections"],
+                })
+                if name == "paced":
+                    late = result["late_ms"]
+                    out["serve/late_clicks"] = len(late)
+                    out["serve/late_ms_p99"] = latency_summary(late)["p99"] if late else 0.0
+            out["serve/capacity_corrections_per_s"] = out.pop("serve/saturated_corrections_per_s")
             durable = sqlite3.connect(db).execute("SELECT COUNT(*) FROM steps WHERE correction IS NOT NULL").fetchone()[0]
             out.update({
-                "serve/round_trip_ms_p50": steady["median"], "serve/round_trip_ms_p99": steady["p99"],
-                "serve/round_trip_ms_p50_with_warmup": overall["median"],
-                "serve/round_trip_ms_p99_with_warmup": overall["p99"],
-                "serve/corrections": result["corrections"], "serve/wall_s": result["wall_s"],
-                "serve/corrections_per_s": result["corrections"] / result["wall_s"],
-                "serve/durable_steps": durable, "serve/every_step_durable": durable == result["corrections"],
-                "serve/rss_mib_after_clients": _rss_mib(process.pid),
+                "serve/all_corrections": corrections, "serve/durable_steps": durable,
+                "serve/every_step_durable": durable == corrections, "serve/rss_mib_after_clients": _rss_mib(process.pid),
             })
-            asyncio.run(_fill_sessions(url, live_sessions - people, spec.horizon))
+            asyncio.run(_fill_sessions(url, live_sessions - 2 * people, spec.horizon))
             out["serve/live_sessions"] = live_sessions
             out["serve/rss_mib_live_sessions"] = _rss_mib(process.pid)
         finally:

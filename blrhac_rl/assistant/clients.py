@@ -19,10 +19,12 @@ The warm-up episodes (psi runs at every decision) are played and timed apart fro
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 from typing import Any
+from urllib.parse import urlsplit
 
-import httpx
+import h11
 import numpy as np
 import torch
 from tensordict import TensorDict
@@ -40,13 +42,67 @@ class ServerError(RuntimeError):
     """The server refused a simulated person's request (the message is the server's JSON error)."""
 
 
-async def _call(client: httpx.AsyncClient, gate: asyncio.Semaphore, method: str, path: str, token=None, body=None):
-    headers = {"Authorization": f"Bearer {token}"} if token else None
-    async with gate:
-        response = await client.request(method, path, json=body, headers=headers)
-    if response.status_code >= 400:
-        raise ServerError(f"{method} {path}: {response.status_code} {response.text}")
-    return response.json()
+class Connection:
+    """One simulated person's keep-alive HTTP/1.1 connection: h11 (the protocol library under httpx and uvicorn)
+    over an asyncio stream, one request at a time, as a person's browser keeps one. An ``httpx.AsyncClient``
+    shared by 50 people cost 3-5 ms of client CPU per request here (this: 0.2 ms), so on a 2-core machine the
+    clients, not the server, set the pace."""
+
+    def __init__(self, url: str, timeout_s: float):
+        parsed = urlsplit(url)
+        self.host, self.tls = parsed.hostname, parsed.scheme == "https"
+        self.port = parsed.port or (443 if self.tls else 80)
+        self.authority = parsed.netloc
+        self.timeout_s = timeout_s
+        self._streams: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None = None
+        self._h11: h11.Connection | None = None
+
+    async def request(self, method: str, path: str, token: str | None = None, body=None):
+        """The JSON answer of ``method path`` (with ``body`` as JSON); :class:`ServerError` on a 4xx/5xx."""
+        status, data = await asyncio.wait_for(self._exchange(method, path, token, body), self.timeout_s)
+        if status >= 400:
+            raise ServerError(f"{method} {path}: {status} {data.decode(errors='replace')}")
+        return json.loads(data)
+
+    async def _exchange(self, method, path, token, body) -> tuple[int, bytes]:
+        if self._streams is None:
+            self._streams = await asyncio.open_connection(self.host, self.port, ssl=self.tls or None)
+            self._h11 = h11.Connection(h11.CLIENT)
+        reader, writer = self._streams
+        conn = self._h11
+        payload = b"" if body is None else json.dumps(body).encode()
+        headers = [("Host", self.authority), ("Content-Length", str(len(payload)))]
+        if body is not None:
+            headers.append(("Content-Type", "application/json"))
+        if token:
+            headers.append(("Authorization", f"Bearer {token}"))
+        writer.write(conn.send(h11.Request(method=method, target=path, headers=headers))
+                     + (conn.send(h11.Data(data=payload)) if payload else b"") + conn.send(h11.EndOfMessage()))
+        status, data = 0, bytearray()
+        while True:
+            event = conn.next_event()
+            if event is h11.NEED_DATA:
+                chunk = await reader.read(65536)
+                if not chunk:
+                    self.close()
+                    raise ServerError(f"{method} {path}: the server closed the connection mid-answer")
+                conn.receive_data(chunk)
+            elif isinstance(event, h11.Response):
+                status = event.status_code
+            elif isinstance(event, h11.Data):
+                data += event.data
+            elif isinstance(event, h11.EndOfMessage):
+                break
+        if conn.our_state is h11.DONE and conn.their_state is h11.DONE:
+            conn.start_next_cycle()
+        else:  # the server will close this connection: the next request opens another
+            self.close()
+        return status, bytes(data)
+
+    def close(self) -> None:
+        if self._streams is not None:
+            self._streams[1].close()
+        self._streams = self._h11 = None
 
 
 def scripts(config: SimulateConfig) -> list[list[tuple[list[int], list[int], list[int]]]]:
@@ -86,15 +142,18 @@ async def simulate(config: SimulateConfig) -> dict[str, Any]:
     total = w + config.episodes
     accuracy = torch.zeros((p, total), dtype=torch.float64)
     gate = asyncio.Semaphore(config.concurrency)
-    limits = httpx.Limits(max_connections=config.concurrency, max_keepalive_connections=config.concurrency)
     gap = None if config.rate is None else p / config.rate  # mean think time per person (s)
-    async with httpx.AsyncClient(base_url=config.url, timeout=config.timeout_s, limits=limits) as client:
-        served = await _call(client, gate, "GET", "/api/config")
+    people = [Connection(config.url, config.timeout_s) for _ in range(p)]
+    try:
+        served = await people[0].request("GET", "/api/config")
         if served["preset"] != preset.name:
             raise ConfigError(f"env: the server at {config.url} serves preset {served['preset']!r}, not {preset.name!r}")
-        created = await asyncio.gather(*(
-            _call(client, gate, "POST", "/api/sessions", body={"seed": config.seed}) for _ in range(p)
-        ))
+
+        async def call(i: int, method: str, path: str, token=None, body=None):
+            async with gate:
+                return await people[i].request(method, path, token, body)
+
+        created = await asyncio.gather(*(call(i, "POST", "/api/sessions", body={"seed": config.seed}) for i in range(p)))
         tokens = [c["token"] for c in created]
 
         async def person(i: int, episodes: range, latency: list[float], late: list[float]) -> None:
@@ -102,7 +161,7 @@ async def simulate(config: SimulateConfig) -> dict[str, Any]:
             token, due = tokens[i], time.perf_counter()
             for e in episodes:
                 rack, objects, corrections = plays[i][e]
-                await _call(client, gate, "POST", "/api/session/episodes", token, {"rack": rack})
+                await call(i, "POST", "/api/session/episodes", token, {"rack": rack})
                 hits = 0
                 for t in range(len(objects) + 1):
                     if gap is not None:
@@ -116,7 +175,7 @@ async def simulate(config: SimulateConfig) -> dict[str, Any]:
                     if t:
                         body["location"] = corrections[t - 1]
                     began = time.perf_counter()
-                    answer = await _call(client, gate, "POST", "/api/session/step", token, body)
+                    answer = await call(i, "POST", "/api/session/step", token, body)
                     latency.append(1000 * (time.perf_counter() - began))
                     if t < len(objects):
                         hits += answer["proposal"]["location"] == corrections[t]
@@ -131,6 +190,9 @@ async def simulate(config: SimulateConfig) -> dict[str, Any]:
 
         warm_latency, _, warm_wall = await phase(range(w))
         latency, late, wall = await phase(range(w, total))
+    finally:
+        for connection in people:
+            connection.close()
     labels = list(range(1 - w, config.episodes + 1))
     return {
         "url": config.url, "preset": preset.name, "method": served["method"], "people": p, "split": config.split,
