@@ -62,7 +62,8 @@ def _rss_mib(pid: int) -> float:
 
 def _start_server(log, *args: str) -> tuple[subprocess.Popen, str]:
     port = _free_port()
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(RECIPES.parent)}
+    path = os.pathsep.join(filter(None, (str(RECIPES.parent), os.environ.get("PYTHONPATH"))))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": path}
     process = subprocess.Popen([sys.executable, str(RECIPES / "serve.py"), f"port={port}", *args], env=env,
                                stdout=subprocess.DEVNULL, stderr=log, text=True)
     url = f"http://127.0.0.1:{port}"

@@ -204,14 +204,15 @@ class Session:
 
     def observation(self, obj: int) -> TensorDict:
         """The env observation of the decision for ``obj``, exactly as the TorchRL env would emit it (batch 1)."""
-        occupancy = torch.tensor([self.occupancy], dtype=torch.long, device=self.agent.device)
+        device = self.agent.device
+        occupancy = torch.tensor([self.occupancy], dtype=torch.long, device=device)
         return TensorDict(
             {
-                keys.OBJECT: torch.tensor([obj], dtype=torch.long, device=self.agent.device),
+                keys.OBJECT: torch.tensor([obj], dtype=torch.long, device=device),
                 keys.ACTION_MASK: occupancy == 0,
                 keys.RACK: occupancy,
-                keys.REMAINING: torch.tensor([self.remaining], dtype=torch.long, device=self.agent.device),
-                keys.STEP_INDEX: torch.tensor([len(self.placed)], dtype=torch.long, device=self.agent.device),
+                keys.REMAINING: torch.tensor([self.remaining], dtype=torch.long, device=device),
+                keys.STEP_INDEX: torch.tensor([len(self.placed)], dtype=torch.long, device=device),
             },
             batch_size=[1],
             device=self.agent.device,
@@ -231,9 +232,8 @@ class Session:
             )
         self._check_object(obj, self.remaining)
         td = self.agent.act(self.observation(int(obj)))
-        logits = td.get(keys.LOGITS)[0]
-        vacant = td.get(keys.ACTION_MASK)[0]
-        scores = {int(l): float(logits[l]) for l in vacant.nonzero().squeeze(1).tolist()}
+        logits = td.get(keys.LOGITS)[0].tolist()  # one conversion, not one tensor index per location
+        scores = {l: logits[l] for l, vacant in enumerate(td.get(keys.ACTION_MASK)[0].tolist()) if vacant}
         proposal = Proposal(int(obj), int(td.get(keys.ACTION)[0]), scores)
         self._pending = (td, proposal)
         return proposal
