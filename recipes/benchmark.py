@@ -98,13 +98,21 @@ def main() -> None:
     if "assistant" in args.sections:
         serve = benchmarks.assistant_benchmark()
         print(
-            f"assistant ({serve['serve/preset']}, {serve['serve/clients']} concurrent clients, BLR-HAC, one server process): "
-            f"round trip p50 {serve['serve/round_trip_ms_p50']:.1f} ms, p99 {serve['serve/round_trip_ms_p99']:.1f} ms after "
-            f"the warm-up (with it: {serve['serve/round_trip_ms_p50_with_warmup']:.1f} / "
-            f"{serve['serve/round_trip_ms_p99_with_warmup']:.1f} ms), {serve['serve/corrections_per_s']:,.0f} corrections/s, "
-            f"{serve['serve/durable_steps']:,} of {serve['serve/corrections']:,} steps in SQLite; RSS "
-            f"{serve['serve/rss_mib_live_sessions']:.0f} MiB with {serve['serve/live_sessions']:,} live sessions; export of "
-            f"{serve['serve/export_episodes']:,} episodes {serve['serve/export_s']:.1f} s"
+            f"assistant ({serve['serve/preset']}, {serve['serve/clients']} simulated people, BLR-HAC, one server process, "
+            f"one correct + propose request per click): offered {serve['serve/offered_per_s']:,.0f} steps/s (seeded think "
+            f"times): round trip p50 {serve['serve/round_trip_ms_p50']:.1f} ms, p99 {serve['serve/round_trip_ms_p99']:.1f} ms "
+            f"after the warm-up, {serve['serve/corrections_per_s']:,.0f} corrections/s completed "
+            f"({serve['serve/late_clicks']:,} clicks sent late, p99 {serve['serve/late_ms_p99']:.0f} ms); warm-up episode "
+            f"(psi at every decision) p50 {serve['serve/warmup_round_trip_ms_p50']:.1f} / p99 "
+            f"{serve['serve/warmup_round_trip_ms_p99']:.1f} ms; server {serve['serve/server_cpu_ms_per_correction']:.2f} ms "
+            f"CPU per correction"
+        )
+        print(
+            f"  no think time: capacity {serve['serve/capacity_corrections_per_s']:,.0f} corrections/s (round trip p50 "
+            f"{serve['serve/saturated_round_trip_ms_p50']:.1f} ms = people / throughput); {serve['serve/durable_steps']:,} "
+            f"of {serve['serve/all_corrections']:,} steps in SQLite; RSS {serve['serve/rss_mib_live_sessions']:.0f} MiB with "
+            f"{serve['serve/live_sessions']:,} live sessions; export of {serve['serve/export_episodes']:,} episodes "
+            f"{serve['serve/export_s']:.1f} s"
         )
         results["assistant"] = serve
     print(f"wrote {benchmarks.write_json(results, args.out)}")

@@ -11,6 +11,7 @@ import hydra
 import uvicorn
 
 from blrhac_rl.assistant.app import make_app
+from blrhac_rl.assistant.protocol import OneWriteH11Protocol
 from blrhac_rl.config import ServeRecipe, recipe, register_configs
 
 register_configs()
@@ -25,7 +26,7 @@ def main(config: ServeRecipe) -> None:
           f"http://{config.host}:{config.port}/" + (" (researcher page at /researcher)" if config.password else ""),
           flush=True)
     uvicorn.run(app, host=config.host, port=config.port, log_level=config.log_level, access_log=False,
-                timeout_keep_alive=30)
+                timeout_keep_alive=30, http=OneWriteH11Protocol)
 
 
 if __name__ == "__main__":

@@ -75,9 +75,10 @@ def frozen_copy(model: torch.nn.Module, device) -> torch.nn.Module:
 def correction_of(tensordict: TensorDictBase) -> torch.Tensor:
     """``("next", "correction")`` of a tensordict after ``env.step``, with a clear error when absent."""
     key = ("next", keys.CORRECTION)
-    if key not in tensordict.keys(include_nested=True):
+    correction = tensordict.get(key, None)  # a get, not a scan of every nested key: learn runs per correction
+    if correction is None:
         raise KeyError(f"learn: tensordict lacks {key}; call learn on the output of env.step")
-    return tensordict.get(key)
+    return correction
 
 
 class BLRHACAgent(OnlineAgent):
