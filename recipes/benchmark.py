@@ -99,7 +99,7 @@ def main() -> None:
         serve = benchmarks.assistant_benchmark()
         print(
             f"assistant ({serve['serve/preset']}, {serve['serve/clients']} simulated people, BLR-HAC, one server process, "
-            f"one correct + propose request per click): offered {serve['serve/offered_per_s']:,.0f} steps/s (seeded think "
+            f"one correct + propose request per click): offered {serve['serve/offered_corrections_per_s']:,.0f} corrections/s (seeded think "
             f"times): round trip p50 {serve['serve/round_trip_ms_p50']:.1f} ms, p99 {serve['serve/round_trip_ms_p99']:.1f} ms "
             f"after the warm-up, {serve['serve/corrections_per_s']:,.0f} corrections/s completed "
             f"({serve['serve/late_clicks']:,} clicks sent late, p99 {serve['serve/late_ms_p99']:.0f} ms); warm-up episode "

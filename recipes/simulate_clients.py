@@ -24,9 +24,9 @@ def main(config: SimulateRecipe) -> None:
     for label, acc in zip(result["episodes"], result["mean_accuracy"]):
         print(f"episode {label:>3}: accuracy {acc:.3f}")
     lat = latency_summary(result["latency_ms"])
-    offered = "no think time" if config.rate is None else f"{config.rate:,.0f} steps/s offered"
+    offered = "no think time" if config.rate is None else f"{config.rate:,.0f} clicks/s offered"
     print(f"{result['scored_corrections']} corrections after the warm-up in {result['wall_s']:.1f} s "
-          f"({result['scored_corrections'] / result['wall_s']:,.0f}/s, {offered}); step (correct + propose) round trips "
+          f"({result['sustained_corrections_per_s']:,.0f}/s while everyone played, {offered}); step (correct + propose) round trips "
           f"p50 {lat['median']:.1f} ms, p99 {lat['p99']:.1f} ms")
     if config.out_dir is not None:
         out = Path(config.out_dir)

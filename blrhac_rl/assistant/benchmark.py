@@ -5,10 +5,11 @@ Latency and throughput, 50 simulated people (:mod:`.clients`) against one ``reci
 ``large``, BLR-HAC, one ``POST /api/session/step`` (correct + propose) per click:
 
 * paced (the targets): the people think between clicks, seeded exponential think times offering ``rate``
-  (1,000) steps/s in all. Closed-loop clients without think time cannot show both figures at once: by
+  (1,000) corrections/s in all. Closed-loop clients without think time cannot show both figures at once: by
   Little's law their latency is people / throughput (50 ms at 1,000/s) whatever the server does. Reported:
   step round trip p50 / p99 after the warm-up, the completed corrections/s (keeping up means the offered
-  rate) and how late clicks were sent behind their schedule (a client that cannot keep up shows here).
+  rate; counted while every person is still playing, since the last people finish alone) and how late
+  clicks were sent behind their schedule (a server or a client that cannot keep up shows here).
 * saturated: the same people with no think time, the server's capacity in corrections/s.
 * the warm-up episode (psi runs at every decision) is timed apart in both runs; afterwards every step is
   counted in SQLite.
@@ -141,7 +142,7 @@ def serve_benchmark(
     """The figures above; ``episodes`` scored episodes per person follow the warm-up one."""
     spec = load_preset(preset)
     out: dict = {"serve/preset": preset, "serve/method": "blrhac", "serve/clients": people, "serve/sync": sync,
-                 "serve/offered_per_s": rate}
+                 "serve/offered_corrections_per_s": rate}
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         checkpoint = _checkpoint(preset, root)
@@ -150,7 +151,8 @@ def serve_benchmark(
         process, url = _start_server(log, f"env={preset}", f"checkpoint={checkpoint}", f"db={db}", f"sync={sync}")
         try:
             corrections = 0
-            for name, pace in (("paced", rate), ("saturated", None)):
+            clicks = rate * (spec.horizon + 1) / spec.horizon  # an episode of N objects is N + 1 step requests
+            for name, pace in (("paced", clicks), ("saturated", None)):
                 cpu = _cpu_s(process.pid)
                 result = asyncio.run(simulate(SimulateConfig(url=url, env=preset, people=people, episodes=episodes,
                                                              seed=seed, concurrency=people, rate=pace)))
@@ -161,7 +163,7 @@ def serve_benchmark(
                     f"{prefix}round_trip_ms_p50": steady["median"], f"{prefix}round_trip_ms_p99": steady["p99"],
                     f"{prefix}warmup_round_trip_ms_p50": warm["median"], f"{prefix}warmup_round_trip_ms_p99": warm["p99"],
                     f"{prefix}corrections": result["scored_corrections"], f"{prefix}wall_s": result["wall_s"],
-                    f"{prefix}corrections_per_s": result["scored_corrections"] / result["wall_s"],
+                    f"{prefix}corrections_per_s": result["sustained_corrections_per_s"],
                     f"{prefix}server_cpu_ms_per_correction": 1000 * (_cpu_s(process.pid) - cpu) / result["corrections"],
                 })
                 if name == "paced":

@@ -9,7 +9,7 @@ each person then works through their own script over HTTP, independently of the 
 the accuracy per person and episode equals the protocol's; so does Linear's with one person (with several,
 the study's batched agent draws its ties from one stream for all people, a session from its own).
 
-``rate`` paces the people as people pace themselves: each click of a person waits for a seeded exponential
+``rate`` (clicks/s) paces the people as people pace themselves: each click waits for a seeded exponential
 think time after the previous one was due (Poisson clicks, ``rate / people`` per person), so the server sees
 ``rate`` steps/s offered and latency is measured under that load; without it every person clicks as soon as
 the previous answer arrives (the server's capacity; latency is then people / throughput by Little's law).
@@ -156,7 +156,7 @@ async def simulate(config: SimulateConfig) -> dict[str, Any]:
         created = await asyncio.gather(*(call(i, "POST", "/api/sessions", body={"seed": config.seed}) for i in range(p)))
         tokens = [c["token"] for c in created]
 
-        async def person(i: int, episodes: range, latency: list[float], late: list[float]) -> None:
+        async def person(i: int, episodes: range, latency: list[float], late: list[float], done: list[float]) -> float:
             think = np.random.default_rng(derive_seed(config.seed, "think", i, episodes.start))
             token, due = tokens[i], time.perf_counter()
             for e in episodes:
@@ -177,19 +177,27 @@ async def simulate(config: SimulateConfig) -> dict[str, Any]:
                     began = time.perf_counter()
                     answer = await call(i, "POST", "/api/session/step", token, body)
                     latency.append(1000 * (time.perf_counter() - began))
+                    if t:
+                        done.append(time.perf_counter())
                     if t < len(objects):
                         hits += answer["proposal"]["location"] == corrections[t]
                 accuracy[i, e] = hits / len(objects)
+            return time.perf_counter()
 
-        async def phase(episodes: range) -> tuple[list[float], list[float], float]:
+        async def phase(episodes: range) -> tuple[list[float], list[float], float, float]:
+            """Round trips, late sends, wall time, and the corrections/s completed while every person was still
+            playing (the tail, where the last people finish alone, would understate a paced rate)."""
             latency: list[float] = []
             late: list[float] = []
+            done: list[float] = []
             start = time.perf_counter()
-            await asyncio.gather(*(person(i, episodes, latency, late) for i in range(p)))
-            return latency, late, time.perf_counter() - start
+            finished = await asyncio.gather(*(person(i, episodes, latency, late, done) for i in range(p)))
+            first = min(finished, default=start)
+            sustained = sum(d <= first for d in done) / (first - start) if first > start else float("nan")
+            return latency, late, time.perf_counter() - start, sustained
 
-        warm_latency, _, warm_wall = await phase(range(w))
-        latency, late, wall = await phase(range(w, total))
+        warm_latency, _, warm_wall, _ = await phase(range(w))
+        latency, late, wall, sustained = await phase(range(w, total))
     finally:
         for connection in people:
             connection.close()
@@ -198,7 +206,7 @@ async def simulate(config: SimulateConfig) -> dict[str, Any]:
         "url": config.url, "preset": preset.name, "method": served["method"], "people": p, "split": config.split,
         "seed": config.seed, "rate": config.rate, "episodes": labels, "accuracy": accuracy.tolist(),
         "mean_accuracy": accuracy.mean(0).tolist(), "latency_ms": latency, "warmup_latency_ms": warm_latency,
-        "late_ms": late, "wall_s": wall, "warmup_wall_s": warm_wall,
+        "late_ms": late, "wall_s": wall, "warmup_wall_s": warm_wall, "sustained_corrections_per_s": sustained,
         "scored_corrections": p * config.episodes * preset.horizon, "corrections": p * total * preset.horizon,
     }
 

@@ -87,7 +87,7 @@ class SimulateConfig:
     split: str = "test"  #: the population split people come from
     seed: int = 0  #: the protocol's seed (population, env draws)
     concurrency: int = 50  #: requests in flight at most
-    rate: float | None = None  #: steps/s all people offer together (seeded think times); None = no think time
+    rate: float | None = None  #: clicks (step requests; N + 1 per episode of N objects) per second all people offer together, with seeded think times; None = no think time
     timeout_s: float = 30.0  #: per request
     out_dir: str | None = None  #: when set: writes simulate_clients.json (accuracy per episode) there
 
