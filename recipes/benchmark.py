@@ -108,6 +108,11 @@ def main() -> None:
             f"CPU per correction"
         )
         print(
+            f"  at half the rate: round trip p50 {serve['serve/half_rate_round_trip_ms_p50']:.1f} ms, p99 "
+            f"{serve['serve/half_rate_round_trip_ms_p99']:.1f} ms, {serve['serve/half_rate_corrections_per_s']:,.0f} corrections/s "
+            f"completed ({serve['serve/half_rate_late_clicks']:,} clicks late)"
+        )
+        print(
             f"  no think time: capacity {serve['serve/capacity_corrections_per_s']:,.0f} corrections/s (round trip p50 "
             f"{serve['serve/saturated_round_trip_ms_p50']:.1f} ms = people / throughput); {serve['serve/durable_steps']:,} "
             f"of {serve['serve/all_corrections']:,} steps in SQLite; RSS {serve['serve/rss_mib_live_sessions']:.0f} MiB with "

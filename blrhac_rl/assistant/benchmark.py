@@ -10,6 +10,7 @@ Latency and throughput, 50 simulated people (:mod:`.clients`) against one ``reci
   step round trip p50 / p99 after the warm-up, the completed corrections/s (keeping up means the offered
   rate; counted while every person is still playing, since the last people finish alone) and how late
   clicks were sent behind their schedule (a server or a client that cannot keep up shows here).
+* half rate: the same at ``rate / 2``, where a server short of the rate still shows its latency unqueued.
 * saturated: the same people with no think time, the server's capacity in corrections/s.
 * the warm-up episode (psi runs at every decision) is timed apart in both runs; afterwards every step is
   counted in SQLite.
@@ -152,13 +153,13 @@ def serve_benchmark(
         try:
             corrections = 0
             clicks = rate * (spec.horizon + 1) / spec.horizon  # an episode of N objects is N + 1 step requests
-            for name, pace in (("paced", clicks), ("saturated", None)):
+            for name, pace in (("paced", clicks), ("half_rate", clicks / 2), ("saturated", None)):
                 cpu = _cpu_s(process.pid)
                 result = asyncio.run(simulate(SimulateConfig(url=url, env=preset, people=people, episodes=episodes,
                                                              seed=seed, concurrency=people, rate=pace)))
                 corrections += result["corrections"]
                 steady, warm = latency_summary(result["latency_ms"]), latency_summary(result["warmup_latency_ms"])
-                prefix = "serve/" if name == "paced" else "serve/saturated_"
+                prefix = "serve/" if name == "paced" else f"serve/{name}_"
                 out.update({
                     f"{prefix}round_trip_ms_p50": steady["median"], f"{prefix}round_trip_ms_p99": steady["p99"],
                     f"{prefix}warmup_round_trip_ms_p50": warm["median"], f"{prefix}warmup_round_trip_ms_p99": warm["p99"],
@@ -166,17 +167,17 @@ def serve_benchmark(
                     f"{prefix}corrections_per_s": result["sustained_corrections_per_s"],
                     f"{prefix}server_cpu_ms_per_correction": 1000 * (_cpu_s(process.pid) - cpu) / result["corrections"],
                 })
-                if name == "paced":
+                if pace is not None:
                     late = result["late_ms"]
-                    out["serve/late_clicks"] = len(late)
-                    out["serve/late_ms_p99"] = latency_summary(late)["p99"] if late else 0.0
+                    out[f"{prefix}late_clicks"] = len(late)
+                    out[f"{prefix}late_ms_p99"] = latency_summary(late)["p99"] if late else 0.0
             out["serve/capacity_corrections_per_s"] = out.pop("serve/saturated_corrections_per_s")
             durable = sqlite3.connect(db).execute("SELECT COUNT(*) FROM steps WHERE correction IS NOT NULL").fetchone()[0]
             out.update({
                 "serve/all_corrections": corrections, "serve/durable_steps": durable,
                 "serve/every_step_durable": durable == corrections, "serve/rss_mib_after_clients": _rss_mib(process.pid),
             })
-            asyncio.run(_fill_sessions(url, live_sessions - 2 * people, spec.horizon))
+            asyncio.run(_fill_sessions(url, live_sessions - 3 * people, spec.horizon))
             out["serve/live_sessions"] = live_sessions
             out["serve/rss_mib_live_sessions"] = _rss_mib(process.pid)
         finally:
