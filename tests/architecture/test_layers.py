@@ -102,8 +102,9 @@ def test_studies_and_report_never_import_the_assistant():
 
 
 def test_the_core_package_imports_without_the_serve_extra():
-    """fastapi / uvicorn / httpx are the serve extra: only the app, the clients and their benchmark import them."""
-    heavy = ("fastapi", "uvicorn", "httpx", "starlette")
+    """fastapi / uvicorn / httpx / h11 are the serve extra: only the app, its uvicorn protocol, the clients and their
+    benchmark import them."""
+    heavy = ("fastapi", "uvicorn", "httpx", "starlette", "h11")
     users = sorted({
         str(m.relative_to(PACKAGE))
         for m in MODULES
@@ -111,4 +112,4 @@ def test_the_core_package_imports_without_the_serve_extra():
         if isinstance(node, (ast.Import, ast.ImportFrom))
         and any((a.name if isinstance(node, ast.Import) else node.module or "").split(".")[0] in heavy for a in node.names)
     })
-    assert users == ["assistant/app.py", "assistant/benchmark.py", "assistant/clients.py"], users
+    assert users == ["assistant/app.py", "assistant/benchmark.py", "assistant/clients.py", "assistant/protocol.py"], users
