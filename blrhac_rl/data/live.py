@@ -23,7 +23,7 @@ class LiveHistory:
         self.device = torch.device(device)
         b, k = batch_size, history - 1
         # plain tensors, not a TensorDict: record() runs after every correction, and rebuilding a TensorDict
-        # there cost more than the rest of a served step; steps() assembles one when a window is read
+        # there cost more than the rest of a served step; the steps property assembles one when read
         self._fields = {
             keys.OBJECT: torch.full((b, k), -1, dtype=torch.long, device=self.device),
             keys.CORRECTION: torch.full((b, k), -1, dtype=torch.long, device=self.device),
