@@ -104,8 +104,8 @@ def main() -> None:
             f"after the warm-up, {serve['serve/corrections_per_s']:,.0f} corrections/s completed "
             f"({serve['serve/late_clicks']:,} clicks sent late, p99 {serve['serve/late_ms_p99']:.0f} ms); warm-up episode "
             f"(psi at every decision) p50 {serve['serve/warmup_round_trip_ms_p50']:.1f} / p99 "
-            f"{serve['serve/warmup_round_trip_ms_p99']:.1f} ms; server {serve['serve/server_cpu_ms_per_correction']:.2f} ms "
-            f"CPU per correction"
+            f"{serve['serve/warmup_round_trip_ms_p99']:.1f} ms; server CPU per correction {serve['serve/server_cpu_ms_per_correction']:.2f} ms "
+            f"after the warm-up ({serve['serve/warmup_server_cpu_ms_per_correction']:.2f} ms in it)"
         )
         print(
             f"  at half the rate: round trip p50 {serve['serve/half_rate_round_trip_ms_p50']:.1f} ms, p99 "

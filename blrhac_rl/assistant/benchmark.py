@@ -154,9 +154,12 @@ def serve_benchmark(
             corrections = 0
             clicks = rate * (spec.horizon + 1) / spec.horizon  # an episode of N objects is N + 1 step requests
             for name, pace in (("paced", clicks), ("half_rate", clicks / 2), ("saturated", None)):
-                cpu = _cpu_s(process.pid)
-                result = asyncio.run(simulate(SimulateConfig(url=url, env=preset, people=people, episodes=episodes,
-                                                             seed=seed, concurrency=people, rate=pace)))
+                cpu = {}
+                result = asyncio.run(simulate(
+                    SimulateConfig(url=url, env=preset, people=people, episodes=episodes, seed=seed, concurrency=people,
+                                   rate=pace),
+                    on_phase=lambda phase: cpu.__setitem__(phase, _cpu_s(process.pid)),
+                ))
                 corrections += result["corrections"]
                 steady, warm = latency_summary(result["latency_ms"]), latency_summary(result["warmup_latency_ms"])
                 prefix = "serve/" if name == "paced" else f"serve/{name}_"
@@ -165,7 +168,9 @@ def serve_benchmark(
                     f"{prefix}warmup_round_trip_ms_p50": warm["median"], f"{prefix}warmup_round_trip_ms_p99": warm["p99"],
                     f"{prefix}corrections": result["scored_corrections"], f"{prefix}wall_s": result["wall_s"],
                     f"{prefix}corrections_per_s": result["sustained_corrections_per_s"],
-                    f"{prefix}server_cpu_ms_per_correction": 1000 * (_cpu_s(process.pid) - cpu) / result["corrections"],
+                    f"{prefix}server_cpu_ms_per_correction": 1000 * (cpu["end"] - cpu["scored"]) / result["scored_corrections"],
+                    f"{prefix}warmup_server_cpu_ms_per_correction":
+                        1000 * (cpu["scored"] - cpu["warmup"]) / (result["corrections"] - result["scored_corrections"]),
                 })
                 if pace is not None:
                     late = result["late_ms"]

@@ -21,7 +21,7 @@ from __future__ import annotations
 import asyncio
 import json
 import time
-from typing import Any
+from typing import Any, Callable
 from urllib.parse import urlsplit
 
 import h11
@@ -132,10 +132,12 @@ def scripts(config: SimulateConfig) -> list[list[tuple[list[int], list[int], lis
     return out
 
 
-async def simulate(config: SimulateConfig) -> dict[str, Any]:
+async def simulate(config: SimulateConfig, on_phase: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Play ``config.people`` people for warm-up + scored episodes; returns their accuracy (people x episodes),
     the mean per episode, every step request's round trip (ms; scored and warm-up apart), the scored phase's
-    wall time and how late the paced clicks were sent (ms behind their schedule)."""
+    wall time and how late the paced clicks were sent (ms behind their schedule). ``on_phase`` is called with
+    ``"warmup"``, ``"scored"`` and ``"end"`` as the phases begin and end (the benchmark reads the server's CPU
+    time there)."""
     preset = config.preset
     plays = scripts(config)
     p, w = config.people, config.warmup_episodes
@@ -196,8 +198,12 @@ async def simulate(config: SimulateConfig) -> dict[str, Any]:
             sustained = sum(d <= first for d in done) / (first - start) if first > start else float("nan")
             return latency, late, time.perf_counter() - start, sustained
 
+        mark = on_phase or (lambda name: None)
+        mark("warmup")
         warm_latency, _, warm_wall, _ = await phase(range(w))
+        mark("scored")
         latency, late, wall, sustained = await phase(range(w, total))
+        mark("end")
     finally:
         for connection in people:
             connection.close()
