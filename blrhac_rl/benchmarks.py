@@ -328,8 +328,9 @@ def adaptation_benchmark(preset: str = "large", people: int = 100, ot_people: in
 #: The authors' code (facebookresearch/blr-hac) at model=authors optim=authors on env large, measured on this kind
 #: of machine (2 CPU cores), as issue 10 reports it: the reference the targets are ratios of.
 AUTHORS_CODE = {"samples_per_s": 7.0, "peak_rss_gib": 22.5}
-#: Issue 10's targets at the authors' size on a 2-core CPU.
-SCALE_TARGETS = {"speedup_over_authors": 3.0, "peak_rss_mib": 2.3 * 1024, "mfu": 0.35}
+#: Issue 10's targets at the authors' size on a 2-core CPU: 3x the authors' samples/s, 1/10 of their peak RSS,
+#: 35% of this CPU's fp32 matmul rate.
+SCALE_TARGETS = {"speedup_over_authors": 3.0, "peak_rss_mib": AUTHORS_CODE["peak_rss_gib"] * 1024 / 10, "mfu": 0.35}
 
 
 def matmul_peak_gflops(n: int = 2048, seconds: float = 2.0) -> float:

@@ -23,8 +23,8 @@ register_configs()
 @hydra.main(config_path=None, config_name="pretrain", version_base="1.3")
 @recipe
 def main(config: PretrainRecipe) -> None:
-    scorer = zero_shot_scorer(config.preset.name, config.model, config.seed, config.torch_device) if config.score else None
-    result = pretrain(config, score=scorer)
+    scorer = zero_shot_scorer(config.preset.name, config.model, config.seed, config.torch_device, config.train.eval_batch)
+    result = pretrain(config, score=scorer if config.score else None)
     print(json.dumps({k: v for k, v in result.items() if k != "signature"}, indent=2))
 
 

@@ -113,21 +113,26 @@ def fixed_theta_policy(theta: torch.Tensor) -> Policy:
     return policy
 
 
-def zero_shot_rows(policy: Policy, dataset, env: str, model_cfg, seed: int, device="cpu") -> list[dict]:
+def zero_shot_rows(
+    policy: Policy, dataset, env: str, model_cfg, seed: int, device="cpu", batch_size: int = 1024
+) -> list[dict]:
     """Table 1 rows of one model: both test splits x both regimes (ties broken by the run's seed)."""
     rows = []
     for split in TEST_SPLITS:
         for regime in REGIMES:
-            per_person = evaluate_policy(policy, dataset[split], regime, model_cfg.history, device=device, seed=seed)
+            per_person = evaluate_policy(
+                policy, dataset[split], regime, model_cfg.history, batch_size, device=device, seed=seed
+            )
             rows.append(summary_row(env, model_cfg.backbone, model_cfg.head, split, regime, per_person))
     return rows
 
 
-def zero_shot_scorer(env: str, model_cfg, seed: int, device="cpu"):
-    """The scorer pretraining runs on its best checkpoint: Table 1 rows, logged as ``eval/<split>/<regime>/accuracy``."""
+def zero_shot_scorer(env: str, model_cfg, seed: int, device="cpu", batch_size: int = 1024):
+    """The scorer pretraining runs on its best checkpoint: Table 1 rows, logged as ``eval/<split>/<regime>/accuracy``
+    (windows scored ``batch_size`` at a time: a training run passes its ``train.eval_batch``)."""
 
     def score(model, dataset):
-        rows = zero_shot_rows(lambda b: model(b)[keys.LOGITS], dataset, env, model_cfg, seed, device)
+        rows = zero_shot_rows(lambda b: model(b)[keys.LOGITS], dataset, env, model_cfg, seed, device, batch_size)
         return rows, {f"eval/{r['split']}/{r['regime']}/accuracy": r["accuracy"] for r in rows}
 
     return score

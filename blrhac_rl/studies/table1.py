@@ -43,7 +43,8 @@ def train_or_reuse(cfg: PretrainConfig) -> dict[str, Any]:
         load_checkpoint(Path(cfg.out_dir) / "best.pt", expected_signature=signature)  # the reused rows are its rows
         return stored
     resumed = dataclasses.replace(cfg, resume=(Path(cfg.out_dir) / "last.pt").exists())
-    return pretrain(resumed, score=zero_shot_scorer(cfg.preset.name, cfg.model, cfg.seed, cfg.torch_device))
+    scorer = zero_shot_scorer(cfg.preset.name, cfg.model, cfg.seed, cfg.torch_device, cfg.train.eval_batch)
+    return pretrain(resumed, score=scorer)
 
 
 def reference_rows(preset: Preset, dataset: Dataset, seed: int, history: int) -> list[dict]:

@@ -72,6 +72,12 @@ class TrainConfig:
                 raise ConfigError(f"train.{name}: expected true or false, got {getattr(self, name)!r}")
 
     @property
+    def eval_batch(self) -> int:
+        """Windows per evaluation chunk: the micro-batch when set, so evaluating never needs more memory than a
+        training step; else 1024."""
+        return self.micro_batch or 1024
+
+    @property
     def autocast_dtype(self) -> torch.dtype | None:
         """The autocast dtype of ``precision`` (None: plain fp32)."""
         return PRECISIONS[self.precision]

@@ -342,7 +342,7 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
             logged_at = (now, state.step)
             logger.log_metrics({"train/loss": loss, "train/accuracy": accuracy, "time/samples_per_s": rate}, state.step)
         if state.step % cfg.train.eval_interval == 0 or state.step == cfg.train.max_steps:
-            accuracy = evaluate(model, eval_split, eval_index, k, device, where=where)
+            accuracy = evaluate(model, eval_split, eval_index, k, device, cfg.train.eval_batch, where)
             improved = state.record(accuracy)
             now = time.perf_counter() - start
             logger.log_metrics({"eval/accuracy": accuracy, "eval/best_accuracy": state.best, "time/train_s": now}, state.step)
