@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
+import torch.utils.benchmark as tb
 from tensordict import TensorDict
 
 from . import keys
@@ -195,8 +197,6 @@ def training_benchmark(
 def bare_step(split, model, optimizer, batch_size: int, k: int, seed: int):
     """The training step a PyTorch user would write: every field already a plain in-RAM tensor, windows by the
     same index arithmetic, the same network through its plain-tensor forward, ``F.cross_entropy``."""
-    import torch.nn.functional as F
-
     flat = {key: torch.as_tensor(split.flat.get(key)).long().clone() for key in
             (keys.OBJECT, keys.CORRECTION, keys.RACK, keys.REMAINING)}
     n_block = split.horizon * split.num_episodes
@@ -335,8 +335,6 @@ SCALE_TARGETS = {"speedup_over_authors": 3.0, "peak_rss_mib": AUTHORS_CODE["peak
 
 def matmul_peak_gflops(n: int = 2048, seconds: float = 2.0) -> float:
     """This CPU's fp32 matmul rate (GFLOP/s) on an n x n product, at this process's thread count."""
-    import torch.utils.benchmark as tb
-
     a, b = torch.randn(n, n), torch.randn(n, n)
     timer = tb.Timer("a @ b", globals={"a": a, "b": b}, num_threads=torch.get_num_threads())
     return 2 * n**3 / timer.blocked_autorange(min_run_time=seconds).median / 1e9

@@ -199,7 +199,7 @@ def train_step(
     if grad_clip > 0:
         torch.nn.utils.clip_grad_norm_(loss_module.parameters(), grad_clip)
     optimizer.step()
-    return outs[0] if len(outs) == 1 and len(chunks) == 1 else torch.stack(outs).sum(0)
+    return outs[0] if len(outs) == 1 else torch.stack(outs).sum(0)
 
 
 @torch.no_grad()

@@ -8,7 +8,7 @@ from blrhac_rl.data import DatasetScale
 from blrhac_rl.checkpoint import load_model
 from blrhac_rl.modules.model import ModelConfig
 from blrhac_rl.presets import load_preset
-from blrhac_rl.training import LoggerConfig, PretrainConfig, TrainConfig, pretrain
+from tiny_models import train_tiny
 
 TINY = DatasetScale.of("tiny", train=(60, 4), others=(10, 2))
 TRANSFORMER = ModelConfig(backbone="transformer", head="prior", history=10, d_model=32, num_layers=1, num_heads=2)
@@ -16,13 +16,7 @@ SHALLOW = ModelConfig(backbone="shallow_linear", head="prior", history=10, d_mod
 
 
 def _train(preset, cfg, root: Path, max_steps: int) -> Path:
-    out = root / "models" / f"{cfg.backbone}-{cfg.head}"
-    pretrain(PretrainConfig(
-        env=preset, model=cfg, data_dir=str(root / "data"), out_dir=str(out), scale=TINY, device="cpu",
-        train=TrainConfig(max_steps=max_steps, eval_interval=max_steps // 2, eval_windows=128),
-        logger=LoggerConfig(backends=["csv"]), progress=False,
-    ))
-    return out / "best.pt"
+    return train_tiny(preset, cfg, root, TINY, max_steps, eval_windows=128)
 
 
 @pytest.fixture(scope="session")
