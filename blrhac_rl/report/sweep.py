@@ -66,7 +66,9 @@ def sweep_figure(points: Sequence[SweepPoint], path: str | Path, title: str) -> 
             best = [p for p in sel if p.chosen]
             ax.scatter([ticks.index(p.label) for p in best], [p.accuracy for p in best], marker="*", s=160,
                        color=line.get_color(), zorder=3)
-        ax.set_xticks(range(len(ticks)), ticks, rotation=30, ha="right", fontsize=7)
+        shown = [t if t != "-" else "no setting swept (seeds only)" for t in ticks]
+        many = len(ticks) > 1
+        ax.set_xticks(range(len(ticks)), shown, rotation=30 if many else 0, ha="right" if many else "center", fontsize=7)
         ax.set_title(panel)
         ax.set_ylabel("accuracy")
         ax.grid(alpha=0.3)
