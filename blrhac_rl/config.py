@@ -29,6 +29,7 @@ from omegaconf import OmegaConf
 
 from .agents.methods import ALPHA_SWEEP, OT_LR_SWEEP
 from .assistant.config import ExportConfig, ServeConfig, SimulateConfig
+from .benchmarks.config import BenchmarkConfig
 from .data.generate import SCALES, expected_manifest
 from .errors import ConfigError
 from .locks import check_out_dir, hold_out_dir
@@ -47,7 +48,7 @@ GROUP_DEFAULTS = ["_self_", {"model": "small"}, {"optim": "default"}]
 QUIET = [{"override hydra/job_logging": "none"}, {"override hydra/hydra_logging": "none"}]
 #: Overrides that never change a result, left out of a job's folder name (so ``resume=true`` finds the job again).
 NOT_IN_JOB_NAMES = [
-    "progress", "device", "resume", "score", *(f"train.{name}" for name in FREE_TRAIN_FIELDS),
+    "progress", "device", "workers", "threads", "resume", "score", *(f"train.{name}" for name in FREE_TRAIN_FIELDS),
     *(f"logger.{f.name}" for f in dataclasses.fields(LoggerConfig)),
 ]
 #: A sweep's jobs go under ``results/sweeps/<recipe>-<time>/``, each in a folder named by its overrides (stable
@@ -240,6 +241,12 @@ class ExportRecipe(ExportConfig):
     hydra: Any = _hydra()
 
 
+@dataclass
+class BenchmarkRecipe(BenchmarkConfig):
+    defaults: list[Any] = _defaults(groups=False)
+    hydra: Any = _hydra()
+
+
 #: the assistant's recipes: validated by their own ``__post_init__``, each holding the lock its ``lock()`` names
 ASSISTANT_RECIPES = (ServeConfig, SimulateConfig, ExportConfig)
 
@@ -276,6 +283,7 @@ def register_configs() -> None:
     cs.store(name="serve", node=ServeRecipe)
     cs.store(name="simulate_clients", node=SimulateRecipe)
     cs.store(name="export_sessions", node=ExportRecipe)
+    cs.store(name="benchmark", node=BenchmarkRecipe)
 
 
 def check_recipe(config) -> None:

@@ -27,3 +27,12 @@ def derive_seed(seed: int, *names: str | int) -> int:
 def generator(seed: int, *names: str | int, device: str | torch.device = "cpu") -> torch.Generator:
     """A torch generator for the stream ``names`` under ``seed``."""
     return torch.Generator(device=device).manual_seed(derive_seed(seed, *names))
+
+
+def seed_device(seed: int, device: str | torch.device = "cpu") -> None:
+    """``torch.manual_seed(seed)`` for what dropout on ``device`` draws from. On the CPU only the CPU generator is
+    seeded: ``torch.manual_seed`` also walks every other backend, ~135 us, 1% of a quick model's training step."""
+    if torch.device(device).type == "cpu":
+        torch.default_generator.manual_seed(seed)
+    else:
+        torch.manual_seed(seed)

@@ -1,12 +1,15 @@
 """The one latency helper: every ``compute.csv`` and ``benchmark.json`` latency comes from :func:`latency_us`,
-so the two cannot disagree by construction."""
+so the two cannot disagree by construction; and :class:`Stopwatch`, the wall time of a run's stages."""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import math
+import os
 import statistics
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 import torch
@@ -53,3 +56,24 @@ def latency_summary(times) -> dict[str, float]:
         "median": float(statistics.median(times)),
         "p99": float(times[max(0, math.ceil(0.99 * len(times)) - 1)]),
     }
+
+
+class Stopwatch:
+    """Wall seconds per named stage, written atomically as JSON (``stages``, ``total_s`` and any extras)."""
+
+    def __init__(self):
+        self.start, self.stages, self.extra = time.perf_counter(), {}, {}
+
+    @contextlib.contextmanager
+    def __call__(self, name: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.stages[name] = round(self.stages.get(name, 0.0) + time.perf_counter() - start, 2)
+
+    def write(self, path: Path) -> None:
+        data = {"stages": self.stages, "total_s": round(time.perf_counter() - self.start, 2), **self.extra}
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        tmp.write_text(json.dumps(data, indent=2))
+        os.replace(tmp, path)

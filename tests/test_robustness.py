@@ -30,7 +30,9 @@ from blrhac_rl.training import LoggerConfig, OptimConfig, PretrainConfig, TrainC
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = DatasetScale.of("tiny", train=(12, 3), others=(4, 2))
-TINY_TRAIN = ["train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "logger.backends=[csv]", "progress=false"]
+TINY_TRAIN = [
+    "train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "logger.backends=[csv]", "progress=false", "workers=1",
+]
 QUIET = LoggerConfig(backends=["csv"], log_env_packages=False)
 
 

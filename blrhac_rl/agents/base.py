@@ -104,6 +104,10 @@ class Agent:
     def end_episode(self) -> None:
         """Hook called once every batch element has finished its episode (learners between episodes)."""
 
+    def flush(self) -> None:
+        """Do now any work the agent defers until its result is needed (the Online Transformer's SGD steps);
+        a protocol forked in two calls it first, so that both branches share that work."""
+
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, object]:
         """What the agent has learned about its B people, as tensors and integers (never the model weights), so

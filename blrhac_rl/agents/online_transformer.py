@@ -26,7 +26,7 @@ from .. import checks, keys
 from ..data.live import LiveHistory
 from .base import Agent
 from .blrhac import check_prior_model, correction_of
-from .per_person import PersonModels
+from .per_person import CHUNK_WINDOWS, PersonModels
 
 
 class OnlineTransformerAgent(Agent):
@@ -41,7 +41,8 @@ class OnlineTransformerAgent(Agent):
         sgd_steps: SGD steps per :meth:`end_episode` (paper: 5).
         seed: seeds the tie-breaking stream (and the minibatches of ``batch_windows``).
         device: where the parameters, the history and the collected data live.
-        chunk_windows: at most this many windows go through one vectorised fine-tuning pass; bounds memory.
+        chunk_windows: at most this many windows go through one vectorised fine-tuning pass; bounds memory
+            (and time: see :data:`~blrhac_rl.agents.per_person.CHUNK_WINDOWS`), never the result.
         batch_windows: 0 (default, the authors) fine-tunes each SGD step on all of the last K decisions; a
             positive value uses a random minibatch of that many of them per step (cheaper, weaker).
         context: how many of the person's latest decisions the fine-tuning sees (default: the model's K).
@@ -61,7 +62,7 @@ class OnlineTransformerAgent(Agent):
         sgd_steps: int = 5,
         seed: int = 0,
         device: str | torch.device = "cpu",
-        chunk_windows: int = 8192,
+        chunk_windows: int = CHUNK_WINDOWS,
         batch_windows: int = 0,
         context: int | None = None,
     ):
@@ -80,10 +81,12 @@ class OnlineTransformerAgent(Agent):
         self._window: TensorDict | None = None
         self._episode: list[TensorDict] = []  # this episode's (window, label) per decision, each (B,)
         self.data: TensorDict | None = None  #: the last ``context`` decisions, (B, T); ``weight`` False = forgotten
+        self._pending = False  # end_episode's SGD steps, run when their result is first needed (see flush)
 
     @property
     def params(self) -> TensorDict:
         """Every person's weights, a TensorDict of batch size [B]."""
+        self.flush()
         return self.models.params
 
     @property
@@ -98,6 +101,7 @@ class OnlineTransformerAgent(Agent):
 
     @property
     def last_loss(self) -> torch.Tensor | None:
+        self.flush()
         return self.models.last_loss
 
     # ------------------------------------------------------------------ people
@@ -106,6 +110,7 @@ class OnlineTransformerAgent(Agent):
         rows = self._rows(mask)
         bool_mask = torch.zeros(self.batch_size, dtype=torch.bool, device=self.device)
         bool_mask[rows] = True
+        self.flush()
         self.models.reset(rows)
         self.history.clear(bool_mask)
         self._window = None
@@ -120,6 +125,7 @@ class OnlineTransformerAgent(Agent):
 
     # ------------------------------------------------------------------ acting
     def estimate(self, tensordict: TensorDictBase) -> torch.Tensor:
+        self.flush()
         window = self.history.window(tensordict)
         self._window = window
         self.psi_calls += 1
@@ -144,25 +150,40 @@ class OnlineTransformerAgent(Agent):
         return TensorDict({"accuracy": accuracy}, batch_size=[])
 
     def cost_calls(self, observation: TensorDictBase, stepped: TensorDictBase):
-        """An update is :meth:`end_episode` (its SGD steps on the last K decisions); ``learn`` only stores data."""
-        return {**super().cost_calls(observation, stepped), "update": self.end_episode}
+        """An update is :meth:`end_episode` and its SGD steps on the last K decisions; ``learn`` only stores data."""
+        return {**super().cost_calls(observation, stepped), "update": self._update}
+
+    def _update(self) -> None:
+        self.end_episode()
+        self.flush()
 
     def psi_call(self, observation: TensorDictBase):
+        self.flush()
         window = self.history.window(observation).select(*self.models.in_keys).unsqueeze(1)
         return lambda: self.models(window)
 
     def end_episode(self) -> None:
-        """Keep the last ``context`` decisions, take ``sgd_steps`` SGD steps per person, start the next episode."""
+        """Keep the last ``context`` decisions and start the next episode; the ``sgd_steps`` SGD steps per person
+        follow, when their result is first needed (:meth:`flush`)."""
+        self.flush()
         self.history.new_episode()
         if self._episode:
             block = torch.stack(self._episode, dim=1)
             self.data = block if self.data is None else torch.cat([self.data, block], dim=1)
             self.data = self.data[:, -self.context:]
             self._episode = []
-        if self.data is None or self.lr == 0 or self.sgd_steps == 0:
-            return
-        self.models.fine_tune(self.data, self.sgd_steps, self.lr, self.batch_windows, self.generator)
+        self._pending = self.data is not None and self.lr > 0 and self.sgd_steps > 0
+
+    def flush(self) -> None:
+        """Take the SGD steps the last :meth:`end_episode` owes, if not yet taken. Everything that reads the
+        weights calls it first, so deferring never changes a result: it only skips the steps after a person's
+        last episode, which nothing reads (the
+        last of the protocol's 21 updates, the costliest with a full context)."""
+        if self._pending:
+            self._pending = False
+            self.models.fine_tune(self.data, self.sgd_steps, self.lr, self.batch_windows, self.generator)
 
     def person_state(self, index: int) -> dict[str, torch.Tensor]:
         """Person ``index``'s current model as a state dict of the wrapped model (loads into a copy of it)."""
+        self.flush()
         return self.models.person_state(index)

@@ -29,6 +29,13 @@ from .. import keys
 from ..objectives.bc import bc_nll
 
 _FALLBACK_WARNING = r".*performance drop because we have not yet implemented the batching rule.*"
+#: Windows per vectorised fine-tuning pass. Small passes are faster, not only leaner: at 8192 windows of K = 50
+#: (100 people at once in small) every activation is tens of MB, which glibc maps and unmaps per op, and the
+#: page faults cost as much as the arithmetic (a 100-person protocol: 76 s, 46 s of it in the kernel, vs 47 s
+#: at 500 windows). People are independent, so the chunking never changes a result.
+CHUNK_WINDOWS = 512
+#: Window lengths of a fine-tuning pass are rounded up to a multiple of this (fewer, larger passes).
+WINDOW_BUCKET = 10
 
 
 class PersonModels:
@@ -42,7 +49,7 @@ class PersonModels:
             processed in chunks); bounds memory, not the result.
     """
 
-    def __init__(self, model, batch_size: int, device: str | torch.device = "cpu", chunk_windows: int = 8192):
+    def __init__(self, model, batch_size: int, device: str | torch.device = "cpu", chunk_windows: int = CHUNK_WINDOWS):
         net = copy.deepcopy(model).to(device).eval()
         net.requires_grad_(False)
         for module in net.modules():
@@ -50,6 +57,7 @@ class PersonModels:
                 module.fused = False
         self.model = net  #: the architecture and the buffers (its own weights stay the pretrained ones)
         self.batch_size, self.chunk_windows = batch_size, chunk_windows
+        self.window_bucket = WINDOW_BUCKET  #: window lengths of a pass are rounded up to a multiple of this
         self.in_keys = list(net.in_keys)
         names = [tuple(name.split(".")) for name, _ in net.named_parameters()]
         #: the pretrained weights: the model's parameters as an unbatched TensorDict (buffers stay on the model)
@@ -77,13 +85,27 @@ class PersonModels:
             warnings.filterwarnings("ignore", message=_FALLBACK_WARNING)
             return vmap(self._run)(self.params, *self.inputs(windows))
 
-    def _loss(self, params, inputs, label, weight):
-        """One person's BC loss: :func:`bc_nll` averaged over their kept (``weight``) windows."""
+    def _loss(self, params, inputs, label, weight, total):
+        """One person's share of their BC loss: :func:`bc_nll` summed over their kept (``weight``) windows here,
+        over ``total``, their kept windows in all (so the shares of several column groups add up to the mean)."""
         logits, _ = self._run(params, *inputs)
         nll = bc_nll(logits, label)
-        w = weight.to(nll.dtype)
-        loss = (nll * w).sum() / w.sum().clamp_min(1.0)
+        loss = (nll * weight.to(nll.dtype)).sum() / total
         return loss, loss.detach()
+
+    def column_groups(self, data: TensorDict) -> list[tuple[int, torch.Tensor]]:
+        """The decision times (columns) of ``data`` grouped by how many steps of their windows any person has
+        (valid), rounded up to a multiple of :attr:`window_bucket`: ``[(steps, columns), ...]``. With a backbone that reads
+        short windows, a group runs on the last ``steps`` steps only: a person's first decisions are mostly
+        padding (small's first update: 5 steps of 50), which costs the same as real steps and changes nothing."""
+        k = data.get(self.in_keys[0]).shape[-1]
+        if not getattr(self.model.module.backbone, "short_windows", False):
+            return [(k, torch.arange(data.shape[1], device=data.device))]
+        valid = data.get((keys.HISTORY, keys.VALID))  # (B, T, K), the current step last
+        steps = (k - valid.int().argmax(-1)).amax(0)  # (T,): from the first valid step to the end, for anyone
+        bucket = self.window_bucket
+        steps = ((steps + bucket - 1) // bucket * bucket).clamp(1, k)
+        return [(int(n), (steps == n).nonzero().squeeze(1)) for n in steps.unique().tolist()]
 
     def fine_tune(
         self, data: TensorDict, steps: int, lr: float, batch_windows: int = 0, generator: torch.Generator | None = None
@@ -93,17 +115,22 @@ class PersonModels:
         (the same times for every person, so people stay independent)."""
         t = data.shape[1]
         size = t if not batch_windows else min(t, batch_windows)
-        chunk = max(1, self.chunk_windows // max(1, size))
-        per_person = vmap(grad(self._loss, has_aux=True), chunk_size=chunk)
         for _ in range(steps):
             batch = data
             if size < t:
                 columns = torch.randperm(t, generator=generator, device=data.device)[:size]
                 batch = data[:, columns]
-            label, weight = batch.get(keys.CORRECTION), batch.get("weight")
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=_FALLBACK_WARNING)
-                grads, loss = per_person(self.params, self.inputs(batch), label, weight)
+            total = batch.get("weight").sum(1).to(torch.float32).clamp_min(1.0)
+            grads = loss = None
+            for length, columns in self.column_groups(batch):
+                group = batch[:, columns]
+                inputs = [x[:, :, -length:] if isinstance(key, tuple) and key[0] == keys.HISTORY else x
+                          for key, x in zip(self.in_keys, self.inputs(group))]
+                per_person = vmap(grad(self._loss, has_aux=True), chunk_size=max(1, self.chunk_windows // len(columns)))
+                with warnings.catch_warnings():
+                    warnings.filterwarnings("ignore", message=_FALLBACK_WARNING)
+                    g, l = per_person(self.params, tuple(inputs), group.get(keys.CORRECTION), group.get("weight"), total)
+                grads, loss = (g, l) if grads is None else (grads.add_(g), loss + l)
             with torch.no_grad():
                 self.params.add_(grads, alpha=-lr)  # torch.optim.SGD's step (no momentum/decay), per person
             self.last_loss = loss

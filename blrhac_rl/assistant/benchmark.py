@@ -1,4 +1,4 @@
-"""The assistant's speed and memory figures (``recipes/benchmark.py --sections assistant``); measured, never
+"""The assistant's speed and memory figures (``recipes/benchmark.py sections=[assistant]``); measured, never
 asserted by tests. Metric names carry the ``serve/`` prefix.
 
 Latency and throughput, 50 simulated people (:mod:`.clients`) against one ``recipes/serve.py`` process on

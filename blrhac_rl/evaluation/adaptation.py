@@ -22,6 +22,8 @@ placement, where every agent is right).
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -131,6 +133,59 @@ def run_protocol(
     num_people: int | None = None,
 ) -> ProtocolResult:
     """Both accuracies (P, warmup + episodes) of ``agent`` with every person of ``split``, episode by episode."""
+    return run_protocols(agent, population, split, [protocol], seed, device, num_people)[0]
+
+
+def shared_episodes(protocols: Sequence[Protocol]) -> int:
+    """How many first episodes every protocol plays alike, with the people's own preferences: those before the
+    first switch when the protocols differ only in the setting (all of them when none switches), else none."""
+    first = protocols[0]
+    if any(dataclasses.replace(p, setting=first.setting) != first for p in protocols):
+        return 0
+    switches = any(p.setting == "nonstationary" for p in protocols)
+    return first.warmup_episodes + first.switch_after if switches else first.total_episodes
+
+
+@dataclass
+class _Run:
+    """One protocol in progress: the agent, the env and the counts so far (forked by deep copy)."""
+
+    agent: Agent
+    env: SurfaceRearrangementEnv
+    accuracy: torch.Tensor
+    choice: torch.Tensor
+    choices: torch.Tensor
+
+    def play(self, episode: int, theta: torch.Tensor) -> None:
+        def count_choices(t, td):
+            real = td.get(keys.ACTION_MASK).sum(-1).cpu() >= 2  # the decision had at least two vacant locations
+            self.choices[:, episode] += real.double()
+            self.choice[:, episode] += (td.get(("next", keys.REWARD)).squeeze(-1).cpu() * real).double()
+
+        reset = TensorDict({keys.THETA: theta}, batch_size=self.env.batch_size)
+        self.accuracy[:, episode] = run_episode(self.env, self.agent.act, reset, learn=self.agent.learn, on_step=count_choices)
+        self.agent.end_episode()
+
+    def fork(self) -> "_Run":
+        """An independent copy that continues exactly as this run would (the agent's deferred work done first,
+        so that the two copies share it)."""
+        self.agent.flush()
+        return copy.deepcopy(self)
+
+
+def run_protocols(
+    agent: Agent,
+    population: Population,
+    split: str,
+    protocols: Sequence[Protocol],
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    num_people: int | None = None,
+) -> list[ProtocolResult]:
+    """:func:`run_protocol` of each of ``protocols`` (one result each, in order), as if each had its own fresh
+    ``agent`` (``agent`` plays the last one): the episodes they play alike (:func:`shared_episodes`: the
+    stationary and nonstationary settings before the switch) are played once, then the run is forked, so both
+    settings cost about 1.5 runs instead of 2."""
     people = population[split]
     p = len(people) if num_people is None else min(num_people, len(people))
     if agent.batch_size != p:
@@ -140,32 +195,31 @@ def run_protocol(
         split=split, population=population, device=device,
     )
     theta = people.theta[:p].to(env.device)
-    partners, share = None, float("nan")
-    after = theta
-    if protocol.setting == "nonstationary":
-        modes = people.mode_id[:p]
-        partners = switch_partners(modes, derive_seed(seed, split), protocol.switch)
-        share = float((modes[partners] == modes).double().mean())
-        after = theta[partners.to(env.device)]
-    total = protocol.total_episodes
-    accuracy = torch.zeros((p, total), dtype=torch.float64)
-    choice = torch.zeros((p, total), dtype=torch.float64)
-    choices = torch.zeros((p, total), dtype=torch.float64)
-
-    def count_choices(t, td):
-        real = td.get(keys.ACTION_MASK).sum(-1).cpu() >= 2  # the decision had at least two vacant locations
-        choices[:, episode] += real.double()
-        choice[:, episode] += (td.get(("next", keys.REWARD)).squeeze(-1).cpu() * real).double()
-
+    partners = {}
+    for protocol in protocols:
+        if protocol.setting == "nonstationary" and protocol.switch not in partners:
+            partners[protocol.switch] = switch_partners(people.mode_id[:p], derive_seed(seed, split), protocol.switch)
+    total = max(protocol.total_episodes for protocol in protocols)
+    counts = [torch.zeros((p, total), dtype=torch.float64) for _ in range(3)]
     agent.begin()
-    for episode in range(total):
-        current = theta if episode < protocol.warmup_episodes + protocol.switch_after else after
-        reset = TensorDict({keys.THETA: current}, batch_size=env.batch_size)
-        accuracy[:, episode] = run_episode(env, agent.act, reset, learn=agent.learn, on_step=count_choices)
-        agent.end_episode()
-    accuracy /= env.preset.horizon
-    choice /= choices.clamp_min(1)
-    return ProtocolResult(accuracy, choice, partners, share)
+    run = _Run(agent, env, *counts)
+    shared = shared_episodes(protocols)
+    for episode in range(shared):
+        run.play(episode, theta)
+    results = []
+    for i, protocol in enumerate(protocols):
+        branch = run if i == len(protocols) - 1 else run.fork()
+        after, share = theta, float("nan")
+        if protocol.setting == "nonstationary":
+            modes, partner = people.mode_id[:p], partners[protocol.switch]
+            share = float((modes[partner] == modes).double().mean())
+            after = theta[partner.to(env.device)]
+        for episode in range(shared, protocol.total_episodes):
+            branch.play(episode, theta if episode < protocol.warmup_episodes + protocol.switch_after else after)
+        accuracy = branch.accuracy[:, : protocol.total_episodes] / env.preset.horizon
+        choice = branch.choice[:, : protocol.total_episodes] / branch.choices[:, : protocol.total_episodes].clamp_min(1)
+        results.append(ProtocolResult(accuracy, choice, partners.get(protocol.switch) if protocol.setting == "nonstationary" else None, share))
+    return results
 
 
 def adaptation_rows(

@@ -163,6 +163,10 @@ class CausalTransformer(nn.Module):
     """
 
     is_linear = False
+    #: It also reads a window of L < K steps, as the last L positions of a K window whose first K - L steps are
+    #: padding (what a person's first decisions have): no valid query attends padding and the read-out is the
+    #: last position, so the features are those of the padded window, without the work for the padding.
+    short_windows = True
     #: Recompute each block's activations in the backward pass instead of storing them
     #: (:func:`torch.utils.checkpoint.checkpoint`, RNG state preserved: the same numbers, ~1/3 more block
     #: FLOPs, and only the blocks' inputs kept: at the authors' size 10 x 32 MB instead of ~6 GB). Set by
@@ -193,11 +197,12 @@ class CausalTransformer(nn.Module):
         self.register_buffer("causal", torch.ones(history, history, dtype=torch.bool).tril(), persistent=False)
 
     def attention_mask(self, valid: torch.Tensor) -> torch.Tensor:
-        eye = torch.eye(self.history, dtype=torch.bool, device=valid.device)
-        return (self.causal & (valid.unsqueeze(-2) | eye)).unsqueeze(1)  # (B, 1, K, K)
+        k = valid.shape[-1]
+        eye = torch.eye(k, dtype=torch.bool, device=valid.device)
+        return (self.causal[-k:, -k:] & (valid.unsqueeze(-2) | eye)).unsqueeze(1)  # (B, 1, k, k)
 
     def _check(self, x: torch.Tensor) -> None:
-        if x.shape[-2:] != (self.history, self.in_dim):
+        if not (1 <= x.shape[-2] <= self.history and x.shape[-1] == self.in_dim):
             raise ValueError(
                 f"CausalTransformer: expected step features (B, {self.history}, {self.in_dim}), "
                 f"got {tuple(x.shape)} (history length must equal the model's `history`)"
@@ -207,7 +212,7 @@ class CausalTransformer(nn.Module):
         """Features at every position (B, K, d_model); position i depends on valid steps <= i only."""
         self._check(x)
         mask = self.attention_mask(valid)
-        h = self.drop(self.embed(x) + self.position)
+        h = self.drop(self.embed(x) + self.position[:, -x.shape[-2]:])
         for block in self.blocks:
             h = self._run(block, h, mask)
         return self.ln_f(h)
@@ -216,7 +221,7 @@ class CausalTransformer(nn.Module):
         """Features at the last position (B, d_model): the last block computes that query only."""
         self._check(x)
         mask = self.attention_mask(valid)
-        h = self.drop(self.embed(x) + self.position)
+        h = self.drop(self.embed(x) + self.position[:, -x.shape[-2]:])
         for block in self.blocks[:-1]:
             h = self._run(block, h, mask)
         if len(self.blocks):

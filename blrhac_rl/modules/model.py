@@ -162,11 +162,12 @@ class PreferenceNet(nn.Module):
         remaining: torch.Tensor,
     ):
         batch = obj.shape
-        k, o, l = self.config.history, self.num_objects, self.num_locations
-        if hist_object.shape != (*batch, k):
+        k, o, l = hist_object.shape[-1] if hist_object.dim() else 0, self.num_objects, self.num_locations
+        short = getattr(self.backbone, "short_windows", False) and 1 <= k <= self.config.history
+        if hist_object.shape != (*batch, k) or not (k == self.config.history or short):
             raise ValueError(
-                f"history: expected a window of K = {k} steps, shape {(*batch, k)}, got {tuple(hist_object.shape)} "
-                "(make the windows with history=config.history)"
+                f"history: expected a window of K = {self.config.history} steps, shape {(*batch, self.config.history)}, "
+                f"got {tuple(hist_object.shape)} (make the windows with history=config.history)"
             )
         dims = (rack.shape[-1], hist_rack.shape[-1], action_mask.shape[-1], remaining.shape[-1], hist_remaining.shape[-1])
         if dims != (l, l, l, o, o):

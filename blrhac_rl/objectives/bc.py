@@ -97,11 +97,11 @@ class BCLoss(LossModule):
             if not bool(in_range.all()):
                 raise ValueError(f"{tk.correction}: expected locations in [0, {num_locations})")
             raise ValueError(f"{tk.correction}: a corrected location is occupied in {tk.action_mask}")
-        nll = bc_nll(logits, corr)
+        log_p = torch.log_softmax(logits, dim=-1)
+        nll = -log_p.gather(-1, corr.unsqueeze(-1)).squeeze(-1)  # bc_nll's numbers, its log-softmax reused below
         with torch.no_grad():
-            log_p = torch.log_softmax(logits, dim=-1)
-            p = log_p.exp()
-            entropy = -(p * log_p.masked_fill(~mask, 0.0)).sum(-1)
+            log_p = log_p.detach()
+            entropy = -(log_p.exp() * log_p.masked_fill(~mask, 0.0)).sum(-1)
             accuracy = (logits.argmax(-1) == corr).float()
         return TensorDict(
             {"loss_bc": nll.mean(), "accuracy": accuracy.mean(), "entropy": entropy.mean()}, batch_size=[]

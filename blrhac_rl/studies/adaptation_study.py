@@ -10,13 +10,18 @@ accuracy over the scored episodes is kept (``ot_lr_sweep.csv``). The test splits
 from __future__ import annotations
 
 import dataclasses
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
-import torch
-
 from ..agents.methods import METHODS, OT_LR_SWEEP, checkpoint_key, make_agent
-from ..evaluation.adaptation import ADAPTATION_COLUMNS, SUMMARY_COLUMNS, adaptation_rows, run_protocol, switch_summary
-from ..population import make_population
+from ..evaluation.adaptation import (
+    ADAPTATION_COLUMNS, SUMMARY_COLUMNS, ProtocolResult, adaptation_rows, run_protocols, switch_summary,
+)
+from ..modules.model import ModelConfig
+from ..parallel import JobPool, intra_op_threads
+from ..population import Population, make_population
+from ..presets import Preset
 from ..progress import progress_bar
 from ..report.figures import adaptation_figures
 from ..report.tables import write_csv
@@ -25,50 +30,106 @@ from ..training.logger import Loggers
 from ..training.pretrain import make_dataset
 from . import layout
 from .accounting import COMPUTE_COLUMNS, compute_row
-from .config import SWEEP_SPLIT, AdaptConfig
-from .table1 import pretrain_config, train_or_reuse
+from .config import SWEEP_SPLIT, AdaptConfig, AdaptParams
+from .table1 import pretrain_all, pretrain_config
 
 SWEEP_COLUMNS = ("env", "ot_lr", "accuracy", "people", "episodes", "chosen")
 
 
 def pretrain_needed(cfg: AdaptConfig, preset) -> dict[str, Path]:
     """Train (or reuse) the models ``cfg.adapt.methods`` need; their ``best.pt`` by ``"<backbone>-<head>"``."""
-    checkpoints = {}
-    for backbone, head in sorted({METHODS[m].checkpoint for m in cfg.adapt.methods} - {None}):
-        train_or_reuse(pretrain_config(cfg, preset, backbone, head))
-        checkpoints[checkpoint_key(backbone, head)] = layout.best_checkpoint(cfg.out_dir, preset.name, backbone, head)
-    return checkpoints
+    needed = sorted({METHODS[m].checkpoint for m in cfg.adapt.methods} - {None})
+    pretrain_all(cfg, [pretrain_config(cfg, preset, backbone, head) for backbone, head in needed])
+    return {checkpoint_key(b, h): layout.best_checkpoint(cfg.out_dir, preset.name, b, h) for b, h in needed}
 
 
-def needs_psi_lr(params) -> bool:
-    """Whether a method of the study fine-tunes psi (so the SGD learning rate must be known)."""
-    return "online_transformer" in params.methods or (
+def needs_psi_lr(params, methods=None) -> bool:
+    """Whether a method of the study (or of ``methods``) fine-tunes psi (so the SGD learning rate must be known)."""
+    methods = params.methods if methods is None else methods
+    return "online_transformer" in methods or (
         params.warm_start_init == "authors" and any(
-            m == "blrhac" and params.schedule == "warm_start" for m in params.methods
+            m == "blrhac" and params.schedule == "warm_start" for m in methods
         )
     )
 
 
-def choose_ot_lr(cfg: AdaptConfig, preset, population, checkpoints) -> tuple[float, list[dict]]:
-    """The paper's sweep on the eval split (see the module doc): the chosen lr and the sweep's rows."""
+@dataclass
+class ProtocolJob:
+    """One method with the people of one split, under every protocol of ``settings`` (played by
+    :func:`~blrhac_rl.evaluation.adaptation.run_protocols`, which shares their common episodes): a unit of work
+    that a worker process runs (:func:`play`)."""
+
+    method: str
+    preset: Preset
+    population: Population
+    split: str
+    settings: list[str]
+    params: AdaptParams
+    checkpoints: dict[str, Path]
+    model: ModelConfig
+    seed: int  #: the protocol's seed
+    agent_seed: int
+    device: str
+    people: int
+
+
+def play(job: ProtocolJob) -> tuple[list[ProtocolResult], float]:
+    """The job's results, one per setting, and its seconds."""
+    start = time.perf_counter()
+    agent = make_agent(
+        job.method, job.preset, job.people, params=job.params, checkpoints=job.checkpoints, model_config=job.model,
+        seed=job.agent_seed, device=job.device,
+    )
+    protocols = [job.params.protocol(setting) for setting in job.settings]
+    results = run_protocols(agent, job.population, job.split, protocols, seed=job.seed, device=job.device, num_people=job.people)
+    return results, time.perf_counter() - start
+
+
+def job_timing(job: ProtocolJob, seconds: float) -> dict:
+    """One row of the study's ``timing``: which job, how long."""
+    lr = job.params.ot_lr if job.method == "online_transformer" else None
+    return {"env": job.preset.name, "method": job.method, "split": job.split, "settings": "+".join(job.settings),
+            "ot_lr": lr, "people": job.people, "seconds": round(seconds, 2)}
+
+
+def sweep_jobs(cfg: AdaptConfig, preset, population, checkpoints) -> list[ProtocolJob]:
+    """The paper's sweep on the eval split (see the module doc): one stationary Online Transformer job per lr."""
     params = cfg.adapt
-    people = min(params.sweep_people, len(population[SWEEP_SPLIT]))
-    protocol = params.protocol("stationary")
     seed = derive_seed(cfg.seed, "ot_lr_sweep")
+    return [
+        ProtocolJob("online_transformer", preset, population, SWEEP_SPLIT, ["stationary"],
+                    dataclasses.replace(params, ot_lr=lr), checkpoints, cfg.model, seed, derive_seed(seed, "agent"),
+                    str(cfg.torch_device), min(params.sweep_people, len(population[SWEEP_SPLIT])))
+        for lr in OT_LR_SWEEP
+    ]
+
+
+def sweep_rows(preset, jobs: list[ProtocolJob], results: list[list[ProtocolResult]]) -> tuple[float, list[dict]]:
+    """The chosen lr and the sweep's rows: mean accuracy over the scored episodes per lr."""
     rows = []
-    for lr in progress_bar(cfg.progress, iterable=OT_LR_SWEEP, desc=f"ot_lr sweep {preset.name} (eval)"):
-        trial = dataclasses.replace(params, ot_lr=lr)
-        agent = make_agent(
-            "online_transformer", preset, people, params=trial, checkpoints=checkpoints, model_config=cfg.model,
-            seed=derive_seed(seed, "agent"), device=cfg.torch_device,
-        )
-        result = run_protocol(agent, population, SWEEP_SPLIT, protocol, seed=seed, device=cfg.torch_device, num_people=people)
+    for job, ((result,), _) in zip(jobs, results):
+        protocol = job.params.protocol("stationary")
         scored = result.accuracy[:, protocol.warmup_episodes:]
-        rows.append({"env": preset.name, "ot_lr": lr, "accuracy": float(scored.mean()), "people": people,
-                     "episodes": protocol.episodes, "chosen": False})
+        rows.append({"env": preset.name, "ot_lr": job.params.ot_lr, "accuracy": float(scored.mean()),
+                     "people": job.people, "episodes": protocol.episodes, "chosen": False})
     best = choose_on_eval(rows, lambda r: r["ot_lr"])
     best["chosen"] = True
     return best["ot_lr"], rows
+
+
+def study_jobs(cfg: AdaptConfig, preset, population, checkpoints, params, methods) -> list[ProtocolJob]:
+    """Every (method, split, protocol seed) of ``methods``, both settings in one job."""
+    jobs = []
+    for method in methods:
+        for split in params.splits:
+            for k in range(params.seeds):
+                run_seed = derive_seed(cfg.seed, "protocol", k)
+                jobs.append(ProtocolJob(
+                    method, preset, population, split, list(cfg.settings), params, checkpoints, cfg.model, run_seed,
+                    derive_seed(run_seed, "agent", method), str(cfg.torch_device),
+                    min(params.num_people, len(population[split])),
+                ))
+    return jobs
 
 
 def choose_on_eval(candidates, setting):
@@ -78,44 +139,74 @@ def choose_on_eval(candidates, setting):
 
 
 def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
-    """Write adaptation.csv, the switch summary, compute.csv, the lr sweep and the figures into ``cfg.out_dir``."""
-    out_dir, device = Path(cfg.out_dir), cfg.torch_device
-    rows, compute, sweep, switches = [], [], [], {}
+    """Write adaptation.csv, the switch summary, compute.csv, the lr sweep and the figures into ``cfg.out_dir``.
+
+    The protocol runs are independent jobs (:class:`ProtocolJob`), run side by side in ``cfg.job_workers``
+    processes: first the lr sweep and the methods that need no lr, then, once each env's lr is chosen, the
+    methods that fine-tune psi. The compute accounting times batch-1 latencies, so it runs alone, afterwards."""
+    out_dir = Path(cfg.out_dir)
+    envs = []
     for preset in cfg.presets:
         make_dataset(cfg, layout.data_dir(out_dir, preset.name), preset)
-        checkpoints = pretrain_needed(cfg, preset)
-        population = make_population(preset, cfg.seed)
-        params = cfg.adapt
-        if params.ot_lr is None and needs_psi_lr(params):
-            lr, trials = choose_ot_lr(cfg, preset, population, checkpoints)
-            sweep += trials
-            params = dataclasses.replace(params, ot_lr=lr)
+        envs.append((preset, make_population(preset, cfg.seed), pretrain_needed(cfg, preset)))
+    base = cfg.adapt
+    late = [m for m in base.methods if base.ot_lr is None and needs_psi_lr(base, [m])]
+    early = [m for m in base.methods if m not in late]
+    total = len(base.methods) * len(base.splits) * base.seeds * len(envs) + (len(OT_LR_SWEEP) * len(envs) if late else 0)
+    sweep, params_of, done, timing = [], {}, {}, []
+    with progress_bar(cfg.progress, total=total, desc="adapt", unit="job") as bar, \
+            JobPool(cfg.job_workers, cfg.job_threads, total) as pool:
+        def submit(jobs):
+            futures = [pool.submit(play, job) for job in jobs]
+            for future in futures:
+                future.add_done_callback(lambda _: bar.update(1))
+            return futures
 
-        def agent_for(method, batch_size, seed, device, params=params):
-            return make_agent(
-                method, preset, batch_size, params=params, checkpoints=checkpoints, model_config=cfg.model, seed=seed,
-                device=device,
-            )
+        sweeps = {}
+        for preset, population, checkpoints in envs:  # the sweeps first: the late methods wait for them
+            if late:
+                jobs = sweep_jobs(cfg, preset, population, checkpoints)
+                sweeps[preset.name] = (jobs, submit(jobs))
+        for preset, population, checkpoints in envs:
+            jobs = study_jobs(cfg, preset, population, checkpoints, base, early)
+            done[preset.name] = list(zip(jobs, submit(jobs)))
+        for preset, population, checkpoints in envs:
+            params = base
+            if late:
+                jobs, futures = sweeps[preset.name]
+                outcomes = [f.result() for f in futures]
+                timing += [job_timing(job, seconds) for job, (_, seconds) in zip(jobs, outcomes)]
+                lr, trials = sweep_rows(preset, jobs, outcomes)
+                sweep += trials
+                params = dataclasses.replace(base, ot_lr=lr)
+                jobs = study_jobs(cfg, preset, population, checkpoints, params, late)
+                done[preset.name] += list(zip(jobs, submit(jobs)))
+            params_of[preset.name] = params
+        finished = {name: [(job, future.result()) for job, future in pairs] for name, pairs in done.items()}
 
-        jobs = [(m, s, st) for m in params.methods for s in params.splits for st in cfg.settings]
-        for method, split, setting in progress_bar(cfg.progress, iterable=jobs, desc=f"adapt {preset.name}"):
-            people = min(params.num_people, len(population[split]))
-            protocol = params.protocol(setting)
-            results = []
-            for k in range(params.seeds):
-                run_seed = derive_seed(cfg.seed, "protocol", k)
-                agent = agent_for(method, people, derive_seed(run_seed, "agent", method), device)
-                results.append(run_protocol(agent, population, split, protocol, seed=run_seed, device=device, num_people=people))
-            rows += adaptation_rows(preset.name, split, setting, method, results, protocol.labels)
+    rows, compute, switches = [], [], {}
+    for preset, population, checkpoints in envs:
+        params = params_of[preset.name]
+        results = {}
+        for job, (outcome, seconds) in finished[preset.name]:
+            timing.append(job_timing(job, seconds))
+            for setting, result in zip(job.settings, outcome):
+                results.setdefault((job.method, job.split, setting), []).append(result)
+        for method, split, setting in [(m, s, st) for m in base.methods for s in base.splits for st in cfg.settings]:
+            runs = results[(method, split, setting)]
+            rows += adaptation_rows(preset.name, split, setting, method, runs, params.protocol(setting).labels)
             if setting == "nonstationary":
-                switches[(preset.name, split)] = (
-                    params.switch, sum(r.same_mode_share for r in results) / len(results)
-                )
-        for method in params.methods:
-            compute.append(compute_row(
-                method, population, lambda b, m=method: agent_for(m, b, cfg.seed, "cpu"), cfg.seed,
-                params.protocol("stationary"),
-            ))
+                switches[(preset.name, split)] = (params.switch, sum(r.same_mode_share for r in runs) / len(runs))
+        start = time.perf_counter()
+        with intra_op_threads(cfg.job_threads):
+            for method in base.methods:
+                compute.append(compute_row(
+                    method, population, lambda b, m=method: make_agent(
+                        m, preset, b, params=params, checkpoints=checkpoints, model_config=cfg.model, seed=cfg.seed,
+                        device="cpu",
+                    ), cfg.seed, params.protocol("stationary"),
+                ))
+        timing.append({"env": preset.name, "method": "compute.csv", "seconds": round(time.perf_counter() - start, 2)})
     params = cfg.adapt
     summary = switch_summary(rows, params.switch_episode, switches) if "nonstationary" in cfg.settings else []
     write_csv(out_dir / "adaptation.csv", rows, ADAPTATION_COLUMNS)
@@ -129,4 +220,4 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
     for name, path in figures.items():
         loggers.log_image(f"adapt/{name}", path)
     loggers.close()
-    return {"adaptation": rows, "switch": summary, "compute": compute, "sweep": sweep}
+    return {"adaptation": rows, "switch": summary, "compute": compute, "sweep": sweep, "timing": timing}

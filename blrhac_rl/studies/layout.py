@@ -24,7 +24,7 @@ from ..errors import OutDirError
 from ..locks import check_out_dir
 
 #: Config fields that do not change results; an out_dir may be reused with other values of these.
-NON_RESULT_FIELDS = ("out_dir", "device", "progress", "logger", "hydra", "defaults")
+NON_RESULT_FIELDS = ("out_dir", "device", "progress", "workers", "threads", "logger", "hydra", "defaults")
 
 
 def env_dir(out_dir: str | Path, env: str) -> Path:

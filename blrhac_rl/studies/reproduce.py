@@ -9,17 +9,23 @@ and the report at the top judges every claim over the seeds; a seed whose folder
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from pathlib import Path
 
 from ..population import make_population
 from ..report.report import RESULT_FILES, load_results, write_report
 from ..report.tables import write_csv
+from ..timing import Stopwatch
+from ..training.pretrain import make_dataset
 from . import layout
 from .adaptation_study import run_adaptation_study
 from .config import AdaptConfig, ReproduceConfig
 from .evidence import ALPHA_COLUMNS, POPULATION_COLUMNS, linear_alpha_rows, population_rows
 from .table1 import run_zero_shot_study
+
+#: Where a reproduction records how long its stages took (``timing.Stopwatch``).
+TIMING = "timing.json"
 
 
 def adapt_config(cfg: ReproduceConfig) -> AdaptConfig:
@@ -36,21 +42,40 @@ def with_group(cfg: ReproduceConfig, out_dir: Path) -> ReproduceConfig:
     return dataclasses.replace(cfg, logger=logger)
 
 
-def reproduce_seed(cfg: ReproduceConfig) -> None:
-    """Every stage of one seed into ``cfg.out_dir`` (finished stages are reused)."""
+def reproduce_seed(cfg: ReproduceConfig) -> "Stopwatch":
+    """Every stage of one seed into ``cfg.out_dir`` (finished stages are reused); returns how long each took
+    (wall seconds per stage, per pretraining and per protocol job), which the caller writes into ``timing.json``
+    once the report is done too (a timing is not a result, so it is no CSV)."""
     out_dir = Path(cfg.out_dir)
-    if not (out_dir / "zero_shot.csv").is_file():
-        run_zero_shot_study(cfg)
-    if not all((out_dir / name).is_file() for name in ("adaptation.csv", "adaptation_switch.csv", "compute.csv")):
-        run_adaptation_study(adapt_config(cfg))
-    if not (out_dir / "evidence_linear_alpha.csv").is_file():
-        populations, alphas = [], []
+    clock = Stopwatch()
+    with clock("generate"):
         for preset in cfg.presets:
-            population = make_population(preset, cfg.seed)
-            populations += population_rows(population, cfg.seed)
-            alphas += linear_alpha_rows(cfg, preset, population, cfg.adapt, cfg.seed)
-        write_csv(out_dir / "evidence_population.csv", populations, POPULATION_COLUMNS)
-        write_csv(out_dir / "evidence_linear_alpha.csv", alphas, ALPHA_COLUMNS)
+            make_dataset(cfg, layout.data_dir(out_dir, preset.name), preset)
+    if not (out_dir / "zero_shot.csv").is_file():
+        with clock("pretrain + Table 1"):
+            run_zero_shot_study(cfg)
+    jobs = []
+    if not all((out_dir / name).is_file() for name in ("adaptation.csv", "adaptation_switch.csv", "compute.csv")):
+        with clock("adaptation"):
+            jobs = run_adaptation_study(adapt_config(cfg))["timing"]
+    if not (out_dir / "evidence_linear_alpha.csv").is_file():
+        with clock("evidence"):
+            populations, alphas = [], []
+            for preset in cfg.presets:
+                population = make_population(preset, cfg.seed)
+                populations += population_rows(population, cfg.seed)
+                alphas += linear_alpha_rows(cfg, preset, population, cfg.adapt, cfg.seed)
+            write_csv(out_dir / "evidence_population.csv", populations, POPULATION_COLUMNS)
+            write_csv(out_dir / "evidence_linear_alpha.csv", alphas, ALPHA_COLUMNS)
+    pretraining = {}
+    for preset in cfg.presets:
+        for backbone in cfg.backbones:
+            for head in cfg.heads:
+                metrics = layout.model_dir(out_dir, preset.name, backbone, head) / "metrics.json"
+                if metrics.is_file():
+                    pretraining[f"{preset.name}/{backbone}-{head}"] = round(json.loads(metrics.read_text())["train_seconds"], 2)
+    clock.extra.update(pretraining=pretraining, jobs=jobs)
+    return clock
 
 
 def reproduce(cfg: ReproduceConfig) -> Path:
@@ -59,17 +84,20 @@ def reproduce(cfg: ReproduceConfig) -> Path:
     start = time.perf_counter()
     cfg = with_group(cfg, out_dir)
     if cfg.seeds is None:
-        reproduce_seed(cfg)
+        clock = reproduce_seed(cfg)
         per_seed = {cfg.seed: load_results(out_dir)}
     else:
-        per_seed = {}
+        per_seed, clock = {}, Stopwatch()
         for seed in cfg.seeds:
             one = dataclasses.replace(cfg, seed=seed, seeds=None, out_dir=str(layout.seed_dir(out_dir, seed)))
             layout.claim_out_dir(one.out_dir, one)
-            reproduce_seed(one)
-            per_seed[seed] = load_results(Path(one.out_dir))
-            write_report(one.out_dir, {seed: per_seed[seed]}, f"seed {seed} of a multi-seed reproduction", None,
-                         cfg.adapt.switch_episode)
+            with clock(f"seed {seed}"):
+                seed_clock = reproduce_seed(one)
+                per_seed[seed] = load_results(Path(one.out_dir))
+                with seed_clock("report"):
+                    write_report(one.out_dir, {seed: per_seed[seed]}, f"seed {seed} of a multi-seed reproduction", None,
+                                 cfg.adapt.switch_episode)
+                seed_clock.write(Path(one.out_dir) / TIMING)
     params = cfg.adapt
     header = (
         f"envs {', '.join(p.name for p in cfg.presets)} · scale {cfg.scale} · seeds {', '.join(map(str, per_seed))} · "
@@ -82,7 +110,10 @@ def reproduce(cfg: ReproduceConfig) -> Path:
         + f", lr {params.ot_lr if params.ot_lr is not None else 'chosen on the eval split'}. "
         f"This run: {time.perf_counter() - start:.0f} s."
     )
-    return write_report(out_dir, per_seed, header, cfg.logger, params.switch_episode)
+    with clock("report"):
+        report = write_report(out_dir, per_seed, header, cfg.logger, params.switch_episode)
+    clock.write(out_dir / TIMING)
+    return report
 
 
 __all__ = ["RESULT_FILES", "adapt_config", "reproduce", "reproduce_seed"]

@@ -11,6 +11,8 @@ from ..checkpoint import load_checkpoint, model_signature
 from ..data import Dataset
 from ..errors import OutDirError
 from ..evaluation.zero_shot import REGIMES, TABLE_COLUMNS, TEST_SPLITS, evaluate_policy, fixed_theta_policy, random_reference, summary_row, zero_shot_scorer
+from ..parallel import resolve_workers, run_jobs
+from ..modules.backbones import BACKBONES
 from ..population import make_population
 from ..presets import Preset
 from ..report.table1 import zero_shot_markdown
@@ -47,6 +49,18 @@ def train_or_reuse(cfg: PretrainConfig) -> dict[str, Any]:
     return pretrain(resumed, score=scorer)
 
 
+def pretrain_all(cfg: ExperimentConfig, runs: list[PretrainConfig]) -> list[dict[str, Any]]:
+    """:func:`train_or_reuse` of every run (in order), side by side in ``cfg.job_workers`` processes (one progress
+    bar over the runs when there are several workers, each run's own otherwise); the backbones listed last in the
+    registry (the transformer) start first."""
+    todo = [i for i, run in enumerate(runs) if not (Path(run.out_dir) / "metrics.json").is_file()]
+    todo.sort(key=lambda i: -BACKBONES.names().index(runs[i].model.backbone))  # heavy first, light ones fill the end
+    workers = resolve_workers(cfg.job_workers, len(todo))
+    jobs = [dataclasses.replace(runs[i], progress=False) if workers > 1 else runs[i] for i in todo]
+    trained = dict(zip(todo, run_jobs(train_or_reuse, jobs, workers, cfg.job_threads, cfg.progress and workers > 1, "pretrain")))
+    return [trained[i] if i in trained else train_or_reuse(run) for i, run in enumerate(runs)]
+
+
 def reference_rows(preset: Preset, dataset: Dataset, seed: int, history: int) -> list[dict]:
     """``random`` and ``population_mean`` rows for both test splits and both regimes."""
     mean_theta = make_population(preset, seed).mean_theta
@@ -62,13 +76,13 @@ def reference_rows(preset: Preset, dataset: Dataset, seed: int, history: int) ->
 def run_zero_shot_study(cfg: ZeroShotConfig) -> list[dict]:
     """Train (or reuse) every backbone x head per env; write zero_shot.csv and zero_shot.md into ``cfg.out_dir``."""
     out_dir = Path(cfg.out_dir)
+    datasets = {preset.name: make_dataset(cfg, layout.data_dir(out_dir, preset.name), preset) for preset in cfg.presets}
+    runs = [pretrain_config(cfg, p, backbone, head) for p in cfg.presets for backbone in cfg.backbones for head in cfg.heads]
+    metrics = pretrain_all(cfg, runs)
     rows = []
     for preset in cfg.presets:
-        dataset = make_dataset(cfg, layout.data_dir(out_dir, preset.name), preset)
-        for backbone in cfg.backbones:
-            for head in cfg.heads:
-                rows += train_or_reuse(pretrain_config(cfg, preset, backbone, head))["zero_shot"]
-        rows += reference_rows(preset, dataset, cfg.seed, cfg.model.history)
+        rows += [row for run, m in zip(runs, metrics) if run.preset.name == preset.name for row in m["zero_shot"]]
+        rows += reference_rows(preset, datasets[preset.name], cfg.seed, cfg.model.history)
     write_csv(out_dir / "zero_shot.csv", rows, TABLE_COLUMNS)
     write_text(out_dir / "zero_shot.md", zero_shot_markdown(rows))
     loggers = Loggers(cfg.logger, out_dir, f"zero-shot-{'-'.join(p.name for p in cfg.presets)}-seed{cfg.seed}")

@@ -15,6 +15,7 @@ from ..errors import ConfigError
 from ..data.generate import SCALES, DatasetScale
 from ..modules.model import ModelConfig
 from ..objectives.bc import BC_LOSSES
+from ..parallel import resolve_workers, threads_for
 from ..presets import Preset, load_preset
 from .distributed import world
 
@@ -132,6 +133,8 @@ class ExperimentConfig:
     seed: int = 0  #: seeds data, initialisation, batches, dropout and the protocols
     device: str = "auto"  #: auto = CUDA when present, else CPU
     progress: bool = True  #: show progress bars
+    workers: int = 0  #: processes for a study's independent jobs (pretrainings, protocol runs): 0 = one per core (one for a wide model), 1 = this process; never changes a result
+    threads: int = 0  #: intra-op threads per job: 0 = auto (1 for models narrower than 128, which gain nothing from more; torch's default for wider ones)
     model: ModelConfig = field(default_factory=ModelConfig)  #: model sizes (group: model=small or model=authors)
     optim: OptimConfig = field(default_factory=OptimConfig)  #: AdamW settings (group: optim=default or optim=authors)
     train: TrainConfig = field(default_factory=TrainConfig)  #: steps, evaluation, early stopping
@@ -141,6 +144,8 @@ class ExperimentConfig:
         if not isinstance(self.scale, DatasetScale):
             checks.choice(self.scale, "scale", SCALES)
         checks.integer(self.seed, "seed", low=0)
+        checks.integer(self.workers, "workers", low=0)
+        checks.integer(self.threads, "threads", low=0)
         resolve_device(self.device)
         if isinstance(self.env, Preset):  # a study hands its already-loaded preset to each pretraining run
             self._presets = [self.env]
@@ -158,6 +163,19 @@ class ExperimentConfig:
     @property
     def torch_device(self) -> torch.device:
         return resolve_device(self.device)
+
+    @property
+    def job_threads(self) -> int:
+        """Intra-op threads of each of this run's jobs (see :mod:`blrhac_rl.parallel`)."""
+        return threads_for(self.threads, self.model.d_model)
+
+    @property
+    def job_workers(self) -> int:
+        """Worker processes for the study's jobs: ``workers``, or when 0 one per core, or one when each job
+        already uses several threads (a wide model)."""
+        if self.workers:
+            return self.workers
+        return 1 if self.job_threads > 1 else resolve_workers(0)
 
 
 @dataclass

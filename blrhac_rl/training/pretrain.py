@@ -42,9 +42,10 @@ from ..modules import set_activation_checkpointing
 from ..modules.model import PreferenceModel
 from ..modules.model import make_model as build_model
 from ..objectives.bc import BC_LOSSES
+from ..parallel import intra_op_threads
 from ..presets import Preset
 from ..progress import progress_bar
-from ..seeding import derive_seed, generator
+from ..seeding import derive_seed, generator, seed_device
 from . import distributed
 from .config import ExperimentConfig, LoggerConfig, PretrainConfig, TrainConfig
 from .distributed import World
@@ -106,7 +107,9 @@ RUN_CONFIG = "config.json"
 #: Pretraining fields that do not change the result: where things go and how progress is shown. ``data_dir``
 #: is recorded by content instead (``data``, a digest of the dataset's file hashes), so a resume may read the
 #: same data from another folder but never other data.
-FREE_FIELDS = ("out_dir", "data_dir", "device", "progress", "logger", "resume", "score", "defaults", "hydra")
+FREE_FIELDS = (
+    "out_dir", "data_dir", "device", "progress", "workers", "threads", "logger", "resume", "score", "defaults", "hydra",
+)
 FREE_TRAIN_FIELDS = ("interrupt_after", "log_interval", "compile", "activation_checkpointing", "data_on_device")
 #: The one result field a resume may change: raising it extends a finished or interrupted run.
 EXTENSIBLE = "train.max_steps"
@@ -195,7 +198,7 @@ def train_step(
                 out = loss_module(chunk)
             weight = chunk.batch_size[0] / size
             (out["loss_bc"] * weight).backward()
-        outs.append(out.detach() * weight)
+        outs.append(out.detach() if len(chunks) == 1 else out.detach() * weight)
     if grad_clip > 0:
         torch.nn.utils.clip_grad_norm_(loss_module.parameters(), grad_clip)
     optimizer.step()
@@ -271,11 +274,12 @@ def pretrain(cfg: PretrainConfig, score: Scorer | None = None) -> dict[str, Any]
     holds the lock and writes, and the others return ``{"rank": r}`` when training ends."""
     where = distributed.world()
     where.share(cfg.optim.batch_size)
-    if not where.is_main:
-        return _pretrain(cfg, score, where)
-    check_out_dir(cfg.data_dir, "data_dir")
-    with hold_out_dir(cfg.out_dir):
-        return _pretrain(cfg, score, where)
+    with intra_op_threads(cfg.job_threads):
+        if not where.is_main:
+            return _pretrain(cfg, score, where)
+        check_out_dir(cfg.data_dir, "data_dir")
+        with hold_out_dir(cfg.out_dir):
+            return _pretrain(cfg, score, where)
 
 
 def _pretrain(cfg: PretrainConfig, score: Scorer | None, where: World) -> dict[str, Any]:
@@ -331,7 +335,7 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
     logged_at = (time.perf_counter(), state.step)  #: (time, step) of the last train/ log: samples/s in between
     while state.step < cfg.train.max_steps and state.since_best < patience:
         batch = buffer.sample().to(device, non_blocking=True)
-        torch.manual_seed(dropout_seed(cfg.seed, state.step, where))
+        seed_device(dropout_seed(cfg.seed, state.step, where), device)
         out = train_step(loss_module, optimizer, batch, cfg.optim.grad_clip, cfg.train.autocast_dtype, cfg.train.micro_batch)
         state.step += 1
         bar.update(1)
@@ -373,6 +377,7 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
         "stopped_early": state.since_best >= patience,
         "train_seconds": time.perf_counter() - start,
         "world_size": where.world_size,
+        "threads": torch.get_num_threads(),
         "zero_shot": rows,
     }
     _write_json(out_dir / "metrics.json", result)

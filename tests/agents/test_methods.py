@@ -10,6 +10,8 @@ from blrhac_rl import keys
 from blrhac_rl.agents import METHODS, AgentParams, BLRHACAgent, LinearAgent, OnlineTransformerAgent, make_agent, population_theta
 from blrhac_rl.checkpoint import CheckpointError
 from blrhac_rl.data.live import LiveHistory
+from blrhac_rl.evaluation.adaptation import Protocol, run_protocol, run_protocols, shared_episodes
+from blrhac_rl.population import make_population
 from blrhac_rl.presets import load_preset
 
 B = 3
@@ -125,3 +127,23 @@ def test_bad_schedule_and_update():
         AgentParams(schedule="never")
     with pytest.raises(ValueError, match="adapt.update.*'hebbian'"):
         AgentParams(update="hebbian")
+
+
+@pytest.mark.parametrize("method", ["online_transformer", "blrhac", "blrhac_every_step", "linear"])
+def test_both_settings_in_one_forked_run_equal_two_fresh_runs(method, checkpoints):
+    """run_protocols plays the episodes before the switch once and forks: each setting's result is exactly what a
+    fresh agent playing that setting alone gets (the Online Transformer's deferred SGD steps included)."""
+    preset, population = load_preset("small"), make_population("small", 0)
+    params = AgentParams(ot_lr=1e-2, sgd_steps=2)
+
+    def fresh():
+        return make_agent(method, preset, 12, params=params, checkpoints=checkpoints, seed=4)
+
+    protocols = [Protocol("stationary", 5, 2), Protocol("nonstationary", 5, 2)]
+    alone = [run_protocol(fresh(), population, "test", p, seed=3, num_people=12) for p in protocols]
+    forked = run_protocols(fresh(), population, "test", protocols, seed=3, num_people=12)
+    assert shared_episodes(protocols) == 3  # the warm-up and the two scored episodes before the switch
+    for one, both in zip(alone, forked):
+        assert torch.equal(one.accuracy, both.accuracy) and torch.equal(one.accuracy_choice, both.accuracy_choice)
+    assert torch.equal(alone[1].partners, forked[1].partners) and forked[0].partners is None
+    assert not torch.equal(forked[0].accuracy, forked[1].accuracy)  # the switch did happen in one branch only

@@ -84,6 +84,15 @@ def test_acts_with_psi_on_the_history_before_fine_tuning(transformer):
         mirror.new_episode()
 
 
+def first_windows(env, transformer):
+    """The windows of a person's first episode (1..5 valid steps of K = 10), stored as the agent stores them."""
+    agent = OnlineTransformerAgent(transformer, B, lr=0.0)
+    agent.begin()
+    play_episode(env, agent)
+    agent.end_episode()
+    return agent.data
+
+
 def sgd_on_a_copy(transformer, state, person, lr, batches):
     """The oracle: torch.optim.SGD on a plain copy of the model loaded with ``state``, one step per batch of
     ``person``'s decisions (column indices)."""
@@ -101,11 +110,15 @@ def sgd_on_a_copy(transformer, state, person, lr, batches):
     return model.state_dict()
 
 
-def test_fine_tuning_is_plain_sgd_on_a_per_person_copy(transformer):
-    """The vectorised update equals torch.optim.SGD on a deep copy of the model, person by person."""
+@pytest.mark.parametrize("bucket", [10, 1])
+def test_fine_tuning_is_plain_sgd_on_a_per_person_copy(transformer, bucket):
+    """The vectorised update equals torch.optim.SGD on a deep copy of the model, person by person, also when the
+    windows run in groups of their valid lengths (bucket 1: one group per length, each on its short windows)."""
     env = make_env()
     lr, steps = 5e-2, 3
     agent = OnlineTransformerAgent(transformer, B, lr=lr, sgd_steps=steps)
+    agent.models.window_bucket = bucket
+    assert len(agent.models.column_groups(first_windows(env, transformer))) == (1 if bucket == 10 else 5)
     agent.begin()
     for _ in range(2):
         play_episode(env, agent)
@@ -265,9 +278,11 @@ def test_flop_counter_sees_the_decision_and_the_update(transformer):
     agent.begin()
     play_episode(env, agent)
     agent.end_episode()
+    agent.flush()  # else the next act takes the deferred SGD steps, and its count would include them
     obs = env.reset()
     decision = count_flops(lambda: agent.act(obs.clone()))
-    update = count_flops(agent.end_episode)
+    update = count_flops(lambda: (agent.end_episode(), agent.flush()))  # the SGD steps run when first needed
+    assert count_flops(agent.end_episode) == 0 and agent._pending  # end_episode alone defers them
     assert decision > 0 and update > decision
 
 

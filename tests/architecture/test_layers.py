@@ -9,7 +9,7 @@ PACKAGE = Path(__file__).resolve().parents[2] / "blrhac_rl"
 
 #: Bottom to top. A module may import from its own layer and the layers before it, never from one after it.
 LAYERS = [
-    ["_version", "errors", "keys", "seeding", "progress", "registry", "checks", "timing", "locks"],
+    ["_version", "errors", "keys", "seeding", "progress", "registry", "checks", "timing", "locks", "parallel"],
     ["presets"],
     ["population"],
     ["person"],
@@ -85,8 +85,7 @@ def test_no_import_inside_a_function_dodges_a_cycle():
                 for inner in ast.walk(node):
                     if isinstance(inner, ast.ImportFrom) and (inner.level or (inner.module or "").startswith("blrhac_rl")):
                         late.append(f"{module.relative_to(PACKAGE)}:{inner.lineno}")
-    allowed = {"benchmarks.py"}  # the benchmark imports each section's pieces where it measures them
-    assert [m for m in late if m.split(":")[0] not in allowed] == []
+    assert late == []  # the benchmarks/ package too: each section imports at its top, and SECTIONS loads them lazily
 
 
 def test_studies_and_report_never_import_the_assistant():

@@ -100,7 +100,33 @@ def test_registry_and_errors():
     with pytest.raises(ValueError, match="history"):
         psi(torch.zeros(B, K + 1, D), torch.ones(B, K + 1, dtype=torch.bool))
     with pytest.raises(ValueError, match="history"):
-        build("transformer")(torch.zeros(B, K - 1, D), torch.ones(B, K - 1, dtype=torch.bool))
+        psi(torch.zeros(B, K - 1, D), torch.ones(B, K - 1, dtype=torch.bool))
+    with pytest.raises(ValueError, match="history"):  # the transformer reads short windows, never longer ones
+        build("transformer")(torch.zeros(B, K + 1, D), torch.ones(B, K + 1, dtype=torch.bool))
+    with pytest.raises(ValueError, match="history"):
+        build("transformer")(torch.zeros(B, 0, D), torch.ones(B, 0, dtype=torch.bool))
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_a_short_window_is_the_padded_window_without_its_padding(fused):
+    """The transformer reads the last L steps of a window whose first K - L are padding as the whole window:
+    the same features and gradients (what the Online Transformer's fine-tuning of first decisions relies on)."""
+    psi = build("transformer")
+    for module in psi.modules():
+        if hasattr(module, "fused"):
+            module.fused = fused
+    x, valid = features(pad=K)
+    x.requires_grad_(True)
+    for length in (1, 3, K - 4):
+        padded = valid.clone()
+        padded[:, : K - length] = False
+        whole = psi(x, padded)
+        (whole_grad,) = torch.autograd.grad(whole.sum(), x)
+        short = psi(x[:, -length:], padded[:, -length:])
+        (short_grad,) = torch.autograd.grad(short.sum(), x)
+        torch.testing.assert_close(short, whole, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(short_grad, whole_grad, rtol=1e-5, atol=1e-6)
+        assert short_grad[:, : K - length].abs().max() == 0  # padding never reaches the read-out
 
 
 def test_unfused_attention_is_the_fused_kernel_and_vmaps():

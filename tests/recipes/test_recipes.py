@@ -8,7 +8,9 @@ from pathlib import Path
 from blrhac_rl.report.tables import read_csv
 
 ROOT = Path(__file__).resolve().parents[2]
-TINY_TRAIN = ["train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "logger.backends=[csv]", "progress=false"]
+TINY_TRAIN = [
+    "train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "logger.backends=[csv]", "progress=false", "workers=1",
+]
 
 
 def run(recipe, *args, cwd):
@@ -17,9 +19,14 @@ def run(recipe, *args, cwd):
 
 
 def test_zero_shot_recipe(tmp_path):
-    out = tmp_path / "zs"
-    proc = run("zero_shot.py", "env=kitchen", "backbones=[mlp]", "heads=[prior,no_prior]", *TINY_TRAIN, f"out_dir={out}", cwd=tmp_path)
+    """Table 1's pretrainings in 2 spawned worker processes give the table they give in the recipe's process."""
+    out, here = tmp_path / "zs", tmp_path / "zs-one-worker"
+    args = ["env=kitchen", "backbones=[mlp]", "heads=[prior,no_prior]", *[a for a in TINY_TRAIN if a != "workers=1"]]
+    proc = run("zero_shot.py", *args, "workers=2", f"out_dir={out}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    proc = run("zero_shot.py", *args, "workers=1", f"out_dir={here}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (out / "zero_shot.csv").read_bytes() == (here / "zero_shot.csv").read_bytes()
     rows = read_csv(out / "zero_shot.csv")
     assert {(r["backbone"], r["head"]) for r in rows} == {("mlp", "prior"), ("mlp", "no_prior"), ("random", "-"), ("population_mean", "-")}
     assert "| model | kitchen no-prior | kitchen prior |" in (out / "zero_shot.md").read_text()

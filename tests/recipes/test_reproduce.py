@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -20,13 +21,17 @@ TINY = [
     "env=small", "scale=quick", "seed=0", "backbones=[shallow_linear,transformer]",
     "train.max_steps=20", "train.eval_interval=10", "train.eval_windows=64",
     "adapt.num_people=12", "adapt.episodes=4", "adapt.switch_episode=2", "adapt.ot_batch=4", "adapt.sweep_people=3",
-    "logger.backends=[wandb,csv]", "logger.log_env_packages=false", "progress=false",
+    "logger.backends=[wandb,csv]", "logger.log_env_packages=false", "progress=false", "workers=1",
 ]
 
 
 def run_recipe(name, *args, cwd):
     env = {**os.environ, "WANDB_MODE": "offline"}
     return subprocess.run([sys.executable, str(ROOT / "recipes" / name), *args], capture_output=True, text=True, env=env, cwd=cwd)
+
+
+#: The tests of the module fixture ``reproduced`` run in one pytest-xdist worker, so it is built once.
+ONE_WORKER = pytest.mark.xdist_group("reproduced")
 
 
 @pytest.fixture(scope="module")
@@ -38,6 +43,7 @@ def reproduced(tmp_path_factory):
     return out, proc
 
 
+@ONE_WORKER
 def test_reproduce_writes_every_artifact(reproduced):
     out, proc = reproduced
     for name in ("report.md", "zero_shot.csv", "zero_shot.md", "adaptation.csv", "adaptation_switch.csv",
@@ -77,6 +83,7 @@ def test_reproduce_writes_every_artifact(reproduced):
     assert "wrote" in proc.stdout
 
 
+@ONE_WORKER
 def test_rerun_reuses_and_other_config_is_refused(reproduced, tmp_path):
     out, _ = reproduced
     before = {p: p.stat().st_mtime_ns for p in out.rglob("*.pt")}
@@ -88,11 +95,35 @@ def test_rerun_reuses_and_other_config_is_refused(reproduced, tmp_path):
     assert json.loads((out / "config.json").read_text())["seed"] == 0
 
 
+@ONE_WORKER
+def test_worker_processes_never_change_a_result(reproduced, tmp_path):
+    """The reproduction's protocol runs in 2 spawned worker processes (the default on a 2-core machine) give
+    byte-identical tables (compute.csv times latencies, so only its FLOP columns count); its models are reused
+    (Table 1's pretrainings in workers: ``test_zero_shot_recipe``), and timing.json says how long each stage,
+    pretraining and protocol job took."""
+    out, _ = reproduced
+    other = tmp_path / "out"
+    shutil.copytree(out / "small", other / "small")
+    proc = run_recipe("reproduce.py", *[a for a in TINY if a != "workers=1"], "workers=2", f"out_dir={other}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    for name in ("zero_shot.csv", "adaptation.csv", "adaptation_switch.csv", "ot_lr_sweep.csv", "evidence_linear_alpha.csv"):
+        assert (other / name).read_bytes() == (out / name).read_bytes(), name
+    flops = [c for c in COMPUTE_COLUMNS if c.startswith(("flops", "psi_share"))]
+    assert [[r[c] for c in flops] for r in read_csv(other / "compute.csv")] == [[r[c] for c in flops] for r in read_csv(out / "compute.csv")]
+    timing = json.loads((other / "timing.json").read_text())
+    assert set(timing["stages"]) == {"generate", "pretrain + Table 1", "adaptation", "evidence", "report"}
+    assert len(timing["pretraining"]) == 4 and all(s > 0 for s in timing["pretraining"].values())
+    jobs = {(j["method"], j.get("split")) for j in timing["jobs"]}
+    assert ("online_transformer", "eval") in jobs and ("blrhac", "test_far") in jobs and ("compute.csv", None) in jobs
+    assert timing["total_s"] >= sum(timing["stages"].values()) * 0.99
+
+
 SEEDS_TINY = [a for a in TINY if not a.startswith(("seed=", "backbones="))] + [
     "backbones=[transformer]", "heads=[prior]", "adapt.methods=[linear,blrhac]", "setting=stationary",
 ]
 
 
+@ONE_WORKER
 def test_several_seeds_one_report_and_adding_a_seed_reuses_the_others(reproduced, tmp_path):
     out = tmp_path / "seeds"
     first = run_recipe("reproduce.py", *SEEDS_TINY, "seeds=[1]", f"out_dir={out}", cwd=tmp_path)
@@ -133,6 +164,7 @@ def test_bad_input_fails_before_writing(tmp_path, args, match):
     assert not out.exists()
 
 
+@ONE_WORKER
 def test_notebook_runs_on_the_reproduction(reproduced, monkeypatch):
     out, _ = reproduced
     monkeypatch.setenv("BLRHAC_RESULTS", str(out))

@@ -23,7 +23,7 @@ from blrhac_rl.studies.sweep import summarize_sweep
 from blrhac_rl.training.config import LoggerConfig
 
 ROOT = Path(__file__).resolve().parents[2]
-TINY = ["train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "progress=false"]
+TINY = ["train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "progress=false", "workers=1"]
 TINY_ADAPT = ["env=small", "adapt.num_people=4", "adapt.episodes=2", "adapt.switch_episode=1", *TINY]
 CSV = "logger.backends=[csv]"
 WANDB = ["logger.backends=[wandb,csv]", "logger.log_env_packages=false"]

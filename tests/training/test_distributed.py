@@ -45,6 +45,10 @@ def weights(path: Path) -> dict:
     return load_checkpoint(path)
 
 
+#: The tests of the module fixture ``runs`` run in one pytest-xdist worker, so it is built once.
+ONE_WORKER = pytest.mark.xdist_group("ddp-runs")
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """One single-process run and one 2-rank torchrun run of the same config on the same data."""
@@ -57,6 +61,7 @@ def runs(tmp_path_factory):
     return tmp
 
 
+@ONE_WORKER
 def test_two_ranks_with_half_batches_equal_one_process_with_the_whole_batch(runs):
     single, ddp = weights(runs / "single" / "last.pt"), weights(runs / "ddp" / "last.pt")
     assert single["signature"] == ddp["signature"] and single["step"] == ddp["step"] == 6
@@ -67,6 +72,7 @@ def test_two_ranks_with_half_batches_equal_one_process_with_the_whole_batch(runs
         torch.testing.assert_close(a["exp_avg"], b["exp_avg"], rtol=1e-4, atol=1e-7)
 
 
+@ONE_WORKER
 def test_rank_zero_alone_writes_into_the_one_out_dir(runs):
     out = runs / "ddp"
     metrics = json.loads((out / "metrics.json").read_text())
@@ -81,6 +87,7 @@ def test_rank_zero_alone_writes_into_the_one_out_dir(runs):
     assert logged, "rank 0 logs csv metrics"
 
 
+@ONE_WORKER
 def test_resume_under_torchrun_continues_exactly(runs):
     out = runs / "resumed"
     first = torchrun(2, *TINY, MICRO, f"data_dir={runs / 'data'}", f"out_dir={out}", "train.interrupt_after=2", cwd=runs)
@@ -115,6 +122,7 @@ def test_studies_refuse_torchrun_and_say_how(tmp_path):
     assert not (tmp_path / "zs").exists()
 
 
+@ONE_WORKER
 def test_a_study_reuses_a_model_pretrained_with_torchrun(runs):
     """The README's route: torchrun pretrain.py into the study's models/<backbone>-<head> folder, then the study."""
     study = runs / "zs"

@@ -77,8 +77,9 @@ def test_bf16_autocast_stays_close_and_keeps_fp32_weights(split, reference):
 
 
 def test_torch_compile_matches_eager(split):
-    """Without dropout: compiled code draws its dropout masks from inductor's own generator."""
-    no_dropout = dataclasses.replace(MODEL, dropout=0.0, head_dropout=0.0)
+    """Without dropout: compiled code draws its dropout masks from inductor's own generator. One block: inductor's
+    compile time grows with the graph, and a second block adds nothing a first does not test."""
+    no_dropout = dataclasses.replace(MODEL, dropout=0.0, head_dropout=0.0, num_layers=1)
     reference = trained(split, model_cfg=no_dropout)
     params, losses = trained(split, model_cfg=no_dropout, compile=True)
     assert losses == pytest.approx(reference[1], rel=1e-4)

@@ -1,0 +1,65 @@
+"""recipes/benchmark.py's typed config, validated once (``blrhac_rl.config`` registers it with hydra)."""
+
+from __future__ import annotations
+
+import importlib.util
+from dataclasses import dataclass, field
+
+from .. import checks
+from ..errors import ConfigError
+from ..modules.backbones import BACKBONES
+from ..presets import load_preset
+from . import EXTRAS, SECTIONS
+
+
+@dataclass
+class BenchmarkConfig:
+    """recipes/benchmark.py: the speed and memory figures, printed and written as JSON."""
+
+    sections: list[str] = field(default_factory=SECTIONS.names)  #: sections to run, in this order (default: all)
+    out: str = "results/benchmark.json"  #: where the JSON figures go (written atomically at the end)
+    seconds: float = 2.0  #: env: measuring time per throughput figure
+    batch_size: int = 8192  #: env: parallel episodes of the TorchRL path
+    skip_paper: bool = False  #: env: skip the paper-scale large dataset generation (25 M steps)
+    scale_preset: str = "large"  #: scale: env of the authors-size training figures
+    scale_steps: int = 4  #: scale: training steps per run
+    training_steps: int = 100  #: training: optimiser steps of each recipe run (and of its bare loop)
+    training_backbones: list[str] = field(default_factory=BACKBONES.names)  #: training: backbones timed (head prior)
+    load_competitors: int = 2  #: load: CPU-bound busy processes beside the loaded run
+
+    def __post_init__(self):
+        self.sections = list(self.sections)
+        if not self.sections:
+            raise ConfigError(f"sections: expected at least one of {SECTIONS.names()}")
+        for name in self.sections:
+            SECTIONS.check(name, "sections")
+        repeated = sorted({name for name in self.sections if self.sections.count(name) > 1})
+        if repeated:
+            raise ConfigError(f"sections: expected each section once, got {repeated} more than once")
+        for name in self.sections:
+            if name in EXTRAS:
+                extra, modules = EXTRAS[name]
+                missing = [m for m in modules if importlib.util.find_spec(m) is None]
+                if missing:
+                    raise ConfigError(
+                        f"sections: {name} needs the {extra} extra ({', '.join(missing)} not installed); install it "
+                        f'with pip install -e ".[{extra}]" or leave {name} out of sections'
+                    )
+        if not str(self.out):
+            raise ConfigError("out: expected a file path for the JSON figures, e.g. out=results/benchmark.json")
+        checks.number(self.seconds, "seconds", low=0, strict=True)
+        checks.positive_int(self.batch_size, "batch_size")
+        if not isinstance(self.skip_paper, bool):
+            raise ConfigError(f"skip_paper: expected true or false, got {self.skip_paper!r}")
+        try:
+            load_preset(self.scale_preset)
+        except ConfigError as err:
+            raise ConfigError(f"scale_preset: {err}") from None
+        checks.positive_int(self.scale_steps, "scale_steps")
+        checks.positive_int(self.training_steps, "training_steps")
+        self.training_backbones = list(self.training_backbones)
+        if not self.training_backbones:
+            raise ConfigError(f"training_backbones: expected at least one of {BACKBONES.names()}")
+        for name in self.training_backbones:
+            BACKBONES.check(name, "training_backbones")
+        checks.integer(self.load_competitors, "load_competitors", low=0)

@@ -1,0 +1,48 @@
+"""The README's main job, ``recipes/reproduce.py env=small scale=quick``, from scratch in a fresh process: its
+wall time, and its stage times when the run records them (``<out_dir>/timing.json``)."""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+from .common import recipe_command, timed_run
+
+#: the whole main job within this many seconds
+TARGET_S = 300.0
+#: what reproduce writes into its out_dir: ``{"stages": {name: seconds}, "total_s": seconds}``
+TIMING_FILE = "timing.json"
+
+
+def main_job_benchmark(env: str = "small", seed: int = 0, extra: tuple[str, ...] = ()) -> dict:
+    """Wall seconds of ``recipes/reproduce.py env=<env> scale=quick`` in an empty temp out_dir, and the stages
+    of its ``timing.json`` (None when it writes none); ``extra``: more overrides."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out_dir = Path(tmp) / "reproduce"
+        wall = timed_run(recipe_command("reproduce", f"env={env}", "scale=quick", f"seed={seed}", f"out_dir={out_dir}",
+                                        "progress=false", *extra))
+        timing = out_dir / TIMING_FILE
+        recorded = json.loads(timing.read_text()) if timing.is_file() else {}
+    return {"env": env, "wall_s": wall, "stages": recorded.get("stages"), "total_s": recorded.get("total_s"),
+            "target_s": TARGET_S, "met": wall <= TARGET_S}
+
+
+def run(cfg) -> dict:
+    return main_job_benchmark("small")
+
+
+def format(result: dict) -> str:
+    lines = [
+        f"main job (recipes/reproduce.py env={result['env']} scale=quick from scratch): {result['wall_s']:.0f} s "
+        f"(target <= {result['target_s']:.0f} s): met {result['met']}"
+    ]
+    if result["stages"]:
+        total = "total (timing.json)"
+        width = max(len(name) for name in [*result["stages"], total])
+        lines += [f"  {name:<{width}} {seconds:>7.1f} s" for name, seconds in result["stages"].items()]
+        if result["total_s"] is not None:
+            lines.append(f"  {total:<{width}} {result['total_s']:>7.1f} s")
+    else:
+        lines.append(f"  (no {TIMING_FILE} in the run's out_dir: stage times not recorded)")
+    return "\n".join(lines)
