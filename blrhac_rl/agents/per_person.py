@@ -95,9 +95,10 @@ class PersonModels:
 
     def column_groups(self, data: TensorDict) -> list[tuple[int, torch.Tensor]]:
         """The decision times (columns) of ``data`` grouped by how many steps of their windows any person has
-        (valid), rounded up to a multiple of :attr:`window_bucket`: ``[(steps, columns), ...]``. With a backbone that reads
-        short windows, a group runs on the last ``steps`` steps only: a person's first decisions are mostly
-        padding (small's first update: 5 steps of 50), which costs the same as real steps and changes nothing."""
+        (valid), rounded up to a multiple of :attr:`window_bucket`: ``[(steps, columns), ...]``. With a backbone
+        that reads short windows, a group runs on its last ``steps`` steps only: a person's first decisions are
+        mostly padding (small's first update: 5 steps of 50), which costs what real steps cost and changes
+        nothing."""
         k = data.get(self.in_keys[0]).shape[-1]
         if not getattr(self.model.module.backbone, "short_windows", False):
             return [(k, torch.arange(data.shape[1], device=data.device))]
