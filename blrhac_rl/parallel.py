@@ -71,10 +71,13 @@ class JobPool:
 
     Workers are spawned, not forked (a forked torch may deadlock in its thread pools), so a job is a
     module-level function with picklable arguments and result. Leaving the ``with`` block waits for every job;
-    an exception there cancels the jobs not yet started."""
+    an exception there cancels the jobs not yet started. ``on_done()`` is called as each job finishes (a
+    progress bar's update)."""
 
-    def __init__(self, workers: int = 0, threads: int = 1, jobs: int | None = None):
-        self.workers, self.threads = resolve_workers(workers, jobs), threads
+    def __init__(
+        self, workers: int = 0, threads: int = 1, jobs: int | None = None, on_done: Callable[[], object] | None = None
+    ):
+        self.workers, self.threads, self.on_done = resolve_workers(workers, jobs), threads, on_done
         self._executor: ProcessPoolExecutor | None = None
         self._stack = contextlib.ExitStack()
 
@@ -90,9 +93,12 @@ class JobPool:
 
     def submit(self, fn: Callable[..., R], *args) -> Future:
         if self._executor is not None:
-            return self._executor.submit(fn, *args)
-        future: Future = Future()
-        future.set_result(fn(*args))
+            future = self._executor.submit(fn, *args)
+        else:
+            future = Future()
+            future.set_result(fn(*args))
+        if self.on_done is not None:
+            future.add_done_callback(lambda _: self.on_done())
         return future
 
     def __exit__(self, kind, error, traceback) -> None:
@@ -112,9 +118,6 @@ def run_jobs(
     """``[fn(job) for job in jobs]`` in a :class:`JobPool` (the same results whatever ``workers``)."""
     jobs = list(jobs)
     with progress_bar(progress, total=len(jobs), desc=desc, unit="job") as bar:
-        with JobPool(workers, threads, len(jobs)) as pool:
-            futures = []
-            for job in jobs:
-                futures.append(pool.submit(fn, job))
-                futures[-1].add_done_callback(lambda _: bar.update(1))
+        with JobPool(workers, threads, len(jobs), on_done=lambda: bar.update(1)) as pool:
+            futures = [pool.submit(fn, job) for job in jobs]
             return [future.result() for future in futures]

@@ -155,12 +155,9 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
     total = len(base.methods) * len(base.splits) * base.seeds * len(envs) + (len(OT_LR_SWEEP) * len(envs) if late else 0)
     sweep, params_of, done, timing = [], {}, {}, []
     with progress_bar(cfg.progress, total=total, desc="adapt", unit="job") as bar, \
-            JobPool(cfg.job_workers, cfg.job_threads, total) as pool:
+            JobPool(cfg.job_workers, cfg.job_threads, total, on_done=lambda: bar.update(1)) as pool:
         def submit(jobs):
-            futures = [pool.submit(play, job) for job in jobs]
-            for future in futures:
-                future.add_done_callback(lambda _: bar.update(1))
-            return futures
+            return [pool.submit(play, job) for job in jobs]
 
         sweeps = {}
         for preset, population, checkpoints in envs:  # the sweeps first: the late methods wait for them
