@@ -7,7 +7,6 @@ formatter is fed a dict of exactly the keys its ``run()`` returns, built by hand
 
 import importlib.util
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -19,14 +18,14 @@ from blrhac_rl.benchmarks import load as load_section
 from blrhac_rl.benchmarks.config import BenchmarkConfig
 from blrhac_rl.errors import ConfigError
 
+import recipe_process
+
 ROOT = Path(__file__).resolve().parents[1]
 ENV_TINY = ["sections=[env]", "seconds=0.05", "batch_size=64", "skip_paper=true"]
 
 
 def run_recipe(*args, cwd):
-    env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1"}
-    return subprocess.run([sys.executable, str(ROOT / "recipes" / "benchmark.py"), *args], capture_output=True, text=True,
-                          env=env, cwd=cwd)
+    return recipe_process.run_recipe("benchmark.py", *args, cwd=cwd)
 
 
 def missing_extra(name) -> bool:

@@ -1,9 +1,8 @@
 """Hardening (issue 11): tampered files, kills, two runs at once, changed configs and junk input, each through
-the real recipe (a subprocess) or the API; every refusal names the field or file and what was expected."""
+the real recipe (a process of its own, :mod:`recipe_process`) or the API; every refusal names the field or file and what was expected."""
 
 import json
 import os
-import pickle
 import random
 import shutil
 import socket
@@ -27,6 +26,7 @@ from blrhac_rl.population import make_population
 from blrhac_rl.presets import PopulationConfig, Preset, PresetError
 from blrhac_rl.studies.table1 import train_or_reuse
 from blrhac_rl.training import LoggerConfig, OptimConfig, PretrainConfig, TrainConfig, pretrain
+from recipe_process import run_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = DatasetScale.of("tiny", train=(12, 3), others=(4, 2))
@@ -37,8 +37,7 @@ QUIET = LoggerConfig(backends=["csv"], log_env_packages=False)
 
 
 def run(recipe, *args, cwd):
-    env = {**os.environ, "WANDB_MODE": "offline"}
-    return subprocess.run([sys.executable, str(ROOT / "recipes" / recipe), *args], capture_output=True, text=True, env=env, cwd=cwd)
+    return run_recipe(recipe, *args, cwd=cwd, env={**os.environ, "WANDB_MODE": "offline"})
 
 
 def one_line_error(proc) -> str:

@@ -4,7 +4,6 @@ state unchanged, tokens reach their own session only, the researcher routes need
 import base64
 import csv
 import io
-import json
 import sqlite3
 
 import pytest

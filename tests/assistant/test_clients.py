@@ -3,8 +3,6 @@ in-process adaptation protocol gives for the same method, seed and people."""
 
 import json
 import os
-import subprocess
-import sys
 
 import pytest
 import torch
@@ -14,6 +12,7 @@ from blrhac_rl.agents.methods import make_agent
 from blrhac_rl.evaluation.adaptation import Protocol, run_protocol
 from blrhac_rl.population import make_population
 from blrhac_rl.presets import load_preset
+from recipe_process import run_recipe
 
 
 @pytest.mark.parametrize("method,people", [("blrhac", 6), ("linear", 1)])
@@ -23,10 +22,9 @@ def test_simulated_clients_match_the_in_process_protocol(method, people, tmp_pat
                     f"method={method}")
     try:
         env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-        done = subprocess.run(
-            [sys.executable, str(ROOT / "recipes" / "simulate_clients.py"), f"url={server.url}", "env=kitchen",
-             f"people={people}", f"episodes={episodes}", f"seed={seed}", f"out_dir={tmp_path / 'out'}"],
-            cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
+        done = run_recipe(
+            "simulate_clients.py", f"url={server.url}", "env=kitchen", f"people={people}", f"episodes={episodes}",
+            f"seed={seed}", f"out_dir={tmp_path / 'out'}", cwd=ROOT, env=env, timeout=300,
         )
         assert done.returncode == 0, done.stderr
     finally:

@@ -1,12 +1,11 @@
 """A real server process (recipes/serve.py under uvicorn on 127.0.0.1): write, kill it, start it again, read on."""
 
 import os
-import subprocess
-import sys
 
 import httpx
 import pytest
 from server_process import ROOT, Server, free_port
+from recipe_process import run_recipe
 
 
 @pytest.fixture()
@@ -52,10 +51,7 @@ def test_a_second_server_on_the_same_database_is_refused(serve_args):
     server = Server(*serve_args)
     try:
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
-        second = subprocess.run(
-            [sys.executable, str(ROOT / "recipes" / "serve.py"), f"port={free_port()}", *serve_args],
-            cwd=ROOT, env=env, capture_output=True, text=True, timeout=120,
-        )
+        second = run_recipe("serve.py", f"port={free_port()}", *serve_args, cwd=ROOT, env=env, timeout=120)
         assert second.returncode == 2 and "error: db:" in second.stderr and str(server.process.pid) in second.stderr
     finally:
         server.kill()

@@ -4,7 +4,6 @@ import hashlib
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -13,6 +12,7 @@ import torch
 from blrhac_rl import keys, make_population
 from blrhac_rl.data import DatasetError, DatasetScale, SplitScale, generate_dataset, load_dataset
 from blrhac_rl.presets import PresetError
+from recipe_process import run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = DatasetScale.of("tiny", train=(12, 3), others=(4, 2))
@@ -150,17 +150,13 @@ def test_history_windows_cross_episode_and_zero_shot(small_dataset):
 
 def test_generate_recipe_writes_and_prints(tmp_path):
     out = tmp_path / "data"
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "generate.py"), "env=kitchen", "scale=quick", "seed=1", f"out_dir={out}", "progress=false"],
-        capture_output=True, text=True, cwd=tmp_path,
+    proc = run_recipe(
+        "generate.py", "env=kitchen", "scale=quick", "seed=1", f"out_dir={out}", "progress=false", cwd=tmp_path, env=os.environ
     )
     assert proc.returncode == 0, proc.stderr
     assert "preset kitchen: 12 objects x 8 locations" in proc.stdout
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["preset"]["name"] == "kitchen" and manifest["seed"] == 1
-    bad = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "generate.py"), "env=nope", f"out_dir={tmp_path / 'x'}"],
-        capture_output=True, text=True, cwd=tmp_path,
-    )
+    bad = run_recipe("generate.py", "env=nope", f"out_dir={tmp_path / 'x'}", cwd=tmp_path, env=os.environ)
     assert bad.returncode != 0 and "available presets" in bad.stderr
     assert not (tmp_path / "x").exists()

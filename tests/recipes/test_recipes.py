@@ -1,11 +1,10 @@
 """Smoke tests of the zero_shot and adapt entry points with tiny overrides (reproduce has its own)."""
 
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 from blrhac_rl.report.tables import read_csv
+from recipe_process import run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY_TRAIN = [
@@ -14,8 +13,7 @@ TINY_TRAIN = [
 
 
 def run(recipe, *args, cwd):
-    env = {**os.environ, "WANDB_MODE": "offline"}
-    return subprocess.run([sys.executable, str(ROOT / "recipes" / recipe), *args], capture_output=True, text=True, env=env, cwd=cwd)
+    return run_recipe(recipe, *args, cwd=cwd, env={**os.environ, "WANDB_MODE": "offline"})
 
 
 def test_zero_shot_recipe(tmp_path):

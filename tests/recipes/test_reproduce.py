@@ -3,13 +3,13 @@
 import json
 import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import nbformat
 import pytest
 from nbclient import NotebookClient
+
+import recipe_process
 
 from blrhac_rl.studies.accounting import COMPUTE_COLUMNS
 from blrhac_rl.evaluation.adaptation import ADAPTATION_COLUMNS
@@ -26,8 +26,7 @@ TINY = [
 
 
 def run_recipe(name, *args, cwd):
-    env = {**os.environ, "WANDB_MODE": "offline"}
-    return subprocess.run([sys.executable, str(ROOT / "recipes" / name), *args], capture_output=True, text=True, env=env, cwd=cwd)
+    return recipe_process.run_recipe(name, *args, cwd=cwd, env={**os.environ, "WANDB_MODE": "offline"})
 
 
 #: The tests of the module fixture ``reproduced`` run in one pytest-xdist worker, so it is built once.

@@ -16,11 +16,12 @@ from blrhac_rl.agents.methods import ALPHA_SWEEP, OT_LR_SWEEP
 from blrhac_rl.config import register_configs
 from blrhac_rl.data.generate import generate_dataset
 from blrhac_rl.errors import ConfigError, OutDirError
-from blrhac_rl.locks import hold_out_dir, lock_path
+from blrhac_rl.locks import lock_path
 from blrhac_rl.report.tables import read_csv
 from blrhac_rl.studies.config import SummarizeConfig
 from blrhac_rl.studies.sweep import summarize_sweep
 from blrhac_rl.training.config import LoggerConfig
+from recipe_process import run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ["train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "progress=false", "workers=1"]
@@ -29,8 +30,12 @@ CSV = "logger.backends=[csv]"
 WANDB = ["logger.backends=[wandb,csv]", "logger.log_env_packages=false"]
 
 
-def run(recipe, *args, cwd, python=(sys.executable,)):
+def run(recipe, *args, cwd, python=None):
+    """The recipe as its own process; ``python``: a fresh interpreter with these arguments instead (a run that
+    must not start from the warm one's imports)."""
     env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1"}
+    if python is None:
+        return run_recipe(recipe, *args, cwd=cwd, env=env)
     return subprocess.run([*python, str(ROOT / "recipes" / recipe), *args], capture_output=True, text=True, env=env, cwd=cwd)
 
 

@@ -18,6 +18,7 @@ import torch
 from blrhac_rl.checkpoint import load_checkpoint
 from blrhac_rl.report.tables import read_csv
 from parameters import assert_same_parameters
+from recipe_process import run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 PRETRAIN = str(ROOT / "recipes" / "pretrain.py")
@@ -29,7 +30,10 @@ TINY = [
 
 
 def run(cmd, cwd, **extra_env):
+    """``cmd`` (torchrun) as a fresh process, or a recipe ``[script, args...]`` as a process of its own."""
     env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1", **extra_env}
+    if cmd[0] != sys.executable:
+        return run_recipe(Path(cmd[0]).name, *cmd[1:], cwd=cwd, env=env, timeout=600)
     return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
 
 
@@ -54,7 +58,7 @@ def runs(tmp_path_factory):
     """One single-process run and one 2-rank torchrun run of the same config on the same data."""
     tmp = tmp_path_factory.mktemp("ddp")
     data = tmp / "data"
-    single = run([sys.executable, PRETRAIN, *TINY, f"data_dir={data}", f"out_dir={tmp / 'single'}"], tmp)
+    single = run([PRETRAIN, *TINY, f"data_dir={data}", f"out_dir={tmp / 'single'}"], tmp)
     assert single.returncode == 0, single.stderr[-3000:]
     ddp = torchrun(2, *TINY, MICRO, f"data_dir={data}", f"out_dir={tmp / 'ddp'}", cwd=tmp)
     assert ddp.returncode == 0, ddp.stderr[-3000:]
@@ -99,13 +103,13 @@ def test_resume_under_torchrun_continues_exactly(runs):
     for name, value in straight["model"].items():
         torch.testing.assert_close(resumed["model"][name], value, rtol=0, atol=0, msg=name)  # resume is exact
     # A resume with another world size is another run: refused, naming the field.
-    third = run([sys.executable, PRETRAIN, *TINY, MICRO, f"data_dir={runs / 'data'}", f"out_dir={out}", "resume=true",
+    third = run([PRETRAIN, *TINY, MICRO, f"data_dir={runs / 'data'}", f"out_dir={out}", "resume=true",
                  "train.max_steps=8"], runs)
     assert third.returncode == 2 and "world_size: resume=true continues the run" in third.stderr
 
 
 def test_a_world_size_that_does_not_divide_the_batch_is_refused_before_any_work(tmp_path):
-    proc = run([sys.executable, PRETRAIN, *TINY, "optim.batch_size=33", f"data_dir={tmp_path / 'data'}",
+    proc = run([PRETRAIN, *TINY, "optim.batch_size=33", f"data_dir={tmp_path / 'data'}",
                 f"out_dir={tmp_path / 'out'}"], tmp_path, RANK="0", WORLD_SIZE="2", LOCAL_RANK="0")
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines()[-1] == (
@@ -116,7 +120,7 @@ def test_a_world_size_that_does_not_divide_the_batch_is_refused_before_any_work(
 
 
 def test_studies_refuse_torchrun_and_say_how(tmp_path):
-    proc = run([sys.executable, str(ROOT / "recipes" / "zero_shot.py"), "env=small", f"out_dir={tmp_path / 'zs'}"],
+    proc = run([str(ROOT / "recipes" / "zero_shot.py"), "env=small", f"out_dir={tmp_path / 'zs'}"],
                tmp_path, RANK="0", WORLD_SIZE="2", LOCAL_RANK="0")
     assert proc.returncode == 2 and "torchrun: ZeroShotRecipe runs in one process" in proc.stderr
     assert not (tmp_path / "zs").exists()
@@ -131,7 +135,7 @@ def test_a_study_reuses_a_model_pretrained_with_torchrun(runs):
     best = study / "small" / "models" / "transformer-prior" / "best.pt"
     before = best.stat().st_mtime_ns
     tiny = [a for a in TINY if not a.startswith(("model.backbone", "model.head="))]
-    proc = run([sys.executable, str(ROOT / "recipes" / "zero_shot.py"), *tiny, "backbones=[transformer]", "heads=[prior]",
+    proc = run([str(ROOT / "recipes" / "zero_shot.py"), *tiny, "backbones=[transformer]", "heads=[prior]",
                 f"out_dir={study}"], runs)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert best.stat().st_mtime_ns == before  # reused, not retrained
@@ -142,5 +146,5 @@ def test_a_study_reuses_a_model_pretrained_with_torchrun(runs):
     other = runs / "zs-other"
     shutil.copytree(study / "small", other / "small")
     (other / "notes.txt").write_text("mine")
-    proc = run([sys.executable, str(ROOT / "recipes" / "zero_shot.py"), *tiny, f"out_dir={other}"], runs)
+    proc = run([str(ROOT / "recipes" / "zero_shot.py"), *tiny, f"out_dir={other}"], runs)
     assert proc.returncode == 2 and "is not empty and has no config.json" in proc.stderr

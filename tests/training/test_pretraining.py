@@ -2,7 +2,6 @@
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -13,6 +12,7 @@ from blrhac_rl.data import DatasetError, DatasetScale, generate_dataset
 from blrhac_rl.evaluation.zero_shot import zero_shot_scorer
 from blrhac_rl.modules.model import ModelConfig
 from blrhac_rl.training import LoggerConfig, OptimConfig, PretrainConfig, TrainConfig, pretrain
+from recipe_process import run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = DatasetScale.of("tiny", train=(80, 6), others=(20, 2))
@@ -107,12 +107,11 @@ def test_missing_split_is_a_clear_error(data_dir, tmp_path):
 def test_recipe_with_wandb_offline(data_dir, tmp_path, monkeypatch):
     out = tmp_path / "run"
     env = {**__import__("os").environ, "WANDB_MODE": "offline"}
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "pretrain.py"), "env=small", "model.backbone=mlp", "model.head=no_prior", "scale=quick",
-         f"data_dir={tmp_path / 'data'}", f"out_dir={out}", "train.max_steps=20", "train.eval_interval=10",
-         "train.eval_windows=64", "model.history=15", "logger.backends=[wandb,csv,tensorboard]",
-         "logger.log_env_packages=false", "progress=false", "device=auto"],
-        capture_output=True, text=True, env=env, cwd=tmp_path,
+    proc = run_recipe(
+        "pretrain.py", "env=small", "model.backbone=mlp", "model.head=no_prior", "scale=quick",
+        f"data_dir={tmp_path / 'data'}", f"out_dir={out}", "train.max_steps=20", "train.eval_interval=10",
+        "train.eval_windows=64", "model.history=15", "logger.backends=[wandb,csv,tensorboard]",
+        "logger.log_env_packages=false", "progress=false", "device=auto", env=env, cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert list((out / "wandb").glob("offline-run-*")), "wandb offline run directory not written"

@@ -1,0 +1,130 @@
+"""A warm interpreter that runs recipe scripts as ``__main__`` in forked children (see :mod:`recipe_process`).
+
+Protocol: one JSON request per line on stdin ``{script, args, cwd, env, stdout, stderr, timeout}``; one JSON
+answer per line on stdout ``{returncode, timed_out}``. The imports every recipe pays (torch, tensordict,
+torchrl, hydra, matplotlib and the package) are paid once here, before the first fork; what they printed
+on stderr is written at the start of every child's stderr, as a fresh interpreter would print it.
+"""
+
+import atexit
+import importlib
+import json
+import os
+import runpy
+import signal
+import sys
+import tempfile
+import threading
+import time
+import traceback
+
+#: Modules without import-time files: wandb is left out, since it makes its media folder at import and the first
+#: child's exit handlers would remove it under every later child.
+PRELOAD = (
+    "torch", "tensordict", "torchrl", "hydra", "omegaconf", "matplotlib.pyplot", "blrhac_rl",
+    "blrhac_rl.config", "blrhac_rl.studies.reproduce", "blrhac_rl.studies.table1",
+    "blrhac_rl.studies.adaptation_study", "blrhac_rl.studies.sweep", "blrhac_rl.training",
+    "blrhac_rl.benchmarks",
+)
+
+
+def preload() -> bytes:
+    """Import :data:`PRELOAD` with fd 2 sent to a file; returns what was written there."""
+    with tempfile.TemporaryFile() as err:
+        saved = os.dup(2)
+        os.dup2(err.fileno(), 2)
+        try:
+            for name in PRELOAD:
+                importlib.import_module(name)
+            sys.stderr.flush()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        err.seek(0)
+        return err.read()
+
+
+def child(request: dict, banner: bytes) -> None:
+    """In the forked child: become ``python script args...`` in ``cwd`` with ``env``, run, exit with its code."""
+    code = 1
+    try:
+        os.setpgid(0, 0)
+        os.chdir(request["cwd"])
+        os.environ.clear()
+        os.environ.update(request["env"])
+        null = os.open(os.devnull, os.O_RDONLY)
+        os.dup2(null, 0)
+        for fd, key in ((1, "stdout"), (2, "stderr")):
+            out = os.open(request[key], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            os.dup2(out, fd)
+            os.close(out)
+        os.write(2, banner)
+        script = request["script"]
+        sys.argv = [script, *request["args"]]
+        sys.path[0] = os.path.dirname(os.path.abspath(script))
+        try:
+            runpy.run_path(script, run_name="__main__")
+            code = 0
+        except SystemExit as exit_:
+            if exit_.code is None:
+                code = 0
+            elif isinstance(exit_.code, int):
+                code = exit_.code
+            else:
+                print(exit_.code, file=sys.stderr)
+                code = 1
+        except BaseException:
+            traceback.print_exc()
+            code = 1
+        threading._shutdown()  # what interpreter shutdown does first: join the non-daemon threads
+        atexit._run_exitfuncs()
+    except BaseException:
+        traceback.print_exc()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:
+                pass
+        os._exit(code)
+
+
+def wait(pid: int, timeout: float | None) -> tuple[int, bool]:
+    """The child's return code as :mod:`subprocess` gives it (``-signal`` when killed); its group is killed
+    after ``timeout`` seconds."""
+    deadline = None if timeout is None else time.monotonic() + timeout
+    timed_out = False
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG if deadline is not None else 0)
+        if done:
+            return os.waitstatus_to_exitcode(status), timed_out
+        if deadline is not None and time.monotonic() > deadline:
+            timed_out = True
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            deadline = None
+        else:
+            time.sleep(0.01)
+
+
+def main() -> None:
+    banner = preload()
+    if "wandb" in sys.modules:
+        raise SystemExit("recipe_server: a preloaded module imported wandb, whose import-time media folder a child removes")
+    if threading.active_count() != 1:
+        raise SystemExit(f"recipe_server: the imports started threads {threading.enumerate()}; forking is unsafe")
+    for line in sys.stdin:
+        request = json.loads(line)
+        sys.stdout.flush()
+        pid = os.fork()
+        if pid == 0:
+            child(request, banner)
+        returncode, timed_out = wait(pid, request.get("timeout"))
+        sys.stdout.write(json.dumps({"returncode": returncode, "timed_out": timed_out}) + "\n")
+        sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
