@@ -27,14 +27,21 @@ class CheckpointError(ConfigError):
 
 
 def model_signature(preset: Preset, model_cfg: ModelConfig) -> dict[str, Any]:
-    """What a checkpoint records so that it is only ever loaded into the same preset and architecture."""
+    """What a checkpoint records so that it is only ever loaded into the same preset and architecture.
+
+    ``history_padding`` is recorded only when it is the authors' (``first_step``), so the signature of every
+    model trained before the option existed, all of them ``left_pad``, is unchanged and their checkpoints load.
+    """
+    model = dataclasses.asdict(model_cfg)
+    if model["history_padding"] == "left_pad":
+        del model["history_padding"]
     return {
         "preset": preset.name,
         "num_objects": preset.num_objects,
         "num_locations": preset.num_locations,
         "backbone": model_cfg.backbone,
         "head": model_cfg.head,
-        "model": dataclasses.asdict(model_cfg),
+        "model": model,
     }
 
 

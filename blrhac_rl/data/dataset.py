@@ -237,24 +237,26 @@ class SplitData:
     def flat_index(self, preference: torch.Tensor, episode: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
         return (preference * self.num_episodes + episode) * self.horizon + step
 
-    def windows(self, index: torch.Tensor, history: int, cross_episode: bool = True) -> TensorDict:
+    def windows(self, index: torch.Tensor, history: int, cross_episode: bool = True, padding: str = "left_pad") -> TensorDict:
         """History windows ending at the flat transition ``index`` (B,); see :func:`history_windows`."""
-        return history_windows(self, index, history, cross_episode)
+        return history_windows(self, index, history, cross_episode, padding)
 
 
-def history_windows(split: SplitData, index: torch.Tensor, history: int, cross_episode: bool = True) -> TensorDict:
+def history_windows(
+    split: SplitData, index: torch.Tensor, history: int, cross_episode: bool = True, padding: str = "left_pad"
+) -> TensorDict:
     """The model input for the decisions at flat transitions ``index`` (B,).
 
     Returns a TensorDict [B] with the current ``object`` (a_h), ``action_mask`` (vacant locations), ``rack``,
     ``remaining``, ``step_index``, the label ``correction`` (a_c), ``preference_id``, ``mode_id``,
-    ``episode_id``, and ``history`` [B, K]: the last K steps of the same person, ending with the current one,
-    left-padded (``valid`` False on padding). The current step's correction is unknown and set to -1 in
-    ``history``. With ``cross_episode=False`` (zero-shot) the window stops at the start of the current episode;
-    otherwise it reaches back into the person's earlier episodes.
+    ``episode_id``, and ``history`` [B, K]: the last K steps of the same person, ending with the current one.
+    The current step's correction is unknown and set to -1 in ``history``. With ``cross_episode=False``
+    (zero-shot) the window stops at the start of the current episode; otherwise it reaches back into the
+    person's earlier episodes. What fills the positions before that start is ``padding`` (:data:`PADDINGS`).
     """
     if history < 1:
         raise ValueError(f"history: expected K >= 1, got {history}")
-    return gather_windows(split.flat, index, history, window_block(split, cross_episode))
+    return gather_windows(split.flat, index, history, window_block(split, cross_episode), padding)
 
 
 def window_block(split: SplitData, cross_episode: bool) -> int:
@@ -273,20 +275,35 @@ WINDOW_FIELDS = (
 _HISTORY_FIELDS = (keys.OBJECT, keys.CORRECTION, keys.RACK, keys.REMAINING, keys.STEP_INDEX, keys.EPISODE_ID)
 
 
-def gather_windows(flat: TensorDict, index: torch.Tensor, history: int, block: int) -> TensorDict:
+#: What fills a window's positions before the start of its block (see :func:`gather_windows`):
+#: ``left_pad`` (ours): PAD steps, ``valid`` False, which embed as zeros;
+#: ``first_step`` (the authors' ``get_batch`` and evaluators): copies of the block's first step, valid, its
+#: correction included. At a block's first decision those copies are the current step itself, so the window
+#: holds that decision's label K - 1 times; the fidelity option of issue 16, never our default.
+PADDINGS = ("left_pad", "first_step")
+
+
+def gather_windows(flat: TensorDict, index: torch.Tensor, history: int, block: int, padding: str = "left_pad") -> TensorDict:
     """:func:`history_windows` over flat transition rows laid out in aligned blocks of ``block`` rows.
 
     Shared by :func:`history_windows` and the replay-buffer storage of :mod:`blrhac_rl.data.sampler`, which
     holds the flat rows already. Every field is read with one ``index_select`` of the K window rows; the
     current step is the window's last row (always valid), so it costs no second read.
     """
+    if padding not in PADDINGS:
+        raise ValueError(f"padding: expected one of {list(PADDINGS)}, got {padding!r}")
     index = index.long()
     b, k = index.shape[0], history
     offsets = torch.arange(k - 1, -1, -1, device=index.device)
     pos = index.unsqueeze(1) - offsets  # (B, K), oldest first
     start = (index // block) * block
-    valid = pos >= start.unsqueeze(1)
-    pos = torch.where(valid, pos, index.unsqueeze(1)).reshape(-1)
+    inside = pos >= start.unsqueeze(1)
+    if padding == "first_step":  # only the last row (the current step) has its correction hidden below
+        pos, valid = torch.where(inside, pos, start.unsqueeze(1)), torch.ones_like(inside)
+    else:
+        valid = inside
+        pos = torch.where(valid, pos, index.unsqueeze(1))
+    pos = pos.reshape(-1)
     rows = {}
     for f in _HISTORY_FIELDS:
         src = flat.get(f)

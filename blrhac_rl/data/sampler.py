@@ -25,7 +25,7 @@ from torchrl.data.replay_buffers.samplers import Sampler
 
 from .. import checks
 from ..seeding import derive_seed
-from .dataset import WINDOW_FIELDS, SplitData, gather_windows, window_block
+from .dataset import PADDINGS, WINDOW_FIELDS, SplitData, gather_windows, window_block
 
 _METADATA = "window_metadata.json"
 
@@ -89,7 +89,7 @@ class WindowSampler(Sampler):
 class WindowStorage(TensorStorage):
     """A read-only :class:`~torchrl.data.TensorStorage` over a split's flat transitions whose items are windows.
 
-    ``get(index)`` of flat indices (B,) returns ``split.windows(index, history, cross_episode)``
+    ``get(index)`` of flat indices (B,) returns ``split.windows(index, history, cross_episode, padding)``
     (:func:`~blrhac_rl.data.dataset.history_windows`). Only the fields a window reads are held, as views of the
     memory-mapped files, so nothing is copied into RAM. The data belong to the dataset on disk: writes are
     refused, and the storage's state (``state_dict``/``dumps``) is its shape and window settings, not a copy of
@@ -97,11 +97,15 @@ class WindowStorage(TensorStorage):
     host round trip per batch); None keeps the memory-mapped views.
     """
 
-    def __init__(self, split: SplitData, history: int, cross_episode: bool = True, device: torch.device | None = None):
+    def __init__(
+        self, split: SplitData, history: int, cross_episode: bool = True, device: torch.device | None = None,
+        padding: str = "left_pad",
+    ):
         fields = split.flat.select(*WINDOW_FIELDS)
         super().__init__(fields if device is None else fields.to(device))
         self.history = checks.integer(history, "history", low=1)
         self.block = window_block(split, cross_episode)
+        self.padding = checks.choice(padding, "padding", PADDINGS)
         self.device = torch.device("cpu") if device is None else torch.device(device)
 
     def get(self, index) -> TensorDict:
@@ -111,7 +115,7 @@ class WindowStorage(TensorStorage):
                 f"index: expected a 1-D integer tensor of flat transition indices, "
                 f"got {index.dtype} of shape {tuple(index.shape)}"
             )
-        return gather_windows(self._storage, index, self.history, self.block)
+        return gather_windows(self._storage, index, self.history, self.block, self.padding)
 
     def set(self, *args, **kwargs):
         raise RuntimeError("WindowStorage is read-only: datasets are written by generate_dataset, not a replay buffer")
@@ -119,8 +123,10 @@ class WindowStorage(TensorStorage):
     def _empty(self) -> None:
         raise RuntimeError("WindowStorage is read-only: it cannot be emptied")
 
-    def _metadata(self) -> dict[str, int]:
-        return {"len": len(self), "history": self.history, "block": self.block}
+    def _metadata(self) -> dict[str, int | str]:
+        """Shape and window settings (``padding`` only when not the default, so older states still load)."""
+        extra = {} if self.padding == "left_pad" else {"padding": self.padding}
+        return {"len": len(self), "history": self.history, "block": self.block, **extra}
 
     def state_dict(self) -> dict[str, Any]:
         return self._metadata()
@@ -154,10 +160,11 @@ def make_replay_buffer(
     rank: int = 0,
     world_size: int = 1,
     device: torch.device | None = None,
+    padding: str = "left_pad",
 ) -> TensorDictReplayBuffer:
     """The pretraining replay buffer of ``split``: its t-th ``sample()`` is the batch of (seed, t).
 
-    Each sample is ``split.windows(index, history, cross_episode)`` for that step's ``index`` (B,) (see the module
+    Each sample is ``split.windows(index, history, cross_episode, padding)`` for that step's ``index`` (B,) (see the module
     docstring), plus the ``index`` entry that :class:`~torchrl.data.TensorDictReplayBuffer` adds. The sampler
     starts at step 0; resume with ``rb.sampler.set_step(t)``. ``batch_size`` is the global batch: with
     ``world_size`` N each sample is rank ``rank``'s share of batch_size / N. ``device``: see
@@ -172,7 +179,7 @@ def make_replay_buffer(
     if batch_size % world_size:
         raise ValueError(f"batch_size: the global batch {batch_size} must be divisible by world_size {world_size}")
     return TensorDictReplayBuffer(
-        storage=WindowStorage(split, history, cross_episode, device),
+        storage=WindowStorage(split, history, cross_episode, device, padding),
         sampler=WindowSampler(seed, rank=rank, world_size=world_size),
         batch_size=batch_size // world_size,
     )

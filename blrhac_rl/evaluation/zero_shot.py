@@ -12,6 +12,10 @@ authors' zero-shot metric (their evaluator skips the last step, where one locati
 right); it is the one to set beside the paper's Table 1.
 Reference rows computed directly from theta: ``random`` (uniform over vacant locations, in expectation) and
 ``population_mean`` (argmax of the mean train theta).
+
+Two fidelity options (issue 16) change how a model is scored, not the model: ``padding`` makes the windows as
+the model's training windows were made (``ModelConfig.history_padding``), and ``masked=False`` takes the argmax
+over every location, occupied ones included, as the authors' evaluator scores heads without a theta prior.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from .stats import mean_ci
 REGIMES = ("zero_shot", "with_history")
 TEST_SPLITS = ("test", "test_far")
 TABLE_COLUMNS = (
-    "env", "backbone", "head", "split", "regime", "accuracy", "ci_low", "ci_high", "accuracy_choice", "choice_ci_low",
+    "protocol", "env", "backbone", "head", "split", "regime", "accuracy", "ci_low", "ci_high", "accuracy_choice", "choice_ci_low",
     "choice_ci_high", "regret", "people",
 )
 
@@ -57,21 +61,28 @@ def evaluate_policy(
     device: str | torch.device = "cpu",
     *,
     seed: int,
+    padding: str = "left_pad",
+    masked: bool = True,
 ) -> dict[str, torch.Tensor]:
-    """Per-person accuracy and regret (P,) of the greedy action of ``policy``."""
+    """Per-person accuracy and regret (P,) of the greedy action of ``policy``, and those actions (P, N) (windows
+    padded by ``padding``; ``masked=False``: the policy sees every location as vacant, so its argmax may pick an
+    occupied one)."""
     index = decision_indices(split, regime)
     cross = regime == "with_history"
     ties = generator(seed, "zero_shot", "ties")
-    correct, regret, choice = [], [], []
+    correct, regret, choice, actions = [], [], [], []
     for start in range(0, len(index), batch_size):
-        batch = split.windows(index[start : start + batch_size], history, cross_episode=cross)
-        logits = policy(batch.to(device)).cpu()
+        batch = split.windows(index[start : start + batch_size], history, cross, padding)
+        vacant = batch[keys.ACTION_MASK]
+        scored = batch if masked else batch.clone(False).set(keys.ACTION_MASK, torch.ones_like(vacant))
+        logits = policy(scored.to(device)).cpu()
         action = greedy_action(logits, ties)
+        actions.append(action)
         pref, obj, target = batch[keys.PREFERENCE_ID], batch[keys.OBJECT], batch[keys.CORRECTION]
         theta = split.theta[pref]
         rows = torch.arange(len(pref))
         correct.append((action == target).double())
-        choice.append((batch[keys.ACTION_MASK].sum(-1) >= 2).double())
+        choice.append((vacant.sum(-1) >= 2).double())
         regret.append((theta[rows, obj, target] - theta[rows, obj, action]).double())
     n = split.horizon
     correct, choice = torch.cat(correct).view(-1, n), torch.cat(choice).view(-1, n)
@@ -79,6 +90,7 @@ def evaluate_policy(
         "accuracy": correct.mean(1),
         "accuracy_choice": (correct * choice).sum(1) / choice.sum(1).clamp_min(1),
         "regret": torch.cat(regret).view(-1, n).mean(1),
+        "action": torch.cat(actions).view(-1, n),
     }
 
 
@@ -114,16 +126,21 @@ def fixed_theta_policy(theta: torch.Tensor) -> Policy:
 
 
 def zero_shot_rows(
-    policy: Policy, dataset, env: str, model_cfg, seed: int, device="cpu", batch_size: int = 1024
+    policy: Policy, dataset, env: str, model_cfg, seed: int, device="cpu", batch_size: int = 1024,
+    masked: bool = True, protocol: str = "ours",
 ) -> list[dict]:
-    """Table 1 rows of one model: both test splits x both regimes (ties broken by the run's seed)."""
+    """Table 1 rows of one model: both test splits x both regimes (ties broken by the run's seed), its windows
+    padded as it was trained; ``masked=False`` scores the ``no_prior`` head over every location (the authors'
+    scoring of heads without a theta prior; a theta head is scored masked either way, as theirs is)."""
+    masked = masked or model_cfg.head != "no_prior"
     rows = []
     for split in TEST_SPLITS:
         for regime in REGIMES:
             per_person = evaluate_policy(
-                policy, dataset[split], regime, model_cfg.history, batch_size, device=device, seed=seed
+                policy, dataset[split], regime, model_cfg.history, batch_size, device=device, seed=seed,
+                padding=model_cfg.history_padding, masked=masked,
             )
-            rows.append(summary_row(env, model_cfg.backbone, model_cfg.head, split, regime, per_person))
+            rows.append(summary_row(env, model_cfg.backbone, model_cfg.head, split, regime, per_person, protocol))
     return rows
 
 
@@ -138,11 +155,14 @@ def zero_shot_scorer(env: str, model_cfg, seed: int, device="cpu", batch_size: i
     return score
 
 
-def summary_row(env: str, backbone: str, head: str, split: str, regime: str, per_person: dict) -> dict:
+def summary_row(
+    env: str, backbone: str, head: str, split: str, regime: str, per_person: dict, protocol: str = "ours"
+) -> dict:
     """One row of ``zero_shot.csv``: mean accuracy with its 95% CI over people, mean regret."""
     mean, low, high = mean_ci(per_person["accuracy"])
     choice, choice_low, choice_high = mean_ci(per_person["accuracy_choice"])
     return {
+        "protocol": protocol,
         "env": env,
         "backbone": backbone,
         "head": head,

@@ -29,6 +29,7 @@ from torch import nn
 from tensordict.nn import TensorDictModule
 
 from .. import checks, keys
+from ..data.dataset import PADDINGS
 from ..presets import Preset, load_preset
 from .backbones import BACKBONES, make_backbone
 from .heads import HEADS, make_head
@@ -48,9 +49,16 @@ class ModelConfig:
     dropout: float = 0.0  #: embedding/attention/residual dropout (transformer), hidden dropout (mlp); authors 0.1, 0 by default because CPU dropout masks cost more than the small model
     head_dropout: float = 0.25  #: dropout on psi's features before the head (paper: 0.25)
     token_dim: int | None = None  #: width of each phi part (step feature = 3 * token_dim); None = d_model
+    history_padding: str = "left_pad"  #: left_pad (ours: PAD steps; training windows reach into earlier episodes) or first_step (the authors': windows stay in the episode, padded with its first step, whose label they hold at its first decision)
 
     def __post_init__(self):
         self.validate()
+
+    @property
+    def cross_episode(self) -> bool:
+        """Whether the model's training windows reach back into the person's earlier episodes (ours) or stop at
+        the episode's start (the authors' ``get_batch``)."""
+        return self.history_padding == "left_pad"
 
     @property
     def resolved_token_dim(self) -> int:
@@ -68,6 +76,7 @@ class ModelConfig:
         if self.token_dim is not None:
             checks.positive_int(self.token_dim, "token_dim")
         checks.number(self.mlp_ratio, "mlp_ratio", low=0, strict=True)
+        checks.choice(self.history_padding, "history_padding", PADDINGS)
         for name in ("dropout", "head_dropout"):
             checks.number(getattr(self, name), name, low=0.0, high=1.0)
         if self.backbone == "transformer" and self.d_model % self.num_heads:

@@ -11,6 +11,7 @@ from typing import Mapping, Sequence
 from ..agents.methods import METHODS
 from ..training.logger import Loggers
 from . import paper
+from .fidelity import fidelity_markdown, protocol_of, rows_of
 from .figures import adaptation_figures
 from .seeds import INTERVALS, judged, over_seeds
 from .table1 import REFERENCE_ROWS, claims_over_seeds, paper_markdown, table1_markdown
@@ -22,7 +23,7 @@ RESULT_FILES = {
     "compute": "compute.csv", "sweep": "ot_lr_sweep.csv", "population": "evidence_population.csv",
     "alpha": "evidence_linear_alpha.csv",
 }
-ZERO_SHOT_KEY = ("env", "backbone", "head", "split", "regime")
+ZERO_SHOT_KEY = ("protocol", "env", "backbone", "head", "split", "regime")
 ADAPT_KEY = ("env", "split", "setting", "method", "episode")
 SWITCH_KEY = ("env", "split", "method")
 
@@ -30,7 +31,9 @@ SWITCH_KEY = ("env", "split", "method")
 def load_results(out_dir: str | Path) -> dict[str, list[dict]]:
     """Every result table of one seed's folder (missing files give empty tables)."""
     out_dir = Path(out_dir)
-    return {name: read_csv(out_dir / f) if (out_dir / f).is_file() else [] for name, f in RESULT_FILES.items()}
+    tables = {name: read_csv(out_dir / f) if (out_dir / f).is_file() else [] for name, f in RESULT_FILES.items()}
+    tables["zero_shot"] = [{**r, "protocol": protocol_of(r)} for r in tables["zero_shot"]]  # older CSVs: ours
+    return tables
 
 
 def _acc(rows, env, split, setting, method, episode):
@@ -227,14 +230,15 @@ def write_report(
     seeds = list(per_seed)
     several = len(seeds) > 1
     table = lambda name: {s: per_seed[s][name] for s in seeds}  # noqa: E731
-    zero_shot = over_seeds(table("zero_shot"), ZERO_SHOT_KEY, {m: INTERVALS[m] for m in INTERVALS} | {"regret": None})
+    every_protocol = over_seeds(table("zero_shot"), ZERO_SHOT_KEY, {m: INTERVALS[m] for m in INTERVALS} | {"regret": None})
+    zero_shot = rows_of(every_protocol)
     adaptation = over_seeds(table("adaptation"), ADAPT_KEY, dict(INTERVALS))
     switch = over_seeds(table("switch"), SWITCH_KEY, {c: None for c in ("before_switch", "after_switch", "drop", "final",
                                                                         "recovery", "same_mode_share")})
     compute = per_seed[seeds[0]]["compute"]
     interval = "95% CI over seeds" if several else "95% CI over people"
     if several:
-        write_csv(out_dir / "zero_shot_seeds.csv", zero_shot, list(zero_shot[0]) if zero_shot else [])
+        write_csv(out_dir / "zero_shot_seeds.csv", every_protocol, list(every_protocol[0]) if every_protocol else [])
         write_csv(out_dir / "adaptation_seeds.csv", adaptation, list(adaptation[0]) if adaptation else [])
         write_csv(out_dir / "adaptation_switch_seeds.csv", switch, list(switch[0]) if switch else [])
     settings = [s for s in ("stationary", "nonstationary") if any(r["setting"] == s for r in adaptation)]
@@ -252,7 +256,10 @@ def write_report(
     parts += [f"All decisions (`accuracy`), test people, first episode [{interval}]:", "",
               table1_markdown(zero_shot, "test", "zero_shot"), "", "Far-mode people (`test_far`), first episode:", "",
               table1_markdown(zero_shot, "test_far", "zero_shot"), ""]
-    parts += ["### Claims", "", claims_over_seeds({s: per_seed[s]["zero_shot"] for s in seeds}), ""]
+    parts += ["### Claims", "", claims_over_seeds({s: rows_of(per_seed[s]["zero_shot"]) for s in seeds}), ""]
+    fidelity = fidelity_markdown(every_protocol)
+    if fidelity:
+        parts += ["### Table 1 under the authors' protocol (issue 16)", "", fidelity, ""]
     parts += ["## Online adaptation (Figs 3–4)", "",
               f"Episodes 1–20 after the warm-up episode(s) (the CSVs keep them as episode ≤ 0); accuracy over all "
               f"decisions, as the paper's curves; bands: {interval}. BLR-HAC is the paper's warm-start schedule (ψ "

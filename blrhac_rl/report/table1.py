@@ -7,6 +7,7 @@ from typing import Sequence
 from ..modules.backbones import BACKBONES
 from ..modules.heads import HEADS
 from . import paper
+from .fidelity import fidelity_markdown, rows_of
 from .seeds import judged
 from .tables import markdown_table
 
@@ -145,6 +146,7 @@ def claims_markdown(claims) -> str:
 
 def zero_shot_markdown(rows: Sequence[dict]) -> str:
     """``zero_shot.md``: the three views of Table 1 and the paper's claims checked on it."""
+    every_protocol, rows = rows, rows_of(rows)
     parts = ["# Zero-shot coordination (Table 1)", ""]
     for split, regime, title in [
         ("test", "zero_shot", "Test people, first episode (zero-shot)"),
@@ -153,4 +155,7 @@ def zero_shot_markdown(rows: Sequence[dict]) -> str:
     ]:
         parts += [f"## {title}", "", "Accuracy [95% CI over people].", "", table1_markdown(rows, split, regime), ""]
     parts += ["## The paper's claims, checked on the test split (zero-shot)", "", claims_markdown(table1_claims(rows)), ""]
+    fidelity = fidelity_markdown(every_protocol)
+    if fidelity:
+        parts += ["## Under the authors' protocol and each of its options (issue 16)", "", fidelity, ""]
     return "\n".join(parts)

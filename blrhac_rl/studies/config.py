@@ -13,6 +13,7 @@ from ..evaluation.zero_shot import TEST_SPLITS
 from ..modules.backbones import BACKBONES
 from ..modules.heads import HEADS
 from ..training.config import ExperimentConfig, LoggerConfig
+from .protocols import expand_protocol
 
 #: The split on which settings are chosen (the Online Transformer's lr, a sweep's best per method): never a test split.
 SWEEP_SPLIT = "eval"
@@ -72,6 +73,7 @@ class ZeroShotConfig(ExperimentConfig):
     out_dir: str = "results/zero_shot-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables
     backbones: list[str] = field(default_factory=BACKBONES.names)  #: psi backbones of the table (registry order)
     heads: list[str] = field(default_factory=HEADS.names)  #: heads of the table (registry order)
+    protocol: str = "ours"  #: how Table 1 trains and scores: ours, authors (their code's options), one option alone (authors_<option>), or both (all of them; studies.protocols)
 
     def __post_init__(self):
         super().__post_init__()
@@ -79,6 +81,7 @@ class ZeroShotConfig(ExperimentConfig):
             BACKBONES.check(name, "backbones")
         for name in self.heads:
             HEADS.check(name, "heads")
+        self.protocols = expand_protocol(self.protocol)
 
 
 @dataclass

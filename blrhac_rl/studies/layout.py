@@ -35,8 +35,11 @@ def data_dir(out_dir: str | Path, env: str) -> Path:
     return env_dir(out_dir, env) / "data"
 
 
-def model_dir(out_dir: str | Path, env: str, backbone: str, head: str) -> Path:
-    return env_dir(out_dir, env) / "models" / checkpoint_key(backbone, head)
+def model_dir(out_dir: str | Path, env: str, backbone: str, head: str, padding: str = "left_pad") -> Path:
+    """``models/<backbone>-<head>``; a model trained on the authors' windows (``padding=first_step``, issue 16)
+    is another model: ``models/<backbone>-<head>-first_step``."""
+    suffix = "" if padding == "left_pad" else f"-{padding}"
+    return env_dir(out_dir, env) / "models" / (checkpoint_key(backbone, head) + suffix)
 
 
 def best_checkpoint(out_dir: str | Path, env: str, backbone: str, head: str) -> Path:

@@ -207,16 +207,18 @@ def train_step(
 
 @torch.no_grad()
 def evaluate(
-    model, split: SplitData, index: torch.Tensor, history: int, device, batch_size: int = 1024, where: World = World()
+    model, split: SplitData, index: torch.Tensor, history: int, device, batch_size: int = 1024, where: World = World(),
+    padding: str = "left_pad",
 ) -> float:
-    """Accuracy of the greedy (argmax) decision on fixed windows of ``split``, in chunks of ``batch_size``; the
+    """Accuracy of the greedy (argmax) decision on fixed windows of ``split``, in chunks of ``batch_size``, the
+    windows made as the model's training windows are (``padding``: ``ModelConfig.history_padding``); the
     model's mode is restored. Under DDP each rank scores every N-th window and the counts are summed."""
     was_training = model.training
     model.eval()
     mine = index[where.rank :: where.world_size]
     correct = torch.zeros((), dtype=torch.long, device=device)
     for start in range(0, len(mine), batch_size):
-        batch = split.windows(mine[start : start + batch_size], history, cross_episode=True).to(device)
+        batch = split.windows(mine[start : start + batch_size], history, padding == "left_pad", padding).to(device)
         logits = model(batch)[keys.LOGITS]
         correct += (logits.argmax(-1) == batch[keys.CORRECTION]).sum()
     model.train(was_training)
@@ -308,8 +310,8 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
     k, patience = cfg.model.history, cfg.train.patience
     dataset = make_dataset(cfg, cfg.data_dir, preset, where)
     buffer = make_replay_buffer(
-        dataset["train"], cfg.optim.batch_size, k, cfg.seed, rank=where.rank, world_size=where.world_size,
-        device=data_device(dataset["train"], device, cfg.train),
+        dataset["train"], cfg.optim.batch_size, k, cfg.seed, cfg.model.cross_episode, where.rank, where.world_size,
+        data_device(dataset["train"], device, cfg.train), cfg.model.history_padding,
     )
     eval_split, eval_index = dataset["eval"], eval_indices(dataset["eval"], cfg)
     model = make_model(cfg, preset, device)
@@ -346,7 +348,7 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
             logged_at = (now, state.step)
             logger.log_metrics({"train/loss": loss, "train/accuracy": accuracy, "time/samples_per_s": rate}, state.step)
         if state.step % cfg.train.eval_interval == 0 or state.step == cfg.train.max_steps:
-            accuracy = evaluate(model, eval_split, eval_index, k, device, cfg.train.eval_batch, where)
+            accuracy = evaluate(model, eval_split, eval_index, k, device, cfg.train.eval_batch, where, cfg.model.history_padding)
             improved = state.record(accuracy)
             now = time.perf_counter() - start
             logger.log_metrics({"eval/accuracy": accuracy, "eval/best_accuracy": state.best, "time/train_s": now}, state.step)

@@ -1,0 +1,98 @@
+"""Table 1 under ours and the authors' protocol, and each of their options alone (issue 16): where each gap to
+the paper comes from.
+
+Rows carry a ``protocol`` column (``studies.protocols``); a CSV written before it existed is ours throughout.
+For every cell the paper reports, the table gives the paper's number, ours under every protocol (the paper's
+metric, ``accuracy_choice``, with its CI) and a plain verdict: whether the paper lies within the CI of ours or of
+the authors' protocol, and which single option moves ours the most.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from . import paper
+from .tables import markdown_table
+
+OURS = "ours"
+AUTHORS = "authors"
+
+
+def protocol_of(row: dict) -> str:
+    return row.get("protocol") or OURS
+
+
+def rows_of(rows: Sequence[dict], protocol: str = OURS) -> list[dict]:
+    """The rows of one protocol (older CSVs without the column are ours)."""
+    return [r for r in rows if protocol_of(r) == protocol]
+
+
+def protocols_in(rows: Sequence[dict]) -> list[str]:
+    return list(dict.fromkeys(protocol_of(r) for r in rows))
+
+
+def _cell(rows, protocol, env, backbone, head, split, regime):
+    for r in rows:
+        if (protocol_of(r), r["env"], r["backbone"], r["head"], r["split"], r["regime"]) == (
+            protocol, env, backbone, head, split, regime
+        ):
+            return float(r["accuracy_choice"]), float(r["choice_ci_low"]), float(r["choice_ci_high"])
+    return None
+
+
+def _within(value: float, cell) -> bool:
+    return cell is not None and cell[1] <= value <= cell[2]
+
+
+def attribution(rows: Sequence[dict], split: str = "test", regime: str = "zero_shot") -> list[dict]:
+    """One dict per (env, backbone, head) the paper reports and ours has: the paper, each protocol's
+    (mean, low, high), the verdict and the option that moves ours the most."""
+    protocols = protocols_in(rows)
+    options = [p for p in protocols if p not in (OURS, AUTHORS)]
+    cells = list(dict.fromkeys((r["env"], r["backbone"], r["head"]) for r in rows if r["head"] != "-"))
+    out = []
+    for env, backbone, head in cells:
+        theirs = paper.table1(env, backbone, head)
+        ours = _cell(rows, OURS, env, backbone, head, split, regime)
+        if theirs is None or ours is None:
+            continue
+        by_protocol = {p: _cell(rows, p, env, backbone, head, split, regime) for p in protocols}
+        authors = by_protocol.get(AUTHORS)
+        if _within(theirs, ours):
+            verdict = "the paper is within ours' CI"
+        elif _within(theirs, authors):
+            verdict = "the paper is within the CI of ours with the authors' protocol"
+        else:
+            verdict = "the paper is within neither CI"
+        moves = {p: by_protocol[p][0] - ours[0] for p in options if by_protocol.get(p) is not None}
+        largest = max(moves, key=lambda p: abs(moves[p])) if moves else None
+        out.append({
+            "env": env, "backbone": backbone, "head": head, "paper": theirs, "cells": by_protocol,
+            "verdict": verdict, "largest": largest, "moves": moves,
+        })
+    return out
+
+
+def fidelity_markdown(rows: Sequence[dict], split: str = "test", regime: str = "zero_shot") -> str:
+    """The table and one line per cell (empty when the rows hold ours only)."""
+    protocols = protocols_in(rows)
+    if protocols == [OURS]:
+        return ""
+    found = attribution(rows, split, regime)
+    header = ["env", "model", "paper", *protocols, "verdict", "largest single option"]
+    body = []
+    for a in found:
+        cells = [
+            "—" if a["cells"].get(p) is None else f"{a['cells'][p][0]:.3f} [{a['cells'][p][1]:.3f}, {a['cells'][p][2]:.3f}]"
+            for p in protocols
+        ]
+        largest = "—" if a["largest"] is None else f"{a['largest']} ({a['moves'][a['largest']]:+.3f})"
+        body.append([a["env"], f"{a['backbone']}/{a['head']}", f"{a['paper']:.3f}", *cells, a["verdict"], largest])
+    lines = [
+        f"`accuracy_choice` on `{split}`, `{regime}` (the paper's metric), mean [95% CI]; one column per protocol "
+        "(`ours`, `authors` = every option of theirs, `authors_<option>` = that option alone on top of ours). "
+        "\"largest single option\": the option that moves ours the most, and by how much.",
+        "",
+        markdown_table(header, body),
+    ]
+    return "\n".join(lines)
