@@ -58,7 +58,20 @@ def result_fields(cfg) -> dict[str, Any]:
     if fields.get("seeds") is not None:
         fields = {k: v for k, v in fields.items() if k not in ("seed", "seeds")}
         fields["layout"] = "one folder per seed"
-    return json.loads(json.dumps({k: _plain(v) for k, v in fields.items()}, default=str))
+    recorded = json.loads(json.dumps({k: _plain(v) for k, v in fields.items()}, default=str))
+    for path, default in LATER_FIELDS.items():
+        *parents, name = path
+        node = recorded
+        for parent in parents:
+            node = node.get(parent, {}) if isinstance(node, dict) else {}
+        if isinstance(node, dict) and node.get(name, default) == default:
+            node.pop(name, None)
+    return recorded
+
+
+#: Result fields added after out_dirs were first recorded, by path: left out of config.json at their default, so
+#: an out_dir made before them (which had that default implicitly) still holds this config's results.
+LATER_FIELDS = {("protocol",): "ours", ("model", "history_padding"): "left_pad"}
 
 
 def _plain(value):

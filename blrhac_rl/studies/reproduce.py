@@ -22,6 +22,7 @@ from . import layout
 from .adaptation_study import run_adaptation_study
 from .config import AdaptConfig, ReproduceConfig
 from .evidence import ALPHA_COLUMNS, POPULATION_COLUMNS, linear_alpha_rows, population_rows
+from .protocols import PROTOCOLS
 from .table1 import run_zero_shot_study
 
 #: Where a reproduction records how long its stages took (``timing.Stopwatch``).
@@ -68,12 +69,15 @@ def reproduce_seed(cfg: ReproduceConfig) -> "Stopwatch":
             write_csv(out_dir / "evidence_population.csv", populations, POPULATION_COLUMNS)
             write_csv(out_dir / "evidence_linear_alpha.csv", alphas, ALPHA_COLUMNS)
     pretraining = {}
+    paddings = dict.fromkeys(PROTOCOLS[name].history_padding for name in cfg.protocols)
     for preset in cfg.presets:
         for backbone in cfg.backbones:
             for head in cfg.heads:
-                metrics = layout.model_dir(out_dir, preset.name, backbone, head) / "metrics.json"
-                if metrics.is_file():
-                    pretraining[f"{preset.name}/{backbone}-{head}"] = round(json.loads(metrics.read_text())["train_seconds"], 2)
+                for padding in paddings:
+                    folder = layout.model_dir(out_dir, preset.name, backbone, head, padding)
+                    if (folder / "metrics.json").is_file():
+                        seconds = json.loads((folder / "metrics.json").read_text())["train_seconds"]
+                        pretraining[f"{preset.name}/{folder.name}"] = round(seconds, 2)
     clock.extra.update(pretraining=pretraining, jobs=jobs)
     return clock
 
