@@ -16,7 +16,7 @@ import torch
 
 from . import checks
 from .errors import ConfigError
-from .modules.model import ModelConfig, PreferenceModel, config_from_dict, make_model
+from .modules.model import LATER_FIELDS, ModelConfig, PreferenceModel, config_from_dict, make_model
 from .presets import Preset
 
 FORMAT_VERSION = 2
@@ -29,12 +29,13 @@ class CheckpointError(ConfigError):
 def model_signature(preset: Preset, model_cfg: ModelConfig) -> dict[str, Any]:
     """What a checkpoint records so that it is only ever loaded into the same preset and architecture.
 
-    ``history_padding`` is recorded only when it is the authors' (``first_step``), so the signature of every
-    model trained before the option existed, all of them ``left_pad``, is unchanged and their checkpoints load.
+    The fields added later (:data:`~blrhac_rl.modules.model.LATER_FIELDS`) are recorded only when they differ
+    from the value every earlier model had, so earlier checkpoints keep their signature and load.
     """
     model = dataclasses.asdict(model_cfg)
-    if model["history_padding"] == "left_pad":
-        del model["history_padding"]
+    for name, default in LATER_FIELDS.items():
+        if model[name] == default:
+            del model[name]
     return {
         "preset": preset.name,
         "num_objects": preset.num_objects,

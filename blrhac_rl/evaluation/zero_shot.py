@@ -13,9 +13,9 @@ right); it is the one to set beside the paper's Table 1.
 Reference rows computed directly from theta: ``random`` (uniform over vacant locations, in expectation) and
 ``population_mean`` (argmax of the mean train theta).
 
-Two fidelity options (issue 16) change how a model is scored, not the model: ``padding`` makes the windows as
-the model's training windows were made (``ModelConfig.history_padding``), and ``masked=False`` takes the argmax
-over every location, occupied ones included, as the authors' evaluator scores heads without a theta prior.
+A model is scored on windows made as its training windows were (``ModelConfig.history_padding``: ours, or the
+authors' first-step padding of issue 16); a ``no_prior`` head trained without the vacancy mask
+(``mask_occupied=False``, the authors') is scored by its argmax over every location, as it was trained.
 """
 
 from __future__ import annotations
@@ -62,27 +62,23 @@ def evaluate_policy(
     *,
     seed: int,
     padding: str = "left_pad",
-    masked: bool = True,
 ) -> dict[str, torch.Tensor]:
     """Per-person accuracy and regret (P,) of the greedy action of ``policy``, and those actions (P, N) (windows
-    padded by ``padding``; ``masked=False``: the policy sees every location as vacant, so its argmax may pick an
-    occupied one)."""
+    padded by ``padding``)."""
     index = decision_indices(split, regime)
     cross = regime == "with_history"
     ties = generator(seed, "zero_shot", "ties")
     correct, regret, choice, actions = [], [], [], []
     for start in range(0, len(index), batch_size):
         batch = split.windows(index[start : start + batch_size], history, cross, padding)
-        vacant = batch[keys.ACTION_MASK]
-        scored = batch if masked else batch.clone(False).set(keys.ACTION_MASK, torch.ones_like(vacant))
-        logits = policy(scored.to(device)).cpu()
+        logits = policy(batch.to(device)).cpu()
         action = greedy_action(logits, ties)
         actions.append(action)
         pref, obj, target = batch[keys.PREFERENCE_ID], batch[keys.OBJECT], batch[keys.CORRECTION]
         theta = split.theta[pref]
         rows = torch.arange(len(pref))
         correct.append((action == target).double())
-        choice.append((vacant.sum(-1) >= 2).double())
+        choice.append((batch[keys.ACTION_MASK].sum(-1) >= 2).double())
         regret.append((theta[rows, obj, target] - theta[rows, obj, action]).double())
     n = split.horizon
     correct, choice = torch.cat(correct).view(-1, n), torch.cat(choice).view(-1, n)
@@ -127,18 +123,16 @@ def fixed_theta_policy(theta: torch.Tensor) -> Policy:
 
 def zero_shot_rows(
     policy: Policy, dataset, env: str, model_cfg, seed: int, device="cpu", batch_size: int = 1024,
-    masked: bool = True, protocol: str = "ours",
+    protocol: str = "ours",
 ) -> list[dict]:
     """Table 1 rows of one model: both test splits x both regimes (ties broken by the run's seed), its windows
-    padded as it was trained; ``masked=False`` scores the ``no_prior`` head over every location (the authors'
-    scoring of heads without a theta prior; a theta head is scored masked either way, as theirs is)."""
-    masked = masked or model_cfg.head != "no_prior"
+    padded as it was trained."""
     rows = []
     for split in TEST_SPLITS:
         for regime in REGIMES:
             per_person = evaluate_policy(
                 policy, dataset[split], regime, model_cfg.history, batch_size, device=device, seed=seed,
-                padding=model_cfg.history_padding, masked=masked,
+                padding=model_cfg.history_padding,
             )
             rows.append(summary_row(env, model_cfg.backbone, model_cfg.head, split, regime, per_person, protocol))
     return rows

@@ -4,7 +4,8 @@
   theta-policy's, ``theta_hat[a_h, :]`` with occupied locations at -inf
   (:func:`~blrhac_rl.modules.bilinear.bilinear_logits`). theta_hat is what online adaptation starts from.
 * ``no_prior`` (baseline): an MLP maps ``[features, phi_s(s), phi_h(a_h)]`` of the current decision straight to
-  L location logits, occupied locations at -inf. No theta_hat.
+  L location logits, occupied locations at -inf (``mask_occupied=False``: not masked, in training and scoring,
+  as the authors' head, whose softmax spans every token). No theta_hat.
 
 Every head has ``forward(features, current, obj, action_mask) -> (logits, theta_hat or None)`` where
 ``current`` = ``StepEmbedding.current(...)`` (B, 2 * token_dim); build one by name with :func:`make_head`.
@@ -29,9 +30,11 @@ class NoPriorHead(nn.Module):
     produces_theta = False
 
     def __init__(
-        self, in_dim: int, current_dim: int, num_objects: int, num_locations: int, dropout: float, hidden: int, **_
+        self, in_dim: int, current_dim: int, num_objects: int, num_locations: int, dropout: float, hidden: int,
+        mask_occupied: bool = True, **_
     ):
         super().__init__()
+        self.mask_occupied = mask_occupied
         self.mlp = nn.Sequential(
             nn.Dropout(dropout),
             nn.Linear(in_dim + current_dim, hidden),
@@ -41,7 +44,7 @@ class NoPriorHead(nn.Module):
 
     def forward(self, features, current, obj, action_mask):
         logits = self.mlp(torch.cat([features, current], dim=-1))
-        return logits.masked_fill(~action_mask, -torch.inf), None
+        return (logits.masked_fill(~action_mask, -torch.inf) if self.mask_occupied else logits), None
 
 
 @HEADS.register("prior")
@@ -69,6 +72,7 @@ def make_head(
     num_locations: int,
     dropout: float = 0.0,
     hidden: int | None = None,
+    mask_occupied: bool = True,
 ) -> nn.Module:
     """The head registered as ``name`` (see :data:`HEADS`); ``hidden`` defaults to ``in_dim``."""
     return HEADS[name](
@@ -78,4 +82,5 @@ def make_head(
         num_locations=num_locations,
         dropout=dropout,
         hidden=hidden or in_dim,
+        mask_occupied=mask_occupied,
     )

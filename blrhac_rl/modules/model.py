@@ -50,9 +50,17 @@ class ModelConfig:
     head_dropout: float = 0.25  #: dropout on psi's features before the head (paper: 0.25)
     token_dim: int | None = None  #: width of each phi part (step feature = 3 * token_dim); None = d_model
     history_padding: str = "left_pad"  #: left_pad (ours: PAD steps; training windows reach into earlier episodes) or first_step (the authors': windows stay in the episode, padded with its first step, whose label they hold at its first decision)
+    mask_occupied: bool = True  #: no_prior head: occupied locations at -inf in training and scoring (ours); false: the authors' head, whose softmax and argmax span every location
 
     def __post_init__(self):
         self.validate()
+
+    @property
+    def variant(self) -> str:
+        """The fidelity fields that differ from ours, joined (``first_step``, ``unmasked``, both; "" for ours):
+        the suffix of the model's folder in a study."""
+        parts = [self.history_padding] if self.history_padding != "left_pad" else []
+        return "-".join(parts + ([] if self.mask_occupied else ["unmasked"]))
 
     @property
     def cross_episode(self) -> bool:
@@ -77,6 +85,13 @@ class ModelConfig:
             checks.positive_int(self.token_dim, "token_dim")
         checks.number(self.mlp_ratio, "mlp_ratio", low=0, strict=True)
         checks.choice(self.history_padding, "history_padding", PADDINGS)
+        if not isinstance(self.mask_occupied, bool):
+            raise ValueError(f"mask_occupied: expected true or false, got {self.mask_occupied!r}")
+        if not self.mask_occupied and self.head != "no_prior":
+            raise ValueError(
+                f"mask_occupied: false applies to the no_prior head only; the {self.head} head's bilinear policy "
+                "always masks occupied locations"
+            )
         for name in ("dropout", "head_dropout"):
             checks.number(getattr(self, name), name, low=0.0, high=1.0)
         if self.backbone == "transformer" and self.d_model % self.num_heads:
@@ -85,6 +100,10 @@ class ModelConfig:
             )
         return self
 
+
+#: Model fields added after checkpoints were first signed, with the value every earlier model had: a signature
+#: (and a study's config.json) leaves them out at that value, so earlier checkpoints and out_dirs still match.
+LATER_FIELDS = {"history_padding": "left_pad", "mask_occupied": True}
 
 #: The paper's (authors') configuration: causal transformer, theta prior, 10 layers of width 256, 2 heads.
 AUTHORS = ModelConfig(
@@ -156,6 +175,7 @@ class PreferenceNet(nn.Module):
             num_locations=num_locations,
             dropout=cfg.head_dropout,
             hidden=cfg.d_model,
+            mask_occupied=cfg.mask_occupied,
         )
 
     def forward(

@@ -82,6 +82,11 @@ class ZeroShotConfig(ExperimentConfig):
         for name in self.heads:
             HEADS.check(name, "heads")
         self.protocols = expand_protocol(self.protocol)
+        if self.model.variant:
+            raise ValueError(
+                f"model.history_padding / model.mask_occupied: a study sets them per protocol ({self.model.variant!r} "
+                "given); use protocol=authors, authors_history_padding or authors_bc_mask instead"
+            )
 
 
 @dataclass

@@ -22,6 +22,7 @@ from .. import checks
 from ..agents.methods import checkpoint_key
 from ..errors import OutDirError
 from ..locks import check_out_dir
+from ..modules.model import LATER_FIELDS as LATER_MODEL_FIELDS
 
 #: Config fields that do not change results; an out_dir may be reused with other values of these.
 NON_RESULT_FIELDS = ("out_dir", "device", "progress", "workers", "threads", "logger", "hydra", "defaults")
@@ -35,11 +36,10 @@ def data_dir(out_dir: str | Path, env: str) -> Path:
     return env_dir(out_dir, env) / "data"
 
 
-def model_dir(out_dir: str | Path, env: str, backbone: str, head: str, padding: str = "left_pad") -> Path:
-    """``models/<backbone>-<head>``; a model trained on the authors' windows (``padding=first_step``, issue 16)
-    is another model: ``models/<backbone>-<head>-first_step``."""
-    suffix = "" if padding == "left_pad" else f"-{padding}"
-    return env_dir(out_dir, env) / "models" / (checkpoint_key(backbone, head) + suffix)
+def model_dir(out_dir: str | Path, env: str, backbone: str, head: str, variant: str = "") -> Path:
+    """``models/<backbone>-<head>``; a model with one of the authors' options (``ModelConfig.variant``, issue
+    16) is another model: ``models/<backbone>-<head>-<variant>``, e.g. ``transformer-prior-first_step``."""
+    return env_dir(out_dir, env) / "models" / (checkpoint_key(backbone, head) + (f"-{variant}" if variant else ""))
 
 
 def best_checkpoint(out_dir: str | Path, env: str, backbone: str, head: str) -> Path:
@@ -71,7 +71,7 @@ def result_fields(cfg) -> dict[str, Any]:
 
 #: Result fields added after out_dirs were first recorded, by path: left out of config.json at their default, so
 #: an out_dir made before them (which had that default implicitly) still holds this config's results.
-LATER_FIELDS = {("protocol",): "ours", ("model", "history_padding"): "left_pad"}
+LATER_FIELDS = {("protocol",): "ours", **{("model", name): value for name, value in LATER_MODEL_FIELDS.items()}}
 
 
 def _plain(value):

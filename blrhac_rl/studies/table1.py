@@ -7,12 +7,11 @@ import json
 from pathlib import Path
 from typing import Any
 
-from .. import keys
-from ..checkpoint import load_checkpoint, load_model, model_signature
+from ..checkpoint import load_checkpoint, model_signature
 from ..data import Dataset
 from ..errors import OutDirError
-from ..evaluation.zero_shot import REGIMES, TABLE_COLUMNS, TEST_SPLITS, evaluate_policy, fixed_theta_policy, random_reference, summary_row, zero_shot_rows, zero_shot_scorer
-from ..parallel import intra_op_threads, resolve_workers, run_jobs
+from ..evaluation.zero_shot import REGIMES, TABLE_COLUMNS, TEST_SPLITS, evaluate_policy, fixed_theta_policy, random_reference, summary_row, zero_shot_scorer
+from ..parallel import resolve_workers, run_jobs
 from ..modules.backbones import BACKBONES
 from ..population import make_population
 from ..presets import Preset
@@ -23,21 +22,20 @@ from ..training.logger import Loggers
 from ..training.pretrain import make_dataset, pretrain
 from . import layout
 from .config import ZeroShotConfig
-from .protocols import PROTOCOLS
+from .protocols import PROTOCOLS, ProtocolOptions
 
 
 def pretrain_config(
-    cfg: ExperimentConfig, preset: Preset, backbone: str, head: str, padding: str | None = None
+    cfg: ExperimentConfig, preset: Preset, backbone: str, head: str, options: ProtocolOptions = ProtocolOptions()
 ) -> PretrainConfig:
-    """The pretraining run of one backbone x head inside a study's out_dir (see :mod:`.layout`), on windows
-    padded by ``padding`` (default: the config's ``model.history_padding``)."""
+    """The pretraining run of one backbone x head inside a study's out_dir (see :mod:`.layout`), its model
+    under the protocol ``options`` (ours by default)."""
     shared = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(ExperimentConfig)}
-    padding = padding or cfg.model.history_padding
-    model = dataclasses.replace(cfg.model, backbone=backbone, head=head, history_padding=padding)
+    model = options.model(dataclasses.replace(cfg.model, backbone=backbone, head=head))
     return PretrainConfig(
         **{**shared, "env": preset, "model": model},
         data_dir=str(layout.data_dir(cfg.out_dir, preset.name)),
-        out_dir=str(layout.model_dir(cfg.out_dir, preset.name, backbone, head, padding)),
+        out_dir=str(layout.model_dir(cfg.out_dir, preset.name, backbone, head, model.variant)),
     )
 
 
@@ -81,40 +79,29 @@ def reference_rows(preset: Preset, dataset: Dataset, seed: int, history: int) ->
     return rows
 
 
-def protocol_rows(cfg: ZeroShotConfig, name: str, run: PretrainConfig, metrics: dict, dataset: Dataset) -> list[dict]:
-    """One model's Table 1 rows under protocol ``name``: those its pretraining scored, or, where the protocol
-    scores it otherwise (unmasked), its best checkpoint scored again."""
-    options = PROTOCOLS[name]
-    if options.masked or run.model.head != "no_prior":
-        return [{**row, "protocol": name} for row in metrics["zero_shot"]]
-    model = load_model(Path(run.out_dir) / "best.pt", run.preset, run.model, cfg.torch_device)
-    return zero_shot_rows(
-        lambda b: model(b)[keys.LOGITS], dataset, run.preset.name, run.model, cfg.seed, cfg.torch_device,
-        cfg.train.eval_batch, masked=False, protocol=name,
-    )
+def study_runs(cfg: ZeroShotConfig) -> dict[str, list[PretrainConfig]]:
+    """Every protocol's pretraining runs (per env, backbone and head), by protocol name; protocols that need the
+    same model share its run (the same out_dir)."""
+    return {
+        name: [pretrain_config(cfg, p, b, h, PROTOCOLS[name]) for p in cfg.presets for b in cfg.backbones for h in cfg.heads]
+        for name in cfg.protocols
+    }
 
 
 def run_zero_shot_study(cfg: ZeroShotConfig) -> list[dict]:
-    """Train (or reuse) every backbone x head per env, for each padding the protocols need; write
-    zero_shot.csv and zero_shot.md into ``cfg.out_dir``, one block of rows per protocol (``protocol`` column)."""
+    """Train (or reuse) every backbone x head per env, as every protocol needs it; write zero_shot.csv and
+    zero_shot.md into ``cfg.out_dir``, one block of rows per protocol (``protocol`` column)."""
     out_dir = Path(cfg.out_dir)
     datasets = {preset.name: make_dataset(cfg, layout.data_dir(out_dir, preset.name), preset) for preset in cfg.presets}
-    paddings = list(dict.fromkeys(PROTOCOLS[name].history_padding for name in cfg.protocols))
-    runs = [
-        pretrain_config(cfg, p, backbone, head, padding)
-        for padding in paddings for p in cfg.presets for backbone in cfg.backbones for head in cfg.heads
-    ]
-    metrics = pretrain_all(cfg, runs)
-    references = {p.name: reference_rows(p, datasets[p.name], cfg.seed, cfg.model.history) for p in cfg.presets}
+    by_protocol = study_runs(cfg)
+    runs = list({run.out_dir: run for runs_ in by_protocol.values() for run in runs_}.values())
+    metrics = dict(zip((run.out_dir for run in runs), pretrain_all(cfg, runs)))
     rows = []
-    with intra_op_threads(cfg.job_threads):
-        for name in cfg.protocols:
-            padding = PROTOCOLS[name].history_padding
-            for preset in cfg.presets:
-                for run, m in zip(runs, metrics):
-                    if run.preset.name == preset.name and run.model.history_padding == padding:
-                        rows += protocol_rows(cfg, name, run, m, datasets[preset.name])
-                rows += [{**row, "protocol": name} for row in references[preset.name]]
+    for name, runs_ in by_protocol.items():
+        for preset in cfg.presets:
+            rows += [{**row, "protocol": name} for run in runs_ if run.preset.name == preset.name for row in metrics[run.out_dir]["zero_shot"]]
+            references = reference_rows(preset, datasets[preset.name], cfg.seed, cfg.model.history)
+            rows += [{**row, "protocol": name} for row in references]
     write_csv(out_dir / "zero_shot.csv", rows, TABLE_COLUMNS)
     write_text(out_dir / "zero_shot.md", zero_shot_markdown(rows))
     loggers = Loggers(cfg.logger, out_dir, f"zero-shot-{'-'.join(p.name for p in cfg.presets)}-seed{cfg.seed}")

@@ -4,8 +4,8 @@ The reference is written from the description of their evaluator (``evaluators.p
 check state it), not from their code and not from ours: one person, one decision at a time, the K - 1 previous
 steps of decision i are the episode's steps ``max(i - lag, 0)`` for lag = K - 1 .. 1 with their corrections
 (so at i = 0 every previous step is step 0 itself, its correction the label), the current step's correction
-unknown, no step of an earlier episode. A ``prior`` head is scored by the argmax over vacant locations, a
-``no_prior`` head under ``bc_scoring=unmasked`` by the argmax over every location. ``pytest -k
+unknown, no step of an earlier episode. A ``prior`` head is scored by the argmax over vacant locations, the
+authors' ``no_prior`` head (``mask_occupied=False``) by the argmax over every location. ``pytest -k
 reference_evaluator`` runs these tests.
 """
 
@@ -63,14 +63,14 @@ def reference_decisions(model, split, masked: bool) -> torch.Tensor:
 @pytest.mark.parametrize("head", ["prior", "no_prior"])
 def test_reference_evaluator_equals_the_fast_one_under_the_authors_protocol(dataset, backbone, head):
     torch.manual_seed(0)
-    cfg = ModelConfig(backbone=backbone, head=head, history=K, d_model=16, num_layers=1, num_heads=2,
-                      head_dropout=0.0, history_padding="first_step")
-    model = make_model(dataset.preset, cfg).eval()
     masked = head == "prior"  # the authors score a theta head over vacant locations, a no-prior head over all
+    cfg = ModelConfig(backbone=backbone, head=head, history=K, d_model=16, num_layers=1, num_heads=2,
+                      head_dropout=0.0, history_padding="first_step", mask_occupied=masked)
+    model = make_model(dataset.preset, cfg).eval()
     split = dataset["test"]
     with torch.no_grad():
         fast = evaluate_policy(lambda b: model(b)[keys.LOGITS], split, "zero_shot", K, batch_size=7, seed=0,
-                               padding="first_step", masked=masked)
+                               padding="first_step")
         slow = reference_decisions(model, split, masked)
     assert torch.equal(fast["action"], slow)
     correct = (slow == split.transitions[:, 0][keys.CORRECTION].long()).double().mean(1)

@@ -4,7 +4,10 @@ import pytest
 import torch
 
 from blrhac_rl.modules.bilinear import bilinear_logits
+from blrhac_rl.checkpoint import model_signature
 from blrhac_rl.modules.heads import HEADS, make_head
+from blrhac_rl.modules.model import ModelConfig
+from blrhac_rl.presets import load_preset
 
 B, H, C, O, L = 7, 10, 6, 12, 8
 
@@ -50,6 +53,31 @@ def test_no_prior_head_masks_and_uses_the_current_step():
     assert theta is None and logits.shape == (B, L)
     assert torch.isneginf(logits[~mask]).all() and torch.isfinite(logits[mask]).all()
     assert not torch.allclose(head(feats, current + 1, obj, mask)[0][mask], logits[mask])
+
+
+def test_the_authors_no_prior_head_is_the_same_mlp_without_the_mask():
+    """mask_occupied=False (issue 16): the same logits at vacant locations, finite ones at occupied locations,
+    so its softmax and argmax span every location, as the authors' head does; the prior head refuses it."""
+    torch.manual_seed(0)
+    masked = make_head("no_prior", H, C, O, L, dropout=0.0, hidden=16).eval()
+    unmasked = make_head("no_prior", H, C, O, L, dropout=0.0, hidden=16, mask_occupied=False).eval()
+    unmasked.load_state_dict(masked.state_dict())
+    feats, current, obj, mask = inputs()
+    plain, ours = unmasked(feats, current, obj, mask)[0], masked(feats, current, obj, mask)[0]
+    assert torch.isfinite(plain).all() and torch.equal(plain[mask], ours[mask])
+    assert torch.equal(plain, unmasked(feats, current, obj, torch.ones_like(mask))[0])
+    with pytest.raises(ValueError, match="mask_occupied: false applies to the no_prior head only"):
+        ModelConfig(head="prior", mask_occupied=False)
+
+
+def test_the_fidelity_fields_leave_earlier_signatures_unchanged():
+    """A model with our defaults signs as before the fields existed; one with an option records it."""
+    preset = load_preset("small")
+    ours = model_signature(preset, ModelConfig())["model"]
+    assert "history_padding" not in ours and "mask_occupied" not in ours
+    theirs = model_signature(preset, ModelConfig(head="no_prior", history_padding="first_step", mask_occupied=False))
+    assert theirs["model"]["history_padding"] == "first_step" and theirs["model"]["mask_occupied"] is False
+    assert ModelConfig(head="no_prior", history_padding="first_step", mask_occupied=False).variant == "first_step-unmasked"
 
 
 def test_registry_and_unknown_head():

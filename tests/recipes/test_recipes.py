@@ -32,29 +32,32 @@ def test_zero_shot_recipe(tmp_path):
 
 
 def test_zero_shot_recipe_under_both_protocols_attributes_each_option(tmp_path):
-    """protocol=both: ours, the authors', and each of their options alone, in one zero_shot.csv; the authors'
-    padding trains models of its own, the unmasked scoring only rescores the no-prior heads."""
+    """protocol=both: ours, the authors', and each of their options alone, in one zero_shot.csv; each option
+    trains models of its own (the unmasked one only for the no-prior head), shared by the protocols that need
+    the same model."""
     out = tmp_path / "zs"
     proc = run("zero_shot.py", "env=small", "backbones=[shallow_linear]", "protocol=both", *TINY_TRAIN,
                f"out_dir={out}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = read_csv(out / "zero_shot.csv")
     by = {(r["protocol"], r["head"], r["split"], r["regime"]): r for r in rows if r["backbone"] == "shallow_linear"}
-    assert {r["protocol"] for r in rows} == {"ours", "authors", "authors_history_padding", "authors_bc_scoring"}
+    assert {r["protocol"] for r in rows} == {"ours", "authors", "authors_history_padding", "authors_bc_mask"}
     def same(a, b, head, split, regime):
         return all(by[(a, head, split, regime)][c] == by[(b, head, split, regime)][c] for c in ("accuracy", "regret"))
 
     views = {(k[2], k[3]) for k in by}
-    for view in views:  # a theta head is scored masked under every protocol: only the padding moves it
-        assert same("authors", "authors_history_padding", "prior", *view) and same("authors_bc_scoring", "ours", "prior", *view)
-    assert not all(same("ours", "authors_bc_scoring", "no_prior", *view) for view in views), "unmasked scoring changed nothing"
+    for view in views:  # a theta head is masked under every protocol: only the padding moves it
+        assert same("authors", "authors_history_padding", "prior", *view) and same("authors_bc_mask", "ours", "prior", *view)
+    assert not all(same("ours", "authors_bc_mask", "no_prior", *view) for view in views), "the unmasked head changed nothing"
     assert sorted(p.name for p in (out / "small" / "models").iterdir()) == [
-        "shallow_linear-no_prior", "shallow_linear-no_prior-first_step", "shallow_linear-prior",
-        "shallow_linear-prior-first_step",
+        "shallow_linear-no_prior", "shallow_linear-no_prior-first_step", "shallow_linear-no_prior-first_step-unmasked",
+        "shallow_linear-no_prior-unmasked", "shallow_linear-prior", "shallow_linear-prior-first_step",
     ]
     assert "## Under the authors' protocol and each of its options" in (out / "zero_shot.md").read_text()
     bad = run("zero_shot.py", "env=small", "protocol=theirs", f"out_dir={tmp_path / 'bad'}", cwd=tmp_path)
     assert bad.returncode == 2 and bad.stderr.startswith("error: protocol:") and not (tmp_path / "bad").exists()
+    bad = run("zero_shot.py", "env=small", "model.history_padding=first_step", f"out_dir={tmp_path / 'bad'}", cwd=tmp_path)
+    assert bad.returncode == 2 and "use protocol=authors" in bad.stderr and not (tmp_path / "bad").exists()
 
 
 def test_adapt_recipe(tmp_path):
