@@ -15,7 +15,11 @@ gradient with respect to Delta is its gradient with respect to theta_hat), and t
   policy alone (O x L work) and every correction a rank-one update. ``init="authors"`` freezes ``base``
   as the authors' evaluator does instead: 5 plain SGD steps on (a per-person copy of) psi over the warm-up
   decisions, then the mean of the fine-tuned psi's outputs over those decisions; during the warm-up it acts with
-  psi alone and Delta is added when the warm-up ends, as theirs does.
+  psi alone and Delta is added when the warm-up ends, as theirs does (their stationary ``eval_online``).
+  ``init="authors_sum"`` is their nonstationary ``eval_online_switching`` (issue 16, fact 3): it acts with psi
+  alone during the warm-up, applies no online step there, and freezes ``base`` at the *sum* of psi's outputs
+  over the warm-up's decisions that have a choice (>= 2 vacant locations; their loop skips the forced last one)
+  divided by one less than their number (their last loop index: L - 2 for L - 1 decisions).
 * ``once``: psi initialises ``base`` at the person's first decision and is not called again (an ablation).
 * ``every_step``: psi re-runs on the live history at every decision, ``theta_hat_t = psi(history_t) + Delta_t``:
   in-context adaptation by the transformer on top of the online rule, at a transformer forward per decision.
@@ -36,7 +40,7 @@ from .base import OnlineAgent
 from .per_person import PersonModels
 
 SCHEDULES = ("warm_start", "once", "every_step")
-WARM_START_INITS = ("last", "authors")
+WARM_START_INITS = ("last", "authors", "authors_sum")
 
 
 def check_prior_model(model, who: str) -> None:
@@ -95,7 +99,8 @@ class BLRHACAgent(OnlineAgent):
         seed: seeds the tie-breaking stream.
         device: where psi, the history and the estimates live.
         warm_episodes: ``warm_start``: episodes per person during which psi runs (the authors: 1).
-        init: ``warm_start``: ``"last"`` (psi's last output) or ``"authors"`` (fine-tune, then mean output).
+        init: ``warm_start``: ``"last"`` (psi's last output), ``"authors"`` (fine-tune, then mean output) or
+            ``"authors_sum"`` (sum of psi's outputs / (decisions - 1), no online step during the warm-up).
         psi_lr: ``init="authors"``: the SGD learning rate of the fine-tuning (the authors use their Online
             Transformer's).
         psi_steps: ``init="authors"``: SGD steps (the authors: 5).
@@ -141,6 +146,8 @@ class BLRHACAgent(OnlineAgent):
         self.live = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)  #: psi runs for this person
         self.episodes = torch.zeros(self.batch_size, dtype=torch.long, device=self.device)  #: finished, per person
         self._last_prior = torch.zeros(shape, dtype=torch.float32, device=self.device)
+        self._prior_sum = torch.zeros(shape, dtype=torch.float32, device=self.device)  # init="authors_sum"
+        self._prior_count = torch.zeros(self.batch_size, dtype=torch.float32, device=self.device)
         self._warm: list[TensorDict] = []  # init="authors": the warm-up decisions (window + correction), each (B,)
         self._window: TensorDict | None = None
 
@@ -150,7 +157,7 @@ class BLRHACAgent(OnlineAgent):
         bool_mask = torch.zeros(self.batch_size, dtype=torch.bool, device=self.device)
         bool_mask[rows] = True
         self.history.clear(bool_mask)
-        for name in ("delta", "base", "episodes"):
+        for name in ("delta", "base", "episodes", "_prior_sum", "_prior_count"):
             state = getattr(self, name).clone()  # a new tensor: estimates already handed out stay as they were
             state[rows] = 0
             setattr(self, name, state)
@@ -168,7 +175,12 @@ class BLRHACAgent(OnlineAgent):
         ending = self.live & (self.episodes >= self.warm_episodes)
         if not bool(ending.any()):
             return
-        base = self._authors_base() if self.init == "authors" else self._last_prior
+        if self.init == "authors":
+            base = self._authors_base()
+        elif self.init == "authors_sum":
+            base = self._prior_sum / (self._prior_count - 1).clamp_min(1).view(-1, 1, 1)
+        else:
+            base = self._last_prior
         self.base = torch.where(ending.view(-1, 1, 1), base, self.base)
         self.live = self.live & ~ending
         if not bool(self.live.any()):
@@ -191,8 +203,8 @@ class BLRHACAgent(OnlineAgent):
     def state_dict(self) -> dict[str, object]:
         """Delta, ``prior`` (what Delta is added to: theta_hat = prior + Delta; psi's last output while psi still
         runs for the person), ``live``, ``episodes``, the history window and the decision count."""
-        if self.init == "authors":
-            raise NotImplementedError("state_dict: init='authors' keeps the warm-up decisions; use init='last'")
+        if self.init != "last":
+            raise NotImplementedError(f"state_dict: init={self.init!r} keeps the warm-up's sums; use init='last'")
         prior = torch.where(self.live.view(-1, 1, 1), self._last_prior, self.base)
         return {
             **super().state_dict(), "delta": self.delta, "prior": prior, "live": self.live,
@@ -200,8 +212,8 @@ class BLRHACAgent(OnlineAgent):
         }
 
     def load_state_dict(self, state: dict[str, object]) -> None:
-        if self.init == "authors":
-            raise NotImplementedError("load_state_dict: init='authors' keeps the warm-up decisions; use init='last'")
+        if self.init != "last":
+            raise NotImplementedError(f"load_state_dict: init={self.init!r} keeps the warm-up's sums; use init='last'")
         shape = self.delta.shape
         matrices = {}
         for name in ("delta", "prior"):
@@ -248,7 +260,11 @@ class BLRHACAgent(OnlineAgent):
             self.base = torch.where(live, prior, self.base)
             self.live = torch.zeros_like(self.live)
             return self.base + self.delta
-        during = prior if self.init == "authors" else prior + self.delta
+        if self.init == "authors_sum":
+            counted = self.live & (tensordict.get(keys.ACTION_MASK).sum(-1) >= 2).to(self.device)
+            self._prior_sum = self._prior_sum + torch.where(counted.view(-1, 1, 1), prior, 0.0)
+            self._prior_count = self._prior_count + counted.float()
+        during = prior if self.init != "last" else prior + self.delta
         return torch.where(live, during, self.base + self.delta)
 
     # ------------------------------------------------------------------ learning
@@ -265,7 +281,10 @@ class BLRHACAgent(OnlineAgent):
         """The online rule's step (see :class:`~blrhac_rl.agents.base.OnlineAgent`), then the step is appended to
         the history: the observation it was decided on (``tensordict``'s root) and the person's correction."""
         correction = correction_of(tensordict)
+        warming = self.live.clone() if self.init == "authors_sum" and self.schedule == "warm_start" else None
         metrics = super().learn(tensordict)
+        if warming is not None and bool(warming.any()):  # the authors' switching evaluator: no step in the warm-up
+            self.delta = torch.where(warming.view(-1, 1, 1), 0.0, self.delta)
         if self.init == "authors" and self.schedule == "warm_start" and self._window is not None and bool(self.live.any()):
             sample = self._window.select(*self.psi.in_keys)
             sample.set(keys.CORRECTION, correction.to(self.device).long())

@@ -53,7 +53,7 @@ class AgentParams:
     update: str = "perceptron"  #: online rule of Linear and BLR-HAC (objectives.online.UPDATE_RULES)
     lr: float = 10.0  #: online learning rate alpha of Linear and BLR-HAC
     schedule: str = "warm_start"  #: BLR-HAC schedule of method "blrhac": warm_start (the paper's), once or every_step
-    warm_start_init: str = "last"  #: warm_start: base = psi's last output (last) or the authors' 5 SGD steps + mean (authors)
+    warm_start_init: str = "last"  #: warm_start: base = psi's last output (last), the authors' stationary 5 SGD steps + mean (authors), or their nonstationary sum / (decisions - 1) with no step in the warm-up (authors_sum)
     ot_lr: float | None = None  #: Online Transformer SGD learning rate; None = chosen from OT_LR_SWEEP on the eval split
     sgd_steps: int = 5  #: Online Transformer SGD steps after every episode (authors: 5)
     ot_batch: int = 0  #: Online Transformer decisions per SGD step: 0 = all of the last K (the authors); >0 a random minibatch

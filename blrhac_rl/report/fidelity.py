@@ -96,3 +96,24 @@ def fidelity_markdown(rows: Sequence[dict], split: str = "test", regime: str = "
         markdown_table(header, body),
     ]
     return "\n".join(lines)
+
+
+def authors_switch_markdown(evidence: Sequence[dict], switch: Sequence[dict]) -> list[str]:
+    """One line per env: the drop at the switch of BLR-HAC and Linear under ours and each of the authors'
+    switching settings (``evidence_authors_switch.csv``, mean over seeds), beside the Online Transformer's
+    (ours: their schedule for it is not built)."""
+    lines = []
+    for env in dict.fromkeys(r["env"] for r in evidence):
+        parts = []
+        for method in ("blrhac", "linear"):
+            drops = {}
+            for r in evidence:
+                if r["env"] == env and r["method"] == method:
+                    drops.setdefault(r["protocol"], []).append(float(r["drop"]))
+            text = ", ".join(f"{name} {sum(v) / len(v):.3f}" for name, v in drops.items())
+            parts.append(f"{'BLR-HAC' if method == 'blrhac' else 'Linear'}: {text}")
+        ot = [float(r["drop"]) for r in switch if r["env"] == env and r["method"] == "online_transformer" and r["split"] == "test"]
+        if ot:
+            parts.append(f"Online Transformer (ours): {sum(ot) / len(ot):.3f}")
+        lines.append(f"- {env}, test: drop at the switch — " + "; ".join(parts) + ".")
+    return lines

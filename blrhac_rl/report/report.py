@@ -11,7 +11,7 @@ from typing import Mapping, Sequence
 from ..agents.methods import METHODS
 from ..training.logger import Loggers
 from . import paper
-from .fidelity import fidelity_markdown, protocol_of, rows_of
+from .fidelity import authors_switch_markdown, fidelity_markdown, protocol_of, rows_of
 from .figures import adaptation_figures
 from .seeds import INTERVALS, judged, over_seeds
 from .table1 import REFERENCE_ROWS, claims_over_seeds, paper_markdown, table1_markdown
@@ -21,7 +21,7 @@ from .tables import markdown_table, read_csv, write_csv, write_text
 RESULT_FILES = {
     "zero_shot": "zero_shot.csv", "adaptation": "adaptation.csv", "switch": "adaptation_switch.csv",
     "compute": "compute.csv", "sweep": "ot_lr_sweep.csv", "population": "evidence_population.csv",
-    "alpha": "evidence_linear_alpha.csv",
+    "alpha": "evidence_linear_alpha.csv", "authors_switch": "evidence_authors_switch.csv",
 }
 ZERO_SHOT_KEY = ("protocol", "env", "backbone", "head", "split", "regime")
 ADAPT_KEY = ("env", "split", "setting", "method", "episode")
@@ -325,6 +325,12 @@ def write_report(
     ]:
         verdict, evidence = judged([check(s) for s in seeds], seeds)
         parts += [f"**{title}** **{verdict[0].upper() + verdict[1:]}.** {evidence}", ""]
+    evidence = [r for s in seeds for r in per_seed[s].get("authors_switch", [])]
+    if evidence:
+        parts += ["**The switch under the authors' switching evaluator's settings** (`evidence_authors_switch.csv`: "
+                  "α = 1, their warm start = sum of ψ's outputs / (decisions − 1) with no step in the warm-up, and "
+                  "both; issue 16, facts 3 and 6; mean over seeds):", "",
+                  *authors_switch_markdown(evidence, [r for s in seeds for r in per_seed[s]["switch"]]), ""]
     parts += ["## Where we differ from the paper, and why", ""]
     parts += differences_markdown(
         zero_shot, [r for s in seeds for r in per_seed[s]["population"]], [r for s in seeds for r in per_seed[s]["alpha"]]

@@ -6,6 +6,10 @@
 * ``linear_alpha_rows``: the Linear baseline from zeros under the paper's alpha sweep {1, 5, 10}. The perceptron
   rule from theta_hat = 0 makes theta_hat = alpha x (a sum of +-1 updates), and the argmax is invariant to that
   positive scale, so the sweep cannot change a single decision; the rows show it does not.
+* ``authors_switch_rows``: the nonstationary protocol of BLR-HAC and Linear (test split, the study's first
+  protocol seed) under our settings and under the authors' switching evaluator's (issue 16): alpha = 1 (their
+  ``eval_online_switching`` has no step size; fact 6), their warm start (sum / (decisions - 1), no step during
+  the warm-up; fact 3), and both; the drop at the switch of each.
 """
 
 from __future__ import annotations
@@ -22,6 +26,15 @@ from ..seeding import derive_seed
 LINEAR_ALPHAS = (1.0, 5.0, 10.0)
 POPULATION_COLUMNS = ("env", "seed", "far_mode", "far_distance", "next_distance", "margin")
 ALPHA_COLUMNS = ("env", "seed", "method", "lr", "accuracy", "people", "same_decisions_as_first")
+SWITCH_COLUMNS = ("env", "seed", "method", "protocol", "lr", "warm_start_init", "before_switch", "after_switch", "drop",
+                  "final", "people")
+#: The authors' switching evaluator's settings (issue 16, facts 3 and 6), alone and together, over ours.
+SWITCH_OPTIONS = {
+    "ours": {},
+    "authors_alpha": {"lr": 1.0},
+    "authors_warm_start": {"warm_start_init": "authors_sum"},
+    "authors": {"lr": 1.0, "warm_start_init": "authors_sum"},
+}
 
 
 def population_rows(population: Population, seed: int) -> list[dict]:
@@ -55,4 +68,28 @@ def linear_alpha_rows(cfg, preset, population: Population, params, seed: int) ->
             "env": preset.name, "seed": seed, "method": "linear", "lr": alpha, "accuracy": float(acc.mean()),
             "people": people, "same_decisions_as_first": bool(torch.equal(acc, first)),
         })
+    return rows
+
+
+def authors_switch_rows(cfg, preset, population: Population, params, seed: int, checkpoints) -> list[dict]:
+    """BLR-HAC's and Linear's drop at the switch under each of :data:`SWITCH_OPTIONS` (see the module doc); the
+    ``ours`` rows repeat the study's own runs (same protocol and agent seeds), so they equal its switch table."""
+    protocol = params.protocol("nonstationary")
+    people = min(params.num_people, len(population["test"]))
+    run_seed = derive_seed(seed, "protocol", 0)
+    before, after = protocol.warmup_episodes + protocol.switch_after - 1, protocol.warmup_episodes + protocol.switch_after
+    rows = []
+    for method in ("blrhac", "linear"):
+        for name, options in SWITCH_OPTIONS.items():
+            varied = dataclasses.replace(params, **options)
+            agent = make_agent(method, preset, people, params=varied, checkpoints=checkpoints, model_config=cfg.model,
+                               seed=derive_seed(run_seed, "agent", method), device=cfg.torch_device)
+            acc = run_protocol(agent, population, "test", protocol, seed=run_seed, device=cfg.torch_device,
+                               num_people=people).accuracy.mean(0)
+            rows.append({
+                "env": preset.name, "seed": seed, "method": method, "protocol": name, "lr": varied.lr,
+                "warm_start_init": varied.warm_start_init, "before_switch": float(acc[before]),
+                "after_switch": float(acc[after]), "drop": float(acc[before] - acc[after]), "final": float(acc[-1]),
+                "people": people,
+            })
     return rows

@@ -21,9 +21,8 @@ from ..training.pretrain import make_dataset
 from . import layout
 from .adaptation_study import run_adaptation_study
 from .config import AdaptConfig, ReproduceConfig
-from .evidence import ALPHA_COLUMNS, POPULATION_COLUMNS, linear_alpha_rows, population_rows
-from .protocols import PROTOCOLS
-from .table1 import run_zero_shot_study
+from .evidence import ALPHA_COLUMNS, POPULATION_COLUMNS, SWITCH_COLUMNS, authors_switch_rows, linear_alpha_rows, population_rows
+from .table1 import run_zero_shot_study, study_runs
 
 #: Where a reproduction records how long its stages took (``timing.Stopwatch``).
 TIMING = "timing.json"
@@ -68,16 +67,19 @@ def reproduce_seed(cfg: ReproduceConfig) -> "Stopwatch":
                 alphas += linear_alpha_rows(cfg, preset, population, cfg.adapt, cfg.seed)
             write_csv(out_dir / "evidence_population.csv", populations, POPULATION_COLUMNS)
             write_csv(out_dir / "evidence_linear_alpha.csv", alphas, ALPHA_COLUMNS)
+    if "nonstationary" in cfg.settings and not (out_dir / "evidence_authors_switch.csv").is_file():
+        with clock("evidence: the authors' switch settings"):
+            rows = []
+            for preset in cfg.presets:
+                checkpoints = {"transformer-prior": layout.best_checkpoint(out_dir, preset.name, "transformer", "prior")}
+                rows += authors_switch_rows(cfg, preset, make_population(preset, cfg.seed), cfg.adapt, cfg.seed, checkpoints)
+            write_csv(out_dir / "evidence_authors_switch.csv", rows, SWITCH_COLUMNS)
     pretraining = {}
-    paddings = dict.fromkeys(PROTOCOLS[name].history_padding for name in cfg.protocols)
-    for preset in cfg.presets:
-        for backbone in cfg.backbones:
-            for head in cfg.heads:
-                for padding in paddings:
-                    folder = layout.model_dir(out_dir, preset.name, backbone, head, padding)
-                    if (folder / "metrics.json").is_file():
-                        seconds = json.loads((folder / "metrics.json").read_text())["train_seconds"]
-                        pretraining[f"{preset.name}/{folder.name}"] = round(seconds, 2)
+    for run in dict.fromkeys(run.out_dir for runs in study_runs(cfg).values() for run in runs):
+        folder = Path(run)
+        if (folder / "metrics.json").is_file():
+            seconds = json.loads((folder / "metrics.json").read_text())["train_seconds"]
+            pretraining[f"{folder.parent.parent.name}/{folder.name}"] = round(seconds, 2)
     clock.extra.update(pretraining=pretraining, jobs=jobs)
     return clock
 

@@ -291,3 +291,31 @@ def test_authors_warm_start_fine_tunes_a_copy_of_psi(transformer):
     assert not torch.allclose(plain.base, tuned.base)  # the 5 SGD steps moved the estimate
     for k, v in tuned.psi.state_dict().items():
         assert torch.equal(v, before[k]), k  # on a copy: psi itself stays frozen
+
+
+def test_authors_sum_warm_start_is_their_switching_evaluators_sum_over_one_less_and_no_step(transformer):
+    """init="authors_sum" (issue 16, fact 3): psi alone during the warm-up, no online step there, then
+    base = the sum of psi's outputs over the decisions with a choice divided by their number minus one."""
+    env = make_env()
+    agent = BLRHACAgent(transformer, B, update="perceptron", lr=1.0, init="authors_sum")
+    calls = count_psi_calls(agent)
+    seen, choices = [], []
+
+    def record(td):
+        seen.append(td["theta_hat"].clone())
+        choices.append(td[keys.ACTION_MASK].sum(-1) >= 2)
+
+    deltas = []
+    agent.end_episode = (lambda end: lambda: (deltas.append(agent.delta.clone()), end()))(agent.end_episode)
+    run_episodes(env, agent, 2, record)
+    n = env.preset.horizon
+    assert len(calls) == n, "psi ran after the warm-up"
+    for theta, psi_out in zip(seen[:n], calls):
+        assert torch.equal(theta, psi_out)
+    assert not deltas[0].any(), "an online step was applied during the warm-up"
+    counted = torch.stack(choices[:n], 1).float()  # (B, N): small has one forced last decision per episode
+    assert (counted.sum(1) == n - 1).all()
+    total = sum(c.view(-1, 1, 1) * out for c, out in zip(counted.unbind(1), calls))
+    torch.testing.assert_close(agent.base, total / (n - 2))
+    assert deltas[1].any(), "no online step after the warm-up"
+    torch.testing.assert_close(seen[n], agent.base)  # the first decision after the warm-up: base + no step yet

@@ -48,7 +48,7 @@ def test_reproduce_writes_every_artifact(reproduced):
     for name in ("report.md", "zero_shot.csv", "zero_shot.md", "adaptation.csv", "adaptation_switch.csv",
                  "compute.csv", "adaptation_stationary.png", "adaptation_nonstationary.png", "config.json",
                  "adaptation_stationary_variants.png", "ot_lr_sweep.csv", "evidence_population.csv",
-                 "evidence_linear_alpha.csv"):
+                 "evidence_linear_alpha.csv", "evidence_authors_switch.csv"):
         assert (out / name).is_file(), name
     zero_shot = read_csv(out / "zero_shot.csv")
     assert set(TABLE_COLUMNS) <= set(zero_shot[0])
@@ -61,6 +61,12 @@ def test_reproduce_writes_every_artifact(reproduced):
     assert sorted({int(r["episode"]) for r in adaptation}) == [0, 1, 2, 3, 4]  # the warm-up is episode 0
     switch = read_csv(out / "adaptation_switch.csv")
     assert {r["switch"] for r in switch} == {"random"} and all(0 <= float(r["same_mode_share"]) <= 1 for r in switch)
+    theirs = {(r["method"], r["protocol"]): r for r in read_csv(out / "evidence_authors_switch.csv")}
+    assert set(theirs) == {(m, p) for m in ("blrhac", "linear") for p in ("ours", "authors_alpha", "authors_warm_start", "authors")}
+    for method in ("blrhac", "linear"):  # the evidence's "ours" rows are the study's own runs
+        study = next(r for r in switch if r["method"] == method and r["split"] == "test")
+        assert float(theirs[(method, "ours")]["drop"]) == pytest.approx(float(study["drop"]), abs=1e-6)
+    assert theirs[("blrhac", "authors")]["drop"] != theirs[("blrhac", "ours")]["drop"]
     sweep = read_csv(out / "ot_lr_sweep.csv")
     assert [float(r["ot_lr"]) for r in sweep] == [1e-2, 1e-3, 1e-4, 1e-5] and [r["chosen"] for r in sweep].count("True") == 1
     compute = {r["method"]: r for r in read_csv(out / "compute.csv")}
@@ -110,7 +116,8 @@ def test_worker_processes_never_change_a_result(reproduced, tmp_path):
     flops = [c for c in COMPUTE_COLUMNS if c.startswith(("flops", "psi_share"))]
     assert [[r[c] for c in flops] for r in read_csv(other / "compute.csv")] == [[r[c] for c in flops] for r in read_csv(out / "compute.csv")]
     timing = json.loads((other / "timing.json").read_text())
-    assert set(timing["stages"]) == {"generate", "pretrain + Table 1", "adaptation", "evidence", "report"}
+    assert set(timing["stages"]) == {"generate", "pretrain + Table 1", "adaptation", "evidence",
+                                     "evidence: the authors' switch settings", "report"}
     assert len(timing["pretraining"]) == 4 and all(s > 0 for s in timing["pretraining"].values())
     jobs = {(j["method"], j.get("split")) for j in timing["jobs"]}
     assert ("online_transformer", "eval") in jobs and ("blrhac", "test_far") in jobs and ("compute.csv", None) in jobs
