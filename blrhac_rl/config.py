@@ -34,7 +34,7 @@ from .data.generate import SCALES, expected_manifest
 from .errors import ConfigError
 from .locks import check_out_dir, hold_out_dir
 from .modules.model import AUTHORS, ModelConfig
-from .studies.config import AdaptConfig, ReproduceConfig, SummarizeConfig, ZeroShotConfig
+from .studies.config import AdaptConfig, ReproduceConfig, ScaleCurveConfig, SummarizeConfig, ZeroShotConfig
 from .studies.preflight import check_study
 from .studies.sweep import check_sweep_dir
 from .training.config import AUTHORS_OPTIM, LoggerConfig, OptimConfig, PretrainConfig, resolve_device
@@ -135,6 +135,14 @@ class PretrainRecipe(PretrainConfig):
 @dataclass
 class ZeroShotRecipe(ZeroShotConfig):
     out_dir: str = per_job(ZeroShotConfig.out_dir)  #: per-env data/ and models/, the tables (a multirun: the job's folder)
+    logger: LoggerConfig = _sweep_logger()  #: wandb / csv / tensorboard
+    defaults: list[Any] = _defaults()
+    hydra: Any = _hydra()
+
+
+@dataclass
+class ScaleCurveRecipe(ScaleCurveConfig):
+    out_dir: str = per_job(ScaleCurveConfig.out_dir)  #: one zero-shot study per budget (a multirun: the job's folder)
     logger: LoggerConfig = _sweep_logger()  #: wandb / csv / tensorboard
     defaults: list[Any] = _defaults()
     hydra: Any = _hydra()
@@ -277,6 +285,7 @@ def register_configs() -> None:
     cs.store(group="optim", name="authors", node=AUTHORS_OPTIM)
     cs.store(name="pretrain", node=PretrainRecipe)
     cs.store(name="zero_shot", node=ZeroShotRecipe)
+    cs.store(name="scale_curve", node=ScaleCurveRecipe)
     cs.store(name="adapt", node=AdaptRecipe)
     cs.store(name="reproduce", node=ReproduceRecipe)
     cs.store(name="summarize", node=SummarizeRecipe)

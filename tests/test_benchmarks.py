@@ -70,7 +70,9 @@ def test_sections_load_lazily():
 
 
 def test_every_section_has_run_and_format():
-    assert SECTIONS.names() == ["env", "training", "adaptation", "zero_shot_wall", "scale", "assistant", "load", "main_job"]
+    assert SECTIONS.names() == [
+        "env", "training", "adaptation", "zero_shot_wall", "scale", "assistant", "load", "main_job", "protocol_cost",
+    ]
     for name in SECTIONS:
         if missing_extra(name):
             continue
@@ -116,7 +118,7 @@ def _training_row(ratio):
             "decision_latency": LATENCY}
 
 
-# By hand: each needs fresh recipe processes (training, zero_shot_wall, scale, load, main_job), a server and
+# By hand: each needs fresh recipe processes (training, zero_shot_wall, scale, load, main_job, protocol_cost), a server and
 # thousands of HTTP requests (assistant) or tens of seconds of latency loops even on env small (adaptation).
 HAND_BUILT = {
     "training": {
@@ -163,6 +165,10 @@ HAND_BUILT = {
              "target_slowdown": 2.5, "met": True},
     "main_job": {"env": "small", "wall_s": 250.0, "stages": {"generate": 10.0, "pretrain": 200.0}, "total_s": 248.0,
                  "target_s": 300.0, "met": True},
+}
+HAND_BUILT["protocol_cost"] = {
+    "ours": HAND_BUILT["main_job"], "both": {**HAND_BUILT["main_job"], "total_s": 320.0},
+    "seconds": {"ours": 248.0, "both": 320.0}, "ratio": 320.0 / 248.0, "target_ratio": 1.5, "met": True,
 }
 
 

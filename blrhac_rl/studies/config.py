@@ -89,6 +89,29 @@ class ZeroShotConfig(ExperimentConfig):
             )
 
 
+#: the budgets of the scale curve (studies.scale_curve.BUDGETS), in the order its figure draws them
+BUDGET_NAMES = ("quick", "steps_4x", "paper_data", "wide")
+
+
+@dataclass
+class ScaleCurveConfig(ZeroShotConfig):
+    """recipes/scale_curve.py: Table 1 as the training budget grows (issue 16, item 4), one study per budget."""
+
+    env: str = "small,medium"  #: envs of the curve (the paper's small and medium)
+    out_dir: str = "results/scale_curve-${env}-seed${seed}"  #: one zero-shot study per budget in <out_dir>/<budget>
+    backbones: list[str] = field(default_factory=lambda: ["shallow_linear", "transformer"])  #: psi backbones of the curve
+    budgets: list[str] = field(default_factory=lambda: list(BUDGET_NAMES))  #: any of quick, steps_4x, paper_data, wide
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.budgets:
+            raise ValueError(f"budgets: expected at least one of {list(BUDGET_NAMES)}")
+        for name in self.budgets:
+            checks.choice(name, "budgets", BUDGET_NAMES)
+        if not isinstance(self.scale, str) or self.scale != "quick":
+            raise ValueError("scale: the curve starts from quick (its paper_data budget is scale=paper); leave it out")
+
+
 @dataclass
 class AdaptConfig(ExperimentConfig):
     """recipes/adapt.py: online adaptation, Linear vs BLR-HAC vs Online Transformer (paper Figs 3-4)."""

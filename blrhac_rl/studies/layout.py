@@ -58,7 +58,12 @@ def result_fields(cfg) -> dict[str, Any]:
     if fields.get("seeds") is not None:
         fields = {k: v for k, v in fields.items() if k not in ("seed", "seeds")}
         fields["layout"] = "one folder per seed"
-    recorded = json.loads(json.dumps({k: _plain(v) for k, v in fields.items()}, default=str))
+    return without_later_defaults(json.loads(json.dumps({k: _plain(v) for k, v in fields.items()}, default=str)))
+
+
+def without_later_defaults(recorded: dict) -> dict:
+    """``recorded`` (result fields, as config.json holds them) without the :data:`LATER_FIELDS` that are at their
+    default; applied to both sides of a comparison, so a file written with or without them reads the same."""
     for path, default in LATER_FIELDS.items():
         *parents, name = path
         node = recorded
@@ -102,7 +107,7 @@ def claim_out_dir(out_dir: str | Path, cfg) -> None:
             stored = json.loads(path.read_text())
         except (UnicodeDecodeError, json.JSONDecodeError) as err:
             raise OutDirError(f"out_dir: {path} is corrupted ({err}); choose another out_dir") from None
-        diff = checks.differences(stored, wanted)
+        diff = checks.differences(without_later_defaults(stored) if isinstance(stored, dict) else stored, wanted)
         if diff:
             name, have, want = diff[0]
             fields = sorted({d[0].split(".")[0] for d in diff})

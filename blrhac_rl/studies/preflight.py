@@ -11,7 +11,9 @@ from ..agents.methods import METHODS
 from ..data.generate import expected_manifest
 from ..locks import check_out_dir
 from ..training.config import ExperimentConfig
-from .config import ZeroShotConfig
+from .config import ScaleCurveConfig, ZeroShotConfig
+from .protocols import PROTOCOLS
+from .scale_curve import budget_config
 from .table1 import pretrain_config
 
 
@@ -32,4 +34,8 @@ def check_study(cfg: ExperimentConfig) -> None:
     for preset in cfg.presets:
         expected_manifest(preset, cfg.scale, cfg.seed)
         for backbone, head in models_of(cfg):
-            pretrain_config(cfg, preset, backbone, head)
+            for name in getattr(cfg, "protocols", ["ours"]):
+                pretrain_config(cfg, preset, backbone, head, PROTOCOLS[name])
+    if isinstance(cfg, ScaleCurveConfig):
+        for budget in cfg.budgets:
+            check_study(budget_config(cfg, budget))

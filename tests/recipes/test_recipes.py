@@ -1,5 +1,6 @@
 """Smoke tests of the zero_shot and adapt entry points with tiny overrides (reproduce has its own)."""
 
+import json
 import os
 from pathlib import Path
 
@@ -72,3 +73,19 @@ def test_adapt_recipe(tmp_path):
     assert (out / "adaptation_nonstationary.png").is_file() and not (out / "adaptation_stationary.png").exists()
     assert {r["method"] for r in read_csv(out / "compute.csv")} == {"linear", "blrhac_once"}
     assert "drop at switch" in proc.stdout
+
+
+def test_scale_curve_recipe_runs_one_study_per_budget_and_draws_the_references(tmp_path):
+    out = tmp_path / "curve"
+    proc = run("scale_curve.py", "env=small", "backbones=[shallow_linear]", "heads=[prior]", "budgets=[quick,wide]",
+               *TINY_TRAIN, f"out_dir={out}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = read_csv(out / "scale_curve.csv")
+    assert {r["budget"] for r in rows} == {"quick", "wide"} and (out / "scale_curve_small.png").is_file()
+    assert {r["backbone"] for r in rows} == {"shallow_linear", "random", "population_mean", "mode_oracle"}
+    refs = {(r["budget"], r["backbone"]): r["accuracy_choice"] for r in rows if r["head"] == "-"}
+    assert all(refs[("quick", b)] == refs[("wide", b)] for b in ("random", "population_mean", "mode_oracle"))  # same data
+    wide = json.loads((out / "wide" / "small" / "models" / "shallow_linear-prior" / "metrics.json").read_text())
+    assert wide["signature"]["model"]["d_model"] == 64
+    bad = run("scale_curve.py", "budgets=[huge]", f"out_dir={tmp_path / 'bad'}", cwd=tmp_path)
+    assert bad.returncode == 2 and bad.stderr.startswith("error: budgets:") and not (tmp_path / "bad").exists()

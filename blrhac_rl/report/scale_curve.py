@@ -1,0 +1,72 @@
+"""The scale curve's figure and table (``studies.scale_curve``): Table 1 accuracy against training budget."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from . import paper  # noqa: E402
+from .tables import markdown_table  # noqa: E402
+
+#: the reference rows and how the figure draws them (grey, one line style each)
+REFERENCES = {"random": ":", "population_mean": "-.", "mode_oracle": (0, (5, 1))}
+
+
+def _budgets(rows) -> list[str]:
+    return list(dict.fromkeys(r["budget"] for r in rows))
+
+
+def scale_curve_markdown(rows: Sequence[dict]) -> str:
+    """One row per (protocol, env, model): ``accuracy_choice`` at every budget and the paper's number."""
+    budgets = _budgets(rows)
+    keys = list(dict.fromkeys((r["protocol"], r["env"], r["backbone"], r["head"]) for r in rows))
+    value = {(r["budget"], r["protocol"], r["env"], r["backbone"], r["head"]): float(r["accuracy_choice"]) for r in rows}
+    body = []
+    for protocol, env, backbone, head in keys:
+        theirs = paper.table1(env, backbone, head) if head != "-" else None
+        cells = [f"{value[(b, protocol, env, backbone, head)]:.3f}" if (b, protocol, env, backbone, head) in value else "—"
+                 for b in budgets]
+        body.append([protocol, env, backbone if head == "-" else f"{backbone}/{head}", *cells,
+                     "" if theirs is None else f"{theirs:.3f}"])
+    intro = ("Test people, first episode, `accuracy_choice` (the paper's metric) as the training budget grows; "
+             "`mode_oracle` knows each person's mode centre.")
+    return "\n".join([intro, "", markdown_table(["protocol", "env", "model", *budgets, "paper"], body)])
+
+
+def scale_curve_figures(rows: Sequence[dict], out_dir: str | Path) -> dict[str, Path]:
+    """``scale_curve_<env>.png``: per protocol a panel; per model a line over the budgets, its paper number as
+    a dashed line of its colour; the reference rows in grey."""
+    out, out_dir = {}, Path(out_dir)
+    budgets = _budgets(rows)
+    for env in dict.fromkeys(r["env"] for r in rows):
+        protocols = list(dict.fromkeys(r["protocol"] for r in rows if r["env"] == env))
+        fig, axes = plt.subplots(1, len(protocols), figsize=(5.0 * len(protocols), 3.6), squeeze=False, sharey=True)
+        for ax, protocol in zip(axes[0], protocols):
+            mine = [r for r in rows if r["env"] == env and r["protocol"] == protocol]
+            for backbone, head in dict.fromkeys((r["backbone"], r["head"]) for r in mine):
+                line = {r["budget"]: float(r["accuracy_choice"]) for r in mine if (r["backbone"], r["head"]) == (backbone, head)}
+                xs = [i for i, b in enumerate(budgets) if b in line]
+                ys = [line[budgets[i]] for i in xs]
+                if backbone in REFERENCES:
+                    ax.plot(xs, ys, color="0.45", linestyle=REFERENCES[backbone], linewidth=1.2, label=backbone)
+                    continue
+                drawn = ax.plot(xs, ys, marker="o", label=f"{backbone}/{head}")[0]
+                theirs = paper.table1(env, backbone, head)
+                if theirs is not None:
+                    ax.axhline(theirs, color=drawn.get_color(), linestyle="--", linewidth=0.9)
+            ax.set_xticks(range(len(budgets)), budgets)
+            ax.set_title(f"{env}, protocol {protocol} (dashed: paper)")
+            ax.set_ylabel("accuracy (decisions with a choice)")
+            ax.grid(alpha=0.3)
+        axes[0][-1].legend(fontsize=7, loc="best")
+        fig.tight_layout()
+        path = out_dir / f"scale_curve_{env}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        out[env] = path
+    return out
