@@ -90,6 +90,7 @@ class Method:
     color: str | None = None  #: its colour in figures
     options: Mapping[str, Any] = field(default_factory=dict)  #: fixed options passed to ``build``
     group: str = "paper"  #: paper (the paper's methods), ablation or extension: figures and tables group by it
+    reads: tuple[str, ...] = ()  #: the AgentParams fields its builder reads: runs whose params agree on these are the same run
 
 
 @torch.no_grad()
@@ -145,29 +146,34 @@ GROUPS = ("paper", "ablation", "extension")
 
 #: Adaptation methods by name: the paper's three, two ablations and one extension, each labelled as such.
 METHODS: Registry[Method] = Registry("method")
-METHODS.register("linear", Method(LinearAgent, _linear, None, "Linear (from zeros)", "tab:gray"))
-METHODS.register("blrhac", Method(BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC", "tab:red"))
+LINEAR_READS = ("update", "lr")
+BLRHAC_READS = ("update", "lr", "schedule", "warm_start_init", "ot_lr", "sgd_steps")
+OT_READS = ("ot_lr", "sgd_steps", "ot_batch")
+METHODS.register("linear", Method(LinearAgent, _linear, None, "Linear (from zeros)", "tab:gray", reads=LINEAR_READS))
+METHODS.register("blrhac", Method(BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC", "tab:red", reads=BLRHAC_READS))
 METHODS.register(
-    "online_transformer", Method(OnlineTransformerAgent, _online_transformer, TRANSFORMER_PRIOR, "Online Transformer", "tab:blue")
+    "online_transformer",
+    Method(OnlineTransformerAgent, _online_transformer, TRANSFORMER_PRIOR, "Online Transformer", "tab:blue", reads=OT_READS),
 )
 METHODS.register(
     "linear_population",
     Method(
         LinearAgent, _linear, ("shallow_linear", "prior"), "Linear (population init)", "tab:olive", {"init": "population"},
-        group="ablation",
+        group="ablation", reads=LINEAR_READS,
     ),
 )
 METHODS.register(
     "blrhac_once",
     Method(
-        BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC (ψ once)", "tab:orange", {"schedule": "once"}, group="ablation"
+        BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC (ψ once)", "tab:orange", {"schedule": "once"}, group="ablation",
+        reads=BLRHAC_READS,
     ),
 )
 METHODS.register(
     "blrhac_every_step",
     Method(
         BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC (ψ every step)", "tab:purple", {"schedule": "every_step"},
-        group="extension",
+        group="extension", reads=BLRHAC_READS,
     ),
 )
 

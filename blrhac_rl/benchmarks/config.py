@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from .. import checks
 from ..errors import ConfigError
@@ -26,6 +27,7 @@ class BenchmarkConfig:
     training_steps: int = 100  #: training: optimiser steps of each recipe run (and of its bare loop)
     training_backbones: list[str] = field(default_factory=BACKBONES.names)  #: training: backbones timed (head prior)
     load_competitors: int = 2  #: load: CPU-bound busy processes beside the loaded run
+    runs_dir: str = ""  #: main_job, protocol_cost: keep their reproductions (report, tables) in new folders under this one; empty = temp folders, removed
 
     def __post_init__(self):
         self.sections = list(self.sections)
@@ -63,3 +65,7 @@ class BenchmarkConfig:
         for name in self.training_backbones:
             BACKBONES.check(name, "training_backbones")
         checks.integer(self.load_competitors, "load_competitors", low=0)
+        if self.runs_dir:
+            taken = [name for name in ("main_job", "protocol_ours", "protocol_both") if (Path(self.runs_dir) / name).exists()]
+            if taken:
+                raise ConfigError(f"runs_dir: {Path(self.runs_dir) / taken[0]} exists; choose a new runs_dir (runs are never overwritten)")

@@ -15,11 +15,12 @@ TARGET_S = 300.0
 TIMING_FILE = "timing.json"
 
 
-def main_job_benchmark(env: str = "small", seed: int = 0, extra: tuple[str, ...] = ()) -> dict:
+def main_job_benchmark(env: str = "small", seed: int = 0, extra: tuple[str, ...] = (), keep: str = "") -> dict:
     """Wall seconds of ``recipes/reproduce.py env=<env> scale=quick`` in an empty temp out_dir, and the stages
-    of its ``timing.json`` (None when it writes none); ``extra``: more overrides."""
+    of its ``timing.json`` (None when it writes none); ``extra``: more overrides; ``keep``: run into this new
+    folder instead, and leave it there (its report and tables)."""
     with tempfile.TemporaryDirectory() as tmp:
-        out_dir = Path(tmp) / "reproduce"
+        out_dir = Path(keep) if keep else Path(tmp) / "reproduce"
         wall = timed_run(recipe_command("reproduce", f"env={env}", "scale=quick", f"seed={seed}", f"out_dir={out_dir}",
                                         "progress=false", *extra))
         timing = out_dir / TIMING_FILE
@@ -29,7 +30,7 @@ def main_job_benchmark(env: str = "small", seed: int = 0, extra: tuple[str, ...]
 
 
 def run(cfg) -> dict:
-    return main_job_benchmark("small")
+    return main_job_benchmark("small", keep=str(Path(cfg.runs_dir) / "main_job") if cfg.runs_dir else "")
 
 
 def format(result: dict) -> str:

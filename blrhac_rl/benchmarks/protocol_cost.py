@@ -4,6 +4,8 @@ the ratio of their run times (``timing.json`` totals; wall seconds when a run re
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from .main_job import main_job_benchmark
 
 #: protocol=both within this multiple of protocol=ours
@@ -11,8 +13,9 @@ TARGET_RATIO = 1.5
 
 
 def run(cfg) -> dict:
-    ours = main_job_benchmark("small", extra=("protocol=ours",))
-    both = main_job_benchmark("small", extra=("protocol=both",))
+    keep = (lambda name: str(Path(cfg.runs_dir) / f"protocol_{name}")) if cfg.runs_dir else (lambda name: "")
+    ours = main_job_benchmark("small", extra=("protocol=ours",), keep=keep("ours"))
+    both = main_job_benchmark("small", extra=("protocol=both",), keep=keep("both"))
     seconds = {name: r["total_s"] or r["wall_s"] for name, r in (("ours", ours), ("both", both))}
     ratio = seconds["both"] / seconds["ours"]
     return {"ours": ours, "both": both, "seconds": seconds, "ratio": ratio, "target_ratio": TARGET_RATIO,

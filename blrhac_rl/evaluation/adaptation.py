@@ -42,11 +42,11 @@ SETTINGS = ("stationary", "nonstationary")
 SWITCHES = ("random", "cross_mode")
 METRICS = ("accuracy", "accuracy_choice")
 ADAPTATION_COLUMNS = (
-    "env", "split", "setting", "method", "episode", "accuracy", "ci_low", "ci_high", "accuracy_choice",
+    "protocol", "env", "split", "setting", "method", "episode", "accuracy", "ci_low", "ci_high", "accuracy_choice",
     "choice_ci_low", "choice_ci_high", "seed_ci_low", "seed_ci_high", "people", "seeds",
 )
 SUMMARY_COLUMNS = (
-    "env", "split", "method", "before_switch", "after_switch", "drop", "final", "recovery", "switch",
+    "protocol", "env", "split", "method", "before_switch", "after_switch", "drop", "final", "recovery", "switch",
     "same_mode_share",
 )
 
@@ -223,7 +223,8 @@ def run_protocols(
 
 
 def adaptation_rows(
-    env: str, split: str, setting: str, method: str, results: Sequence[ProtocolResult], labels: Sequence[int]
+    env: str, split: str, setting: str, method: str, results: Sequence[ProtocolResult], labels: Sequence[int],
+    protocol: str = "ours",
 ) -> list[dict]:
     """``adaptation.csv`` rows from one :class:`ProtocolResult` per protocol seed (the same people each time).
 
@@ -244,7 +245,7 @@ def adaptation_rows(
         if s >= 2:
             _, seed_low, seed_high = mean_ci(acc.mean(1))
         rows.append({
-            "env": env, "split": split, "setting": setting, "method": method, "episode": int(label),
+            "protocol": protocol, "env": env, "split": split, "setting": setting, "method": method, "episode": int(label),
             "accuracy": mean, "ci_low": low, "ci_high": high, "accuracy_choice": choice_mean,
             "choice_ci_low": choice_low, "choice_ci_high": choice_high, "seed_ci_low": seed_low,
             "seed_ci_high": seed_high, "people": p, "seeds": s,
@@ -253,20 +254,22 @@ def adaptation_rows(
 
 
 def switch_summary(rows: Sequence[dict], switch_after: int, switches: dict | None = None) -> list[dict]:
-    """Per (env, split, method) of the nonstationary rows: accuracy before/after the switch, drop, recovery.
+    """Per (protocol, env, split, method) of the nonstationary rows: accuracy before/after the switch, drop,
+    recovery (rows without a ``protocol`` are ours).
 
     ``switches`` maps (env, split) to (switch mode, same-mode share) for the columns that describe the switch.
     """
     groups: dict[tuple, dict[int, float]] = {}
     for r in rows:
         if r["setting"] == "nonstationary" and int(r["episode"]) >= 1:
-            groups.setdefault((r["env"], r["split"], r["method"]), {})[int(r["episode"])] = float(r["accuracy"])
+            key = (r.get("protocol") or "ours", r["env"], r["split"], r["method"])
+            groups.setdefault(key, {})[int(r["episode"])] = float(r["accuracy"])
     out = []
-    for (env, split, method), acc in groups.items():
+    for (protocol, env, split, method), acc in groups.items():
         before, after, final = acc[switch_after], acc[switch_after + 1], acc[max(acc)]
         switch, share = (switches or {}).get((env, split), ("", float("nan")))
         out.append({
-            "env": env, "split": split, "method": method, "before_switch": before, "after_switch": after,
+            "protocol": protocol, "env": env, "split": split, "method": method, "before_switch": before, "after_switch": after,
             "drop": before - after, "final": final, "recovery": final - after, "switch": switch,
             "same_mode_share": share,
         })

@@ -29,9 +29,18 @@ def adaptation_figures(
     rows: Sequence[dict], settings: Sequence[str], out_dir: str | Path, switch_after: int | None = None
 ) -> dict[str, Path]:
     """Per setting: ``adaptation_<setting>.png`` with the paper's methods, and, when the rows hold ablations or
-    extensions, ``adaptation_<setting>_variants.png`` with them beside BLR-HAC (never mixed into the paper's)."""
+    extensions, ``adaptation_<setting>_variants.png`` with them beside BLR-HAC (never mixed into the paper's).
+    Rows of the authors' protocol (issue 16) get figures of their own, ``adaptation_<setting>_authors.png``;
+    the other protocols' rows (one option alone) are in the CSV only."""
     out, out_dir = {}, Path(out_dir)
+    authors = [r for r in rows if r.get("protocol") == "authors"]
+    rows = [r for r in rows if (r.get("protocol") or "ours") == "ours"]
     for setting in settings:
+        if authors:
+            out[f"{setting}_authors"] = adaptation_figure(
+                authors, setting, out_dir / f"adaptation_{setting}_authors.png", switch_after,
+                title="under the authors' protocol (issue 16)",
+            )
         paper = [r for r in rows if _group(r["method"]) == "paper"]
         out[setting] = adaptation_figure(paper, setting, out_dir / f"adaptation_{setting}.png", switch_after)
         variants = [r for r in rows if _group(r["method"]) != "paper" or r["method"] == "blrhac"]

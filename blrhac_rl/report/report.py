@@ -24,15 +24,16 @@ RESULT_FILES = {
     "alpha": "evidence_linear_alpha.csv", "authors_switch": "evidence_authors_switch.csv",
 }
 ZERO_SHOT_KEY = ("protocol", "env", "backbone", "head", "split", "regime")
-ADAPT_KEY = ("env", "split", "setting", "method", "episode")
-SWITCH_KEY = ("env", "split", "method")
+ADAPT_KEY = ("protocol", "env", "split", "setting", "method", "episode")
+SWITCH_KEY = ("protocol", "env", "split", "method")
 
 
 def load_results(out_dir: str | Path) -> dict[str, list[dict]]:
     """Every result table of one seed's folder (missing files give empty tables)."""
     out_dir = Path(out_dir)
     tables = {name: read_csv(out_dir / f) if (out_dir / f).is_file() else [] for name, f in RESULT_FILES.items()}
-    tables["zero_shot"] = [{**r, "protocol": protocol_of(r)} for r in tables["zero_shot"]]  # older CSVs: ours
+    for name in ("zero_shot", "adaptation", "switch"):  # older CSVs have no protocol column: theirs is ours
+        tables[name] = [{**r, "protocol": protocol_of(r)} for r in tables[name]]
     return tables
 
 
@@ -232,17 +233,18 @@ def write_report(
     table = lambda name: {s: per_seed[s][name] for s in seeds}  # noqa: E731
     every_protocol = over_seeds(table("zero_shot"), ZERO_SHOT_KEY, {m: INTERVALS[m] for m in INTERVALS} | {"regret": None})
     zero_shot = rows_of(every_protocol)
-    adaptation = over_seeds(table("adaptation"), ADAPT_KEY, dict(INTERVALS))
-    switch = over_seeds(table("switch"), SWITCH_KEY, {c: None for c in ("before_switch", "after_switch", "drop", "final",
-                                                                        "recovery", "same_mode_share")})
+    every_adaptation = over_seeds(table("adaptation"), ADAPT_KEY, dict(INTERVALS))
+    every_switch = over_seeds(table("switch"), SWITCH_KEY, {c: None for c in ("before_switch", "after_switch", "drop",
+                                                                              "final", "recovery", "same_mode_share")})
+    adaptation, switch = rows_of(every_adaptation), rows_of(every_switch)
     compute = per_seed[seeds[0]]["compute"]
     interval = "95% CI over seeds" if several else "95% CI over people"
     if several:
         write_csv(out_dir / "zero_shot_seeds.csv", every_protocol, list(every_protocol[0]) if every_protocol else [])
-        write_csv(out_dir / "adaptation_seeds.csv", adaptation, list(adaptation[0]) if adaptation else [])
-        write_csv(out_dir / "adaptation_switch_seeds.csv", switch, list(switch[0]) if switch else [])
+        write_csv(out_dir / "adaptation_seeds.csv", every_adaptation, list(every_adaptation[0]) if every_adaptation else [])
+        write_csv(out_dir / "adaptation_switch_seeds.csv", every_switch, list(every_switch[0]) if every_switch else [])
     settings = [s for s in ("stationary", "nonstationary") if any(r["setting"] == s for r in adaptation)]
-    figures = adaptation_figures(adaptation, settings, out_dir, switch_after)
+    figures = adaptation_figures(every_adaptation, settings, out_dir, switch_after)
 
     parts = ["# BLR-HAC reproduction report", "", header, ""]
     if several:
@@ -260,6 +262,9 @@ def write_report(
     fidelity = fidelity_markdown(every_protocol)
     if fidelity:
         parts += ["### Table 1 under the authors' protocol (issue 16)", "", fidelity, ""]
+    if rows_of(every_protocol, "authors"):
+        parts += ["Claims under the authors' protocol:", "",
+                  claims_over_seeds({s: rows_of(per_seed[s]["zero_shot"], "authors") for s in seeds}), ""]
     parts += ["## Online adaptation (Figs 3–4)", "",
               f"Episodes 1–20 after the warm-up episode(s) (the CSVs keep them as episode ≤ 0); accuracy over all "
               f"decisions, as the paper's curves; bands: {interval}. BLR-HAC is the paper's warm-start schedule (ψ "
@@ -316,15 +321,23 @@ def write_report(
                                _count(r["latency_psi_us"]), _count(r["latency_update_us"]),
                                _count(r["latency_update_p99_us"])] for r in compute]), ""]
     parts += ["## The paper's adaptation claims", ""]
+    protocols = [p for p in ("ours", "authors") if any(protocol_of(r) == p for r in every_adaptation)]
     for title, check in [
         ("BLR-HAC and the Online Transformer start above Linear, and the gap grows with env size.",
-         lambda s: start_claim(per_seed[s]["adaptation"])),
+         lambda s, p: start_claim(rows_of(per_seed[s]["adaptation"], p))),
         ("BLR-HAC tracks the Online Transformer over 20 episodes at a tiny fraction of the update compute.",
-         lambda s: tracking_claim(per_seed[s]["adaptation"], per_seed[s]["compute"])),
-        ("At the switch BLR-HAC drops least.", lambda s: switch_claim(per_seed[s]["switch"], switch_after=switch_after)),
+         lambda s, p: tracking_claim(rows_of(per_seed[s]["adaptation"], p), per_seed[s]["compute"])),
+        ("At the switch BLR-HAC drops least.",
+         lambda s, p: switch_claim(rows_of(per_seed[s]["switch"], p), switch_after=switch_after)),
     ]:
-        verdict, evidence = judged([check(s) for s in seeds], seeds)
-        parts += [f"**{title}** **{verdict[0].upper() + verdict[1:]}.** {evidence}", ""]
+        for protocol in protocols:
+            verdict, evidence = judged([check(s, protocol) for s in seeds], seeds)
+            under = "" if protocols == ["ours"] else f" (protocol {protocol})"
+            parts += [f"**{title}**{under} **{verdict[0].upper() + verdict[1:]}.** {evidence}", ""]
+    if "authors" in protocols:
+        parts += ["Under the authors' protocol: figures `adaptation_<setting>_authors.png`; every protocol's curves "
+                  "and switch drops, each option alone included, are in `adaptation.csv` and `adaptation_switch.csv` "
+                  "(`protocol` column).", ""]
     evidence = [r for s in seeds for r in per_seed[s].get("authors_switch", [])]
     if evidence:
         parts += ["**The switch under the authors' switching evaluator's settings** (`evidence_authors_switch.csv`: "

@@ -158,4 +158,7 @@ def zero_shot_markdown(rows: Sequence[dict]) -> str:
     fidelity = fidelity_markdown(every_protocol)
     if fidelity:
         parts += ["## Under the authors' protocol and each of its options (issue 16)", "", fidelity, ""]
+    authors = rows_of(every_protocol, "authors")
+    if authors:
+        parts += ["## The paper's claims under the authors' protocol", "", claims_markdown(table1_claims(authors)), ""]
     return "\n".join(parts)

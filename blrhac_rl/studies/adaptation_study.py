@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..agents.methods import METHODS, OT_LR_SWEEP, checkpoint_key, make_agent
+from ..agents.methods import METHODS, OT_LR_SWEEP, AgentParams, checkpoint_key, make_agent
 from ..evaluation.adaptation import (
     ADAPTATION_COLUMNS, SUMMARY_COLUMNS, ProtocolResult, adaptation_rows, run_protocols, switch_summary,
 )
@@ -31,6 +31,7 @@ from ..training.pretrain import make_dataset
 from . import layout
 from .accounting import COMPUTE_COLUMNS, compute_row
 from .config import SWEEP_SPLIT, AdaptConfig, AdaptParams
+from .protocols import PROTOCOLS
 from .table1 import pretrain_all, pretrain_config
 
 SWEEP_COLUMNS = ("env", "ot_lr", "accuracy", "people", "episodes", "chosen")
@@ -117,19 +118,61 @@ def sweep_rows(preset, jobs: list[ProtocolJob], results: list[list[ProtocolResul
     return best["ot_lr"], rows
 
 
-def study_jobs(cfg: AdaptConfig, preset, population, checkpoints, params, methods) -> list[ProtocolJob]:
-    """Every (method, split, protocol seed) of ``methods``, both settings in one job."""
+def study_jobs(
+    cfg: AdaptConfig, preset, population, checkpoints, params, methods, settings=None
+) -> list[ProtocolJob]:
+    """Every (method, split, protocol seed) of ``methods`` with ``params``, the ``settings`` (default: the
+    config's) in one job."""
     jobs = []
     for method in methods:
         for split in params.splits:
             for k in range(params.seeds):
                 run_seed = derive_seed(cfg.seed, "protocol", k)
                 jobs.append(ProtocolJob(
-                    method, preset, population, split, list(cfg.settings), params, checkpoints, cfg.model, run_seed,
-                    derive_seed(run_seed, "agent", method), str(cfg.torch_device),
+                    method, preset, population, split, list(settings or cfg.settings), params, checkpoints, cfg.model,
+                    run_seed, derive_seed(run_seed, "agent", method), str(cfg.torch_device),
                     min(params.num_people, len(population[split])),
                 ))
     return jobs
+
+
+def protocol_methods(cfg: AdaptConfig, protocol: str) -> list[str]:
+    """The methods a protocol runs: ours every method of the study; the authors' and their options the paper's
+    methods only (their evaluators have no ablations)."""
+    methods = cfg.adapt.methods
+    return methods if protocol == "ours" else [m for m in methods if METHODS[m].group == "paper"]
+
+
+def run_key(method: str, params: AgentParams) -> tuple:
+    """What makes two runs of ``method`` the same run: the params fields its builder reads."""
+    return (method, *(getattr(params, name) for name in METHODS[method].reads))
+
+
+@dataclass
+class Variant:
+    """One run of a method with one set of params, and the settings (of any protocol) that need it."""
+
+    method: str
+    params: AgentParams
+    settings: list[str]
+
+
+def plan_variants(cfg: AdaptConfig, base: AgentParams) -> tuple[list[Variant], dict[tuple, tuple]]:
+    """The distinct runs every protocol of the study needs (protocols whose params agree for a method share its
+    run), and for every (protocol, method, setting) the run key it reads its results from."""
+    variants: dict[tuple, Variant] = {}
+    alias = {}
+    for name in cfg.protocols:
+        options = PROTOCOLS[name]
+        for method in protocol_methods(cfg, name):
+            for setting in cfg.settings:
+                params = options.params(base, setting)
+                key = run_key(method, params)
+                variants.setdefault(key, Variant(method, params, []))
+                if setting not in variants[key].settings:
+                    variants[key].settings.append(setting)
+                alias[(name, method, setting)] = key
+    return list(variants.values()), alias
 
 
 def choose_on_eval(candidates, setting):
@@ -142,58 +185,69 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
     """Write adaptation.csv, the switch summary, compute.csv, the lr sweep and the figures into ``cfg.out_dir``.
 
     The protocol runs are independent jobs (:class:`ProtocolJob`), run side by side in ``cfg.job_workers``
-    processes: first the lr sweep and the methods that need no lr, then, once each env's lr is chosen, the
-    methods that fine-tune psi. The compute accounting times batch-1 latencies, so it runs alone, afterwards."""
+    processes: first the lr sweep and the runs that need no lr, then, once each env's lr is chosen, the runs
+    that fine-tune psi. Under several protocols (``protocol=both``) a method runs once per distinct set of the
+    params it reads (:func:`plan_variants`): a protocol that changes nothing it reads shares ours. The compute
+    accounting times batch-1 latencies, so it runs alone, afterwards, with our params."""
     out_dir = Path(cfg.out_dir)
     envs = []
     for preset in cfg.presets:
         make_dataset(cfg, layout.data_dir(out_dir, preset.name), preset)
         envs.append((preset, make_population(preset, cfg.seed), pretrain_needed(cfg, preset)))
     base = cfg.adapt
-    late = [m for m in base.methods if base.ot_lr is None and needs_psi_lr(base, [m])]
-    early = [m for m in base.methods if m not in late]
-    total = len(base.methods) * len(base.splits) * base.seeds * len(envs) + (len(OT_LR_SWEEP) * len(envs) if late else 0)
+    variants, alias = plan_variants(cfg, base)
+    late = [v for v in variants if base.ot_lr is None and needs_psi_lr(v.params, [v.method])]
+    early = [v for v in variants if v not in late]
+    per_variant = len(base.splits) * base.seeds
+    total = len(variants) * per_variant * len(envs) + (len(OT_LR_SWEEP) * len(envs) if late else 0)
     sweep, params_of, done, timing = [], {}, {}, []
     with progress_bar(cfg.progress, total=total, desc="adapt", unit="job") as bar, \
             JobPool(cfg.job_workers, cfg.job_threads, total, on_done=lambda: bar.update(1)) as pool:
-        def submit(jobs):
-            return [pool.submit(play, job) for job in jobs]
+        def submit(preset, population, checkpoints, chosen):
+            pairs = []
+            for variant in chosen:
+                params = variant.params if base.ot_lr is not None or variant not in late else dataclasses.replace(
+                    variant.params, ot_lr=params_of[preset.name].ot_lr)
+                for job in study_jobs(cfg, preset, population, checkpoints, params, [variant.method], variant.settings):
+                    pairs.append((run_key(variant.method, variant.params), job, pool.submit(play, job)))
+            return pairs
 
         sweeps = {}
-        for preset, population, checkpoints in envs:  # the sweeps first: the late methods wait for them
+        for preset, population, checkpoints in envs:  # the sweeps first: the late runs wait for them
             if late:
                 jobs = sweep_jobs(cfg, preset, population, checkpoints)
-                sweeps[preset.name] = (jobs, submit(jobs))
+                sweeps[preset.name] = (jobs, [pool.submit(play, job) for job in jobs])
         for preset, population, checkpoints in envs:
-            jobs = study_jobs(cfg, preset, population, checkpoints, base, early)
-            done[preset.name] = list(zip(jobs, submit(jobs)))
+            done[preset.name] = submit(preset, population, checkpoints, early)
         for preset, population, checkpoints in envs:
-            params = base
+            params_of[preset.name] = base
             if late:
                 jobs, futures = sweeps[preset.name]
                 outcomes = [f.result() for f in futures]
                 timing += [job_timing(job, seconds) for job, (_, seconds) in zip(jobs, outcomes)]
                 lr, trials = sweep_rows(preset, jobs, outcomes)
                 sweep += trials
-                params = dataclasses.replace(base, ot_lr=lr)
-                jobs = study_jobs(cfg, preset, population, checkpoints, params, late)
-                done[preset.name] += list(zip(jobs, submit(jobs)))
-            params_of[preset.name] = params
-        finished = {name: [(job, future.result()) for job, future in pairs] for name, pairs in done.items()}
+                params_of[preset.name] = dataclasses.replace(base, ot_lr=lr)
+                done[preset.name] += submit(preset, population, checkpoints, late)
+        finished = {name: [(key, job, future.result()) for key, job, future in triples] for name, triples in done.items()}
 
     rows, compute, switches = [], [], {}
     for preset, population, checkpoints in envs:
         params = params_of[preset.name]
         results = {}
-        for job, (outcome, seconds) in finished[preset.name]:
+        for key, job, (outcome, seconds) in finished[preset.name]:
             timing.append(job_timing(job, seconds))
             for setting, result in zip(job.settings, outcome):
-                results.setdefault((job.method, job.split, setting), []).append(result)
-        for method, split, setting in [(m, s, st) for m in base.methods for s in base.splits for st in cfg.settings]:
-            runs = results[(method, split, setting)]
-            rows += adaptation_rows(preset.name, split, setting, method, runs, params.protocol(setting).labels)
-            if setting == "nonstationary":
-                switches[(preset.name, split)] = (params.switch, sum(r.same_mode_share for r in runs) / len(runs))
+                results.setdefault((key, job.split, setting), []).append(result)
+        for name in cfg.protocols:
+            for method in protocol_methods(cfg, name):
+                for split in base.splits:
+                    for setting in cfg.settings:
+                        runs = results[(alias[(name, method, setting)], split, setting)]
+                        labels = params.protocol(setting).labels
+                        rows += adaptation_rows(preset.name, split, setting, method, runs, labels, protocol=name)
+                        if setting == "nonstationary":
+                            switches[(preset.name, split)] = (params.switch, sum(r.same_mode_share for r in runs) / len(runs))
         start = time.perf_counter()
         with intra_op_threads(cfg.job_threads):
             for method in base.methods:

@@ -13,7 +13,7 @@ from ..evaluation.zero_shot import TEST_SPLITS
 from ..modules.backbones import BACKBONES
 from ..modules.heads import HEADS
 from ..training.config import ExperimentConfig, LoggerConfig
-from .protocols import expand_protocol
+from .protocols import ADAPT_OPTIONS, TABLE1_OPTIONS, expand_protocol
 
 #: The split on which settings are chosen (the Online Transformer's lr, a sweep's best per method): never a test split.
 SWEEP_SPLIT = "eval"
@@ -81,7 +81,7 @@ class ZeroShotConfig(ExperimentConfig):
             BACKBONES.check(name, "backbones")
         for name in self.heads:
             HEADS.check(name, "heads")
-        self.protocols = expand_protocol(self.protocol)
+        self.protocols = expand_protocol(self.protocol, TABLE1_OPTIONS)
         if self.model.variant:
             raise ValueError(
                 f"model.history_padding / model.mask_occupied: a study sets them per protocol ({self.model.variant!r} "
@@ -119,10 +119,12 @@ class AdaptConfig(ExperimentConfig):
     out_dir: str = "results/adapt-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables, figures
     setting: str = "both"  #: stationary, nonstationary or both
     adapt: AdaptParams = field(default_factory=AdaptParams)  #: methods and protocol
+    protocol: str = "ours"  #: the agents' settings: ours, authors (their evaluators' warm start and alpha), one option alone (authors_warm_start, authors_switch_alpha), or both (all; studies.protocols)
 
     def __post_init__(self):
         super().__post_init__()
         self.settings = expand_settings(self.setting)
+        self.protocols = expand_protocol(self.protocol, ADAPT_OPTIONS)
 
 
 @dataclass

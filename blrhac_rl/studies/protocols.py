@@ -14,9 +14,18 @@ the models are trained on, so a model with an option is a model of its own (``mo
   token, with no vacancy mask (``trainers.py``'s BC loss over ``action_r_preds``, ``eval_prefs``'s argmax); ours
   masks occupied locations in both. (Their logits also span the non-location tokens; ours span the L locations.)
   Theta heads are masked under every protocol, as theirs are at evaluation.
+* ``warm_start`` (adaptation, BLR-HAC): ours ``last`` (psi's last warm-up output, online steps from the first
+  correction); theirs ``authors``: in the stationary run their ``eval_online`` (5 SGD steps on a per-person
+  copy of psi, then the mean of its outputs; ``adapt.warm_start_init=authors``), in the nonstationary run their
+  ``eval_online_switching`` (the sum of psi's outputs over the warm-up / (decisions - 1), no online step there;
+  ``authors_sum``).
+* ``switch_alpha`` (adaptation, the online rule's alpha in the nonstationary run): ours ``sweep`` (``adapt.lr``,
+  the alpha the paper's sweep keeps); theirs ``one``: ``eval_online_switching`` adds the rank-one update with no
+  step size.
 
-``protocol=both`` runs every registered protocol: ours, the authors' (every option), and each option alone, so
-every difference between the two is attributed to an option (``zero_shot.csv``'s ``protocol`` column).
+Table 1 reads the first two, the adaptation study the last two. ``protocol=both`` runs ours, the authors'
+(every option), and each option of the study alone, so every difference between the two is attributed to an
+option (the ``protocol`` column of ``zero_shot.csv``, ``adaptation.csv`` and ``adaptation_switch.csv``).
 """
 
 from __future__ import annotations
@@ -26,10 +35,16 @@ from dataclasses import dataclass
 
 from .. import checks
 from ..data.dataset import PADDINGS
+from ..agents.methods import AgentParams
 from ..modules.model import ModelConfig
 from ..registry import Registry
 
 BC_MASKS = ("masked", "unmasked")
+WARM_STARTS = ("last", "authors")
+SWITCH_ALPHAS = ("sweep", "one")
+#: the options each study reads (the others leave it as ours)
+TABLE1_OPTIONS = ("history_padding", "bc_mask")
+ADAPT_OPTIONS = ("warm_start", "switch_alpha")
 
 
 @dataclass(frozen=True)
@@ -38,10 +53,23 @@ class ProtocolOptions:
 
     history_padding: str = "left_pad"  #: left_pad (ours) or first_step (the authors'): the models' windows
     bc_mask: str = "masked"  #: masked (ours) or unmasked (the authors'): the no_prior head's softmax and argmax
+    warm_start: str = "last"  #: last (ours) or authors (their eval_online / eval_online_switching): BLR-HAC's warm start
+    switch_alpha: str = "sweep"  #: sweep (ours: adapt.lr) or one (the authors'): alpha in the nonstationary run
 
     def __post_init__(self):
         checks.choice(self.history_padding, "protocol.history_padding", PADDINGS)
         checks.choice(self.bc_mask, "protocol.bc_mask", BC_MASKS)
+        checks.choice(self.warm_start, "protocol.warm_start", WARM_STARTS)
+        checks.choice(self.switch_alpha, "protocol.switch_alpha", SWITCH_ALPHAS)
+
+    def params(self, params: AgentParams, setting: str) -> AgentParams:
+        """The agents' settings of one adaptation setting under these options (``params``: ours)."""
+        changes = {}
+        if self.warm_start == "authors":
+            changes["warm_start_init"] = "authors_sum" if setting == "nonstationary" else "authors"
+        if self.switch_alpha == "one" and setting == "nonstationary":
+            changes["lr"] = 1.0
+        return dataclasses.replace(params, **changes) if changes else params
 
     def model(self, model: ModelConfig) -> ModelConfig:
         """``model`` trained and scored under these options."""
@@ -52,7 +80,7 @@ class ProtocolOptions:
 #: Protocols by name: ``ours``, ``authors`` (every option), then one per option alone (``authors_<field>``).
 PROTOCOLS: Registry[ProtocolOptions] = Registry("protocol")
 PROTOCOLS.register("ours", ProtocolOptions())
-AUTHORS = ProtocolOptions(history_padding="first_step", bc_mask="unmasked")
+AUTHORS = ProtocolOptions(history_padding="first_step", bc_mask="unmasked", warm_start="authors", switch_alpha="one")
 PROTOCOLS.register("authors", AUTHORS)
 for _field in dataclasses.fields(ProtocolOptions):
     PROTOCOLS.register(f"authors_{_field.name}", ProtocolOptions(**{_field.name: getattr(AUTHORS, _field.name)}))
@@ -60,9 +88,11 @@ for _field in dataclasses.fields(ProtocolOptions):
 BOTH = "both"
 
 
-def expand_protocol(name: str) -> list[str]:
-    """The protocols a ``protocol=`` value runs, ours first (``both``: every registered one)."""
+def expand_protocol(name: str, options=None) -> list[str]:
+    """The protocols a ``protocol=`` value runs, ours first. ``both``: ours, the authors' and each option of
+    ``options`` alone (default: every option); one protocol name is itself."""
     if name == BOTH:
-        return PROTOCOLS.names()
+        fields = [f.name for f in dataclasses.fields(ProtocolOptions)] if options is None else list(options)
+        return ["ours", "authors", *[f"authors_{field}" for field in fields]]
     PROTOCOLS.check(name, "protocol")
     return [name]

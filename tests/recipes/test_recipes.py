@@ -89,3 +89,33 @@ def test_scale_curve_recipe_runs_one_study_per_budget_and_draws_the_references(t
     assert wide["signature"]["model"]["d_model"] == 64
     bad = run("scale_curve.py", "budgets=[huge]", f"out_dir={tmp_path / 'bad'}", cwd=tmp_path)
     assert bad.returncode == 2 and bad.stderr.startswith("error: budgets:") and not (tmp_path / "bad").exists()
+
+
+def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
+    """protocol=both: a protocol column in adaptation.csv and adaptation_switch.csv; the Online Transformer (whose
+    settings no option of the authors' changes) is one run for every protocol, Linear's stationary run too; the
+    authors' protocol has figures of its own."""
+    out = tmp_path / "adapt"
+    proc = run(
+        "adapt.py", "env=small", "adapt.methods=[linear,blrhac,online_transformer]", "adapt.num_people=6",
+        "adapt.episodes=3", "adapt.switch_episode=1", "adapt.ot_lr=1e-3", "protocol=both", *TINY_TRAIN,
+        f"out_dir={out}", cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = read_csv(out / "adaptation.csv")
+    protocols = ["ours", "authors", "authors_warm_start", "authors_switch_alpha"]
+    assert list(dict.fromkeys(r["protocol"] for r in rows)) == protocols
+
+    def curve(protocol, method, setting, split="test"):
+        return [(r["episode"], r["accuracy"]) for r in rows if (r["protocol"], r["method"], r["setting"], r["split"]) ==
+                (protocol, method, setting, split)]
+
+    for protocol in protocols[1:]:
+        for setting in ("stationary", "nonstationary"):
+            assert curve(protocol, "online_transformer", setting) == curve("ours", "online_transformer", setting)
+        assert curve(protocol, "linear", "stationary") == curve("ours", "linear", "stationary")
+    assert curve("authors_warm_start", "blrhac", "stationary") != curve("ours", "blrhac", "stationary")
+    switch = read_csv(out / "adaptation_switch.csv")
+    assert {(r["protocol"], r["method"]) for r in switch if r["split"] == "test"} == {
+        (p, m) for p in protocols for m in ("linear", "blrhac", "online_transformer")}
+    assert (out / "adaptation_nonstationary_authors.png").is_file() and (out / "adaptation_stationary.png").is_file()
