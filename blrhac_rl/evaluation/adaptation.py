@@ -25,7 +25,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 from tensordict import TensorDict
@@ -131,9 +131,11 @@ def run_protocol(
     seed: int = 0,
     device: str | torch.device = "cpu",
     num_people: int | None = None,
+    on_step: Callable | None = None,
 ) -> ProtocolResult:
-    """Both accuracies (P, warmup + episodes) of ``agent`` with every person of ``split``, episode by episode."""
-    return run_protocols(agent, population, split, [protocol], seed, device, num_people)[0]
+    """Both accuracies (P, warmup + episodes) of ``agent`` with every person of ``split``, episode by episode;
+    ``on_step(episode, t, td)`` sees every stepped tensordict (the decisions, for an oracle to replay)."""
+    return run_protocols(agent, population, split, [protocol], seed, device, num_people, on_step)[0]
 
 
 def shared_episodes(protocols: Sequence[Protocol]) -> int:
@@ -156,11 +158,13 @@ class _Run:
     choice: torch.Tensor
     choices: torch.Tensor
 
-    def play(self, episode: int, theta: torch.Tensor) -> None:
+    def play(self, episode: int, theta: torch.Tensor, on_step: Callable | None = None) -> None:
         def count_choices(t, td):
             real = td.get(keys.ACTION_MASK).sum(-1).cpu() >= 2  # the decision had at least two vacant locations
             self.choices[:, episode] += real.double()
             self.choice[:, episode] += (td.get(("next", keys.REWARD)).squeeze(-1).cpu() * real).double()
+            if on_step is not None:
+                on_step(episode, t, td)
 
         reset = TensorDict({keys.THETA: theta}, batch_size=self.env.batch_size)
         self.accuracy[:, episode] = run_episode(self.env, self.agent.act, reset, learn=self.agent.learn, on_step=count_choices)
@@ -181,6 +185,7 @@ def run_protocols(
     seed: int = 0,
     device: str | torch.device = "cpu",
     num_people: int | None = None,
+    on_step: Callable | None = None,
 ) -> list[ProtocolResult]:
     """:func:`run_protocol` of each of ``protocols`` (one result each, in order), as if each had its own fresh
     ``agent`` (``agent`` plays the last one): the episodes they play alike (:func:`shared_episodes`: the
@@ -205,7 +210,7 @@ def run_protocols(
     run = _Run(agent, env, *counts)
     shared = shared_episodes(protocols)
     for episode in range(shared):
-        run.play(episode, theta)
+        run.play(episode, theta, on_step)
     results = []
     for i, protocol in enumerate(protocols):
         branch = run if i == len(protocols) - 1 else run.fork()
@@ -215,7 +220,7 @@ def run_protocols(
             share = float((modes[partner] == modes).double().mean())
             after = theta[partner.to(env.device)]
         for episode in range(shared, protocol.total_episodes):
-            branch.play(episode, theta if episode < protocol.warmup_episodes + protocol.switch_after else after)
+            branch.play(episode, theta if episode < protocol.warmup_episodes + protocol.switch_after else after, on_step)
         accuracy = branch.accuracy[:, : protocol.total_episodes] / env.preset.horizon
         choice = branch.choice[:, : protocol.total_episodes] / branch.choices[:, : protocol.total_episodes].clamp_min(1)
         results.append(ProtocolResult(accuracy, choice, partners.get(protocol.switch) if protocol.setting == "nonstationary" else None, share))

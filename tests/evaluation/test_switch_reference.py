@@ -1,0 +1,83 @@
+"""The authors' switching loop (issue 16, facts 3 and 6) against an independent reference evaluator.
+
+The reference follows the description of ``eval_online_switching`` (issue 16 and its fact check), one person
+and one decision at a time, replaying what the fast batched protocol recorded (a person's corrections do not
+depend on the agent's placements, so an open-loop replay sees what the live run saw): during the warm-up episode
+the agent acts with psi's output of that decision, no online step, and sums psi's outputs over the decisions with
+a choice; then theta_hat = that sum / (their number - 1), and every later decision is the argmax over vacant
+locations of theta_hat's row, followed by the rank-one update with no step size (alpha = 1), through the switch
+without a reset. psi's window is built here from the recorded steps: the last K - 1 steps of the person across
+episodes, left-padded, then the current one with its correction unknown. ``pytest -k reference_evaluator``.
+"""
+
+import torch
+from tensordict import TensorDict
+
+from blrhac_rl import keys, load_preset
+from blrhac_rl.agents import BLRHACAgent
+from blrhac_rl.agents.methods import AgentParams
+from blrhac_rl.evaluation.adaptation import Protocol, run_protocol
+from blrhac_rl.modules.model import ModelConfig, make_model
+from blrhac_rl.population import make_population
+from blrhac_rl.studies.protocols import AUTHORS
+
+K, PEOPLE = 6, 5
+
+
+def window(past: list[dict], now: dict) -> TensorDict:
+    """psi's input, written out: K - 1 past steps (left-padded), then the current one."""
+    o, l = now["remaining"].numel(), now["rack"].numel()
+    pad = {"object": torch.tensor(-1), "correction": torch.tensor(-1), "rack": torch.zeros(l, dtype=torch.long),
+           "remaining": torch.zeros(o, dtype=torch.long), "valid": torch.tensor(False)}
+    steps = [pad] * (K - 1 - len(past[-(K - 1):])) + [{**s, "valid": torch.tensor(True)} for s in past[-(K - 1):]]
+    steps.append({**now, "correction": torch.tensor(-1), "valid": torch.tensor(True)})
+    history = TensorDict({key: torch.stack([s[key] for s in steps]) for key in pad}, batch_size=[K])
+    return TensorDict({
+        keys.HISTORY: history, keys.OBJECT: now["object"], keys.ACTION_MASK: now["rack"] == 0, keys.RACK: now["rack"],
+        keys.REMAINING: now["remaining"],
+    }, batch_size=[]).unsqueeze(0)
+
+
+def unique_argmax(logits: torch.Tensor) -> int:
+    assert int((logits == logits.max()).sum()) == 1, "a tie: the reference would have to guess"
+    return int(logits.argmax())
+
+
+def test_reference_evaluator_of_the_authors_switching_loop_equals_the_fast_protocol():
+    preset = load_preset("small")
+    torch.manual_seed(0)
+    model = make_model(preset, ModelConfig(history=K, d_model=16, num_layers=1, num_heads=2, head_dropout=0.0)).eval()
+    params = AUTHORS.params(AgentParams(lr=10.0), "nonstationary")
+    assert (params.lr, params.warm_start_init) == (1.0, "authors_sum")
+    agent = BLRHACAgent(model, PEOPLE, update=params.update, lr=params.lr, init=params.warm_start_init, seed=3)
+    protocol = Protocol("nonstationary", episodes=4, switch_after=2, warmup_episodes=1)
+    recorded = []
+    run_protocol(agent, make_population(preset, 2), "test", protocol, seed=5, num_people=PEOPLE,
+                 on_step=lambda e, t, td: recorded.append((e, td.clone())))
+    assert len(recorded) == protocol.total_episodes * preset.horizon
+
+    for person in range(PEOPLE):
+        past, theta_hat = [], None
+        psi_sum, counted = torch.zeros(preset.num_objects, preset.num_locations), 0
+        for episode, td in recorded:
+            now = {"object": td[keys.OBJECT][person].long(), "rack": td[keys.RACK][person].long(),
+                   "remaining": td[keys.REMAINING][person].long()}
+            vacant = now["rack"] == 0
+            correction = int(td["next", keys.CORRECTION][person])
+            if episode < protocol.warmup_episodes:
+                with torch.no_grad():
+                    theta = model(window(past, now))[keys.THETA_HAT][0]
+                if int(vacant.sum()) >= 2:
+                    psi_sum, counted = psi_sum + theta, counted + 1
+                action = unique_argmax(theta[now["object"]].masked_fill(~vacant, -torch.inf))
+            else:
+                if theta_hat is None:
+                    theta_hat = psi_sum / (counted - 1)
+                row = int(now["object"])
+                action = unique_argmax(theta_hat[row].masked_fill(~vacant, -torch.inf))
+                if action != correction:  # the rank-one update, no step size
+                    theta_hat[row, correction] += 1.0
+                    theta_hat[row, action] -= 1.0
+            assert action == int(td[keys.ACTION][person]), (person, episode)
+            past.append({**now, "correction": torch.tensor(correction)})
+    assert theta_hat is not None and counted == preset.horizon - 1
