@@ -14,6 +14,8 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
+import threading
+import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Callable, Iterator, Sequence, TypeVar
 
@@ -60,9 +62,22 @@ def intra_op_threads(n: int) -> Iterator[None]:
         torch.set_num_threads(previous)
 
 
-def _start_worker(threads: int) -> None:
+#: how often a worker checks that the process that started it is still there (seconds)
+PARENT_CHECK_S = 1.0
+
+
+def _start_worker(threads: int, parent: int) -> None:
     torch.set_num_threads(threads)
     torch.set_num_interop_threads(1)
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True, name="exit-with-parent").start()
+
+
+def _exit_with_parent(parent: int) -> None:
+    """End this worker when the process that started it is gone (killed, say): a worker left running would
+    finish its job, minutes of both cores, for nobody."""
+    while os.getppid() == parent:
+        time.sleep(PARENT_CHECK_S)
+    os._exit(1)
 
 
 class JobPool:
@@ -85,7 +100,7 @@ class JobPool:
         if self.workers > 1:
             context = multiprocessing.get_context("spawn")
             self._executor = ProcessPoolExecutor(
-                self.workers, mp_context=context, initializer=_start_worker, initargs=(self.threads,)
+                self.workers, mp_context=context, initializer=_start_worker, initargs=(self.threads, os.getpid())
             )
         else:
             self._stack.enter_context(intra_op_threads(self.threads))

@@ -50,3 +50,57 @@ def test_thread_and_worker_rules():
     assert threads_for(3, d_model=32) == 3  # an explicit count wins
     assert threads_for(0, d_model=256, workers=1) >= 1
     assert resolve_workers(5, jobs=2) == 2 and resolve_workers(1, jobs=8) == 1 and resolve_workers(0) >= 1
+
+
+POOL_SCRIPT = """
+import os, sys, time
+from blrhac_rl.parallel import JobPool
+
+def pid(_):
+    time.sleep(0.2)
+    return os.getpid()
+
+def nap(seconds):
+    time.sleep(seconds)
+
+if __name__ == "__main__":
+    with JobPool(workers=2, threads=1) as pool:
+        pids = {future.result() for future in [pool.submit(pid, i) for i in range(4)]}
+        print(" ".join(map(str, sorted(pids))), flush=True)
+        pool.submit(nap, 120)
+        pool.submit(nap, 120)
+        time.sleep(120)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as status:
+            return "State:\\tZ" not in status.read()  # a zombie has exited (its new parent reaps it)
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+def test_workers_end_with_the_process_that_started_them(tmp_path):
+    """A study killed mid-job leaves no worker running its job for nobody (they were seen using both cores for
+    minutes after the recipe's process was gone)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "pool.py"
+    script.write_text(POOL_SCRIPT)
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        workers = [int(p) for p in parent.stdout.readline().split()]
+        assert workers and all(_alive(p) for p in workers)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(10)
+        deadline = time.monotonic() + 10
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(p) for p in workers), "a worker outlived its parent"
+    finally:
+        parent.kill()
