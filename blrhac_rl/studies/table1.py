@@ -96,12 +96,14 @@ def run_zero_shot_study(cfg: ZeroShotConfig) -> list[dict]:
     by_protocol = study_runs(cfg)
     runs = list({run.out_dir: run for runs_ in by_protocol.values() for run in runs_}.values())
     metrics = dict(zip((run.out_dir for run in runs), pretrain_all(cfg, runs)))
+    references = {p.name: reference_rows(p, datasets[p.name], cfg.seed, cfg.model.history) for p in cfg.presets}
     rows = []
     for name, runs_ in by_protocol.items():
         for preset in cfg.presets:
-            rows += [{**row, "protocol": name} for run in runs_ if run.preset.name == preset.name for row in metrics[run.out_dir]["zero_shot"]]
-            references = reference_rows(preset, datasets[preset.name], cfg.seed, cfg.model.history)
-            rows += [{**row, "protocol": name} for row in references]
+            for run in runs_:
+                if run.preset.name == preset.name:
+                    rows += [{**row, "protocol": name} for row in metrics[run.out_dir]["zero_shot"]]
+            rows += [{**row, "protocol": name} for row in references[preset.name]]
     write_csv(out_dir / "zero_shot.csv", rows, TABLE_COLUMNS)
     write_text(out_dir / "zero_shot.md", zero_shot_markdown(rows))
     loggers = Loggers(cfg.logger, out_dir, f"zero-shot-{'-'.join(p.name for p in cfg.presets)}-seed{cfg.seed}")
