@@ -63,7 +63,7 @@ def intra_op_threads(n: int) -> Iterator[None]:
 
 
 #: how often a worker checks that the process that started it is still there (seconds)
-PARENT_CHECK_S = 1.0
+PARENT_CHECK_S = 0.25
 
 
 def _start_worker(threads: int, parent: int) -> None:

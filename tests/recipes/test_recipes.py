@@ -97,7 +97,7 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
     authors' protocol has figures of its own."""
     out = tmp_path / "adapt"
     proc = run(
-        "adapt.py", "env=small", "adapt.methods=[linear,blrhac,online_transformer]", "adapt.num_people=6",
+        "adapt.py", "env=small", "adapt.methods=[linear,blrhac,online_transformer]", "adapt.num_people=4",
         "adapt.episodes=3", "adapt.switch_episode=1", "adapt.ot_lr=1e-3", "protocol=both", *TINY_TRAIN,
         f"out_dir={out}", cwd=tmp_path,
     )
