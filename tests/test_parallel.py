@@ -1,6 +1,10 @@
 """Worker processes for independent jobs: the same results, in order, whatever the number of workers."""
 
 import os
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 import torch
@@ -85,11 +89,6 @@ def _alive(pid: int) -> bool:
 def test_workers_end_with_the_process_that_started_them(tmp_path):
     """A study killed mid-job leaves no worker running its job for nobody (they were seen using both cores for
     minutes after the recipe's process was gone)."""
-    import signal
-    import subprocess
-    import sys
-    import time
-
     script = tmp_path / "pool.py"
     script.write_text(POOL_SCRIPT)
     parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)

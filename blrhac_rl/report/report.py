@@ -14,7 +14,7 @@ from . import paper
 from .fidelity import authors_switch_markdown, fidelity_markdown, protocol_of, rows_of
 from .figures import adaptation_figures
 from .seeds import INTERVALS, judged, over_seeds
-from .table1 import REFERENCE_ROWS, claims_over_seeds, paper_markdown, table1_markdown
+from .table1 import claims_over_seeds, paper_markdown, table1_markdown
 from .tables import markdown_table, read_csv, write_csv, write_text
 
 #: what each seed folder holds (name -> file); the report reads these only

@@ -206,8 +206,9 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
         def submit(preset, population, checkpoints, chosen):
             pairs = []
             for variant in chosen:
-                params = variant.params if base.ot_lr is not None or variant not in late else dataclasses.replace(
-                    variant.params, ot_lr=params_of[preset.name].ot_lr)
+                params = variant.params  # a late run takes the lr its env's sweep chose
+                if variant in late:
+                    params = dataclasses.replace(params, ot_lr=params_of[preset.name].ot_lr)
                 for job in study_jobs(cfg, preset, population, checkpoints, params, [variant.method], variant.settings):
                     pairs.append((run_key(variant.method, variant.params), job, pool.submit(play, job)))
             return pairs
