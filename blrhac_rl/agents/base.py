@@ -63,6 +63,12 @@ class Agent:
         """Forget what was learned about the batch elements where ``mask`` (B,) is True (all when None)."""
         raise NotImplementedError
 
+    def next_person(self) -> None:
+        """Every batch element now serves the next person of its block (the authors' blocks protocol,
+        :func:`~blrhac_rl.evaluation.adaptation.run_protocols`), with nothing reset. Only an agent whose
+        authors' evaluator acted on the change listens (their Online Transformer's per-person buffers); the
+        others learn of a new person only from the corrections, as in every switch."""
+
     def _rows(self, mask: torch.Tensor | None) -> torch.Tensor:
         """``mask`` (B,) bool as row indices; None means every row."""
         if mask is None:

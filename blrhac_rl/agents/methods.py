@@ -36,7 +36,7 @@ from ..registry import Registry
 from .base import Agent
 from .blrhac import SCHEDULES, WARM_START_INITS, BLRHACAgent
 from .linear import LinearAgent
-from .online_transformer import OnlineTransformerAgent
+from .online_transformer import FINETUNES, OnlineTransformerAgent
 
 
 #: the paper's sweep of the Online Transformer's SGD learning rate
@@ -57,6 +57,7 @@ class AgentParams:
     ot_lr: float | None = None  #: Online Transformer SGD learning rate; None = chosen from OT_LR_SWEEP on the eval split
     sgd_steps: int = 5  #: Online Transformer SGD steps after every episode (authors: 5)
     ot_batch: int = 0  #: Online Transformer decisions per SGD step: 0 = all of the last K (the authors); >0 a random minibatch
+    ot_finetune: str = "every_episode"  #: Online Transformer fine-tunes after every_episode or after each person's first_episode only (the authors' switching evaluator)
 
     def __post_init__(self):
         UPDATE_RULES.check(self.update, "adapt.update")
@@ -67,6 +68,7 @@ class AgentParams:
             checks.learning_rate(self.ot_lr, "adapt.ot_lr", allow_zero=False)
         checks.positive_int(self.sgd_steps, "adapt.sgd_steps")
         checks.integer(self.ot_batch, "adapt.ot_batch", low=0)
+        checks.choice(self.ot_finetune, "adapt.ot_finetune", FINETUNES)
 
     @property
     def psi_lr(self) -> float:
@@ -91,6 +93,7 @@ class Method:
     options: Mapping[str, Any] = field(default_factory=dict)  #: fixed options passed to ``build``
     group: str = "paper"  #: paper (the paper's methods), ablation or extension: figures and tables group by it
     reads: tuple[str, ...] = ()  #: the AgentParams fields its builder reads: runs whose params agree on these are the same run
+    block: int = 4  #: people per block in the authors' switching evaluator (eval_online_switching: 4; eval_switching_sgd: 2)
 
 
 @torch.no_grad()
@@ -136,7 +139,7 @@ def _blrhac(preset, batch_size, model, params, seed, device, schedule=None):
 def _online_transformer(preset, batch_size, model, params, seed, device):
     return OnlineTransformerAgent(
         model, batch_size, lr=params.psi_lr, sgd_steps=params.sgd_steps, batch_windows=params.ot_batch, seed=seed,
-        device=device,
+        device=device, finetune=params.ot_finetune,
     )
 
 
@@ -148,12 +151,13 @@ GROUPS = ("paper", "ablation", "extension")
 METHODS: Registry[Method] = Registry("method")
 LINEAR_READS = ("update", "lr")
 BLRHAC_READS = ("update", "lr", "schedule", "warm_start_init", "ot_lr", "sgd_steps")
-OT_READS = ("ot_lr", "sgd_steps", "ot_batch")
+OT_READS = ("ot_lr", "sgd_steps", "ot_batch", "ot_finetune")
 METHODS.register("linear", Method(LinearAgent, _linear, None, "Linear (from zeros)", "tab:gray", reads=LINEAR_READS))
 METHODS.register("blrhac", Method(BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC", "tab:red", reads=BLRHAC_READS))
 METHODS.register(
     "online_transformer",
-    Method(OnlineTransformerAgent, _online_transformer, TRANSFORMER_PRIOR, "Online Transformer", "tab:blue", reads=OT_READS),
+    Method(OnlineTransformerAgent, _online_transformer, TRANSFORMER_PRIOR, "Online Transformer", "tab:blue", reads=OT_READS,
+           block=2),
 )
 METHODS.register(
     "linear_population",

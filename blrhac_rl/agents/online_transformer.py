@@ -15,6 +15,10 @@ Every person has their own copy of the weights, run and fine-tuned for all peopl
 (:class:`~blrhac_rl.agents.per_person.PersonModels`). Cost: one update is ``sgd_steps`` forward+backward passes
 over B * min(T, K) windows of K steps (T = decisions seen so far), i.e. the compute of fine-tuning B separate
 models, batched: no Python loop over people and no B deep copies of the module.
+
+``finetune="first_episode"`` is the authors' nonstationary evaluator (``eval_switching_sgd``, update_counter
+10000): the weights are fine-tuned only after the first episode with each person, on that episode's decisions;
+:meth:`~OnlineTransformerAgent.next_person` (their per-person buffers) forgets the data and keeps the weights.
 """
 
 from __future__ import annotations
@@ -27,6 +31,9 @@ from ..data.live import LiveHistory
 from .base import Agent
 from .blrhac import check_prior_model, correction_of
 from .per_person import CHUNK_WINDOWS, PersonModels
+
+#: when the weights are fine-tuned: after every episode, or after each person's first only
+FINETUNES = ("every_episode", "first_episode")
 
 
 class OnlineTransformerAgent(Agent):
@@ -46,6 +53,8 @@ class OnlineTransformerAgent(Agent):
         batch_windows: 0 (default, the authors) fine-tunes each SGD step on all of the last K decisions; a
             positive value uses a random minibatch of that many of them per step (cheaper, weaker).
         context: how many of the person's latest decisions the fine-tuning sees (default: the model's K).
+        finetune: ``every_episode`` (the paper; the authors' stationary ``eval_online_sgd``) or ``first_episode``
+            (the authors' ``eval_switching_sgd``: only after each person's first episode; see the module doc).
 
     ``act`` reads ``object``, ``action_mask``, ``rack``, ``remaining``, ``step_index``; ``learn`` (after
     ``env.step``) reads ``("next", "correction")``, stores (window, correction) and records the step into the
@@ -65,6 +74,7 @@ class OnlineTransformerAgent(Agent):
         chunk_windows: int = CHUNK_WINDOWS,
         batch_windows: int = 0,
         context: int | None = None,
+        finetune: str = "every_episode",
     ):
         check_prior_model(model, "OnlineTransformerAgent")
         super().__init__(model.num_objects, model.num_locations, batch_size, seed=seed, device=device)
@@ -74,6 +84,8 @@ class OnlineTransformerAgent(Agent):
         checks.integer(batch_windows, "batch_windows", low=0)
         self.context = checks.positive_int(context if context is not None else model.config.history, "context")
         self.sgd_steps, self.batch_windows = sgd_steps, batch_windows
+        self.finetune = checks.choice(finetune, "finetune", FINETUNES)
+        self._first_episode = True  # no episode ended yet with the current people (finetune="first_episode")
         self.models = PersonModels(model, self.batch_size, self.device, chunk_windows)
         self.history = LiveHistory(
             self.batch_size, model.config.history, self.num_objects, self.num_locations, device=self.device
@@ -122,6 +134,15 @@ class OnlineTransformerAgent(Agent):
                 self.data = None
         if bool(bool_mask.all()):
             self._episode = []
+            self._first_episode = True
+
+    def next_person(self) -> None:
+        """The authors' per-person buffers: forget the data (and the episode's history), keep the weights; with
+        ``finetune="first_episode"`` the coming episode is fine-tuned on again."""
+        self.flush()
+        self.history.clear(torch.ones(self.batch_size, dtype=torch.bool, device=self.device))
+        self._window, self._episode, self.data = None, [], None
+        self._first_episode = True
 
     # ------------------------------------------------------------------ acting
     def estimate(self, tensordict: TensorDictBase) -> torch.Tensor:
@@ -172,7 +193,9 @@ class OnlineTransformerAgent(Agent):
             self.data = block if self.data is None else torch.cat([self.data, block], dim=1)
             self.data = self.data[:, -self.context:]
             self._episode = []
-        self._pending = self.data is not None and self.lr > 0 and self.sgd_steps > 0
+        due = self._first_episode or self.finetune == "every_episode"
+        self._first_episode = False
+        self._pending = due and self.data is not None and self.lr > 0 and self.sgd_steps > 0
 
     def flush(self) -> None:
         """Take the SGD steps the last :meth:`end_episode` owes, if not yet taken. Everything that reads the

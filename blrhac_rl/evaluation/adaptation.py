@@ -14,6 +14,16 @@ whether the partner shares the person's mode is left to chance, as it is for a r
 preference may be taken by several people). :attr:`ProtocolResult.same_mode_share` reports how many partners
 share the person's mode.
 
+*Blocks* (``Protocol.block = G``, the authors' ``eval_online_switching`` with G = 4 and ``eval_switching_sgd``
+with G = 2): the split's people, in a seeded random order, are cut into blocks of about G. One batch element
+serves one block: it is reset and warmed up with the block's first person only, then meets the block's people
+one after another, ``switch_after`` episodes each, never reset in between (and never told, except through
+:meth:`~blrhac_rl.agents.base.Agent.next_person`, which only the authors' Online Transformer listens to). Every
+change of person inside a block is one switch, and one unit of the result: its ``episodes = 2 x switch_after``
+scored episodes are the outgoing person's last ``switch_after`` and the incoming person's first, its warm-up
+episodes the block's. So a block of 4 gives three switches, and the later ones start from a theta_hat that has
+already met two or three people.
+
 Each batch element of the batched TorchRL env is one person, with one agent state per element. Two accuracies
 per person and episode: ``accuracy`` over every decision (the paper's online curves) and ``accuracy_choice``
 over the decisions with at least two vacant locations (the paper's zero-shot metric: it skips the forced last
@@ -40,6 +50,8 @@ from .stats import mean_ci
 
 SETTINGS = ("stationary", "nonstationary")
 SWITCHES = ("random", "cross_mode")
+#: how the nonstationary setting meets people: ours (every person, then a partner) or the authors' (blocks)
+SWITCH_SCHEDULES = ("partner", "blocks")
 METRICS = ("accuracy", "accuracy_choice")
 ADAPTATION_COLUMNS = (
     "protocol", "env", "split", "setting", "method", "episode", "accuracy", "ci_low", "ci_high", "accuracy_choice",
@@ -70,11 +82,21 @@ class Protocol:
     switch_after: int = 10  #: nonstationary: the last scored episode before the switch
     warmup_episodes: int = 1  #: unscored episodes first (the authors' warm start: 1; 0 allowed)
     switch: str = "random"  #: nonstationary partners: random (a derangement) or cross_mode
+    block: int = 0  #: nonstationary: 0 = every person then one partner; G >= 2 = the authors' blocks of G people
 
     def __post_init__(self):
         check_protocol(self.setting, self.episodes, self.switch_after)
         checks.integer(self.warmup_episodes, "adapt.warmup_episodes", low=0)
         checks.choice(self.switch, "adapt.switch", SWITCHES)
+        checks.integer(self.block, "adapt.block", low=0)
+        if self.block:
+            if self.setting != "nonstationary" or self.block < 2:
+                raise ValueError(f"block: expected 0, or a block of >= 2 people in the nonstationary setting, got {self.block} ({self.setting})")
+            if self.episodes != 2 * self.switch_after:
+                raise ValueError(
+                    f"adapt.episodes: the authors' blocks play switch_episode episodes with each person, so a switch "
+                    f"spans episodes = 2 x switch_episode = {2 * self.switch_after}, got {self.episodes}"
+                )
 
     @property
     def total_episodes(self) -> int:
@@ -88,11 +110,12 @@ class Protocol:
 
 @dataclass
 class ProtocolResult:
-    """Per person and played episode (P, warmup + episodes): both accuracies; the switch's partners."""
+    """Per person (per switch, for blocks) and played episode (P, warmup + episodes): both accuracies; the
+    switch's partners."""
 
     accuracy: torch.Tensor
     accuracy_choice: torch.Tensor
-    partners: torch.Tensor | None  #: nonstationary: whose preference each person takes after the switch
+    partners: torch.Tensor | None  #: nonstationary: whose preference each person (each switch, for blocks) takes after it
     same_mode_share: float  #: share of partners of the person's own mode (nan when stationary)
 
 
@@ -121,6 +144,22 @@ def switch_partners(mode_id: torch.Tensor, seed: int, switch: str = "random") ->
             raise ValueError("adapt.switch: cross_mode needs people of at least 2 modes in the split")
         partners[i] = others[torch.randint(len(others), (1,), generator=gen)]
     return partners
+
+
+def person_blocks(num_people: int, block: int, seed: int) -> list[torch.Tensor]:
+    """The authors' blocks: the people 0..num_people-1 in a seeded random order, cut into P // block runs of
+    consecutive people whose sizes differ by at most one (exactly ``block`` each when it divides P, else a few
+    of ``block + 1``; one block of all when P < block)."""
+    if num_people < 2:
+        raise ValueError("nonstationary: needs at least 2 people in the split to switch between")
+    order = torch.randperm(num_people, generator=generator(seed, "switch", "blocks"))
+    return list(torch.tensor_split(order, block_batch(num_people, block)))
+
+
+def block_batch(num_people: int, block: int) -> int:
+    """How many people a protocol serves at once: the blocks of :func:`person_blocks` (``block`` >= 2), or
+    every person (``block`` = 0)."""
+    return max(1, num_people // block) if block else num_people
 
 
 def run_protocol(
@@ -190,16 +229,23 @@ def run_protocols(
     """:func:`run_protocol` of each of ``protocols`` (one result each, in order), as if each had its own fresh
     ``agent`` (``agent`` plays the last one): the episodes they play alike (:func:`shared_episodes`: the
     stationary and nonstationary settings before the switch) are played once, then the run is forked, so both
-    settings cost about 1.5 runs instead of 2."""
+    settings cost about 1.5 runs instead of 2. A protocol of blocks runs alone (its batch is its blocks)."""
     people = population[split]
     p = len(people) if num_people is None else min(num_people, len(people))
-    if agent.batch_size != p:
-        raise ValueError(f"agent: built for batch_size {agent.batch_size}, the protocol runs {p} people")
+    blocked = [protocol for protocol in protocols if protocol.block]
+    if blocked and len(protocols) > 1:
+        raise ValueError("protocols: a protocol of the authors' blocks runs alone (its batch is its blocks, not its people)")
+    batch = block_batch(p, blocked[0].block) if blocked else p
+    if agent.batch_size != batch:
+        what = f"{batch} blocks of its {p} people" if blocked else f"{p} people"
+        raise ValueError(f"agent: built for batch_size {agent.batch_size}, the protocol runs {what}")
     env = SurfaceRearrangementEnv(
-        population.preset, batch_size=p, seed=derive_seed(seed, "adapt", split),
+        population.preset, batch_size=batch, seed=derive_seed(seed, "adapt", split),
         split=split, population=population, device=device,
     )
     theta = people.theta[:p].to(env.device)
+    if blocked:
+        return [_run_blocks(agent, env, theta, people.mode_id[:p], blocked[0], seed, on_step)]
     partners = {}
     for protocol in protocols:
         if protocol.setting == "nonstationary" and protocol.switch not in partners:
@@ -225,6 +271,36 @@ def run_protocols(
         choice = branch.choice[:, : protocol.total_episodes] / branch.choices[:, : protocol.total_episodes].clamp_min(1)
         results.append(ProtocolResult(accuracy, choice, partners.get(protocol.switch) if protocol.setting == "nonstationary" else None, share))
     return results
+
+
+def _run_blocks(agent, env, theta, mode_id, protocol: Protocol, seed: int, on_step) -> ProtocolResult:
+    """The authors' blocks (see the module doc): one batch element per block, its people in turn, then every
+    change of person cut out as one switch (units in block order, then by position in the block)."""
+    blocks = person_blocks(len(theta), protocol.block, derive_seed(seed, "blocks"))
+    longest = max(len(b) for b in blocks)
+    # a shorter block's element meets its last person again in the longest block's extra turn, which no unit reads
+    turns = torch.stack([torch.cat([b, b[-1:].expand(longest - len(b))]) for b in blocks])  # (blocks, longest)
+    warmup, each = protocol.warmup_episodes, protocol.switch_after
+    total = warmup + longest * each
+    run = _Run(agent, env, *[torch.zeros((len(blocks), total), dtype=torch.float64) for _ in range(3)])
+    agent.begin()
+    for episode in range(total):
+        turn = max(0, episode - warmup) // each
+        if episode > warmup and (episode - warmup) % each == 0:
+            agent.next_person()
+        run.play(episode, theta[turns[:, turn].to(theta.device)], on_step)
+    accuracy = run.accuracy / env.preset.horizon
+    choice = run.choice / run.choices.clamp_min(1)
+    units = [(b, j) for b, block in enumerate(blocks) for j in range(1, len(block))]
+    rows, before = torch.tensor([b for b, _ in units]), torch.tensor([j - 1 for _, j in units])
+
+    def cut(values: torch.Tensor) -> torch.Tensor:
+        scored = torch.stack([values[b, warmup + (j - 1) * each: warmup + (j + 1) * each] for b, j in units])
+        return torch.cat([values[rows, :warmup], scored], dim=1)
+
+    outgoing, incoming = turns[rows, before], turns[rows, before + 1]
+    share = float((mode_id[incoming] == mode_id[outgoing]).double().mean())
+    return ProtocolResult(cut(accuracy), cut(choice), incoming, share)
 
 
 def adaptation_rows(
@@ -262,7 +338,8 @@ def switch_summary(rows: Sequence[dict], switch_after: int, switches: dict | Non
     """Per (protocol, env, split, method) of the nonstationary rows: accuracy before/after the switch, drop,
     recovery (rows without a ``protocol`` are ours).
 
-    ``switches`` maps (env, split) to (switch mode, same-mode share) for the columns that describe the switch.
+    ``switches`` maps (protocol, env, split, method) to (how people switch, same-mode share) for the columns
+    that describe the switch.
     """
     groups: dict[tuple, dict[int, float]] = {}
     for r in rows:
@@ -272,7 +349,7 @@ def switch_summary(rows: Sequence[dict], switch_after: int, switches: dict | Non
     out = []
     for (protocol, env, split, method), acc in groups.items():
         before, after, final = acc[switch_after], acc[switch_after + 1], acc[max(acc)]
-        switch, share = (switches or {}).get((env, split), ("", float("nan")))
+        switch, share = (switches or {}).get((protocol, env, split, method), ("", float("nan")))
         out.append({
             "protocol": protocol, "env": env, "split": split, "method": method, "before_switch": before, "after_switch": after,
             "drop": before - after, "final": final, "recovery": final - after, "switch": switch,

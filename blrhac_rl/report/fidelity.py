@@ -98,10 +98,34 @@ def fidelity_markdown(rows: Sequence[dict], split: str = "test", regime: str = "
     return "\n".join(lines)
 
 
+def switch_attribution_markdown(switch: Sequence[dict], split: str = "test") -> str:
+    """The drop at the switch of each of the paper's methods under every protocol (``adaptation_switch.csv``, mean
+    over seeds): one column per protocol, so each option's share of a gap is read along a row, and how people
+    switched under ours and the authors' (one partner; the authors' blocks: every change of person in a block).
+    Empty when the rows hold ours only."""
+    protocols = protocols_in(switch)
+    if protocols == [OURS]:
+        return ""
+    cell = {(protocol_of(r), r["env"], r["method"]): r for r in switch if r["split"] == split}
+    body = []
+    for env, method in dict.fromkeys((r["env"], r["method"]) for r in switch if r["split"] == split):
+        if any((p, env, method) not in cell for p in protocols):
+            continue  # an ablation: ours only
+        drops = [f"{float(cell[(p, env, method)]['drop']):+.3f}" for p in protocols]
+        how = " / ".join(cell[(p, env, method)].get("switch") or "?" for p in (OURS, AUTHORS) if p in protocols)
+        body.append([env, method, *drops, how])
+    return "\n".join([
+        f"Drop at the switch (accuracy at the last episode before it minus the first after it, `{split}`), one column "
+        "per protocol; the last column says how people switched under ours / the authors' (a random other person, "
+        "or every change of person inside the authors' blocks).", "",
+        markdown_table(["env", "method", *protocols, "switch (ours / authors)"], body),
+    ])
+
+
 def authors_switch_markdown(evidence: Sequence[dict], switch: Sequence[dict]) -> list[str]:
     """One line per env: the drop at the switch of BLR-HAC and Linear under ours and each of the authors'
     switching settings (``evidence_authors_switch.csv``, mean over seeds), beside the Online Transformer's
-    (ours: their schedule for it is not built)."""
+    (ours)."""
     lines = []
     for env in dict.fromkeys(r["env"] for r in evidence):
         parts = []
@@ -112,7 +136,8 @@ def authors_switch_markdown(evidence: Sequence[dict], switch: Sequence[dict]) ->
                     drops.setdefault(r["protocol"], []).append(float(r["drop"]))
             text = ", ".join(f"{name} {sum(v) / len(v):.3f}" for name, v in drops.items())
             parts.append(f"{'BLR-HAC' if method == 'blrhac' else 'Linear'}: {text}")
-        ot = [float(r["drop"]) for r in switch if r["env"] == env and r["method"] == "online_transformer" and r["split"] == "test"]
+        ot = [float(r["drop"]) for r in rows_of(switch) if r["env"] == env and r["method"] == "online_transformer"
+              and r["split"] == "test"]
         if ot:
             parts.append(f"Online Transformer (ours): {sum(ot) / len(ot):.3f}")
         lines.append(f"- {env}, test: drop at the switch — " + "; ".join(parts) + ".")

@@ -11,7 +11,7 @@ from typing import Mapping, Sequence
 from ..agents.methods import METHODS
 from ..training.logger import Loggers
 from . import paper
-from .fidelity import authors_switch_markdown, fidelity_markdown, protocol_of, rows_of
+from .fidelity import authors_switch_markdown, fidelity_markdown, protocol_of, rows_of, switch_attribution_markdown
 from .figures import adaptation_figures
 from .seeds import INTERVALS, judged, over_seeds
 from .table1 import claims_over_seeds, paper_markdown, table1_markdown
@@ -338,6 +338,9 @@ def write_report(
         parts += ["Under the authors' protocol: figures `adaptation_<setting>_authors.png`; every protocol's curves "
                   "and switch drops, each option alone included, are in `adaptation.csv` and `adaptation_switch.csv` "
                   "(`protocol` column).", ""]
+    attribution = switch_attribution_markdown(every_switch)
+    if attribution:
+        parts += [attribution, ""]
     evidence = [r for s in seeds for r in per_seed[s].get("authors_switch", [])]
     if evidence:
         parts += ["**The switch under the authors' switching evaluator's settings** (`evidence_authors_switch.csv`: "

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..agents.methods import METHODS, OT_LR_SWEEP, AgentParams, checkpoint_key, make_agent
 from ..evaluation.adaptation import (
-    ADAPTATION_COLUMNS, SUMMARY_COLUMNS, ProtocolResult, adaptation_rows, run_protocols, switch_summary,
+    ADAPTATION_COLUMNS, SUMMARY_COLUMNS, ProtocolResult, adaptation_rows, block_batch, run_protocols, switch_summary,
 )
 from ..modules.model import ModelConfig
 from ..parallel import JobPool, intra_op_threads
@@ -75,14 +75,21 @@ class ProtocolJob:
 
 
 def play(job: ProtocolJob) -> tuple[list[ProtocolResult], float]:
-    """The job's results, one per setting, and its seconds."""
+    """The job's results, one per setting, and its seconds. The settings share one agent and their common
+    episodes; a setting of the authors' blocks has its own agent (its batch is its blocks)."""
     start = time.perf_counter()
-    agent = make_agent(
-        job.method, job.preset, job.people, params=job.params, checkpoints=job.checkpoints, model_config=job.model,
-        seed=job.agent_seed, device=job.device,
-    )
-    protocols = [job.params.protocol(setting) for setting in job.settings]
-    results = run_protocols(agent, job.population, job.split, protocols, seed=job.seed, device=job.device, num_people=job.people)
+    protocols = [job.params.protocol(setting, job.method) for setting in job.settings]
+    groups = [[i for i, p in enumerate(protocols) if not p.block]] + [[i] for i, p in enumerate(protocols) if p.block]
+    results: list[ProtocolResult | None] = [None] * len(protocols)
+    for group in filter(None, groups):
+        agent = make_agent(
+            job.method, job.preset, block_batch(job.people, protocols[group[0]].block), params=job.params,
+            checkpoints=job.checkpoints, model_config=job.model, seed=job.agent_seed, device=job.device,
+        )
+        outcome = run_protocols(agent, job.population, job.split, [protocols[i] for i in group], seed=job.seed,
+                                device=job.device, num_people=job.people)
+        for i, result in zip(group, outcome):
+            results[i] = result
     return results, time.perf_counter() - start
 
 
@@ -144,8 +151,9 @@ def protocol_methods(cfg: AdaptConfig, protocol: str) -> list[str]:
 
 
 def run_key(method: str, params: AgentParams) -> tuple:
-    """What makes two runs of ``method`` the same run: the params fields its builder reads."""
-    return (method, *(getattr(params, name) for name in METHODS[method].reads))
+    """What makes two runs of ``method`` the same run: the params fields its builder reads, and how the
+    nonstationary setting meets people."""
+    return (method, params.switch_schedule, *(getattr(params, name) for name in METHODS[method].reads))
 
 
 @dataclass
@@ -245,10 +253,12 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
                 for split in base.splits:
                     for setting in cfg.settings:
                         runs = results[(alias[(name, method, setting)], split, setting)]
-                        labels = params.protocol(setting).labels
-                        rows += adaptation_rows(preset.name, split, setting, method, runs, labels, protocol=name)
+                        protocol = PROTOCOLS[name].params(params, setting).protocol(setting, method)
+                        rows += adaptation_rows(preset.name, split, setting, method, runs, protocol.labels, protocol=name)
                         if setting == "nonstationary":
-                            switches[(preset.name, split)] = (params.switch, sum(r.same_mode_share for r in runs) / len(runs))
+                            how = f"blocks of {protocol.block}" if protocol.block else params.switch
+                            share = sum(r.same_mode_share for r in runs) / len(runs)
+                            switches[(name, preset.name, split, method)] = (how, share)
         start = time.perf_counter()
         with intra_op_threads(cfg.job_threads):
             for method in base.methods:

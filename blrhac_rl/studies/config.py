@@ -7,13 +7,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import checks
+from ..errors import ConfigError
 from ..agents.methods import METHODS, AgentParams
-from ..evaluation.adaptation import SETTINGS, SWITCHES, Protocol, check_protocol
+from ..evaluation.adaptation import SETTINGS, SWITCH_SCHEDULES, SWITCHES, Protocol, check_protocol
 from ..evaluation.zero_shot import TEST_SPLITS
 from ..modules.backbones import BACKBONES
 from ..modules.heads import HEADS
 from ..training.config import ExperimentConfig, LoggerConfig
-from .protocols import ADAPT_OPTIONS, TABLE1_OPTIONS, expand_protocol
+from .protocols import ADAPT_OPTIONS, PROTOCOLS, TABLE1_OPTIONS, expand_protocol
 
 #: The split on which settings are chosen (the Online Transformer's lr, a sweep's best per method): never a test split.
 SWEEP_SPLIT = "eval"
@@ -30,6 +31,7 @@ class AdaptParams(AgentParams):
     switch_episode: int = 10  #: nonstationary: the last scored episode before the switch
     warmup_episodes: int = 1  #: unscored episodes first, every method acting and learning (authors: 1; CSV episode <= 0)
     switch: str = "random"  #: nonstationary partners: random (a derangement of the split) or cross_mode
+    switch_schedule: str = "partner"  #: nonstationary: partner (every person, then their partner) or blocks (the authors': blocks of a method's METHODS block size, people in turn, switch_episode episodes each)
     seeds: int = 1  #: protocol seeds, each a stream named ("protocol", k) under seed; >= 2 adds CIs over seeds
     num_people: int = 100  #: test people per split (at most the split's size)
     splits: list[str] = field(default_factory=lambda: list(TEST_SPLITS))  #: splits to run (test, test_far; eval for sweeps that choose settings)
@@ -44,6 +46,11 @@ class AdaptParams(AgentParams):
         check_protocol("nonstationary", self.episodes, self.switch_episode)
         checks.integer(self.warmup_episodes, "adapt.warmup_episodes", low=0)
         checks.choice(self.switch, "adapt.switch", SWITCHES)
+        checks.choice(self.switch_schedule, "adapt.switch_schedule", SWITCH_SCHEDULES)
+        if self.switch_schedule == "blocks":
+            Protocol("nonstationary", self.episodes, self.switch_episode, self.warmup_episodes, block=2)
+            if self.switch != "random":
+                raise ValueError("adapt.switch: the authors' blocks draw people in a random order; leave adapt.switch=random")
         for name in ("seeds", "num_people", "sweep_people"):
             checks.positive_int(getattr(self, name), f"adapt.{name}")
         for split in self.splits:
@@ -54,8 +61,23 @@ class AdaptParams(AgentParams):
                 "far mode only; run it with adapt.splits=[test]"
             )
 
-    def protocol(self, setting: str) -> Protocol:
-        return Protocol(setting, self.episodes, self.switch_episode, self.warmup_episodes, self.switch)
+    def protocol(self, setting: str, method: str | None = None) -> Protocol:
+        """The protocol of ``setting``; with blocks, nonstationary, that of ``method`` (its block size)."""
+        blocks = self.switch_schedule == "blocks" and setting == "nonstationary"
+        if blocks and method is None:
+            raise ValueError("adapt.switch_schedule=blocks: the block size is the method's; name the method")
+        block = METHODS[method].block if blocks else 0
+        return Protocol(setting, self.episodes, self.switch_episode, self.warmup_episodes, self.switch, block)
+
+
+def check_adapt_protocols(params: AdaptParams, protocol: str) -> None:
+    """Every protocol ``protocol=`` runs can run with ``params`` (the authors' blocks need episodes = 2 x
+    switch_episode): one error naming the protocol, before any work."""
+    for name in expand_protocol(protocol, ADAPT_OPTIONS):
+        try:
+            PROTOCOLS[name].params(params, "nonstationary")
+        except ValueError as err:
+            raise ConfigError(f"protocol={protocol} ({name}): {err}") from None
 
 
 def expand_settings(setting: str) -> list[str]:
@@ -119,12 +141,14 @@ class AdaptConfig(ExperimentConfig):
     out_dir: str = "results/adapt-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables, figures
     setting: str = "both"  #: stationary, nonstationary or both
     adapt: AdaptParams = field(default_factory=AdaptParams)  #: methods and protocol
-    protocol: str = "ours"  #: the agents' settings: ours, authors (their evaluators' warm start and alpha), one option alone (authors_warm_start, authors_switch_alpha), or both (all; studies.protocols)
+    protocol: str = "ours"  #: the agents' settings: ours, authors (their evaluators' warm start, alpha and blocks), one option alone (authors_warm_start, authors_switch_alpha, authors_switch_schedule), or both (all; studies.protocols)
 
     def __post_init__(self):
         super().__post_init__()
         self.settings = expand_settings(self.setting)
         self.protocols = expand_protocol(self.protocol, ADAPT_OPTIONS)
+        if "nonstationary" in self.settings:
+            check_adapt_protocols(self.adapt, self.protocol)
 
 
 @dataclass
@@ -139,6 +163,8 @@ class ReproduceConfig(ZeroShotConfig):
     def __post_init__(self):
         super().__post_init__()
         self.settings = expand_settings(self.setting)
+        if "nonstationary" in self.settings:
+            check_adapt_protocols(self.adapt, self.protocol)
         if self.seeds is not None:
             seeds = list(self.seeds)
             if not seeds:

@@ -19,7 +19,7 @@ import dataclasses
 import torch
 
 from ..agents.methods import make_agent
-from ..evaluation.adaptation import run_protocol
+from ..evaluation.adaptation import block_batch, run_protocol
 from ..population import Population
 from ..seeding import derive_seed
 
@@ -74,15 +74,16 @@ def linear_alpha_rows(cfg, preset, population: Population, params, seed: int) ->
 def authors_switch_rows(cfg, preset, population: Population, params, seed: int, checkpoints) -> list[dict]:
     """BLR-HAC's and Linear's drop at the switch under each of :data:`SWITCH_OPTIONS` (see the module doc); the
     ``ours`` rows repeat the study's own runs (same protocol and agent seeds), so they equal its switch table."""
-    protocol = params.protocol("nonstationary")
     people = min(params.num_people, len(population["test"]))
     run_seed = derive_seed(seed, "protocol", 0)
-    before, after = protocol.warmup_episodes + protocol.switch_after - 1, protocol.warmup_episodes + protocol.switch_after
     rows = []
     for method in ("blrhac", "linear"):
+        protocol = params.protocol("nonstationary", method)
+        before, after = protocol.warmup_episodes + protocol.switch_after - 1, protocol.warmup_episodes + protocol.switch_after
         for name, options in SWITCH_OPTIONS.items():
             varied = dataclasses.replace(params, **options)
-            agent = make_agent(method, preset, people, params=varied, checkpoints=checkpoints, model_config=cfg.model,
+            batch = block_batch(people, protocol.block)
+            agent = make_agent(method, preset, batch, params=varied, checkpoints=checkpoints, model_config=cfg.model,
                                seed=derive_seed(run_seed, "agent", method), device=cfg.torch_device)
             acc = run_protocol(agent, population, "test", protocol, seed=run_seed, device=cfg.torch_device,
                                num_people=people).accuracy.mean(0)

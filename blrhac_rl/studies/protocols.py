@@ -22,8 +22,15 @@ the models are trained on, so a model with an option is a model of its own (``mo
 * ``switch_alpha`` (adaptation, the online rule's alpha in the nonstationary run): ours ``sweep`` (``adapt.lr``,
   the alpha the paper's sweep keeps); theirs ``one``: ``eval_online_switching`` adds the rank-one update with no
   step size.
+* ``switch_schedule`` (adaptation, how the nonstationary run meets people): ours ``partner`` (every person for
+  ``switch_episode`` episodes, then a random other person's preference); theirs ``blocks``
+  (``adapt.switch_schedule=blocks``): the people in a random order in blocks of 4 for BLR-HAC and Linear
+  (``eval_online_switching``, reset ``if not oid % 4``) and of 2 for the Online Transformer
+  (``eval_switching_sgd``, ``switch_every = 2``), each block's people in turn with no reset between them; the
+  Online Transformer, as theirs, forgets its data at each new person and fine-tunes only after each person's
+  first episode (``adapt.ot_finetune=first_episode``, their update_counter 10000).
 
-Table 1 reads the first two, the adaptation study the last two. ``protocol=both`` runs ours, the authors'
+Table 1 reads the first two, the adaptation study the last three. ``protocol=both`` runs ours, the authors'
 (every option), and each option of the study alone, so every difference between the two is attributed to an
 option (the ``protocol`` column of ``zero_shot.csv``, ``adaptation.csv`` and ``adaptation_switch.csv``).
 """
@@ -34,8 +41,9 @@ import dataclasses
 from dataclasses import dataclass
 
 from .. import checks
-from ..data.dataset import PADDINGS
 from ..agents.methods import AgentParams
+from ..data.dataset import PADDINGS
+from ..evaluation.adaptation import SWITCH_SCHEDULES
 from ..modules.model import ModelConfig
 from ..registry import Registry
 
@@ -44,7 +52,7 @@ WARM_STARTS = ("last", "authors")
 SWITCH_ALPHAS = ("sweep", "one")
 #: the options each study reads (the others leave it as ours)
 TABLE1_OPTIONS = ("history_padding", "bc_mask")
-ADAPT_OPTIONS = ("warm_start", "switch_alpha")
+ADAPT_OPTIONS = ("warm_start", "switch_alpha", "switch_schedule")
 
 
 @dataclass(frozen=True)
@@ -55,12 +63,14 @@ class ProtocolOptions:
     bc_mask: str = "masked"  #: masked (ours) or unmasked (the authors'): the no_prior head's softmax and argmax
     warm_start: str = "last"  #: last (ours) or authors (their eval_online / eval_online_switching): BLR-HAC's warm start
     switch_alpha: str = "sweep"  #: sweep (ours: adapt.lr) or one (the authors'): alpha in the nonstationary run
+    switch_schedule: str = "partner"  #: partner (ours) or blocks (the authors'): how the nonstationary run meets people
 
     def __post_init__(self):
         checks.choice(self.history_padding, "protocol.history_padding", PADDINGS)
         checks.choice(self.bc_mask, "protocol.bc_mask", BC_MASKS)
         checks.choice(self.warm_start, "protocol.warm_start", WARM_STARTS)
         checks.choice(self.switch_alpha, "protocol.switch_alpha", SWITCH_ALPHAS)
+        checks.choice(self.switch_schedule, "protocol.switch_schedule", SWITCH_SCHEDULES)
 
     def params(self, params: AgentParams, setting: str) -> AgentParams:
         """The agents' settings of one adaptation setting under these options (``params``: ours)."""
@@ -69,6 +79,8 @@ class ProtocolOptions:
             changes["warm_start_init"] = "authors_sum" if setting == "nonstationary" else "authors"
         if self.switch_alpha == "one" and setting == "nonstationary":
             changes["lr"] = 1.0
+        if self.switch_schedule == "blocks" and setting == "nonstationary":
+            changes.update(switch_schedule="blocks", ot_finetune="first_episode")
         return dataclasses.replace(params, **changes) if changes else params
 
     def model(self, model: ModelConfig) -> ModelConfig:
@@ -80,7 +92,9 @@ class ProtocolOptions:
 #: Protocols by name: ``ours``, ``authors`` (every option), then one per option alone (``authors_<field>``).
 PROTOCOLS: Registry[ProtocolOptions] = Registry("protocol")
 PROTOCOLS.register("ours", ProtocolOptions())
-AUTHORS = ProtocolOptions(history_padding="first_step", bc_mask="unmasked", warm_start="authors", switch_alpha="one")
+AUTHORS = ProtocolOptions(
+    history_padding="first_step", bc_mask="unmasked", warm_start="authors", switch_alpha="one", switch_schedule="blocks",
+)
 PROTOCOLS.register("authors", AUTHORS)
 for _field in dataclasses.fields(ProtocolOptions):
     PROTOCOLS.register(f"authors_{_field.name}", ProtocolOptions(**{_field.name: getattr(AUTHORS, _field.name)}))

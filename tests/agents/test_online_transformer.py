@@ -255,6 +255,35 @@ def test_zero_lr_or_steps_keep_the_weights_and_the_callers_model_is_untouched(tr
     assert not transformer.training
 
 
+def test_first_episode_schedule_fine_tunes_once_per_person_on_that_persons_episode(transformer):
+    """The authors' switching evaluator: fine-tune after each person's first episode only; next_person forgets
+    the data and keeps the weights; every_episode on the same data and seeds takes the same first step."""
+    env = make_env()
+    agent = OnlineTransformerAgent(transformer, B, lr=1e-2, sgd_steps=2, finetune="first_episode")
+    every = OnlineTransformerAgent(transformer, B, lr=1e-2, sgd_steps=2)
+    agent.begin()
+    every.begin()
+    stepped, _ = play_episode(env, agent)
+    for td in stepped:  # the same decisions and corrections for the every-episode agent
+        every.act(td.clone())
+        every.learn(td)
+    agent.end_episode()
+    every.end_episode()
+    after_first = agent.params.clone()
+    assert same(after_first, every.params) and not same(after_first, agent.pretrained.expand(B))
+    play_episode(env, agent)
+    agent.end_episode()
+    assert same(agent.params, after_first)  # not again with the same person
+    agent.next_person()
+    assert agent.data is None and same(agent.params, after_first)  # their per-person buffers; weights kept
+    play_episode(env, agent)
+    agent.end_episode()
+    assert agent.data.batch_size == (B, env.preset.horizon)  # the new person's first episode only
+    assert not same(agent.params, after_first)
+    with pytest.raises(ValueError, match="finetune"):
+        OnlineTransformerAgent(transformer, B, finetune="sometimes")
+
+
 def test_bad_arguments(transformer):
     cfg = ModelConfig(backbone="transformer", head="no_prior", history=4, d_model=8, num_layers=1)
     model = make_model("small", cfg)

@@ -173,7 +173,7 @@ def test_rows_summary_csv_and_figure(population, tmp_path):
     rows = adaptation_rows("small", "test", "nonstationary", "linear", results, protocol.labels)
     assert [r["episode"] for r in rows] == [0, 1, 2, 3, 4, 5, 6]
     assert not math.isnan(rows[0]["seed_ci_low"]) and rows[0]["seeds"] == 3
-    summary = switch_summary(rows, 3, {("small", "test"): ("random", 0.25)})
+    summary = switch_summary(rows, 3, {("ours", "small", "test", "linear"): ("random", 0.25)})
     assert summary[0]["drop"] == pytest.approx(rows[3]["accuracy"] - rows[4]["accuracy"])
     assert summary[0]["switch"] == "random" and summary[0]["same_mode_share"] == 0.25
     path = write_csv(tmp_path / "adaptation.csv", rows, ADAPTATION_COLUMNS)

@@ -1,4 +1,4 @@
-"""The authors' switching loop (issue 16, facts 3 and 6) against an independent reference evaluator.
+"""The authors' switching loop (issue 16, facts 3, 4, 6 and 7) against an independent reference evaluator.
 
 The reference follows the description of ``eval_online_switching`` (issue 16 and its fact check), one person
 and one decision at a time, replaying what the fast batched protocol recorded (a person's corrections do not
@@ -15,10 +15,11 @@ from tensordict import TensorDict
 
 from blrhac_rl import keys, load_preset
 from blrhac_rl.agents import BLRHACAgent
-from blrhac_rl.agents.methods import AgentParams
-from blrhac_rl.evaluation.adaptation import Protocol, run_protocol
+from blrhac_rl.evaluation.adaptation import Protocol, person_blocks, run_protocol
 from blrhac_rl.modules.model import ModelConfig, make_model
 from blrhac_rl.population import make_population
+from blrhac_rl.seeding import derive_seed
+from blrhac_rl.studies.config import AdaptParams
 from blrhac_rl.studies.protocols import AUTHORS
 
 K, PEOPLE = 6, 5
@@ -47,7 +48,7 @@ def test_reference_evaluator_of_the_authors_switching_loop_equals_the_fast_proto
     preset = load_preset("small")
     torch.manual_seed(0)
     model = make_model(preset, ModelConfig(history=K, d_model=16, num_layers=1, num_heads=2, head_dropout=0.0)).eval()
-    params = AUTHORS.params(AgentParams(lr=10.0), "nonstationary")
+    params = AUTHORS.params(AdaptParams(lr=10.0), "nonstationary")
     assert (params.lr, params.warm_start_init) == (1.0, "authors_sum")
     agent = BLRHACAgent(model, PEOPLE, update=params.update, lr=params.lr, init=params.warm_start_init, seed=3)
     protocol = Protocol("nonstationary", episodes=4, switch_after=2, warmup_episodes=1)
@@ -81,3 +82,59 @@ def test_reference_evaluator_of_the_authors_switching_loop_equals_the_fast_proto
             assert action == int(td[keys.ACTION][person]), (person, episode)
             past.append({**now, "correction": torch.tensor(correction)})
     assert theta_hat is not None and counted == preset.horizon - 1
+
+
+def test_reference_evaluator_of_the_authors_blocks_equals_the_fast_protocol():
+    """Their blocks (facts 4 and 7): a block's people in turn, ``switch_after`` episodes each, warm-up and reset
+    only at the block's start; every change of person is one unit of the result (outgoing, then incoming)."""
+    preset = load_preset("small")
+    torch.manual_seed(1)
+    model = make_model(preset, ModelConfig(history=K, d_model=16, num_layers=1, num_heads=2, head_dropout=0.0)).eval()
+    params = AUTHORS.params(AdaptParams(lr=10.0), "nonstationary")
+    assert (params.lr, params.warm_start_init, params.switch_schedule) == (1.0, "authors_sum", "blocks")
+    protocol = Protocol("nonstationary", episodes=4, switch_after=2, warmup_episodes=1, block=2)
+    population = make_population(preset, 2)
+    blocks = person_blocks(PEOPLE, 2, derive_seed(5, "blocks"))
+    assert sorted(len(b) for b in blocks) == [2, 3] and sorted(torch.cat(blocks).tolist()) == list(range(PEOPLE))
+    agent = BLRHACAgent(model, len(blocks), update=params.update, lr=params.lr, init=params.warm_start_init, seed=3)
+    recorded = []
+    result = run_protocol(agent, population, "test", protocol, seed=5, num_people=PEOPLE,
+                          on_step=lambda e, t, td: recorded.append((e, td.clone())))
+    theta = population["test"].theta
+    hits = {}
+    for b, block in enumerate(blocks):
+        theta_hat, psi_sum, counted = None, torch.zeros(preset.num_objects, preset.num_locations), 0
+        past = []
+        for episode, td in recorded:
+            turn = max(0, episode - protocol.warmup_episodes) // protocol.switch_after
+            person = int(block[min(turn, len(block) - 1)])
+            now = {"object": td[keys.OBJECT][b].long(), "rack": td[keys.RACK][b].long(),
+                   "remaining": td[keys.REMAINING][b].long()}
+            vacant = now["rack"] == 0
+            correction = int(td["next", keys.CORRECTION][b])
+            wanted = theta[person][now["object"]]  # this turn's person (greedy, temperature 0) put it at a best spot
+            assert wanted[correction] == wanted[vacant].max(), (b, episode)
+            if episode < protocol.warmup_episodes:
+                with torch.no_grad():
+                    psi = model(window(past, now))[keys.THETA_HAT][0]
+                if int(vacant.sum()) >= 2:
+                    psi_sum, counted = psi_sum + psi, counted + 1
+                action = unique_argmax(psi[now["object"]].masked_fill(~vacant, -torch.inf))
+            else:
+                if theta_hat is None:
+                    theta_hat = psi_sum / (counted - 1)
+                row = int(now["object"])
+                action = unique_argmax(theta_hat[row].masked_fill(~vacant, -torch.inf))
+                if action != correction:
+                    theta_hat[row, correction] += 1.0
+                    theta_hat[row, action] -= 1.0
+            assert action == int(td[keys.ACTION][b]), (b, episode)
+            hits[(b, episode)] = hits.get((b, episode), 0) + int(action == correction)
+            past.append({**now, "correction": torch.tensor(correction)})
+    units = [(b, j) for b, block in enumerate(blocks) for j in range(1, len(block))]
+    assert result.accuracy.shape == (len(units), protocol.total_episodes)
+    for u, (b, j) in enumerate(units):
+        played = [0] + [protocol.warmup_episodes + (j - 1) * protocol.switch_after + k for k in range(protocol.episodes)]
+        expected = torch.tensor([hits[(b, e)] / preset.horizon for e in played], dtype=torch.float64)
+        assert torch.allclose(result.accuracy[u], expected), u
+        assert int(result.partners[u]) == int(blocks[b][j])

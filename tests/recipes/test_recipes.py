@@ -92,30 +92,39 @@ def test_scale_curve_recipe_runs_one_study_per_budget_and_draws_the_references(t
 
 
 def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
-    """protocol=both: a protocol column in adaptation.csv and adaptation_switch.csv; the Online Transformer (whose
-    settings no option of the authors' changes) is one run for every protocol, Linear's stationary run too; the
-    authors' protocol has figures of its own."""
+    """protocol=both: a protocol column in adaptation.csv and adaptation_switch.csv; the Online Transformer's
+    stationary run (no option of the authors' changes it) is one run for every protocol, Linear's too; their blocks
+    are runs of their own; the authors' protocol has figures of its own."""
     out = tmp_path / "adapt"
     proc = run(
         "adapt.py", "env=small", "adapt.methods=[linear,blrhac,online_transformer]", "adapt.num_people=4",
-        "adapt.episodes=3", "adapt.switch_episode=1", "adapt.ot_lr=1e-3", "protocol=both", *TINY_TRAIN,
+        "adapt.episodes=4", "adapt.switch_episode=2", "adapt.ot_lr=1e-3", "protocol=both", *TINY_TRAIN,
         f"out_dir={out}", cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = read_csv(out / "adaptation.csv")
-    protocols = ["ours", "authors", "authors_warm_start", "authors_switch_alpha"]
+    protocols = ["ours", "authors", "authors_warm_start", "authors_switch_alpha", "authors_switch_schedule"]
     assert list(dict.fromkeys(r["protocol"] for r in rows)) == protocols
 
     def curve(protocol, method, setting, split="test"):
-        return [(r["episode"], r["accuracy"]) for r in rows if (r["protocol"], r["method"], r["setting"], r["split"]) ==
-                (protocol, method, setting, split)]
+        return [(r["episode"], r["accuracy"], int(r["people"])) for r in rows
+                if (r["protocol"], r["method"], r["setting"], r["split"]) == (protocol, method, setting, split)]
 
     for protocol in protocols[1:]:
-        for setting in ("stationary", "nonstationary"):
-            assert curve(protocol, "online_transformer", setting) == curve("ours", "online_transformer", setting)
+        assert curve(protocol, "online_transformer", "stationary") == curve("ours", "online_transformer", "stationary")
         assert curve(protocol, "linear", "stationary") == curve("ours", "linear", "stationary")
+    for protocol in ("authors_warm_start", "authors_switch_alpha"):
+        assert curve(protocol, "online_transformer", "nonstationary") == curve("ours", "online_transformer", "nonstationary")
+    assert curve("authors", "online_transformer", "nonstationary") == curve("authors_switch_schedule", "online_transformer", "nonstationary")
     assert curve("authors_warm_start", "blrhac", "stationary") != curve("ours", "blrhac", "stationary")
+    # the blocks: 4 people are one block of 4 (3 switches) for BLR-HAC and Linear, two of 2 for the Online Transformer
+    assert {c[2] for c in curve("authors_switch_schedule", "blrhac", "nonstationary")} == {3}
+    assert {c[2] for c in curve("authors", "online_transformer", "nonstationary")} == {2}
+    assert {c[2] for c in curve("ours", "blrhac", "nonstationary")} == {4}
     switch = read_csv(out / "adaptation_switch.csv")
     assert {(r["protocol"], r["method"]) for r in switch if r["split"] == "test"} == {
         (p, m) for p in protocols for m in ("linear", "blrhac", "online_transformer")}
+    how = {(r["protocol"], r["method"]): r["switch"] for r in switch if r["split"] == "test"}
+    assert how[("ours", "blrhac")] == "random" and how[("authors", "blrhac")] == "blocks of 4"
+    assert how[("authors", "online_transformer")] == "blocks of 2"
     assert (out / "adaptation_nonstationary_authors.png").is_file() and (out / "adaptation_stationary.png").is_file()

@@ -2,7 +2,7 @@
 
 import pytest
 
-from blrhac_rl.agents.methods import METHODS, AgentParams
+from blrhac_rl.agents.methods import METHODS
 from blrhac_rl.errors import ConfigError
 from blrhac_rl.modules.model import ModelConfig
 from blrhac_rl.studies.adaptation_study import plan_variants
@@ -12,7 +12,8 @@ from blrhac_rl.studies.protocols import AUTHORS, PROTOCOLS, ProtocolOptions, exp
 
 def test_both_is_ours_the_authors_and_each_option_of_the_study_alone():
     assert ZeroShotConfig(protocol="both").protocols == ["ours", "authors", "authors_history_padding", "authors_bc_mask"]
-    assert AdaptConfig(protocol="both").protocols == ["ours", "authors", "authors_warm_start", "authors_switch_alpha"]
+    assert AdaptConfig(protocol="both").protocols == [
+        "ours", "authors", "authors_warm_start", "authors_switch_alpha", "authors_switch_schedule"]
     for name in expand_protocol("both"):
         assert name in PROTOCOLS
     with pytest.raises(ConfigError, match="protocol"):
@@ -20,13 +21,19 @@ def test_both_is_ours_the_authors_and_each_option_of_the_study_alone():
 
 
 def test_the_options_map_onto_the_model_and_the_agents_settings():
-    base = AgentParams()
+    base = AdaptParams()
     assert AUTHORS.params(base, "stationary").warm_start_init == "authors"
     nonstationary = AUTHORS.params(base, "nonstationary")
     assert (nonstationary.warm_start_init, nonstationary.lr) == ("authors_sum", 1.0)
     assert ProtocolOptions().params(base, "nonstationary") is base
     alpha = PROTOCOLS["authors_switch_alpha"]
     assert alpha.params(base, "stationary") is base and alpha.params(base, "nonstationary").lr == 1.0
+    blocks = PROTOCOLS["authors_switch_schedule"]
+    assert blocks.params(base, "stationary") is base
+    theirs = blocks.params(base, "nonstationary")
+    assert (theirs.switch_schedule, theirs.ot_finetune, theirs.lr) == ("blocks", "first_episode", base.lr)
+    assert [theirs.protocol("nonstationary", m).block for m in ("blrhac", "linear", "online_transformer")] == [4, 4, 2]
+    assert theirs.protocol("stationary", "blrhac").block == 0 and base.protocol("nonstationary", "blrhac").block == 0
     prior, no_prior = ModelConfig(head="prior"), ModelConfig(head="no_prior")
     assert AUTHORS.model(prior).variant == "first_step" and AUTHORS.model(no_prior).variant == "first_step-unmasked"
     assert PROTOCOLS["authors_bc_mask"].model(prior).variant == ""  # a theta head is masked under every protocol
@@ -36,20 +43,26 @@ def test_protocols_share_every_run_whose_params_agree_on_what_the_method_reads()
     cfg = AdaptConfig(protocol="both", adapt=AdaptParams(methods=["linear", "blrhac", "online_transformer", "blrhac_once"]))
     variants, alias = plan_variants(cfg, cfg.adapt)
     runs = {
-        (v.method, v.params.lr, v.params.warm_start_init if "warm_start_init" in METHODS[v.method].reads else "-"):
-            sorted(v.settings) for v in variants
+        (v.method, v.params.switch_schedule, v.params.lr,
+         v.params.warm_start_init if "warm_start_init" in METHODS[v.method].reads else "-"): sorted(v.settings)
+        for v in variants
     }
     assert runs == {
-        ("linear", 10.0, "-"): ["nonstationary", "stationary"],
-        ("linear", 1.0, "-"): ["nonstationary"],  # Linear reads no warm start: only alpha makes it another run
-        ("blrhac", 10.0, "last"): ["nonstationary", "stationary"],
-        ("blrhac", 10.0, "authors"): ["stationary"],
-        ("blrhac", 10.0, "authors_sum"): ["nonstationary"],
-        ("blrhac", 1.0, "last"): ["nonstationary"],
-        ("blrhac", 1.0, "authors_sum"): ["nonstationary"],
-        ("online_transformer", 10.0, "-"): ["nonstationary", "stationary"],  # one run for every protocol
-        ("blrhac_once", 10.0, "last"): ["nonstationary", "stationary"],  # an ablation: ours only
+        ("linear", "partner", 10.0, "-"): ["nonstationary", "stationary"],
+        ("linear", "partner", 1.0, "-"): ["nonstationary"],  # Linear reads no warm start: only alpha and blocks count
+        ("linear", "blocks", 10.0, "-"): ["nonstationary"],
+        ("linear", "blocks", 1.0, "-"): ["nonstationary"],
+        ("blrhac", "partner", 10.0, "last"): ["nonstationary", "stationary"],
+        ("blrhac", "partner", 10.0, "authors"): ["stationary"],
+        ("blrhac", "partner", 10.0, "authors_sum"): ["nonstationary"],
+        ("blrhac", "partner", 1.0, "last"): ["nonstationary"],
+        ("blrhac", "blocks", 10.0, "last"): ["nonstationary"],
+        ("blrhac", "blocks", 1.0, "authors_sum"): ["nonstationary"],
+        ("online_transformer", "partner", 10.0, "-"): ["nonstationary", "stationary"],  # ours, and every stationary run
+        ("online_transformer", "blocks", 1.0, "-"): ["nonstationary"],  # its blocks and schedule (alpha: not read)
+        ("blrhac_once", "partner", 10.0, "last"): ["nonstationary", "stationary"],  # an ablation: ours only
     }
-    assert {alias[(p, "online_transformer", "nonstationary")] for p in cfg.protocols} == {
-        alias[("ours", "online_transformer", "stationary")]}
+    ot = {p: alias[(p, "online_transformer", "nonstationary")] for p in cfg.protocols}
+    assert ot["ours"] == ot["authors_warm_start"] == ot["authors_switch_alpha"] == alias[("ours", "online_transformer", "stationary")]
+    assert ot["authors"] == ot["authors_switch_schedule"] != ot["ours"]
     assert ("authors", "blrhac_once", "stationary") not in alias
