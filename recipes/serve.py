@@ -1,11 +1,17 @@
 """The live assistant: a person works with the adapting agent in a browser; every step goes to SQLite.
 
     python recipes/serve.py env=kitchen checkpoint=PATH/best.pt db=sessions.sqlite host=127.0.0.1 port=8000
-    python recipes/serve.py env=kitchen checkpoint=PATH/best.pt password=SECRET     # + /researcher and the CSV
+    BLRHAC_PASSWORD=... python recipes/serve.py env=kitchen checkpoint=PATH/best.pt  # + /researcher and the CSV
+    python recipes/serve.py env=kitchen checkpoint=PATH/best.pt password_file=PATH  # the same, the password from a file
     python recipes/serve.py env=kitchen method=linear                                # no checkpoint needed
 
 Binds 127.0.0.1 unless ``host=`` says otherwise. Needs the serve extra: ``pip install -e ".[serve]"``.
+SIGTERM and SIGINT both stop it cleanly: the answered requests finish, the database is closed (its WAL folded
+back) and the lock beside it removed.
 """
+
+import signal
+import sys
 
 import hydra
 import uvicorn
@@ -23,8 +29,10 @@ def main(config: ServeRecipe) -> None:
     app = make_app(config)
     sessions = len(app.state.recorder)
     print(f"serving {config.preset.name} ({config.method}, {sessions} recorded sessions in {config.db}) on "
-          f"http://{config.host}:{config.port}/" + (" (researcher page at /researcher)" if config.password else ""),
+          f"http://{config.host}:{config.port}/" + (" (researcher page at /researcher)" if config.researcher else ""),
           flush=True)
+    # uvicorn shuts down gracefully on SIGTERM, then raises it again: as an exit, not a kill, so the lock is released
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))
     uvicorn.run(app, host=config.host, port=config.port, log_level=config.log_level, access_log=False,
                 timeout_keep_alive=30, http=OneWriteH11Protocol)
 

@@ -22,22 +22,30 @@ server's password, and do not exist when the server has none):
 ``GET /api/researcher/steps.csv``           every recorded step as CSV
 =========================================  =====================================================================
 
-Every bad request gets a 4xx JSON ``{"error": {"field", "message"}}`` and changes nothing: 400 malformed body,
-401 unknown token or password, 404 unknown route, 409 valid but not now (no pending proposal, an episode in
-progress), 413 body too large, 422 a value the session refuses (object not on the rack, occupied location).
-Nothing a client sends is unpickled or loaded as a model.
+Every bad request gets a 4xx JSON ``{"error": {"field", "message"}}`` and changes nothing: 400 malformed body
+(or nested deeper than ``max_json_depth``, checked before parsing) or a Host header the server does not serve
+(DNS rebinding), 401 unknown token or password, 403 an Origin of another site, 404 unknown route, 409 valid but
+not now (no pending proposal, an episode in progress), 413 body too large, 415 a body that is not
+``application/json`` (a page of another site cannot send one without a CORS preflight, which is never granted),
+422 a value the session refuses (object not on the rack, occupied location), 429 too many new sessions from one
+address or in all, or too many wrong researcher passwords (with ``Retry-After``). Nothing a client sends is
+unpickled or loaded as a model.
 """
 
 from __future__ import annotations
 
 import base64
 import binascii
+import contextlib
 import csv
-import hmac
 import io
 import json
 import logging
+import math
+import time
+from collections import deque
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -45,6 +53,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException
 
+from ..data.dataset import file_sha256
 from .config import ServeConfig
 from .recorder import Live, Recorder, UnknownSession
 from .session import Assistant, SessionError
@@ -84,8 +93,63 @@ def _static(name: str) -> bytes:
     return (resources.files(__package__) / "static" / name).read_bytes()
 
 
-async def read_json(request: Request, limit: int, fields: dict[str, bool]) -> dict[str, Any]:
-    """The request body as a JSON object of the known ``fields`` (name -> required), at most ``limit`` bytes."""
+def json_depth(body: bytes) -> int:
+    """How deeply ``body``'s JSON arrays and objects nest, counted without parsing (brackets inside strings
+    skipped), so that a body nested thousands deep is refused before the parser recurses into it."""
+    depth = deepest = 0
+    in_string = escaped = False
+    for byte in body:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif byte == 0x5C:  # backslash
+                escaped = True
+            elif byte == 0x22:  # quote
+                in_string = False
+        elif byte == 0x22:
+            in_string = True
+        elif byte in (0x5B, 0x7B):  # [ {
+            depth += 1
+            deepest = max(deepest, depth)
+        elif byte in (0x5D, 0x7D):
+            depth -= 1
+    return deepest
+
+
+class RateLimit:
+    """At most ``per_minute`` events per key (a client address) in any 60 s; memory bounded by the keys seen
+    in the last minute."""
+
+    def __init__(self, per_minute: int, clock=time.monotonic):
+        self.per_minute, self.clock = per_minute, clock
+        self.events: dict[str, deque] = {}
+
+    def full(self, key: str) -> bool:
+        """Whether ``key`` has used its minute (expired events forgotten first)."""
+        now = self.clock()
+        for name in list(self.events):
+            times = self.events[name]
+            while times and now - times[0] >= 60:
+                times.popleft()
+            if not times:
+                del self.events[name]
+        return len(self.events.get(key, ())) >= self.per_minute
+
+    def add(self, key: str) -> None:
+        self.events.setdefault(key, deque()).append(self.clock())
+
+    def retry_after(self, key: str) -> str:
+        times = self.events.get(key)
+        return str(max(1, math.ceil(60 - (self.clock() - times[0])))) if times else "1"
+
+
+async def read_json(request: Request, limit: int, fields: dict[str, bool], depth: int = 8) -> dict[str, Any]:
+    """The request body as a JSON object of the known ``fields`` (name -> required), at most ``limit`` bytes,
+    sent as ``application/json`` (so that no page of another site can post it without a CORS preflight) and
+    nested at most ``depth`` deep."""
+    kind = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if kind != "application/json":
+        raise ApiError(415, "content-type", f"expected application/json, got {kind or 'none'!r}")
     length = request.headers.get("content-length")
     if length is not None and (not length.isdigit() or int(length) > limit):
         raise ApiError(413, "body", f"expected at most {limit} bytes")
@@ -97,9 +161,11 @@ async def read_json(request: Request, limit: int, fields: dict[str, bool]) -> di
     if not body.strip():
         data: Any = {}
     else:
+        if json_depth(body) > depth:
+            raise ApiError(400, "body", f"expected JSON nested at most {depth} deep")
         try:
             data = json.loads(body)
-        except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        except (UnicodeDecodeError, ValueError, RecursionError) as err:  # ValueError: an integer of > 4300 digits
             raise ApiError(400, "body", f"malformed JSON ({err})") from None
     if not isinstance(data, dict):
         raise ApiError(400, "body", f"expected a JSON object, got {type(data).__name__}")
@@ -117,6 +183,11 @@ def _integer(data: dict, name: str, low: int, high: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or not low <= value < high:
         raise ApiError(422, name, f"expected an integer in [{low}, {high}), got {value!r}")
     return value
+
+
+def _client(request: Request) -> str:
+    """The client's address, the key of the rate limits."""
+    return request.client.host if request.client else "unknown"
 
 
 def session_view(live: Live, assistant: Assistant) -> dict[str, Any]:
@@ -163,18 +234,39 @@ def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI
     assistant = assistant or Assistant(
         config.preset, method=config.method, checkpoint=config.checkpoint, params=config.adapt, device=config.device
     )
-    meta = {"preset": assistant.preset.to_dict(), "method": assistant.method}
+    digest = file_sha256(Path(config.checkpoint)) if config.checkpoint else None
+    meta = {"preset": assistant.preset.to_dict(), "method": assistant.method, "checkpoint_sha256": digest}
     store = Store(config.db, meta=meta, sync=config.sync)
     recorder = Recorder(assistant, store, seed=config.seed)
     preset = assistant.preset
-    limit = config.max_body_bytes
-    app = FastAPI(title="blrhac-rl assistant", docs_url=None, redoc_url=None, openapi_url=None)
+    limit, depth = config.max_body_bytes, config.max_json_depth
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app):
+        yield
+        store.close()  # the last connection: SQLite folds the WAL back into the database and removes it
+
+    app = FastAPI(title="blrhac-rl assistant", docs_url=None, redoc_url=None, openapi_url=None, lifespan=lifespan)
     app.state.recorder, app.state.store, app.state.assistant = recorder, store, assistant
     pages = {path: (_static(name), kind) for path, (name, kind) in STATIC.items()}
     names = {
         "objects": list(preset.object_names or [str(o) for o in range(preset.num_objects)]),
         "locations": list(preset.location_names or [str(l) for l in range(preset.num_locations)]),
     }
+
+    hosts, origins = config.hosts, config.origins
+    new_sessions, wrong_passwords = RateLimit(config.session_rate), RateLimit(config.login_rate)
+
+    # ------------------------------------------------------------------ who may ask: the served host, its pages
+    @app.middleware("http")
+    async def _same_site(request: Request, call_next):
+        host = request.headers.get("host", "").lower()
+        if host not in hosts:
+            return error_response(400, "host", f"this server answers {sorted(hosts)}, not {host!r}")
+        origin = request.headers.get("origin")
+        if origin is not None and origin not in origins:
+            return error_response(403, "origin", f"requests from pages of {origin!r} are not allowed")
+        return await call_next(request)
 
     # ------------------------------------------------------------------ errors: always JSON, never 500 for input
     @app.exception_handler(ApiError)
@@ -212,15 +304,21 @@ def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI
         return recorder.get(token.strip())
 
     def researcher(request: Request) -> None:
-        if config.password is None:
+        if config.researcher is None:
             raise ApiError(404, "path", "Not Found")
+        client = _client(request)
+        if wrong_passwords.full(client):
+            raise ApiError(429, "authorization", f"too many wrong passwords; at most {config.login_rate} a minute",
+                           {"Retry-After": wrong_passwords.retry_after(client)})
         challenge = {"WWW-Authenticate": 'Basic realm="blrhac-rl researcher", charset="UTF-8"'}
         scheme, _, encoded = request.headers.get("authorization", "").partition(" ")
         try:
             password = base64.b64decode(encoded, validate=True).decode().partition(":")[2]
         except (binascii.Error, UnicodeDecodeError):
             password = ""
-        if scheme.lower() != "basic" or not hmac.compare_digest(password.encode(), config.password.encode()):
+        if scheme.lower() != "basic" or not config.researcher.matches(password):
+            if scheme:  # a browser's first request, before it asks for the password, is no wrong guess
+                wrong_passwords.add(client)
             raise ApiError(401, "authorization", "expected the researcher password (HTTP Basic)", challenge)
 
     # ------------------------------------------------------------------ pages
@@ -252,13 +350,20 @@ def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI
     def get_config():
         return {
             "preset": preset.name, **names, "num_instances": preset.horizon, "method": assistant.method,
-            "researcher": config.password is not None,
+            "researcher": config.researcher is not None,
         }
 
     @app.post("/api/sessions", status_code=201)
     async def create_session(request: Request):
-        data = await read_json(request, limit, {"seed": False})
+        data = await read_json(request, limit, {"seed": False}, depth)
         seed = _integer(data, "seed", 0, MAX_SEED) if "seed" in data else None
+        client = _client(request)
+        if new_sessions.full(client):
+            raise ApiError(429, "sessions", f"at most {config.session_rate} new sessions a minute from one address",
+                           {"Retry-After": new_sessions.retry_after(client)})
+        if len(recorder) >= config.max_sessions:
+            raise ApiError(429, "sessions", f"this server holds its maximum of {config.max_sessions} sessions")
+        new_sessions.add(client)
         token, live = recorder.create(seed)
         return JSONResponse({"token": token, "session": session_view(live, assistant)}, status_code=201)
 
@@ -268,27 +373,27 @@ def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI
 
     @app.post("/api/session/episodes", status_code=201)
     async def begin_episode(request: Request):
-        data = await read_json(request, limit, {"rack": False})
+        data = await read_json(request, limit, {"rack": False}, depth)
         live = person(request)
         recorder.begin_episode(live, data.get("rack"))
         return JSONResponse(session_view(live, assistant), status_code=201)
 
     @app.post("/api/session/propose")
     async def propose(request: Request):
-        data = await read_json(request, limit, {"object": True})
+        data = await read_json(request, limit, {"object": True}, depth)
         live = person(request)
         return JSONResponse(_proposal(recorder.propose(live, data["object"])))
 
     @app.post("/api/session/correct")
     async def correct(request: Request):
-        data = await read_json(request, limit, {"location": True})
+        data = await read_json(request, limit, {"location": True}, depth)
         live = person(request)
         step, accuracy = recorder.correct(live, data["location"])
         return JSONResponse(_step(live, step, accuracy))
 
     @app.post("/api/session/step")
     async def step(request: Request):
-        data = await read_json(request, limit, {"location": False, "object": False})
+        data = await read_json(request, limit, {"location": False, "object": False}, depth)
         if not data:
             raise ApiError(400, "body", "expected location (the correction), object (the next proposal) or both")
         live = person(request)

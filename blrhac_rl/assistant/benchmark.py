@@ -149,7 +149,9 @@ def serve_benchmark(
         checkpoint = _checkpoint(preset, root)
         db = root / "sessions.sqlite"
         log = open(root / "server.log", "w")
-        process, url = _start_server(log, f"env={preset}", f"checkpoint={checkpoint}", f"db={db}", f"sync={sync}")
+        # its people stand for participants at many addresses: no per-address limit on new sessions
+        process, url = _start_server(log, f"env={preset}", f"checkpoint={checkpoint}", f"db={db}", f"sync={sync}",
+                                     "session_rate=1000000")
         try:
             corrections = 0
             clicks = rate * (spec.horizon + 1) / spec.horizon  # an episode of N objects is N + 1 step requests

@@ -4,7 +4,10 @@
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import hmac
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import urlparse
@@ -18,6 +21,43 @@ from .session import SESSION_METHODS
 from .store import SYNC_MODES
 
 
+#: the environment variable the researcher password may come from
+PASSWORD_ENV = "BLRHAC_PASSWORD"
+#: names of this machine's loopback interface, all served when the server binds one of them
+LOOPBACK = {"127.0.0.1", "localhost", "[::1]"}
+
+
+class ResearcherPassword:
+    """The researcher password, kept only as a salted scrypt hash in memory (never written anywhere)."""
+
+    def __init__(self, password: str, source: str):
+        if len(password) < 8:
+            raise ConfigError(f"{source}: expected a password of at least 8 characters")
+        self._salt = os.urandom(16)
+        self._hash = self._digest(password)
+
+    def _digest(self, password: str) -> bytes:
+        return hashlib.scrypt(password.encode(), salt=self._salt, n=2**14, r=8, p=1)
+
+    def matches(self, password: str) -> bool:
+        return hmac.compare_digest(self._digest(password), self._hash)
+
+    @classmethod
+    def load(cls, password_file: str | None) -> "ResearcherPassword | None":
+        """From ``password_file`` (its first line) when given, else from :data:`PASSWORD_ENV`, else None."""
+        if password_file is not None:
+            path = Path(password_file)
+            if not path.is_file():
+                raise ConfigError(f"password_file: {password_file} does not exist")
+            try:
+                lines = path.read_text(encoding="utf-8").splitlines()
+            except (OSError, UnicodeDecodeError) as err:
+                raise ConfigError(f"password_file: cannot read {password_file} as text ({err})") from None
+            return cls(lines[0] if lines else "", f"password_file {password_file}")
+        value = os.environ.get(PASSWORD_ENV)
+        return None if value is None else cls(value, PASSWORD_ENV)
+
+
 @dataclass
 class ServeConfig:
     """recipes/serve.py: the web app of one preset and model, recording into one SQLite database."""
@@ -28,10 +68,17 @@ class ServeConfig:
     db: str = "sessions.sqlite"  #: the SQLite database (WAL) every session and step is written to
     host: str = "127.0.0.1"  #: interface to bind; 127.0.0.1 keeps the app on this machine
     port: int = 8000  #: TCP port
-    password: str | None = None  #: researcher page and CSV export; unset = those routes are disabled (404)
+    password: str | None = None  #: refused: a password here shows in ps and the shell history (use BLRHAC_PASSWORD or password_file)
+    password_file: str | None = None  #: a file holding the researcher password (its first line); else BLRHAC_PASSWORD; neither = researcher routes disabled (404)
     seed: int = 0  #: seeds the sessions' tie-breaking streams and drawn racks
     sync: str = "normal"  #: SQLite synchronous: normal (survives a killed server) or full (an fsync per step)
     max_body_bytes: int = 16384  #: larger request bodies are refused (413)
+    max_json_depth: int = 8  #: JSON bodies nested deeper are refused (400) before they are parsed
+    allowed_hosts: list[str] = field(default_factory=list)  #: Host headers accepted besides the served host:port (and localhost's names when bound to loopback)
+    allowed_origins: list[str] = field(default_factory=list)  #: Origin headers accepted besides the served origins (http://<allowed host>)
+    max_sessions: int = 10000  #: sessions the database may hold; creating more is refused (429)
+    session_rate: int = 30  #: new sessions one client address may create per minute (429 beyond)
+    login_rate: int = 10  #: wrong researcher passwords one client address may try per minute (429 beyond)
     device: str = "cpu"  #: where psi runs
     log_level: str = "warning"  #: uvicorn's log level
     adapt: AgentParams = field(default_factory=AgentParams)  #: the online rule and learning rate
@@ -49,8 +96,18 @@ class ServeConfig:
             raise ConfigError(f"host: expected an interface address, got {self.host!r}")
         if not isinstance(self.port, int) or isinstance(self.port, bool) or not 0 <= self.port <= 65535:
             raise ConfigError(f"port: expected an integer in [0, 65535], got {self.port!r}")
-        if self.password is not None and (not isinstance(self.password, str) or len(self.password) < 8):
-            raise ConfigError("password: expected at least 8 characters (or leave it unset to disable the researcher routes)")
+        if self.password is not None:
+            raise ConfigError(
+                "password: not on the command line (it would show in ps and the shell history); set the environment "
+                f"variable {PASSWORD_ENV} or password_file=PATH instead"
+            )
+        self.researcher = ResearcherPassword.load(self.password_file)
+        for name in ("max_json_depth", "max_sessions", "session_rate", "login_rate"):
+            checks.positive_int(getattr(self, name), name)
+        for name in ("allowed_hosts", "allowed_origins"):
+            values = getattr(self, name)
+            if not all(isinstance(v, str) and v and v == v.strip() for v in values):
+                raise ConfigError(f"{name}: expected a list of non-empty names, got {values!r}")
         checks.integer(self.seed, "seed", low=0)
         checks.choice(self.sync, "sync", SYNC_MODES)
         checks.integer(self.max_body_bytes, "max_body_bytes", low=256)
@@ -61,6 +118,20 @@ class ServeConfig:
     @property
     def out_dir(self) -> str:
         return self.db
+
+    @property
+    def hosts(self) -> set[str]:
+        """The Host headers the server answers (DNS rebinding: any other name is refused)."""
+        names = {self.host}
+        if self.host in LOOPBACK:
+            names |= LOOPBACK
+        served = {f"{name}:{self.port}" for name in names} | (names if self.port == 80 else set())
+        return served | {h.lower() for h in self.allowed_hosts}
+
+    @property
+    def origins(self) -> set[str]:
+        """The Origin headers a request may carry (a page of another site may not drive the API)."""
+        return {f"http://{h}" for h in self.hosts} | {f"https://{h}" for h in self.hosts} | set(self.allowed_origins)
 
     def lock(self):
         """One server per database: the lock file beside it."""

@@ -23,7 +23,7 @@ def recorded_episodes(store: Store) -> Iterator[RecordedEpisode]:
 
 def export_sessions(config: ExportConfig) -> dict[str, Any]:
     """Write ``config.db``'s finished episodes as a dataset at ``config.out_dir``; returns its manifest."""
-    store = Store(config.db)
+    store = Store.read_only(config.db)
     try:
         meta = store.meta()
         if "preset" not in meta:

@@ -1,6 +1,7 @@
 """The SQLite record of every session, episode and step (WAL journal), written before each answer is sent.
 
-Tables: ``meta`` (the preset and method the database was made for: a server with another one is refused),
+Tables: ``meta`` (the preset, method and checkpoint digest the database was made for: a server with another
+one is refused, since a session replays its steps through the model),
 ``sessions`` (public id, sha256 of the secret token, seed, the session state at its last episode boundary),
 ``episodes`` (rack, accuracy once finished) and ``steps`` (object, proposal, correction; the correction is NULL
 while the proposal is pending). Every change is one transaction; a killed server loses nothing it answered.
@@ -18,6 +19,8 @@ from typing import Any, Iterator
 from ..errors import ConfigError
 
 SCHEMA_VERSION = 1
+#: meta keys added after databases were first made (what each names): an older database takes them on first use
+LATER_META = {"checkpoint_sha256": "checkpoint"}
 SYNC_MODES = ("normal", "full")
 
 _SCHEMA = """
@@ -36,6 +39,10 @@ CREATE TABLE IF NOT EXISTS steps (
     PRIMARY KEY (session, episode, t)
 ) WITHOUT ROWID;
 """
+
+
+#: the tables of a sessions database
+TABLES = ("meta", "sessions", "episodes", "steps")
 
 
 class StoreError(ConfigError):
@@ -67,6 +74,8 @@ class Store:
         self.path = Path(path)
         if self.path.exists() and not self.path.is_file():
             raise StoreError(f"db: {self.path} is not a file")
+        if self.path.is_file():
+            self._check_sessions_database(sqlite3.connect(f"{self.path.absolute().as_uri()}?mode=ro", uri=True), True)
         try:
             self.db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             self.db.execute("PRAGMA journal_mode=WAL")
@@ -77,6 +86,34 @@ class Store:
         if meta is not None:
             self._check_meta(meta)
 
+    @classmethod
+    def read_only(cls, path: str | Path) -> "Store":
+        """The database opened read-only (a ``mode=ro`` URI: nothing is created or changed, not even its tables);
+        a file that is not a sessions database is refused."""
+        self = cls.__new__(cls)
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise StoreError(f"db: {self.path} does not exist")
+        self.db = self._check_sessions_database(
+            sqlite3.connect(f"{self.path.absolute().as_uri()}?mode=ro", uri=True, check_same_thread=False), False
+        )
+        return self
+
+    def _check_sessions_database(self, db: sqlite3.Connection, close: bool) -> sqlite3.Connection:
+        """``db`` if it is empty or holds this schema's tables, else a :class:`StoreError` (``db`` closed)."""
+        try:
+            tables = {name for (name,) in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        except sqlite3.DatabaseError as err:
+            db.close()
+            raise StoreError(f"db: {self.path} is not a sessions database ({err})") from None
+        missing = sorted(set(TABLES) - tables)
+        if missing and (tables or not close):  # a new, empty file may become one; a read-only one must be one
+            db.close()
+            raise StoreError(f"db: {self.path} is not a sessions database (it has no {', '.join(missing)} table)")
+        if close:
+            db.close()
+        return db
+
     def _check_meta(self, meta: dict[str, Any]) -> None:
         stored = dict(self.db.execute("SELECT key, value FROM meta"))
         want = {"schema": str(SCHEMA_VERSION), **{k: json.dumps(v, sort_keys=True) for k, v in meta.items()}}
@@ -85,10 +122,13 @@ class Store:
                 self.db.executemany("INSERT INTO meta VALUES (?, ?)", sorted(want.items()))
             return
         for key, value in want.items():
-            if stored.get(key) != value:
+            if key in LATER_META and key not in stored:  # a database from before the key: it holds this one from now on
+                with self.transaction():
+                    self.db.execute("INSERT INTO meta VALUES (?, ?)", (key, value))
+            elif stored.get(key) != value:
                 raise StoreError(
-                    f"{key}: {self.path} records sessions of {stored.get(key)}, not {value}; "
-                    "use another db for another preset or method"
+                    f"{key}: {self.path} records sessions of {stored.get(key)}, not {value}; its sessions would not "
+                    f"replay under another {LATER_META.get(key, key)}: serve the same one, or use another db"
                 )
 
     def meta(self) -> dict[str, Any]:

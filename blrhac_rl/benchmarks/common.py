@@ -14,6 +14,7 @@ from pathlib import Path
 
 import torch
 
+from .. import jsonio
 from ..timing import latency_us
 
 #: the recipes' folder of this checkout (the sections that time a recipe run it from here)
@@ -27,12 +28,7 @@ def peak_rss_mib() -> float:
 
 def write_json(results: dict, path: str | Path) -> Path:
     """Write ``results`` to ``path`` atomically (a temp file renamed over it)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(results, indent=2))
-    os.replace(tmp, path)
-    return path
+    return jsonio.write_json(path, results, indent=2)
 
 
 def machine() -> dict:

@@ -122,11 +122,12 @@ def file_hashes(root: Path) -> dict[str, str]:
     out = {}
     for file in sorted(root.rglob("*")):
         if file.is_file() and file.relative_to(root) != Path(MANIFEST):
-            out[file.relative_to(root).as_posix()] = _sha256(file)
+            out[file.relative_to(root).as_posix()] = file_sha256(file)
     return out
 
 
-def _sha256(file: Path) -> str:
+def file_sha256(file: Path) -> str:
+    """The sha256 of a file's bytes, read in 4 MiB blocks."""
     digest = hashlib.sha256()
     with open(file, "rb") as f:
         for block in iter(lambda: f.read(1 << 22), b""):
@@ -199,7 +200,7 @@ def _check_listed_files(path: Path, listed: dict) -> None:
 
 def _check_hashes(path: Path, listed: dict) -> None:
     for name in sorted(listed):
-        if _sha256(path / name) != listed[name]:
+        if file_sha256(path / name) != listed[name]:
             raise DatasetError(
                 f"dataset {path}: {name} does not match its sha256 in {MANIFEST} (corrupted or edited)"
             )

@@ -19,7 +19,6 @@ import contextlib
 import dataclasses
 import hashlib
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +35,7 @@ from ..data import Dataset, generate_dataset, load_dataset
 from ..data.dataset import WINDOW_FIELDS, SplitData
 from ..data.generate import expected_manifest
 from ..errors import ConfigError, OutDirError
+from ..jsonio import write_json
 from ..locks import check_out_dir, hold_out_dir
 from ..data.sampler import make_replay_buffer
 from ..modules import set_activation_checkpointing
@@ -406,6 +406,4 @@ def data_device(split: SplitData, device: torch.device, train: TrainConfig) -> t
 
 
 def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
+    write_json(path, data, indent=2)

@@ -22,10 +22,10 @@ def free_port() -> int:
 class Server:
     """``python recipes/serve.py ...`` as a child process, up once /api/config answers."""
 
-    def __init__(self, *args: str):
+    def __init__(self, *args: str, env: dict[str, str] | None = None):
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", **(env or {})}
         self.process = subprocess.Popen(
             [sys.executable, str(ROOT / "recipes" / "serve.py"), f"port={self.port}", *args],
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -48,3 +48,11 @@ class Server:
             self.process.send_signal(signal.SIGKILL)
         self.process.wait(timeout=30)
         self.process.stdout.close()
+
+    def terminate(self) -> tuple[int, str]:
+        """SIGTERM, as a service manager stops it: its exit code and output."""
+        self.process.send_signal(signal.SIGTERM)
+        code = self.process.wait(timeout=30)
+        output = self.process.stdout.read()
+        self.process.stdout.close()
+        return code, output

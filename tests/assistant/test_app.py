@@ -4,23 +4,27 @@ state unchanged, tokens reach their own session only, the researcher routes need
 import base64
 import csv
 import io
+import shutil
 import sqlite3
 
 import pytest
+import torch
 from fastapi.testclient import TestClient
 
 from blrhac_rl.assistant.app import make_app
-from blrhac_rl.assistant.config import ServeConfig
+from blrhac_rl.assistant.config import PASSWORD_ENV, ServeConfig
 from blrhac_rl.errors import ConfigError
 
 PASSWORD = "correct horse"
+JSON = {"Content-Type": "application/json"}
 
 
 @pytest.fixture()
 def make_client(tmp_path, kitchen_checkpoint):
     def make(**overrides):
         fields = {"env": "kitchen", "checkpoint": str(kitchen_checkpoint), "db": str(tmp_path / "s.sqlite"), **overrides}
-        return TestClient(make_app(ServeConfig(**fields)), raise_server_exceptions=False)
+        config = ServeConfig(**fields)
+        return TestClient(make_app(config), base_url=f"http://{config.host}:{config.port}", raise_server_exceptions=False)
 
     return make
 
@@ -90,10 +94,10 @@ def test_bad_requests_are_4xx_naming_the_field_and_change_nothing(make_client):
         (client.post("/api/session/propose", json={"object": "mug"}, headers=h), 422, "object"),
         (client.post("/api/session/propose", json={}, headers=h), 400, "object"),
         (client.post("/api/session/propose", json={"object": 0, "x": 1}, headers=h), 400, "x"),
-        (client.post("/api/session/propose", content=b"{not json", headers=h), 400, "body"),
-        (client.post("/api/session/propose", content=b"[1, 2]", headers=h), 400, "body"),
-        (client.post("/api/session/propose", content=b"\xff\xfe", headers=h), 400, "body"),
-        (client.post("/api/session/propose", content=b" " * 20000, headers=h), 413, "body"),
+        (client.post("/api/session/propose", content=b"{not json", headers={**h, **JSON}), 400, "body"),
+        (client.post("/api/session/propose", content=b"[1, 2]", headers={**h, **JSON}), 400, "body"),
+        (client.post("/api/session/propose", content=b"\xff\xfe", headers={**h, **JSON}), 400, "body"),
+        (client.post("/api/session/propose", content=b" " * 20000, headers={**h, **JSON}), 413, "body"),
         (client.post("/api/session/episodes", json={}, headers=h), 409, "episode"),  # one in progress
         (client.post("/api/session/propose", json={"object": 0}), 401, "authorization"),
         (client.post("/api/session/propose", json={"object": 0}, headers=bearer("nope")), 401, "authorization"),
@@ -132,12 +136,13 @@ def test_a_token_reaches_its_own_session_only(make_client):
     assert all(alice.split(".")[1] not in row[0] for row in stored)  # only digests are stored
 
 
-def test_researcher_routes_need_the_password(make_client, tmp_path):
+def test_researcher_routes_need_the_password(make_client, tmp_path, monkeypatch):
     closed = make_client()
     for path in ("/researcher", "/api/researcher/sessions", "/api/researcher/steps.csv"):
         error_of(closed.get(path, headers=basic(PASSWORD)), 404, "path")
     closed.app.state.store.close()
-    client = make_client(password=PASSWORD)
+    monkeypatch.setenv(PASSWORD_ENV, PASSWORD)
+    client = make_client()
     token = new_session(client)
     play_episode(client, token)
     for path in ("/researcher", "/api/researcher/sessions", "/api/researcher/steps.csv"):
@@ -157,15 +162,42 @@ def test_researcher_routes_need_the_password(make_client, tmp_path):
 def test_serve_config_refuses_what_would_go_wrong(tmp_path, kitchen_checkpoint):
     with pytest.raises(ConfigError, match="checkpoint: method blrhac needs"):
         ServeConfig(env="kitchen", db=str(tmp_path / "a.sqlite"))
-    with pytest.raises(ConfigError, match="password: expected at least 8"):
-        ServeConfig(env="kitchen", checkpoint=str(kitchen_checkpoint), password="short")
-    assert ServeConfig(env="kitchen", checkpoint=str(kitchen_checkpoint)).host == "127.0.0.1"
+    with pytest.raises(ConfigError, match="password: not on the command line .* BLRHAC_PASSWORD or password_file"):
+        ServeConfig(env="kitchen", checkpoint=str(kitchen_checkpoint), password="long enough secret")
+    short = tmp_path / "short.txt"
+    short.write_text("short\n")
+    with pytest.raises(ConfigError, match="password_file .*: expected a password of at least 8"):
+        ServeConfig(env="kitchen", checkpoint=str(kitchen_checkpoint), password_file=str(short))
+    with pytest.raises(ConfigError, match="password_file: .* does not exist"):
+        ServeConfig(env="kitchen", checkpoint=str(kitchen_checkpoint), password_file=str(tmp_path / "none"))
+    good = tmp_path / "password.txt"
+    good.write_text("p@ss:word with spaces\nignored\n")
+    config = ServeConfig(env="kitchen", checkpoint=str(kitchen_checkpoint), password_file=str(good))
+    assert config.researcher.matches("p@ss:word with spaces") and not config.researcher.matches("p@ss:word")
+    assert "p@ss" not in repr(vars(config.researcher))  # a salted hash only
+    assert config.host == "127.0.0.1" and "localhost:8000" in config.hosts and "evil.example" not in config.hosts
 
 
 def test_a_database_of_another_preset_or_method_is_refused(make_client, tmp_path):
     make_client(method="linear").app.state.store.close()
     with pytest.raises(ConfigError, match="method: .* records sessions of"):
         make_client()
+
+
+def test_a_database_served_with_another_checkpoint_is_refused(make_client, tmp_path, kitchen_checkpoint):
+    """Its sessions replay their steps through the model: under other weights they would not (issue 18's 500s)."""
+    client = make_client(db=str(tmp_path / "c.sqlite"))
+    play_episode(client, new_session(client))
+    client.app.state.store.close()
+    other = torch.load(kitchen_checkpoint, weights_only=True)
+    name = next(iter(other["model"]))
+    other["model"][name] = other["model"][name] + 0.01
+    torch.save(other, tmp_path / "other.pt")
+    with pytest.raises(ConfigError, match="checkpoint_sha256: .* records sessions of .* under another checkpoint"):
+        make_client(db=str(tmp_path / "c.sqlite"), checkpoint=str(tmp_path / "other.pt"))
+    shutil.copy(kitchen_checkpoint, tmp_path / "same.pt")  # the same bytes elsewhere: the same model
+    again = make_client(db=str(tmp_path / "c.sqlite"), checkpoint=str(tmp_path / "same.pt"))
+    assert len(again.app.state.recorder) == 1
 
 
 def test_a_combined_step_is_a_correction_then_a_proposal(make_client):
@@ -227,3 +259,69 @@ def test_a_refused_combined_step_changes_nothing(make_client):
     error_of(client.post("/api/session/step", json={"location": where, "object": 0}, headers=h), 409, "object")
     assert client.get("/api/session", headers=h).json() == before
     assert client.post("/api/session/step", json={"location": where}, headers=h).json()["step"]["episode_done"]
+
+
+def session_count(client) -> int:
+    return sqlite3.connect(client.app.state.store.path).execute("SELECT COUNT(*) FROM sessions").fetchone()[0]
+
+
+def test_hostile_bodies_are_4xx_before_parsing_and_change_nothing(make_client):
+    """The holes of issue 18: a 5000-digit seed, JSON nested 3000 deep, bodies that are not application/json (a
+    no-cors fetch from any page sends text/plain)."""
+    client = make_client()
+    token = new_session(client)
+    h = bearer(token)
+    client.post("/api/session/episodes", json={}, headers=h)
+    before, sessions = client.get("/api/session", headers=h).json(), session_count(client)
+    deep = b"[" * 3000 + b"]" * 3000
+    cases = [
+        (client.post("/api/sessions", content=b'{"seed": ' + b"9" * 5000 + b"}", headers=JSON), 400, "body"),
+        *[(client.post(path, content=deep, headers={**h, **JSON}), 400, "body")
+          for path in ("/api/sessions", "/api/session/propose", "/api/session/episodes", "/api/session/step")],
+        (client.post("/api/session/propose", content=b'{"object": [[[[[[[[[0]]]]]]]]]}', headers={**h, **JSON}), 400, "body"),
+        (client.post("/api/sessions", content=b"{}", headers={"Content-Type": "text/plain"}), 415, "content-type"),
+        (client.post("/api/sessions", content=b""), 415, "content-type"),
+        (client.post("/api/session/propose", content=b'{"object": 0}', headers={**h, "Content-Type": "application/x-www-form-urlencoded"}), 415, "content-type"),
+    ]
+    for response, status, field in cases:
+        error_of(response, status, field)
+    assert client.get("/api/session", headers=h).json() == before and session_count(client) == sessions
+    # a string holding brackets is no nesting
+    assert client.post("/api/session/propose", json={"object": "[[[[[[[[[[[[["}, headers=h).status_code == 422
+
+
+def test_only_the_served_host_and_its_pages_reach_the_api(make_client):
+    client = make_client()
+    sessions = session_count(client)
+    error_of(client.post("/api/sessions", json={}, headers={"Host": "evil.example"}), 400, "host")
+    error_of(client.get("/", headers={"Host": "evil.example:8000"}), 400, "host")
+    error_of(client.post("/api/sessions", json={}, headers={"Origin": "http://evil.example"}), 403, "origin")
+    assert session_count(client) == sessions
+    for origin in ("http://127.0.0.1:8000", "http://localhost:8000"):
+        assert client.post("/api/sessions", json={}, headers={"Origin": origin}).status_code == 201
+    other = make_client(allowed_hosts=["lab.example:8000"], db=str(client.app.state.store.path) + "-2")
+    assert other.get("/api/config", headers={"Host": "lab.example:8000", "Origin": "http://lab.example:8000"}).status_code == 200
+
+
+def test_session_creation_is_capped_and_rate_limited(make_client, tmp_path):
+    client = make_client(session_rate=3)
+    for _ in range(3):
+        new_session(client)
+    response = client.post("/api/sessions", json={})
+    error_of(response, 429, "sessions")
+    assert 1 <= int(response.headers["Retry-After"]) <= 60 and session_count(client) == 3
+    capped = make_client(max_sessions=2, db=str(tmp_path / "capped.sqlite"))
+    new_session(capped), new_session(capped)
+    error_of(capped.post("/api/sessions", json={}), 429, "sessions")
+    assert session_count(capped) == 2
+
+
+def test_wrong_passwords_are_rate_limited(make_client, monkeypatch):
+    monkeypatch.setenv(PASSWORD_ENV, PASSWORD)
+    client = make_client(login_rate=3)
+    assert client.get("/api/researcher/sessions", headers=basic(PASSWORD)).status_code == 200
+    for _ in range(3):
+        error_of(client.get("/api/researcher/sessions", headers=basic("guess " * 3)), 401, "authorization")
+    response = client.get("/api/researcher/sessions", headers=basic(PASSWORD))  # even the right one, for a minute
+    error_of(response, 429, "authorization")
+    assert int(response.headers["Retry-After"]) >= 1

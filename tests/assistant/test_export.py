@@ -1,6 +1,7 @@
 """Recorded sessions are data: record through the API, export in generate.py's format, pretrain on it."""
 
 import json
+import sqlite3
 
 import pytest
 import torch
@@ -11,7 +12,7 @@ from blrhac_rl.assistant.app import make_app
 from blrhac_rl.assistant.config import ExportConfig, ServeConfig
 from blrhac_rl.assistant.export import export_sessions
 from blrhac_rl.data import generate_dataset, load_dataset
-from blrhac_rl.data.dataset import DatasetError
+from blrhac_rl.data.dataset import DatasetError, file_sha256
 from blrhac_rl.errors import ConfigError
 from blrhac_rl.evaluation.zero_shot import zero_shot_scorer
 from blrhac_rl.training import LoggerConfig, PretrainConfig, TrainConfig, pretrain
@@ -23,7 +24,8 @@ from conftest import TINY, TRANSFORMER
 def recorded(tmp_path_factory, kitchen_checkpoint):
     """A database of 4 people x 3 episodes played through the API (each person corrects differently)."""
     db = tmp_path_factory.mktemp("recorded") / "sessions.sqlite"
-    client = TestClient(make_app(ServeConfig(env="kitchen", checkpoint=str(kitchen_checkpoint), db=str(db))))
+    client = TestClient(make_app(ServeConfig(env="kitchen", checkpoint=str(kitchen_checkpoint), db=str(db))),
+                        base_url="http://127.0.0.1:8000")
     played = []
     for person in range(4):
         h = {"Authorization": "Bearer " + client.post("/api/sessions", json={}).json()["token"]}
@@ -68,6 +70,13 @@ def test_export_writes_the_dataset_format_and_pretraining_reads_it(recorded, tmp
     result = pretrain(cfg, score=zero_shot_scorer("kitchen", TRANSFORMER, 0))
     assert result["steps"] == 6 and (tmp_path / "model" / "best.pt").is_file()
     assert 0 <= result["best_eval_accuracy"] <= 1
+
+    def strict(constant):
+        raise AssertionError(f"metrics.json holds {constant}, which is not JSON")
+
+    text = (tmp_path / "model" / "metrics.json").read_text()
+    json.loads(text, parse_constant=strict)
+    assert '"regret": null' in text  # recorded people have no known theta: their regret is null, not NaN
     with pytest.raises(DatasetError, match="already holds"):
         export_sessions(ExportConfig(db=str(db), out_dir=str(out)))  # existing data are never replaced
     with pytest.raises(DatasetError, match="preset"):
@@ -97,3 +106,25 @@ def test_export_config_refuses_bad_fields(recorded, tmp_path):
     with pytest.raises(DatasetError, match="at least 2 people"):
         export_sessions(ExportConfig(db=str(db), out_dir=str(tmp_path / "x"), episodes_per_person=4))
     assert not (tmp_path / "x").exists()
+
+
+def test_export_opens_the_database_read_only_and_refuses_another_file(recorded, tmp_path):
+    db, _ = recorded
+    before = file_sha256(db)
+    export_sessions(ExportConfig(db=str(db), out_dir=str(tmp_path / "a")))
+    assert file_sha256(db) == before  # read through a mode=ro connection: not a byte changed
+    other = tmp_path / "notes.sqlite"
+    conn = sqlite3.connect(other)
+    conn.execute("CREATE TABLE notes (text TEXT)")
+    conn.commit()
+    conn.close()
+    unchanged = file_sha256(other)
+    for path in (other, tmp_path / "plain.txt"):
+        if path.suffix == ".txt":
+            path.write_text("not a database")
+            unchanged_txt = file_sha256(path)
+        with pytest.raises(ConfigError, match=f"db: {path} is not a sessions database"):
+            export_sessions(ExportConfig(db=str(path), out_dir=str(tmp_path / "b")))
+    assert file_sha256(other) == unchanged and file_sha256(tmp_path / "plain.txt") == unchanged_txt
+    assert sqlite3.connect(other).execute("SELECT name FROM sqlite_master").fetchall() == [("notes",)]
+    assert not (tmp_path / "b").exists()

@@ -1,6 +1,8 @@
 """A real server process (recipes/serve.py under uvicorn on 127.0.0.1): write, kill it, start it again, read on."""
 
 import os
+import sqlite3
+from pathlib import Path
 
 import httpx
 import pytest
@@ -55,3 +57,28 @@ def test_a_second_server_on_the_same_database_is_refused(serve_args):
         assert second.returncode == 2 and "error: db:" in second.stderr and str(server.process.pid) in second.stderr
     finally:
         server.kill()
+
+
+def test_sigterm_stops_cleanly_and_the_password_is_nowhere_but_in_memory(serve_args, tmp_path):
+    """The password comes from BLRHAC_PASSWORD: not in the lock file, the command line or the database; SIGTERM
+    leaves no lock and no WAL behind, with every answered step in the database; password= is refused."""
+    secret = "s3cret:with@signs"
+    server = Server(*serve_args, env={"BLRHAC_PASSWORD": secret})
+    db = tmp_path / "sessions.sqlite"
+    try:
+        client = httpx.Client(base_url=server.url)
+        token = client.post("/api/sessions", json={}).json()["token"]
+        client.post("/api/session/episodes", json={}, headers={"Authorization": f"Bearer {token}"})
+        assert client.get("/api/researcher/sessions", auth=("researcher", secret)).status_code == 200
+        lock = tmp_path / ".sessions.sqlite.lock"
+        on_disk = [lock.read_bytes(), Path(f"/proc/{server.process.pid}/cmdline").read_bytes(),
+                   *(path.read_bytes() for path in tmp_path.glob("sessions.sqlite*"))]
+        assert not any(secret.encode() in blob for blob in on_disk)
+    finally:
+        code, output = server.terminate()
+    assert code == 0, output
+    assert not lock.exists() and not Path(f"{db}-wal").exists(), sorted(p.name for p in tmp_path.iterdir())
+    assert sqlite3.connect(db).execute("SELECT COUNT(*) FROM episodes").fetchone() == (1,)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    refused = run_recipe("serve.py", f"port={free_port()}", *serve_args, f"password={secret}", cwd=ROOT, env=env, timeout=120)
+    assert refused.returncode == 2 and "error: password: not on the command line" in refused.stderr
