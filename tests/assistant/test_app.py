@@ -4,6 +4,8 @@ state unchanged, tokens reach their own session only, the researcher routes need
 import base64
 import csv
 import io
+import json
+import random
 import shutil
 import sqlite3
 
@@ -325,3 +327,63 @@ def test_wrong_passwords_are_rate_limited(make_client, monkeypatch):
     response = client.get("/api/researcher/sessions", headers=basic(PASSWORD))  # even the right one, for a minute
     error_of(response, 429, "authorization")
     assert int(response.headers["Retry-After"]) >= 1
+
+
+def table_counts(client) -> tuple:
+    db = sqlite3.connect(client.app.state.store.path)
+    return tuple(db.execute(f"SELECT COUNT(*) FROM {t}").fetchone()[0] for t in ("sessions", "episodes", "steps"))
+
+
+def test_a_fuzz_of_every_routes_body_gets_only_4xx_and_refused_requests_change_nothing(make_client):
+    """Seeded random bodies (JSON values of every type and depth, raw bytes, wrong content types) on every POST
+    route: never a 5xx, and the database is unchanged by every request answered with a 4xx."""
+    rng = random.Random(0)
+    client = make_client(session_rate=10_000)
+    token = new_session(client)
+    h = bearer(token)
+
+    def value(depth=0):
+        kinds = ["int", "big", "float", "str", "bool", "null"] + (["list", "dict"] if depth < 4 else [])
+        kind = rng.choice(kinds)
+        if kind == "int":
+            return rng.randint(-10, 20)
+        if kind == "big":
+            return rng.choice([2**63, -(2**63) - 1, 10**30, 2**64])
+        if kind == "float":
+            return rng.choice([0.5, -1.0, 1e308, 3.0])
+        if kind == "str":
+            return rng.choice(["", "0", "plate", "\u0000", "x" * 300, "[[[", '{"a":'])
+        if kind == "bool":
+            return rng.choice([True, False])
+        if kind == "null":
+            return None
+        if kind == "list":
+            return [value(depth + 1) for _ in range(rng.randint(0, 3))]
+        return {rng.choice(["seed", "rack", "object", "location", "x"]): value(depth + 1) for _ in range(rng.randint(0, 3))}
+
+    routes = ["/api/sessions", "/api/session/episodes", "/api/session/propose", "/api/session/correct", "/api/session/step"]
+    statuses = []
+    for i in range(400):
+        route = rng.choice(routes)
+        form = rng.random()
+        if form < 0.5:
+            content, kind = json.dumps(value()).encode(), "application/json"
+        elif form < 0.65:
+            content, kind = bytes(rng.randrange(256) for _ in range(rng.randint(0, 40))), "application/json"
+        elif form < 0.8:  # deep nesting and huge integers: the parser's own limits (RecursionError, ValueError)
+            n = rng.randint(5, 3000)
+            field = rng.choice(["seed", "rack", "object", "location"])
+            content = rng.choice([b"[" * n + b"]" * n, b'{"' + field.encode() + b'": ' + b"9" * (n + 4300) + b"}",
+                                  b'{"' + field.encode() + b'": ' + b"[" * n + b"]" * n + b"}"])
+            kind = "application/json"
+        else:
+            content, kind = json.dumps(value()).encode(), rng.choice(["text/plain", "", "application/json5"])
+        headers = {**h, "Content-Type": kind} if kind else dict(h)
+        before = table_counts(client)
+        response = client.post(route, content=content, headers=headers)
+        statuses.append(response.status_code)
+        assert response.status_code < 500, (route, content[:200], response.text)
+        if response.status_code >= 400:
+            assert table_counts(client) == before, (route, content[:200], response.status_code)
+            assert set(response.json()["error"]) == {"field", "message"}
+    assert sum(s >= 400 for s in statuses) > 300  # mostly refused, as random bodies should be
