@@ -76,6 +76,7 @@ class Preset:
     replacement: bool = True  #: draw instances from the O types with replacement (False needs O >= N)
     object_names: tuple[str, ...] | None = None  #: optional human-readable object names (length O)
     location_names: tuple[str, ...] | None = None  #: optional human-readable location names (length L)
+    location_positions: tuple[tuple[int, int], ...] | None = None  #: optional (row, column) of each location on the page; display only, not part of the preset's identity (to_dict)
     population: PopulationConfig = field(default_factory=PopulationConfig)  #: population knobs
     person: PersonConfig = field(default_factory=PersonConfig)  #: simulated-person knobs
 
@@ -85,11 +86,15 @@ class Preset:
         return self.num_locations if self.num_instances is None else self.num_instances
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """What makes two presets the same (datasets, checkpoints and session databases record it): every
+        field but the display-only ``location_positions``."""
+        data = dataclasses.asdict(self)
+        del data["location_positions"]
+        return data
 
     def replace(self, **changes: Any) -> "Preset":
         """A validated copy with some fields changed (nested: ``population={"sigma": 0.5}``)."""
-        data = self.to_dict()
+        data = {**self.to_dict(), "location_positions": self.location_positions}
         for key, value in changes.items():
             if key in ("population", "person") and isinstance(value, Mapping):
                 data[key] = {**data[key], **value}
@@ -128,6 +133,23 @@ def _check_names(name: str, value: Any, length: int) -> tuple[str, ...] | None:
     if len(set(value)) != len(value):
         raise PresetError(f"{name}: names must be unique, got {list(value)}")
     return tuple(value)
+
+
+def _check_positions(name: str, value: Any, length: int) -> tuple[tuple[int, int], ...] | None:
+    if value is None:
+        return None
+    ok = isinstance(value, (list, tuple)) and all(
+        isinstance(v, (list, tuple)) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) and 0 <= x < 100 for x in v)
+        for v in value
+    )
+    if not ok:
+        raise PresetError(f"{name}: expected a list of {length} [row, column] pairs of integers in [0, 100), got {value!r}")
+    if len(value) != length:
+        raise PresetError(f"{name}: expected {length} positions, got {len(value)}")
+    positions = tuple((int(r), int(c)) for r, c in value)
+    if len(set(positions)) != len(positions):
+        raise PresetError(f"{name}: two locations share a position in {[list(p) for p in positions]}")
+    return positions
 
 
 def preset_from_dict(data: Mapping[str, Any], source: str = "preset") -> Preset:
@@ -203,6 +225,7 @@ def preset_from_dict(data: Mapping[str, Any], source: str = "preset") -> Preset:
         replacement=replacement,
         object_names=_check_names(f"{source}: object_names", data.get("object_names"), o),
         location_names=_check_names(f"{source}: location_names", data.get("location_names"), l),
+        location_positions=_check_positions(f"{source}: location_positions", data.get("location_positions"), l),
         population=pop,
         person=person,
     )

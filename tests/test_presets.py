@@ -1,5 +1,7 @@
 """Preset loading and validation: every bad field must fail loudly, naming the field."""
 
+import dataclasses
+
 import pytest
 import yaml
 
@@ -31,7 +33,9 @@ def test_shipped_preset_loads(name):
     assert isinstance(preset.population, PopulationConfig)
     assert isinstance(preset.person, PersonConfig)
     assert load_preset(preset) is preset
-    assert preset_from_dict(preset.to_dict()) == preset
+    # to_dict is the preset's identity: every field but the display-only location_positions
+    assert preset_from_dict(preset.to_dict()) == dataclasses.replace(preset, location_positions=None)
+    assert preset.replace().location_positions == preset.location_positions
 
 
 def test_shipped_sizes_match_the_paper():
@@ -43,6 +47,8 @@ def test_shipped_sizes_match_the_paper():
     kitchen = load_preset("kitchen")
     assert (kitchen.num_objects, kitchen.num_locations, kitchen.horizon) == (12, 8, 8)
     assert len(kitchen.object_names) == 12 and len(kitchen.location_names) == 8
+    positions = dict(zip(kitchen.location_names, kitchen.location_positions))  # drawn where the names say
+    assert positions["top_left"] == (0, 0) and positions["bottom_left"] == (2, 0) and positions["bottom_right"] == (2, 2)
 
 
 def test_unknown_preset_lists_the_available_ones():
@@ -90,6 +96,9 @@ def _small(**changes):
         ({"object_names": ["a", "b"]}, "object_names"),
         ({"location_names": ["a", "b", "c", "d", "e", "f"]}, "location_names"),
         ({"object_names": ["a", "a", "b", "c", "d"]}, "object_names"),
+        ({"location_positions": [[0, 0]] * 5}, "location_positions"),
+        ({"location_positions": [[0, 0], [0, 1], [0, 2], [1, 0]]}, "location_positions"),
+        ({"location_positions": [[0, "a"], [0, 1], [0, 2], [1, 0], [1, 1]]}, "location_positions"),
         ({"name": ""}, "name"),
     ],
 )

@@ -6,7 +6,7 @@ server's password, and do not exist when the server has none):
 
 =========================================  =====================================================================
 ``GET /``                                   the person's page
-``GET /api/config``                         preset names, episode length, method
+``GET /api/config``                         preset names, slot positions, episode length, method
 ``POST /api/sessions``                      a new session: ``{"seed"?}`` -> ``{"token", "session"}`` (201)
 ``GET /api/session``                        the session: rack, surface, pending proposal, accuracy per episode
 ``POST /api/session/episodes``              the next episode: ``{"rack"?: [object types]}`` (201)
@@ -350,6 +350,7 @@ def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI
     def get_config():
         return {
             "preset": preset.name, **names, "num_instances": preset.horizon, "method": assistant.method,
+            "positions": None if preset.location_positions is None else [list(p) for p in preset.location_positions],
             "researcher": config.researcher is not None,
         }
 

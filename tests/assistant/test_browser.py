@@ -10,6 +10,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from axe_playwright_python.sync_playwright import Axe
 from playwright.sync_api import expect, sync_playwright
 from server_process import Server
 
@@ -34,7 +35,7 @@ def page(tmp_path, kitchen_checkpoint):
             page.on("pageerror", lambda err: errors.append(str(err)))
             page.on("console", lambda msg: errors.append(msg.text) if msg.type == "error" else None)
             page.goto(server.url + "/")
-            yield page, server
+            yield page, server, errors
             context.close()
             assert not errors, errors
     finally:
@@ -46,7 +47,7 @@ def placed(page) -> int:
 
 
 def test_a_person_plays_an_episode_by_clicks(page, tmp_path):
-    page, server = page
+    page, server, _ = page
     rack = page.locator("#rack button.object")
     expect(rack).to_have_count(8)
     expect(page.locator(".cell")).to_have_count(8)
@@ -98,3 +99,51 @@ def test_a_person_plays_an_episode_by_clicks(page, tmp_path):
     assert snapshot.stat().st_size > 10_000
     if os.environ.get("BLRHAC_SCREENSHOT"):
         shutil.copyfile(snapshot, os.environ["BLRHAC_SCREENSHOT"])
+
+
+def serious_violations(page) -> list[str]:
+    """axe-core's serious and critical accessibility violations of the page as it stands."""
+    results = Axe().run(page).response
+    return [f"{v['id']}: {v['help']} at {[n.get('target') for n in v['nodes']][:5]} ({v['nodes'][0].get('failureSummary', '')[:200]})"
+            for v in results["violations"] if v.get("impact") in ("serious", "critical")]
+
+
+def box(page, name):
+    return page.locator(".cell", has=page.locator(".name", has_text=re.compile(f"^{name}$"))).bounding_box()
+
+
+def test_the_page_draws_the_kitchen_plays_by_keyboard_fits_a_phone_and_survives_a_blip(page):
+    page, server, errors = page
+    expect(page.locator("#rack button.object")).to_have_count(8)
+    top_left, bottom_left, bottom_right, drawer = (box(page, n) for n in ("top left", "bottom left", "bottom right", "drawer"))
+    assert abs(bottom_left["x"] - top_left["x"]) < 2 and bottom_left["y"] > top_left["y"] + top_left["height"]  # left column
+    assert bottom_right["x"] > bottom_left["x"] + bottom_left["width"] and drawer["y"] > bottom_left["y"]
+    assert serious_violations(page) == []
+    for t in range(8):  # the whole episode by keyboard: a digit picks, Enter accepts
+        page.keyboard.press("1")
+        expect(page.locator(".cell.proposed")).to_have_count(1)
+        expect(page.locator("#rack button.selected")).to_have_count(1)  # one chip, even of two identical objects
+        if t == 0:
+            assert serious_violations(page) == []
+        page.keyboard.press("Enter")
+        expect(page.locator(".cell.occupied")).to_have_count(t + 1)
+    expect(page.locator("#rack-hint")).to_contain_text("Next episode")
+    expect(page.locator("#chart text.tick")).to_have_text(["1"])
+    expect(page.locator("#chart text.value")).to_have_text([re.compile(r"^\d+%$")])
+    assert serious_violations(page) == []
+
+    page.set_viewport_size({"width": 390, "height": 844})
+    assert page.evaluate("document.documentElement.scrollWidth") <= 390  # nothing spills sideways
+    next_button = page.locator("#next").bounding_box()
+    assert next_button["y"] + next_button["height"] <= 844  # no scrolling to find it
+
+    page.route("**/api/**", lambda route: route.abort())  # the network goes away
+    page.keyboard.press("Enter")
+    expect(page.locator("#status")).to_contain_text("cannot be reached")
+    page.unroute("**/api/**")
+    expect(page.locator("#status")).to_contain_text("Reconnected", timeout=10_000)
+    assert set(errors) <= {"Failed to load resource: net::ERR_FAILED"}  # the aborted requests, nothing else
+    errors.clear()
+    page.keyboard.press("Enter")  # the click that was lost is made again
+    expect(page.locator("#episode-label")).to_contain_text("Episode 2")
+    expect(page.locator("#rack button.object")).to_have_count(8)

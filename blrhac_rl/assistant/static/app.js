@@ -7,6 +7,8 @@ let config = null;
 let view = null;
 let selected = null; // the object (type) whose proposal is pending
 let busy = false;
+let offline = false; // the last request could not reach the server
+const RETRY_MS = 2000;
 
 function label(text) {
   return text.replace(/_/g, " ");
@@ -16,7 +18,14 @@ async function api(method, path, body) {
   const headers = { "Content-Type": "application/json" };
   const token = localStorage.getItem(TOKEN_KEY);
   if (token) headers.Authorization = "Bearer " + token;
-  const response = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+  let response;
+  try {
+    response = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+  } catch (cause) {
+    const error = new Error("The server cannot be reached.");
+    error.offline = true;
+    throw error;
+  }
   const data = await response.json();
   if (!response.ok) {
     const error = new Error(data.error ? data.error.field + ": " + data.error.message : response.statusText);
@@ -28,7 +37,9 @@ async function api(method, path, body) {
 
 async function start() {
   config = await api("GET", "/api/config");
-  const columns = Math.ceil(Math.sqrt(config.locations.length));
+  const columns = config.positions
+    ? 1 + Math.max(...config.positions.map((p) => p[1]))
+    : Math.ceil(Math.sqrt(config.locations.length));
   $("surface").style.gridTemplateColumns = "repeat(" + columns + ", minmax(0, 1fr))";
   try {
     view = localStorage.getItem(TOKEN_KEY) ? await api("GET", "/api/session") : null;
@@ -54,7 +65,11 @@ function render() {
   renderRack();
   renderSurface(pending);
   $("accept").disabled = !pending || busy;
-  $("rack-hint").textContent = pending ? "Place the " + label(config.objects[pending.object]) + " first." : "Click the object you pick up next.";
+  $("rack-hint").textContent = !view.in_episode
+    ? "Episode " + view.episodes + " is done. Press \u201cNext episode\u201d to start the next one."
+    : pending
+      ? "Place the " + label(config.objects[pending.object]) + " first."
+      : "Click the object you pick up next (or press its number).";
   $("surface-hint").textContent = pending
     ? "Suggested: " + label(config.locations[pending.location]) + ". Accept it, or click the free spot you want."
     : "\u00a0";
@@ -75,17 +90,25 @@ function renderRack() {
   const rack = $("rack");
   rack.replaceChildren();
   if (!view.in_episode) return;
+  let number = 0;
   view.remaining.forEach((count, object) => {
     for (let i = 0; i < count; i++) {
+      number += 1;
+      const item = document.createElement("div");
+      item.setAttribute("role", "listitem");
       const button = document.createElement("button");
       button.type = "button";
-      button.className = "object" + (selected === object ? " selected" : "");
+      const chosen = selected === object && i === 0; // one chip per instance: the first of its kind stands for the one in hand
+      button.className = "object" + (chosen ? " selected" : "");
       button.dataset.object = object;
-      button.setAttribute("role", "listitem");
+      button.dataset.key = number;
       button.textContent = label(config.objects[object]);
-      button.disabled = busy || (view.pending !== null && view.pending.object !== object);
+      button.setAttribute("aria-keyshortcuts", String(number));
+      button.disabled = busy || (view.pending !== null && !chosen);
+      if (number <= 9) button.dataset.hint = String(number); // drawn by the stylesheet, not part of the name
       button.addEventListener("click", () => pick(object));
-      rack.appendChild(button);
+      item.appendChild(button);
+      rack.appendChild(item);
     }
   });
 }
@@ -105,6 +128,10 @@ function renderSurface(pending) {
     if (!content && pending) classes.push("choosable");
     if (pending && pending.location === location) classes.push("proposed");
     cell.className = classes.join(" ");
+    if (config.positions) {
+      cell.style.gridRow = String(config.positions[location][0] + 1);
+      cell.style.gridColumn = String(config.positions[location][1] + 1);
+    }
     cell.disabled = busy || Boolean(content) || !pending;
     const title = document.createElement("span");
     title.className = "name";
@@ -134,11 +161,18 @@ function drawChart(accuracy) {
   add("line", { x1: x0, y1: y0, x2: x0, y2: y0 - height, class: "axis" });
   add("text", { x: 2, y: y0 - height + 4 }, "100%");
   add("text", { x: 12, y: y0 + 3 }, "0%");
-  add("text", { x: x0 + width - 40, y: y0 + 14 }, "episode");
+  add("text", { x: x0 + width / 2 - 20, y: y0 + 26 }, "episode");
   const step = accuracy.length > 1 ? width / (accuracy.length - 1) : 0;
   const points = accuracy.map((a, i) => [x0 + (accuracy.length > 1 ? i * step : width / 2), y0 - a * height]);
   add("polyline", { points: points.map((p) => p.join(",")).join(" "), class: "line" });
-  points.forEach(([x, y], i) => add("circle", { cx: x, cy: y, r: 3, class: "dot" }, undefined).setAttribute("data-episode", i + 1));
+  const every = Math.ceil(accuracy.length / 10); // at most ten labels, so they never overlap
+  points.forEach(([x, y], i) => {
+    add("circle", { cx: x, cy: y, r: 3, class: "dot" }).setAttribute("data-episode", i + 1);
+    if (i % every === 0 || i === accuracy.length - 1) {
+      add("text", { x: x - 3, y: y0 + 13, class: "tick" }, String(i + 1));
+      add("text", { x: x - 9, y: y - 7, class: "value" }, Math.round(100 * accuracy[i]) + "%");
+    }
+  });
 }
 
 async function guarded(action) {
@@ -148,10 +182,51 @@ async function guarded(action) {
   try {
     await action();
   } catch (error) {
+    if (error.offline) return reconnect();
     $("status").textContent = error.message;
   } finally {
-    busy = false;
-    render();
+    if (!offline) {
+      busy = false;
+      render();
+    }
+  }
+}
+
+async function reconnect() {
+  // what was answered is on the server; read it back rather than send the click again
+  offline = true;
+  render();
+  for (let attempt = 1; ; attempt++) {
+    $("status").textContent = "The server cannot be reached. Retrying every " + RETRY_MS / 1000 + " s (attempt " + attempt + ")\u2026";
+    await new Promise((resolve) => setTimeout(resolve, RETRY_MS));
+    try {
+      view = await api("GET", "/api/session");
+      break;
+    } catch (error) {
+      if (!error.offline) {
+        $("status").textContent = error.message;
+        break;
+      }
+    }
+  }
+  offline = false;
+  busy = false;
+  selected = view && view.pending ? view.pending.object : null;
+  $("status").textContent = "Reconnected. Carry on where you were.";
+  render();
+}
+
+function onKey(event) {
+  if (event.target.closest && event.target.closest("input, textarea")) return;
+  if (event.key === "Enter" && view && view.pending && !busy) {
+    event.preventDefault();
+    place(view.pending.location);
+  } else if (event.key === "Enter" && view && !view.in_episode && !busy && !$("next").hidden) {
+    event.preventDefault();
+    $("next").click();
+  } else if (/^[1-9]$/.test(event.key) && view && view.in_episode && !view.pending && !busy) {
+    const chip = document.querySelector('#rack button.object[data-key="' + event.key + '"]');
+    if (chip && !chip.disabled) chip.click();
   }
 }
 
@@ -173,5 +248,6 @@ function place(location) {
 }
 
 $("accept").addEventListener("click", () => { if (view.pending) place(view.pending.location); });
+document.addEventListener("keydown", onKey);
 $("next").addEventListener("click", () => guarded(async () => { view = await api("POST", "/api/session/episodes", {}); }));
 start().catch((error) => { $("status").textContent = "Could not start: " + error.message; });
