@@ -44,11 +44,12 @@ import logging
 import math
 import time
 from collections import deque
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException
@@ -229,17 +230,232 @@ def _step(live: Live, step, accuracy: float | None) -> dict[str, Any]:
     }
 
 
+@dataclass
+class Served:
+    """What every route reads: the config, the model's assistant, the database and the limits (``app.state.served``)."""
+
+    config: ServeConfig
+    assistant: Assistant
+    store: Store
+    recorder: Recorder
+    names: dict[str, list[str]]
+    new_sessions: RateLimit
+    wrong_passwords: RateLimit
+
+
+def served(request: Request) -> Served:
+    return request.app.state.served
+
+
+def person(request: Request, srv: Served = Depends(served)) -> Live:
+    """The session of the request's bearer token (401 without one that matches)."""
+    scheme, _, token = request.headers.get("authorization", "").partition(" ")
+    if scheme.lower() != "bearer" or not token:
+        raise ApiError(401, "authorization", "expected 'Bearer <session token>'", {"WWW-Authenticate": "Bearer"})
+    return srv.recorder.get(token.strip())
+
+
+def researcher(request: Request, srv: Served = Depends(served)) -> Served:
+    """The researcher's HTTP Basic password (404 when the server has none; 429 after too many wrong ones)."""
+    config = srv.config
+    if config.researcher is None:
+        raise ApiError(404, "path", "Not Found")
+    client = _client(request)
+    if srv.wrong_passwords.full(client):
+        raise ApiError(429, "authorization", f"too many wrong passwords; at most {config.login_rate} a minute",
+                       {"Retry-After": srv.wrong_passwords.retry_after(client)})
+    challenge = {"WWW-Authenticate": 'Basic realm="blrhac-rl researcher", charset="UTF-8"'}
+    scheme, _, encoded = request.headers.get("authorization", "").partition(" ")
+    try:
+        password = base64.b64decode(encoded, validate=True).decode().partition(":")[2]
+    except (binascii.Error, UnicodeDecodeError):
+        password = ""
+    if scheme.lower() != "basic" or not config.researcher.matches(password):
+        if scheme:  # a browser's first request, before it asks for the password, is no wrong guess
+            srv.wrong_passwords.add(client)
+        raise ApiError(401, "authorization", "expected the researcher password (HTTP Basic)", challenge)
+    return srv
+
+
+async def body(request: Request, fields: dict[str, bool], srv: Served) -> dict[str, Any]:
+    return await read_json(request, srv.config.max_body_bytes, fields, srv.config.max_json_depth)
+
+
+def page(name: str) -> Response:
+    kind = dict(STATIC.values())[name]
+    return Response(_static(name), media_type=kind, headers=PAGE_HEADERS)
+
+
+# ---------------------------------------------------------------------- pages
+pages = APIRouter(include_in_schema=False)
+
+
+@pages.get("/")
+def person_page():
+    return page("index.html")
+
+
+@pages.get("/static/app.js")
+def person_script():
+    return page("app.js")
+
+
+@pages.get("/static/style.css")
+def stylesheet():
+    return page("style.css")
+
+
+@pages.get("/researcher", dependencies=[Depends(researcher)])
+def researcher_page():
+    return Response(_static("researcher.html"), media_type="text/html; charset=utf-8", headers=PAGE_HEADERS)
+
+
+@pages.get("/static/researcher.js", dependencies=[Depends(researcher)])
+def researcher_script():
+    return page("researcher.js")
+
+
+# ---------------------------------------------------------------------- the person's API
+person_api = APIRouter(prefix="/api")
+
+
+@person_api.get("/config")
+def get_config(srv: Served = Depends(served)):
+    preset = srv.assistant.preset
+    return {
+        "preset": preset.name, **srv.names, "num_instances": preset.horizon, "method": srv.assistant.method,
+        "positions": None if preset.location_positions is None else [list(p) for p in preset.location_positions],
+        "researcher": srv.config.researcher is not None,
+    }
+
+
+@person_api.post("/sessions", status_code=201)
+async def create_session(request: Request, srv: Served = Depends(served)):
+    data = await body(request, {"seed": False}, srv)
+    seed = _integer(data, "seed", 0, MAX_SEED) if "seed" in data else None
+    client, config = _client(request), srv.config
+    if srv.new_sessions.full(client):
+        raise ApiError(429, "sessions", f"at most {config.session_rate} new sessions a minute from one address",
+                       {"Retry-After": srv.new_sessions.retry_after(client)})
+    if len(srv.recorder) >= config.max_sessions:
+        raise ApiError(429, "sessions", f"this server holds its maximum of {config.max_sessions} sessions")
+    srv.new_sessions.add(client)
+    token, live = srv.recorder.create(seed)
+    return JSONResponse({"token": token, "session": session_view(live, srv.assistant)}, status_code=201)
+
+
+@person_api.get("/session")
+def get_session(live: Live = Depends(person), srv: Served = Depends(served)):
+    return session_view(live, srv.assistant)
+
+
+@person_api.post("/session/episodes", status_code=201)
+async def begin_episode(request: Request, srv: Served = Depends(served)):
+    data = await body(request, {"rack": False}, srv)
+    live = person(request, srv)
+    srv.recorder.begin_episode(live, data.get("rack"))
+    return JSONResponse(session_view(live, srv.assistant), status_code=201)
+
+
+@person_api.post("/session/propose")
+async def propose(request: Request, srv: Served = Depends(served)):
+    data = await body(request, {"object": True}, srv)
+    live = person(request, srv)
+    return JSONResponse(_proposal(srv.recorder.propose(live, data["object"])))
+
+
+@person_api.post("/session/correct")
+async def correct(request: Request, srv: Served = Depends(served)):
+    data = await body(request, {"location": True}, srv)
+    live = person(request, srv)
+    step, accuracy = srv.recorder.correct(live, data["location"])
+    return JSONResponse(_step(live, step, accuracy))
+
+
+@person_api.post("/session/step")
+async def step(request: Request, srv: Served = Depends(served)):
+    data = await body(request, {"location": False, "object": False}, srv)
+    if not data:
+        raise ApiError(400, "body", "expected location (the correction), object (the next proposal) or both")
+    live = person(request, srv)
+    done, accuracy, proposal = srv.recorder.step(live, data.get("location"), data.get("object"))
+    return JSONResponse({
+        "step": None if done is None else _step(live, done, accuracy),
+        "proposal": None if proposal is None else _proposal(proposal),
+    })
+
+
+# ---------------------------------------------------------------------- the researcher's API
+researcher_api = APIRouter(prefix="/api/researcher")
+
+
+@researcher_api.get("/sessions")
+def researcher_sessions(srv: Served = Depends(researcher)):
+    return {"preset": srv.assistant.preset.name, "method": srv.assistant.method, "sessions": srv.store.session_summaries()}
+
+
+@researcher_api.get("/steps.csv")
+def researcher_csv(srv: Served = Depends(researcher)):
+    out = io.StringIO()
+    writer = csv.writer(out)
+    writer.writerow(["session", "episode", "step", "object", "object_name", "proposal", "proposal_name",
+                     "location", "location_name", "accepted", "proposed_at", "corrected_at"])
+    obj_names, loc_names = srv.names["objects"], srv.names["locations"]
+    for sid, episode, t, obj, proposal, location, proposed, corrected in srv.store.step_rows():
+        writer.writerow([sid, episode + 1, t, obj, obj_names[obj], proposal, loc_names[proposal], location,
+                         loc_names[location], int(proposal == location), f"{proposed:.6f}", f"{corrected:.6f}"])
+    headers = {"Content-Disposition": 'attachment; filename="steps.csv"', "Cache-Control": "no-store"}
+    return Response(out.getvalue(), media_type="text/csv; charset=utf-8", headers=headers)
+
+
+# ---------------------------------------------------------------------- errors: always JSON, never 500 for input
+async def _api_error(request, err: ApiError):
+    return error_response(err.status, err.field, err.message, err.headers)
+
+
+async def _session_error(request, err: SessionError):
+    return error_response(409 if err.conflict else 422, err.field, err.message)
+
+
+async def _unknown(request, err):
+    return error_response(401, "authorization", "unknown session token", {"WWW-Authenticate": "Bearer"})
+
+
+async def _validation(request, err: RequestValidationError):
+    first = (err.errors() or [{}])[0]
+    field = ".".join(str(p) for p in first.get("loc", ["request"]))
+    return error_response(422, field, str(first.get("msg", "invalid request")))
+
+
+async def _http(request, err: HTTPException):
+    return error_response(err.status_code, "path", str(err.detail), getattr(err, "headers", None))
+
+
+async def _bug(request, err: Exception):
+    log.exception("internal error on %s %s", request.method, request.url.path)
+    return error_response(500, "server", f"internal error ({type(err).__name__}); see the server log")
+
+
+ERROR_HANDLERS = {ApiError: _api_error, SessionError: _session_error, UnknownSession: _unknown,
+                  RequestValidationError: _validation, HTTPException: _http, Exception: _bug}
+
+
 def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI:
-    """The app of ``config``: loads the model (unless ``assistant`` is given), opens the database, and serves."""
+    """The app of ``config``: loads the model (unless ``assistant`` is given), opens the database, and serves
+    the routers above."""
     assistant = assistant or Assistant(
         config.preset, method=config.method, checkpoint=config.checkpoint, params=config.adapt, device=config.device
     )
     digest = file_sha256(Path(config.checkpoint)) if config.checkpoint else None
     meta = {"preset": assistant.preset.to_dict(), "method": assistant.method, "checkpoint_sha256": digest}
     store = Store(config.db, meta=meta, sync=config.sync)
-    recorder = Recorder(assistant, store, seed=config.seed)
     preset = assistant.preset
-    limit, depth = config.max_body_bytes, config.max_json_depth
+    names = {
+        "objects": list(preset.object_names or [str(o) for o in range(preset.num_objects)]),
+        "locations": list(preset.location_names or [str(l) for l in range(preset.num_locations)]),
+    }
+    srv = Served(config, assistant, store, Recorder(assistant, store, seed=config.seed), names,
+                 RateLimit(config.session_rate), RateLimit(config.login_rate))
 
     @contextlib.asynccontextmanager
     async def lifespan(app):
@@ -247,19 +463,17 @@ def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI
         store.close()  # the last connection: SQLite folds the WAL back into the database and removes it
 
     app = FastAPI(title="blrhac-rl assistant", docs_url=None, redoc_url=None, openapi_url=None, lifespan=lifespan)
-    app.state.recorder, app.state.store, app.state.assistant = recorder, store, assistant
-    pages = {path: (_static(name), kind) for path, (name, kind) in STATIC.items()}
-    names = {
-        "objects": list(preset.object_names or [str(o) for o in range(preset.num_objects)]),
-        "locations": list(preset.location_names or [str(l) for l in range(preset.num_locations)]),
-    }
-
+    app.state.served = srv
+    app.state.recorder, app.state.store, app.state.assistant = srv.recorder, store, assistant
+    for router in (pages, person_api, researcher_api):
+        app.include_router(router)
+    for kind, handler in ERROR_HANDLERS.items():
+        app.add_exception_handler(kind, handler)
     hosts, origins = config.hosts, config.origins
-    new_sessions, wrong_passwords = RateLimit(config.session_rate), RateLimit(config.login_rate)
 
-    # ------------------------------------------------------------------ who may ask: the served host, its pages
     @app.middleware("http")
-    async def _same_site(request: Request, call_next):
+    async def same_site(request: Request, call_next):
+        """Only the served host (DNS rebinding) and pages of its own origins (another site's page) get through."""
         host = request.headers.get("host", "").lower()
         if host not in hosts:
             return error_response(400, "host", f"this server answers {sorted(hosts)}, not {host!r}")
@@ -268,161 +482,4 @@ def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI
             return error_response(403, "origin", f"requests from pages of {origin!r} are not allowed")
         return await call_next(request)
 
-    # ------------------------------------------------------------------ errors: always JSON, never 500 for input
-    @app.exception_handler(ApiError)
-    async def _api_error(request, err: ApiError):
-        return error_response(err.status, err.field, err.message, err.headers)
-
-    @app.exception_handler(SessionError)
-    async def _session_error(request, err: SessionError):
-        return error_response(409 if err.conflict else 422, err.field, err.message)
-
-    @app.exception_handler(UnknownSession)
-    async def _unknown(request, err):
-        return error_response(401, "authorization", "unknown session token", {"WWW-Authenticate": "Bearer"})
-
-    @app.exception_handler(RequestValidationError)
-    async def _validation(request, err: RequestValidationError):
-        first = (err.errors() or [{}])[0]
-        field = ".".join(str(p) for p in first.get("loc", ["request"]))
-        return error_response(422, field, str(first.get("msg", "invalid request")))
-
-    @app.exception_handler(HTTPException)
-    async def _http(request, err: HTTPException):
-        return error_response(err.status_code, "path", str(err.detail), getattr(err, "headers", None))
-
-    @app.exception_handler(Exception)
-    async def _bug(request, err: Exception):
-        log.exception("internal error on %s %s", request.method, request.url.path)
-        return error_response(500, "server", f"internal error ({type(err).__name__}); see the server log")
-
-    # ------------------------------------------------------------------ auth
-    def person(request: Request) -> Live:
-        scheme, _, token = request.headers.get("authorization", "").partition(" ")
-        if scheme.lower() != "bearer" or not token:
-            raise ApiError(401, "authorization", "expected 'Bearer <session token>'", {"WWW-Authenticate": "Bearer"})
-        return recorder.get(token.strip())
-
-    def researcher(request: Request) -> None:
-        if config.researcher is None:
-            raise ApiError(404, "path", "Not Found")
-        client = _client(request)
-        if wrong_passwords.full(client):
-            raise ApiError(429, "authorization", f"too many wrong passwords; at most {config.login_rate} a minute",
-                           {"Retry-After": wrong_passwords.retry_after(client)})
-        challenge = {"WWW-Authenticate": 'Basic realm="blrhac-rl researcher", charset="UTF-8"'}
-        scheme, _, encoded = request.headers.get("authorization", "").partition(" ")
-        try:
-            password = base64.b64decode(encoded, validate=True).decode().partition(":")[2]
-        except (binascii.Error, UnicodeDecodeError):
-            password = ""
-        if scheme.lower() != "basic" or not config.researcher.matches(password):
-            if scheme:  # a browser's first request, before it asks for the password, is no wrong guess
-                wrong_passwords.add(client)
-            raise ApiError(401, "authorization", "expected the researcher password (HTTP Basic)", challenge)
-
-    # ------------------------------------------------------------------ pages
-    def page(path: str) -> Response:
-        body, kind = pages[path]
-        return Response(body, media_type=kind, headers=PAGE_HEADERS)
-
-    def page_route(path: str):
-        def route() -> Response:
-            return page(path)
-
-        return route
-
-    for path in ("/", "/static/app.js", "/static/style.css"):
-        app.add_api_route(path, page_route(path), methods=["GET"], include_in_schema=False)
-
-    @app.get("/researcher", include_in_schema=False)
-    def researcher_page(request: Request):
-        researcher(request)
-        return Response(_static("researcher.html"), media_type="text/html; charset=utf-8", headers=PAGE_HEADERS)
-
-    @app.get("/static/researcher.js", include_in_schema=False)
-    def researcher_script(request: Request):
-        researcher(request)
-        return page("/static/researcher.js")
-
-    # ------------------------------------------------------------------ the person's API
-    @app.get("/api/config")
-    def get_config():
-        return {
-            "preset": preset.name, **names, "num_instances": preset.horizon, "method": assistant.method,
-            "positions": None if preset.location_positions is None else [list(p) for p in preset.location_positions],
-            "researcher": config.researcher is not None,
-        }
-
-    @app.post("/api/sessions", status_code=201)
-    async def create_session(request: Request):
-        data = await read_json(request, limit, {"seed": False}, depth)
-        seed = _integer(data, "seed", 0, MAX_SEED) if "seed" in data else None
-        client = _client(request)
-        if new_sessions.full(client):
-            raise ApiError(429, "sessions", f"at most {config.session_rate} new sessions a minute from one address",
-                           {"Retry-After": new_sessions.retry_after(client)})
-        if len(recorder) >= config.max_sessions:
-            raise ApiError(429, "sessions", f"this server holds its maximum of {config.max_sessions} sessions")
-        new_sessions.add(client)
-        token, live = recorder.create(seed)
-        return JSONResponse({"token": token, "session": session_view(live, assistant)}, status_code=201)
-
-    @app.get("/api/session")
-    def get_session(request: Request):
-        return session_view(person(request), assistant)
-
-    @app.post("/api/session/episodes", status_code=201)
-    async def begin_episode(request: Request):
-        data = await read_json(request, limit, {"rack": False}, depth)
-        live = person(request)
-        recorder.begin_episode(live, data.get("rack"))
-        return JSONResponse(session_view(live, assistant), status_code=201)
-
-    @app.post("/api/session/propose")
-    async def propose(request: Request):
-        data = await read_json(request, limit, {"object": True}, depth)
-        live = person(request)
-        return JSONResponse(_proposal(recorder.propose(live, data["object"])))
-
-    @app.post("/api/session/correct")
-    async def correct(request: Request):
-        data = await read_json(request, limit, {"location": True}, depth)
-        live = person(request)
-        step, accuracy = recorder.correct(live, data["location"])
-        return JSONResponse(_step(live, step, accuracy))
-
-    @app.post("/api/session/step")
-    async def step(request: Request):
-        data = await read_json(request, limit, {"location": False, "object": False}, depth)
-        if not data:
-            raise ApiError(400, "body", "expected location (the correction), object (the next proposal) or both")
-        live = person(request)
-        done, accuracy, proposal = recorder.step(live, data.get("location"), data.get("object"))
-        return JSONResponse({
-            "step": None if done is None else _step(live, done, accuracy),
-            "proposal": None if proposal is None else _proposal(proposal),
-        })
-
-    # ------------------------------------------------------------------ the researcher's API
-    @app.get("/api/researcher/sessions")
-    def researcher_sessions(request: Request):
-        researcher(request)
-        return {"preset": preset.name, "method": assistant.method, "sessions": store.session_summaries()}
-
-    @app.get("/api/researcher/steps.csv")
-    def researcher_csv(request: Request):
-        researcher(request)
-        out = io.StringIO()
-        writer = csv.writer(out)
-        writer.writerow(["session", "episode", "step", "object", "object_name", "proposal", "proposal_name",
-                         "location", "location_name", "accepted", "proposed_at", "corrected_at"])
-        obj_names, loc_names = names["objects"], names["locations"]
-        for sid, episode, t, obj, proposal, location, proposed, corrected in store.step_rows():
-            writer.writerow([sid, episode + 1, t, obj, obj_names[obj], proposal, loc_names[proposal], location,
-                             loc_names[location], int(proposal == location), f"{proposed:.6f}", f"{corrected:.6f}"])
-        headers = {"Content-Disposition": 'attachment; filename="steps.csv"', "Cache-Control": "no-store"}
-        return Response(out.getvalue(), media_type="text/csv; charset=utf-8", headers=headers)
-
     return app
-
