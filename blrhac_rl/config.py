@@ -220,6 +220,7 @@ PAPER_TRIALS = {
 #: The paper's sweep: stationary protocol on the eval split (where settings are chosen, as for ``adapt.ot_lr``).
 PAPER_SWEEP = {
     "setting": "stationary",
+    "compute": False,
     "adapt": {"splits": ["eval"]},
     "hydra": {"sweeper": {"params": {"+paper_trial": ",".join(PAPER_TRIALS)}}},
 }

@@ -21,7 +21,7 @@ def main(config: AdaptRecipe) -> None:
     for row in result["switch"]:
         print(f"{row['env']:>7} {row['split']:>8} {row['method']:>20}: drop at switch {row['drop']:+.3f}, "
               f"recovery by the last episode {row['recovery']:+.3f}")
-    print(f"wrote {config.out_dir}/adaptation.csv, compute.csv and figures")
+    print(f"wrote {config.out_dir}/adaptation.csv" + (", compute.csv" if config.compute else "") + " and figures")
 
 
 if __name__ == "__main__":

@@ -196,7 +196,8 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
     processes: first the lr sweep and the runs that need no lr, then, once each env's lr is chosen, the runs
     that fine-tune psi. Under several protocols (``protocol=both``) a method runs once per distinct set of the
     params it reads (:func:`plan_variants`): a protocol that changes nothing it reads shares ours. The compute
-    accounting times batch-1 latencies, so it runs alone, afterwards, with our params."""
+    accounting times batch-1 latencies, so it runs alone, afterwards, with our params (unless ``cfg.compute`` is
+    off)."""
     out_dir = Path(cfg.out_dir)
     envs = []
     for preset in cfg.presets:
@@ -259,6 +260,8 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
                             how = f"blocks of {protocol.block}" if protocol.block else params.switch
                             share = sum(r.same_mode_share for r in runs) / len(runs)
                             switches[(name, preset.name, split, method)] = (how, share)
+        if not cfg.compute:
+            continue
         start = time.perf_counter()
         with intra_op_threads(cfg.job_threads):
             for method in base.methods:
@@ -273,12 +276,14 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
     summary = switch_summary(rows, params.switch_episode, switches) if "nonstationary" in cfg.settings else []
     write_csv(out_dir / "adaptation.csv", rows, ADAPTATION_COLUMNS)
     write_csv(out_dir / "adaptation_switch.csv", summary, SUMMARY_COLUMNS)
-    write_csv(out_dir / "compute.csv", compute, COMPUTE_COLUMNS)
+    if cfg.compute:
+        write_csv(out_dir / "compute.csv", compute, COMPUTE_COLUMNS)
     write_csv(out_dir / "ot_lr_sweep.csv", sweep, SWEEP_COLUMNS)
     figures = adaptation_figures(rows, cfg.settings, out_dir, params.switch_episode)
     loggers = Loggers(cfg.logger, out_dir, f"adapt-{'-'.join(p.name for p in cfg.presets)}-seed{cfg.seed}")
     loggers.log_table("adapt/accuracy", ADAPTATION_COLUMNS, [[r[c] for c in ADAPTATION_COLUMNS] for r in rows])
-    loggers.log_table("adapt/compute", COMPUTE_COLUMNS, [[r[c] for c in COMPUTE_COLUMNS] for r in compute])
+    if compute:
+        loggers.log_table("adapt/compute", COMPUTE_COLUMNS, [[r[c] for c in COMPUTE_COLUMNS] for r in compute])
     for name, path in figures.items():
         loggers.log_image(f"adapt/{name}", path)
     loggers.close()

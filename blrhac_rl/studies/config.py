@@ -142,9 +142,12 @@ class AdaptConfig(ExperimentConfig):
     setting: str = "both"  #: stationary, nonstationary or both
     adapt: AdaptParams = field(default_factory=AdaptParams)  #: methods and protocol
     protocol: str = "ours"  #: the agents' settings: ours, authors (their evaluators' warm start, alpha and blocks), one option alone (authors_warm_start, authors_switch_alpha, authors_switch_schedule), or both (all; studies.protocols)
+    compute: bool = True  #: write compute.csv (batch-1 FLOPs and latencies per method); the paper's sweep (+sweep=paper) turns it off, its jobs only choose settings
 
     def __post_init__(self):
         super().__post_init__()
+        if not isinstance(self.compute, bool):
+            raise ConfigError(f"compute: expected true or false, got {self.compute!r}")
         self.settings = expand_settings(self.setting)
         self.protocols = expand_protocol(self.protocol, ADAPT_OPTIONS)
         if "nonstationary" in self.settings:

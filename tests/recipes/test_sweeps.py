@@ -156,6 +156,7 @@ def test_the_paper_sweep_chooses_alpha_and_the_ot_lr_per_method_on_eval(tmp_path
         config = json.loads((job / "config.json").read_text())
         rows = read_csv(job / "adaptation.csv")
         assert {(r["split"], r["setting"]) for r in rows} == {("eval", "stationary")}  # never a test split
+        assert config["compute"] is False and not (job / "compute.csv").exists()  # its jobs only choose settings
         for method in {r["method"] for r in rows}:
             acc = [float(r["accuracy"]) for r in rows if r["method"] == method and int(r["episode"]) >= 1]
             value = config["adapt"]["ot_lr" if method == "online_transformer" else "lr"]
