@@ -28,14 +28,13 @@ gradient with respect to Delta is its gradient with respect to theta_hat), and t
 
 from __future__ import annotations
 
-import copy
-import weakref
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 
 from .. import checks, keys
 from ..data.live import LiveHistory
+from ..modules.model import frozen_copy
 from .base import OnlineAgent
 from .per_person import PersonModels
 
@@ -56,24 +55,6 @@ def check_prior_model(model, who: str) -> None:
             f"{who}: expected a model with head='prior' (it must emit theta_hat to act and adapt with), "
             f"got head={config.head!r} (backbone={config.backbone!r})"
         )
-
-
-_FROZEN: "weakref.WeakSet[torch.nn.Module]" = weakref.WeakSet()
-
-
-def frozen_copy(model: torch.nn.Module, device) -> torch.nn.Module:
-    """A deep copy of ``model`` on ``device``, in eval mode, every parameter with ``requires_grad=False``.
-
-    The caller's model is left as it was (mode and ``requires_grad`` included). A model this function made is
-    returned as it is when already on ``device``: it is read-only, so agents built from it (the assistant's
-    many one-person agents) share one copy instead of holding one each.
-    """
-    if model in _FROZEN and next(model.parameters()).device == torch.device(device):
-        return model
-    frozen = copy.deepcopy(model).to(device).eval()
-    frozen.requires_grad_(False)
-    _FROZEN.add(frozen)
-    return frozen
 
 
 def correction_of(tensordict: TensorDictBase) -> torch.Tensor:

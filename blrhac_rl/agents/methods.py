@@ -219,15 +219,27 @@ def make_agent(
     """
     entry = METHODS[method]
     params = params if params is not None else AgentParams()
-    model = None
-    if entry.checkpoint is not None:
-        backbone, head = entry.checkpoint
-        path = checkpoint_path(method, checkpoints)
-        expected = dataclasses.replace(model_config, backbone=backbone, head=head) if model_config else None
-        try:
-            model = load_model(path, preset, expected, device=device, backbone=backbone, head=head)
-        except CheckpointError as err:
-            raise CheckpointError(
-                f"{method}: expected a {backbone}/{head} checkpoint for preset {preset.name!r}: {err}"
-            ) from None
+    model = load_method_model(method, preset, checkpoints, model_config, device)
     return entry.build(preset, batch_size, model, params, seed, device, **entry.options)
+
+
+def load_method_model(
+    method: str,
+    preset: Preset,
+    checkpoints: Mapping[str, str | Path] | None = None,
+    model_config: ModelConfig | None = None,
+    device: str | torch.device = "cpu",
+):
+    """The pretrained model ``method`` needs (None for a method without one), read from its checkpoint
+    (:func:`checkpoint_path`) with ``weights_only=True`` and checked against the preset, the method's backbone
+    and head, and ``model_config`` when given: the one loader of the studies and the live assistant."""
+    entry = METHODS[method]
+    if entry.checkpoint is None:
+        return None
+    backbone, head = entry.checkpoint
+    path = checkpoint_path(method, checkpoints)
+    expected = dataclasses.replace(model_config, backbone=backbone, head=head) if model_config else None
+    try:
+        return load_model(path, preset, expected, device=device, backbone=backbone, head=head)
+    except CheckpointError as err:
+        raise CheckpointError(f"{method}: expected a {backbone}/{head} checkpoint for preset {preset.name!r}: {err}") from None

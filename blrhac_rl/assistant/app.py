@@ -476,7 +476,7 @@ def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI
         """Only the served host (DNS rebinding) and pages of its own origins (another site's page) get through."""
         host = request.headers.get("host", "").lower()
         if host not in hosts:
-            return error_response(400, "host", f"this server answers {sorted(hosts)}, not {host!r}")
+            return error_response(400, "host", f"this server answers {sorted(hosts)}, not {host!r} (the server's allowed_hosts adds names)")
         origin = request.headers.get("origin")
         if origin is not None and origin not in origins:
             return error_response(403, "origin", f"requests from pages of {origin!r} are not allowed")

@@ -17,7 +17,7 @@ from ..agents.methods import AgentParams
 from ..errors import ConfigError
 from ..locks import check_out_dir, hold_out_dir, hold_path
 from ..presets import load_preset
-from .session import SESSION_METHODS
+from .session import SESSION_METHODS, check_checkpoint
 from .store import SYNC_MODES
 
 
@@ -86,8 +86,7 @@ class ServeConfig:
     def __post_init__(self):
         self.preset = load_preset(self.env)
         checks.choice(self.method, "method", SESSION_METHODS)
-        if self.method == "blrhac" and not self.checkpoint:
-            raise ConfigError("checkpoint: method blrhac needs a transformer/prior best.pt (checkpoint=PATH)")
+        check_checkpoint(self.method, self.checkpoint)
         if self.checkpoint is not None and not Path(self.checkpoint).is_file():
             raise ConfigError(f"checkpoint: {self.checkpoint} does not exist")
         if not self.db or Path(self.db).is_dir():

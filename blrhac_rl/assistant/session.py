@@ -29,14 +29,21 @@ from tensordict import TensorDict
 
 from .. import keys
 from ..agents.base import Agent
-from ..agents.blrhac import frozen_copy
-from ..agents.methods import METHODS, AgentParams
-from ..checkpoint import load_model
+from ..agents.methods import METHODS, AgentParams, load_method_model
 from ..errors import ConfigError
+from ..modules.model import frozen_copy
 from ..presets import Preset, load_preset
 
 #: the methods a session can run: the paper's BLR-HAC (its warm_start schedule) and the linear learner
 SESSION_METHODS = ("blrhac", "linear")
+
+
+def check_checkpoint(method: str, checkpoint) -> None:
+    """A method with a pretrained model (its :data:`~blrhac_rl.agents.methods.METHODS` entry) needs its
+    checkpoint: one error naming the field, before anything loads."""
+    needed = METHODS[method].checkpoint
+    if needed is not None and not checkpoint:
+        raise ConfigError(f"checkpoint: the {method} method needs a {needed[0]}/{needed[1]} checkpoint (checkpoint=PATH to its best.pt)")
 STATE_FORMAT = 1
 
 
@@ -102,14 +109,10 @@ class Assistant:
             raise ConfigError("adapt.warm_start_init: a session keeps kilobytes of state; expected last")
         self.device = torch.device(device)
         self.entry = METHODS[method]
-        self.model = None
-        if self.entry.checkpoint is not None:
-            if checkpoint is None:
-                backbone, head = self.entry.checkpoint
-                raise ConfigError(f"checkpoint: the {method} method needs a {backbone}/{head} checkpoint (best.pt)")
-            backbone, head = self.entry.checkpoint
-            loaded = load_model(checkpoint, self.preset, device=self.device, backbone=backbone, head=head)
-            self.model = frozen_copy(loaded, self.device)  # one read-only psi, shared by every session's agent
+        check_checkpoint(method, checkpoint)
+        loaded = load_method_model(method, self.preset, {method: checkpoint} if checkpoint else None, device=self.device)
+        # one read-only psi, shared by every session's agent
+        self.model = None if loaded is None else frozen_copy(loaded, self.device)
 
     @classmethod
     def load(cls, preset, checkpoint=None, method: str = "blrhac", **kwargs) -> "Assistant":

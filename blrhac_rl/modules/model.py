@@ -20,7 +20,9 @@ signature live in :mod:`blrhac_rl.checkpoint`; :func:`config_from_dict` rebuilds
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import weakref
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -295,3 +297,21 @@ def make_model(
     """The model for a preset (object, name or YAML path) or an explicit ``(num_objects, num_locations)`` pair."""
     o, l = _dims(spec)
     return PreferenceModel(o, l, config_from_dict(config if config is not None else ModelConfig()), logits_key, theta_key)
+
+
+_FROZEN: "weakref.WeakSet[torch.nn.Module]" = weakref.WeakSet()
+
+
+def frozen_copy(model: torch.nn.Module, device) -> torch.nn.Module:
+    """A deep copy of ``model`` on ``device``, in eval mode, every parameter with ``requires_grad=False``.
+
+    The caller's model is left as it was (mode and ``requires_grad`` included). A model this function made is
+    returned as it is when already on ``device``: it is read-only, so agents built from it (the assistant's
+    many one-person agents) share one copy instead of holding one each.
+    """
+    if model in _FROZEN and next(model.parameters()).device == torch.device(device):
+        return model
+    frozen = copy.deepcopy(model).to(device).eval()
+    frozen.requires_grad_(False)
+    _FROZEN.add(frozen)
+    return frozen

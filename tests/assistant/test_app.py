@@ -162,7 +162,7 @@ def test_researcher_routes_need_the_password(make_client, tmp_path, monkeypatch)
 
 
 def test_serve_config_refuses_what_would_go_wrong(tmp_path, kitchen_checkpoint):
-    with pytest.raises(ConfigError, match="checkpoint: method blrhac needs"):
+    with pytest.raises(ConfigError, match="checkpoint: the blrhac method needs a transformer/prior checkpoint"):
         ServeConfig(env="kitchen", db=str(tmp_path / "a.sqlite"))
     with pytest.raises(ConfigError, match="password: not on the command line .* BLRHAC_PASSWORD or password_file"):
         ServeConfig(env="kitchen", checkpoint=str(kitchen_checkpoint), password="long enough secret")
