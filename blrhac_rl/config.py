@@ -73,6 +73,12 @@ def _multirun() -> bool:
     return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
 
 
+def sweep_store() -> str | None:
+    """Resolver ``${sweep_store:}``: in a multirun, the sweep dir's hidden ``.store`` folder, where its jobs share
+    one dataset and one set of models per env (a summary skips hidden folders); otherwise None (the out_dir)."""
+    return str(Path(HydraConfig.get().sweep.dir) / ".store") if _multirun() else None
+
+
 def job_dir(default: str) -> str:
     """Resolver ``${job_dir:<default>}``: in a multirun, this job's own folder in the sweep dir (the sweep dir
     itself never: a sweep without overrides names its job by number); otherwise ``default``."""
@@ -221,6 +227,7 @@ PAPER_TRIALS = {
 PAPER_SWEEP = {
     "setting": "stationary",
     "compute": False,
+    "store_dir": "${sweep_store:}",
     "adapt": {"splits": ["eval"]},
     "hydra": {"sweeper": {"params": {"+paper_trial": ",".join(PAPER_TRIALS)}}},
 }
@@ -266,7 +273,8 @@ def register_configs() -> None:
         check_launcher(sys.argv[1:])
     except ConfigError as err:
         fail(err)
-    for name, resolver in (("seed_tag", seed_tag), ("job_dir", job_dir), ("sweep_group", sweep_group), ("recipe_name", recipe_name)):
+    for name, resolver in (("seed_tag", seed_tag), ("job_dir", job_dir), ("sweep_group", sweep_group), ("sweep_store", sweep_store),
+                           ("recipe_name", recipe_name)):
         if not OmegaConf.has_resolver(name):
             OmegaConf.register_new_resolver(name, resolver)
     cs = ConfigStore.instance()

@@ -41,7 +41,7 @@ def pretrain_needed(cfg: AdaptConfig, preset) -> dict[str, Path]:
     """Train (or reuse) the models ``cfg.adapt.methods`` need; their ``best.pt`` by ``"<backbone>-<head>"``."""
     needed = sorted({METHODS[m].checkpoint for m in cfg.adapt.methods} - {None})
     pretrain_all(cfg, [pretrain_config(cfg, preset, backbone, head) for backbone, head in needed])
-    return {checkpoint_key(b, h): layout.best_checkpoint(cfg.out_dir, preset.name, b, h) for b, h in needed}
+    return {checkpoint_key(b, h): layout.best_checkpoint(layout.store(cfg), preset.name, b, h) for b, h in needed}
 
 
 def needs_psi_lr(params, methods=None) -> bool:
@@ -201,7 +201,7 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
     out_dir = Path(cfg.out_dir)
     envs = []
     for preset in cfg.presets:
-        make_dataset(cfg, layout.data_dir(out_dir, preset.name), preset)
+        make_dataset(cfg, layout.data_dir(layout.store(cfg), preset.name), preset)
         envs.append((preset, make_population(preset, cfg.seed), pretrain_needed(cfg, preset)))
     base = cfg.adapt
     variants, alias = plan_variants(cfg, base)

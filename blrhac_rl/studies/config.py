@@ -89,7 +89,14 @@ def expand_settings(setting: str) -> list[str]:
 
 
 @dataclass
-class ZeroShotConfig(ExperimentConfig):
+class StudyConfig(ExperimentConfig):
+    """What every study has beside the experiment's fields: where it keeps its datasets and models."""
+
+    store_dir: str | None = None  #: where <env>/data and <env>/models go (default: out_dir); the jobs of a sweep pointing at one folder share them (+sweep=paper does)
+
+
+@dataclass
+class ZeroShotConfig(StudyConfig):
     """recipes/zero_shot.py: Table 1, every backbone x head per env, trained or reused."""
 
     out_dir: str = "results/zero_shot-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables
@@ -132,10 +139,12 @@ class ScaleCurveConfig(ZeroShotConfig):
             checks.choice(name, "budgets", BUDGET_NAMES)
         if not isinstance(self.scale, str) or self.scale != "quick":
             raise ValueError("scale: the curve starts from quick (its paper_data budget is scale=paper); leave it out")
+        if self.store_dir is not None:
+            raise ConfigError("store_dir: the curve keeps each budget's data and models in <out_dir>/<budget>; leave it out")
 
 
 @dataclass
-class AdaptConfig(ExperimentConfig):
+class AdaptConfig(StudyConfig):
     """recipes/adapt.py: online adaptation, Linear vs BLR-HAC vs Online Transformer (paper Figs 3-4)."""
 
     out_dir: str = "results/adapt-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables, figures

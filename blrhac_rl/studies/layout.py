@@ -25,7 +25,14 @@ from ..locks import check_out_dir
 from ..modules.model import LATER_FIELDS as LATER_MODEL_FIELDS
 
 #: Config fields that do not change results; an out_dir may be reused with other values of these.
-NON_RESULT_FIELDS = ("out_dir", "device", "progress", "workers", "threads", "logger", "hydra", "defaults")
+NON_RESULT_FIELDS = ("out_dir", "store_dir", "device", "progress", "workers", "threads", "logger", "hydra", "defaults")
+
+
+def store(cfg) -> Path:
+    """Where a study keeps its ``<env>/data`` and ``<env>/models``: ``cfg.store_dir`` when set (the jobs of a
+    sweep that point at one folder share its datasets and models, each checked against its manifest or
+    signature), else the out_dir."""
+    return Path(cfg.store_dir or cfg.out_dir)
 
 
 def env_dir(out_dir: str | Path, env: str) -> Path:

@@ -50,7 +50,7 @@ def reproduce_seed(cfg: ReproduceConfig) -> "Stopwatch":
     clock = Stopwatch()
     with clock("generate"):
         for preset in cfg.presets:
-            make_dataset(cfg, layout.data_dir(out_dir, preset.name), preset)
+            make_dataset(cfg, layout.data_dir(layout.store(cfg), preset.name), preset)
     if not (out_dir / "zero_shot.csv").is_file():
         with clock("pretrain + Table 1"):
             run_zero_shot_study(cfg)
@@ -71,7 +71,7 @@ def reproduce_seed(cfg: ReproduceConfig) -> "Stopwatch":
         with clock("evidence: the authors' switch settings"):
             rows = []
             for preset in cfg.presets:
-                checkpoints = {"transformer-prior": layout.best_checkpoint(out_dir, preset.name, "transformer", "prior")}
+                checkpoints = {"transformer-prior": layout.best_checkpoint(layout.store(cfg), preset.name, "transformer", "prior")}
                 rows += authors_switch_rows(cfg, preset, make_population(preset, cfg.seed), cfg.adapt, cfg.seed, checkpoints)
             write_csv(out_dir / "evidence_authors_switch.csv", rows, SWITCH_COLUMNS)
     pretraining = {}
@@ -95,7 +95,8 @@ def reproduce(cfg: ReproduceConfig) -> Path:
     else:
         per_seed, clock = {}, Stopwatch()
         for seed in cfg.seeds:
-            one = dataclasses.replace(cfg, seed=seed, seeds=None, out_dir=str(layout.seed_dir(out_dir, seed)))
+            store = None if cfg.store_dir is None else str(layout.seed_dir(cfg.store_dir, seed))  # one per seed
+            one = dataclasses.replace(cfg, seed=seed, seeds=None, out_dir=str(layout.seed_dir(out_dir, seed)), store_dir=store)
             layout.claim_out_dir(one.out_dir, one)
             with clock(f"seed {seed}"):
                 seed_clock = reproduce_seed(one)

@@ -10,6 +10,7 @@ from typing import Any
 from ..checkpoint import load_checkpoint, model_signature
 from ..data import Dataset
 from ..errors import OutDirError
+from ..locks import hold_out_dir
 from ..evaluation.zero_shot import REGIMES, TABLE_COLUMNS, TEST_SPLITS, evaluate_policy, fixed_theta_policy, random_reference, summary_row, zero_shot_scorer
 from ..parallel import resolve_workers, run_jobs
 from ..modules.backbones import BACKBONES
@@ -28,30 +29,37 @@ from .protocols import PROTOCOLS, ProtocolOptions
 def pretrain_config(
     cfg: ExperimentConfig, preset: Preset, backbone: str, head: str, options: ProtocolOptions = ProtocolOptions()
 ) -> PretrainConfig:
-    """The pretraining run of one backbone x head inside a study's out_dir (see :mod:`.layout`), its model
-    under the protocol ``options`` (ours by default)."""
+    """The pretraining run of one backbone x head in a study's store (its out_dir unless ``store_dir``; see
+    :mod:`.layout`), its model under the protocol ``options`` (ours by default)."""
     shared = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(ExperimentConfig)}
     model = options.model(dataclasses.replace(cfg.model, backbone=backbone, head=head))
     return PretrainConfig(
         **{**shared, "env": preset, "model": model},
-        data_dir=str(layout.data_dir(cfg.out_dir, preset.name)),
-        out_dir=str(layout.model_dir(cfg.out_dir, preset.name, backbone, head, model.variant)),
+        data_dir=str(layout.data_dir(layout.store(cfg), preset.name)),
+        out_dir=str(layout.model_dir(layout.store(cfg), preset.name, backbone, head, model.variant)),
     )
 
 
+#: how long a study waits for another run training the same model (the jobs of a sweep share one store)
+PRETRAIN_WAIT_S = 4 * 3600
+
+
 def train_or_reuse(cfg: PretrainConfig) -> dict[str, Any]:
-    """metrics.json of the run: reused when it matches, resumed when interrupted, trained otherwise."""
+    """metrics.json of the run: reused when it matches, resumed when interrupted, trained otherwise; when another
+    run is training it (a sweep's job beside this one), after waiting for that run to finish."""
     metrics = Path(cfg.out_dir) / "metrics.json"
-    if metrics.is_file():
-        signature = model_signature(cfg.preset, cfg.model)
-        stored = json.loads(metrics.read_text())
-        if stored.get("signature") != signature:
-            raise OutDirError(f"out_dir: {metrics} belongs to another model config; choose another out_dir")
-        load_checkpoint(Path(cfg.out_dir) / "best.pt", expected_signature=signature)  # the reused rows are its rows
-        return stored
-    resumed = dataclasses.replace(cfg, resume=(Path(cfg.out_dir) / "last.pt").exists())
-    scorer = zero_shot_scorer(cfg.preset.name, cfg.model, cfg.seed, cfg.torch_device, cfg.train.eval_batch)
-    return pretrain(resumed, score=scorer)
+    if not metrics.is_file():
+        with hold_out_dir(cfg.out_dir, wait=PRETRAIN_WAIT_S):
+            if not metrics.is_file():
+                resumed = dataclasses.replace(cfg, resume=(Path(cfg.out_dir) / "last.pt").exists())
+                scorer = zero_shot_scorer(cfg.preset.name, cfg.model, cfg.seed, cfg.torch_device, cfg.train.eval_batch)
+                return pretrain(resumed, score=scorer)
+    signature = model_signature(cfg.preset, cfg.model)
+    stored = json.loads(metrics.read_text())
+    if stored.get("signature") != signature:
+        raise OutDirError(f"out_dir: {metrics} belongs to another model config; choose another out_dir")
+    load_checkpoint(Path(cfg.out_dir) / "best.pt", expected_signature=signature)  # the reused rows are its rows
+    return stored
 
 
 def pretrain_all(cfg: ExperimentConfig, runs: list[PretrainConfig]) -> list[dict[str, Any]]:
@@ -92,7 +100,7 @@ def run_zero_shot_study(cfg: ZeroShotConfig) -> list[dict]:
     """Train (or reuse) every backbone x head per env, as every protocol needs it; write zero_shot.csv and
     zero_shot.md into ``cfg.out_dir``, one block of rows per protocol (``protocol`` column)."""
     out_dir = Path(cfg.out_dir)
-    datasets = {preset.name: make_dataset(cfg, layout.data_dir(out_dir, preset.name), preset) for preset in cfg.presets}
+    datasets = {preset.name: make_dataset(cfg, layout.data_dir(layout.store(cfg), preset.name), preset) for preset in cfg.presets}
     by_protocol = study_runs(cfg)
     runs = list({run.out_dir: run for runs_ in by_protocol.values() for run in runs_}.values())
     metrics = dict(zip((run.out_dir for run in runs), pretrain_all(cfg, runs)))

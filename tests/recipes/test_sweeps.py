@@ -157,12 +157,16 @@ def test_the_paper_sweep_chooses_alpha_and_the_ot_lr_per_method_on_eval(tmp_path
         rows = read_csv(job / "adaptation.csv")
         assert {(r["split"], r["setting"]) for r in rows} == {("eval", "stationary")}  # never a test split
         assert config["compute"] is False and not (job / "compute.csv").exists()  # its jobs only choose settings
+        assert not (job / "small").exists()  # its data and models are the sweep's, shared
         for method in {r["method"] for r in rows}:
             acc = [float(r["accuracy"]) for r in rows if r["method"] == method and int(r["episode"]) >= 1]
             value = config["adapt"]["ot_lr" if method == "online_transformer" else "lr"]
             scored.setdefault(method, {})[value] = sum(acc) / len(acc)
     assert {m: sorted(v) for m, v in scored.items()} == {
         "linear": sorted(ALPHA_SWEEP), "blrhac": sorted(ALPHA_SWEEP), "online_transformer": sorted(OT_LR_SWEEP)}
+    shared = sweep / ".store" / "small"
+    assert (shared / "data" / "manifest.json").is_file()
+    assert [p.name for p in (shared / "models").iterdir() if p.is_dir()] == ["transformer-prior"]  # trained once
 
     proc = ok(run("summarize.py", f"sweep_dir={sweep}", CSV, cwd=tmp_path))
     md = (sweep / "summary.md").read_text()
