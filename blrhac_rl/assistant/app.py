@@ -7,7 +7,7 @@ server's password, and do not exist when the server has none):
 =========================================  =====================================================================
 ``GET /``                                   the person's page
 ``GET /api/config``                         preset names, slot positions, episode length, method
-``POST /api/sessions``                      a new session: ``{"seed"?}`` -> ``{"token", "session"}`` (201)
+``POST /api/sessions``                      a new session: ``{"seed"?, "participant"?}`` -> ``{"token", "session"}`` (201)
 ``GET /api/session``                        the session: rack, surface, pending proposal, accuracy per episode
 ``POST /api/session/episodes``              the next episode: ``{"rack"?: [object types]}`` (201)
 ``POST /api/session/propose``               ``{"object"}`` -> ``{"location", "scores"}`` over vacant locations
@@ -42,6 +42,7 @@ import io
 import json
 import logging
 import math
+import re
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -183,6 +184,16 @@ def _integer(data: dict, name: str, low: int, high: int) -> int:
     value = data[name]
     if isinstance(value, bool) or not isinstance(value, int) or not low <= value < high:
         raise ApiError(422, name, f"expected an integer in [{low}, {high}), got {value!r}")
+    return value
+
+
+#: what a participant label may be (what crowd platforms pass in a URL: letters, digits, ``_``, ``-``, ``.``)
+PARTICIPANT = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+
+
+def _participant(value: Any) -> str:
+    if not isinstance(value, str) or not PARTICIPANT.fullmatch(value):
+        raise ApiError(422, "participant", "expected 1 to 64 letters, digits, '_', '-' or '.'")
     return value
 
 
@@ -331,8 +342,9 @@ def get_config(srv: Served = Depends(served)):
 
 @person_api.post("/sessions", status_code=201)
 async def create_session(request: Request, srv: Served = Depends(served)):
-    data = await body(request, {"seed": False}, srv)
+    data = await body(request, {"seed": False, "participant": False}, srv)
     seed = _integer(data, "seed", 0, MAX_SEED) if "seed" in data else None
+    participant = _participant(data["participant"]) if "participant" in data else None
     client, config = _client(request), srv.config
     if srv.new_sessions.full(client):
         raise ApiError(429, "sessions", f"at most {config.session_rate} new sessions a minute from one address",
@@ -340,7 +352,7 @@ async def create_session(request: Request, srv: Served = Depends(served)):
     if len(srv.recorder) >= config.max_sessions:
         raise ApiError(429, "sessions", f"this server holds its maximum of {config.max_sessions} sessions")
     srv.new_sessions.add(client)
-    token, live = srv.recorder.create(seed)
+    token, live = srv.recorder.create(seed, participant)
     return JSONResponse({"token": token, "session": session_view(live, srv.assistant)}, status_code=201)
 
 
@@ -398,12 +410,13 @@ def researcher_sessions(srv: Served = Depends(researcher)):
 def researcher_csv(srv: Served = Depends(researcher)):
     out = io.StringIO()
     writer = csv.writer(out)
-    writer.writerow(["session", "episode", "step", "object", "object_name", "proposal", "proposal_name",
-                     "location", "location_name", "accepted", "proposed_at", "corrected_at"])
+    writer.writerow(["session", "participant", "episode", "step", "object", "object_name", "proposal", "proposal_name",
+                     "location", "location_name", "accepted", "proposed_at", "corrected_at", "response_s"])
     obj_names, loc_names = srv.names["objects"], srv.names["locations"]
-    for sid, episode, t, obj, proposal, location, proposed, corrected in srv.store.step_rows():
-        writer.writerow([sid, episode + 1, t, obj, obj_names[obj], proposal, loc_names[proposal], location,
-                         loc_names[location], int(proposal == location), f"{proposed:.6f}", f"{corrected:.6f}"])
+    for sid, participant, episode, t, obj, proposal, location, proposed, corrected in srv.store.step_rows():
+        writer.writerow([sid, participant or "", episode + 1, t, obj, obj_names[obj], proposal, loc_names[proposal],
+                         location, loc_names[location], int(proposal == location), f"{proposed:.6f}", f"{corrected:.6f}",
+                         f"{corrected - proposed:.3f}"])
     headers = {"Content-Disposition": 'attachment; filename="steps.csv"', "Cache-Control": "no-store"}
     return Response(out.getvalue(), media_type="text/csv; charset=utf-8", headers=headers)
 

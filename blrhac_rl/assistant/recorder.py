@@ -59,8 +59,9 @@ class Recorder:
         return len(self.rows)
 
     # ------------------------------------------------------------------ sessions
-    def create(self, seed: int | None = None) -> tuple[str, Live]:
-        """A new person: returns their token (shown once, never stored) and the live session."""
+    def create(self, seed: int | None = None, participant: str | None = None) -> tuple[str, Live]:
+        """A new person (labelled ``participant`` when given): returns their token (shown once, never stored) and
+        the live session."""
         seed = derive_seed(self.seed, "session", len(self.rows)) if seed is None else seed
         sid = secrets.token_hex(8)
         while sid in self.rows:
@@ -68,7 +69,7 @@ class Recorder:
         secret = secrets.token_urlsafe(32)
         session = self.assistant.session(seed)
         state = json.dumps(session.state_dict())
-        self.store.create_session(sid, _digest(secret), seed, state)
+        self.store.create_session(sid, _digest(secret), seed, state, participant)
         self.rows[sid] = SessionRow(sid, _digest(secret), seed, state, 0)
         live = self.live[sid] = Live(sid, session)
         return f"{sid}.{secret}", live

@@ -2,7 +2,8 @@
 
 Tables: ``meta`` (the preset, method and checkpoint digest the database was made for: a server with another
 one is refused, since a session replays its steps through the model),
-``sessions`` (public id, sha256 of the secret token, seed, the session state at its last episode boundary),
+``sessions`` (public id, sha256 of the secret token, seed, the session state at its last episode boundary,
+the participant label the client gave, if any),
 ``episodes`` (rack, accuracy once finished) and ``steps`` (object, proposal, correction; the correction is NULL
 while the proposal is pending). Every change is one transaction; a killed server loses nothing it answered.
 """
@@ -27,7 +28,7 @@ _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS sessions (
     id TEXT PRIMARY KEY, token_sha256 TEXT NOT NULL, seed INTEGER NOT NULL, created REAL NOT NULL,
-    state TEXT NOT NULL, state_episodes INTEGER NOT NULL
+    state TEXT NOT NULL, state_episodes INTEGER NOT NULL, participant TEXT
 );
 CREATE TABLE IF NOT EXISTS episodes (
     session TEXT NOT NULL REFERENCES sessions(id), episode INTEGER NOT NULL, rack TEXT NOT NULL,
@@ -83,6 +84,9 @@ class Store:
             self.db.executescript(_SCHEMA)
         except sqlite3.DatabaseError as err:
             raise StoreError(f"db: {self.path} is not a sessions database ({err})") from None
+        columns = {row[1] for row in self.db.execute("PRAGMA table_info(sessions)")}
+        if "participant" not in columns:  # a database from before participant labels
+            self.db.execute("ALTER TABLE sessions ADD COLUMN participant TEXT")
         if meta is not None:
             self._check_meta(meta)
 
@@ -142,10 +146,11 @@ class Store:
         self.db.close()
 
     # ------------------------------------------------------------------ writes (one transaction each)
-    def create_session(self, sid: str, token_sha256: str, seed: int, state: str) -> None:
+    def create_session(self, sid: str, token_sha256: str, seed: int, state: str, participant: str | None = None) -> None:
         with self.transaction():
             self.db.execute(
-                "INSERT INTO sessions VALUES (?, ?, ?, ?, ?, 0)", (sid, token_sha256, seed, time.time(), state)
+                "INSERT INTO sessions (id, token_sha256, seed, created, state, state_episodes, participant) "
+                "VALUES (?, ?, ?, ?, ?, 0, ?)", (sid, token_sha256, seed, time.time(), state, participant)
             )
 
     def begin_episode(self, sid: str, episode: int, rack: list[int]) -> None:
@@ -213,20 +218,23 @@ class Store:
         return out
 
     def session_summaries(self) -> list[dict[str, Any]]:
-        """Per session: id, created, finished episodes, steps, accuracy per episode (the researcher page)."""
+        """Per session: id, participant, created, finished episodes, steps, accuracy per episode (the researcher
+        page)."""
         curves = self.accuracies()
         steps = dict(self.db.execute("SELECT session, COUNT(*) FROM steps WHERE correction IS NOT NULL GROUP BY session"))
         return [
-            {"id": sid, "created": created, "episodes": len(curves.get(sid, [])), "steps": steps.get(sid, 0),
-             "accuracy": curves.get(sid, [])}
-            for sid, created in self.db.execute("SELECT id, created FROM sessions ORDER BY created, id")
+            {"id": sid, "participant": participant, "created": created, "episodes": len(curves.get(sid, [])),
+             "steps": steps.get(sid, 0), "accuracy": curves.get(sid, [])}
+            for sid, participant, created in self.db.execute("SELECT id, participant, created FROM sessions ORDER BY created, id")
         ]
 
     def step_rows(self) -> Iterator[tuple]:
-        """Every corrected step: session, episode, t, object, proposal, correction, proposed, corrected."""
+        """Every corrected step: session, participant, episode, t, object, proposal, correction, proposed,
+        corrected."""
         yield from self.db.execute(
-            "SELECT session, episode, t, object, proposal, correction, proposed, corrected FROM steps "
-            "WHERE correction IS NOT NULL ORDER BY session, episode, t"
+            "SELECT s.session, p.participant, s.episode, s.t, s.object, s.proposal, s.correction, s.proposed, "
+            "s.corrected FROM steps s JOIN sessions p ON p.id = s.session "
+            "WHERE s.correction IS NOT NULL ORDER BY s.session, s.episode, s.t"
         )
 
     def finished_episodes(self) -> Iterator[tuple[str, int, str, list[tuple[int, int, int]]]]:

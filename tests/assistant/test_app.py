@@ -387,3 +387,36 @@ def test_a_fuzz_of_every_routes_body_gets_only_4xx_and_refused_requests_change_n
             assert table_counts(client) == before, (route, content[:200], response.status_code)
             assert set(response.json()["error"]) == {"field", "message"}
     assert sum(s >= 400 for s in statuses) > 300  # mostly refused, as random bodies should be
+
+
+def test_a_session_carries_its_participant_label_into_the_researchers_csv(make_client, monkeypatch):
+    monkeypatch.setenv(PASSWORD_ENV, PASSWORD)
+    client = make_client()
+    token = new_session(client, participant="P-017.a")
+    play_episode(client, token)
+    new_session(client)  # unlabelled
+    for bad in ("", "x" * 65, "a b", "<script>", 17, None):
+        error_of(client.post("/api/sessions", json={"participant": bad}), 422, "participant")
+    sessions = client.get("/api/researcher/sessions", headers=basic(PASSWORD)).json()["sessions"]
+    assert sorted(s["participant"] or "" for s in sessions) == ["", "P-017.a"]
+    rows = list(csv.DictReader(io.StringIO(client.get("/api/researcher/steps.csv", headers=basic(PASSWORD)).text)))
+    assert len(rows) == 8 and {r["participant"] for r in rows} == {"P-017.a"}
+    assert all(float(r["response_s"]) >= 0 for r in rows)
+
+
+def test_a_database_from_before_participant_labels_is_served_and_labels_new_sessions(make_client, tmp_path):
+    db = tmp_path / "old.sqlite"
+    client = make_client(db=str(db))
+    token = new_session(client)
+    client.app.state.store.close()
+    conn = sqlite3.connect(db)  # the sessions table as it was: no participant column
+    conn.executescript(
+        "CREATE TABLE s2 AS SELECT id, token_sha256, seed, created, state, state_episodes FROM sessions;"
+        "DROP TABLE sessions; ALTER TABLE s2 RENAME TO sessions;"
+    )
+    conn.close()
+    again = make_client(db=str(db))
+    assert again.get("/api/session", headers=bearer(token)).status_code == 200  # the old session goes on
+    new_session(again, participant="P2")
+    labels = sqlite3.connect(db).execute("SELECT participant FROM sessions ORDER BY created").fetchall()
+    assert labels == [(None,), ("P2",)]

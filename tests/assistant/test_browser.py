@@ -147,3 +147,8 @@ def test_the_page_draws_the_kitchen_plays_by_keyboard_fits_a_phone_and_survives_
     page.keyboard.press("Enter")  # the click that was lost is made again
     expect(page.locator("#episode-label")).to_contain_text("Episode 2")
     expect(page.locator("#rack button.object")).to_have_count(8)
+
+    page.goto(server.url + "/?participant=P-2")  # the next participant on this browser: a session of their own
+    expect(page.locator("#episode-label")).to_contain_text("Episode 1")
+    page.goto(server.url + "/")  # the first one's is still theirs
+    expect(page.locator("#episode-label")).to_contain_text("Episode 2")

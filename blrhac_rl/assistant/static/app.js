@@ -1,7 +1,9 @@
 // The person's page: pick an object, see the agent's proposal, accept it or click where it really goes.
 "use strict";
 
-const TOKEN_KEY = "blrhac-session-token";
+// /?participant=ID (as crowd platforms pass it) labels the session, and each participant on this browser has their own
+const PARTICIPANT = new URLSearchParams(location.search).get("participant");
+const TOKEN_KEY = "blrhac-session-token" + (PARTICIPANT ? ":" + PARTICIPANT : "");
 const $ = (id) => document.getElementById(id);
 let config = null;
 let view = null;
@@ -48,7 +50,7 @@ async function start() {
     view = null;
   }
   if (view === null) {
-    const created = await api("POST", "/api/sessions", {});
+    const created = await api("POST", "/api/sessions", PARTICIPANT ? { participant: PARTICIPANT } : {});
     localStorage.setItem(TOKEN_KEY, created.token);
     view = created.session;
   }

@@ -25,7 +25,7 @@ async function load() {
   const body = document.getElementById("sessions");
   data.sessions.forEach((s) => {
     const row = document.createElement("tr");
-    const cells = [s.id, new Date(s.created * 1000).toLocaleString(), s.episodes, s.steps];
+    const cells = [s.id, s.participant || "", new Date(s.created * 1000).toLocaleString(), s.episodes, s.steps];
     cells.forEach((text) => { const td = document.createElement("td"); td.textContent = text; row.appendChild(td); });
     const curve = document.createElement("td");
     curve.appendChild(sparkline(s.accuracy));
