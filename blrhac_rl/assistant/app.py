@@ -20,6 +20,7 @@ server's password, and do not exist when the server has none):
 ``GET /researcher``                         sessions with their accuracy curves
 ``GET /api/researcher/sessions``            the same as JSON
 ``GET /api/researcher/steps.csv``           every recorded step as CSV
+``DELETE /api/researcher/sessions/{id}``    withdrawal: the session and every step of it deleted (204)
 =========================================  =====================================================================
 
 Every bad request gets a 4xx JSON ``{"error": {"field", "message"}}`` and changes nothing: 400 malformed body
@@ -404,6 +405,14 @@ researcher_api = APIRouter(prefix="/api/researcher")
 @researcher_api.get("/sessions")
 def researcher_sessions(srv: Served = Depends(researcher)):
     return {"preset": srv.assistant.preset.name, "method": srv.assistant.method, "sessions": srv.store.session_summaries()}
+
+
+@researcher_api.delete("/sessions/{sid}", status_code=204)
+def withdraw(sid: str, srv: Served = Depends(researcher)):
+    """A participant withdraws: their session, episodes and steps are deleted."""
+    if not srv.recorder.withdraw(sid):
+        raise ApiError(404, "session", f"no session {sid!r}")
+    return Response(status_code=204)
 
 
 @researcher_api.get("/steps.csv")

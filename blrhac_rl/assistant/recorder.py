@@ -74,6 +74,14 @@ class Recorder:
         live = self.live[sid] = Live(sid, session)
         return f"{sid}.{secret}", live
 
+    def withdraw(self, sid: str) -> bool:
+        """A participant withdraws: every record of session ``sid`` is deleted (its token stops working at once);
+        whether there was one."""
+        existed = self.store.delete_session(sid)
+        self.rows.pop(sid, None)
+        self.live.pop(sid, None)
+        return existed
+
     def get(self, token: str) -> Live:
         """The session of ``token``; :class:`UnknownSession` for any token that is not exactly one of ours."""
         sid, _, secret = token.partition(".") if isinstance(token, str) else ("", "", "")

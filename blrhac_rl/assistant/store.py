@@ -175,6 +175,13 @@ class Store:
             self._correct(sid, episode, t, location, None, now)
             self._propose(sid, episode, t + 1, obj, proposal, now)
 
+    def delete_session(self, sid: str) -> bool:
+        """Withdrawal: the session, its episodes and steps, gone in one transaction; whether it existed."""
+        with self.transaction():
+            self.db.execute("DELETE FROM steps WHERE session = ?", (sid,))
+            self.db.execute("DELETE FROM episodes WHERE session = ?", (sid,))
+            return self.db.execute("DELETE FROM sessions WHERE id = ?", (sid,)).rowcount == 1
+
     def _propose(self, sid: str, episode: int, t: int, obj: int, proposal: int, now: float) -> None:
         self.db.execute("INSERT INTO steps VALUES (?, ?, ?, ?, ?, NULL, ?, NULL)", (sid, episode, t, obj, proposal, now))
 

@@ -420,3 +420,24 @@ def test_a_database_from_before_participant_labels_is_served_and_labels_new_sess
     new_session(again, participant="P2")
     labels = sqlite3.connect(db).execute("SELECT participant FROM sessions ORDER BY created").fetchall()
     assert labels == [(None,), ("P2",)]
+
+
+def test_a_withdrawn_participant_leaves_no_record(make_client, monkeypatch):
+    monkeypatch.setenv(PASSWORD_ENV, PASSWORD)
+    client = make_client()
+    alice, bob = new_session(client, participant="alice"), new_session(client, participant="bob")
+    play_episode(client, alice)
+    play_episode(client, bob)
+    sid = alice.split(".")[0]
+    error_of(client.delete(f"/api/researcher/sessions/{sid}"), 401, "authorization")  # the researcher's only
+    error_of(client.delete(f"/api/researcher/sessions/{sid}", headers=bearer(alice)), 401, "authorization")
+    assert table_counts(client) == (2, 2, 16)
+    assert client.delete(f"/api/researcher/sessions/{sid}", headers=basic(PASSWORD)).status_code == 204
+    assert table_counts(client) == (1, 1, 8)
+    db = sqlite3.connect(client.app.state.store.path)
+    assert db.execute("SELECT COUNT(*) FROM steps WHERE session = ?", (sid,)).fetchone() == (0,)
+    error_of(client.get("/api/session", headers=bearer(alice)), 401, "authorization")  # the token is dead at once
+    assert client.get("/api/session", headers=bearer(bob)).status_code == 200
+    error_of(client.delete(f"/api/researcher/sessions/{sid}", headers=basic(PASSWORD)), 404, "session")
+    rows = list(csv.DictReader(io.StringIO(client.get("/api/researcher/steps.csv", headers=basic(PASSWORD)).text)))
+    assert {r["participant"] for r in rows} == {"bob"}

@@ -9,6 +9,7 @@ import re
 import shutil
 from pathlib import Path
 
+import httpx
 import pytest
 from axe_playwright_python.sync_playwright import Axe
 from playwright.sync_api import expect, sync_playwright
@@ -152,3 +153,35 @@ def test_the_page_draws_the_kitchen_plays_by_keyboard_fits_a_phone_and_survives_
     expect(page.locator("#episode-label")).to_contain_text("Episode 1")
     page.goto(server.url + "/")  # the first one's is still theirs
     expect(page.locator("#episode-label")).to_contain_text("Episode 2")
+
+
+def test_the_researcher_sees_participants_and_withdraws_one(tmp_path, kitchen_checkpoint):
+    if not Path(CHROMIUM).is_file():
+        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (README)")
+    secret = "researcher secret"
+    server = Server(f"checkpoint={kitchen_checkpoint}", f"db={tmp_path / 'sessions.sqlite'}", "env=kitchen",
+                    env={"BLRHAC_PASSWORD": secret})
+    try:
+        client = httpx.Client(base_url=server.url)
+        for body in ({"participant": "P-7"}, {}):
+            assert client.post("/api/sessions", json=body).status_code == 201
+        with sync_playwright() as playwright:
+            context = playwright.chromium.launch_persistent_context(
+                str(tmp_path / "profile"), executable_path=CHROMIUM, args=ARGS, headless=True,
+                http_credentials={"username": "researcher", "password": secret},
+            )
+            page = context.new_page()
+            page.goto(server.url + "/researcher")
+            rows = page.locator("#sessions tr")
+            expect(rows).to_have_count(2)
+            expect(page.locator("#sessions")).to_contain_text("P-7")
+            assert serious_violations(page) == []
+            page.on("dialog", lambda dialog: dialog.accept())
+            rows.filter(has_text="P-7").locator("button.withdraw").click()
+            expect(rows).to_have_count(1)
+            expect(page.locator("#sessions")).not_to_contain_text("P-7")
+            context.close()
+        participants = client.get("/api/researcher/sessions", auth=("researcher", secret)).json()["sessions"]
+        assert [s["participant"] for s in participants] == [None]
+    finally:
+        server.kill()

@@ -31,9 +31,29 @@ async function load() {
     curve.appendChild(sparkline(s.accuracy));
     const last = document.createElement("td");
     last.textContent = s.accuracy.length ? Math.round(100 * s.accuracy[s.accuracy.length - 1]) + "%" : "";
-    row.append(curve, last);
+    const remove = document.createElement("td");
+    const button = document.createElement("button");
+    button.type = "button";
+    button.className = "withdraw";
+    button.textContent = "Withdraw";
+    button.setAttribute("aria-label", "Withdraw session " + s.id + (s.participant ? " of " + s.participant : "") + ": delete its data");
+    button.addEventListener("click", () => withdraw(s));
+    remove.appendChild(button);
+    row.append(curve, last, remove);
     body.appendChild(row);
   });
+}
+
+async function withdraw(session) {
+  const who = session.participant ? "participant " + session.participant : "session " + session.id;
+  if (!confirm("Delete every record of " + who + "? This cannot be undone.")) return;
+  const response = await fetch("/api/researcher/sessions/" + encodeURIComponent(session.id), { method: "DELETE" });
+  if (!response.ok && response.status !== 404) {
+    document.getElementById("summary").textContent = "Could not withdraw " + who + " (" + response.status + ")";
+    return;
+  }
+  document.getElementById("sessions").replaceChildren();
+  await load();
 }
 
 load().catch((error) => { document.getElementById("summary").textContent = "Could not load: " + error.message; });
