@@ -155,7 +155,7 @@ def test_the_page_draws_the_kitchen_plays_by_keyboard_fits_a_phone_and_survives_
     expect(page.locator("#episode-label")).to_contain_text("Episode 2")
 
 
-def test_the_researcher_sees_participants_and_withdraws_one(tmp_path, kitchen_checkpoint):
+def test_the_researcher_sees_participants_withdraws_one_and_starts_the_next(tmp_path, kitchen_checkpoint):
     if not Path(CHROMIUM).is_file():
         pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (README)")
     secret = "researcher secret"
@@ -180,8 +180,12 @@ def test_the_researcher_sees_participants_and_withdraws_one(tmp_path, kitchen_ch
             rows.filter(has_text="P-7").locator("button.withdraw").click()
             expect(rows).to_have_count(1)
             expect(page.locator("#sessions")).not_to_contain_text("P-7")
+            page.fill("#participant-id", "P-8")  # lab mode: the next participant on this browser
+            page.click("text=Start their session")
+            expect(page).to_have_url(server.url + "/?participant=P-8")
+            expect(page.locator("#episode-label")).to_contain_text("Episode 1")
             context.close()
         participants = client.get("/api/researcher/sessions", auth=("researcher", secret)).json()["sessions"]
-        assert [s["participant"] for s in participants] == [None]
+        assert [s["participant"] for s in participants] == [None, "P-8"]
     finally:
         server.kill()

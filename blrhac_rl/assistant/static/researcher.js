@@ -56,4 +56,11 @@ async function withdraw(session) {
   await load();
 }
 
+document.getElementById("next-participant").addEventListener("submit", (event) => {
+  // lab mode: the researcher hands this browser to the next participant
+  event.preventDefault();
+  const id = document.getElementById("participant-id").value.trim();
+  location.assign("/?participant=" + encodeURIComponent(id));
+});
+
 load().catch((error) => { document.getElementById("summary").textContent = "Could not load: " + error.message; });
