@@ -20,6 +20,7 @@ server's password, and do not exist when the server has none):
 ``GET /researcher``                         sessions with their accuracy curves
 ``GET /api/researcher/sessions``            the same as JSON
 ``GET /api/researcher/steps.csv``           every recorded step as CSV
+``GET /api/researcher/accuracy.png``        accuracy per episode over the participants, mean and 95% CI
 ``DELETE /api/researcher/sessions/{id}``    withdrawal: the session and every step of it deleted (204)
 =========================================  =====================================================================
 
@@ -44,6 +45,7 @@ import json
 import logging
 import math
 import re
+import tempfile
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -57,6 +59,7 @@ from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException
 
 from ..data.dataset import file_sha256
+from ..report.figures import participants_figure
 from .config import ServeConfig
 from .recorder import Live, Recorder, UnknownSession
 from .session import Assistant, SessionError
@@ -413,6 +416,15 @@ def withdraw(sid: str, srv: Served = Depends(researcher)):
     if not srv.recorder.withdraw(sid):
         raise ApiError(404, "session", f"no session {sid!r}")
     return Response(status_code=204)
+
+
+@researcher_api.get("/accuracy.png")
+def researcher_figure(srv: Served = Depends(researcher)):
+    """Accuracy per episode over the participants, mean and 95% CI (the report's figure code)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        curves = {srv.assistant.method: list(srv.store.accuracies().values())}
+        png = participants_figure(curves, Path(tmp) / "accuracy.png").read_bytes()
+    return Response(png, media_type="image/png", headers={"Cache-Control": "no-store"})
 
 
 @researcher_api.get("/steps.csv")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import matplotlib
 
@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from ..agents.methods import METHODS  # noqa: E402
+from ..evaluation.stats import mean_ci  # noqa: E402
 
 
 def _style(method: str) -> tuple[str, str | None]:
@@ -87,6 +88,43 @@ def adaptation_figure(
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
     fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def participants_figure(curves: Mapping[str, Sequence[Sequence[float]]], path: str | Path, title: str = "") -> Path:
+    """The live assistant's people: accuracy per episode, mean and 95% CI over the participants who finished that
+    episode (their number under each point), one line per method (or condition) of ``curves``: label -> each
+    participant's accuracies in episode order."""
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    for name, people in curves.items():
+        longest = max((len(p) for p in people), default=0)
+        x, mean, low, high, count = [], [], [], [], []
+        for k in range(longest):
+            values = [p[k] for p in people if len(p) > k]
+            m, lo, hi = mean_ci(values)
+            x.append(k + 1), mean.append(m), count.append(len(values))
+            low.append(m if len(values) < 2 else lo), high.append(m if len(values) < 2 else hi)
+        label, color = _style(name)
+        ax.plot(x, mean, label=label, color=color, marker="o", markersize=3)
+        ax.fill_between(x, low, high, color=color, alpha=0.2)
+        for xi, yi, n in zip(x, mean, count):
+            ax.annotate(str(n), (xi, yi), textcoords="offset points", xytext=(0, 6), ha="center", fontsize=7)
+    if not any(curves.values()):
+        ax.text(0.5, 0.5, "no finished episodes yet", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlabel("episode")
+    ax.set_ylabel("accuracy")
+    ax.set_ylim(0, 1.05)
+    ax.grid(alpha=0.3)
+    if any(curves.values()):
+        ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(title or "Accuracy per episode (mean, 95% CI over participants; n above each point)", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    fig.savefig(tmp, dpi=110)
     plt.close(fig)
     os.replace(tmp, path)
     return path

@@ -21,8 +21,8 @@ LAYERS = [
     ["training"],
     ["agents"],
     ["evaluation"],
-    ["assistant"],
     ["report"],
+    ["assistant"],
     ["studies"],
     ["config", "benchmarks", "__init__"],
 ]

@@ -441,3 +441,17 @@ def test_a_withdrawn_participant_leaves_no_record(make_client, monkeypatch):
     error_of(client.delete(f"/api/researcher/sessions/{sid}", headers=basic(PASSWORD)), 404, "session")
     rows = list(csv.DictReader(io.StringIO(client.get("/api/researcher/steps.csv", headers=basic(PASSWORD)).text)))
     assert {r["participant"] for r in rows} == {"bob"}
+
+
+def test_the_researchers_figure_is_a_png_of_the_participants(make_client, monkeypatch):
+    monkeypatch.setenv(PASSWORD_ENV, PASSWORD)
+    client = make_client()
+    error_of(client.get("/api/researcher/accuracy.png"), 401, "authorization")
+    empty = client.get("/api/researcher/accuracy.png", headers=basic(PASSWORD))
+    assert empty.status_code == 200 and empty.headers["content-type"] == "image/png"
+    for person in range(3):
+        token = new_session(client, participant=f"p{person}")
+        for _ in range(person + 1):
+            play_episode(client, token)
+    png = client.get("/api/researcher/accuracy.png", headers=basic(PASSWORD)).content
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000 and png != empty.content

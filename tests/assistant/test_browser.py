@@ -175,6 +175,8 @@ def test_the_researcher_sees_participants_withdraws_one_and_starts_the_next(tmp_
             rows = page.locator("#sessions tr")
             expect(rows).to_have_count(2)
             expect(page.locator("#sessions")).to_contain_text("P-7")
+            page.wait_for_function("document.getElementById('accuracy').complete")
+            assert page.evaluate("document.getElementById('accuracy').naturalWidth") > 300  # the figure, drawn
             assert serious_violations(page) == []
             page.on("dialog", lambda dialog: dialog.accept())
             rows.filter(has_text="P-7").locator("button.withdraw").click()

@@ -53,6 +53,7 @@ async function withdraw(session) {
     return;
   }
   document.getElementById("sessions").replaceChildren();
+  document.getElementById("accuracy").src = "/api/researcher/accuracy.png?" + Date.now();  // without them
   await load();
 }
 
