@@ -15,6 +15,17 @@ from ..agents.methods import METHODS  # noqa: E402
 from ..evaluation.stats import mean_ci  # noqa: E402
 
 
+def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
+    """Write ``fig`` as a PNG at ``path`` atomically (a temp file renamed over it) and close it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
 def _style(method: str) -> tuple[str, str | None]:
     """A method's label and colour from the methods registry (unknown names plot under their own name)."""
     if method in METHODS:
@@ -84,13 +95,7 @@ def adaptation_figure(
     axes[0][0].legend(loc="lower right", fontsize=8)
     fig.suptitle(f"Online adaptation, {setting} preferences" + (f"\n{title}" if title else ""))
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return save_figure(fig, path)
 
 
 def participants_figure(curves: Mapping[str, Sequence[Sequence[float]]], path: str | Path, title: str = "") -> Path:
@@ -121,10 +126,4 @@ def participants_figure(curves: Mapping[str, Sequence[Sequence[float]]], path: s
         ax.legend(loc="lower right", fontsize=8)
     ax.set_title(title or "Accuracy per episode (mean, 95% CI over participants; n above each point)", fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return save_figure(fig, path, dpi=110)

@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from . import paper  # noqa: E402
+from .figures import save_figure  # noqa: E402
 from .tables import markdown_table  # noqa: E402
 
 #: the reference rows and how the figure draws them (grey, one line style each)
@@ -65,8 +66,5 @@ def scale_curve_figures(rows: Sequence[dict], out_dir: str | Path) -> dict[str, 
             ax.grid(alpha=0.3)
         axes[0][-1].legend(fontsize=7, loc="best")
         fig.tight_layout()
-        path = out_dir / f"scale_curve_{env}.png"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        out[env] = path
+        out[env] = save_figure(fig, out_dir / f"scale_curve_{env}.png")
     return out

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -12,7 +11,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .figures import _style  # noqa: E402
+from .figures import _style, save_figure  # noqa: E402
 from .tables import _fmt, markdown_table  # noqa: E402
 
 
@@ -75,9 +74,4 @@ def sweep_figure(points: Sequence[SweepPoint], path: str | Path, title: str) -> 
         ax.legend(fontsize=7)
     fig.suptitle(f"{title}\n(★ chosen on the eval split)")
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return save_figure(fig, path)
