@@ -44,6 +44,35 @@ def unique_argmax(logits: torch.Tensor) -> int:
     return int(logits.argmax())
 
 
+class Reference:
+    """Their switching loop for one batch element (one person, or one block of people), one decision at a time."""
+
+    def __init__(self, model, preset):
+        self.model, self.past, self.theta_hat = model, [], None
+        self.psi_sum, self.counted = torch.zeros(preset.num_objects, preset.num_locations), 0
+
+    def decide(self, warm_up: bool, now: dict, correction: int) -> int:
+        """The placement of this decision: psi's argmax in the warm-up (its outputs summed over the decisions
+        with a choice), then theta_hat = that sum / (their number - 1) with the rank-one update, alpha = 1."""
+        vacant = now["rack"] == 0
+        if warm_up:
+            with torch.no_grad():
+                psi = self.model(window(self.past, now))[keys.THETA_HAT][0]
+            if int(vacant.sum()) >= 2:
+                self.psi_sum, self.counted = self.psi_sum + psi, self.counted + 1
+            action = unique_argmax(psi[now["object"]].masked_fill(~vacant, -torch.inf))
+        else:
+            if self.theta_hat is None:
+                self.theta_hat = self.psi_sum / (self.counted - 1)
+            row = int(now["object"])
+            action = unique_argmax(self.theta_hat[row].masked_fill(~vacant, -torch.inf))
+            if action != correction:  # the rank-one update, no step size
+                self.theta_hat[row, correction] += 1.0
+                self.theta_hat[row, action] -= 1.0
+        self.past.append({**now, "correction": torch.tensor(correction)})
+        return action
+
+
 def test_reference_evaluator_of_the_authors_switching_loop_equals_the_fast_protocol():
     preset = load_preset("small")
     torch.manual_seed(0)
@@ -58,30 +87,13 @@ def test_reference_evaluator_of_the_authors_switching_loop_equals_the_fast_proto
     assert len(recorded) == protocol.total_episodes * preset.horizon
 
     for person in range(PEOPLE):
-        past, theta_hat = [], None
-        psi_sum, counted = torch.zeros(preset.num_objects, preset.num_locations), 0
+        reference = Reference(model, preset)
         for episode, td in recorded:
             now = {"object": td[keys.OBJECT][person].long(), "rack": td[keys.RACK][person].long(),
                    "remaining": td[keys.REMAINING][person].long()}
-            vacant = now["rack"] == 0
-            correction = int(td["next", keys.CORRECTION][person])
-            if episode < protocol.warmup_episodes:
-                with torch.no_grad():
-                    theta = model(window(past, now))[keys.THETA_HAT][0]
-                if int(vacant.sum()) >= 2:
-                    psi_sum, counted = psi_sum + theta, counted + 1
-                action = unique_argmax(theta[now["object"]].masked_fill(~vacant, -torch.inf))
-            else:
-                if theta_hat is None:
-                    theta_hat = psi_sum / (counted - 1)
-                row = int(now["object"])
-                action = unique_argmax(theta_hat[row].masked_fill(~vacant, -torch.inf))
-                if action != correction:  # the rank-one update, no step size
-                    theta_hat[row, correction] += 1.0
-                    theta_hat[row, action] -= 1.0
+            action = reference.decide(episode < protocol.warmup_episodes, now, int(td["next", keys.CORRECTION][person]))
             assert action == int(td[keys.ACTION][person]), (person, episode)
-            past.append({**now, "correction": torch.tensor(correction)})
-    assert theta_hat is not None and counted == preset.horizon - 1
+    assert reference.theta_hat is not None and reference.counted == preset.horizon - 1
 
 
 def test_reference_evaluator_of_the_authors_blocks_equals_the_fast_protocol():
@@ -103,34 +115,18 @@ def test_reference_evaluator_of_the_authors_blocks_equals_the_fast_protocol():
     theta = population["test"].theta
     hits = {}
     for b, block in enumerate(blocks):
-        theta_hat, psi_sum, counted = None, torch.zeros(preset.num_objects, preset.num_locations), 0
-        past = []
+        reference = Reference(model, preset)
         for episode, td in recorded:
             turn = max(0, episode - protocol.warmup_episodes) // protocol.switch_after
             person = int(block[min(turn, len(block) - 1)])
             now = {"object": td[keys.OBJECT][b].long(), "rack": td[keys.RACK][b].long(),
                    "remaining": td[keys.REMAINING][b].long()}
-            vacant = now["rack"] == 0
             correction = int(td["next", keys.CORRECTION][b])
             wanted = theta[person][now["object"]]  # this turn's person (greedy, temperature 0) put it at a best spot
-            assert wanted[correction] == wanted[vacant].max(), (b, episode)
-            if episode < protocol.warmup_episodes:
-                with torch.no_grad():
-                    psi = model(window(past, now))[keys.THETA_HAT][0]
-                if int(vacant.sum()) >= 2:
-                    psi_sum, counted = psi_sum + psi, counted + 1
-                action = unique_argmax(psi[now["object"]].masked_fill(~vacant, -torch.inf))
-            else:
-                if theta_hat is None:
-                    theta_hat = psi_sum / (counted - 1)
-                row = int(now["object"])
-                action = unique_argmax(theta_hat[row].masked_fill(~vacant, -torch.inf))
-                if action != correction:
-                    theta_hat[row, correction] += 1.0
-                    theta_hat[row, action] -= 1.0
+            assert wanted[correction] == wanted[now["rack"] == 0].max(), (b, episode)
+            action = reference.decide(episode < protocol.warmup_episodes, now, correction)
             assert action == int(td[keys.ACTION][b]), (b, episode)
             hits[(b, episode)] = hits.get((b, episode), 0) + int(action == correction)
-            past.append({**now, "correction": torch.tensor(correction)})
     units = [(b, j) for b, block in enumerate(blocks) for j in range(1, len(block))]
     assert result.accuracy.shape == (len(units), protocol.total_episodes)
     for u, (b, j) in enumerate(units):
