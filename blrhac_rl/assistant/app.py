@@ -470,6 +470,28 @@ async def _bug(request, err: Exception):
     return error_response(500, "server", f"internal error ({type(err).__name__}); see the server log")
 
 
+class SameSite:
+    """Only the served host (a DNS-rebinding page names another) and pages of its own origins (another site's
+    page) get through; a plain ASGI wrapper, so the check costs two set lookups per request."""
+
+    def __init__(self, app, hosts: set[str], origins: set[str]):
+        self.app, self.hosts, self.origins = app, hosts, origins
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http":
+            headers = {k: v.decode("latin-1") for k, v in scope["headers"] if k in (b"host", b"origin")}
+            host, origin = headers.get(b"host", "").lower(), headers.get(b"origin")
+            refusal = None
+            if host not in self.hosts:
+                refusal = error_response(400, "host", f"this server answers {sorted(self.hosts)}, not {host!r} "
+                                                      "(the server's allowed_hosts adds names)")
+            elif origin is not None and origin not in self.origins:
+                refusal = error_response(403, "origin", f"requests from pages of {origin!r} are not allowed")
+            if refusal is not None:
+                return await refusal(scope, receive, send)
+        await self.app(scope, receive, send)
+
+
 ERROR_HANDLERS = {ApiError: _api_error, SessionError: _session_error, UnknownSession: _unknown,
                   RequestValidationError: _validation, HTTPException: _http, Exception: _bug}
 
@@ -503,17 +525,5 @@ def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI
         app.include_router(router)
     for kind, handler in ERROR_HANDLERS.items():
         app.add_exception_handler(kind, handler)
-    hosts, origins = config.hosts, config.origins
-
-    @app.middleware("http")
-    async def same_site(request: Request, call_next):
-        """Only the served host (DNS rebinding) and pages of its own origins (another site's page) get through."""
-        host = request.headers.get("host", "").lower()
-        if host not in hosts:
-            return error_response(400, "host", f"this server answers {sorted(hosts)}, not {host!r} (the server's allowed_hosts adds names)")
-        origin = request.headers.get("origin")
-        if origin is not None and origin not in origins:
-            return error_response(403, "origin", f"requests from pages of {origin!r} are not allowed")
-        return await call_next(request)
-
+    app.add_middleware(SameSite, hosts=config.hosts, origins=config.origins)
     return app
