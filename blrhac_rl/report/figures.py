@@ -10,6 +10,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from ..agents.methods import METHODS  # noqa: E402
 from ..evaluation.stats import mean_ci  # noqa: E402
@@ -118,6 +119,7 @@ def participants_figure(curves: Mapping[str, Sequence[Sequence[float]]], path: s
             ax.annotate(str(n), (xi, yi), textcoords="offset points", xytext=(0, 6), ha="center", fontsize=7)
     if not any(curves.values()):
         ax.text(0.5, 0.5, "no finished episodes yet", ha="center", va="center", transform=ax.transAxes)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("episode")
     ax.set_ylabel("accuracy")
     ax.set_ylim(0, 1.05)

@@ -163,7 +163,7 @@ function drawChart(accuracy) {
   add("line", { x1: x0, y1: y0, x2: x0, y2: y0 - height, class: "axis" });
   add("text", { x: 2, y: y0 - height + 4 }, "100%");
   add("text", { x: 12, y: y0 + 3 }, "0%");
-  add("text", { x: x0 + width / 2 - 20, y: y0 + 26 }, "episode");
+  add("text", { x: x0 + width / 2 - 20, y: y0 + 28 }, "episode");
   const step = accuracy.length > 1 ? width / (accuracy.length - 1) : 0;
   const points = accuracy.map((a, i) => [x0 + (accuracy.length > 1 ? i * step : width / 2), y0 - a * height]);
   add("polyline", { points: points.map((p) => p.join(",")).join(" "), class: "line" });
