@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
+import select
 import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -62,30 +63,55 @@ def intra_op_threads(n: int) -> Iterator[None]:
         torch.set_num_threads(previous)
 
 
-#: how often a worker checks that the process that started it is still there (seconds)
+#: how often a worker checks that the process that started the pool is still there, without pidfds (seconds)
 PARENT_CHECK_S = 0.25
 
 
-def _start_worker(threads: int, parent: int) -> None:
+#: What the fork server imports once, so that a worker forked from it starts in ms instead of importing them
+#: (~4 s of a core each): the recipe's own module (``__main__``) and the studies' jobs.
+PRELOAD = ["__main__", "blrhac_rl.studies"]
+
+
+def _start_worker(threads: int, creator: int) -> None:
     torch.set_num_threads(threads)
     torch.set_num_interop_threads(1)
-    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True, name="exit-with-parent").start()
+    threading.Thread(target=_exit_with, args=(creator,), daemon=True, name="exit-with-creator").start()
 
 
-def _exit_with_parent(parent: int) -> None:
-    """End this worker when the process that started it is gone (killed, say): a worker left running would
-    finish its job, minutes of both cores, for nobody."""
-    while os.getppid() == parent:
-        time.sleep(PARENT_CHECK_S)
+def _exit_with(creator: int) -> None:
+    """End this worker when the process that started the pool is gone (killed, say): a worker left running would
+    finish its job, minutes of both cores, for nobody. Its parent is the fork server, which outlives the creator
+    while any worker lives, so the worker watches the creator itself: a pidfd, readable once it has exited
+    (zombie or reaped), where Linux has them; else its pid, polled."""
+    try:
+        handle = os.pidfd_open(creator)
+    except (AttributeError, OSError):
+        handle = None
+    if handle is not None:
+        select.select([handle], [], [])
+    else:
+        while _alive(creator):
+            time.sleep(PARENT_CHECK_S)
     os._exit(1)
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 class JobPool:
-    """Submit jobs, get futures: ``workers`` spawned processes of ``threads`` intra-op threads each, or, with
+    """Submit jobs, get futures: ``workers`` processes of ``threads`` intra-op threads each, or, with
     one worker, each job run here at once (its future already done), in submission order.
 
-    Workers are spawned, not forked (a forked torch may deadlock in its thread pools), so a job is a
-    module-level function with picklable arguments and result. Leaving the ``with`` block waits for every job;
+    Workers are forked from a fork server (:data:`PRELOAD` imported once, no torch thread pool started), not
+    from this process (a forked torch may deadlock in its thread pools), so a job is a module-level function
+    with picklable arguments and result. Leaving the ``with`` block waits for every job;
     an exception there cancels the jobs not yet started. ``on_done()`` is called as each job finishes (a
     progress bar's update)."""
 
@@ -98,7 +124,8 @@ class JobPool:
 
     def __enter__(self) -> "JobPool":
         if self.workers > 1:
-            context = multiprocessing.get_context("spawn")
+            context = multiprocessing.get_context("forkserver")
+            context.set_forkserver_preload(PRELOAD)
             self._executor = ProcessPoolExecutor(
                 self.workers, mp_context=context, initializer=_start_worker, initargs=(self.threads, os.getpid())
             )

@@ -13,7 +13,7 @@ from blrhac_rl.parallel import JobPool, intra_op_threads, resolve_workers, run_j
 
 
 def draw(seed: int) -> tuple[int, int, list[float]]:
-    """A job: the worker's pid, its intra-op threads and a seeded draw (module level, so a spawned worker finds it)."""
+    """A job: the worker's pid, its intra-op threads and a seeded draw (module level, so a worker process finds it)."""
     gen = torch.Generator().manual_seed(seed)
     return os.getpid(), torch.get_num_threads(), torch.rand(3, generator=gen).tolist()
 

@@ -6,8 +6,14 @@ server's password, and do not exist when the server has none):
 
 =========================================  =====================================================================
 ``GET /``                                   the person's page
-``GET /api/config``                         preset names, slot positions, episode length, method
-``POST /api/sessions``                      a new session: ``{"seed"?, "participant"?}`` -> ``{"token", "session"}`` (201)
+``GET /api/config``                         preset names, slot positions, episode length, method, the study's texts
+``POST /api/sessions``                      a new session: ``{"seed"?, "participant"?}`` -> ``{"token", "session"}`` (201);
+                                            a server of a study file refuses it (409): its people are participants
+``POST /api/participants``                  a study's new participant: ``{"participant"?}`` -> ``{"token", "participant"}``
+``GET /api/participant``                    their stage, parts and (at the end) the completion code
+``POST /api/participant/consent``           ``{"agree"}``: true goes on, false ends the study for them
+``POST /api/participant/instructions``      ``{}``: read; the first part begins
+``POST /api/participant/questionnaire``     ``{"answers": {item id: answer}}`` after the last part
 ``GET /api/session``                        the session: rack, surface, pending proposal, accuracy per episode
 ``POST /api/session/episodes``              the next episode: ``{"rack"?: [object types]}`` (201)
 ``POST /api/session/propose``               ``{"object"}`` -> ``{"location", "scores"}`` over vacant locations
@@ -19,12 +25,17 @@ server's password, and do not exist when the server has none):
                                             when its half was not asked for; both halves are checked first
 ``GET /researcher``                         sessions with their accuracy curves
 ``GET /api/researcher/sessions``            the same as JSON
-``GET /api/researcher/steps.csv``           every recorded step as CSV
-``GET /api/researcher/accuracy.png``        accuracy per episode over the participants, mean and 95% CI
+``GET /api/researcher/participants``        a study's participants: condition order, stage, sessions, answers
+``GET /api/researcher/steps.csv``           every recorded step as CSV (participant, condition, practice, times)
+``GET /api/researcher/questionnaire.csv``   every participant's answers as CSV
+``GET /api/researcher/accuracy.png``        accuracy per episode per condition (practice left out), mean and 95% CI
 ``DELETE /api/researcher/sessions/{id}``    withdrawal: the session and every step of it deleted (204)
+``DELETE /api/researcher/participants/{id}`` withdrawal of a study's participant and all their sessions (204)
 =========================================  =====================================================================
 
-Every bad request gets a 4xx JSON ``{"error": {"field", "message"}}`` and changes nothing: 400 malformed body
+A person's routes (``/api/session...``) take a session's token, or a participant's, which reaches the session
+of their part in progress. Every bad request gets a 4xx JSON ``{"error": {"field", "message"}}`` and changes
+nothing: 400 malformed body
 (or nested deeper than ``max_json_depth``, checked before parsing) or a Host header the server does not serve
 (DNS rebinding), 401 unknown token or password, 403 an Origin of another site, 404 unknown route, 409 valid but
 not now (no pending proposal, an episode in progress), 413 body too large, 415 a body that is not
@@ -63,7 +74,8 @@ from ..report.figures import participants_figure
 from .config import ServeConfig
 from .recorder import Live, Recorder, UnknownSession
 from .session import Assistant, SessionError
-from .store import Store
+from .store import ParticipantRow, Store
+from .study import Study
 
 log = logging.getLogger("blrhac_rl.assistant")
 
@@ -217,7 +229,7 @@ def session_view(live: Live, assistant: Assistant) -> dict[str, Any]:
         occupancy[step.location] = step.object + 1
     return {
         "id": live.id,
-        "method": assistant.method,
+        "method": assistant.method if live.participant is None else None,  # a study's participant is blind to it
         "episodes": session.episodes,
         "in_episode": session.in_episode,
         "rack": session.rack,
@@ -247,9 +259,11 @@ def _step(live: Live, step, accuracy: float | None) -> dict[str, Any]:
 
 @dataclass
 class Served:
-    """What every route reads: the config, the model's assistant, the database and the limits (``app.state.served``)."""
+    """What every route reads: the config, the study, the first condition's assistant, the database and the
+    limits (``app.state.served``)."""
 
     config: ServeConfig
+    study: Study
     assistant: Assistant
     store: Store
     recorder: Recorder
@@ -262,12 +276,47 @@ def served(request: Request) -> Served:
     return request.app.state.served
 
 
-def person(request: Request, srv: Served = Depends(served)) -> Live:
-    """The session of the request's bearer token (401 without one that matches)."""
+def _token(request: Request) -> str:
     scheme, _, token = request.headers.get("authorization", "").partition(" ")
     if scheme.lower() != "bearer" or not token:
         raise ApiError(401, "authorization", "expected 'Bearer <session token>'", {"WWW-Authenticate": "Bearer"})
-    return srv.recorder.get(token.strip())
+    return token.strip()
+
+
+def person(request: Request, srv: Served = Depends(served)) -> Live:
+    """The session of the request's bearer token: a session's own, or a participant's part in progress (401
+    without a token that matches; 409 when the participant is at another stage)."""
+    token = _token(request)
+    row = srv.recorder.participant(token)
+    return srv.recorder.get(token) if row is None else srv.recorder.current(row)
+
+
+def participant(request: Request, srv: Served = Depends(served)) -> ParticipantRow:
+    """The study participant of the request's bearer token (401 without one that matches)."""
+    row = srv.recorder.participant(_token(request))
+    if row is None:
+        raise UnknownSession("unknown participant token")
+    return row
+
+
+def participant_view(row: ParticipantRow, srv: Served) -> dict[str, Any]:
+    """What the participant's page draws between episodes: the stage, the parts (no condition names), and the
+    completion code once done."""
+    parts = srv.recorder.plan(row)
+    played = {p["part"]: p for p in _played(row, srv)}
+    return {
+        "id": row.id, "participant": row.label, "stage": row.stage, "part": row.part,
+        "parts": [{"practice": p.practice, "episodes": p.episodes, "played": played.get(k, {}).get("played", 0)}
+                  for k, p in enumerate(parts)],
+        "completion_code": srv.study.completion_code if row.stage == "done" else None,
+        "session": session_view(srv.recorder.current(row), srv.assistant) if row.stage == "part" else None,
+    }
+
+
+def _played(row: ParticipantRow, srv: Served) -> list[dict[str, Any]]:
+    owned = [sid for sid, r in srv.recorder.rows.items() if r.owner == row.id]
+    curves = srv.store.accuracies() if owned else {}
+    return [{"part": k, "played": len(curves.get(sid, []))} for k, sid in enumerate(owned)]
 
 
 def researcher(request: Request, srv: Served = Depends(served)) -> Served:
@@ -338,17 +387,15 @@ person_api = APIRouter(prefix="/api")
 def get_config(srv: Served = Depends(served)):
     preset = srv.assistant.preset
     return {
-        "preset": preset.name, **srv.names, "num_instances": preset.horizon, "method": srv.assistant.method,
+        "preset": preset.name, **srv.names, "num_instances": preset.horizon,
+        "method": None if srv.study.flow else srv.assistant.method,
         "positions": None if preset.location_positions is None else [list(p) for p in preset.location_positions],
-        "researcher": srv.config.researcher is not None,
+        "researcher": srv.config.researcher is not None, "study": srv.study.public(),
     }
 
 
-@person_api.post("/sessions", status_code=201)
-async def create_session(request: Request, srv: Served = Depends(served)):
-    data = await body(request, {"seed": False, "participant": False}, srv)
-    seed = _integer(data, "seed", 0, MAX_SEED) if "seed" in data else None
-    participant = _participant(data["participant"]) if "participant" in data else None
+def _admit(request: Request, srv: Served) -> None:
+    """The limits on new sessions and participants: per client address and minute, and in all."""
     client, config = _client(request), srv.config
     if srv.new_sessions.full(client):
         raise ApiError(429, "sessions", f"at most {config.session_rate} new sessions a minute from one address",
@@ -356,8 +403,79 @@ async def create_session(request: Request, srv: Served = Depends(served)):
     if len(srv.recorder) >= config.max_sessions:
         raise ApiError(429, "sessions", f"this server holds its maximum of {config.max_sessions} sessions")
     srv.new_sessions.add(client)
-    token, live = srv.recorder.create(seed, participant)
+
+
+@person_api.post("/sessions", status_code=201)
+async def create_session(request: Request, srv: Served = Depends(served)):
+    data = await body(request, {"seed": False, "participant": False}, srv)
+    seed = _integer(data, "seed", 0, MAX_SEED) if "seed" in data else None
+    label = _participant(data["participant"]) if "participant" in data else None
+    if srv.study.flow:
+        raise ApiError(409, "sessions", f"this server runs the study {srv.study.name!r}: its people start as "
+                                        "participants (POST /api/participants)")
+    _admit(request, srv)
+    token, live = srv.recorder.create(seed, label)
     return JSONResponse({"token": token, "session": session_view(live, srv.assistant)}, status_code=201)
+
+
+@person_api.post("/participants", status_code=201)
+async def create_participant(request: Request, srv: Served = Depends(served)):
+    data = await body(request, {"participant": False}, srv)
+    label = _participant(data["participant"]) if "participant" in data else None
+    if not srv.study.flow:
+        raise ApiError(409, "participants", "this server runs no study file (serve.py study=PATH); start a session "
+                                            "with POST /api/sessions")
+    _admit(request, srv)
+    token, row = srv.recorder.create_participant(label)
+    return JSONResponse({"token": token, "participant": participant_view(row, srv)}, status_code=201)
+
+
+@person_api.get("/participant")
+def get_participant(row: ParticipantRow = Depends(participant), srv: Served = Depends(served)):
+    return participant_view(row, srv)
+
+
+@person_api.post("/participant/consent")
+async def give_consent(request: Request, srv: Served = Depends(served)):
+    data = await body(request, {"agree": True}, srv)
+    if not isinstance(data["agree"], bool):
+        raise ApiError(422, "agree", f"expected true or false, got {data['agree']!r}")
+    row = participant(request, srv)
+    srv.recorder.consent(row, data["agree"])
+    return participant_view(row, srv)
+
+
+@person_api.post("/participant/instructions")
+async def instructions_read(request: Request, srv: Served = Depends(served)):
+    await body(request, {}, srv)
+    row = participant(request, srv)
+    srv.recorder.read_instructions(row)
+    return participant_view(row, srv)
+
+
+@person_api.post("/participant/questionnaire")
+async def questionnaire(request: Request, srv: Served = Depends(served)):
+    data = await body(request, {"answers": True}, srv)
+    answers = data["answers"]
+    if not isinstance(answers, dict):
+        raise ApiError(422, "answers", f"expected an object of item id -> answer, got {type(answers).__name__}")
+    items = {q.id: q for q in srv.study.questionnaire}
+    unknown = sorted(set(answers) - set(items))
+    if unknown:
+        raise ApiError(422, f"answers.{unknown[0]}", f"no such item; expected some of {sorted(items)}")
+    kept = {}
+    for qid, question in items.items():
+        if qid not in answers:
+            if question.kind == "likert":
+                raise ApiError(422, f"answers.{qid}", "missing")
+            continue
+        try:
+            kept[qid] = question.check(answers[qid])
+        except ValueError as err:
+            raise ApiError(422, f"answers.{qid}", str(err)) from None
+    row = participant(request, srv)
+    srv.recorder.answer(row, kept)
+    return participant_view(row, srv)
 
 
 @person_api.get("/session")
@@ -369,6 +487,8 @@ def get_session(live: Live = Depends(person), srv: Served = Depends(served)):
 async def begin_episode(request: Request, srv: Served = Depends(served)):
     data = await body(request, {"rack": False}, srv)
     live = person(request, srv)
+    if "rack" in data and srv.study.flow:
+        raise ApiError(400, "rack", f"the study {srv.study.name!r} sets the racks (its study file's racks)")
     srv.recorder.begin_episode(live, data.get("rack"))
     return JSONResponse(session_view(live, srv.assistant), status_code=201)
 
@@ -407,7 +527,42 @@ researcher_api = APIRouter(prefix="/api/researcher")
 
 @researcher_api.get("/sessions")
 def researcher_sessions(srv: Served = Depends(researcher)):
-    return {"preset": srv.assistant.preset.name, "method": srv.assistant.method, "sessions": srv.store.session_summaries()}
+    study = srv.study
+    return {"preset": srv.assistant.preset.name, "method": srv.assistant.method, "study": study.name if study.flow else None,
+            "conditions": [{"name": c.name, "method": c.method} for c in study.conditions],
+            "sessions": srv.store.session_summaries()}
+
+
+@researcher_api.get("/participants")
+def researcher_participants(srv: Served = Depends(researcher)):
+    return {"study": srv.study.name if srv.study.flow else None, "participants": srv.store.participant_summaries()}
+
+
+@researcher_api.delete("/participants/{pid}", status_code=204)
+def withdraw_participant(pid: str, srv: Served = Depends(researcher)):
+    """A study's participant withdraws: they and all their sessions, episodes and steps are deleted."""
+    if not srv.recorder.withdraw_participant(pid):
+        raise ApiError(404, "participant", f"no participant {pid!r}")
+    return Response(status_code=204)
+
+
+@researcher_api.get("/questionnaire.csv")
+def researcher_answers(srv: Served = Depends(researcher)):
+    items = [q.id for q in srv.study.questionnaire]
+    rows = [["participant_id", "participant", "conditions", "stage", "consented", "completed", *items]]
+    for p in srv.store.participant_summaries():
+        answers = p["answers"] or {}
+        rows.append([p["id"], p["participant"] or "", " ".join(p["conditions"]), p["stage"],
+                     "" if p["consented"] is None else f"{p['consented']:.6f}",
+                     "" if p["completed"] is None else f"{p['completed']:.6f}", *[answers.get(i, "") for i in items]])
+    return _csv(rows, "questionnaire.csv")
+
+
+def _csv(rows: list[list[Any]], name: str) -> Response:
+    out = io.StringIO()
+    csv.writer(out).writerows(rows)
+    headers = {"Content-Disposition": f'attachment; filename="{name}"', "Cache-Control": "no-store"}
+    return Response(out.getvalue(), media_type="text/csv; charset=utf-8", headers=headers)
 
 
 @researcher_api.delete("/sessions/{sid}", status_code=204)
@@ -422,24 +577,24 @@ def withdraw(sid: str, srv: Served = Depends(researcher)):
 def researcher_figure(srv: Served = Depends(researcher)):
     """Accuracy per episode over the participants, mean and 95% CI (the report's figure code)."""
     with tempfile.TemporaryDirectory() as tmp:
-        curves = {srv.assistant.method: list(srv.store.accuracies().values())}
+        by_condition = srv.store.condition_accuracies()
+        curves = {c.name: by_condition.get(c.name, []) + (by_condition.get(None, []) if k == 0 else [])
+                  for k, c in enumerate(srv.study.conditions)}
         png = participants_figure(curves, Path(tmp) / "accuracy.png").read_bytes()
     return Response(png, media_type="image/png", headers={"Cache-Control": "no-store"})
 
 
 @researcher_api.get("/steps.csv")
 def researcher_csv(srv: Served = Depends(researcher)):
-    out = io.StringIO()
-    writer = csv.writer(out)
-    writer.writerow(["session", "participant", "episode", "step", "object", "object_name", "proposal", "proposal_name",
-                     "location", "location_name", "accepted", "proposed_at", "corrected_at", "response_s"])
+    rows = [["session", "participant", "condition", "practice", "episode", "step", "object", "object_name", "proposal",
+             "proposal_name", "location", "location_name", "accepted", "proposed_at", "corrected_at", "response_s"]]
     obj_names, loc_names = srv.names["objects"], srv.names["locations"]
-    for sid, participant, episode, t, obj, proposal, location, proposed, corrected in srv.store.step_rows():
-        writer.writerow([sid, participant or "", episode + 1, t, obj, obj_names[obj], proposal, loc_names[proposal],
-                         location, loc_names[location], int(proposal == location), f"{proposed:.6f}", f"{corrected:.6f}",
-                         f"{corrected - proposed:.3f}"])
-    headers = {"Content-Disposition": 'attachment; filename="steps.csv"', "Cache-Control": "no-store"}
-    return Response(out.getvalue(), media_type="text/csv; charset=utf-8", headers=headers)
+    first = srv.study.conditions[0].name
+    for sid, label, condition, practice, episode, t, obj, proposal, location, proposed, corrected in srv.store.step_rows():
+        rows.append([sid, label or "", condition or first, int(practice), episode + 1, t, obj, obj_names[obj], proposal,
+                     loc_names[proposal], location, loc_names[location], int(proposal == location), f"{proposed:.6f}",
+                     f"{corrected:.6f}", f"{corrected - proposed:.3f}"])
+    return _csv(rows, "steps.csv")
 
 
 # ---------------------------------------------------------------------- errors: always JSON, never 500 for input
@@ -496,21 +651,35 @@ ERROR_HANDLERS = {ApiError: _api_error, SessionError: _session_error, UnknownSes
                   RequestValidationError: _validation, HTTPException: _http, Exception: _bug}
 
 
+def study_meta(study: Study) -> dict[str, Any]:
+    """What the database records of what it serves: a session replays through its condition's model, so a
+    server of another study file, method or checkpoint is refused, naming what differs."""
+    digests = {c.name: file_sha256(Path(c.checkpoint)) if c.checkpoint else None for c in study.conditions}
+    if not study.flow:
+        (condition,) = study.conditions
+        return {"preset": study.preset.to_dict(), "method": condition.method, "checkpoint_sha256": digests[condition.name]}
+    return {
+        "preset": study.preset.to_dict(), "study": {"name": study.name, "sha256": study.digest},
+        "conditions": [c.name for c in study.conditions],
+        **{f"condition {c.name}": {"method": c.method, "checkpoint_sha256": digests[c.name]} for c in study.conditions},
+    }
+
+
 def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI:
-    """The app of ``config``: loads the model (unless ``assistant`` is given), opens the database, and serves
-    the routers above."""
-    assistant = assistant or Assistant(
-        config.preset, method=config.method, checkpoint=config.checkpoint, params=config.adapt, device=config.device
-    )
-    digest = file_sha256(Path(config.checkpoint)) if config.checkpoint else None
-    meta = {"preset": assistant.preset.to_dict(), "method": assistant.method, "checkpoint_sha256": digest}
-    store = Store(config.db, meta=meta, sync=config.sync)
+    """The app of ``config``: loads each condition's model (``assistant``, when given, serves a study of one
+    condition), opens the database, and serves the routers above."""
+    study = config.served_study
+    assistants = {c.name: assistant or Assistant(study.preset, method=c.method, checkpoint=c.checkpoint,
+                                                 params=config.adapt, device=config.device)
+                  for c in study.conditions}
+    assistant = next(iter(assistants.values()))
+    store = Store(config.db, meta=study_meta(study), sync=config.sync)
     preset = assistant.preset
     names = {
         "objects": list(preset.object_names or [str(o) for o in range(preset.num_objects)]),
         "locations": list(preset.location_names or [str(l) for l in range(preset.num_locations)]),
     }
-    srv = Served(config, assistant, store, Recorder(assistant, store, seed=config.seed), names,
+    srv = Served(config, study, assistant, store, Recorder(assistants, store, seed=config.seed, study=study), names,
                  RateLimit(config.session_rate), RateLimit(config.login_rate))
 
     @contextlib.asynccontextmanager

@@ -19,6 +19,7 @@ from ..locks import check_out_dir, hold_out_dir, hold_path
 from ..presets import load_preset
 from .session import SESSION_METHODS, check_checkpoint
 from .store import SYNC_MODES
+from .study import Study, load_study
 
 
 #: the environment variable the researcher password may come from
@@ -62,9 +63,10 @@ class ResearcherPassword:
 class ServeConfig:
     """recipes/serve.py: the web app of one preset and model, recording into one SQLite database."""
 
-    env: str = "kitchen"  #: preset name or YAML path
-    checkpoint: str | None = None  #: the transformer/prior best.pt (method blrhac); read here, never from a client
-    method: str = "blrhac"  #: blrhac (the paper's warm_start schedule) or linear
+    study: str | None = None  #: a study file (conditions, assignment, texts, questionnaire: assistant.study); it names the env, methods and checkpoints
+    env: str = "kitchen"  #: preset name or YAML path (without a study file)
+    checkpoint: str | None = None  #: the transformer/prior best.pt (method blrhac; without a study file); read here, never from a client
+    method: str = "blrhac"  #: blrhac (the paper's warm_start schedule) or linear (without a study file)
     db: str = "sessions.sqlite"  #: the SQLite database (WAL) every session and step is written to
     host: str = "127.0.0.1"  #: interface to bind; 127.0.0.1 keeps the app on this machine
     port: int = 8000  #: TCP port
@@ -84,11 +86,19 @@ class ServeConfig:
     adapt: AgentParams = field(default_factory=AgentParams)  #: the online rule and learning rate
 
     def __post_init__(self):
-        self.preset = load_preset(self.env)
-        checks.choice(self.method, "method", SESSION_METHODS)
-        check_checkpoint(self.method, self.checkpoint)
-        if self.checkpoint is not None and not Path(self.checkpoint).is_file():
-            raise ConfigError(f"checkpoint: {self.checkpoint} does not exist")
+        if self.study is not None:
+            if self.checkpoint is not None or self.method != "blrhac" or self.env != "kitchen":
+                raise ConfigError("study: the study file names the env, the methods and the checkpoints; leave env=, "
+                                  "method= and checkpoint= out")
+            self.served_study: Study = load_study(self.study)
+            self.preset = self.served_study.preset
+        else:
+            self.preset = load_preset(self.env)
+            checks.choice(self.method, "method", SESSION_METHODS)
+            check_checkpoint(self.method, self.checkpoint)
+            if self.checkpoint is not None and not Path(self.checkpoint).is_file():
+                raise ConfigError(f"checkpoint: {self.checkpoint} does not exist")
+            self.served_study = Study.single(self.preset, self.method, self.checkpoint)
         if not self.db or Path(self.db).is_dir():
             raise ConfigError(f"db: expected a database file path, got {self.db!r}")
         if not isinstance(self.host, str) or not self.host:
@@ -191,6 +201,7 @@ class ExportConfig:
     episodes_per_person: int = 1  #: E: each person's finished episodes in blocks of E (history windows cross episodes within a block); leftovers are dropped
     eval_share: float = 0.2  #: share of the people (at least one) whose blocks form the eval split (test and test_far hold the same)
     seed: int = 0  #: seeds the people's assignment to splits
+    condition: str | None = None  #: only the sessions of this study condition (None: every condition); practice sessions are always left out
     mix_dir: str | None = None  #: a generated dataset of the same preset to mix into the train split
     mix_weight: float = 0.0  #: share of the train split's transitions that come from mix_dir (0 <= w < 1)
 
@@ -202,6 +213,8 @@ class ExportConfig:
         checks.number(self.eval_share, "eval_share", low=0, strict=True, high=1)
         checks.integer(self.seed, "seed", low=0)
         checks.number(self.mix_weight, "mix_weight", low=0, high=1)
+        if self.condition is not None and (not isinstance(self.condition, str) or not self.condition):
+            raise ConfigError(f"condition: expected a condition's name, got {self.condition!r}")
         if (self.mix_dir is None) != (self.mix_weight == 0):
             raise ConfigError("mix_weight: give mix_dir and a mix_weight in (0, 1) together, or neither")
         if self.mix_dir is not None and not Path(self.mix_dir).is_dir():

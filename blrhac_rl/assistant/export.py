@@ -14,9 +14,10 @@ from .config import ExportConfig
 from .store import Store, StoreError
 
 
-def recorded_episodes(store: Store) -> Iterator[RecordedEpisode]:
-    """Every finished episode of the database, each person's in order."""
-    for sid, _, _, steps in store.finished_episodes():
+def recorded_episodes(store: Store, condition: str | None = None) -> Iterator[RecordedEpisode]:
+    """Every finished episode of the database (of ``condition`` alone when given), each person's in order;
+    practice sessions are left out, and withdrawn participants are no longer there."""
+    for sid, _, _, steps in store.finished_episodes(condition):
         codes = np.asarray(steps, dtype=np.int64).reshape(-1, 3)
         yield RecordedEpisode(sid, codes[:, 0], codes[:, 1], codes[:, 2])
 
@@ -29,9 +30,13 @@ def export_sessions(config: ExportConfig) -> dict[str, Any]:
         if "preset" not in meta:
             raise StoreError(f"db: {config.db} records no sessions (no preset in its meta table)")
         preset = preset_from_dict(meta["preset"], source=f"db {config.db}")
-        source = {"db": str(Path(config.db).absolute()), "method": meta.get("method"), "exported": time.time()}
+        conditions = meta.get("conditions", [meta.get("method")])
+        if config.condition is not None and config.condition not in conditions:
+            raise StoreError(f"condition: {config.db} has no condition {config.condition!r}; expected one of {conditions}")
+        source = {"db": str(Path(config.db).absolute()), "method": meta.get("method"), "study": meta.get("study"),
+                  "condition": config.condition, "exported": time.time()}
         return write_recorded_dataset(
-            preset, recorded_episodes(store), config.out_dir, source, config.episodes_per_person, config.eval_share,
+            preset, recorded_episodes(store, config.condition), config.out_dir, source, config.episodes_per_person, config.eval_share,
             config.seed, config.mix_dir, config.mix_weight,
         )
     finally:

@@ -4,6 +4,11 @@ caller (the web app) answers, and a restarted server restores any session on its
 A session is reached with its token ``<id>.<secret>``: the id is public (the researcher page lists it), the
 secret comes from :mod:`secrets` and only its sha256 is stored; it is compared with :func:`hmac.compare_digest`.
 
+A study's participant (:mod:`.study`) has a token of the same form and goes through the study's stages:
+consent, instructions, the parts of their plan (a practice session, then one session per condition in their
+order), the questionnaire, done. Their token reaches the session of the part in progress, made when the part
+starts; the last episode of a part moves them on in the same transaction as its last step.
+
 Restore: the store keeps each session's :meth:`~.session.Session.state_dict` at its last episode boundary;
 the steps of the episode in progress after it are replayed through the agent (deterministic: same code, same
 seed), and every replayed proposal is checked against the recorded one.
@@ -20,7 +25,11 @@ from dataclasses import dataclass, field
 from ..person import draw_objects
 from ..seeding import derive_seed, generator
 from .session import Assistant, Proposal, Session, SessionError, Step
-from .store import SessionRow, Store
+from .store import ParticipantRow, SessionRow, Store
+from .study import Part, Study
+
+#: the stages of a study's participant, in order (``declined``: did not consent; nothing else is kept)
+STAGES = ("consent", "instructions", "part", "questionnaire", "done", "declined")
 
 
 class UnknownSession(LookupError):
@@ -39,44 +48,157 @@ class Live:
     session: Session
     accuracy: list[float] = field(default_factory=list)
     last_episode: list[Step] = field(default_factory=list)  #: the finished episode's placements (shown until the next)
+    condition: str | None = None  #: the study condition it runs
+    participant: "ParticipantRow | None" = None  #: the study participant it belongs to
+    part: Part | None = None  #: that participant's part it plays
+
+
+class Stage(SessionError):
+    """A participant's request that their stage does not allow now (HTTP 409)."""
+
+    def __init__(self, stage: str, message: str):
+        super().__init__("stage", f"{message} (this participant is at {stage})", conflict=True)
 
 
 class Recorder:
     """All sessions of one server: creation, lookup by token, and the recorded steps.
 
     Args:
-        assistant: the loaded model and preset.
+        assistants: the loaded model of each condition (a mapping name -> :class:`Assistant`; an Assistant alone
+            is one condition named after its method).
         store: the SQLite record.
         seed: sessions created without a seed get ``derive_seed(seed, "session", n)`` for the n-th session.
+        study: the study participants go through (default: one open-ended condition).
     """
 
-    def __init__(self, assistant: Assistant, store: Store, seed: int = 0):
-        self.assistant, self.store, self.seed = assistant, store, seed
+    def __init__(self, assistants: dict[str, Assistant] | Assistant, store: Store, seed: int = 0, study: Study | None = None):
+        if isinstance(assistants, Assistant):
+            assistants = {assistants.method: assistants}
+        self.assistants = dict(assistants)
+        self.assistant = next(iter(self.assistants.values()))  #: the first condition's (sessions of their own)
+        self.store, self.seed = store, seed
+        self.study = study or Study.single(self.assistant.preset, self.assistant.method, None)
         self.rows = {row.id: row for row in store.sessions()}
+        self.participants = {row.id: row for row in store.participants()}
         self.live: dict[str, Live] = {}
 
     def __len__(self) -> int:
-        return len(self.rows)
+        return len(self.rows) + len(self.participants)
 
     # ------------------------------------------------------------------ sessions
-    def create(self, seed: int | None = None, participant: str | None = None) -> tuple[str, Live]:
-        """A new person (labelled ``participant`` when given): returns their token (shown once, never stored) and
-        the live session."""
-        seed = derive_seed(self.seed, "session", len(self.rows)) if seed is None else seed
+    def _new_id(self) -> str:
         sid = secrets.token_hex(8)
-        while sid in self.rows:
+        while sid in self.rows or sid in self.participants:
             sid = secrets.token_hex(8)
+        return sid
+
+    def create(self, seed: int | None = None, participant: str | None = None) -> tuple[str, Live]:
+        """A new person (labelled ``participant`` when given) in a session of their own, with the first
+        condition: returns their token (shown once, never stored) and the live session."""
         secret = secrets.token_urlsafe(32)
-        session = self.assistant.session(seed)
+        live = self._new_session(self._new_id(), _digest(secret), seed, participant, next(iter(self.assistants)))
+        return f"{live.id}.{secret}", live
+
+    def _new_session(self, sid, token_sha256, seed, label, condition, owner: ParticipantRow | None = None, part=None) -> Live:
+        seed = derive_seed(self.seed, "session", len(self.rows)) if seed is None else seed
+        session = self.assistants[condition].session(seed)
         state = json.dumps(session.state_dict())
-        self.store.create_session(sid, _digest(secret), seed, state, participant)
-        self.rows[sid] = SessionRow(sid, _digest(secret), seed, state, 0)
-        live = self.live[sid] = Live(sid, session)
-        return f"{sid}.{secret}", live
+        practice = part is not None and part.practice
+        self.store.create_session(sid, token_sha256, seed, state, label, condition, practice, owner and owner.id)
+        self.rows[sid] = SessionRow(sid, token_sha256, seed, state, 0, condition, owner and owner.id)
+        live = self.live[sid] = Live(sid, session, condition=condition, participant=owner, part=part)
+        return live
+
+    # ------------------------------------------------------------------ a study's participants
+    def create_participant(self, label: str | None = None) -> tuple[str, ParticipantRow]:
+        """A new participant of the study, given the condition order used least so far (ties: the study's
+        order), so conditions (between) or orders (within) stay balanced as participants come and withdraw."""
+        orders = self.study.orders()
+        used = {order: 0 for order in orders}
+        for row in self.participants.values():
+            if row.stage != "declined" and tuple(row.conditions) in used:
+                used[tuple(row.conditions)] += 1
+        order = min(orders, key=lambda o: used[o])
+        secret = secrets.token_urlsafe(32)
+        row = ParticipantRow(self._new_id(), _digest(secret), label, list(order), "", 0)
+        row.stage = self._first_stage()
+        self.store.create_participant(row)
+        self.participants[row.id] = row
+        return f"{row.id}.{secret}", row
+
+    def _first_stage(self) -> str:
+        return "consent" if self.study.consent else "instructions" if self.study.instructions else "part"
+
+    def plan(self, row: ParticipantRow) -> list[Part]:
+        return self.study.plan(row.conditions)
+
+    def participant(self, token: str) -> ParticipantRow | None:
+        """The participant of ``token``, or None when it is no participant's (it may be a session's)."""
+        pid, _, secret = token.partition(".") if isinstance(token, str) else ("", "", "")
+        row = self.participants.get(pid)
+        if row is None or not secret or not hmac.compare_digest(row.token_sha256, _digest(secret)):
+            return None
+        return row
+
+    def consent(self, row: ParticipantRow, agree: bool) -> None:
+        if row.stage != "consent":
+            raise Stage(row.stage, "consent is asked once, first")
+        stage = ("instructions" if self.study.instructions else "part") if agree else "declined"
+        self.store.set_stage(row.id, stage, 0, "consented" if agree else None)
+        row.stage = stage
+
+    def read_instructions(self, row: ParticipantRow) -> None:
+        if row.stage != "instructions":
+            raise Stage(row.stage, "the instructions come after consent and before the first episode")
+        self.store.set_stage(row.id, "part", 0)
+        row.stage = "part"
+
+    def answer(self, row: ParticipantRow, answers: dict) -> None:
+        if row.stage != "questionnaire":
+            raise Stage(row.stage, "the questionnaire comes after the last episode")
+        self.store.set_stage(row.id, "done", row.part, "completed", answers)
+        row.stage = "done"
+
+    def current(self, row: ParticipantRow) -> Live:
+        """The session of the participant's part in progress (made when the part starts)."""
+        if row.stage != "part":
+            raise Stage(row.stage, "no episodes now")
+        part = self.plan(row)[row.part]
+        for sid, session_row in self.rows.items():
+            if session_row.owner == row.id and self._part_of(row, sid) == row.part:
+                return self.live.get(sid) or self._restored(session_row)
+        unusable = _digest(secrets.token_urlsafe(32))  # reached through the participant's token only
+        return self._new_session(self._new_id(), unusable, None, row.label, part.condition, row, part)
+
+    def _part_of(self, row: ParticipantRow, sid: str) -> int:
+        """A participant's sessions are made one per part, in the plan's order (the store lists them so)."""
+        owned = [s for s, r in self.rows.items() if r.owner == row.id]
+        return owned.index(sid)
+
+    def _after_episode(self, live: Live) -> tuple[str, str, int] | None:
+        """The participant's next stage when this episode ended their part, else None."""
+        row, part = live.participant, live.part
+        if row is None or part is None or not part.episodes or live.session.episodes < part.episodes:
+            return None
+        if row.part + 1 < len(self.plan(row)):
+            return row.id, "part", row.part + 1
+        return row.id, ("questionnaire" if self.study.questionnaire else "done"), row.part
+
+    def withdraw_participant(self, pid: str) -> bool:
+        """A participant withdraws: them and every session of theirs deleted (their token stops working)."""
+        existed = self.store.delete_participant(pid)
+        for sid in [s for s, r in self.rows.items() if r.owner == pid]:
+            self.rows.pop(sid, None)
+            self.live.pop(sid, None)
+        self.participants.pop(pid, None)
+        return existed
 
     def withdraw(self, sid: str) -> bool:
         """A participant withdraws: every record of session ``sid`` is deleted (its token stops working at once);
-        whether there was one."""
+        whether there was one. A study participant's session goes with them (:meth:`withdraw_participant`)."""
+        row = self.rows.get(sid)
+        if row is not None and row.owner is not None:
+            return self.withdraw_participant(row.owner)
         existed = self.store.delete_session(sid)
         self.rows.pop(sid, None)
         self.live.pop(sid, None)
@@ -89,14 +211,21 @@ class Recorder:
         given = _digest(secret)
         if row is None or not secret or not hmac.compare_digest(row.token_sha256, given):
             raise UnknownSession("unknown session token")
-        live = self.live.get(sid)
-        if live is None:
-            live = self.live[sid] = self._restore(row)
+        if row.owner is not None:
+            raise UnknownSession("unknown session token")  # a participant's session is reached with their token
+        return self.live.get(sid) or self._restored(row)
+
+    def _restored(self, row: SessionRow) -> Live:
+        live = self.live[row.id] = self._restore(row)
         return live
 
     def _restore(self, row) -> Live:
-        session = self.assistant.restore(json.loads(row.state))
-        live = Live(row.id, session, self.store.accuracies(row.id).get(row.id, []))
+        condition = row.condition or next(iter(self.assistants))
+        session = self.assistants[condition].restore(json.loads(row.state))
+        live = Live(row.id, session, self.store.accuracies(row.id).get(row.id, []), condition=condition)
+        if row.owner is not None:
+            live.participant = self.participants[row.owner]
+            live.part = self.plan(live.participant)[self._part_of(live.participant, row.id)]
         previous = self.store.open_episode(row.id, session.episodes - 1) if session.episodes else None
         if previous is not None:
             live.last_episode = [Step(o, p, c, t) for t, (o, p, c) in enumerate(previous[1])]
@@ -121,6 +250,10 @@ class Recorder:
         session = live.session
         if session.in_episode:
             raise SessionError("episode", "an episode is in progress; place every object first", conflict=True)
+        if live.part is not None and live.part.episodes and session.episodes >= live.part.episodes:
+            raise SessionError("episode", f"this part's {live.part.episodes} episodes are played", conflict=True)
+        if rack is None and self.study.flow:
+            rack = self.study.rack(session.episodes)
         if rack is None:
             preset = self.assistant.preset
             gen = generator(session.seed, "rack", session.episodes)
@@ -151,7 +284,10 @@ class Recorder:
             accuracy = session.end_episode()
             live.accuracy.append(accuracy)
             finished = (correct, json.dumps(session.state_dict()), session.episodes)
-            self.store.correct(live.id, episode, step.step_index, step.location, finished)
+            stage = self._after_episode(live)
+            self.store.correct(live.id, episode, step.step_index, step.location, finished, stage)
+            if stage is not None:
+                live.participant.stage, live.participant.part = stage[1], stage[2]
         else:
             self.store.correct(live.id, session.episodes, step.step_index, step.location, None)
         return step, accuracy

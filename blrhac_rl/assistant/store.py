@@ -1,9 +1,12 @@
 """The SQLite record of every session, episode and step (WAL journal), written before each answer is sent.
 
-Tables: ``meta`` (the preset, method and checkpoint digest the database was made for: a server with another
-one is refused, since a session replays its steps through the model),
+Tables: ``meta`` (the preset, and the method and checkpoint digest, or the study file's digest and each
+condition's method and checkpoint digest, the database was made for: a server with another one is refused,
+since a session replays its steps through its model),
+``participants`` (a study's participants: public id, sha256 of the secret token, label, condition order, stage
+of the flow, consent and completion times, questionnaire answers),
 ``sessions`` (public id, sha256 of the secret token, seed, the session state at its last episode boundary,
-the participant label the client gave, if any),
+the participant label, the condition, whether it is a practice, the participant it belongs to),
 ``episodes`` (rack, accuracy once finished) and ``steps`` (object, proposal, correction; the correction is NULL
 while the proposal is pending). Every change is one transaction; a killed server loses nothing it answered.
 """
@@ -30,6 +33,10 @@ CREATE TABLE IF NOT EXISTS sessions (
     id TEXT PRIMARY KEY, token_sha256 TEXT NOT NULL, seed INTEGER NOT NULL, created REAL NOT NULL,
     state TEXT NOT NULL, state_episodes INTEGER NOT NULL, participant TEXT
 );
+CREATE TABLE IF NOT EXISTS participants (
+    id TEXT PRIMARY KEY, token_sha256 TEXT NOT NULL, label TEXT, created REAL NOT NULL, conditions TEXT NOT NULL,
+    stage TEXT NOT NULL, part INTEGER NOT NULL, consented REAL, answers TEXT, completed REAL
+);
 CREATE TABLE IF NOT EXISTS episodes (
     session TEXT NOT NULL REFERENCES sessions(id), episode INTEGER NOT NULL, rack TEXT NOT NULL,
     started REAL NOT NULL, finished REAL, correct INTEGER, PRIMARY KEY (session, episode)
@@ -42,8 +49,10 @@ CREATE TABLE IF NOT EXISTS steps (
 """
 
 
-#: the tables of a sessions database
+#: the tables of a sessions database (``participants`` came later: an older database takes it on first use)
 TABLES = ("meta", "sessions", "episodes", "steps")
+#: columns of ``sessions`` added later, with their SQL type: an older database takes them on first use
+LATER_COLUMNS = {"participant": "TEXT", "condition": "TEXT", "practice": "INTEGER NOT NULL DEFAULT 0", "owner": "TEXT"}
 
 
 class StoreError(ConfigError):
@@ -57,6 +66,18 @@ class SessionRow:
     seed: int
     state: str  #: JSON of the session state at its last episode boundary
     state_episodes: int  #: finished episodes in that state
+    condition: str | None = None  #: the study condition whose model the session runs (None: the first)
+    owner: str | None = None  #: the participant it belongs to (None: a session of its own)
+
+
+@dataclass
+class ParticipantRow:
+    id: str
+    token_sha256: str
+    label: str | None
+    conditions: list[str]  #: the participant's condition order
+    stage: str  #: consent, instructions, part, questionnaire, done or declined
+    part: int  #: the part of the plan in progress (stage ``part``)
 
 
 class Store:
@@ -85,8 +106,9 @@ class Store:
         except sqlite3.DatabaseError as err:
             raise StoreError(f"db: {self.path} is not a sessions database ({err})") from None
         columns = {row[1] for row in self.db.execute("PRAGMA table_info(sessions)")}
-        if "participant" not in columns:  # a database from before participant labels
-            self.db.execute("ALTER TABLE sessions ADD COLUMN participant TEXT")
+        for name, kind in LATER_COLUMNS.items():
+            if name not in columns:  # a database from before this column
+                self.db.execute(f"ALTER TABLE sessions ADD COLUMN {name} {kind}")
         if meta is not None:
             self._check_meta(meta)
 
@@ -129,6 +151,11 @@ class Store:
             if key in LATER_META and key not in stored:  # a database from before the key: it holds this one from now on
                 with self.transaction():
                     self.db.execute("INSERT INTO meta VALUES (?, ?)", (key, value))
+            elif key not in stored:
+                made = f"study {json.loads(stored['study'])['name']!r}" if "study" in stored else "no study file"
+                raise StoreError(
+                    f"{key}: {self.path} records sessions served with {made}; serve it as it was made, or use another db"
+                )
             elif stored.get(key) != value:
                 raise StoreError(
                     f"{key}: {self.path} records sessions of {stored.get(key)}, not {value}; its sessions would not "
@@ -146,12 +173,44 @@ class Store:
         self.db.close()
 
     # ------------------------------------------------------------------ writes (one transaction each)
-    def create_session(self, sid: str, token_sha256: str, seed: int, state: str, participant: str | None = None) -> None:
+    def create_session(
+        self, sid: str, token_sha256: str, seed: int, state: str, participant: str | None = None,
+        condition: str | None = None, practice: bool = False, owner: str | None = None,
+    ) -> None:
         with self.transaction():
             self.db.execute(
-                "INSERT INTO sessions (id, token_sha256, seed, created, state, state_episodes, participant) "
-                "VALUES (?, ?, ?, ?, ?, 0, ?)", (sid, token_sha256, seed, time.time(), state, participant)
+                "INSERT INTO sessions (id, token_sha256, seed, created, state, state_episodes, participant, condition, "
+                "practice, owner) VALUES (?, ?, ?, ?, ?, 0, ?, ?, ?, ?)",
+                (sid, token_sha256, seed, time.time(), state, participant, condition, int(practice), owner),
             )
+
+    def create_participant(self, row: ParticipantRow) -> None:
+        with self.transaction():
+            self.db.execute(
+                "INSERT INTO participants (id, token_sha256, label, created, conditions, stage, part) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (row.id, row.token_sha256, row.label, time.time(), json.dumps(row.conditions), row.stage, row.part),
+            )
+
+    def set_stage(self, pid: str, stage: str, part: int, stamp: str | None = None, answers: dict | None = None) -> None:
+        """The participant's stage of the flow; ``stamp`` (consented or completed) gets the time now, ``answers``
+        the questionnaire's, in the same transaction."""
+        with self.transaction():
+            self._set_stage(pid, stage, part, stamp, answers)
+
+    def _set_stage(self, pid, stage, part, stamp=None, answers=None) -> None:
+        self.db.execute("UPDATE participants SET stage = ?, part = ? WHERE id = ?", (stage, part, pid))
+        if stamp in ("consented", "completed"):
+            self.db.execute(f"UPDATE participants SET {stamp} = ? WHERE id = ?", (time.time(), pid))
+        if answers is not None:
+            self.db.execute("UPDATE participants SET answers = ? WHERE id = ?", (json.dumps(answers, sort_keys=True), pid))
+
+    def delete_participant(self, pid: str) -> bool:
+        """Withdrawal of a study's participant: them, their sessions, episodes and steps, in one transaction."""
+        with self.transaction():
+            owned = [sid for (sid,) in self.db.execute("SELECT id FROM sessions WHERE owner = ?", (pid,))]
+            for sid in owned:
+                self._delete_session(sid)
+            return self.db.execute("DELETE FROM participants WHERE id = ?", (pid,)).rowcount == 1
 
     def begin_episode(self, sid: str, episode: int, rack: list[int]) -> None:
         with self.transaction():
@@ -161,11 +220,17 @@ class Store:
         with self.transaction():
             self._propose(sid, episode, t, obj, proposal, time.time())
 
-    def correct(self, sid: str, episode: int, t: int, location: int, finished: tuple[int, str, int] | None) -> None:
+    def correct(
+        self, sid: str, episode: int, t: int, location: int, finished: tuple[int, str, int] | None,
+        stage: tuple[str, str, int] | None = None,
+    ) -> None:
         """The correction of step t; ``finished`` = (correct placements, the session state, finished episodes)
-        when it ended the episode, stored in the same transaction."""
+        when it ended the episode, and ``stage`` = (participant, stage, part) when that ended their part, stored
+        in the same transaction."""
         with self.transaction():
             self._correct(sid, episode, t, location, finished, time.time())
+            if stage is not None:
+                self._set_stage(*stage)
 
     def step(self, sid: str, episode: int, t: int, location: int, obj: int, proposal: int) -> None:
         """The correction of step t and the proposal of step t + 1 of the same episode, in one transaction (one
@@ -178,9 +243,12 @@ class Store:
     def delete_session(self, sid: str) -> bool:
         """Withdrawal: the session, its episodes and steps, gone in one transaction; whether it existed."""
         with self.transaction():
-            self.db.execute("DELETE FROM steps WHERE session = ?", (sid,))
-            self.db.execute("DELETE FROM episodes WHERE session = ?", (sid,))
-            return self.db.execute("DELETE FROM sessions WHERE id = ?", (sid,)).rowcount == 1
+            return self._delete_session(sid)
+
+    def _delete_session(self, sid: str) -> bool:
+        self.db.execute("DELETE FROM steps WHERE session = ?", (sid,))
+        self.db.execute("DELETE FROM episodes WHERE session = ?", (sid,))
+        return self.db.execute("DELETE FROM sessions WHERE id = ?", (sid,)).rowcount == 1
 
     def _propose(self, sid: str, episode: int, t: int, obj: int, proposal: int, now: float) -> None:
         self.db.execute("INSERT INTO steps VALUES (?, ?, ?, ?, ?, NULL, ?, NULL)", (sid, episode, t, obj, proposal, now))
@@ -200,7 +268,41 @@ class Store:
 
     # ------------------------------------------------------------------ reads
     def sessions(self) -> list[SessionRow]:
-        return [SessionRow(*row) for row in self.db.execute("SELECT id, token_sha256, seed, state, state_episodes FROM sessions")]
+        return [SessionRow(*row) for row in self.db.execute(
+            "SELECT id, token_sha256, seed, state, state_episodes, condition, owner FROM sessions ORDER BY rowid")]
+
+    def participants(self) -> list[ParticipantRow]:
+        rows = self.db.execute("SELECT id, token_sha256, label, conditions, stage, part FROM participants ORDER BY created, id")
+        return [ParticipantRow(pid, token, label, json.loads(order), stage, part) for pid, token, label, order, stage, part in rows]
+
+    def participant_summaries(self) -> list[dict[str, Any]]:
+        """Per participant: id, label, condition order, stage, part, consent and completion times, answers, and
+        the finished episodes of each of their sessions (the researcher page)."""
+        played: dict[str, list[dict[str, Any]]] = {}
+        curves = self.accuracies()
+        for sid, owner, condition, practice in self.db.execute(
+            "SELECT id, owner, condition, practice FROM sessions WHERE owner IS NOT NULL ORDER BY created, id"
+        ):
+            played.setdefault(owner, []).append(
+                {"session": sid, "condition": condition, "practice": bool(practice), "accuracy": curves.get(sid, [])})
+        return [
+            {"id": pid, "participant": label, "created": created, "conditions": json.loads(order), "stage": stage,
+             "part": part, "consented": consented, "completed": completed,
+             "answers": None if answers is None else json.loads(answers), "sessions": played.get(pid, [])}
+            for pid, label, created, order, stage, part, consented, answers, completed in self.db.execute(
+                "SELECT id, label, created, conditions, stage, part, consented, answers, completed FROM participants "
+                "ORDER BY created, id")
+        ]
+
+    def condition_accuracies(self) -> dict[str, list[list[float]]]:
+        """Accuracy per episode of every session that is not a practice, grouped by condition (None: sessions of
+        a server without conditions)."""
+        curves = self.accuracies()
+        out: dict[str, list[list[float]]] = {}
+        for sid, condition in self.db.execute("SELECT id, condition FROM sessions WHERE practice = 0 ORDER BY created, id"):
+            if curves.get(sid):
+                out.setdefault(condition, []).append(curves[sid])
+        return out
 
     def open_episode(self, sid: str, episode: int) -> tuple[list[int], list[tuple[int, int, int | None]]] | None:
         """The rack and steps (object, proposal, correction or None) of episode ``episode`` if it was begun."""
@@ -230,30 +332,40 @@ class Store:
         curves = self.accuracies()
         steps = dict(self.db.execute("SELECT session, COUNT(*) FROM steps WHERE correction IS NOT NULL GROUP BY session"))
         return [
-            {"id": sid, "participant": participant, "created": created, "episodes": len(curves.get(sid, [])),
-             "steps": steps.get(sid, 0), "accuracy": curves.get(sid, [])}
-            for sid, participant, created in self.db.execute("SELECT id, participant, created FROM sessions ORDER BY created, id")
+            {"id": sid, "participant": participant, "created": created, "condition": condition,
+             "practice": bool(practice), "episodes": len(curves.get(sid, [])), "steps": steps.get(sid, 0),
+             "accuracy": curves.get(sid, [])}
+            for sid, participant, created, condition, practice in self.db.execute(
+                "SELECT id, participant, created, condition, practice FROM sessions ORDER BY created, id")
         ]
 
     def step_rows(self) -> Iterator[tuple]:
-        """Every corrected step: session, participant, episode, t, object, proposal, correction, proposed,
-        corrected."""
+        """Every corrected step, sessions in the order they were made: session, participant, condition,
+        practice, episode, t, object, proposal, correction, proposed, corrected."""
         yield from self.db.execute(
-            "SELECT s.session, p.participant, s.episode, s.t, s.object, s.proposal, s.correction, s.proposed, "
-            "s.corrected FROM steps s JOIN sessions p ON p.id = s.session "
-            "WHERE s.correction IS NOT NULL ORDER BY s.session, s.episode, s.t"
+            "SELECT s.session, p.participant, p.condition, p.practice, s.episode, s.t, s.object, s.proposal, "
+            "s.correction, s.proposed, s.corrected FROM steps s JOIN sessions p ON p.id = s.session "
+            "WHERE s.correction IS NOT NULL ORDER BY p.rowid, s.episode, s.t"
         )
 
-    def finished_episodes(self) -> Iterator[tuple[str, int, str, list[tuple[int, int, int]]]]:
-        """Every finished episode in (session, episode) order: session, episode, rack JSON, and its steps as
-        (object, proposal, correction) in step order (what an export reads)."""
+    def finished_episodes(self, condition: str | None = None) -> Iterator[tuple[str, int, str, list[tuple[int, int, int]]]]:
+        """Every finished episode of the sessions that are not a practice (of ``condition`` alone when given), in
+        (session, episode) order: session, episode, rack JSON, and its steps as (object, proposal, correction) in
+        step order (what an export reads)."""
+        columns = {row[1] for row in self.db.execute("PRAGMA table_info(sessions)")}
+        where, args = ("AND p.condition = ?", (condition,)) if condition is not None else ("", ())
+        if "practice" in columns:  # (a database from before studies, read-only, has no practice sessions)
+            where = "AND p.practice = 0 " + where
+        elif condition is not None:
+            raise StoreError(f"condition: {self.path} records no conditions (it is from before study files)")
         episodes = self.db.execute(
-            "SELECT session, episode, rack FROM episodes WHERE finished IS NOT NULL ORDER BY session, episode"
+            "SELECT e.session, e.episode, e.rack FROM episodes e JOIN sessions p ON p.id = e.session "
+            f"WHERE e.finished IS NOT NULL {where} ORDER BY e.session, e.episode", args
         )
         steps = self.db.execute(
             "SELECT s.session, s.episode, s.object, s.proposal, s.correction FROM steps s JOIN episodes e "
-            "ON e.session = s.session AND e.episode = s.episode WHERE e.finished IS NOT NULL "
-            "ORDER BY s.session, s.episode, s.t"
+            "ON e.session = s.session AND e.episode = s.episode JOIN sessions p ON p.id = s.session "
+            f"WHERE e.finished IS NOT NULL {where} ORDER BY s.session, s.episode, s.t", args
         )
         pending = next(steps, None)
         for sid, episode, rack in episodes:

@@ -191,3 +191,77 @@ def test_the_researcher_sees_participants_withdraws_one_and_starts_the_next(tmp_
         assert [s["participant"] for s in participants] == [None, "P-8"]
     finally:
         server.kill()
+
+
+def test_a_participant_goes_through_the_whole_study_and_the_lab_hands_over(tmp_path, kitchen_checkpoint):
+    """consent -> instructions -> practice -> two conditions -> questionnaire -> completion code, by keyboard and
+    clicks, axe-clean at every stage; then the researcher sees them done and starts the next one here."""
+    if not Path(CHROMIUM).is_file():
+        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (README)")
+    from test_study import study_file
+
+    secret = "researcher secret"
+    path = study_file(tmp_path, kitchen_checkpoint, assignment="within", episodes=1, practice_episodes=1)
+    server = Server(f"study={path}", f"db={tmp_path / 'study.sqlite'}", env={"BLRHAC_PASSWORD": secret})
+    try:
+        with sync_playwright() as playwright:
+            context = playwright.chromium.launch_persistent_context(
+                str(tmp_path / "profile"), executable_path=CHROMIUM, args=ARGS, headless=True,
+                http_credentials={"username": "researcher", "password": secret},
+            )
+            page = context.new_page()
+            errors = []
+            page.on("pageerror", lambda err: errors.append(str(err)))
+            page.goto(server.url + "/?participant=P-1")
+            expect(page.locator("#stage-title")).to_have_text("Before you start")
+            expect(page.locator("#stage-text")).to_contain_text("You agree to take part.")
+            expect(page.locator(".play").first).to_be_hidden()
+            assert serious_violations(page) == []
+            page.click("text=I agree to take part")
+            expect(page.locator("#stage-title")).to_have_text("How it works")
+            assert serious_violations(page) == []
+            page.click("text=Start")
+            for label in ("Practice", "Part 1 of 2", "Part 2 of 2"):
+                expect(page.locator("#episode-label")).to_contain_text(label)
+                expect(page.locator("#episode-label")).to_contain_text("Episode 1 of 1")
+                for t in range(8):
+                    page.keyboard.press("1")
+                    expect(page.locator(".cell.proposed")).to_have_count(1)
+                    page.keyboard.press("Enter")
+                    expect(page.locator(".cell.occupied")).to_have_count(t + 1)
+                expect(page.locator("#next")).to_be_visible()
+                if label == "Practice":
+                    expect(page.locator("#next")).to_have_text("Go on to the next part")
+                    page.reload()  # between parts, a reload carries on where they were
+                    expect(page.locator("#episode-label")).to_contain_text("Part 1 of 2")
+                    continue
+                page.locator("#next").click()
+            expect(page.locator("#stage-title")).to_have_text("A few questions")
+            assert serious_violations(page) == []
+            page.click("#questionnaire button[type=submit]")
+            expect(page.locator("#status")).to_contain_text("Please answer")
+            page.check('#questionnaire input[name="helpful"][value="4"]')
+            page.fill('#questionnaire textarea[name="comments"]', "It learned fast.")
+            page.click("#questionnaire button[type=submit]")
+            expect(page.locator("#stage-title")).to_have_text("Thank you")
+            expect(page.locator("#completion-code")).to_have_text("C0FFEE")
+            assert serious_violations(page) == []
+            page.goto(server.url + "/researcher")  # the lab: the researcher's page on the same browser
+            expect(page.locator("#participants tr")).to_have_count(1)
+            expect(page.locator("#participants")).to_contain_text("P-1")
+            expect(page.locator("#participants")).to_contain_text("done")
+            expect(page.locator("#participants")).to_contain_text("It learned fast.")
+            assert serious_violations(page) == []
+            page.fill("#participant-id", "P-2")
+            page.click("text=Start their session")
+            expect(page.locator("#stage-title")).to_have_text("Before you start")  # P-2's own flow, from the start
+            page.goto(server.url + "/?participant=P-1")
+            expect(page.locator("#completion-code")).to_have_text("C0FFEE")  # P-1's is still theirs
+            assert not errors, errors
+            context.close()
+        answers = httpx.get(server.url + "/api/researcher/participants", auth=("researcher", secret)).json()["participants"]
+        assert [(p["participant"], p["stage"]) for p in answers] == [("P-1", "done"), ("P-2", "consent")]
+        assert answers[0]["answers"] == {"helpful": 4, "comments": "It learned fast."}
+        assert answers[1]["conditions"] == list(reversed(answers[0]["conditions"]))  # counterbalanced
+    finally:
+        server.kill()

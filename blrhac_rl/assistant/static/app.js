@@ -1,11 +1,18 @@
-// The person's page: pick an object, see the agent's proposal, accept it or click where it really goes.
+// The person's page: pick an object, see the agent's proposal, accept it or click where it really goes. A server
+// of a study file leads its participants through consent, instructions, the parts of their plan, the
+// questionnaire and the completion code; without one the page is a single open-ended session.
 "use strict";
 
 // /?participant=ID (as crowd platforms pass it) labels the session, and each participant on this browser has their own
 const PARTICIPANT = new URLSearchParams(location.search).get("participant");
-const TOKEN_KEY = "blrhac-session-token" + (PARTICIPANT ? ":" + PARTICIPANT : "");
+const SUFFIX = PARTICIPANT ? ":" + PARTICIPANT : "";
+const TOKEN_KEY = "blrhac-session-token" + SUFFIX;
+const STUDY_KEY = "blrhac-participant-token" + SUFFIX;
 const $ = (id) => document.getElementById(id);
 let config = null;
+let flow = false; // a study's participant (config.study.flow)
+let pview = null; // the participant: stage, parts, completion code
+let partEnded = false; // the last episode ended a part: the summary offers the next one
 let view = null;
 let selected = null; // the object (type) whose proposal is pending
 let busy = false;
@@ -18,7 +25,7 @@ function label(text) {
 
 async function api(method, path, body) {
   const headers = { "Content-Type": "application/json" };
-  const token = localStorage.getItem(TOKEN_KEY);
+  const token = localStorage.getItem(flow ? STUDY_KEY : TOKEN_KEY);
   if (token) headers.Authorization = "Bearer " + token;
   let response;
   try {
@@ -43,6 +50,8 @@ async function start() {
     ? 1 + Math.max(...config.positions.map((p) => p[1]))
     : Math.ceil(Math.sqrt(config.locations.length));
   $("surface").style.gridTemplateColumns = "repeat(" + columns + ", minmax(0, 1fr))";
+  flow = config.study.flow;
+  if (flow) return startParticipant();
   try {
     view = localStorage.getItem(TOKEN_KEY) ? await api("GET", "/api/session") : null;
   } catch (error) {
@@ -59,16 +68,168 @@ async function start() {
   render();
 }
 
+async function startParticipant() {
+  try {
+    pview = localStorage.getItem(STUDY_KEY) ? await api("GET", "/api/participant") : null;
+  } catch (error) {
+    if (error.status !== 401) throw error;
+    pview = null;
+  }
+  if (pview === null) {
+    const created = await api("POST", "/api/participants", PARTICIPANT ? { participant: PARTICIPANT } : {});
+    localStorage.setItem(STUDY_KEY, created.token);
+    pview = created.participant;
+  }
+  await enterPart();
+  render();
+}
+
+async function enterPart() {
+  // the part in progress: its first episode starts at once
+  if (pview.stage !== "part") return;
+  view = pview.session;
+  if (!view.in_episode && view.episodes === 0) view = await api("POST", "/api/session/episodes", {});
+  selected = view.pending ? view.pending.object : null;
+}
+
+function partName() {
+  const part = pview.parts[pview.part];
+  if (part.practice) return "Practice";
+  const scored = pview.parts.filter((p) => !p.practice);
+  const index = pview.parts.slice(0, pview.part + 1).filter((p) => !p.practice).length;
+  return scored.length > 1 ? "Part " + index + " of " + scored.length : "";
+}
+
+function paragraphs(text) {
+  return text.split(/\n\s*\n/).map((chunk) => {
+    const p = document.createElement("p");
+    p.textContent = chunk.trim();
+    return p;
+  });
+}
+
+function stageButton(text, action, secondary) {
+  const button = document.createElement("button");
+  button.type = "button";
+  button.textContent = text;
+  if (secondary) button.className = "secondary";
+  button.addEventListener("click", () => guarded(action));
+  return button;
+}
+
+const STAGES = {
+  consent: () => ({
+    title: "Before you start", text: config.study.consent,
+    buttons: [stageButton("I agree to take part", () => advance("consent", { agree: true })),
+      stageButton("I do not agree", () => advance("consent", { agree: false }), true)],
+  }),
+  instructions: () => ({
+    title: "How it works", text: config.study.instructions,
+    buttons: [stageButton("Start", () => advance("instructions", {}))],
+  }),
+  questionnaire: () => ({ title: "A few questions", text: "Please answer these questions about the assistant.", form: true }),
+  done: () => ({ title: "Thank you", text: "You have finished the study." + (pview.completion_code ? "" : " You can close this page.") }),
+  declined: () => ({ title: "Thank you", text: "You chose not to take part. Nothing else is recorded; you can close this page." }),
+};
+
+async function advance(stage, body) {
+  pview = await api("POST", "/api/participant/" + stage, body);
+  await enterPart();
+}
+
+function renderStage() {
+  const stage = STAGES[pview.stage]();
+  $("stage").hidden = false;
+  document.querySelectorAll(".play").forEach((section) => { section.hidden = true; });
+  $("episode-label").textContent = config.study.name.replace(/[-_]/g, " ");
+  $("stage-title").textContent = stage.title;
+  $("stage-text").replaceChildren(...paragraphs(stage.text));
+  $("stage-actions").replaceChildren(...(stage.buttons || []));
+  $("stage-actions").querySelectorAll("button").forEach((b) => { b.disabled = busy; });
+  $("questionnaire").hidden = !stage.form;
+  if (stage.form && !$("questionnaire").childElementCount) buildQuestionnaire();
+  $("completion").hidden = !(pview.stage === "done" && pview.completion_code);
+  $("completion-code").textContent = pview.completion_code || "";
+}
+
+function buildQuestionnaire() {
+  const form = $("questionnaire");
+  config.study.questionnaire.forEach((item) => {
+    const set = document.createElement("fieldset");
+    const legend = document.createElement("legend");
+    legend.textContent = item.text;
+    set.appendChild(legend);
+    if (item.kind === "likert") {
+      const scale = document.createElement("div");
+      scale.className = "scale";
+      const low = document.createElement("span");
+      low.className = "ends";
+      low.textContent = item.low;
+      scale.appendChild(low);
+      for (let k = 1; k <= item.points; k++) {
+        const label = document.createElement("label");
+        const input = document.createElement("input");
+        input.type = "radio";
+        input.name = item.id;
+        input.value = String(k);
+        label.append(input, document.createTextNode(String(k)));
+        scale.appendChild(label);
+      }
+      const high = document.createElement("span");
+      high.className = "ends";
+      high.textContent = item.high;
+      scale.appendChild(high);
+      set.appendChild(scale);
+    } else {
+      const area = document.createElement("textarea");
+      area.name = item.id;
+      area.maxLength = 2000;
+      area.setAttribute("aria-label", item.text);
+      set.appendChild(area);
+    }
+    form.appendChild(set);
+  });
+  const submit = document.createElement("button");
+  submit.type = "submit";
+  submit.textContent = "Submit";
+  form.appendChild(submit);
+  form.addEventListener("submit", (event) => {
+    event.preventDefault();
+    guarded(async () => {
+      const answers = {};
+      config.study.questionnaire.forEach((item) => {
+        if (item.kind === "likert") {
+          const checked = form.querySelector('input[name="' + item.id + '"]:checked');
+          if (checked) answers[item.id] = Number(checked.value);
+        } else {
+          const text = form.querySelector('textarea[name="' + item.id + '"]').value.trim();
+          if (text) answers[item.id] = text;
+        }
+      });
+      const missing = config.study.questionnaire.filter((item) => item.kind === "likert" && !(item.id in answers));
+      if (missing.length) throw new Error("Please answer: " + missing.map((item) => item.text).join(" / "));
+      pview = await api("POST", "/api/participant/questionnaire", { answers });
+    });
+  });
+}
+
 function render() {
+  if (flow && pview.stage !== "part" && !partEnded) return renderStage();
+  if (flow) {
+    $("stage").hidden = true;
+    document.querySelectorAll(".play").forEach((section) => { section.hidden = false; });
+  }
   const pending = view.pending;
-  $("episode-label").textContent = view.in_episode
-    ? "Episode " + (view.episodes + 1) + " \u00b7 " + view.placed.length + " of " + view.rack.length + " placed"
-    : "Episode " + view.episodes + " finished";
+  const part = flow && !partEnded ? partName() : "";
+  const of = flow && !partEnded && pview.parts[pview.part].episodes ? " of " + pview.parts[pview.part].episodes : "";
+  $("episode-label").textContent = (part ? part + " \u00b7 " : "") + (view.in_episode
+    ? "Episode " + (view.episodes + 1) + of + " \u00b7 " + view.placed.length + " of " + view.rack.length + " placed"
+    : "Episode " + view.episodes + of + " finished");
   renderRack();
   renderSurface(pending);
   $("accept").disabled = !pending || busy;
   $("rack-hint").textContent = !view.in_episode
-    ? "Episode " + view.episodes + " is done. Press \u201cNext episode\u201d to start the next one."
+    ? "Episode " + view.episodes + " is done. Press \u201c" + nextText() + "\u201d to go on."
     : pending
       ? "Place the " + label(config.objects[pending.object]) + " first."
       : "Click the object you pick up next (or press its number).";
@@ -79,6 +240,7 @@ function render() {
   $("summary").hidden = view.accuracy.length === 0;
   $("summary-title").textContent = finished ? "Episode " + view.episodes + " finished" : "Your episodes so far";
   $("next").hidden = !finished;
+  $("next").textContent = nextText();
   if (view.accuracy.length) {
     const last = view.accuracy[view.accuracy.length - 1];
     $("summary-text").textContent =
@@ -177,6 +339,11 @@ function drawChart(accuracy) {
   });
 }
 
+function nextText() {
+  if (!partEnded) return "Next episode";
+  return pview.stage === "part" ? "Go on to the next part" : "Go on";
+}
+
 async function guarded(action) {
   if (busy) return;
   busy = true;
@@ -244,12 +411,26 @@ function place(location) {
   return guarded(async () => {
     const step = await api("POST", "/api/session/correct", { location });
     selected = null;
-    view = await api("GET", "/api/session");
+    const part = flow ? pview.part : null;
+    if (flow && step.episode_done) {
+      pview = await api("GET", "/api/participant");
+      partEnded = pview.stage !== "part" || pview.part !== part; // this session's view stays for the summary
+    }
+    if (!partEnded) view = await api("GET", "/api/session");
+    else view = { ...view, in_episode: false, episodes: step.episodes, pending: null, accuracy: view.accuracy.concat([step.accuracy]),
+      placed: view.placed.concat([{ object: step.object, proposal: step.proposal, location: step.location }]),
+      occupancy: view.occupancy.map((c, l) => (l === step.location ? step.object + 1 : c)) };
     if (step.episode_done) $("next").focus();
   });
 }
 
 $("accept").addEventListener("click", () => { if (view.pending) place(view.pending.location); });
 document.addEventListener("keydown", onKey);
-$("next").addEventListener("click", () => guarded(async () => { view = await api("POST", "/api/session/episodes", {}); }));
+$("next").addEventListener("click", () => guarded(async () => {
+  if (partEnded) {
+    partEnded = false;
+    return enterPart();
+  }
+  view = await api("POST", "/api/session/episodes", {});
+}));
 start().catch((error) => { $("status").textContent = "Could not start: " + error.message; });

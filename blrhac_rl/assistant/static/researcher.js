@@ -20,12 +20,15 @@ async function load() {
   const response = await fetch("/api/researcher/sessions");
   const data = await response.json();
   if (!response.ok) throw new Error(data.error.message);
-  document.getElementById("summary").textContent =
-    data.sessions.length + " sessions \u00b7 preset " + data.preset + " \u00b7 method " + data.method;
+  document.getElementById("summary").textContent = data.sessions.length + " sessions \u00b7 preset " + data.preset +
+    (data.study ? " \u00b7 study " + data.study + " \u00b7 conditions " + data.conditions.map((c) => c.name + " (" + c.method + ")").join(", ")
+      : " \u00b7 method " + data.method);
+  if (data.study) await loadParticipants();
   const body = document.getElementById("sessions");
   data.sessions.forEach((s) => {
     const row = document.createElement("tr");
-    const cells = [s.id, s.participant || "", new Date(s.created * 1000).toLocaleString(), s.episodes, s.steps];
+    const cells = [s.id, s.participant || "", (s.condition || "") + (s.practice ? " (practice)" : ""),
+      new Date(s.created * 1000).toLocaleString(), s.episodes, s.steps];
     cells.forEach((text) => { const td = document.createElement("td"); td.textContent = text; row.appendChild(td); });
     const curve = document.createElement("td");
     curve.appendChild(sparkline(s.accuracy));
@@ -44,6 +47,50 @@ async function load() {
   });
 }
 
+async function loadParticipants() {
+  const response = await fetch("/api/researcher/participants");
+  const data = await response.json();
+  if (!response.ok) throw new Error(data.error.message);
+  document.getElementById("study").hidden = false;
+  const done = data.participants.filter((p) => p.stage === "done").length;
+  document.getElementById("study-summary").textContent = data.participants.length + " participants, " + done + " finished";
+  const body = document.getElementById("participants");
+  body.replaceChildren();
+  data.participants.forEach((p) => {
+    const row = document.createElement("tr");
+    const played = p.sessions.map((s) => (s.practice ? "practice " : s.condition + " ") + s.accuracy.length).join(", ");
+    const answers = p.answers ? Object.entries(p.answers).map(([k, v]) => k + ": " + v).join("; ") : "";
+    [p.participant || p.id, p.conditions.join(" \u2192 "), p.stage, played, answers].forEach((text) => {
+      const td = document.createElement("td");
+      td.textContent = text;
+      row.appendChild(td);
+    });
+    const remove = document.createElement("td");
+    const button = document.createElement("button");
+    button.type = "button";
+    button.className = "withdraw";
+    button.textContent = "Withdraw";
+    button.setAttribute("aria-label", "Withdraw participant " + (p.participant || p.id) + ": delete all their data");
+    button.addEventListener("click", () => withdrawParticipant(p));
+    remove.appendChild(button);
+    row.appendChild(remove);
+    body.appendChild(row);
+  });
+}
+
+async function withdrawParticipant(p) {
+  const who = "participant " + (p.participant || p.id);
+  if (!confirm("Delete every record of " + who + "? This cannot be undone.")) return;
+  const response = await fetch("/api/researcher/participants/" + encodeURIComponent(p.id), { method: "DELETE" });
+  if (!response.ok && response.status !== 404) {
+    document.getElementById("study-summary").textContent = "Could not withdraw " + who + " (" + response.status + ")";
+    return;
+  }
+  document.getElementById("sessions").replaceChildren();
+  document.getElementById("accuracy").src = "/api/researcher/accuracy.png?" + Date.now();
+  await load();
+}
+
 async function withdraw(session) {
   const who = session.participant ? "participant " + session.participant : "session " + session.id;
   if (!confirm("Delete every record of " + who + "? This cannot be undone.")) return;
@@ -53,7 +100,7 @@ async function withdraw(session) {
     return;
   }
   document.getElementById("sessions").replaceChildren();
-  document.getElementById("accuracy").src = "/api/researcher/accuracy.png?" + Date.now();  // without them
+  document.getElementById("accuracy").src = "/api/researcher/accuracy.png?" + Date.now(); // without them
   await load();
 }
 
