@@ -4,6 +4,7 @@
     BLRHAC_PASSWORD=... python recipes/serve.py env=kitchen checkpoint=PATH/best.pt  # + /researcher and the CSV
     python recipes/serve.py env=kitchen checkpoint=PATH/best.pt password_file=PATH  # the same, the password from a file
     python recipes/serve.py env=kitchen method=linear                                # no checkpoint needed
+    python recipes/serve.py study=studies/kitchen-pilot.yaml db=kitchen-pilot.sqlite  # a study: its conditions, flow, texts
 
 Binds 127.0.0.1 unless ``host=`` says otherwise. Needs the serve extra: ``pip install -e ".[serve]"``.
 SIGTERM and SIGINT both stop it cleanly: the answered requests finish, the database is closed (its WAL folded
@@ -27,8 +28,10 @@ register_configs()
 @recipe
 def main(config: ServeRecipe) -> None:
     app = make_app(config)
-    sessions = len(app.state.recorder)
-    print(f"serving {config.preset.name} ({config.method}, {sessions} recorded sessions in {config.db}) on "
+    recorder, study = app.state.recorder, config.served_study
+    served = (f"study {study.name!r}: {', '.join(c.name for c in study.conditions)}, {len(recorder.participants)} "
+              f"participants" if study.flow else f"{config.method}, {len(recorder.rows)} recorded sessions")
+    print(f"serving {config.preset.name} ({served} in {config.db}) on "
           f"http://{config.host}:{config.port}/" + (" (researcher page at /researcher)" if config.researcher else ""),
           flush=True)
     # uvicorn shuts down gracefully on SIGTERM, then raises it again: as an exit, not a kill, so the lock is released

@@ -33,6 +33,7 @@ import yaml
 
 from ..errors import ConfigError
 from ..presets import Preset, load_preset
+from .session import SESSION_METHODS, check_checkpoint
 
 #: how conditions are given to participants
 ASSIGNMENTS = ("between", "within")
@@ -171,8 +172,6 @@ def _int(raw: Mapping, key: str, where: str, default: int, low: int) -> int:
 
 
 def _condition(raw: Any, k: int, base: Path, where: str) -> Condition:
-    from .session import SESSION_METHODS, check_checkpoint  # the methods a session runs
-
     at = f"{where}: conditions[{k}]"
     if not isinstance(raw, Mapping):
         raise StudyError(f"{at}: expected a mapping with name and method, got {raw!r}")
