@@ -1,8 +1,9 @@
 """The benchmarks package and its recipe: config checks, each section's formatter, the JSON the recipe writes.
 
-Only the env section is cheap enough to run for real here (a fraction of a second at tiny settings); every other
-section starts recipes in fresh processes or times thousands of calls (tens of seconds to hours), so its
-formatter is fed a dict of exactly the keys its ``run()`` returns, built by hand below.
+Only the env section (a fraction of a second at tiny settings) and the study section (4 participants against a
+real server, a few seconds) are cheap enough to run for real here; every other section starts recipes in fresh
+processes or times thousands of calls (tens of seconds to hours), so its formatter is fed a dict of exactly the
+keys its ``run()`` returns, built by hand below.
 """
 
 import importlib.util
@@ -71,7 +72,8 @@ def test_sections_load_lazily():
 
 def test_every_section_has_run_and_format():
     assert SECTIONS.names() == [
-        "env", "training", "adaptation", "zero_shot_wall", "scale", "assistant", "load", "main_job", "protocol_cost",
+        "env", "training", "adaptation", "zero_shot_wall", "scale", "assistant", "study", "load", "main_job",
+        "protocol_cost",
     ]
     for name in SECTIONS:
         if missing_extra(name):
@@ -90,6 +92,8 @@ def test_every_section_has_run_and_format():
     ({"training_steps": 0}, "training_steps: "),
     ({"training_backbones": ["resnet"]}, "training_backbones: unknown backbone 'resnet'"),
     ({"load_competitors": -1}, "load_competitors: "),
+    ({"study_participants": 0}, "study_participants: "),
+    ({"study_rate": 0}, "study_rate: "),
 ])
 def test_config_names_the_bad_field(overrides, match):
     with pytest.raises(ConfigError, match=match):
@@ -107,6 +111,37 @@ def test_env_format_reads_what_run_returns():
     assert text.splitlines()[0].startswith("env steps/s") and all(f"  {p}" in text for p in ("small", "medium", "large"))
     paper = {"wall_s": 12.0, "peak_rss_mib": 900.0, "transitions": 25_000_000, "disk_mib": 800.0}
     assert "paper-scale large to disk: 25,000,000 transitions" in module.format({**result, "paper_generation_large": paper})
+
+
+STUDY_KEYS = {f"study/{key}" for key in (
+    "participants", "requests", "step_requests", "offered_requests_per_s", "achieved_requests_per_s",
+    "overall_requests_per_s", "round_trip_ms_p50", "round_trip_ms_p99", "step_round_trip_ms_p50",
+    "step_round_trip_ms_p99", "round_trip_ms_by_kind", "5xx", "4xx", "transport_errors", "unexpected_answers", "errors",
+    "late_requests", "late_ms_p99", "acknowledged_corrections", "durable_steps", "db_corrections", "every_step_durable",
+    "participants_done", "participants_done_durable", "server_errors", "wall_s", "server_rss_mib",
+    "server_cpu_ms_per_request", "met", "target_round_trip_ms_p99")}
+
+
+def test_study_runs_the_whole_flow_against_a_real_server():
+    """The section for real at a small size: 4 simulated participants through consent, instructions, the practice,
+    both conditions and the questionnaire against a real serve.py process; nothing refused, nothing lost."""
+    if missing_extra("study"):
+        pytest.skip(f"study needs the {EXTRAS['study'][0]} extra")
+    module = section("study")
+    result = module.run(BenchmarkConfig(sections=["study"], study_participants=4, study_rate=200.0))
+    assert STUDY_KEYS <= set(result), sorted(STUDY_KEYS - set(result))
+    assert result["study/5xx"] == result["study/transport_errors"] == result["study/4xx"] == 0, result["study/errors"]
+    assert result["study/unexpected_answers"] == 0 and result["study/errors"] == result["study/server_errors"] == []
+    # per participant: create, consent, instructions, 4 views, 5 episodes (1 practice + 2 x 2) of 8 objects: 9 steps each
+    assert result["study/requests"] == 4 * (3 + 4 + 5 + 5 * 9 + 1) and result["study/step_requests"] == 4 * 5 * 9
+    assert result["study/durable_steps"] == result["study/acknowledged_corrections"] == result["study/db_corrections"] == 4 * 5 * 8
+    assert result["study/participants_done"] == result["study/participants_done_durable"] == 4
+    assert result["study/met"]["no_5xx"] and result["study/met"]["every_step_durable"]
+    assert 0 < result["study/round_trip_ms_p50"] <= result["study/round_trip_ms_p99"]
+    assert set(result["study/round_trip_ms_by_kind"]) == {"participants", "consent", "instructions", "participant",
+                                                          "episodes", "step", "questionnaire"}
+    text = module.format(result)
+    assert text.startswith("study flow (4 simulated participants") and "160 of 160 acknowledged corrections" in text
 
 
 LATENCY = {"median_us": 120.0, "p99_us": 340.0}

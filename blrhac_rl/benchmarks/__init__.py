@@ -15,11 +15,12 @@ from ..registry import Registry
 
 #: section name -> the module that measures and formats it (imported by :func:`section`)
 SECTIONS: Registry[str] = Registry("section")
-for _name in ("env", "training", "adaptation", "zero_shot_wall", "scale", "assistant", "load", "main_job", "protocol_cost"):
+for _name in ("env", "training", "adaptation", "zero_shot_wall", "scale", "assistant", "study", "load", "main_job",
+              "protocol_cost"):
     SECTIONS.register(_name, f"{__name__}.{_name}")
 
 #: sections that need an optional extra: name -> (the extra, the modules it installs)
-EXTRAS = {"assistant": ("serve", ("fastapi", "uvicorn", "httpx", "h11"))}
+EXTRAS = {name: ("serve", ("fastapi", "uvicorn", "httpx", "h11")) for name in ("assistant", "study")}
 
 
 def section(name: str) -> ModuleType:

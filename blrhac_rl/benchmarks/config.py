@@ -26,6 +26,8 @@ class BenchmarkConfig:
     scale_steps: int = 4  #: scale: training steps per run
     training_steps: int = 100  #: training: optimiser steps of each recipe run (and of its bare loop)
     training_backbones: list[str] = field(default_factory=BACKBONES.names)  #: training: backbones timed (head prior)
+    study_participants: int = 200  #: study: simulated participants going through the whole study flow at once
+    study_rate: float = 100.0  #: study: requests/s they offer in all (seeded exponential think times)
     load_competitors: int = 2  #: load: CPU-bound busy processes beside the loaded run
     runs_dir: str = ""  #: main_job, protocol_cost: keep their reproductions (report, tables) in new folders under this one; empty = temp folders, removed
 
@@ -64,6 +66,8 @@ class BenchmarkConfig:
             raise ConfigError(f"training_backbones: expected at least one of {BACKBONES.names()}")
         for name in self.training_backbones:
             BACKBONES.check(name, "training_backbones")
+        checks.positive_int(self.study_participants, "study_participants")
+        checks.number(self.study_rate, "study_rate", low=0, strict=True)
         checks.integer(self.load_competitors, "load_competitors", low=0)
         if self.runs_dir:
             taken = [name for name in ("main_job", "protocol_ours", "protocol_both") if (Path(self.runs_dir) / name).exists()]
