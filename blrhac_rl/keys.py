@@ -24,3 +24,4 @@ VALID = "valid"  #: False on left padding inside ``history``
 THETA_HAT = "theta_hat"  #: a model's or agent's estimate of theta, shape (B, O, L)
 LOGITS = "logits"  #: location logits, occupied locations at -inf, shape (B, L)
 FEATURES = "features"  #: backbone output features, shape (B, D)
+CONFIDENCE = "confidence"  #: the agent's probability that its action is the person's choice, shape (B,)

@@ -53,6 +53,7 @@ class Agent:
         self.policy = BilinearPolicy(generator=self.generator)
         self.decisions = 0  #: act calls so far (each serves all B people)
         self.psi_calls = 0  #: act calls that ran a network (psi or the agent's own model); compute accounting reads it
+        self.record_confidence = False  #: act also writes ``confidence`` (what asking reads; the protocol sets it)
 
     # ------------------------------------------------------------------ people
     def begin(self) -> None:
@@ -97,7 +98,18 @@ class Agent:
         if theta.shape != shape:
             raise RuntimeError(f"{type(self).__name__}.estimate: expected shape {shape}, got {tuple(theta.shape)}")
         tensordict.set(keys.THETA_HAT, theta)
-        return self.policy(tensordict)
+        tensordict = self.policy(tensordict)
+        if self.record_confidence:
+            with torch.no_grad():
+                tensordict.set(keys.CONFIDENCE, self.confidence(tensordict))
+        return tensordict
+
+    def confidence(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The probability (B,) that the action just chosen is where the person wants the object. Without a
+        posterior: the softmax of theta_hat's row over the vacant locations (``logits``), a heuristic; agents
+        with one override it with their predictive probability."""
+        probs = tensordict.get(keys.LOGITS).softmax(-1)
+        return probs.gather(-1, tensordict.get(keys.ACTION).unsqueeze(-1)).squeeze(-1)
 
     # ------------------------------------------------------------------ learning
     def learn(self, tensordict: TensorDictBase) -> TensorDict:

@@ -34,6 +34,7 @@ from ..objectives.online import UPDATE_RULES
 from ..presets import Preset
 from ..registry import Registry
 from .base import Agent
+from .bayes import BayesAgent
 from .blrhac import SCHEDULES, WARM_START_INITS, BLRHACAgent
 from .linear import LinearAgent
 from .online_transformer import FINETUNES, OnlineTransformerAgent
@@ -43,6 +44,8 @@ from .online_transformer import FINETUNES, OnlineTransformerAgent
 OT_LR_SWEEP = (1e-2, 1e-3, 1e-4, 1e-5)
 #: the paper's sweep of the online rule's learning rate alpha (Linear and BLR-HAC)
 ALPHA_SWEEP = (1.0, 5.0, 10.0)
+#: the prior precisions the posterior methods (blrhac_bayes, blrhac_thompson) choose from on the eval split
+PRECISION_SWEEP = (0.03, 0.1, 0.3, 1.0, 3.0)
 
 
 @dataclass
@@ -58,6 +61,7 @@ class AgentParams:
     sgd_steps: int = 5  #: Online Transformer SGD steps after every episode (authors: 5)
     ot_batch: int = 0  #: Online Transformer decisions per SGD step: 0 = all of the last K (the authors); >0 a random minibatch
     ot_finetune: str = "every_episode"  #: Online Transformer fine-tunes after every_episode or after each person's first_episode only (the authors' switching evaluator)
+    bayes_precision: float | None = None  #: prior precision of blrhac_bayes / blrhac_thompson's posterior; None = chosen from PRECISION_SWEEP on the eval split
 
     def __post_init__(self):
         UPDATE_RULES.check(self.update, "adapt.update")
@@ -69,6 +73,8 @@ class AgentParams:
         checks.positive_int(self.sgd_steps, "adapt.sgd_steps")
         checks.integer(self.ot_batch, "adapt.ot_batch", low=0)
         checks.choice(self.ot_finetune, "adapt.ot_finetune", FINETUNES)
+        if self.bayes_precision is not None:
+            checks.number(self.bayes_precision, "adapt.bayes_precision", low=0, strict=True)
 
     @property
     def psi_lr(self) -> float:
@@ -136,6 +142,12 @@ def _blrhac(preset, batch_size, model, params, seed, device, schedule=None):
     )
 
 
+def _bayes(preset, batch_size, model, params, seed, device, thompson=False):
+    if params.bayes_precision is None:
+        raise ValueError("adapt.bayes_precision: not chosen yet; the adaptation study fits it on the eval split")
+    return BayesAgent(model, batch_size, prior_precision=params.bayes_precision, thompson=thompson, seed=seed, device=device)
+
+
 def _online_transformer(preset, batch_size, model, params, seed, device):
     return OnlineTransformerAgent(
         model, batch_size, lr=params.psi_lr, sgd_steps=params.sgd_steps, batch_windows=params.ot_batch, seed=seed,
@@ -179,6 +191,18 @@ METHODS.register(
         BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC (ψ every step)", "tab:purple", {"schedule": "every_step"},
         group="extension", reads=BLRHAC_READS,
     ),
+)
+
+
+BAYES_READS = ("bayes_precision",)
+METHODS.register(
+    "blrhac_bayes",
+    Method(BayesAgent, _bayes, TRANSFORMER_PRIOR, "BLR-HAC (Bayes)", "tab:green", group="extension", reads=BAYES_READS),
+)
+METHODS.register(
+    "blrhac_thompson",
+    Method(BayesAgent, _bayes, TRANSFORMER_PRIOR, "BLR-HAC (Thompson)", "tab:cyan", {"thompson": True}, group="extension",
+           reads=BAYES_READS),
 )
 
 

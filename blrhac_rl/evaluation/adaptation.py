@@ -117,6 +117,8 @@ class ProtocolResult:
     accuracy_choice: torch.Tensor
     partners: torch.Tensor | None  #: nonstationary: whose preference each person (each switch, for blocks) takes after it
     same_mode_share: float  #: share of partners of the person's own mode (nan when stationary)
+    confidence: torch.Tensor | None = None  #: with ``record``: each decision's confidence (P, warmup + episodes, N)
+    correct: torch.Tensor | None = None  #: with ``record``: whether each decision's placement was right (P, E, N)
 
 
 def random_derangement(num_people: int, seed: int) -> torch.Tensor:
@@ -171,10 +173,12 @@ def run_protocol(
     device: str | torch.device = "cpu",
     num_people: int | None = None,
     on_step: Callable | None = None,
+    record: bool = False,
 ) -> ProtocolResult:
     """Both accuracies (P, warmup + episodes) of ``agent`` with every person of ``split``, episode by episode;
-    ``on_step(episode, t, td)`` sees every stepped tensordict (the decisions, for an oracle to replay)."""
-    return run_protocols(agent, population, split, [protocol], seed, device, num_people, on_step)[0]
+    ``on_step(episode, t, td)`` sees every stepped tensordict (the decisions, for an oracle to replay);
+    ``record`` keeps every decision's confidence and correctness (what asking is calibrated and scored on)."""
+    return run_protocols(agent, population, split, [protocol], seed, device, num_people, on_step, record)[0]
 
 
 def shared_episodes(protocols: Sequence[Protocol]) -> int:
@@ -196,12 +200,17 @@ class _Run:
     accuracy: torch.Tensor
     choice: torch.Tensor
     choices: torch.Tensor
+    confidence: torch.Tensor | None = None  #: (P, episodes, N) when recording (the agent writes ``confidence``)
+    correct: torch.Tensor | None = None
 
     def play(self, episode: int, theta: torch.Tensor, on_step: Callable | None = None) -> None:
         def count_choices(t, td):
             real = td.get(keys.ACTION_MASK).sum(-1).cpu() >= 2  # the decision had at least two vacant locations
             self.choices[:, episode] += real.double()
             self.choice[:, episode] += (td.get(("next", keys.REWARD)).squeeze(-1).cpu() * real).double()
+            if self.confidence is not None:
+                self.confidence[:, episode, t] = td.get(keys.CONFIDENCE).cpu().double()
+                self.correct[:, episode, t] = td.get(("next", keys.REWARD)).squeeze(-1).cpu() > 0
             if on_step is not None:
                 on_step(episode, t, td)
 
@@ -225,6 +234,7 @@ def run_protocols(
     device: str | torch.device = "cpu",
     num_people: int | None = None,
     on_step: Callable | None = None,
+    record: bool = False,
 ) -> list[ProtocolResult]:
     """:func:`run_protocol` of each of ``protocols`` (one result each, in order), as if each had its own fresh
     ``agent`` (``agent`` plays the last one): the episodes they play alike (:func:`shared_episodes`: the
@@ -245,6 +255,8 @@ def run_protocols(
     )
     theta = people.theta[:p].to(env.device)
     if blocked:
+        if record:
+            raise ValueError("record: asking is scored under our protocol, not the authors' blocks")
         return [_run_blocks(agent, env, theta, people.mode_id[:p], blocked[0], seed, on_step)]
     partners = {}
     for protocol in protocols:
@@ -253,7 +265,11 @@ def run_protocols(
     total = max(protocol.total_episodes for protocol in protocols)
     counts = [torch.zeros((p, total), dtype=torch.float64) for _ in range(3)]
     agent.begin()
+    agent.record_confidence = record
     run = _Run(agent, env, *counts)
+    if record:
+        run.confidence = torch.zeros((p, total, env.preset.horizon), dtype=torch.float64)
+        run.correct = torch.zeros((p, total, env.preset.horizon), dtype=torch.bool)
     shared = shared_episodes(protocols)
     for episode in range(shared):
         run.play(episode, theta, on_step)
@@ -269,7 +285,10 @@ def run_protocols(
             branch.play(episode, theta if episode < protocol.warmup_episodes + protocol.switch_after else after, on_step)
         accuracy = branch.accuracy[:, : protocol.total_episodes] / env.preset.horizon
         choice = branch.choice[:, : protocol.total_episodes] / branch.choices[:, : protocol.total_episodes].clamp_min(1)
-        results.append(ProtocolResult(accuracy, choice, partners.get(protocol.switch) if protocol.setting == "nonstationary" else None, share))
+        results.append(ProtocolResult(
+            accuracy, choice, partners.get(protocol.switch) if protocol.setting == "nonstationary" else None, share,
+            *(None if x is None else x[:, : protocol.total_episodes] for x in (branch.confidence, branch.correct)),
+        ))
     return results
 
 

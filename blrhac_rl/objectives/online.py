@@ -163,11 +163,44 @@ class LogisticLoss(OnlineLoss):
         return grad
 
 
+class LaplaceLoss(LogisticLoss):
+    """The softmax likelihood of :class:`LogisticLoss` for a Gaussian posterior over each row theta[a_h]: a
+    diagonal online Laplace (assumed-density) update. With posterior precision P (B, O, L), a correction moves
+    row a_h by one Newton step under the updated precision,
+
+        P[a_h] <- P[a_h] + h,    mean[a_h] <- mean[a_h] - g / P[a_h],
+
+    with g the loss's gradient (:meth:`row_gradient`) and h the diagonal of its Hessian (:meth:`row_curvature`:
+    p (1 - p) on the vacant locations, 0 elsewhere). Diagonal, not L x L: the state stays O x L per person like
+    BLR-HAC's, a correction costs O(V) (a full row covariance would cost O(L^2) per correction and O(O L^2) of
+    memory per person), and the softmax Hessian's off-diagonal terms -p_i p_j are small next to its diagonal
+    when one location dominates, which is when asking is decided. The agent (:class:`~blrhac_rl.agents.bayes.BayesAgent`)
+    applies the step; as a rule alone, ``sgd_step`` with this loss is the logistic rule.
+    """
+
+    @staticmethod
+    def analytic_flops(num_vacant: int) -> int:
+        """The logistic rule's 6 V, then 2 V for h = p (1 - p), V to add it to the precision and V to divide the
+        gradient by it (the learning rate is 1: no multiply)."""
+        return 9 * num_vacant
+
+    def row_curvature(self, theta, obj, mask) -> torch.Tensor:
+        """The diagonal of the loss's Hessian in row a_h (B, L): p (1 - p) on the vacant locations, 0 elsewhere
+        (whatever the correction: the softmax's curvature does not depend on the label). Tests check it against
+        autograd's Hessian."""
+        rows = torch.arange(theta.shape[0], device=theta.device)
+        logits = theta[rows, obj].masked_fill(~mask, -torch.inf)
+        probs = (logits - logits.amax(dim=-1, keepdim=True)).exp()
+        probs = probs / probs.sum(dim=-1, keepdim=True)
+        return probs * (1.0 - probs)
+
+
 #: Online update rules by name. A new rule is one :class:`OnlineLoss` subclass with ``per_element`` (the loss,
 #: for autograd) and ``row_gradient`` (its closed form, what agents apply) plus its entry here.
 UPDATE_RULES: Registry[type[OnlineLoss]] = Registry("update rule")
 UPDATE_RULES.register("perceptron", PerceptronLoss)
 UPDATE_RULES.register("logistic", LogisticLoss)
+UPDATE_RULES.register("laplace", LaplaceLoss)
 
 
 def make_online_loss(name: str) -> OnlineLoss:

@@ -4,7 +4,14 @@ accounting of each method (``compute.csv``).
 The Online Transformer's learning rate (and the SGD learning rate of BLR-HAC's ``authors`` warm start) is, unless
 ``adapt.ot_lr`` is set, chosen per env from the paper's sweep (1e-2 .. 1e-5) on the **eval** split: each
 candidate runs the stationary protocol with ``adapt.sweep_people`` eval people, the one with the highest mean
-accuracy over the scored episodes is kept (``ot_lr_sweep.csv``). The test splits never inform the choice.
+accuracy over the scored episodes is kept (``ot_lr_sweep.csv``). The test splits never inform the choice. The
+posterior methods' prior precision (``adapt.bayes_precision``) is chosen the same way from ``PRECISION_SWEEP``
+(``precision_sweep.csv``).
+
+With ``adapt.ask_epsilon``, every decision's confidence is recorded, each method of our protocol also plays the
+eval split once more (``adapt.sweep_people`` people, stationary) to calibrate its asking threshold for each
+epsilon (:mod:`~blrhac_rl.evaluation.asking`), and ``asking.csv`` / ``asking_summary.csv`` score asking on the
+test splits, beside the same runs without it.
 """
 
 from __future__ import annotations
@@ -14,10 +21,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..agents.methods import METHODS, OT_LR_SWEEP, AgentParams, checkpoint_key, make_agent
+from ..agents.methods import METHODS, OT_LR_SWEEP, PRECISION_SWEEP, AgentParams, checkpoint_key, make_agent
 from ..evaluation.adaptation import (
     ADAPTATION_COLUMNS, SUMMARY_COLUMNS, ProtocolResult, adaptation_rows, block_batch, run_protocols, switch_summary,
 )
+from ..evaluation.asking import ASKING_COLUMNS, ASKING_SUMMARY_COLUMNS, asking_rows, asking_summary, calibrate
 from ..modules.model import ModelConfig
 from ..parallel import JobPool, intra_op_threads
 from ..population import Population, make_population
@@ -35,6 +43,7 @@ from .protocols import PROTOCOLS
 from .table1 import pretrain_all, pretrain_config
 
 SWEEP_COLUMNS = ("env", "ot_lr", "accuracy", "people", "episodes", "chosen")
+PRECISION_COLUMNS = ("env", "bayes_precision", "accuracy", "people", "episodes", "chosen")
 
 
 def pretrain_needed(cfg: AdaptConfig, preset) -> dict[str, Path]:
@@ -42,6 +51,12 @@ def pretrain_needed(cfg: AdaptConfig, preset) -> dict[str, Path]:
     needed = sorted({METHODS[m].checkpoint for m in cfg.adapt.methods} - {None})
     pretrain_all(cfg, [pretrain_config(cfg, preset, backbone, head) for backbone, head in needed])
     return {checkpoint_key(b, h): layout.best_checkpoint(layout.store(cfg), preset.name, b, h) for b, h in needed}
+
+
+def needs_precision(params, methods=None) -> bool:
+    """Whether a method of the study (or of ``methods``) has a posterior whose prior precision is not set."""
+    methods = params.methods if methods is None else methods
+    return params.bayes_precision is None and any("bayes_precision" in METHODS[m].reads for m in methods)
 
 
 def needs_psi_lr(params, methods=None) -> bool:
@@ -72,6 +87,7 @@ class ProtocolJob:
     agent_seed: int
     device: str
     people: int
+    record: bool = False  #: keep every decision's confidence and correctness (asking; not under the authors' blocks)
 
 
 def play(job: ProtocolJob) -> tuple[list[ProtocolResult], float]:
@@ -87,7 +103,7 @@ def play(job: ProtocolJob) -> tuple[list[ProtocolResult], float]:
             checkpoints=job.checkpoints, model_config=job.model, seed=job.agent_seed, device=job.device,
         )
         outcome = run_protocols(agent, job.population, job.split, [protocols[i] for i in group], seed=job.seed,
-                                device=job.device, num_people=job.people)
+                                device=job.device, num_people=job.people, record=job.record and not protocols[group[0]].block)
         for i, result in zip(group, outcome):
             results[i] = result
     return results, time.perf_counter() - start
@@ -112,17 +128,38 @@ def sweep_jobs(cfg: AdaptConfig, preset, population, checkpoints) -> list[Protoc
     ]
 
 
-def sweep_rows(preset, jobs: list[ProtocolJob], results: list[list[ProtocolResult]]) -> tuple[float, list[dict]]:
-    """The chosen lr and the sweep's rows: mean accuracy over the scored episodes per lr."""
+def precision_jobs(cfg: AdaptConfig, preset, population, checkpoints) -> list[ProtocolJob]:
+    """The prior precision's sweep on the eval split: one stationary blrhac_bayes job per value."""
+    seed = derive_seed(cfg.seed, "precision_sweep")
+    return [
+        ProtocolJob("blrhac_bayes", preset, population, SWEEP_SPLIT, ["stationary"],
+                    dataclasses.replace(cfg.adapt, bayes_precision=value), checkpoints, cfg.model, seed,
+                    derive_seed(seed, "agent"), str(cfg.torch_device), min(cfg.adapt.sweep_people, len(population[SWEEP_SPLIT])))
+        for value in PRECISION_SWEEP
+    ]
+
+
+def calibration_jobs(cfg: AdaptConfig, preset, population, checkpoints, params) -> list[ProtocolJob]:
+    """asking's calibration: every method of our protocol, stationary, on the eval split, recorded."""
+    seed = derive_seed(cfg.seed, "ask_calibration")
+    people = min(cfg.adapt.sweep_people, len(population[SWEEP_SPLIT]))
+    return [ProtocolJob(method, preset, population, SWEEP_SPLIT, ["stationary"], params, checkpoints, cfg.model, seed,
+                        derive_seed(seed, "agent", method), str(cfg.torch_device), people, record=True)
+            for method in protocol_methods(cfg, "ours")]
+
+
+def sweep_rows(preset, jobs: list[ProtocolJob], results: list[list[ProtocolResult]], field: str = "ot_lr") -> tuple[float, list[dict]]:
+    """The chosen value of ``field`` (the lr, or the prior precision) and the sweep's rows: mean accuracy over
+    the scored episodes per value."""
     rows = []
     for job, ((result,), _) in zip(jobs, results):
         protocol = job.params.protocol("stationary")
         scored = result.accuracy[:, protocol.warmup_episodes:]
-        rows.append({"env": preset.name, "ot_lr": job.params.ot_lr, "accuracy": float(scored.mean()),
+        rows.append({"env": preset.name, field: getattr(job.params, field), "accuracy": float(scored.mean()),
                      "people": job.people, "episodes": protocol.episodes, "chosen": False})
-    best = choose_on_eval(rows, lambda r: r["ot_lr"])
+    best = choose_on_eval(rows, lambda r: r[field])
     best["chosen"] = True
-    return best["ot_lr"], rows
+    return best[field], rows
 
 
 def study_jobs(
@@ -138,7 +175,7 @@ def study_jobs(
                 jobs.append(ProtocolJob(
                     method, preset, population, split, list(settings or cfg.settings), params, checkpoints, cfg.model,
                     run_seed, derive_seed(run_seed, "agent", method), str(cfg.torch_device),
-                    min(params.num_people, len(population[split])),
+                    min(params.num_people, len(population[split])), record=bool(params.ask_epsilon),
                 ))
     return jobs
 
@@ -205,43 +242,61 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
         envs.append((preset, make_population(preset, cfg.seed), pretrain_needed(cfg, preset)))
     base = cfg.adapt
     variants, alias = plan_variants(cfg, base)
-    late = [v for v in variants if base.ot_lr is None and needs_psi_lr(v.params, [v.method])]
+    lr_late = [v for v in variants if base.ot_lr is None and needs_psi_lr(v.params, [v.method])]
+    precision_late = [v for v in variants if needs_precision(v.params, [v.method])]
+    late = lr_late + [v for v in precision_late if v not in lr_late]
     early = [v for v in variants if v not in late]
     per_variant = len(base.splits) * base.seeds
-    total = len(variants) * per_variant * len(envs) + (len(OT_LR_SWEEP) * len(envs) if late else 0)
-    sweep, params_of, done, timing = [], {}, {}, []
+    sweeps_per_env = (len(OT_LR_SWEEP) if lr_late else 0) + (len(PRECISION_SWEEP) if precision_late else 0)
+    calibrating = len(protocol_methods(cfg, "ours")) if base.ask_epsilon else 0
+    total = (len(variants) * per_variant + sweeps_per_env + calibrating) * len(envs)
+    sweep, precision_sweep, params_of, done, timing, calibration = [], [], {}, {}, [], {}
     with progress_bar(cfg.progress, total=total, desc="adapt", unit="job") as bar, \
             JobPool(cfg.job_workers, cfg.job_threads, total, on_done=lambda: bar.update(1)) as pool:
         def submit(preset, population, checkpoints, chosen):
             pairs = []
             for variant in chosen:
-                params = variant.params  # a late run takes the lr its env's sweep chose
+                params = variant.params  # a late run takes the lr and the prior precision its env's sweeps chose
                 if variant in late:
-                    params = dataclasses.replace(params, ot_lr=params_of[preset.name].ot_lr)
+                    chosen = params_of[preset.name]
+                    params = dataclasses.replace(params, ot_lr=chosen.ot_lr, bayes_precision=chosen.bayes_precision)
                 for job in study_jobs(cfg, preset, population, checkpoints, params, [variant.method], variant.settings):
                     pairs.append((run_key(variant.method, variant.params), job, pool.submit(play, job)))
             return pairs
 
-        sweeps = {}
+        sweeps, precisions = {}, {}
         for preset, population, checkpoints in envs:  # the sweeps first: the late runs wait for them
-            if late:
+            if lr_late:
                 jobs = sweep_jobs(cfg, preset, population, checkpoints)
                 sweeps[preset.name] = (jobs, [pool.submit(play, job) for job in jobs])
+            if precision_late:
+                jobs = precision_jobs(cfg, preset, population, checkpoints)
+                precisions[preset.name] = (jobs, [pool.submit(play, job) for job in jobs])
         for preset, population, checkpoints in envs:
             done[preset.name] = submit(preset, population, checkpoints, early)
         for preset, population, checkpoints in envs:
             params_of[preset.name] = base
+            for chosen, field, rows in ((sweeps, "ot_lr", sweep), (precisions, "bayes_precision", precision_sweep)):
+                if preset.name in chosen:
+                    jobs, futures = chosen[preset.name]
+                    outcomes = [f.result() for f in futures]
+                    timing += [job_timing(job, seconds) for job, (_, seconds) in zip(jobs, outcomes)]
+                    value, trials = sweep_rows(preset, jobs, outcomes, field)
+                    rows += trials
+                    params_of[preset.name] = dataclasses.replace(params_of[preset.name], **{field: value})
             if late:
-                jobs, futures = sweeps[preset.name]
-                outcomes = [f.result() for f in futures]
-                timing += [job_timing(job, seconds) for job, (_, seconds) in zip(jobs, outcomes)]
-                lr, trials = sweep_rows(preset, jobs, outcomes)
-                sweep += trials
-                params_of[preset.name] = dataclasses.replace(base, ot_lr=lr)
                 done[preset.name] += submit(preset, population, checkpoints, late)
+            if base.ask_epsilon:
+                jobs = calibration_jobs(cfg, preset, population, checkpoints, params_of[preset.name])
+                calibration[preset.name] = [(job, pool.submit(play, job)) for job in jobs]
         finished = {name: [(key, job, future.result()) for key, job, future in triples] for name, triples in done.items()}
+        calibrated = {}
+        for name, pairs in calibration.items():
+            outcomes = [(job, future.result()) for job, future in pairs]
+            timing += [job_timing(job, seconds) for job, (_, seconds) in outcomes]
+            calibrated[name] = {job.method: results[0] for job, (results, _) in outcomes}
 
-    rows, compute, switches = [], [], {}
+    rows, compute, switches, asked, asked_summary = [], [], {}, [], []
     for preset, population, checkpoints in envs:
         params = params_of[preset.name]
         results = {}
@@ -260,6 +315,17 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
                             how = f"blocks of {protocol.block}" if protocol.block else params.switch
                             share = sum(r.same_mode_share for r in runs) / len(runs)
                             switches[(name, preset.name, split, method)] = (how, share)
+                        if name == "ours" and base.ask_epsilon:
+                            reference = calibrated[preset.name][method]
+                            warm = protocol.warmup_episodes
+                            decisions = reference.confidence[:, warm:].numel()
+                            asked_summary.append(asking_summary(preset.name, split, setting, method, runs, warm, None,
+                                                                float("inf"), decisions))
+                            for epsilon in base.ask_epsilon:
+                                tau = calibrate(reference.confidence[:, warm:], reference.correct[:, warm:], epsilon)
+                                asked += asking_rows(preset.name, split, setting, method, runs, protocol.labels, epsilon, tau)
+                                asked_summary.append(asking_summary(preset.name, split, setting, method, runs, warm, epsilon,
+                                                                    tau, decisions))
         if not cfg.compute:
             continue
         start = time.perf_counter()
@@ -279,6 +345,11 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
     if cfg.compute:
         write_csv(out_dir / "compute.csv", compute, COMPUTE_COLUMNS)
     write_csv(out_dir / "ot_lr_sweep.csv", sweep, SWEEP_COLUMNS)
+    if precision_sweep:
+        write_csv(out_dir / "precision_sweep.csv", precision_sweep, PRECISION_COLUMNS)
+    if base.ask_epsilon:
+        write_csv(out_dir / "asking.csv", asked, ASKING_COLUMNS)
+        write_csv(out_dir / "asking_summary.csv", asked_summary, ASKING_SUMMARY_COLUMNS)
     figures = adaptation_figures(rows, cfg.settings, out_dir, params.switch_episode)
     loggers = Loggers(cfg.logger, out_dir, f"adapt-{'-'.join(p.name for p in cfg.presets)}-seed{cfg.seed}")
     loggers.log_table("adapt/accuracy", ADAPTATION_COLUMNS, [[r[c] for c in ADAPTATION_COLUMNS] for r in rows])
@@ -287,4 +358,5 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
     for name, path in figures.items():
         loggers.log_image(f"adapt/{name}", path)
     loggers.close()
-    return {"adaptation": rows, "switch": summary, "compute": compute, "sweep": sweep, "timing": timing}
+    return {"adaptation": rows, "switch": summary, "compute": compute, "sweep": sweep, "timing": timing,
+            "precision_sweep": precision_sweep, "asking": asked, "asking_summary": asked_summary}

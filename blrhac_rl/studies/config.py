@@ -10,6 +10,7 @@ from .. import checks
 from ..errors import ConfigError
 from ..agents.methods import METHODS, AgentParams
 from ..evaluation.adaptation import SETTINGS, SWITCH_SCHEDULES, SWITCHES, Protocol, check_protocol
+from ..evaluation.asking import check_epsilons
 from ..evaluation.zero_shot import TEST_SPLITS
 from ..modules.backbones import BACKBONES
 from ..modules.heads import HEADS
@@ -35,7 +36,8 @@ class AdaptParams(AgentParams):
     seeds: int = 1  #: protocol seeds, each a stream named ("protocol", k) under seed; >= 2 adds CIs over seeds
     num_people: int = 100  #: test people per split (at most the split's size)
     splits: list[str] = field(default_factory=lambda: list(TEST_SPLITS))  #: splits to run (test, test_far; eval for sweeps that choose settings)
-    sweep_people: int = 25  #: eval-split people per learning rate when ot_lr is chosen by the sweep
+    sweep_people: int = 25  #: eval-split people per learning rate when ot_lr is chosen by the sweep (and per prior precision, and for asking's calibration)
+    ask_epsilon: list[float] = field(default_factory=list)  #: target error rates of the placements made when agents ask when unsure (evaluation.asking): each method scored once per value, asking.csv; empty = never ask
 
     def __post_init__(self):
         super().__post_init__()
@@ -53,6 +55,9 @@ class AdaptParams(AgentParams):
                 raise ValueError("adapt.switch: the authors' blocks draw people in a random order; leave adapt.switch=random")
         for name in ("seeds", "num_people", "sweep_people"):
             checks.positive_int(getattr(self, name), f"adapt.{name}")
+        self.ask_epsilon = check_epsilons(self.ask_epsilon)
+        if self.ask_epsilon and self.switch_schedule == "blocks":
+            raise ValueError("adapt.ask_epsilon: asking is scored under our protocol; leave adapt.switch_schedule=partner")
         for split in self.splits:
             checks.choice(split, "adapt.splits", [*TEST_SPLITS, SWEEP_SPLIT])
         if self.switch == "cross_mode" and "test_far" in self.splits:

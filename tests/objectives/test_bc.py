@@ -123,7 +123,7 @@ def test_registries():
     assert BC_LOSSES["bc"] is BCLoss
     with pytest.raises(ValueError, match="loss.*'dpo'.*bc"):
         make_bc_loss("dpo", None)
-    assert set(UPDATE_RULES) == {"perceptron", "logistic"} and make_online_loss("logistic") is not None
+    assert set(UPDATE_RULES) == {"perceptron", "logistic", "laplace"} and make_online_loss("logistic") is not None
 
 
 def test_short_training_run_beats_random_on_held_out_people(data):

@@ -171,7 +171,7 @@ def test_bad_inputs_are_rejected():
         PerceptronLoss()(flat)
 
 
-@pytest.mark.parametrize("rule", ["perceptron", "logistic"])
+@pytest.mark.parametrize("rule", ["perceptron", "logistic", "laplace"])
 def test_closed_form_row_gradient_equals_autograd(rule):
     """Agents update with the rule's closed-form row gradient; it must be autograd's gradient exactly."""
     from blrhac_rl.objectives.online import make_online_loss, online_grad
@@ -202,3 +202,25 @@ def test_closed_form_row_gradient_equals_autograd(rule):
     else:
         torch.testing.assert_close(closed, dense, atol=1e-6, rtol=0)
     assert (closed.abs().sum((1, 2)) > 0).any()
+
+
+def test_laplace_curvature_is_autograds_hessian_diagonal_and_zero_off_the_vacant_row():
+    """The Bayesian rule's precision update h is the diagonal of the softmax loss's Hessian in row a_h."""
+    gen = torch.Generator().manual_seed(5)
+    b, o, l = 6, 3, 5
+    theta = torch.randn(b, o, l, generator=gen, dtype=torch.float64)
+    obj = torch.randint(o, (b,), generator=gen)
+    mask = torch.rand(b, l, generator=gen) > 0.3
+    mask[:, 1] = True
+    corr = torch.multinomial(mask.double(), 1, generator=gen).squeeze(1)
+    loss = make_online_loss("laplace")
+    curvature = loss.row_curvature(theta, obj, mask)
+    for i in range(b):
+        def one(row, i=i):
+            full = theta[i : i + 1].clone()
+            full[0, obj[i]] = row
+            return loss.per_element(full, obj[i : i + 1], mask[i : i + 1], corr[i : i + 1], corr[i : i + 1]).sum()
+
+        hessian = torch.autograd.functional.hessian(one, theta[i, obj[i]].clone())
+        torch.testing.assert_close(curvature[i], hessian.diagonal(), atol=1e-12, rtol=0)
+        assert bool((curvature[i][~mask[i]] == 0).all()) and bool((curvature[i][mask[i]] > 0).all() or mask[i].sum() == 1)

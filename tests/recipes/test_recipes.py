@@ -75,6 +75,35 @@ def test_adapt_recipe(tmp_path):
     assert "drop at switch" in proc.stdout
 
 
+def test_adapt_recipe_fits_the_prior_precision_on_eval_and_scores_asking(tmp_path):
+    """The posterior methods' prior precision is chosen on the eval split; with ask_epsilon every method is
+    calibrated on eval and scored on the test splits: questions and corrections add up, asking never lowers the
+    interventions (a question replaces a placement that was right or wrong), and never asking is the baseline."""
+    out = tmp_path / "adapt"
+    proc = run(
+        "adapt.py", "env=small", "setting=stationary", "adapt.methods=[linear,blrhac_bayes]", "adapt.num_people=8",
+        "adapt.sweep_people=8", "adapt.episodes=3", "adapt.switch_episode=1", "adapt.ask_epsilon=[0.1,0.3]", *TINY_TRAIN,
+        f"out_dir={out}", cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    sweep = read_csv(out / "precision_sweep.csv")
+    assert len(sweep) == 5 and sum(r["chosen"] == "True" for r in sweep) == 1
+    assert {r["method"] for r in read_csv(out / "adaptation.csv")} == {"linear", "blrhac_bayes"}
+    assert {r["method"] for r in read_csv(out / "compute.csv")} == {"linear", "blrhac_bayes"}
+    rows = read_csv(out / "asking.csv")
+    assert len(rows) == 2 * 2 * 2 * 4  # methods x test splits x epsilons x episodes (warm-up included)
+    for r in rows:
+        assert abs(float(r["questions"]) + float(r["corrections"]) - float(r["interventions"])) < 1e-9
+    summary = read_csv(out / "asking_summary.csv")
+    assert len(summary) == 2 * 2 * 3
+    for r in summary:
+        assert float(r["interventions"]) >= float(r["interventions_no_asking"]) - 1e-9
+        if r["ask_epsilon"] == "":
+            assert float(r["questions"]) == 0 and float(r["interventions"]) == float(r["interventions_no_asking"])
+    bad = run("adapt.py", "adapt.ask_epsilon=[1.5]", f"out_dir={tmp_path / 'bad'}", cwd=tmp_path)
+    assert bad.returncode == 2 and "adapt.ask_epsilon" in bad.stderr and not (tmp_path / "bad").exists()
+
+
 def test_scale_curve_recipe_runs_one_study_per_budget_and_draws_the_references(tmp_path):
     out = tmp_path / "curve"
     proc = run("scale_curve.py", "env=small", "backbones=[shallow_linear]", "heads=[prior]", "budgets=[quick,wide]",
