@@ -11,6 +11,7 @@ from typing import Mapping, Sequence
 from ..agents.methods import METHODS
 from ..training.logger import Loggers
 from . import paper
+from .asking import ASKING_METRICS, asking_markdown
 from .fidelity import authors_switch_markdown, fidelity_markdown, protocol_of, rows_of, switch_attribution_markdown
 from .figures import adaptation_figures
 from .seeds import INTERVALS, judged, over_seeds
@@ -22,6 +23,7 @@ RESULT_FILES = {
     "zero_shot": "zero_shot.csv", "adaptation": "adaptation.csv", "switch": "adaptation_switch.csv",
     "compute": "compute.csv", "sweep": "ot_lr_sweep.csv", "population": "evidence_population.csv",
     "alpha": "evidence_linear_alpha.csv", "authors_switch": "evidence_authors_switch.csv",
+    "asking_summary": "asking_summary.csv", "precision_sweep": "precision_sweep.csv",
 }
 ZERO_SHOT_KEY = ("protocol", "env", "backbone", "head", "split", "regime")
 ADAPT_KEY = ("protocol", "env", "split", "setting", "method", "episode")
@@ -347,6 +349,9 @@ def write_report(
                   "α = 1, their warm start = sum of ψ's outputs / (decisions − 1) with no step in the warm-up, and "
                   "both; issue 16, facts 3 and 6; mean over seeds):", "",
                   *authors_switch_markdown(evidence, [r for s in seeds for r in per_seed[s]["switch"]]), ""]
+    asking = over_seeds(table("asking_summary"), ("env", "split", "setting", "method", "ask_epsilon"),
+                        {m: None for m in ASKING_METRICS}) if all(per_seed[s].get("asking_summary") for s in seeds) else []
+    parts += asking_markdown(asking, [r for s in seeds for r in per_seed[s].get("precision_sweep", [])])
     parts += ["## Where we differ from the paper, and why", ""]
     parts += differences_markdown(
         zero_shot, [r for s in seeds for r in per_seed[s]["population"]], [r for s in seeds for r in per_seed[s]["alpha"]]
