@@ -33,7 +33,10 @@ server's password, and do not exist when the server has none):
 ``DELETE /api/researcher/participants/{id}`` withdrawal of a study's participant and all their sessions (204)
 =========================================  =====================================================================
 
-A person's routes (``/api/session...``) take a session's token, or a participant's, which reaches the session
+Every route and dependency that reads or writes the recorder or the database is ``async``: they all run on the
+one event loop, one at a time between awaits, so no two of them use the database connection at once (a plain
+``def`` would run in FastAPI's thread pool, beside the loop's transactions). A person's routes
+(``/api/session...``) take a session's token, or a participant's, which reaches the session
 of their part in progress. Every bad request gets a 4xx JSON ``{"error": {"field", "message"}}`` and changes
 nothing: 400 malformed body
 (or nested deeper than ``max_json_depth``, checked before parsing) or a Host header the server does not serve
@@ -51,6 +54,7 @@ import base64
 import binascii
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 import logging
@@ -67,6 +71,7 @@ from typing import Any
 from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
+from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException
 
 from ..data.dataset import file_sha256
@@ -242,10 +247,12 @@ def session_view(live: Live, assistant: Assistant) -> dict[str, Any]:
 
 
 def _proposal(proposal) -> dict[str, Any]:
+    """The agent's proposal; with ``ask`` it asks where the object goes (``location`` is its guess, not shown)."""
     return {
         "object": proposal.object,
         "location": proposal.location,
         "scores": [{"location": l, "score": s} for l, s in proposal.scores.items()],
+        "ask": proposal.ask,
     }
 
 
@@ -272,7 +279,7 @@ class Served:
     wrong_passwords: RateLimit
 
 
-def served(request: Request) -> Served:
+async def served(request: Request) -> Served:
     return request.app.state.served
 
 
@@ -283,7 +290,7 @@ def _token(request: Request) -> str:
     return token.strip()
 
 
-def person(request: Request, srv: Served = Depends(served)) -> Live:
+async def person(request: Request, srv: Served = Depends(served)) -> Live:
     """The session of the request's bearer token: a session's own, or a participant's part in progress (401
     without a token that matches; 409 when the participant is at another stage)."""
     token = _token(request)
@@ -291,7 +298,7 @@ def person(request: Request, srv: Served = Depends(served)) -> Live:
     return srv.recorder.get(token) if row is None else srv.recorder.current(row)
 
 
-def participant(request: Request, srv: Served = Depends(served)) -> ParticipantRow:
+async def participant(request: Request, srv: Served = Depends(served)) -> ParticipantRow:
     """The study participant of the request's bearer token (401 without one that matches)."""
     row = srv.recorder.participant(_token(request))
     if row is None:
@@ -319,7 +326,7 @@ def _played(row: ParticipantRow, srv: Served) -> list[dict[str, Any]]:
     return [{"part": k, "played": len(curves.get(sid, []))} for k, sid in enumerate(owned)]
 
 
-def researcher(request: Request, srv: Served = Depends(served)) -> Served:
+async def researcher(request: Request, srv: Served = Depends(served)) -> Served:
     """The researcher's HTTP Basic password (404 when the server has none; 429 after too many wrong ones)."""
     config = srv.config
     if config.researcher is None:
@@ -334,7 +341,8 @@ def researcher(request: Request, srv: Served = Depends(served)) -> Served:
         password = base64.b64decode(encoded, validate=True).decode().partition(":")[2]
     except (binascii.Error, UnicodeDecodeError):
         password = ""
-    if scheme.lower() != "basic" or not config.researcher.matches(password):
+    # scrypt takes tens of ms: off the event loop, which serves every participant
+    if scheme.lower() != "basic" or not await run_in_threadpool(config.researcher.matches, password):
         if scheme:  # a browser's first request, before it asks for the password, is no wrong guess
             srv.wrong_passwords.add(client)
         raise ApiError(401, "authorization", "expected the researcher password (HTTP Basic)", challenge)
@@ -384,7 +392,7 @@ person_api = APIRouter(prefix="/api")
 
 
 @person_api.get("/config")
-def get_config(srv: Served = Depends(served)):
+async def get_config(srv: Served = Depends(served)):
     preset = srv.assistant.preset
     return {
         "preset": preset.name, **srv.names, "num_instances": preset.horizon,
@@ -431,7 +439,7 @@ async def create_participant(request: Request, srv: Served = Depends(served)):
 
 
 @person_api.get("/participant")
-def get_participant(row: ParticipantRow = Depends(participant), srv: Served = Depends(served)):
+async def get_participant(row: ParticipantRow = Depends(participant), srv: Served = Depends(served)):
     return participant_view(row, srv)
 
 
@@ -440,7 +448,7 @@ async def give_consent(request: Request, srv: Served = Depends(served)):
     data = await body(request, {"agree": True}, srv)
     if not isinstance(data["agree"], bool):
         raise ApiError(422, "agree", f"expected true or false, got {data['agree']!r}")
-    row = participant(request, srv)
+    row = await participant(request, srv)
     srv.recorder.consent(row, data["agree"])
     return participant_view(row, srv)
 
@@ -448,7 +456,7 @@ async def give_consent(request: Request, srv: Served = Depends(served)):
 @person_api.post("/participant/instructions")
 async def instructions_read(request: Request, srv: Served = Depends(served)):
     await body(request, {}, srv)
-    row = participant(request, srv)
+    row = await participant(request, srv)
     srv.recorder.read_instructions(row)
     return participant_view(row, srv)
 
@@ -473,20 +481,20 @@ async def questionnaire(request: Request, srv: Served = Depends(served)):
             kept[qid] = question.check(answers[qid])
         except ValueError as err:
             raise ApiError(422, f"answers.{qid}", str(err)) from None
-    row = participant(request, srv)
+    row = await participant(request, srv)
     srv.recorder.answer(row, kept)
     return participant_view(row, srv)
 
 
 @person_api.get("/session")
-def get_session(live: Live = Depends(person), srv: Served = Depends(served)):
+async def get_session(live: Live = Depends(person), srv: Served = Depends(served)):
     return session_view(live, srv.assistant)
 
 
 @person_api.post("/session/episodes", status_code=201)
 async def begin_episode(request: Request, srv: Served = Depends(served)):
     data = await body(request, {"rack": False}, srv)
-    live = person(request, srv)
+    live = await person(request, srv)
     if "rack" in data and srv.study.flow:
         raise ApiError(400, "rack", f"the study {srv.study.name!r} sets the racks (its study file's racks)")
     srv.recorder.begin_episode(live, data.get("rack"))
@@ -496,14 +504,14 @@ async def begin_episode(request: Request, srv: Served = Depends(served)):
 @person_api.post("/session/propose")
 async def propose(request: Request, srv: Served = Depends(served)):
     data = await body(request, {"object": True}, srv)
-    live = person(request, srv)
+    live = await person(request, srv)
     return JSONResponse(_proposal(srv.recorder.propose(live, data["object"])))
 
 
 @person_api.post("/session/correct")
 async def correct(request: Request, srv: Served = Depends(served)):
     data = await body(request, {"location": True}, srv)
-    live = person(request, srv)
+    live = await person(request, srv)
     step, accuracy = srv.recorder.correct(live, data["location"])
     return JSONResponse(_step(live, step, accuracy))
 
@@ -513,7 +521,7 @@ async def step(request: Request, srv: Served = Depends(served)):
     data = await body(request, {"location": False, "object": False}, srv)
     if not data:
         raise ApiError(400, "body", "expected location (the correction), object (the next proposal) or both")
-    live = person(request, srv)
+    live = await person(request, srv)
     done, accuracy, proposal = srv.recorder.step(live, data.get("location"), data.get("object"))
     return JSONResponse({
         "step": None if done is None else _step(live, done, accuracy),
@@ -526,7 +534,7 @@ researcher_api = APIRouter(prefix="/api/researcher")
 
 
 @researcher_api.get("/sessions")
-def researcher_sessions(srv: Served = Depends(researcher)):
+async def researcher_sessions(srv: Served = Depends(researcher)):
     study = srv.study
     return {"preset": srv.assistant.preset.name, "method": srv.assistant.method, "study": study.name if study.flow else None,
             "conditions": [{"name": c.name, "method": c.method} for c in study.conditions],
@@ -534,12 +542,12 @@ def researcher_sessions(srv: Served = Depends(researcher)):
 
 
 @researcher_api.get("/participants")
-def researcher_participants(srv: Served = Depends(researcher)):
+async def researcher_participants(srv: Served = Depends(researcher)):
     return {"study": srv.study.name if srv.study.flow else None, "participants": srv.store.participant_summaries()}
 
 
 @researcher_api.delete("/participants/{pid}", status_code=204)
-def withdraw_participant(pid: str, srv: Served = Depends(researcher)):
+async def withdraw_participant(pid: str, srv: Served = Depends(researcher)):
     """A study's participant withdraws: they and all their sessions, episodes and steps are deleted."""
     if not srv.recorder.withdraw_participant(pid):
         raise ApiError(404, "participant", f"no participant {pid!r}")
@@ -547,7 +555,7 @@ def withdraw_participant(pid: str, srv: Served = Depends(researcher)):
 
 
 @researcher_api.get("/questionnaire.csv")
-def researcher_answers(srv: Served = Depends(researcher)):
+async def researcher_answers(srv: Served = Depends(researcher)):
     items = [q.id for q in srv.study.questionnaire]
     rows = [["participant_id", "participant", "conditions", "stage", "consented", "completed", *items]]
     for p in srv.store.participant_summaries():
@@ -566,7 +574,7 @@ def _csv(rows: list[list[Any]], name: str) -> Response:
 
 
 @researcher_api.delete("/sessions/{sid}", status_code=204)
-def withdraw(sid: str, srv: Served = Depends(researcher)):
+async def withdraw(sid: str, srv: Served = Depends(researcher)):
     """A participant withdraws: their session, episodes and steps are deleted."""
     if not srv.recorder.withdraw(sid):
         raise ApiError(404, "session", f"no session {sid!r}")
@@ -574,26 +582,30 @@ def withdraw(sid: str, srv: Served = Depends(researcher)):
 
 
 @researcher_api.get("/accuracy.png")
-def researcher_figure(srv: Served = Depends(researcher)):
-    """Accuracy per episode over the participants, mean and 95% CI (the report's figure code)."""
+async def researcher_figure(srv: Served = Depends(researcher)):
+    """Accuracy per episode per condition, mean and 95% CI (the report's figure code): the curves read on the
+    event loop, the drawing in a worker thread."""
+    by_condition = srv.store.condition_accuracies()
+    curves = {c.name: by_condition.get(c.name, []) + (by_condition.get(None, []) if k == 0 else [])
+              for k, c in enumerate(srv.study.conditions)}
+    return Response(await run_in_threadpool(_draw, curves), media_type="image/png", headers={"Cache-Control": "no-store"})
+
+
+def _draw(curves: dict[str, list[list[float]]]) -> bytes:
     with tempfile.TemporaryDirectory() as tmp:
-        by_condition = srv.store.condition_accuracies()
-        curves = {c.name: by_condition.get(c.name, []) + (by_condition.get(None, []) if k == 0 else [])
-                  for k, c in enumerate(srv.study.conditions)}
-        png = participants_figure(curves, Path(tmp) / "accuracy.png").read_bytes()
-    return Response(png, media_type="image/png", headers={"Cache-Control": "no-store"})
+        return participants_figure(curves, Path(tmp) / "accuracy.png").read_bytes()
 
 
 @researcher_api.get("/steps.csv")
-def researcher_csv(srv: Served = Depends(researcher)):
+async def researcher_csv(srv: Served = Depends(researcher)):
     rows = [["session", "participant", "condition", "practice", "episode", "step", "object", "object_name", "proposal",
-             "proposal_name", "location", "location_name", "accepted", "proposed_at", "corrected_at", "response_s"]]
+             "proposal_name", "location", "location_name", "accepted", "asked", "proposed_at", "corrected_at", "response_s"]]
     obj_names, loc_names = srv.names["objects"], srv.names["locations"]
     first = srv.study.conditions[0].name
-    for sid, label, condition, practice, episode, t, obj, proposal, location, proposed, corrected in srv.store.step_rows():
+    for sid, label, condition, practice, episode, t, obj, proposal, location, proposed, corrected, asked in srv.store.step_rows():
         rows.append([sid, label or "", condition or first, int(practice), episode + 1, t, obj, obj_names[obj], proposal,
-                     loc_names[proposal], location, loc_names[location], int(proposal == location), f"{proposed:.6f}",
-                     f"{corrected:.6f}", f"{corrected - proposed:.3f}"])
+                     loc_names[proposal], location, loc_names[location], int(proposal == location and not asked), asked,
+                     f"{proposed:.6f}", f"{corrected:.6f}", f"{corrected - proposed:.3f}"])
     return _csv(rows, "steps.csv")
 
 
@@ -662,6 +674,7 @@ def study_meta(study: Study) -> dict[str, Any]:
         "preset": study.preset.to_dict(), "study": {"name": study.name, "sha256": study.digest},
         "conditions": [c.name for c in study.conditions],
         **{f"condition {c.name}": {"method": c.method, "checkpoint_sha256": digests[c.name]} for c in study.conditions},
+        # asking changes what the page shows, never what a session proposes or learns: not part of the record's key
     }
 
 
@@ -669,9 +682,11 @@ def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI
     """The app of ``config``: loads each condition's model (``assistant``, when given, serves a study of one
     condition), opens the database, and serves the routers above."""
     study = config.served_study
-    assistants = {c.name: assistant or Assistant(study.preset, method=c.method, checkpoint=c.checkpoint,
-                                                 params=config.adapt, device=config.device)
-                  for c in study.conditions}
+    assistants = {c.name: assistant or Assistant(
+        study.preset, method=c.method, checkpoint=c.checkpoint, device=config.device, ask_epsilon=c.ask_epsilon,
+        seed=config.seed, params=dataclasses.replace(
+            config.adapt, bayes_precision=c.bayes_precision if c.bayes_precision is not None else config.adapt.bayes_precision),
+    ) for c in study.conditions}
     assistant = next(iter(assistants.values()))
     store = Store(config.db, meta=study_meta(study), sync=config.sync)
     preset = assistant.preset

@@ -66,7 +66,8 @@ class ServeConfig:
     study: str | None = None  #: a study file (conditions, assignment, texts, questionnaire: assistant.study); it names the env, methods and checkpoints
     env: str = "kitchen"  #: preset name or YAML path (without a study file)
     checkpoint: str | None = None  #: the transformer/prior best.pt (method blrhac; without a study file); read here, never from a client
-    method: str = "blrhac"  #: blrhac (the paper's warm_start schedule) or linear (without a study file)
+    method: str = "blrhac"  #: blrhac (the paper's warm_start schedule), linear or blrhac_bayes (adapt.bayes_precision; without a study file)
+    ask_epsilon: float | None = None  #: the agent asks where an object goes when unsure, calibrated at start for this error rate of its placements (without a study file; a study's condition has its own)
     db: str = "sessions.sqlite"  #: the SQLite database (WAL) every session and step is written to
     host: str = "127.0.0.1"  #: interface to bind; 127.0.0.1 keeps the app on this machine
     port: int = 8000  #: TCP port
@@ -87,9 +88,9 @@ class ServeConfig:
 
     def __post_init__(self):
         if self.study is not None:
-            if self.checkpoint is not None or self.method != "blrhac" or self.env != "kitchen":
+            if self.checkpoint is not None or self.method != "blrhac" or self.env != "kitchen" or self.ask_epsilon is not None:
                 raise ConfigError("study: the study file names the env, the methods and the checkpoints; leave env=, "
-                                  "method= and checkpoint= out")
+                                  "method=, checkpoint= and ask_epsilon= out")
             self.served_study: Study = load_study(self.study)
             self.preset = self.served_study.preset
         else:
@@ -98,7 +99,9 @@ class ServeConfig:
             check_checkpoint(self.method, self.checkpoint)
             if self.checkpoint is not None and not Path(self.checkpoint).is_file():
                 raise ConfigError(f"checkpoint: {self.checkpoint} does not exist")
-            self.served_study = Study.single(self.preset, self.method, self.checkpoint)
+            if self.ask_epsilon is not None:
+                checks.number(self.ask_epsilon, "ask_epsilon", low=0, strict=True, high=1)
+            self.served_study = Study.single(self.preset, self.method, self.checkpoint, self.ask_epsilon)
         if not self.db or Path(self.db).is_dir():
             raise ConfigError(f"db: expected a database file path, got {self.db!r}")
         if not isinstance(self.host, str) or not self.host:

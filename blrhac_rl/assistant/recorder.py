@@ -267,7 +267,8 @@ class Recorder:
         again = session.pending is not None
         proposal = session.propose(obj)
         if not again:
-            self.store.propose(live.id, session.episodes, len(session.placed), proposal.object, proposal.location)
+            self.store.propose(live.id, session.episodes, len(session.placed), proposal.object, proposal.location,
+                               proposal.ask)
         return proposal
 
     def correct(self, live: Live, location: int) -> tuple[Step, float | None]:
@@ -305,5 +306,6 @@ class Recorder:
         session.check_next(obj)
         step = session.correct(location)
         proposal = session.propose(obj)
-        self.store.step(live.id, session.episodes, step.step_index, step.location, proposal.object, proposal.location)
+        self.store.step(live.id, session.episodes, step.step_index, step.location, proposal.object, proposal.location,
+                        proposal.ask)
         return step, None, proposal

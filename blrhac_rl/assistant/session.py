@@ -31,11 +31,17 @@ from .. import keys
 from ..agents.base import Agent
 from ..agents.methods import METHODS, AgentParams, load_method_model
 from ..errors import ConfigError
+from ..evaluation.adaptation import Protocol, run_protocol
+from ..evaluation.asking import calibrate
 from ..modules.model import frozen_copy
+from ..population import make_population
 from ..presets import Preset, load_preset
 
-#: the methods a session can run: the paper's BLR-HAC (its warm_start schedule) and the linear learner
-SESSION_METHODS = ("blrhac", "linear")
+#: the methods a session can run: the paper's BLR-HAC (its warm_start schedule), the linear learner, and BLR-HAC
+#: with a posterior (its prior precision from ``adapt.bayes_precision``)
+SESSION_METHODS = ("blrhac", "linear", "blrhac_bayes")
+#: eval-split people, and scored episodes each, that calibrate a session's asking threshold at start
+CALIBRATION_PEOPLE, CALIBRATION_EPISODES = 25, 20
 
 
 def check_checkpoint(method: str, checkpoint) -> None:
@@ -59,11 +65,15 @@ class SessionError(ValueError):
 
 @dataclass(frozen=True)
 class Proposal:
-    """Where the agent would place ``object``, and its score theta_hat[object, l] of every vacant location."""
+    """Where the agent would place ``object``, and its score theta_hat[object, l] of every vacant location;
+    ``ask``: the agent is unsure (its confidence below the session's threshold) and asks where it goes instead
+    of suggesting ``location`` (its best guess, from which it still learns)."""
 
     object: int
     location: int
     scores: dict[int, float]
+    ask: bool = False
+    confidence: float | None = None
 
 
 @dataclass(frozen=True)
@@ -90,6 +100,10 @@ class Assistant:
         params: the online rule and its learning rate (:class:`~blrhac_rl.agents.methods.AgentParams`); BLR-HAC
             runs the paper's ``warm_start`` schedule with ``warm_start_init="last"``.
         device: where psi and the sessions' tensors live.
+        ask_epsilon: the session asks where an object goes when unsure, at a threshold calibrated at start on
+            simulated people of the preset's eval split for this error rate of the placements it makes
+            (:mod:`~blrhac_rl.evaluation.asking`); None: it never asks.
+        seed: seeds the calibration's people.
     """
 
     def __init__(
@@ -99,6 +113,8 @@ class Assistant:
         checkpoint: str | Path | None = None,
         params: AgentParams | None = None,
         device: str | torch.device = "cpu",
+        ask_epsilon: float | None = None,
+        seed: int = 0,
     ):
         if method not in SESSION_METHODS:
             raise ConfigError(f"method: expected one of {list(SESSION_METHODS)}, got {method!r}")
@@ -113,14 +129,31 @@ class Assistant:
         loaded = load_method_model(method, self.preset, {method: checkpoint} if checkpoint else None, device=self.device)
         # one read-only psi, shared by every session's agent
         self.model = None if loaded is None else frozen_copy(loaded, self.device)
+        if "bayes_precision" in self.entry.reads and self.params.bayes_precision is None:
+            raise ConfigError(f"adapt.bayes_precision: the {method} method needs its prior precision (e.g. the value "
+                              "an adaptation study chose on the eval split, precision_sweep.csv)")
+        self.ask_epsilon = ask_epsilon
+        self.ask_tau = None if ask_epsilon is None else self.calibrate(ask_epsilon, seed)  #: confidence below it: ask
 
+    def calibrate(self, epsilon: float, seed: int = 0) -> float:
+        """The asking threshold for ``epsilon``: this method's agent plays simulated eval-split people, as the
+        adaptation study calibrates it (stationary, warm-up left out)."""
+        population = make_population(self.preset, seed)
+        people = min(CALIBRATION_PEOPLE, len(population["eval"]))
+        agent = self.entry.build(self.preset, people, self.model, self.params, seed, self.device, **self.entry.options)
+        protocol = Protocol("stationary", CALIBRATION_EPISODES, 1)
+        result = run_protocol(agent, population, "eval", protocol, seed=seed, device=self.device, num_people=people, record=True)
+        warm = protocol.warmup_episodes
+        return calibrate(result.confidence[:, warm:], result.correct[:, warm:], epsilon)
     @classmethod
     def load(cls, preset, checkpoint=None, method: str = "blrhac", **kwargs) -> "Assistant":
         return cls(preset, method=method, checkpoint=checkpoint, **kwargs)
 
     def agent(self, seed: int) -> Agent:
         """The study's agent of this method for one person (batch size 1), built by the methods registry."""
-        return self.entry.build(self.preset, 1, self.model, self.params, seed, self.device, **self.entry.options)
+        agent = self.entry.build(self.preset, 1, self.model, self.params, seed, self.device, **self.entry.options)
+        agent.record_confidence = self.ask_tau is not None
+        return agent
 
     def session(self, seed: int = 0) -> "Session":
         """A new person; ``seed`` seeds the agent's tie-breaking stream, as the study's agent seed does."""
@@ -237,7 +270,9 @@ class Session:
         td = self.agent.act(self.observation(int(obj)))
         logits = td.get(keys.LOGITS)[0].tolist()  # one conversion, not one tensor index per location
         scores = {l: logits[l] for l, vacant in enumerate(td.get(keys.ACTION_MASK)[0].tolist()) if vacant}
-        proposal = Proposal(int(obj), int(td.get(keys.ACTION)[0]), scores)
+        tau = self.assistant.ask_tau
+        confidence = None if tau is None else float(td.get(keys.CONFIDENCE)[0])
+        proposal = Proposal(int(obj), int(td.get(keys.ACTION)[0]), scores, tau is not None and confidence < tau, confidence)
         self._pending = (td, proposal)
         return proposal
 

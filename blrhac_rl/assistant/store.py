@@ -51,8 +51,11 @@ CREATE TABLE IF NOT EXISTS steps (
 
 #: the tables of a sessions database (``participants`` came later: an older database takes it on first use)
 TABLES = ("meta", "sessions", "episodes", "steps")
-#: columns of ``sessions`` added later, with their SQL type: an older database takes them on first use
-LATER_COLUMNS = {"participant": "TEXT", "condition": "TEXT", "practice": "INTEGER NOT NULL DEFAULT 0", "owner": "TEXT"}
+#: columns added later, per table, with their SQL type: an older database takes them on first use
+LATER_COLUMNS = {
+    "sessions": {"participant": "TEXT", "condition": "TEXT", "practice": "INTEGER NOT NULL DEFAULT 0", "owner": "TEXT"},
+    "steps": {"asked": "INTEGER NOT NULL DEFAULT 0"},  # 1: the agent asked where the object goes instead of suggesting
+}
 
 
 class StoreError(ConfigError):
@@ -105,10 +108,11 @@ class Store:
             self.db.executescript(_SCHEMA)
         except sqlite3.DatabaseError as err:
             raise StoreError(f"db: {self.path} is not a sessions database ({err})") from None
-        columns = {row[1] for row in self.db.execute("PRAGMA table_info(sessions)")}
-        for name, kind in LATER_COLUMNS.items():
-            if name not in columns:  # a database from before this column
-                self.db.execute(f"ALTER TABLE sessions ADD COLUMN {name} {kind}")
+        for table, later in LATER_COLUMNS.items():
+            columns = {row[1] for row in self.db.execute(f"PRAGMA table_info({table})")}
+            for name, kind in later.items():
+                if name not in columns:  # a database from before this column
+                    self.db.execute(f"ALTER TABLE {table} ADD COLUMN {name} {kind}")
         if meta is not None:
             self._check_meta(meta)
 
@@ -216,9 +220,9 @@ class Store:
         with self.transaction():
             self.db.execute("INSERT INTO episodes VALUES (?, ?, ?, ?, NULL, NULL)", (sid, episode, json.dumps(rack), time.time()))
 
-    def propose(self, sid: str, episode: int, t: int, obj: int, proposal: int) -> None:
+    def propose(self, sid: str, episode: int, t: int, obj: int, proposal: int, asked: bool = False) -> None:
         with self.transaction():
-            self._propose(sid, episode, t, obj, proposal, time.time())
+            self._propose(sid, episode, t, obj, proposal, time.time(), asked)
 
     def correct(
         self, sid: str, episode: int, t: int, location: int, finished: tuple[int, str, int] | None,
@@ -232,13 +236,13 @@ class Store:
             if stage is not None:
                 self._set_stage(*stage)
 
-    def step(self, sid: str, episode: int, t: int, location: int, obj: int, proposal: int) -> None:
+    def step(self, sid: str, episode: int, t: int, location: int, obj: int, proposal: int, asked: bool = False) -> None:
         """The correction of step t and the proposal of step t + 1 of the same episode, in one transaction (one
         commit per combined request)."""
         now = time.time()
         with self.transaction():
             self._correct(sid, episode, t, location, None, now)
-            self._propose(sid, episode, t + 1, obj, proposal, now)
+            self._propose(sid, episode, t + 1, obj, proposal, now, asked)
 
     def delete_session(self, sid: str) -> bool:
         """Withdrawal: the session, its episodes and steps, gone in one transaction; whether it existed."""
@@ -250,8 +254,9 @@ class Store:
         self.db.execute("DELETE FROM episodes WHERE session = ?", (sid,))
         return self.db.execute("DELETE FROM sessions WHERE id = ?", (sid,)).rowcount == 1
 
-    def _propose(self, sid: str, episode: int, t: int, obj: int, proposal: int, now: float) -> None:
-        self.db.execute("INSERT INTO steps VALUES (?, ?, ?, ?, ?, NULL, ?, NULL)", (sid, episode, t, obj, proposal, now))
+    def _propose(self, sid: str, episode: int, t: int, obj: int, proposal: int, now: float, asked: bool = False) -> None:
+        self.db.execute("INSERT INTO steps (session, episode, t, object, proposal, correction, proposed, corrected, asked) "
+                        "VALUES (?, ?, ?, ?, ?, NULL, ?, NULL, ?)", (sid, episode, t, obj, proposal, now, int(asked)))
 
     def _correct(self, sid, episode, t, location, finished, now: float) -> None:
         self.db.execute(
@@ -331,20 +336,21 @@ class Store:
         page)."""
         curves = self.accuracies()
         steps = dict(self.db.execute("SELECT session, COUNT(*) FROM steps WHERE correction IS NOT NULL GROUP BY session"))
+        questions = dict(self.db.execute("SELECT session, SUM(asked) FROM steps WHERE correction IS NOT NULL GROUP BY session"))
         return [
             {"id": sid, "participant": participant, "created": created, "condition": condition,
              "practice": bool(practice), "episodes": len(curves.get(sid, [])), "steps": steps.get(sid, 0),
-             "accuracy": curves.get(sid, [])}
+             "questions": questions.get(sid, 0), "accuracy": curves.get(sid, [])}
             for sid, participant, created, condition, practice in self.db.execute(
                 "SELECT id, participant, created, condition, practice FROM sessions ORDER BY created, id")
         ]
 
     def step_rows(self) -> Iterator[tuple]:
         """Every corrected step, sessions in the order they were made: session, participant, condition,
-        practice, episode, t, object, proposal, correction, proposed, corrected."""
+        practice, episode, t, object, proposal, correction, proposed, corrected, asked."""
         yield from self.db.execute(
             "SELECT s.session, p.participant, p.condition, p.practice, s.episode, s.t, s.object, s.proposal, "
-            "s.correction, s.proposed, s.corrected FROM steps s JOIN sessions p ON p.id = s.session "
+            "s.correction, s.proposed, s.corrected, s.asked FROM steps s JOIN sessions p ON p.id = s.session "
             "WHERE s.correction IS NOT NULL ORDER BY p.rowid, s.episode, s.t"
         )
 

@@ -55,6 +55,8 @@ class Condition:
     name: str
     method: str
     checkpoint: str | None  #: resolved path, or None for a method without a pretrained model
+    ask_epsilon: float | None = None  #: asks where an object goes when unsure, for this error rate of its placements
+    bayes_precision: float | None = None  #: blrhac_bayes: the prior precision (else the server's adapt.bayes_precision)
 
 
 @dataclass(frozen=True)
@@ -136,10 +138,10 @@ class Study:
                 "questionnaire": [q.to_dict() for q in self.questionnaire]}
 
     @classmethod
-    def single(cls, preset: Preset, method: str, checkpoint: str | None) -> "Study":
+    def single(cls, preset: Preset, method: str, checkpoint: str | None, ask_epsilon: float | None = None) -> "Study":
         """Today's ``serve.py env=... checkpoint=...``: one condition named after the method, open-ended."""
-        return cls("default", preset, (Condition(method, method, checkpoint),), "between", 0, 0, None, "", "", (),
-                   None, "")
+        return cls("default", preset, (Condition(method, method, checkpoint, ask_epsilon),), "between", 0, 0, None, "",
+                   "", (), None, "")
 
 
 def williams(n: int) -> list[list[int]]:
@@ -175,9 +177,9 @@ def _condition(raw: Any, k: int, base: Path, where: str) -> Condition:
     at = f"{where}: conditions[{k}]"
     if not isinstance(raw, Mapping):
         raise StudyError(f"{at}: expected a mapping with name and method, got {raw!r}")
-    unknown = sorted(set(raw) - {"name", "method", "checkpoint"})
+    unknown = sorted(set(raw) - {"name", "method", "checkpoint", "ask_epsilon", "bayes_precision"})
     if unknown:
-        raise StudyError(f"{at}: unknown field(s) {unknown}; expected name, method, checkpoint")
+        raise StudyError(f"{at}: unknown field(s) {unknown}; expected name, method, checkpoint, ask_epsilon, bayes_precision")
     name = raw.get("name")
     if not isinstance(name, str) or not NAME.fullmatch(name):
         raise StudyError(f"{at}: name: expected 1 to 64 letters, digits, '_', '.' or '-', got {name!r}")
@@ -196,7 +198,14 @@ def _condition(raw: Any, k: int, base: Path, where: str) -> Condition:
         check_checkpoint(method, checkpoint)
     except ConfigError as err:
         raise StudyError(f"{at}: {err}") from None
-    return Condition(name, method, checkpoint)
+    numbers = {}
+    for key, high in (("ask_epsilon", 1), ("bayes_precision", None)):
+        value = raw.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0
+                                  or (high is not None and value >= high)):
+            raise StudyError(f"{at}: {key}: expected a number in (0, {high or 'inf'}), got {value!r}")
+        numbers[key] = None if value is None else float(value)
+    return Condition(name, method, checkpoint, **numbers)
 
 
 def _question(raw: Any, k: int, where: str) -> Question:

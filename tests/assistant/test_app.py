@@ -455,3 +455,27 @@ def test_the_researchers_figure_is_a_png_of_the_participants(make_client, monkey
             play_episode(client, token)
     png = client.get("/api/researcher/accuracy.png", headers=basic(PASSWORD)).content
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000 and png != empty.content
+
+
+def test_every_api_route_and_its_dependencies_run_on_the_event_loop(make_client):
+    """One database connection serves every request: a route or dependency written as a plain ``def`` would run in
+    FastAPI's thread pool, beside the loop's transactions (seen under load: "cannot start a transaction within a
+    transaction", a 500). So every /api route and everything it depends on is a coroutine."""
+    import inspect
+
+    from fastapi.routing import APIRoute
+
+    def calls(dependant):
+        yield dependant.call
+        for sub in dependant.dependencies:
+            yield from calls(sub)
+
+    def flat(routes):  # included routers appear as wrappers of their router
+        for r in routes:
+            yield from flat(r.original_router.routes) if hasattr(r, "original_router") else [r]
+
+    routes = [r for r in flat(make_client().app.routes) if isinstance(r, APIRoute) and r.path.startswith("/api")]
+    assert len(routes) > 15
+    for route in routes:
+        for call in calls(route.dependant):
+            assert inspect.iscoroutinefunction(call), (route.path, call.__name__)

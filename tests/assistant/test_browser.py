@@ -265,3 +265,29 @@ def test_a_participant_goes_through_the_whole_study_and_the_lab_hands_over(tmp_p
         assert answers[1]["conditions"] == list(reversed(answers[0]["conditions"]))  # counterbalanced
     finally:
         server.kill()
+
+
+def test_an_assistant_that_asks_shows_a_question_instead_of_a_suggestion(tmp_path, kitchen_checkpoint):
+    if not Path(CHROMIUM).is_file():
+        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (README)")
+    server = Server(f"checkpoint={kitchen_checkpoint}", f"db={tmp_path / 'ask.sqlite'}", "env=kitchen", "method=blrhac_bayes",
+                    "adapt.bayes_precision=0.3", "ask_epsilon=0.000001")
+    try:
+        with sync_playwright() as playwright:
+            context = playwright.chromium.launch_persistent_context(
+                str(tmp_path / "profile"), executable_path=CHROMIUM, args=ARGS, headless=True)
+            page = context.new_page()
+            page.goto(server.url + "/")
+            expect(page.locator("#rack button.object")).to_have_count(8)
+            page.keyboard.press("1")
+            expect(page.locator("#surface-hint")).to_contain_text("not sure: where does the")
+            expect(page.locator(".cell.proposed")).to_have_count(0)
+            expect(page.locator("#accept")).to_be_disabled()
+            assert serious_violations(page) == []
+            page.keyboard.press("Enter")  # nothing to accept
+            expect(page.locator(".cell.occupied")).to_have_count(0)
+            page.locator(".cell.vacant.choosable").first.click()
+            expect(page.locator(".cell.occupied")).to_have_count(1)
+            context.close()
+    finally:
+        server.kill()

@@ -352,3 +352,44 @@ def test_a_fuzz_of_the_study_routes_gets_only_4xx_and_refused_requests_change_no
             assert database(client) == before, (route, content[:200], response.status_code)
             assert set(response.json()["error"]) == {"field", "message"}
     assert sum(s >= 400 for s in statuses) > 200
+
+
+def test_a_condition_that_asks_shows_a_question_records_it_and_learns_as_from_a_correction(study_client, kitchen_checkpoint):
+    """ask_epsilon so small that no threshold meets it: the agent asks at every decision; the answer teaches it
+    what a correction would have (the same proposals as a session of the same seed that never asks)."""
+    from blrhac_rl.agents.methods import AgentParams
+    from blrhac_rl.assistant.session import Assistant
+
+    conditions = [{"name": "asks", "method": "blrhac_bayes", "checkpoint": str(kitchen_checkpoint), "ask_epsilon": 1e-6,
+                   "bayes_precision": 0.3}]
+    client = study_client(conditions=conditions, practice_episodes=0, consent="", instructions="", episodes=2)
+    token, _ = join(client, "q")
+    view = client.post("/api/session/episodes", json={}, headers=bearer(token)).json()
+    proposals = []
+    for obj in view["rack"]:
+        p = client.post("/api/session/propose", json={"object": obj}, headers=bearer(token)).json()
+        assert p["ask"] is True
+        proposals.append(p["location"])
+        client.post("/api/session/correct", json={"location": p["location"]}, headers=bearer(token))
+    rows = list(csv.DictReader(io.StringIO(client.get("/api/researcher/steps.csv", headers=basic(PASSWORD)).text)))
+    assert [r["asked"] for r in rows] == ["1"] * 8 and [r["accepted"] for r in rows] == ["0"] * 8
+    sessions = client.get("/api/researcher/sessions", headers=basic(PASSWORD)).json()["sessions"]
+    assert sessions[0]["questions"] == 8
+    silent = Assistant("kitchen", method="blrhac_bayes", checkpoint=kitchen_checkpoint, params=AgentParams(bayes_precision=0.3))
+    seed = client.app.state.recorder.rows[sessions[0]["id"]].seed
+    session = silent.session(seed)
+    session.begin_episode(view["rack"])
+    replayed = []
+    for obj in view["rack"]:
+        proposal = session.propose(obj)
+        assert proposal.ask is False and proposal.confidence is None
+        replayed.append(proposal.location)
+        session.correct(proposal.location)
+    assert replayed == proposals
+    never = Assistant("kitchen", method="blrhac_bayes", checkpoint=kitchen_checkpoint, params=AgentParams(bayes_precision=0.3),
+                      ask_epsilon=0.999)
+    assert never.ask_tau < 0.5
+    with pytest.raises(ConfigError, match="adapt.bayes_precision: the blrhac_bayes method needs its prior precision"):
+        Assistant("kitchen", method="blrhac_bayes", checkpoint=kitchen_checkpoint)
+    with pytest.raises(StudyError, match=r"conditions\[0\]: ask_epsilon: expected a number in \(0, 1\)"):
+        study_client(conditions=[{**conditions[0], "ask_epsilon": 1.5}], db="other.sqlite")

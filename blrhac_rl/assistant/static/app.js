@@ -227,15 +227,18 @@ function render() {
     : "Episode " + view.episodes + of + " finished");
   renderRack();
   renderSurface(pending);
-  $("accept").disabled = !pending || busy;
+  const asking = Boolean(pending && pending.ask); // the agent is unsure: it asks instead of suggesting
+  $("accept").disabled = !pending || busy || asking;
   $("rack-hint").textContent = !view.in_episode
     ? "Episode " + view.episodes + " is done. Press \u201c" + nextText() + "\u201d to go on."
     : pending
       ? "Place the " + label(config.objects[pending.object]) + " first."
       : "Click the object you pick up next (or press its number).";
-  $("surface-hint").textContent = pending
-    ? "Suggested: " + label(config.locations[pending.location]) + ". Accept it, or click the free spot you want."
-    : "\u00a0";
+  $("surface-hint").textContent = asking
+    ? "The assistant is not sure: where does the " + label(config.objects[pending.object]) + " go? Click its spot."
+    : pending
+      ? "Suggested: " + label(config.locations[pending.location]) + ". Accept it, or click the free spot you want."
+      : "\u00a0";
   const finished = !view.in_episode && view.episodes > 0;
   $("summary").hidden = view.accuracy.length === 0;
   $("summary-title").textContent = finished ? "Episode " + view.episodes + " finished" : "Your episodes so far";
@@ -290,7 +293,7 @@ function renderSurface(pending) {
     const classes = ["cell", content ? "occupied" : "vacant"];
     if (content) classes.push(outcome[location] || "accepted");
     if (!content && pending) classes.push("choosable");
-    if (pending && pending.location === location) classes.push("proposed");
+    if (pending && !pending.ask && pending.location === location) classes.push("proposed");
     cell.className = classes.join(" ");
     if (config.positions) {
       cell.style.gridRow = String(config.positions[location][0] + 1);
@@ -302,7 +305,8 @@ function renderSurface(pending) {
     title.textContent = label(name);
     const item = document.createElement("span");
     item.className = "item";
-    item.textContent = content ? label(config.objects[content - 1]) : pending && pending.location === location ? "suggested for the " + label(config.objects[pending.object]) : "";
+    item.textContent = content ? label(config.objects[content - 1])
+      : pending && !pending.ask && pending.location === location ? "suggested for the " + label(config.objects[pending.object]) : "";
     cell.append(title, item);
     cell.addEventListener("click", () => place(location));
     surface.appendChild(cell);
@@ -387,7 +391,7 @@ async function reconnect() {
 
 function onKey(event) {
   if (event.target.closest && event.target.closest("input, textarea")) return;
-  if (event.key === "Enter" && view && view.pending && !busy) {
+  if (event.key === "Enter" && view && view.pending && !view.pending.ask && !busy) {
     event.preventDefault();
     place(view.pending.location);
   } else if (event.key === "Enter" && view && !view.in_episode && !busy && !$("next").hidden) {
@@ -424,7 +428,7 @@ function place(location) {
   });
 }
 
-$("accept").addEventListener("click", () => { if (view.pending) place(view.pending.location); });
+$("accept").addEventListener("click", () => { if (view.pending && !view.pending.ask) place(view.pending.location); });
 document.addEventListener("keydown", onKey);
 $("next").addEventListener("click", () => guarded(async () => {
   if (partEnded) {
