@@ -111,4 +111,6 @@ def test_the_core_package_imports_without_the_serve_extra():
         if isinstance(node, (ast.Import, ast.ImportFrom))
         and any((a.name if isinstance(node, ast.Import) else node.module or "").split(".")[0] in heavy for a in node.names)
     })
-    assert users == ["assistant/app.py", "assistant/benchmark.py", "assistant/clients.py", "assistant/protocol.py"], users
+    assert users == [
+        "assistant/app.py", "assistant/benchmark.py", "assistant/clients.py", "assistant/protocol.py", "assistant/study_load.py"
+    ], users
