@@ -321,9 +321,9 @@ def participant_view(row: ParticipantRow, srv: Served) -> dict[str, Any]:
 
 
 def _played(row: ParticipantRow, srv: Served) -> list[dict[str, Any]]:
-    owned = [sid for sid, r in srv.recorder.rows.items() if r.owner == row.id]
-    curves = srv.store.accuracies() if owned else {}
-    return [{"part": k, "played": len(curves.get(sid, []))} for k, sid in enumerate(owned)]
+    """Finished episodes of each of the participant's parts (their sessions' own rows only)."""
+    return [{"part": k, "played": len(srv.store.accuracies(sid).get(sid, []))}
+            for k, sid in enumerate(srv.recorder.owned.get(row.id, []))]
 
 
 async def researcher(request: Request, srv: Served = Depends(served)) -> Served:

@@ -80,6 +80,10 @@ class Recorder:
         self.study = study or Study.single(self.assistant.preset, self.assistant.method, None)
         self.rows = {row.id: row for row in store.sessions()}
         self.participants = {row.id: row for row in store.participants()}
+        self.owned: dict[str, list[str]] = {}  #: a participant's sessions, one per part in the plan's order
+        for row in self.rows.values():  # the store lists sessions in the order they were made
+            if row.owner is not None:
+                self.owned.setdefault(row.owner, []).append(row.id)
         self.live: dict[str, Live] = {}
 
     def __len__(self) -> int:
@@ -106,6 +110,8 @@ class Recorder:
         practice = part is not None and part.practice
         self.store.create_session(sid, token_sha256, seed, state, label, condition, practice, owner and owner.id)
         self.rows[sid] = SessionRow(sid, token_sha256, seed, state, 0, condition, owner and owner.id)
+        if owner is not None:
+            self.owned.setdefault(owner.id, []).append(sid)
         live = self.live[sid] = Live(sid, session, condition=condition, participant=owner, part=part)
         return live
 
@@ -164,16 +170,16 @@ class Recorder:
         if row.stage != "part":
             raise Stage(row.stage, "no episodes now")
         part = self.plan(row)[row.part]
-        for sid, session_row in self.rows.items():
-            if session_row.owner == row.id and self._part_of(row, sid) == row.part:
-                return self.live.get(sid) or self._restored(session_row)
+        owned = self.owned.get(row.id, [])
+        if row.part < len(owned):
+            sid = owned[row.part]
+            return self.live.get(sid) or self._restored(self.rows[sid])
         unusable = _digest(secrets.token_urlsafe(32))  # reached through the participant's token only
         return self._new_session(self._new_id(), unusable, None, row.label, part.condition, row, part)
 
     def _part_of(self, row: ParticipantRow, sid: str) -> int:
-        """A participant's sessions are made one per part, in the plan's order (the store lists them so)."""
-        owned = [s for s, r in self.rows.items() if r.owner == row.id]
-        return owned.index(sid)
+        """A participant's sessions are made one per part, in the plan's order."""
+        return self.owned[row.id].index(sid)
 
     def _after_episode(self, live: Live) -> tuple[str, str, int] | None:
         """The participant's next stage when this episode ended their part, else None."""
@@ -187,7 +193,7 @@ class Recorder:
     def withdraw_participant(self, pid: str) -> bool:
         """A participant withdraws: them and every session of theirs deleted (their token stops working)."""
         existed = self.store.delete_participant(pid)
-        for sid in [s for s, r in self.rows.items() if r.owner == pid]:
+        for sid in self.owned.pop(pid, []):
             self.rows.pop(sid, None)
             self.live.pop(sid, None)
         self.participants.pop(pid, None)
