@@ -129,3 +129,35 @@ def participants_figure(curves: Mapping[str, Sequence[Sequence[float]]], path: s
     ax.set_title(title or "Accuracy per episode (mean, 95% CI over participants; n above each point)", fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path, dpi=110)
+
+
+def asking_figure(summary: Sequence[dict], path: str | Path, split: str = "test", setting: str = "stationary") -> Path | None:
+    """Per env (columns): interventions per person against the target error rate epsilon (never asking at the
+    left), and the error rate of the placements made against epsilon (the diagonal is the target), one line per
+    method (``asking_summary.csv`` rows)."""
+    rows = [r for r in summary if r["split"] == split and r["setting"] == setting]
+    envs = list(dict.fromkeys(r["env"] for r in rows))
+    if not envs:
+        return None
+    fig, axes = plt.subplots(2, len(envs), figsize=(4.2 * len(envs), 6.0), squeeze=False)
+    for column, env in enumerate(envs):
+        top, bottom = axes[0][column], axes[1][column]
+        for method in dict.fromkeys(r["method"] for r in rows if r["env"] == env):
+            label, color = _style(method)
+            mine = [r for r in rows if r["env"] == env and r["method"] == method]
+            never = [r for r in mine if str(r["ask_epsilon"]) in ("", "nan")]
+            asked = sorted((float(r["ask_epsilon"]), r) for r in mine if str(r["ask_epsilon"]) not in ("", "nan"))
+            xs = [0.0] * bool(never) + [e for e, _ in asked]
+            ys = [float(r["interventions"]) for r in never] + [float(r["interventions"]) for _, r in asked]
+            top.plot(xs, ys, marker="o", label=label, color=color)
+            bottom.plot([e for e, _ in asked], [float(r["error_rate"]) for _, r in asked], marker="o", label=label, color=color)
+        top.set_title(f"{env} ({split})")
+        top.set_ylabel("interventions per person")
+        top.set_xlabel("target error rate ε (0: never asks)")
+        limit = max([float(r["ask_epsilon"]) for r in rows if str(r["ask_epsilon"]) not in ("", "nan")] + [0.1])
+        bottom.plot([0, limit], [0, limit], color="black", linewidth=0.8, linestyle="--", label="target")
+        bottom.set_ylabel("error rate of the placements made")
+        bottom.set_xlabel("target error rate ε")
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, path)

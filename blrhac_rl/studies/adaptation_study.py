@@ -31,7 +31,7 @@ from ..parallel import JobPool, intra_op_threads
 from ..population import Population, make_population
 from ..presets import Preset
 from ..progress import progress_bar
-from ..report.figures import adaptation_figures
+from ..report.figures import adaptation_figures, asking_figure
 from ..report.tables import write_csv
 from ..seeding import derive_seed
 from ..training.logger import Loggers
@@ -347,14 +347,20 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
     write_csv(out_dir / "ot_lr_sweep.csv", sweep, SWEEP_COLUMNS)
     if precision_sweep:
         write_csv(out_dir / "precision_sweep.csv", precision_sweep, PRECISION_COLUMNS)
+    figures = adaptation_figures(rows, cfg.settings, out_dir, params.switch_episode)
     if base.ask_epsilon:
         write_csv(out_dir / "asking.csv", asked, ASKING_COLUMNS)
         write_csv(out_dir / "asking_summary.csv", asked_summary, ASKING_SUMMARY_COLUMNS)
-    figures = adaptation_figures(rows, cfg.settings, out_dir, params.switch_episode)
+        for split in base.splits:
+            figure = asking_figure(asked_summary, out_dir / f"asking_{split}.png", split, cfg.settings[0])
+            if figure is not None:
+                figures[f"asking_{split}"] = figure
     loggers = Loggers(cfg.logger, out_dir, f"adapt-{'-'.join(p.name for p in cfg.presets)}-seed{cfg.seed}")
     loggers.log_table("adapt/accuracy", ADAPTATION_COLUMNS, [[r[c] for c in ADAPTATION_COLUMNS] for r in rows])
     if compute:
         loggers.log_table("adapt/compute", COMPUTE_COLUMNS, [[r[c] for c in COMPUTE_COLUMNS] for r in compute])
+    if asked_summary:
+        loggers.log_table("adapt/asking", ASKING_SUMMARY_COLUMNS, [[r[c] for c in ASKING_SUMMARY_COLUMNS] for r in asked_summary])
     for name, path in figures.items():
         loggers.log_image(f"adapt/{name}", path)
     loggers.close()

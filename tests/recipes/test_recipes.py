@@ -100,6 +100,8 @@ def test_adapt_recipe_fits_the_prior_precision_on_eval_and_scores_asking(tmp_pat
         assert float(r["interventions"]) >= float(r["interventions_no_asking"]) - 1e-9
         if r["ask_epsilon"] == "":
             assert float(r["questions"]) == 0 and float(r["interventions"]) == float(r["interventions_no_asking"])
+    assert (out / "asking_test.png").is_file() and (out / "asking_test_far.png").is_file()
+    assert "blrhac_bayes: asks at eps 0.1  interventions" in proc.stdout and "error of its placements" in proc.stdout
     bad = run("adapt.py", "adapt.ask_epsilon=[1.5]", f"out_dir={tmp_path / 'bad'}", cwd=tmp_path)
     assert bad.returncode == 2 and "adapt.ask_epsilon" in bad.stderr and not (tmp_path / "bad").exists()
 
