@@ -7,12 +7,16 @@ import torch
 from tensordict import TensorDict
 
 from blrhac_rl import keys
-from blrhac_rl.agents.methods import make_agent
+from blrhac_rl.agents.methods import AgentParams, make_agent
 from blrhac_rl.assistant import Assistant, SessionError
 from blrhac_rl.envs.runner import run_episode
 from blrhac_rl.envs.torchrl_env import SurfaceRearrangementEnv
 from blrhac_rl.population import make_population
 from blrhac_rl.presets import load_preset
+
+
+#: the params a method needs beyond the defaults (the posterior's prior precision)
+PARAMS = {"blrhac_bayes": AgentParams(bayes_precision=0.3)}
 
 
 def rack_of(td) -> list[int]:
@@ -27,8 +31,8 @@ def side_by_side(method, checkpoint, episodes=4, seed=3, person=2):
     preset = load_preset("kitchen")
     population = make_population(preset, 0)
     env = SurfaceRearrangementEnv(preset, batch_size=1, seed=11, split="test", population=population)
-    agent = make_agent(method, preset, 1, checkpoints={"transformer-prior": checkpoint}, seed=seed)
-    session = Assistant(preset, method=method, checkpoint=checkpoint).session(seed=seed)
+    agent = make_agent(method, preset, 1, checkpoints={"transformer-prior": checkpoint}, seed=seed, params=PARAMS.get(method))
+    session = Assistant(preset, method=method, checkpoint=checkpoint, params=PARAMS.get(method)).session(seed=seed)
     theta = population["test"].theta[person : person + 1]
     study, served = [], []
 
@@ -50,7 +54,7 @@ def side_by_side(method, checkpoint, episodes=4, seed=3, person=2):
     return study, served, session, agent
 
 
-@pytest.mark.parametrize("method", ["blrhac", "linear"])
+@pytest.mark.parametrize("method", ["blrhac", "linear", "blrhac_bayes"])
 def test_session_proposes_what_the_study_agent_proposes(method, kitchen_checkpoint):
     study, served, session, agent = side_by_side(method, kitchen_checkpoint)
     assert served == study
@@ -62,11 +66,11 @@ def test_session_proposes_what_the_study_agent_proposes(method, kitchen_checkpoi
         assert session.agent.psi is session.assistant.model  # one read-only psi shared by all sessions
 
 
-@pytest.mark.parametrize("method", ["blrhac", "linear"])
+@pytest.mark.parametrize("method", ["blrhac", "linear", "blrhac_bayes"])
 def test_state_dict_round_trip_continues_exactly(method, kitchen_checkpoint):
     """Save mid-episode (during BLR-HAC's warm-up too), restore into a fresh session: the same proposals follow."""
     preset = load_preset("kitchen")
-    assistant = Assistant(preset, method=method, checkpoint=kitchen_checkpoint)
+    assistant = Assistant(preset, method=method, checkpoint=kitchen_checkpoint, params=PARAMS.get(method))
     gen = torch.Generator().manual_seed(0)
     plays = [(torch.randint(12, (8,), generator=gen).tolist(), torch.randperm(8, generator=gen).tolist()) for _ in range(3)]
 
