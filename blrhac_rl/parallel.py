@@ -22,6 +22,7 @@ from typing import Callable, Iterator, Sequence, TypeVar
 
 import torch
 
+from .locks import pid_running
 from .progress import progress_bar
 
 T = TypeVar("T")
@@ -90,19 +91,9 @@ def _exit_with(creator: int) -> None:
     if handle is not None:
         select.select([handle], [], [])
     else:
-        while _alive(creator):
+        while pid_running(creator):
             time.sleep(PARENT_CHECK_S)
     os._exit(1)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 class JobPool:

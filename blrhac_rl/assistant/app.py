@@ -549,8 +549,12 @@ async def researcher_participants(srv: Served = Depends(researcher)):
 @researcher_api.delete("/participants/{pid}", status_code=204)
 async def withdraw_participant(pid: str, srv: Served = Depends(researcher)):
     """A study's participant withdraws: they and all their sessions, episodes and steps are deleted."""
-    if not srv.recorder.withdraw_participant(pid):
-        raise ApiError(404, "participant", f"no participant {pid!r}")
+    return _withdrawn(srv.recorder.withdraw_participant(pid), "participant", pid)
+
+
+def _withdrawn(existed: bool, field: str, name: str) -> Response:
+    if not existed:
+        raise ApiError(404, field, f"no {field} {name!r}")
     return Response(status_code=204)
 
 
@@ -576,9 +580,7 @@ def _csv(rows: list[list[Any]], name: str) -> Response:
 @researcher_api.delete("/sessions/{sid}", status_code=204)
 async def withdraw(sid: str, srv: Served = Depends(researcher)):
     """A participant withdraws: their session, episodes and steps are deleted."""
-    if not srv.recorder.withdraw(sid):
-        raise ApiError(404, "session", f"no session {sid!r}")
-    return Response(status_code=204)
+    return _withdrawn(srv.recorder.withdraw(sid), "session", sid)
 
 
 @researcher_api.get("/accuracy.png")

@@ -16,6 +16,7 @@ from fastapi.testclient import TestClient
 from blrhac_rl.assistant.app import make_app
 from blrhac_rl.assistant.config import PASSWORD_ENV, ServeConfig
 from blrhac_rl.errors import ConfigError
+from fuzzing import random_json
 
 PASSWORD = "correct horse"
 JSON = {"Content-Type": "application/json"}
@@ -342,24 +343,8 @@ def test_a_fuzz_of_every_routes_body_gets_only_4xx_and_refused_requests_change_n
     token = new_session(client)
     h = bearer(token)
 
-    def value(depth=0):
-        kinds = ["int", "big", "float", "str", "bool", "null"] + (["list", "dict"] if depth < 4 else [])
-        kind = rng.choice(kinds)
-        if kind == "int":
-            return rng.randint(-10, 20)
-        if kind == "big":
-            return rng.choice([2**63, -(2**63) - 1, 10**30, 2**64])
-        if kind == "float":
-            return rng.choice([0.5, -1.0, 1e308, 3.0])
-        if kind == "str":
-            return rng.choice(["", "0", "plate", "\u0000", "x" * 300, "[[[", '{"a":'])
-        if kind == "bool":
-            return rng.choice([True, False])
-        if kind == "null":
-            return None
-        if kind == "list":
-            return [value(depth + 1) for _ in range(rng.randint(0, 3))]
-        return {rng.choice(["seed", "rack", "object", "location", "x"]): value(depth + 1) for _ in range(rng.randint(0, 3))}
+    def value():
+        return random_json(rng, ["seed", "rack", "object", "location", "x"])
 
     routes = ["/api/sessions", "/api/session/episodes", "/api/session/propose", "/api/session/correct", "/api/session/step"]
     statuses = []

@@ -17,6 +17,7 @@ from blrhac_rl.assistant.config import ExportConfig, ServeConfig
 from blrhac_rl.assistant.export import export_sessions
 from blrhac_rl.assistant.study import StudyError, load_study, williams
 from blrhac_rl.errors import ConfigError
+from fuzzing import random_json
 from test_app import PASSWORD, basic, bearer
 
 RACK = ["mug", "glass", "plate", "bowl", "pan", "pot", "ladle", "kettle"]
@@ -310,23 +311,8 @@ def test_a_fuzz_of_the_study_routes_gets_only_4xx_and_refused_requests_change_no
     token, _ = join(client, "fuzz")
     h = bearer(token)
 
-    def value(depth=0):
-        kinds = ["int", "str", "bool", "null", "big"] + (["list", "dict"] if depth < 3 else [])
-        kind = rng.choice(kinds)
-        if kind == "int":
-            return rng.randint(-3, 9)
-        if kind == "big":
-            return rng.choice([2**63, 10**30, -1])
-        if kind == "str":
-            return rng.choice(["", "x" * 3000, "helpful", "\u0000", "P-1"])
-        if kind == "bool":
-            return rng.choice([True, False])
-        if kind == "null":
-            return None
-        if kind == "list":
-            return [value(depth + 1) for _ in range(rng.randint(0, 3))]
-        names = ["participant", "agree", "answers", "helpful", "comments", "object", "location", "rack", "x"]
-        return {rng.choice(names): value(depth + 1) for _ in range(rng.randint(0, 3))}
+    def value():
+        return random_json(rng, ["participant", "agree", "answers", "helpful", "comments", "object", "location", "rack", "x"], max_depth=3)
 
     routes = ["/api/participants", "/api/participant/consent", "/api/participant/instructions",
               "/api/participant/questionnaire", "/api/session/episodes", "/api/session/propose", "/api/session/correct",
