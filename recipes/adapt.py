@@ -23,7 +23,7 @@ def main(config: AdaptRecipe) -> None:
               f"recovery by the last episode {row['recovery']:+.3f}")
     for row in result["asking_summary"]:  # interventions against epsilon, and the error rate beside it
         if row["setting"] == config.settings[0]:
-            asked = f"asks at eps {row['ask_epsilon']:<4}" if row["ask_epsilon"] != "" else "never asks   "
+            asked = f"asks at eps {row['ask_epsilon']:<4}" if row["ask_epsilon"] is not None else "never asks   "
             print(f"{row['env']:>7} {row['split']:>8} {row['method']:>20}: {asked} interventions {row['interventions']:7.2f} "
                   f"per person, error of its placements {row['error_rate']:.3f}")
     print(f"wrote {config.out_dir}/adaptation.csv" + (", compute.csv" if config.compute else "")

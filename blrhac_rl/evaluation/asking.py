@@ -41,6 +41,13 @@ ASKING_SUMMARY_COLUMNS = (
 )
 
 
+def asks(row: dict) -> bool:
+    """Whether a summary row is of an agent that asks (its ``ask_epsilon`` set), in memory (None) or read back
+    from ``asking_summary.csv`` (an empty cell)."""
+    value = row.get("ask_epsilon")
+    return value is not None and str(value) not in ("", "nan", "None")
+
+
 def check_epsilons(values: Sequence[float], name: str = "adapt.ask_epsilon") -> list[float]:
     out = []
     for value in values:
@@ -123,8 +130,8 @@ def asking_summary(
     accuracy = torch.stack([r.correct[:, -final:].double().mean((1, 2)) for r in results]).mean(0)
     final_mean, final_low, final_high = mean_ci(accuracy)
     return {
-        "env": env, "split": split, "setting": setting, "method": method, "ask_epsilon": "" if epsilon is None else epsilon,
-        "tau": "" if epsilon is None else tau, "error_rate": float(wrong / placed) if placed else float("nan"),
+        "env": env, "split": split, "setting": setting, "method": method, "ask_epsilon": epsilon,  # None: never asks
+        "tau": None if epsilon is None else tau, "error_rate": float(wrong / placed) if placed else float("nan"),
         "placed_share": float(placed) / decisions, "questions": float(per_person(ask, "questions").mean()),
         "corrections": float(per_person(ask, "corrections").mean()), "interventions": inter,
         "interventions_ci_low": low, "interventions_ci_high": high,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+from ..evaluation.asking import asks
 from .tables import markdown_table
 
 #: the summary's numbers averaged over seeds (the other columns are keys or carried)
@@ -24,7 +25,7 @@ def fewer_interventions(summary: Sequence[dict], method: str = "blrhac_bayes", b
     """Per (env, split): (env, split, method's interventions, the baseline's, the relative reduction), both
     without asking, over the scored episodes per person."""
     plain = {(r["env"], r["split"], r["method"]): float(r["interventions"]) for r in summary
-             if r["setting"] == setting and str(r["ask_epsilon"]) in ("", "nan")}
+             if r["setting"] == setting and not asks(r)}
     out = []
     for (env, split, m), value in sorted(plain.items()):
         if m == method and (env, split, baseline) in plain:
@@ -38,7 +39,7 @@ def asking_against(summary: Sequence[dict], method: str = "blrhac_bayes", baseli
     """Per (env, split, epsilon), both asking: (env, split, epsilon, method's interventions, its error rate, the
     baseline's interventions, its error rate)."""
     asked = {(r["env"], r["split"], r["method"], float(r["ask_epsilon"])): r for r in summary
-             if r["setting"] == setting and str(r["ask_epsilon"]) not in ("", "nan")}
+             if r["setting"] == setting and asks(r)}
     out = []
     for (env, split, m, eps), r in sorted(asked.items()):
         other = asked.get((env, split, baseline, eps))
@@ -88,7 +89,7 @@ def asking_markdown(summary: Sequence[dict], precision: Sequence[dict], setting:
     parts += [markdown_table(
         ["env", "split", "method", "ε", "τ", "error of placements", "placed", "questions", "corrections",
          "interventions [95% CI]", "without asking", "final accuracy"],
-        [[r["env"], r["split"], r["method"], _f(r["ask_epsilon"], 2) if str(r["ask_epsilon"]) not in ("", "nan") else "never",
+        [[r["env"], r["split"], r["method"], _f(r["ask_epsilon"], 2) if asks(r) else "never",
           _f(r["tau"]), _f(r["error_rate"]), _f(r["placed_share"]), _f(r["questions"], 1), _f(r["corrections"], 1),
           f"{_f(r['interventions'], 1)} [{_f(r['interventions_ci_low'], 1)}, {_f(r['interventions_ci_high'], 1)}]",
           _f(r["interventions_no_asking"], 1), _f(r["final_accuracy"])] for r in rows]), ""]

@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from ..agents.methods import METHODS  # noqa: E402
+from ..evaluation.asking import asks  # noqa: E402
 from ..evaluation.stats import mean_ci  # noqa: E402
 
 
@@ -145,8 +146,8 @@ def asking_figure(summary: Sequence[dict], path: str | Path, split: str = "test"
         for method in dict.fromkeys(r["method"] for r in rows if r["env"] == env):
             label, color = _style(method)
             mine = [r for r in rows if r["env"] == env and r["method"] == method]
-            never = [r for r in mine if str(r["ask_epsilon"]) in ("", "nan")]
-            asked = sorted((float(r["ask_epsilon"]), r) for r in mine if str(r["ask_epsilon"]) not in ("", "nan"))
+            never = [r for r in mine if not asks(r)]
+            asked = sorted((float(r["ask_epsilon"]), r) for r in mine if asks(r))
             xs = [0.0] * bool(never) + [e for e, _ in asked]
             ys = [float(r["interventions"]) for r in never] + [float(r["interventions"]) for _, r in asked]
             top.plot(xs, ys, marker="o", label=label, color=color)
@@ -154,7 +155,7 @@ def asking_figure(summary: Sequence[dict], path: str | Path, split: str = "test"
         top.set_title(f"{env} ({split})")
         top.set_ylabel("interventions per person")
         top.set_xlabel("target error rate ε (0: never asks)")
-        limit = max([float(r["ask_epsilon"]) for r in rows if str(r["ask_epsilon"]) not in ("", "nan")] + [0.1])
+        limit = max([float(r["ask_epsilon"]) for r in rows if asks(r)] + [0.1])
         bottom.plot([0, limit], [0, limit], color="black", linewidth=0.8, linestyle="--", label="target")
         bottom.set_ylabel("error rate of the placements made")
         bottom.set_xlabel("target error rate ε")

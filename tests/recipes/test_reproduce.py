@@ -125,7 +125,8 @@ def test_worker_processes_never_change_a_result(reproduced, tmp_path):
 
 
 SEEDS_TINY = [a for a in TINY if not a.startswith(("seed=", "backbones="))] + [
-    "backbones=[transformer]", "heads=[prior]", "adapt.methods=[linear,blrhac]", "setting=stationary",
+    "backbones=[transformer]", "heads=[prior]", "adapt.methods=[linear,blrhac,blrhac_bayes]", "setting=stationary",
+    "adapt.ask_epsilon=[0.1]",
 ]
 
 
@@ -144,6 +145,10 @@ def test_several_seeds_one_report_and_adding_a_seed_reuses_the_others(reproduced
     assert {r["seeds"] for r in rows} == {"2"} and all(len(r["accuracy_per_seed"].split()) == 2 for r in rows)
     report = (out / "report.md").read_text()
     assert "2 seeds" in report and "/2 seeds" in report and "95% CI over seeds" in report
+    # the posterior and asking over the seeds: the report's "Beyond the paper" section
+    assert "## Beyond the paper: a posterior over θ̂, and asking when unsure" in report
+    assert "| small | test | blrhac_bayes | 0.10 |" in report and "Prior precision chosen on the **eval** split" in report
+    assert (out / "seed0" / "asking_summary.csv").is_file() and (out / "seed1" / "precision_sweep.csv").is_file()
     # a single-seed out_dir is not a multi-seed one: refused, nothing overwritten
     single, _ = reproduced
     stamp = (single / "report.md").stat().st_mtime_ns
