@@ -28,7 +28,7 @@ async function load() {
   data.sessions.forEach((s) => {
     const row = document.createElement("tr");
     const cells = [s.id, s.participant || "", (s.condition || "") + (s.practice ? " (practice)" : ""),
-      new Date(s.created * 1000).toLocaleString(), s.episodes, s.steps];
+      new Date(s.created * 1000).toLocaleString(), s.episodes, s.steps + (s.questions ? " (" + s.questions + " asked)" : "")];
     cells.forEach((text) => { const td = document.createElement("td"); td.textContent = text; row.appendChild(td); });
     const curve = document.createElement("td");
     curve.appendChild(sparkline(s.accuracy));
