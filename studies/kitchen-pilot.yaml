@@ -1,14 +1,19 @@
-# An example study: BLR-HAC against the Linear learner and BLR-HAC without its pretrained prior, on the kitchen.
+# An example study on the kitchen: BLR-HAC, the Linear learner, and BLR-HAC with a posterior that asks when unsure.
 # python recipes/serve.py study=studies/kitchen-pilot.yaml db=kitchen-pilot.sqlite
-# (paths are relative to this file; train the checkpoint first, see the README's "Running a study")
+# (paths are relative to this file; train the checkpoint first: python recipes/pretrain.py env=kitchen scale=quick)
 name: kitchen-pilot
 env: kitchen
 conditions:
   - name: blrhac
     method: blrhac
-    checkpoint: ../results/kitchen/models/transformer-prior/best.pt
+    checkpoint: ../results/kitchen-quick-seed0/models/transformer-prior/best.pt
   - name: linear
     method: linear
+  - name: bayes_asks              # asks where an object goes when unsure, for at most 10% wrong placements
+    method: blrhac_bayes
+    checkpoint: ../results/kitchen-quick-seed0/models/transformer-prior/best.pt
+    bayes_precision: 0.3          # the prior precision the adaptation study chose on eval (precision_sweep.csv)
+    ask_epsilon: 0.1
 assignment: within          # every participant meets every condition, in counterbalanced orders (between: one each)
 episodes: 5                 # scored episodes per condition
 practice_episodes: 1        # a session of its own first, with the participant's first condition; never analysed
