@@ -33,7 +33,8 @@ class BayesAgent(BLRHACAgent):
     Args:
         model: the pretrained ``prior``-head model (psi), as for :class:`~blrhac_rl.agents.blrhac.BLRHACAgent`.
         batch_size: B, one person per batch element.
-        prior_precision: the precision of every entry before any correction (> 0).
+        prior_precision: the precision of every entry before any correction (> 0); None: the model's own,
+            learned per location with psi (the ``prior_bayes`` head, ``blrhac_alpaca``).
         thompson: act on a posterior sample instead of the mean.
         seed: seeds the tie-breaking stream and the samples.
         device: where psi and the posterior live.
@@ -44,7 +45,7 @@ class BayesAgent(BLRHACAgent):
         self,
         model,
         batch_size: int,
-        prior_precision: float = 1.0,
+        prior_precision: float | None = 1.0,
         thompson: bool = False,
         seed: int = 0,
         device: str | torch.device = "cpu",
@@ -52,10 +53,18 @@ class BayesAgent(BLRHACAgent):
     ):
         super().__init__(model, batch_size, update="laplace", lr=1.0, schedule="warm_start", seed=seed, device=device,
                          warm_episodes=warm_episodes)
-        self.prior_precision = checks.number(prior_precision, "prior_precision", low=0, strict=True)
+        if prior_precision is None:
+            learned = getattr(self.psi.module.head, "precision", None)
+            if learned is None:
+                raise ValueError("prior_precision: None takes the model's learned precision, but its head has none "
+                                 "(expected the prior_bayes head)")
+            prior = learned.detach().to(self.device).float().clone()  # (L,)
+        else:
+            prior = torch.tensor(float(checks.number(prior_precision, "prior_precision", low=0, strict=True)), device=self.device)
+        self.prior_precision = prior  #: the precision before any correction: a scalar, or one per location
         self.thompson = bool(thompson)
         shape = (self.batch_size, self.num_objects, self.num_locations)
-        self.precision = torch.full(shape, float(prior_precision), device=self.device)  #: per entry, (B, O, L)
+        self.precision = prior.expand(shape).clone()  #: per entry, (B, O, L)
         self.samples = torch.Generator(device=self.device).manual_seed(derive_seed(int(seed), "agent", "thompson"))
         self._mean: torch.Tensor | None = None  # the posterior mean of the decision in progress
 
@@ -63,7 +72,7 @@ class BayesAgent(BLRHACAgent):
         super().new_person(mask)
         rows = self._rows(mask)
         precision = self.precision.clone()
-        precision[rows] = self.prior_precision
+        precision[rows] = self.prior_precision.expand(len(rows), self.num_objects, self.num_locations)
         self.precision = precision
 
     def estimate(self, tensordict: TensorDictBase) -> torch.Tensor:

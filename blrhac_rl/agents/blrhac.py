@@ -50,10 +50,10 @@ def check_prior_model(model, who: str) -> None:
             f"{who}: expected a PreferenceModel (blrhac_rl.modules.make_model / checkpoint.load_model), "
             f"got {type(model).__name__}"
         )
-    if config.head != "prior" or not getattr(model, "produces_theta", False):
+    if not getattr(model, "produces_theta", False):
         raise ValueError(
-            f"{who}: expected a model with head='prior' (it must emit theta_hat to act and adapt with), "
-            f"got head={config.head!r} (backbone={config.backbone!r})"
+            f"{who}: expected a model with head='prior' or 'prior_bayes' (it must emit theta_hat to act and adapt "
+            f"with), got head={config.head!r} (backbone={config.backbone!r})"
         )
 
 

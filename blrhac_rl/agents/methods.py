@@ -142,7 +142,9 @@ def _blrhac(preset, batch_size, model, params, seed, device, schedule=None):
     )
 
 
-def _bayes(preset, batch_size, model, params, seed, device, thompson=False):
+def _bayes(preset, batch_size, model, params, seed, device, thompson=False, learned=False):
+    if learned:
+        return BayesAgent(model, batch_size, prior_precision=None, thompson=thompson, seed=seed, device=device)
     if params.bayes_precision is None:
         raise ValueError("adapt.bayes_precision: not chosen yet; the adaptation study fits it on the eval split")
     return BayesAgent(model, batch_size, prior_precision=params.bayes_precision, thompson=thompson, seed=seed, device=device)
@@ -203,6 +205,11 @@ METHODS.register(
     "blrhac_thompson",
     Method(BayesAgent, _bayes, TRANSFORMER_PRIOR, "BLR-HAC (Thompson)", "tab:cyan", {"thompson": True}, group="extension",
            reads=BAYES_READS),
+)
+METHODS.register(
+    "blrhac_alpaca",
+    Method(BayesAgent, _bayes, ("transformer", "prior_bayes"), "BLR-HAC (ALPaCA-style)", "tab:brown", {"learned": True},
+           group="extension"),
 )
 
 

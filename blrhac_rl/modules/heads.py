@@ -64,6 +64,25 @@ class PriorHead(nn.Module):
         return bilinear_logits(theta_hat, obj, action_mask), theta_hat
 
 
+@HEADS.register("prior_bayes")
+class BayesPriorHead(PriorHead):
+    """The prior head plus a learned prior precision per location (``precision``, (L,)): how far, on average,
+    the person's theta row lies from psi's estimate, pretrained with it by the marginal likelihood of the
+    person's later corrections (:class:`~blrhac_rl.objectives.marginal.MarginalLikelihoodLoss`, the
+    ``blrhac_alpaca`` method). Its outputs are the prior head's."""
+
+    #: the pretraining loss that fits the precision (BC_LOSSES name); studies pretrain this head with it
+    pretraining_loss = "marginal"
+
+    def __init__(self, in_dim: int, current_dim: int, num_objects: int, num_locations: int, dropout: float, **_):
+        super().__init__(in_dim, current_dim, num_objects, num_locations, dropout)
+        self.log_precision = nn.Parameter(torch.zeros(num_locations))
+
+    @property
+    def precision(self) -> torch.Tensor:
+        return self.log_precision.exp()
+
+
 def make_head(
     name: str,
     in_dim: int,

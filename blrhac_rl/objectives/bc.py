@@ -23,6 +23,7 @@ from torchrl.objectives import LossModule
 
 from .. import keys
 from ..registry import Registry
+from .marginal import MarginalLikelihoodLoss
 
 
 def bc_nll(logits: torch.Tensor, correction: torch.Tensor) -> torch.Tensor:
@@ -111,6 +112,7 @@ class BCLoss(LossModule):
 #: Pretraining losses by name, so an ablation swaps them by config (``loss=...``).
 BC_LOSSES: Registry[type[LossModule]] = Registry("pretraining loss")
 BC_LOSSES.register("bc", BCLoss)
+BC_LOSSES.register("marginal", MarginalLikelihoodLoss)
 
 
 def make_bc_loss(name: str, model: TensorDictModuleBase | None, **kwargs) -> LossModule:

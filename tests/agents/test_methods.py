@@ -115,9 +115,9 @@ def test_user_facing_lr_must_be_positive(field, lr):
 def test_unknown_names_and_the_registry():
     assert METHODS.names() == [
         "linear", "blrhac", "online_transformer", "linear_population", "blrhac_once", "blrhac_every_step",
-        "blrhac_bayes", "blrhac_thompson",
+        "blrhac_bayes", "blrhac_thompson", "blrhac_alpaca",
     ]
-    assert [METHODS[m].group for m in METHODS.names()] == ["paper"] * 3 + ["ablation"] * 2 + ["extension"] * 3
+    assert [METHODS[m].group for m in METHODS.names()] == ["paper"] * 3 + ["ablation"] * 2 + ["extension"] * 4
     assert METHODS["linear"].checkpoint is None and METHODS["blrhac"].checkpoint == ("transformer", "prior")
     with pytest.raises(ValueError, match=r"unknown method 'blr'.*\['linear', 'blrhac', 'online_transformer'"):
         make_agent("blr", SMALL, B)

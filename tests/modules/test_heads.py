@@ -81,7 +81,7 @@ def test_the_fidelity_fields_leave_earlier_signatures_unchanged():
 
 
 def test_registry_and_unknown_head():
-    assert set(HEADS) == {"prior", "no_prior"}
+    assert set(HEADS) == {"prior", "no_prior", "prior_bayes"}
     assert HEADS["prior"].produces_theta and not HEADS["no_prior"].produces_theta
     with pytest.raises(ValueError, match="head.*'linear'.*no_prior.*prior"):
         make_head("linear", H, C, O, L)

@@ -51,7 +51,7 @@ def test_every_backbone_and_head_on_real_windows(splits, preset, dims, backbone,
     mask = batch["action_mask"]
     assert torch.isneginf(logits[~mask]).all() and torch.isfinite(logits[mask]).all()
     assert torch.softmax(logits, -1)[~mask].eq(0).all()
-    if head == "prior":
+    if head in ("prior", "prior_bayes"):
         assert model.out_keys == [keys.LOGITS, keys.THETA_HAT]
         theta = out[keys.THETA_HAT]
         assert theta.shape == (24, o, l)

@@ -81,21 +81,24 @@ def test_adapt_recipe_fits_the_prior_precision_on_eval_and_scores_asking(tmp_pat
     interventions (a question replaces a placement that was right or wrong), and never asking is the baseline."""
     out = tmp_path / "adapt"
     proc = run(
-        "adapt.py", "env=small", "setting=stationary", "adapt.methods=[linear,blrhac_bayes]", "adapt.num_people=8",
+        "adapt.py", "env=small", "setting=stationary", "adapt.methods=[linear,blrhac_bayes,blrhac_alpaca]", "adapt.num_people=8",
         "adapt.sweep_people=8", "adapt.episodes=3", "adapt.switch_episode=1", "adapt.ask_epsilon=[0.1,0.3]", *TINY_TRAIN,
         f"out_dir={out}", cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     sweep = read_csv(out / "precision_sweep.csv")
     assert len(sweep) == 5 and sum(r["chosen"] == "True" for r in sweep) == 1
-    assert {r["method"] for r in read_csv(out / "adaptation.csv")} == {"linear", "blrhac_bayes"}
-    assert {r["method"] for r in read_csv(out / "compute.csv")} == {"linear", "blrhac_bayes"}
+    methods = {"linear", "blrhac_bayes", "blrhac_alpaca"}
+    assert {r["method"] for r in read_csv(out / "adaptation.csv")} == methods
+    assert {r["method"] for r in read_csv(out / "compute.csv")} == methods
+    alpaca = json.loads((out / "small" / "models" / "transformer-prior_bayes" / "config.json").read_text())
+    assert alpaca["loss"] == "marginal"  # the ALPaCA-style psi is pretrained with the marginal likelihood
     rows = read_csv(out / "asking.csv")
-    assert len(rows) == 2 * 2 * 2 * 4  # methods x test splits x epsilons x episodes (warm-up included)
+    assert len(rows) == 3 * 2 * 2 * 4  # methods x test splits x epsilons x episodes (warm-up included)
     for r in rows:
         assert abs(float(r["questions"]) + float(r["corrections"]) - float(r["interventions"])) < 1e-9
     summary = read_csv(out / "asking_summary.csv")
-    assert len(summary) == 2 * 2 * 3
+    assert len(summary) == 3 * 2 * 3
     for r in summary:
         assert float(r["interventions"]) >= float(r["interventions_no_asking"]) - 1e-9
         if r["ask_epsilon"] == "":
