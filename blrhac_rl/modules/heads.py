@@ -73,6 +73,8 @@ class BayesPriorHead(PriorHead):
 
     #: the pretraining loss that fits the precision (BC_LOSSES name); studies pretrain this head with it
     pretraining_loss = "marginal"
+    #: not one of Table 1's heads (the paper compares prior and no_prior); it serves blrhac_alpaca
+    in_table1 = False
 
     def __init__(self, in_dim: int, current_dim: int, num_objects: int, num_locations: int, dropout: float, **_):
         super().__init__(in_dim, current_dim, num_objects, num_locations, dropout)
@@ -81,6 +83,11 @@ class BayesPriorHead(PriorHead):
     @property
     def precision(self) -> torch.Tensor:
         return self.log_precision.exp()
+
+
+def table1_heads() -> list[str]:
+    """The heads Table 1 compares by default (registry order): those not marked ``in_table1 = False``."""
+    return [name for name in HEADS.names() if getattr(HEADS[name], "in_table1", True)]
 
 
 def make_head(

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Sequence
 
 from ..modules.backbones import BACKBONES
-from ..modules.heads import HEADS
+from ..modules.heads import table1_heads
 from . import paper
 from .fidelity import fidelity_markdown, rows_of
 from .seeds import judged
@@ -38,7 +38,7 @@ def table1_markdown(rows: Sequence[dict], split: str = "test", regime: str = "ze
     """Rows = backbones (+ reference rows, the same under both heads), column pairs no-prior / prior per env;
     cells are accuracy [95% CI over people]."""
     idx, envs = _index(rows), _envs(rows)
-    heads = HEADS.names()
+    heads = table1_heads()
     header = ["model"] + [f"{env} {head.replace('_', '-')}" for env in envs for head in heads]
     body = []
     for backbone in [*_backbones(), *REFERENCE_ROWS]:

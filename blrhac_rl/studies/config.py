@@ -13,7 +13,7 @@ from ..evaluation.adaptation import SETTINGS, SWITCH_SCHEDULES, SWITCHES, Protoc
 from ..evaluation.asking import check_epsilons
 from ..evaluation.zero_shot import TEST_SPLITS
 from ..modules.backbones import BACKBONES
-from ..modules.heads import HEADS
+from ..modules.heads import HEADS, table1_heads
 from ..training.config import ExperimentConfig, LoggerConfig
 from .protocols import ADAPT_OPTIONS, PROTOCOLS, TABLE1_OPTIONS, expand_protocol
 
@@ -106,7 +106,7 @@ class ZeroShotConfig(StudyConfig):
 
     out_dir: str = "results/zero_shot-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables
     backbones: list[str] = field(default_factory=BACKBONES.names)  #: psi backbones of the table (registry order)
-    heads: list[str] = field(default_factory=HEADS.names)  #: heads of the table (registry order)
+    heads: list[str] = field(default_factory=table1_heads)  #: heads of the table (the paper's two: prior, no_prior)
     protocol: str = "ours"  #: how Table 1 trains and scores: ours, authors (their code's options), one option alone (authors_<option>), or both (all of them; studies.protocols)
 
     def __post_init__(self):
