@@ -112,14 +112,14 @@ def asking_rows(
 
 def asking_summary(
     env: str, split: str, setting: str, method: str, results: Sequence, warmup: int, epsilon: float | None,
-    tau: float, calibration_decisions: int, final: int = 5,
+    tau: float | None, calibration_decisions: int, final: int = 5,
 ) -> dict:
     """Over the scored episodes, per person: interventions in all (mean and 95% CI), questions, corrections,
     and the same agent's interventions without asking; the error rate and share of the placements made; and the
-    final accuracy (the last ``final`` episodes, without asking: asking does not change learning)."""
-    tau = math.inf if epsilon is None else tau
+    final accuracy (the last ``final`` episodes, without asking: asking does not change learning). ``epsilon``
+    None: the agent never asks (``tau`` is then None too)."""
     no_ask = [scored(r.confidence, r.correct, -math.inf) for r in results]
-    ask = [scored(r.confidence, r.correct, tau if epsilon is not None else -math.inf) for r in results]
+    ask = no_ask if epsilon is None else [scored(r.confidence, r.correct, tau) for r in results]
 
     def per_person(parts, key):  # scored episodes summed, seeds averaged: (P,)
         return torch.stack([p[key][:, warmup:].sum(-1) for p in parts]).mean(0)
@@ -131,7 +131,7 @@ def asking_summary(
     final_mean, final_low, final_high = mean_ci(accuracy)
     return {
         "env": env, "split": split, "setting": setting, "method": method, "ask_epsilon": epsilon,  # None: never asks
-        "tau": None if epsilon is None else tau, "error_rate": float(wrong / placed) if placed else float("nan"),
+        "tau": tau, "error_rate": float(wrong / placed) if placed else float("nan"),
         "placed_share": float(placed) / decisions, "questions": float(per_person(ask, "questions").mean()),
         "corrections": float(per_person(ask, "corrections").mean()), "interventions": inter,
         "interventions_ci_low": low, "interventions_ci_high": high,

@@ -148,6 +148,14 @@ def calibration_jobs(cfg: AdaptConfig, preset, population, checkpoints, params) 
             for method in protocol_methods(cfg, "ours")]
 
 
+def thresholds(reference: ProtocolResult, params: AdaptParams) -> tuple[dict[float, float], int]:
+    """A method's asking threshold for each of ``params.ask_epsilon``, from its recorded eval run (warm-up left
+    out), and how many decisions calibrated them."""
+    warm = params.warmup_episodes
+    confidence, correct = reference.confidence[:, warm:], reference.correct[:, warm:]
+    return {eps: calibrate(confidence, correct, eps) for eps in params.ask_epsilon}, confidence.numel()
+
+
 def sweep_rows(preset, jobs: list[ProtocolJob], results: list[list[ProtocolResult]], field: str = "ot_lr") -> tuple[float, list[dict]]:
     """The chosen value of ``field`` (the lr, or the prior precision) and the sweep's rows: mean accuracy over
     the scored episodes per value."""
@@ -294,7 +302,7 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
         for name, pairs in calibration.items():
             outcomes = [(job, future.result()) for job, future in pairs]
             timing += [job_timing(job, seconds) for job, (_, seconds) in outcomes]
-            calibrated[name] = {job.method: results[0] for job, (results, _) in outcomes}
+            calibrated[name] = {job.method: thresholds(results[0], base) for job, (results, _) in outcomes}
 
     rows, compute, switches, asked, asked_summary = [], [], {}, [], []
     for preset, population, checkpoints in envs:
@@ -316,13 +324,11 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
                             share = sum(r.same_mode_share for r in runs) / len(runs)
                             switches[(name, preset.name, split, method)] = (how, share)
                         if name == "ours" and base.ask_epsilon:
-                            reference = calibrated[preset.name][method]
+                            taus, decisions = calibrated[preset.name][method]
                             warm = protocol.warmup_episodes
-                            decisions = reference.confidence[:, warm:].numel()
                             asked_summary.append(asking_summary(preset.name, split, setting, method, runs, warm, None,
-                                                                float("inf"), decisions))
-                            for epsilon in base.ask_epsilon:
-                                tau = calibrate(reference.confidence[:, warm:], reference.correct[:, warm:], epsilon)
+                                                                None, decisions))
+                            for epsilon, tau in taus.items():
                                 asked += asking_rows(preset.name, split, setting, method, runs, protocol.labels, epsilon, tau)
                                 asked_summary.append(asking_summary(preset.name, split, setting, method, runs, warm, epsilon,
                                                                     tau, decisions))
