@@ -6,7 +6,8 @@ and holds no threads) and asks it to fork a child per run: the child takes the r
 environment and argv, runs the script as ``__main__`` (:func:`runpy.run_path`), joins its threads, runs its
 exit handlers and exits with the script's code. The recipe's own code path is untouched, its output and exit
 code come back as a :class:`subprocess.CompletedProcess`, and what it starts (spawned workers, wandb) are
-processes of its own. Runs that must not share the warm interpreter's imports (torchrun, a hidden extra, a
+processes of its own. A server (``serve.py``) is started the same way and runs beside the test
+(:class:`StartedRecipe`), in about 0.3 s instead of 5. Runs that must not share the warm interpreter's imports (torchrun, a hidden extra, a
 wheel install, import-time checks) use :mod:`subprocess` directly.
 """
 
@@ -34,29 +35,72 @@ def _start() -> subprocess.Popen:
     return _server
 
 
+def _ask(request: dict) -> dict:
+    """One request to this worker's recipe server, and its answer."""
+    server = _start()
+    server.stdin.write(json.dumps(request) + "\n")
+    server.stdin.flush()
+    line = server.stdout.readline()
+    if not line:
+        what = request.get("script", f"wait {request.get('wait')}")
+        raise RuntimeError(f"recipe_server exited with {server.wait()} while running {what} {request.get('args', '')}")
+    return json.loads(line)
+
+
+def _request(name: str, args, cwd, env: dict | None, stdout: Path, stderr: Path, **extra) -> dict:
+    env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1"} if env is None else dict(env)
+    return {"script": str(RECIPES / name), "args": [str(a) for a in args], "cwd": str(cwd), "env": env,
+            "stdout": str(stdout), "stderr": str(stderr), **extra}
+
+
 def run_recipe(
     name: str, *args: str, cwd, env: dict | None = None, timeout: float | None = None
 ) -> subprocess.CompletedProcess:
     """``python recipes/<name> args...`` in ``cwd`` with ``env`` (default: this environment with wandb offline
     and one OpenMP thread); raises :class:`subprocess.TimeoutExpired` after ``timeout`` seconds, like
     :func:`subprocess.run`."""
-    script = str(RECIPES / name)
-    env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1"} if env is None else dict(env)
-    server = _start()
     with tempfile.TemporaryDirectory(prefix="recipe-") as tmp:
         out, err = Path(tmp) / "stdout", Path(tmp) / "stderr"
-        request = {
-            "script": script, "args": [str(a) for a in args], "cwd": str(cwd), "env": env,
-            "stdout": str(out), "stderr": str(err), "timeout": timeout,
-        }
-        server.stdin.write(json.dumps(request) + "\n")
-        server.stdin.flush()
-        line = server.stdout.readline()
-        if not line:
-            raise RuntimeError(f"recipe_server exited with {server.wait()} while running {name} {list(args)}")
-        answer = json.loads(line)
+        answer = _ask(_request(name, args, cwd, env, out, err, timeout=timeout))
         stdout, stderr = out.read_text(errors="replace"), err.read_text(errors="replace")
-    argv = [sys.executable, script, *args]
+    argv = [sys.executable, str(RECIPES / name), *args]
     if answer["timed_out"]:
         raise subprocess.TimeoutExpired(argv, timeout, output=stdout, stderr=stderr)
     return subprocess.CompletedProcess(argv, answer["returncode"], stdout, stderr)
+
+
+class StartedRecipe:
+    """``python recipes/<name> args...`` running in the background (a server), forked like :func:`run_recipe`:
+    the :class:`subprocess.Popen` calls the tests use (``pid``, ``poll``, ``wait``, ``send_signal``), its stdout
+    and stderr together in :attr:`output_path`."""
+
+    def __init__(self, name: str, *args: str, cwd, env: dict | None = None):
+        self._tmp = tempfile.TemporaryDirectory(prefix="recipe-")
+        self.output_path = Path(self._tmp.name) / "output"
+        self.pid: int = _ask(_request(name, args, cwd, env, self.output_path, self.output_path, start=True))["pid"]
+        self.returncode: int | None = None
+
+    def wait(self, timeout: float | None = None) -> int:
+        """Its return code (``-signal`` when killed); :class:`subprocess.TimeoutExpired` after ``timeout`` s."""
+        if self.returncode is None:
+            self.returncode = _ask({"wait": self.pid, "timeout": 1e9 if timeout is None else timeout})["returncode"]
+            if self.returncode is None:
+                raise subprocess.TimeoutExpired(f"recipe {self.pid}", timeout)
+        return self.returncode
+
+    def poll(self) -> int | None:
+        try:
+            return self.wait(timeout=0)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def send_signal(self, sig: int) -> None:
+        if self.returncode is None:
+            os.kill(self.pid, sig)
+
+    def output(self) -> str:
+        """What it printed so far; once it has exited, its folder goes."""
+        text = self.output_path.read_text(errors="replace")
+        if self.returncode is not None:
+            self._tmp.cleanup()
+        return text

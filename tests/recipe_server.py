@@ -1,7 +1,12 @@
 """A warm interpreter that runs recipe scripts as ``__main__`` in forked children (see :mod:`recipe_process`).
 
-Protocol: one JSON request per line on stdin ``{script, args, cwd, env, stdout, stderr, timeout}``; one JSON
-answer per line on stdout ``{returncode, timed_out}``. The imports every recipe pays (torch, tensordict,
+Protocol: one JSON request per line on stdin, one JSON answer per line on stdout:
+
+* ``{script, args, cwd, env, stdout, stderr, timeout}`` runs the script to its end: ``{returncode, timed_out}``;
+* the same with ``"start": true`` forks it and answers ``{pid}`` at once (a server that runs while the tests talk
+  to it); ``{"wait": pid, "timeout": t}`` then answers ``{returncode}`` once it has exited, or ``null`` after
+  ``t`` seconds (this process is its parent, so only it can reap it).
+ The imports every recipe pays (torch, tensordict,
 torchrl, hydra, matplotlib and the package) are paid once here, before the first fork; what they printed
 on stderr is written at the start of every child's stderr, as a fresh interpreter would print it.
 """
@@ -24,7 +29,7 @@ PRELOAD = (
     "torch", "tensordict", "torchrl", "hydra", "omegaconf", "matplotlib.pyplot", "blrhac_rl",
     "blrhac_rl.config", "blrhac_rl.studies.reproduce", "blrhac_rl.studies.table1",
     "blrhac_rl.studies.adaptation_study", "blrhac_rl.studies.sweep", "blrhac_rl.training",
-    "blrhac_rl.benchmarks",
+    "blrhac_rl.benchmarks", "blrhac_rl.assistant.app",
 )
 
 
@@ -55,6 +60,9 @@ def child(request: dict, banner: bytes) -> None:
         null = os.open(os.devnull, os.O_RDONLY)
         os.dup2(null, 0)
         for fd, key in ((1, "stdout"), (2, "stderr")):
+            if fd == 2 and request["stderr"] == request["stdout"]:  # stderr=STDOUT: one file, one offset
+                os.dup2(1, 2)
+                continue
             out = os.open(request[key], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
             os.dup2(out, fd)
             os.close(out)
@@ -109,6 +117,18 @@ def wait(pid: int, timeout: float | None) -> tuple[int, bool]:
             time.sleep(0.01)
 
 
+def exited(pid: int, timeout: float) -> int | None:
+    """A started child's return code once it has exited, or None if it still runs after ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            return os.waitstatus_to_exitcode(status)
+        if time.monotonic() >= deadline:
+            return None
+        time.sleep(0.01)
+
+
 def main() -> None:
     banner = preload()
     if "wandb" in sys.modules:
@@ -117,12 +137,19 @@ def main() -> None:
         raise SystemExit(f"recipe_server: the imports started threads {threading.enumerate()}; forking is unsafe")
     for line in sys.stdin:
         request = json.loads(line)
-        sys.stdout.flush()
-        pid = os.fork()
-        if pid == 0:
-            child(request, banner)
-        returncode, timed_out = wait(pid, request.get("timeout"))
-        sys.stdout.write(json.dumps({"returncode": returncode, "timed_out": timed_out}) + "\n")
+        if "wait" in request:
+            answer = {"returncode": exited(request["wait"], request["timeout"])}
+        else:
+            sys.stdout.flush()
+            pid = os.fork()
+            if pid == 0:
+                child(request, banner)
+            if request.get("start"):
+                answer = {"pid": pid}
+            else:
+                returncode, timed_out = wait(pid, request.get("timeout"))
+                answer = {"returncode": returncode, "timed_out": timed_out}
+        sys.stdout.write(json.dumps(answer) + "\n")
         sys.stdout.flush()
 
 
