@@ -55,7 +55,8 @@ SWITCH_SCHEDULES = ("partner", "blocks")
 METRICS = ("accuracy", "accuracy_choice")
 ADAPTATION_COLUMNS = (
     "protocol", "env", "split", "setting", "method", "episode", "accuracy", "ci_low", "ci_high", "accuracy_choice",
-    "choice_ci_low", "choice_ci_high", "seed_ci_low", "seed_ci_high", "people", "seeds",
+    "choice_ci_low", "choice_ci_high", "seed_ci_low", "seed_ci_high", "people", "seeds", "ask_epsilon", "questions",
+    "interventions",
 )
 SUMMARY_COLUMNS = (
     "protocol", "env", "split", "method", "before_switch", "after_switch", "drop", "final", "recovery", "switch",
@@ -324,13 +325,15 @@ def _run_blocks(agent, env, theta, mode_id, protocol: Protocol, seed: int, on_st
 
 def adaptation_rows(
     env: str, split: str, setting: str, method: str, results: Sequence[ProtocolResult], labels: Sequence[int],
-    protocol: str = "ours",
+    protocol: str = "ours", *, decisions: int,
 ) -> list[dict]:
     """``adaptation.csv`` rows from one :class:`ProtocolResult` per protocol seed (the same people each time).
 
     The people are the independent units: each person's accuracy is averaged over the seeds first, and the 95%
     CI is over people (pooling seeds x people would count every person S times and narrow the interval by up to
-    sqrt(S)). ``seed_ci_*`` is the spread over the seeds' means, when there are at least 2 seeds.
+    sqrt(S)). ``seed_ci_*`` is the spread over the seeds' means, when there are at least 2 seeds. These rows are
+    the agent's own, without asking (``ask_epsilon`` empty): no questions, and every wrong placement of the
+    ``decisions`` per episode is one correction, so the interventions per person are ``decisions * (1 - accuracy)``.
     """
     by_metric = {m: torch.stack([getattr(r, m) for r in results]) for m in METRICS}  # (S, P, E)
     s, p, e = by_metric["accuracy"].shape
@@ -348,7 +351,8 @@ def adaptation_rows(
             "protocol": protocol, "env": env, "split": split, "setting": setting, "method": method, "episode": int(label),
             "accuracy": mean, "ci_low": low, "ci_high": high, "accuracy_choice": choice_mean,
             "choice_ci_low": choice_low, "choice_ci_high": choice_high, "seed_ci_low": seed_low,
-            "seed_ci_high": seed_high, "people": p, "seeds": s,
+            "seed_ci_high": seed_high, "people": p, "seeds": s, "ask_epsilon": "", "questions": 0.0,
+            "interventions": decisions * (1.0 - mean),
         })
     return rows
 

@@ -37,8 +37,11 @@ ASKING_COLUMNS = (
 ASKING_SUMMARY_COLUMNS = (
     "env", "split", "setting", "method", "ask_epsilon", "tau", "error_rate", "placed_share", "questions",
     "corrections", "interventions", "interventions_ci_low", "interventions_ci_high", "interventions_no_asking",
-    "final_accuracy", "final_ci_low", "final_ci_high", "calibration_decisions",
+    "final_accuracy", "final_ci_low", "final_ci_high", "calibration_decisions", "first5_decisions",
+    "first5_interventions", "first5_regret", "first5_censored",
 )
+#: the early-adaptation span of ``first_corrections``: until the person's k-th correction
+FIRST_CORRECTIONS = 5
 
 
 def asks(row: dict) -> bool:
@@ -83,6 +86,25 @@ def scored(confidence: torch.Tensor, correct: torch.Tensor, tau: float) -> dict[
             "wrong": wrong_placed.sum(-1).double()}
 
 
+def first_corrections(confidence: torch.Tensor, correct: torch.Tensor, tau: float, warmup: int,
+                      k: int = FIRST_CORRECTIONS) -> dict[str, torch.Tensor]:
+    """Regret over the first ``k`` corrections, per person (P,): the scored decisions (after ``warmup`` episodes,
+    in the order played) up to and including the k-th wrong placement; the interventions within them (k, plus the
+    questions asked there); their ratio, the regret per decision against an oracle that knows theta (which never
+    needs an intervention); and whether the person gave fewer than k corrections in all (censored: the span is
+    every scored decision)."""
+    ask = (confidence < tau)[:, warmup:].flatten(1)
+    wrong = ~ask & ~correct.bool()[:, warmup:].flatten(1)
+    total = wrong.shape[1]
+    reached = wrong.cumsum(1) >= k
+    censored = ~reached[:, -1] if total else torch.ones(len(wrong), dtype=torch.bool)
+    span = torch.where(censored, torch.full_like(censored, total, dtype=torch.long), reached.int().argmax(1) + 1)
+    within = torch.arange(total).unsqueeze(0) < span.unsqueeze(1)
+    interventions = ((ask | wrong) & within).sum(1).double()
+    return {"decisions": span.double(), "interventions": interventions,
+            "regret": interventions / span.clamp_min(1).double(), "censored": censored.double()}
+
+
 def asking_rows(
     env: str, split: str, setting: str, method: str, results: Sequence, labels: Sequence[int], epsilon: float,
     tau: float, protocol: str = "ours",
@@ -105,7 +127,7 @@ def asking_rows(
             "questions": float(stacked["questions"][:, index].mean()), "corrections": float(stacked["corrections"][:, index].mean()),
             "interventions": inter, "interventions_ci_low": inter_low, "interventions_ci_high": inter_high,
             "error_rate": float(stacked["wrong"][:, index].sum()) / placed if placed else float("nan"),
-            "people": int(right.numel()),
+            "people": int(right.numel()), "seeds": len(results),
         })
     return rows
 
@@ -129,6 +151,8 @@ def asking_summary(
     decisions = results[0].confidence[:, warmup:].numel()
     accuracy = torch.stack([r.correct[:, -final:].double().mean((1, 2)) for r in results]).mean(0)
     final_mean, final_low, final_high = mean_ci(accuracy)
+    early = [first_corrections(r.confidence, r.correct, -math.inf if epsilon is None else tau, warmup) for r in results]
+    first = {key: float(torch.stack([e[key] for e in early]).mean()) for key in early[0]}  # seeds, then people
     return {
         "env": env, "split": split, "setting": setting, "method": method, "ask_epsilon": epsilon,  # None: never asks
         "tau": tau, "error_rate": float(wrong / placed) if placed else float("nan"),
@@ -137,5 +161,7 @@ def asking_summary(
         "interventions_ci_low": low, "interventions_ci_high": high,
         "interventions_no_asking": float(per_person(no_ask, "interventions").mean()),
         "final_accuracy": final_mean, "final_ci_low": final_low, "final_ci_high": final_high,
-        "calibration_decisions": calibration_decisions,
+        "calibration_decisions": calibration_decisions, "first5_decisions": first["decisions"],
+        "first5_interventions": first["interventions"], "first5_regret": first["regret"],
+        "first5_censored": first["censored"],
     }

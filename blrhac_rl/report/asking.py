@@ -5,12 +5,13 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from ..evaluation.asking import asks
+from ..evaluation.asking import FIRST_CORRECTIONS, asks
 from .tables import markdown_table
 
 #: the summary's numbers averaged over seeds (the other columns are keys or carried)
 ASKING_METRICS = ("tau", "error_rate", "placed_share", "questions", "corrections", "interventions",
-                  "interventions_ci_low", "interventions_ci_high", "interventions_no_asking", "final_accuracy")
+                  "interventions_ci_low", "interventions_ci_high", "interventions_no_asking", "final_accuracy",
+                  "first5_decisions", "first5_interventions", "first5_regret", "first5_censored")
 
 
 def _f(value, digits=3) -> str:
@@ -93,4 +94,16 @@ def asking_markdown(summary: Sequence[dict], precision: Sequence[dict], setting:
           _f(r["tau"]), _f(r["error_rate"]), _f(r["placed_share"]), _f(r["questions"], 1), _f(r["corrections"], 1),
           f"{_f(r['interventions'], 1)} [{_f(r['interventions_ci_low'], 1)}, {_f(r['interventions_ci_high'], 1)}]",
           _f(r["interventions_no_asking"], 1), _f(r["final_accuracy"])] for r in rows]), ""]
+    early = [r for r in rows if r.get("first5_decisions") not in (None, "")]
+    if early:
+        parts += [f"**Regret over the first {FIRST_CORRECTIONS} corrections** (early adaptation, {setting}): per person, "
+                  f"the scored decisions up to the {FIRST_CORRECTIONS}th wrong placement (more is better), the "
+                  "interventions within them (the corrections plus the questions asked there), and their ratio, the "
+                  "regret per decision against an oracle that knows θ; 'censored' is the share of people who gave "
+                  f"fewer than {FIRST_CORRECTIONS} corrections in all (their span is every scored decision).", "",
+                  markdown_table(["env", "split", "method", "ε", "decisions", "interventions", "regret per decision",
+                                  "censored"],
+                                 [[r["env"], r["split"], r["method"], _f(r["ask_epsilon"], 2) if asks(r) else "never",
+                                   _f(r["first5_decisions"], 1), _f(r["first5_interventions"], 1),
+                                   _f(r["first5_regret"]), _f(r["first5_censored"], 2)] for r in early]), ""]
     return parts

@@ -36,6 +36,8 @@ def load_results(out_dir: str | Path) -> dict[str, list[dict]]:
     tables = {name: read_csv(out_dir / f) if (out_dir / f).is_file() else [] for name, f in RESULT_FILES.items()}
     for name in ("zero_shot", "adaptation", "switch"):  # older CSVs have no protocol column: theirs is ours
         tables[name] = [{**r, "protocol": protocol_of(r)} for r in tables[name]]
+    # the agents' own curves; the rows with asking (ask_epsilon set) are reported from asking_summary.csv
+    tables["adaptation"] = [r for r in tables["adaptation"] if not r.get("ask_epsilon")]
     return tables
 
 

@@ -318,7 +318,8 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
                     for setting in cfg.settings:
                         runs = results[(alias[(name, method, setting)], split, setting)]
                         protocol = PROTOCOLS[name].params(params, setting).protocol(setting, method)
-                        rows += adaptation_rows(preset.name, split, setting, method, runs, protocol.labels, protocol=name)
+                        rows += adaptation_rows(preset.name, split, setting, method, runs, protocol.labels, protocol=name,
+                                                decisions=preset.horizon)
                         if setting == "nonstationary":
                             how = f"blocks of {protocol.block}" if protocol.block else params.switch
                             share = sum(r.same_mode_share for r in runs) / len(runs)
@@ -346,7 +347,7 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
         timing.append({"env": preset.name, "method": "compute.csv", "seconds": round(time.perf_counter() - start, 2)})
     params = cfg.adapt
     summary = switch_summary(rows, params.switch_episode, switches) if "nonstationary" in cfg.settings else []
-    write_csv(out_dir / "adaptation.csv", rows, ADAPTATION_COLUMNS)
+    write_csv(out_dir / "adaptation.csv", rows + asked, ADAPTATION_COLUMNS)  # the asking rows last, ask_epsilon set
     write_csv(out_dir / "adaptation_switch.csv", summary, SUMMARY_COLUMNS)
     if cfg.compute:
         write_csv(out_dir / "compute.csv", compute, COMPUTE_COLUMNS)

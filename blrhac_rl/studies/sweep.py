@@ -70,7 +70,7 @@ def job_results(job: Path) -> list[dict[str, Any]] | None:
     if (job / "adaptation.csv").is_file():
         scored: dict[tuple, list[float]] = {}
         for r in read_csv(job / "adaptation.csv"):
-            if int(r["episode"]) >= 1:
+            if int(r["episode"]) >= 1 and not r.get("ask_epsilon"):  # the agents' own accuracy, without asking
                 scored.setdefault(tuple(r[k] for k in KEY_COLUMNS), []).append(float(r["accuracy"]))
         return [{**dict(zip(KEY_COLUMNS, key)), "accuracy": mean(acc)} for key, acc in scored.items()]
     return None

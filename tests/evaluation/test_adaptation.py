@@ -155,7 +155,7 @@ def test_rows_average_seeds_per_person_then_ci_over_people():
     person = torch.rand(30, 1, generator=gen, dtype=torch.float64)
     results = [ProtocolResult((person + 0.05 * torch.randn(30, 4, generator=gen, dtype=torch.float64)).clamp(0, 1),
                               person.expand(30, 4).clone(), None, float("nan")) for _ in range(3)]
-    rows = adaptation_rows("small", "test", "stationary", "linear", results, [0, 1, 2, 3])
+    rows = adaptation_rows("small", "test", "stationary", "linear", results, [0, 1, 2, 3], decisions=5)
     assert [r["episode"] for r in rows] == [0, 1, 2, 3] and set(ADAPTATION_COLUMNS) <= set(rows[0])
     stacked = torch.stack([r.accuracy for r in results])
     mean, low, high = mean_ci(stacked[:, :, 1].mean(0))
@@ -170,7 +170,7 @@ def test_rows_average_seeds_per_person_then_ci_over_people():
 def test_rows_summary_csv_and_figure(population, tmp_path):
     protocol = Protocol("nonstationary", 6, 3)
     results = [run_protocol(agent(30), population, "test", protocol, seed=k, num_people=30) for k in range(3)]
-    rows = adaptation_rows("small", "test", "nonstationary", "linear", results, protocol.labels)
+    rows = adaptation_rows("small", "test", "nonstationary", "linear", results, protocol.labels, decisions=5)
     assert [r["episode"] for r in rows] == [0, 1, 2, 3, 4, 5, 6]
     assert not math.isnan(rows[0]["seed_ci_low"]) and rows[0]["seeds"] == 3
     summary = switch_summary(rows, 3, {("ours", "small", "test", "linear"): ("random", 0.25)})

@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from blrhac_rl.evaluation.asking import calibrate, check_epsilons, scored
+from blrhac_rl.evaluation.asking import calibrate, check_epsilons, first_corrections, scored
 
 
 def calibrated_decisions(n, seed):
@@ -46,3 +46,20 @@ def test_questions_and_corrections_add_up_to_the_interventions():
     assert scored(conf, right, math.inf)["interventions"].item() == 4  # always asking: every decision
     with pytest.raises(ValueError, match="adapt.ask_epsilon"):
         check_epsilons([0.1, 1.0])
+
+
+def test_regret_over_the_first_corrections_counts_decisions_up_to_the_kth_wrong_placement():
+    """Two people, a warm-up episode then 2 scored episodes of 3 decisions; k = 2 corrections."""
+    right = torch.tensor([
+        [[False, False, False], [True, False, True], [False, True, True]],  # wrong at scored decisions 2 and 4
+        [[False, False, False], [True, True, True], [True, True, False]],   # one correction in all: censored
+    ])
+    conf = torch.tensor([[[0.0] * 3, [0.9, 0.9, 0.2], [0.9] * 3], [[0.0] * 3, [0.9] * 3, [0.9] * 3]])
+    never = first_corrections(conf, right, -math.inf, warmup=1, k=2)
+    assert never["decisions"].tolist() == [4, 6] and never["interventions"].tolist() == [2, 1]
+    assert never["regret"].tolist() == [0.5, 1 / 6] and never["censored"].tolist() == [0, 1]
+    # asking below 0.5: person 0's third decision is a question (not a correction), so the span runs on
+    asking = first_corrections(conf, right, 0.5, warmup=1, k=2)
+    assert asking["decisions"].tolist() == [4, 6] and asking["interventions"].tolist() == [3, 1]
+    right[0, 1, 2] = False  # that question was needed: without asking it is the second correction
+    assert first_corrections(conf, right, -math.inf, warmup=1, k=2)["decisions"].tolist() == [3, 6]

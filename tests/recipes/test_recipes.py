@@ -4,6 +4,8 @@ import json
 import os
 from pathlib import Path
 
+import pytest
+
 from blrhac_rl.report.tables import read_csv
 from recipe_process import run_recipe
 
@@ -104,6 +106,19 @@ def test_adapt_recipe_fits_the_prior_precision_on_eval_and_scores_asking(tmp_pat
         if r["ask_epsilon"] == "":
             assert float(r["questions"]) == 0 and float(r["interventions"]) == float(r["interventions_no_asking"])
     assert (out / "asking_test.png").is_file() and (out / "asking_test_far.png").is_file()
+    # adaptation.csv: each method once without asking (ask_epsilon empty) and once per epsilon, the same people
+    adaptation = read_csv(out / "adaptation.csv")
+    own = {(r["method"], r["split"], r["episode"]): r for r in adaptation if r["ask_epsilon"] == ""}
+    assert len(own) == 3 * 2 * 4 and all(float(r["questions"]) == 0 for r in own.values())
+    for r in own.values():  # 5 placements per episode in small: every wrong one is a correction
+        assert float(r["interventions"]) == pytest.approx(5 * (1 - float(r["accuracy"])), abs=1e-5)
+    asked = [r for r in adaptation if r["ask_epsilon"] != ""]
+    assert sorted({r["ask_epsilon"] for r in asked}) == ["0.1", "0.3"] and len(asked) == len(rows)
+    by_key = {(r["method"], r["split"], r["ask_epsilon"], r["episode"]): r for r in rows}
+    for r in asked:
+        twin = by_key[(r["method"], r["split"], r["ask_epsilon"], r["episode"])]
+        assert (r["questions"], r["interventions"], r["accuracy"]) == (twin["questions"], twin["interventions"], twin["accuracy"])
+        assert float(r["interventions"]) >= float(own[(r["method"], r["split"], r["episode"])]["interventions"]) - 1e-5
     assert "blrhac_bayes: asks at eps 0.1  interventions" in proc.stdout and "error of its placements" in proc.stdout
     bad = run("adapt.py", "adapt.ask_epsilon=[1.5]", f"out_dir={tmp_path / 'bad'}", cwd=tmp_path)
     assert bad.returncode == 2 and "adapt.ask_epsilon" in bad.stderr and not (tmp_path / "bad").exists()
