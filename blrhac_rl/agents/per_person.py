@@ -10,9 +10,10 @@ all people at once: exactly what ``torch.optim.SGD`` without momentum or weight 
 it is B independent SGD steps, without the optimizer's requirement of leaf tensors carrying ``.grad``. Buffers
 (the causal mask, the token tables) are not fine-tuned, so they are not copied per person.
 
-The copy's attention runs unfused (:attr:`~blrhac_rl.modules.backbones.CausalSelfAttention.fused` = False): the
-fused CPU kernel has no vmap batching rule, so under vmap PyTorch would loop over people inside it; the unfused
-form is the same computation as batched matmuls. The models run in eval mode (no dropout): an update is a
+The copy's attention and its tokeniser's bag run unfused
+(:attr:`~blrhac_rl.modules.backbones.CausalSelfAttention.fused`, :attr:`~blrhac_rl.modules.tokens.StepEmbedding.fused`
+= False): the fused CPU kernels have no vmap batching rule, so under vmap PyTorch would loop over people inside
+them; the unfused forms are the same computation as batched matmuls, gathers and sums. The models run in eval mode (no dropout): an update is a
 deterministic function of the person's data, which keeps people independent and runs reproducible.
 """
 

@@ -96,7 +96,13 @@ class StepEmbedding(nn.Module):
     Args:
         vocab: the :class:`Vocabulary` (or a ``(num_objects, num_locations)`` pair).
         token_dim: width of each of the three parts; the step feature has ``out_dim = 3 * token_dim``.
+
+    ``fused`` (default) sums phi_s's bound bag with ``embedding_bag``; ``fused = False`` gathers the L rows and
+    sums them, which ``torch.func.vmap`` batches (``embedding_bag`` and its backward have no batching rule, so
+    under vmap PyTorch would loop over the batch, one call per person: 9% of the Online Transformer's time).
     """
+
+    fused = True
 
     def __init__(self, vocab: Vocabulary | tuple[int, int], token_dim: int):
         super().__init__()
@@ -131,8 +137,10 @@ class StepEmbedding(nn.Module):
         weight = self.embedding.weight
         table = (weight[self.location_tokens].unsqueeze(1) * weight.unsqueeze(0)).flatten(0, 1)
         offsets = torch.arange(self.vocab.num_locations, device=rack.device) * self.vocab.size
-        index = (self.vocab.content(rack) + offsets).reshape(-1, rack.shape[-1])
-        return F.embedding_bag(index, table, mode="sum").view(*rack.shape[:-1], -1)
+        index = self.vocab.content(rack) + offsets
+        if not self.fused:
+            return table[index].sum(-2)
+        return F.embedding_bag(index.reshape(-1, rack.shape[-1]), table, mode="sum").view(*rack.shape[:-1], -1)
 
     def action(self, obj: torch.Tensor) -> torch.Tensor:
         """phi_h: object types (...) -> (..., token_dim) (PAD for negative entries)."""
