@@ -33,7 +33,7 @@ from .benchmarks.config import BenchmarkConfig
 from .data.generate import SCALES, expected_manifest
 from .errors import ConfigError
 from .locks import check_out_dir, hold_out_dir
-from .modules.model import AUTHORS, ModelConfig
+from .modules.model import AUTHORS, AUTHORS_LINEAR, ModelConfig
 from .studies.config import AdaptConfig, ReproduceConfig, ScaleCurveConfig, SummarizeConfig, ZeroShotConfig
 from .studies.preflight import check_study
 from .studies.sweep import check_sweep_dir
@@ -290,6 +290,7 @@ def register_configs() -> None:
     cs.store(name="generate", node=GenerateConfig)
     cs.store(group="model", name="small", node=ModelConfig)
     cs.store(group="model", name="authors", node=AUTHORS)
+    cs.store(group="model", name="authors_linear", node=AUTHORS_LINEAR)
     cs.store(group="optim", name="default", node=OptimConfig)
     cs.store(group="optim", name="authors", node=AUTHORS_OPTIM)
     cs.store(name="pretrain", node=PretrainRecipe)

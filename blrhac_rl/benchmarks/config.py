@@ -8,7 +8,7 @@ from pathlib import Path
 
 from .. import checks
 from ..errors import ConfigError
-from ..modules.backbones import BACKBONES
+from ..modules.backbones import BACKBONES, table1_backbones
 from ..presets import load_preset
 from . import EXTRAS, SECTIONS
 
@@ -25,7 +25,7 @@ class BenchmarkConfig:
     scale_preset: str = "large"  #: scale: env of the authors-size training figures
     scale_steps: int = 4  #: scale: training steps per run
     training_steps: int = 100  #: training: optimiser steps of each recipe run (and of its bare loop)
-    training_backbones: list[str] = field(default_factory=BACKBONES.names)  #: training: backbones timed (head prior)
+    training_backbones: list[str] = field(default_factory=table1_backbones)  #: training: backbones timed (head prior)
     study_participants: int = 200  #: study: simulated participants going through the whole study flow at once
     study_rate: float = 100.0  #: study: requests/s they offer in all (seeded exponential think times)
     load_competitors: int = 2  #: load: CPU-bound busy processes beside the loaded run

@@ -6,12 +6,16 @@ Four levels of model complexity (paper Sec. "Zero-Shot Coordination"):
 * ``deep_linear``: ``num_layers`` linear maps of the flattened window, no nonlinearity (more width and depth,
   still a linear function of the window).
 * ``mlp``: ``num_layers`` hidden layers with GELU and dropout over the flattened window.
+* ``authors_linear``: the authors' Linear / ShallowLinear (their ``PreferenceMLP`` without an activation): one
+  linear map of the one-hot raw tokens of every step (rack cells, a_h, a_c), full rank and not factored through
+  phi, then ``num_layers`` linear layers with dropout. It reads tokens, not phi's features (``reads_tokens``).
 * ``transformer``: a decoder-only causal Transformer in the style of Decision Transformer (GPT-2 blocks):
   input projection + learned position embedding + dropout, ``num_layers`` pre-LayerNorm blocks (causal
   multi-head self-attention, MLP of width ``mlp_ratio * d_model``), final LayerNorm, read out at the last
   (current) position. Padding keys are masked out, so the output does not depend on padded steps.
 
-Every backbone has ``out_dim`` (= ``d_model``), ``is_linear`` and ``forward(x, valid)``; build one by name with
+Every backbone has ``out_dim`` (= ``d_model``), ``is_linear`` and ``forward(x, valid)`` (x: phi's step features,
+or the steps' tokens (B, K, slots) for a backbone with ``reads_tokens``); build one by name with
 :func:`make_backbone`. All H = ``d_model``. A new backbone is one class with ``@BACKBONES.register(name)``.
 """
 
@@ -94,6 +98,42 @@ class MLP(FlatBackbone):
 
     def forward(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         return self.layers(self.flatten(x, valid))
+
+
+@BACKBONES.register("authors_linear")
+class AuthorsLinear(nn.Module):
+    """The authors' linear psi: ``W onehot(tokens) + b``, then ``num_layers`` x (Linear -> Dropout), no activation.
+
+    Their first layer is a Linear over the concatenated one-hot vectors of every token of the window; a linear map
+    of a one-hot vector is one column of its weight, so here it is one ``embedding_bag`` (sum) over a table of
+    K x slots x vocab rows, each (position, slot) with rows of its own: the same function, without the
+    K x slots x vocab input. Their sizes: width 256, 10 hidden layers, dropout 0.25 (``model=authors_linear``).
+    """
+
+    is_linear = True
+    reads_tokens = True
+    in_table1 = False  #: a fidelity variant (model=authors_linear), not one of the paper's four default rows
+
+    def __init__(self, history: int, d_model: int, num_layers: int, vocab_size: int, slots: int, dropout: float = 0.0, **_):
+        super().__init__()
+        if vocab_size < 1 or slots < 1:
+            raise ValueError(f"authors_linear: expected the vocabulary size and the tokens per step, got {vocab_size}, {slots}")
+        self.history, self.out_dim, self.vocab_size, self.slots = history, d_model, vocab_size, slots
+        rows = history * slots * vocab_size
+        self.first = nn.EmbeddingBag(rows, d_model, mode="sum")
+        bound = rows ** -0.5  # nn.Linear's default init for their one-hot input of `rows` features
+        nn.init.uniform_(self.first.weight, -bound, bound)
+        self.bias = nn.Parameter(torch.empty(d_model).uniform_(-bound, bound))
+        self.layers = nn.Sequential(*(nn.Sequential(nn.Linear(d_model, d_model), nn.Dropout(dropout)) for _ in range(num_layers)))
+        self.register_buffer("offsets", torch.arange(history * slots).view(history, slots) * vocab_size, persistent=False)
+
+    def forward(self, tokens: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        if tokens.shape[-2:] != (self.history, self.slots):
+            raise ValueError(
+                f"AuthorsLinear: expected step tokens (B, {self.history}, {self.slots}), got {tuple(tokens.shape)}"
+            )
+        index = (tokens + self.offsets).flatten(-2)
+        return self.layers(self.first(index) + self.bias)
 
 
 class CausalSelfAttention(nn.Module):
@@ -245,6 +285,11 @@ def set_activation_checkpointing(module: nn.Module, enabled: bool) -> int:
     return count
 
 
+def table1_backbones() -> list[str]:
+    """The backbones Table 1 trains by default (registry order): those not marked ``in_table1 = False``."""
+    return [name for name in BACKBONES.names() if getattr(BACKBONES[name], "in_table1", True)]
+
+
 def make_backbone(
     name: str,
     in_dim: int,
@@ -254,8 +299,11 @@ def make_backbone(
     num_heads: int = 1,
     mlp_ratio: float = 4.0,
     dropout: float = 0.0,
+    vocab_size: int = 0,
+    slots: int = 0,
 ) -> nn.Module:
-    """The backbone registered as ``name`` (see :data:`BACKBONES`); unused arguments are ignored."""
+    """The backbone registered as ``name`` (see :data:`BACKBONES`); unused arguments are ignored (``vocab_size``
+    and ``slots``, the tokens per step, are read by the backbones that read tokens)."""
     return BACKBONES[name](
         in_dim=in_dim,
         history=history,
@@ -264,4 +312,6 @@ def make_backbone(
         num_heads=num_heads,
         mlp_ratio=mlp_ratio,
         dropout=dropout,
+        vocab_size=vocab_size,
+        slots=slots,
     )

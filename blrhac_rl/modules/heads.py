@@ -5,7 +5,8 @@
   (:func:`~blrhac_rl.modules.bilinear.bilinear_logits`). theta_hat is what online adaptation starts from.
 * ``no_prior`` (baseline): an MLP maps ``[features, phi_s(s), phi_h(a_h)]`` of the current decision straight to
   L location logits, occupied locations at -inf (``mask_occupied=False``: not masked, in training and scoring,
-  as the authors' head, whose softmax spans every token). No theta_hat.
+  as the authors' head, whose softmax spans every token). No theta_hat. ``no_prior_linear`` is the same without
+  the activation: the authors' head on their linear encoder.
 
 Every head has ``forward(features, current, obj, action_mask) -> (logits, theta_hat or None)`` where
 ``current`` = ``StepEmbedding.current(...)`` (B, 2 * token_dim); build one by name with :func:`make_head`.
@@ -45,6 +46,26 @@ class NoPriorHead(nn.Module):
     def forward(self, features, current, obj, action_mask):
         logits = self.mlp(torch.cat([features, current], dim=-1))
         return (logits.masked_fill(~action_mask, -torch.inf) if self.mask_occupied else logits), None
+
+
+@HEADS.register("no_prior_linear")
+class LinearNoPriorHead(nn.Module):
+    """The authors' no-prior head on a linear encoder (their ``pred_action`` with no activation): logits =
+    Linear(Linear(Dropout([features, phi_s(s), phi_h(a_h)]))), masked as ``no_prior``. Linear in a_h, it cannot
+    express theta[a_h, l] (a product of a_h and the history): only what a location is worth whatever the object."""
+
+    produces_theta = False
+    in_table1 = False  #: a fidelity variant (``backbone=authors_linear``), not one of the paper's two heads
+
+    def __init__(
+        self, in_dim: int, current_dim: int, num_objects: int, num_locations: int, dropout: float, hidden: int,
+        mask_occupied: bool = True, **_
+    ):
+        super().__init__()
+        self.mask_occupied = mask_occupied
+        self.mlp = nn.Sequential(nn.Dropout(dropout), nn.Linear(in_dim + current_dim, hidden), nn.Linear(hidden, num_locations))
+
+    forward = NoPriorHead.forward
 
 
 @HEADS.register("prior")

@@ -41,7 +41,7 @@ from .tokens import StepEmbedding, Vocabulary
 class ModelConfig:
     """Architecture of phi, psi and the head; defaults are a small model for quick CPU runs."""
 
-    backbone: str = "transformer"  #: psi: one of BACKBONES (shallow_linear, deep_linear, mlp, transformer)
+    backbone: str = "transformer"  #: psi: one of BACKBONES (shallow_linear, deep_linear, mlp, transformer; authors_linear: their linear net on one-hot tokens)
     head: str = "prior"  #: pi: "prior" (theta_hat + bilinear policy, BLR-HAC) or "no_prior" (MLP to logits)
     history: int = 50  #: K, steps in the input window, the current one included (paper: 50)
     d_model: int = 32  #: width H of psi (transformer residual stream, hidden layers of the flat backbones); small for CPU quick runs
@@ -89,9 +89,9 @@ class ModelConfig:
         checks.choice(self.history_padding, "history_padding", PADDINGS)
         if not isinstance(self.mask_occupied, bool):
             raise ValueError(f"mask_occupied: expected true or false, got {self.mask_occupied!r}")
-        if not self.mask_occupied and self.head != "no_prior":
+        if not self.mask_occupied and HEADS[self.head].produces_theta:
             raise ValueError(
-                f"mask_occupied: false applies to the no_prior head only; the {self.head} head's bilinear policy "
+                f"mask_occupied: false applies to the no-prior heads only; the {self.head} head's bilinear policy "
                 "always masks occupied locations"
             )
         for name in ("dropout", "head_dropout"):
@@ -117,6 +117,19 @@ AUTHORS = ModelConfig(
     mlp_ratio=4,
     dropout=0.1,
     head_dropout=0.25,
+    history=50,
+)
+
+
+#: The authors' Linear / ShallowLinear: their PreferenceMLP without an activation, width 256, 10 hidden layers with
+#: dropout 0.25 after each (so no dropout again before the head); ``model.head=no_prior_linear`` for their BC head.
+AUTHORS_LINEAR = ModelConfig(
+    backbone="authors_linear",
+    head="prior",
+    d_model=256,
+    num_layers=10,
+    dropout=0.25,
+    head_dropout=0.0,
     history=50,
 )
 
@@ -168,6 +181,8 @@ class PreferenceNet(nn.Module):
             num_heads=cfg.num_heads,
             mlp_ratio=cfg.mlp_ratio,
             dropout=cfg.dropout,
+            vocab_size=self.vocab.size,
+            slots=num_locations + 2,
         )
         self.head = make_head(
             cfg.head,
@@ -213,14 +228,13 @@ class PreferenceNet(nn.Module):
                 f"{tuple(action_mask.shape)}"
             )
         n = obj.numel()
-        steps = self.embed(
-            hist_object.reshape(n, k).long(),
-            hist_correction.reshape(n, k).long(),
-            hist_rack.reshape(n, k, l).long(),
-            hist_remaining.reshape(n, k, o).long(),
-            hist_valid.reshape(n, k).bool(),
-        )
-        features = self.backbone(steps, hist_valid.reshape(n, k).bool())
+        window = (hist_object.reshape(n, k).long(), hist_correction.reshape(n, k).long(), hist_rack.reshape(n, k, l).long())
+        valid = hist_valid.reshape(n, k).bool()
+        if getattr(self.backbone, "reads_tokens", False):
+            steps = self.vocab.step_tokens(*window, valid)
+        else:
+            steps = self.embed(*window, hist_remaining.reshape(n, k, o).long(), valid)
+        features = self.backbone(steps, valid)
         obj_flat = obj.reshape(n).long()
         current = self.embed.current(obj_flat, rack.reshape(n, l).long(), remaining.reshape(n, o).long())
         logits, theta_hat = self.head(features, current, obj_flat, action_mask.reshape(n, l))

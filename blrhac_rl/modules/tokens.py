@@ -89,6 +89,12 @@ class Vocabulary:
         known = torch.where(corr >= 0, corr + self.location_offset, torch.full_like(corr, MASK))
         return torch.where(valid, known, torch.full_like(corr, PAD))
 
+    def step_tokens(self, obj: torch.Tensor, corr: torch.Tensor, rack: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """The raw tokens of every history step (..., K) -> (..., K, L + 2): what each rack cell holds, a_h and
+        a_c (the authors' model input: one token per cell and action, read one-hot); all PAD on padding."""
+        tokens = torch.cat([self.content(rack), self.object(obj).unsqueeze(-1), self.correction(corr, valid).unsqueeze(-1)], -1)
+        return torch.where(valid.unsqueeze(-1), tokens, torch.full_like(tokens, PAD))
+
 
 class StepEmbedding(nn.Module):
     """phi: per-step features ``[phi_s(state), phi_h(a_h), phi_r(a_c)]`` from one shared embedding table.

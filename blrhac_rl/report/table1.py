@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from ..modules.backbones import BACKBONES
+from ..modules.backbones import BACKBONES, table1_backbones
 from ..modules.heads import table1_heads
 from . import paper
 from .fidelity import fidelity_markdown, rows_of
@@ -19,7 +19,8 @@ def _backbones() -> list[str]:
 
 
 def _linear(linear: bool) -> list[str]:
-    return [name for name, cls in BACKBONES.items() if cls.is_linear == linear]
+    """The paper's backbones (the claims are about them) that are (not) linear."""
+    return [name for name in table1_backbones() if BACKBONES[name].is_linear == linear]
 
 
 def _index(rows: Sequence[dict]) -> dict:

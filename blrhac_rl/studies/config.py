@@ -12,7 +12,7 @@ from ..agents.methods import METHODS, AgentParams
 from ..evaluation.adaptation import SETTINGS, SWITCH_SCHEDULES, SWITCHES, Protocol, check_protocol
 from ..evaluation.asking import check_epsilons
 from ..evaluation.zero_shot import TEST_SPLITS
-from ..modules.backbones import BACKBONES
+from ..modules.backbones import BACKBONES, table1_backbones
 from ..modules.heads import HEADS, table1_heads
 from ..training.config import ExperimentConfig, LoggerConfig
 from .protocols import ADAPT_OPTIONS, PROTOCOLS, TABLE1_OPTIONS, expand_protocol
@@ -105,7 +105,7 @@ class ZeroShotConfig(StudyConfig):
     """recipes/zero_shot.py: Table 1, every backbone x head per env, trained or reused."""
 
     out_dir: str = "results/zero_shot-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables
-    backbones: list[str] = field(default_factory=BACKBONES.names)  #: psi backbones of the table (registry order)
+    backbones: list[str] = field(default_factory=table1_backbones)  #: psi backbones of the table (the paper's four; authors_linear on request)
     heads: list[str] = field(default_factory=table1_heads)  #: heads of the table (the paper's two: prior, no_prior)
     protocol: str = "ours"  #: how Table 1 trains and scores: ours, authors (their code's options), one option alone (authors_<option>), or both (all of them; studies.protocols)
 

@@ -44,6 +44,7 @@ from .. import checks
 from ..agents.methods import AgentParams
 from ..data.dataset import PADDINGS
 from ..evaluation.adaptation import SWITCH_SCHEDULES
+from ..modules.heads import HEADS
 from ..modules.model import ModelConfig
 from ..registry import Registry
 
@@ -85,7 +86,7 @@ class ProtocolOptions:
 
     def model(self, model: ModelConfig) -> ModelConfig:
         """``model`` trained and scored under these options."""
-        masked = self.bc_mask == "masked" or model.head != "no_prior"
+        masked = self.bc_mask == "masked" or HEADS[model.head].produces_theta
         return dataclasses.replace(model, history_padding=self.history_padding, mask_occupied=masked)
 
 

@@ -24,7 +24,11 @@ def build(name, **kw):
     return make_backbone(name, **args).eval()
 
 
-@pytest.mark.parametrize("name", sorted(BACKBONES))
+#: the backbones that read phi's step features (authors_linear reads the steps' tokens: tests below and in test_model)
+FEATURE_BACKBONES = [name for name in sorted(BACKBONES) if not getattr(BACKBONES[name], "reads_tokens", False)]
+
+
+@pytest.mark.parametrize("name", FEATURE_BACKBONES)
 def test_output_shape_and_padding_invariance(name):
     psi = build(name)
     x, valid = features()
@@ -91,7 +95,7 @@ def test_deep_linear_is_linear_and_mlp_is_not():
 
 
 def test_registry_and_errors():
-    assert set(BACKBONES) == {"shallow_linear", "deep_linear", "mlp", "transformer"}
+    assert set(BACKBONES) == {"shallow_linear", "deep_linear", "mlp", "transformer", "authors_linear"}
     with pytest.raises(ValueError, match="backbone.*'gru'.*shallow_linear.*deep_linear.*mlp.*transformer"):
         make_backbone("gru", in_dim=D, history=K, d_model=H)
     with pytest.raises(ValueError, match="d_model"):
@@ -105,6 +109,28 @@ def test_registry_and_errors():
         build("transformer")(torch.zeros(B, K + 1, D), torch.ones(B, K + 1, dtype=torch.bool))
     with pytest.raises(ValueError, match="history"):
         build("transformer")(torch.zeros(B, 0, D), torch.ones(B, 0, dtype=torch.bool))
+
+
+def test_authors_linear_is_their_linear_layers_on_the_concatenated_one_hot_tokens():
+    """Closed form against their formulation: nn.Linear over one 20-way one-hot vector per (step, slot), then the
+    hidden Linear layers (dropout off in eval), no activation anywhere."""
+    vocab, slots = 20, 4
+    psi = build("authors_linear", num_layers=3, vocab_size=vocab, slots=slots, dropout=0.25)
+    tokens = torch.randint(vocab, (B, K, slots), generator=torch.Generator().manual_seed(0))
+    one_hot = torch.nn.functional.one_hot(tokens, vocab).flatten(1).float()  # (B, K * slots * vocab)
+    first = torch.nn.Linear(K * slots * vocab, H)
+    with torch.no_grad():
+        first.weight.copy_(psi.first.weight.T)
+        first.bias.copy_(psi.bias)
+    expected = psi.layers(first(one_hot))
+    torch.testing.assert_close(psi(tokens, torch.ones(B, K, dtype=torch.bool)), expected, rtol=1e-5, atol=1e-5)
+    assert len(psi.layers) == 3 and not any(isinstance(m, (torch.nn.GELU, torch.nn.ReLU)) for m in psi.modules())
+    psi.train()  # dropout after every hidden layer, as theirs
+    assert not torch.equal(psi(tokens, torch.ones(B, K, dtype=torch.bool)), expected)
+    with pytest.raises(ValueError, match="step tokens"):
+        psi(tokens[:, :, :2], torch.ones(B, K, dtype=torch.bool))
+    with pytest.raises(ValueError, match="vocabulary size"):
+        build("authors_linear")
 
 
 @pytest.mark.parametrize("fused", [True, False])

@@ -66,7 +66,7 @@ def test_the_authors_no_prior_head_is_the_same_mlp_without_the_mask():
     plain, ours = unmasked(feats, current, obj, mask)[0], masked(feats, current, obj, mask)[0]
     assert torch.isfinite(plain).all() and torch.equal(plain[mask], ours[mask])
     assert torch.equal(plain, unmasked(feats, current, obj, torch.ones_like(mask))[0])
-    with pytest.raises(ValueError, match="mask_occupied: false applies to the no_prior head only"):
+    with pytest.raises(ValueError, match="mask_occupied: false applies to the no-prior heads only"):
         ModelConfig(head="prior", mask_occupied=False)
 
 
@@ -81,7 +81,7 @@ def test_the_fidelity_fields_leave_earlier_signatures_unchanged():
 
 
 def test_registry_and_unknown_head():
-    assert set(HEADS) == {"prior", "no_prior", "prior_bayes"}
+    assert set(HEADS) == {"prior", "no_prior", "no_prior_linear", "prior_bayes"}
     assert HEADS["prior"].produces_theta and not HEADS["no_prior"].produces_theta
     with pytest.raises(ValueError, match="head.*'linear'.*no_prior.*prior"):
         make_head("linear", H, C, O, L)

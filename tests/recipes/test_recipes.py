@@ -63,6 +63,22 @@ def test_zero_shot_recipe_under_both_protocols_attributes_each_option(tmp_path):
     assert bad.returncode == 2 and "use protocol=authors" in bad.stderr and not (tmp_path / "bad").exists()
 
 
+def test_the_authors_linear_model_is_a_table1_row_of_its_own_under_their_bc_mask(tmp_path):
+    """model=authors_linear (their linear net on one-hot tokens) with their linear BC head, unmasked as their
+    code trains and scores it: a Table 1 row like any other, and the paper's four backbones are not trained."""
+    out = tmp_path / "zs"
+    proc = run("zero_shot.py", "env=small", "model=authors_linear", "model.d_model=16", "model.num_layers=2",
+               "backbones=[authors_linear]", "heads=[no_prior_linear]", "protocol=authors_bc_mask", *TINY_TRAIN,
+               f"out_dir={out}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [r for r in read_csv(out / "zero_shot.csv") if r["backbone"] == "authors_linear"]
+    assert {(r["protocol"], r["head"]) for r in rows} == {("authors_bc_mask", "no_prior_linear")}
+    assert [p.name for p in (out / "small" / "models").iterdir()] == ["authors_linear-no_prior_linear-unmasked"]
+    config = json.loads((out / "small" / "models" / "authors_linear-no_prior_linear-unmasked" / "config.json").read_text())
+    assert config["model"]["dropout"] == 0.25 and config["model"]["head_dropout"] == 0.0
+    assert config["model"]["mask_occupied"] is False
+
+
 def test_adapt_recipe(tmp_path):
     out = tmp_path / "adapt"
     proc = run(
