@@ -18,6 +18,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,13 +71,15 @@ def run_recipe(
 
 
 class StartedRecipe:
-    """``python recipes/<name> args...`` running in the background (a server), forked like :func:`run_recipe`:
+    """``python recipes/<name> args...`` (or any script, by absolute path) running in the background (a server, a
+    process holding a lock), forked like :func:`run_recipe`:
     the :class:`subprocess.Popen` calls the tests use (``pid``, ``poll``, ``wait``, ``send_signal``), its stdout
     and stderr together in :attr:`output_path`."""
 
     def __init__(self, name: str, *args: str, cwd, env: dict | None = None):
         self._tmp = tempfile.TemporaryDirectory(prefix="recipe-")
         self.output_path = Path(self._tmp.name) / "output"
+        self.output_path.touch()  # readable before the child has opened it
         self.pid: int = _ask(_request(name, args, cwd, env, self.output_path, self.output_path, start=True))["pid"]
         self.returncode: int | None = None
 
@@ -97,6 +100,17 @@ class StartedRecipe:
     def send_signal(self, sig: int) -> None:
         if self.returncode is None:
             os.kill(self.pid, sig)
+
+    def wait_for(self, text: str, timeout: float = 60) -> str:
+        """Its output once it holds ``text`` (what a test reads from a child's stdout pipe line by line)."""
+        deadline = time.monotonic() + timeout
+        while text not in (out := self.output_path.read_text(errors="replace")):
+            if self.poll() is not None:
+                raise RuntimeError(f"recipe {self.pid} exited with {self.returncode} before printing {text!r}: {self.output()}")
+            if time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(f"recipe {self.pid}", timeout, output=out)
+            time.sleep(0.02)
+        return out
 
     def output(self) -> str:
         """What it printed so far; once it has exited, its folder goes."""

@@ -2,14 +2,13 @@
 
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
 import torch
 
 from blrhac_rl.parallel import JobPool, intra_op_threads, resolve_workers, run_jobs, threads_for
+from recipe_process import StartedRecipe
 
 
 def draw(seed: int) -> tuple[int, int, list[float]]:
@@ -91,9 +90,9 @@ def test_workers_end_with_the_process_that_started_them(tmp_path):
     minutes after the recipe's process was gone)."""
     script = tmp_path / "pool.py"
     script.write_text(POOL_SCRIPT)
-    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    parent = StartedRecipe(str(script), cwd=tmp_path)  # a process of its own, forked from the warm interpreter
     try:
-        workers = [int(p) for p in parent.stdout.readline().split()]
+        workers = [int(p) for p in parent.wait_for("\n").split()]
         assert workers and all(_alive(p) for p in workers)
         parent.send_signal(signal.SIGKILL)
         parent.wait(10)
@@ -102,4 +101,4 @@ def test_workers_end_with_the_process_that_started_them(tmp_path):
             time.sleep(0.2)
         assert not any(_alive(p) for p in workers), "a worker outlived its parent"
     finally:
-        parent.kill()
+        parent.send_signal(signal.SIGKILL)

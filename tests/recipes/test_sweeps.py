@@ -21,7 +21,7 @@ from blrhac_rl.report.tables import read_csv
 from blrhac_rl.studies.config import SummarizeConfig
 from blrhac_rl.studies.sweep import summarize_sweep
 from blrhac_rl.training.config import LoggerConfig
-from recipe_process import run_recipe
+from recipe_process import StartedRecipe, run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ["train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "progress=false", "workers=1"]
@@ -130,11 +130,11 @@ def test_submitit_local_runs_a_two_job_sweep_over_one_dataset(tmp_path):
 
 def test_a_run_waits_for_the_live_run_generating_the_same_dataset_then_reuses_it(tmp_path, capfd):
     data = tmp_path / "data"
-    holder = subprocess.Popen([sys.executable, "-c", (
-        "import sys, time; from blrhac_rl.locks import hold_out_dir\n"
-        f"with hold_out_dir({str(data)!r}):\n    print('held', flush=True); time.sleep(3)"
-    )], stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert holder.stdout.readline() == "held\n"
+    script = tmp_path / "hold.py"
+    script.write_text("import time\nfrom blrhac_rl.locks import hold_out_dir\n"
+                      f"with hold_out_dir({str(data)!r}):\n    print('held', flush=True)\n    time.sleep(3)\n")
+    holder = StartedRecipe(str(script), cwd=tmp_path)  # another process, forked from the warm interpreter
+    assert holder.wait_for("held\n") == "held\n"
     with pytest.raises(OutDirError, match=rf"in use by another run, PID {holder.pid} .*\(waited 1 s\)"):
         generate_dataset("small", "quick", 0, data, progress=False, wait_s=1)
     start = time.monotonic()

@@ -1,7 +1,5 @@
 """A study's store (``store_dir``): where its datasets and models live, shared by the jobs of a sweep."""
 
-import subprocess
-import sys
 import time
 
 import pytest
@@ -15,6 +13,7 @@ from blrhac_rl.studies import layout
 from blrhac_rl.studies.config import AdaptConfig, ScaleCurveConfig
 from blrhac_rl.studies.table1 import pretrain_config, train_or_reuse
 from blrhac_rl.training.config import LoggerConfig, TrainConfig
+from recipe_process import StartedRecipe
 
 TINY = DatasetScale.of("tiny", train=(20, 2), others=(6, 1))
 
@@ -42,14 +41,14 @@ def test_a_model_another_run_is_training_is_waited_for_then_reused(tmp_path):
     model = tmp_path / "shared" / "small" / "models" / "transformer-prior"
     before = (model / "best.pt").read_bytes()
     (model / "metrics.json").rename(model / "metrics.json.away")
-    holder = subprocess.Popen(  # another job holds the model's lock for 1.5 s, then leaves its metrics back
-        [sys.executable, "-c", (
-            "import os, sys, time\nfrom blrhac_rl.locks import hold_out_dir\n"
-            f"with hold_out_dir({str(model)!r}):\n    print('held', flush=True)\n    time.sleep(1.5)\n"
-            f"    os.rename({str(model / 'metrics.json.away')!r}, {str(model / 'metrics.json')!r})\n"
-        )], stdout=subprocess.PIPE, text=True,
+    script = tmp_path / "hold.py"  # another job holds the model's lock for 1.5 s, then leaves its metrics back
+    script.write_text(
+        "import os, time\nfrom blrhac_rl.locks import hold_out_dir\n"
+        f"with hold_out_dir({str(model)!r}):\n    print('held', flush=True)\n    time.sleep(1.5)\n"
+        f"    os.rename({str(model / 'metrics.json.away')!r}, {str(model / 'metrics.json')!r})\n"
     )
-    assert holder.stdout.readline().strip() == "held"
+    holder = StartedRecipe(str(script), cwd=tmp_path)
+    assert holder.wait_for("held").strip() == "held"
     start = time.monotonic()
     again = train_or_reuse(run)
     assert time.monotonic() - start >= 1 and holder.wait(timeout=30) == 0
