@@ -123,15 +123,7 @@ AUTHORS = ModelConfig(
 
 #: The authors' Linear / ShallowLinear: their PreferenceMLP without an activation, width 256, 10 hidden layers with
 #: dropout 0.25 after each (so no dropout again before the head); ``model.head=no_prior_linear`` for their BC head.
-AUTHORS_LINEAR = ModelConfig(
-    backbone="authors_linear",
-    head="prior",
-    d_model=256,
-    num_layers=10,
-    dropout=0.25,
-    head_dropout=0.0,
-    history=50,
-)
+AUTHORS_LINEAR = dataclasses.replace(AUTHORS, backbone="authors_linear", dropout=0.25, head_dropout=0.0)
 
 
 def config_from_dict(data: Mapping[str, Any] | ModelConfig) -> ModelConfig:
