@@ -29,6 +29,7 @@ class NoPriorHead(nn.Module):
     """logits = MLP([features, phi_s(s), phi_h(a_h)]) masked: Dropout -> Linear -> GELU -> Linear(L)."""
 
     produces_theta = False
+    activation = True  #: GELU between the two layers (False: the authors' head on their linear encoder)
 
     def __init__(
         self, in_dim: int, current_dim: int, num_objects: int, num_locations: int, dropout: float, hidden: int,
@@ -39,7 +40,7 @@ class NoPriorHead(nn.Module):
         self.mlp = nn.Sequential(
             nn.Dropout(dropout),
             nn.Linear(in_dim + current_dim, hidden),
-            nn.GELU(),
+            *([nn.GELU()] if self.activation else []),
             nn.Linear(hidden, num_locations),
         )
 
@@ -49,23 +50,13 @@ class NoPriorHead(nn.Module):
 
 
 @HEADS.register("no_prior_linear")
-class LinearNoPriorHead(nn.Module):
+class LinearNoPriorHead(NoPriorHead):
     """The authors' no-prior head on a linear encoder (their ``pred_action`` with no activation): logits =
     Linear(Linear(Dropout([features, phi_s(s), phi_h(a_h)]))), masked as ``no_prior``. Linear in a_h, it cannot
     express theta[a_h, l] (a product of a_h and the history): only what a location is worth whatever the object."""
 
-    produces_theta = False
+    activation = False
     in_table1 = False  #: a fidelity variant (``backbone=authors_linear``), not one of the paper's two heads
-
-    def __init__(
-        self, in_dim: int, current_dim: int, num_objects: int, num_locations: int, dropout: float, hidden: int,
-        mask_occupied: bool = True, **_
-    ):
-        super().__init__()
-        self.mask_occupied = mask_occupied
-        self.mlp = nn.Sequential(nn.Dropout(dropout), nn.Linear(in_dim + current_dim, hidden), nn.Linear(hidden, num_locations))
-
-    forward = NoPriorHead.forward
 
 
 @HEADS.register("prior")

@@ -82,6 +82,9 @@ def test_the_fidelity_fields_leave_earlier_signatures_unchanged():
 
 def test_registry_and_unknown_head():
     assert set(HEADS) == {"prior", "no_prior", "no_prior_linear", "prior_bayes"}
+    linear, plain = make_head("no_prior_linear", H, C, O, L), make_head("no_prior", H, C, O, L)
+    assert [type(m) for m in linear.mlp] == [torch.nn.Dropout, torch.nn.Linear, torch.nn.Linear]  # no activation
+    assert any(isinstance(m, torch.nn.GELU) for m in plain.mlp) and linear.state_dict().keys() != plain.state_dict().keys()
     assert HEADS["prior"].produces_theta and not HEADS["no_prior"].produces_theta
     with pytest.raises(ValueError, match="head.*'linear'.*no_prior.*prior"):
         make_head("linear", H, C, O, L)
