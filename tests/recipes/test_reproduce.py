@@ -148,6 +148,7 @@ def test_several_seeds_one_report_and_adding_a_seed_reuses_the_others(reproduced
     # the posterior and asking over the seeds: the report's "Beyond the paper" section
     assert "## Beyond the paper: a posterior over θ̂, and asking when unsure" in report
     assert "| small | test | blrhac_bayes | 0.10 |" in report and "Prior precision chosen on the **eval** split" in report
+    assert "**Regret over the first 5 corrections**" in report and "| regret per decision | censored |" in report
     assert (out / "seed0" / "asking_summary.csv").is_file() and (out / "seed1" / "precision_sweep.csv").is_file()
     # a single-seed out_dir is not a multi-seed one: refused, nothing overwritten
     single, _ = reproduced
