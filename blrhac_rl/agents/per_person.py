@@ -76,6 +76,11 @@ class PersonModels:
         with params.to_module(self.model):
             return self.model.module(*inputs)
 
+    def _run_shared(self, params: TensorDictBase, *inputs: torch.Tensor):
+        """:meth:`_run` on windows given as one sequence of steps (``PreferenceNet.forward_shared``)."""
+        with params.to_module(self.model):
+            return self.model.module.forward_shared(*inputs)
+
     def inputs(self, windows: TensorDictBase) -> tuple[torch.Tensor, ...]:
         return tuple(windows.get(key) for key in self.in_keys)
 
@@ -86,10 +91,10 @@ class PersonModels:
             warnings.filterwarnings("ignore", message=_FALLBACK_WARNING)
             return vmap(self._run)(self.params, *self.inputs(windows))
 
-    def _loss(self, params, inputs, label, weight, total):
+    def _loss(self, params, inputs, label, weight, total, shared=False):
         """One person's share of their BC loss: :func:`bc_nll` summed over their kept (``weight``) windows here,
         over ``total``, their kept windows in all (so the shares of several column groups add up to the mean)."""
-        logits, _ = self._run(params, *inputs)
+        logits, _ = (self._run_shared if shared else self._run)(params, *inputs)
         nll = bc_nll(logits, label)
         loss = (nll * weight.to(nll.dtype)).sum() / total
         return loss, loss.detach()
@@ -109,6 +114,38 @@ class PersonModels:
         steps = ((steps + bucket - 1) // bucket * bucket).clamp(1, k)
         return [(int(n), (steps == n).nonzero().squeeze(1)) for n in steps.unique().tolist()]
 
+    def shared_steps(self, data: TensorDict) -> tuple[TensorDict, torch.Tensor] | None:
+        """``data``'s windows as one sequence of steps per person, when they are that: ``(steps, index)``, the
+        steps (B, S + T) and the window index (T, K) into them (window t = ``steps[:, index[t]]``); else None.
+
+        The windows of consecutive decisions slide by one step: window t is steps t .. t + K - 2 of the person's
+        sequence (each with its correction, the label of its own decision) followed by decision t's current step
+        (correction unknown). So S = T + K - 1 known steps and T current ones hold all T x K window positions.
+        Checked, not assumed: any difference (a person forgotten in the middle of the data, windows that stop
+        at the episode's start) gives None, and the windows are used as they are."""
+        history = [key for key in self.in_keys if isinstance(key, tuple) and key[0] == keys.HISTORY]
+        if getattr(self.model.module.backbone, "reads_tokens", False) or len(history) != 5:
+            return None
+        fields = [data.get(key) for key in history]  # object, correction, rack, remaining, valid: (B, T, K, ...)
+        b, t, k = fields[0].shape[:3]
+        if k < 2:
+            return None
+        label = data.get(keys.CORRECTION).to(fields[1].dtype)
+        known = [torch.cat([x[:, 0, :-1], x[:, :, -1]], 1) for x in fields]  # (B, S, ...)
+        known[1] = torch.cat([fields[1][:, 0, :-1], label], 1)
+        slide = torch.arange(t, device=label.device).unsqueeze(1) + torch.arange(k - 1, device=label.device)
+        if not (bool((fields[1][:, :, -1] == -1).all()) and bool(fields[4][:, :, -1].all())):
+            return None
+        if not all(torch.equal(x[:, :, :-1], seq[:, slide]) for x, seq in zip(fields, known)):
+            return None
+        s = t + k - 1
+        steps = TensorDict(
+            {str(i): torch.cat([seq, x[:, :, -1]], 1) for i, (seq, x) in enumerate(zip(known, fields))},
+            batch_size=[b, s + t],
+        )
+        current = torch.arange(s, s + t, device=label.device).unsqueeze(1)
+        return steps, torch.cat([slide, current], 1)
+
     def fine_tune(
         self, data: TensorDict, steps: int, lr: float, batch_windows: int = 0, generator: torch.Generator | None = None
     ) -> None:
@@ -117,21 +154,32 @@ class PersonModels:
         (the same times for every person, so people stay independent)."""
         t = data.shape[1]
         size = t if not batch_windows else min(t, batch_windows)
+        shared = self.shared_steps(data)
         for _ in range(steps):
-            batch = data
+            batch, chosen = data, torch.arange(t, device=data.device)
             if size < t:
-                columns = torch.randperm(t, generator=generator, device=data.device)[:size]
-                batch = data[:, columns]
+                chosen = torch.randperm(t, generator=generator, device=data.device)[:size]
+                batch = data[:, chosen]
             total = batch.get("weight").sum(1).to(torch.float32).clamp_min(1.0)
             grads = loss = None
             for length, columns in self.column_groups(batch):
                 group = batch[:, columns]
-                inputs = [x[:, :, -length:] if isinstance(key, tuple) and key[0] == keys.HISTORY else x
-                          for key, x in zip(self.in_keys, self.inputs(group))]
-                per_person = vmap(grad(self._loss, has_aux=True), chunk_size=max(1, self.chunk_windows // len(columns)))
+                per_person = vmap(
+                    grad(self._loss, has_aux=True),
+                    in_dims=(0, 0, 0, 0, 0, None) if shared is None else (0, (0,) * 5 + (None,) + (0,) * 4, 0, 0, 0, None),
+                    chunk_size=max(1, self.chunk_windows // len(columns)),
+                )
+                if shared is None:
+                    inputs = tuple(x[:, :, -length:] if isinstance(key, tuple) and key[0] == keys.HISTORY else x
+                                   for key, x in zip(self.in_keys, self.inputs(group)))
+                else:
+                    rows, index = torch.unique(shared[1][chosen[columns], -length:], return_inverse=True)
+                    part = shared[0][:, rows]
+                    current = [x for key, x in zip(self.in_keys, self.inputs(group)) if not isinstance(key, tuple)]
+                    inputs = (*(part.get(str(i)) for i in range(5)), index, *current)
                 with warnings.catch_warnings():
                     warnings.filterwarnings("ignore", message=_FALLBACK_WARNING)
-                    g, l = per_person(self.params, tuple(inputs), group.get(keys.CORRECTION), group.get("weight"), total)
+                    g, l = per_person(self.params, inputs, group.get(keys.CORRECTION), group.get("weight"), total, shared is not None)
                 grads, loss = (g, l) if grads is None else (grads.add_(g), loss + l)
             with torch.no_grad():
                 self.params.add_(grads, alpha=-lr)  # torch.optim.SGD's step (no momentum/decay), per person

@@ -158,17 +158,29 @@ class CausalSelfAttention(nn.Module):
         """(B, K, d) -> (B, K, d), or (B, 1, d) for the last query alone (``last_only``: keys and values of every
         position, one query row: what the read-out at the last position needs)."""
         b, k, d = x.shape
+        if not self.fused:
+            return self.resid_dropout(self.proj(self._unfused(x, mask, last_only)))
         q, kk, v = self.qkv(x).view(b, k, 3, self.num_heads, d // self.num_heads).permute(2, 0, 3, 1, 4)
         if last_only:
             q, mask, k = q[:, :, -1:], mask[:, :, -1:], 1
-        if self.fused:
-            y = F.scaled_dot_product_attention(
-                q, kk, v, attn_mask=mask, dropout_p=self.attn_dropout if self.training else 0.0
-            )
-        else:
-            scores = (q @ kk.transpose(-2, -1)) * (q.shape[-1] ** -0.5)
-            y = scores.masked_fill(~mask, float("-inf")).softmax(-1) @ v
+        y = F.scaled_dot_product_attention(q, kk, v, attn_mask=mask, dropout_p=self.attn_dropout if self.training else 0.0)
         return self.resid_dropout(self.proj(y.transpose(1, 2).reshape(b, k, d)))
+
+    def _unfused(self, x: torch.Tensor, mask: torch.Tensor, last_only: bool) -> torch.Tensor:
+        """softmax(q k^T / sqrt(d_head)) v in matmuls, heads merged: (B, k or 1, d). With ``last_only`` the
+        query is projected for the last position alone (keys and values for all), and the scale is applied to
+        q, the smaller tensor (the same numbers where it is a power of two, as at d_head 16)."""
+        b, k, d = x.shape
+        heads, width = self.num_heads, d // self.num_heads
+        if last_only:
+            q = F.linear(x[:, -1:], self.qkv.weight[:d], self.qkv.bias[:d]).view(b, 1, heads, width).transpose(1, 2)
+            kk, v = F.linear(x, self.qkv.weight[d:], self.qkv.bias[d:]).view(b, k, 2, heads, width).permute(2, 0, 3, 1, 4)
+            mask, k = mask[:, :, -1:], 1
+        else:
+            q, kk, v = self.qkv(x).view(b, k, 3, heads, width).permute(2, 0, 3, 1, 4)
+        scores = (q * width ** -0.5) @ kk.transpose(-2, -1)
+        y = scores.masked_fill(~mask, float("-inf")).softmax(-1) @ v
+        return y.transpose(1, 2).reshape(b, k, d)
 
 
 class Block(nn.Module):
@@ -260,8 +272,19 @@ class CausalTransformer(nn.Module):
     def forward(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """Features at the last position (B, d_model): the last block computes that query only."""
         self._check(x)
+        return self.forward_embedded(self.embed_steps(x), valid)
+
+    def embed_steps(self, x: torch.Tensor) -> torch.Tensor:
+        """The input projection, step by step (..., in_dim) -> (..., d_model): it sees no position, so windows
+        that share steps can share it (:meth:`~blrhac_rl.modules.model.PreferenceNet.forward_shared`)."""
+        return self.embed(x)
+
+    def forward_embedded(self, h: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` from the projected steps (B, k, d_model), ``embed_steps``' output."""
+        if not (1 <= h.shape[-2] <= self.history and h.shape[-1] == self.out_dim):
+            raise ValueError(f"CausalTransformer: expected projected steps (B, <= {self.history}, {self.out_dim}), got {tuple(h.shape)}")
         mask = self.attention_mask(valid)
-        h = self.drop(self.embed(x) + self.position[:, -x.shape[-2]:])
+        h = self.drop(h + self.position[:, -h.shape[-2]:])
         for block in self.blocks[:-1]:
             h = self._run(block, h, mask)
         if len(self.blocks):

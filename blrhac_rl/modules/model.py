@@ -226,7 +226,43 @@ class PreferenceNet(nn.Module):
             steps = self.vocab.step_tokens(*window, valid)
         else:
             steps = self.embed(*window, hist_remaining.reshape(n, k, o).long(), valid)
-        features = self.backbone(steps, valid)
+        return self._decide(self.backbone(steps, valid), obj, action_mask, rack, remaining)
+
+    def forward_shared(
+        self,
+        step_object: torch.Tensor,
+        step_correction: torch.Tensor,
+        step_rack: torch.Tensor,
+        step_remaining: torch.Tensor,
+        step_valid: torch.Tensor,
+        index: torch.Tensor,
+        obj: torch.Tensor,
+        action_mask: torch.Tensor,
+        rack: torch.Tensor,
+        remaining: torch.Tensor,
+    ):
+        """:meth:`forward` on T windows made of one sequence's S steps: window t is the steps ``index[t]``
+        (index (T, k) into the steps (S,), (S,), (S, L), (S, O), (S,); the current decisions (T, ...)).
+
+        phi, and the backbone's step projection where it has one (``embed_steps``), run once per step of the
+        sequence instead of once per window position: the Online Transformer fine-tunes on 50 windows of 50
+        steps made of 99 steps and 50 current ones (:meth:`~blrhac_rl.agents.per_person.PersonModels.shared_steps`),
+        a 17x smaller share of the work. Backbones that read tokens use :meth:`forward`."""
+        if getattr(self.backbone, "reads_tokens", False):
+            raise ValueError(f"forward_shared: the {self.config.backbone} backbone reads tokens; use forward")
+        valid = step_valid.bool()
+        table = self.embed(step_object.long(), step_correction.long(), step_rack.long(), step_remaining.long(), valid)
+        embed_steps = getattr(self.backbone, "embed_steps", None)
+        if embed_steps is None:
+            features = self.backbone(table[index], valid[index])
+        else:
+            features = self.backbone.forward_embedded(embed_steps(table)[index], valid[index])
+        return self._decide(features, obj, action_mask, rack, remaining)
+
+    def _decide(self, features, obj, action_mask, rack, remaining):
+        """The head on psi's features (n, H) of the decisions ``obj`` (batch shape ...): logits (..., L) and
+        theta_hat (..., O, L) for the prior head, logits alone for no_prior."""
+        batch, n, o, l = obj.shape, obj.numel(), self.num_objects, self.num_locations
         obj_flat = obj.reshape(n).long()
         current = self.embed.current(obj_flat, rack.reshape(n, l).long(), remaining.reshape(n, o).long())
         logits, theta_hat = self.head(features, current, obj_flat, action_mask.reshape(n, l))

@@ -332,3 +332,80 @@ def test_fine_tunes_on_the_last_k_decisions(transformer):
         agent.end_episode()
     assert agent.data.shape == (B, 10)
     assert torch.equal(agent.data.get(keys.CORRECTION), torch.stack(corrections[-10:], 1))
+
+
+HISTORY_KEYS = [(keys.HISTORY, name) for name in (keys.OBJECT, keys.CORRECTION, keys.RACK, keys.REMAINING, keys.VALID)]
+
+
+def played(model, episodes, lr=0.0):
+    agent = OnlineTransformerAgent(model, B, lr=lr, sgd_steps=1)
+    agent.begin()
+    env = make_env()
+    for _ in range(episodes):
+        play_episode(env, agent)
+        agent.end_episode()
+    return agent, env
+
+
+@pytest.mark.parametrize("model_name", ["transformer", "shallow"])
+def test_the_windows_fine_tuned_on_are_one_sequence_of_steps_and_give_the_same_numbers(model_name, request):
+    """shared_steps: every window position of the stored data is a row of the person's step sequence, and the
+    model on the sequence (phi and the step projection once per step) gives the windows' numbers bit for bit."""
+    model = request.getfixturevalue(model_name)
+    agent, _ = played(model, 3)  # 15 decisions, the last K = 10 kept, windows reaching back into episode 1
+    data, k = agent.data, model.config.history
+    steps, index = agent.models.shared_steps(data)
+    t = data.shape[1]
+    assert index.shape == (t, k) and steps.shape == (B, (t + k - 1) + t)
+    for i, key in enumerate(HISTORY_KEYS):
+        assert torch.equal(steps.get(str(i))[:, index], data.get(key)), key
+    net = agent.models.model.module
+    current = [key for key in agent.models.in_keys if not isinstance(key, tuple)]
+    for person in range(B):
+        row = data[person]
+        expected = net(*(row.get(key) for key in agent.models.in_keys))
+        got = net.forward_shared(*(steps[person].get(str(i)) for i in range(5)), index, *(row.get(key) for key in current))
+        for a, b in zip(expected, got):
+            assert torch.equal(a, b)
+        if model_name == "transformer":  # it reads short windows: a group's last 3 steps of every window
+            short = index[:, -3:]
+            got = net.forward_shared(*(steps[person].get(str(i)) for i in range(5)), short, *(row.get(key) for key in current))
+            windows = [row.get(key)[:, -3:] if isinstance(key, tuple) else row.get(key) for key in agent.models.in_keys]
+            assert torch.equal(net(*windows)[0], got[0])
+
+
+def test_windows_that_are_not_one_sequence_are_used_as_they_are(transformer):
+    """A person forgotten in the middle of the data breaks the sequence: shared_steps says so (None), and the
+    fine-tuning, on the windows themselves, is still plain SGD on each person's copy."""
+    agent, env = played(transformer, 1, lr=5e-2)
+    agent.new_person(torch.tensor([True, False, False, False]))
+    play_episode(env, agent)
+    before = [agent.person_state(i) for i in range(B)]
+    agent.end_episode()
+    assert agent.models.shared_steps(agent.data) is None
+    t = agent.data.shape[1]
+    kept = agent.data.get("weight")
+    for i in range(1, B):
+        assert bool(kept[i].all())
+        expected = sgd_on_a_copy(transformer, before[i], agent.data[i], 5e-2, [torch.arange(t)])
+        for name, value in expected.items():
+            torch.testing.assert_close(agent.person_state(i)[name], value, rtol=1e-4, atol=1e-6, msg=name)
+    agent2, _ = played(transformer, 3)
+    broken = agent2.data.clone()  # the oldest step of the last window: a correction its own decision's label contradicts
+    broken.get(HISTORY_KEYS[1])[:, -1, 0] = (broken.get(HISTORY_KEYS[1])[:, -1, 0] + 1) % 5
+    assert agent2.models.shared_steps(agent2.data) is not None and agent2.models.shared_steps(broken) is None
+
+
+def test_the_shared_steps_fine_tuning_equals_the_windows_fine_tuning(transformer):
+    """The same SGD steps through forward_shared and through forward: the same weights up to float rounding
+    (only the sums of the step table's gradients are taken in another order)."""
+    agent, _ = played(transformer, 3)
+    data = agent.data
+    fast = agent.models
+    slow = copy.copy(fast)
+    slow.params = fast.params.clone()
+    slow.shared_steps = lambda data: None
+    fast.fine_tune(data, 3, 5e-2)
+    slow.fine_tune(data, 3, 5e-2)
+    for name, value in leaves(slow.params).items():
+        torch.testing.assert_close(fast.params.get(name), value, rtol=1e-5, atol=1e-7, msg=str(name))
