@@ -25,6 +25,7 @@ import warnings
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch.func import grad, vmap
+from torch.utils._pytree import tree_map
 
 from .. import keys
 from ..objectives.bc import bc_nll
@@ -114,6 +115,22 @@ class PersonModels:
         steps = ((steps + bucket - 1) // bucket * bucket).clamp(1, k)
         return [(int(n), (steps == n).nonzero().squeeze(1)) for n in steps.unique().tolist()]
 
+    def _one_person(self, in_dims):
+        """``vmap(grad(loss))``'s result for a batch of one person, by plain autograd on their copy: vmap's and
+        grad's per-op cost is most of a one-person update (the live assistant's, compute.csv's), 4x its arithmetic."""
+
+        def per_person(params, *args):
+            args = [tree_map(lambda x: x[0], a) if d == 0 else (tuple(x[0] if dd == 0 else x for x, dd in zip(a, d))
+                    if isinstance(d, tuple) else a) for a, d in zip(args, in_dims[1:])]
+            leaves = params[0].clone().requires_grad_(True)
+            with torch.enable_grad():
+                loss, value = self._loss(leaves, *args)
+                names = list(leaves.keys(include_nested=True, leaves_only=True))
+                grads = torch.autograd.grad(loss, [leaves.get(name) for name in names])
+            return TensorDict(dict(zip(names, grads)), batch_size=[]).unsqueeze(0), value.unsqueeze(0)
+
+        return per_person
+
     def shared_steps(self, data: TensorDict) -> tuple[TensorDict, torch.Tensor] | None:
         """``data``'s windows as one sequence of steps per person, when they are that: ``(steps, index)``, the
         steps (B, S + T) and the window index (T, K) into them (window t = ``steps[:, index[t]]``); else None.
@@ -164,10 +181,9 @@ class PersonModels:
             grads = loss = None
             for length, columns in self.column_groups(batch):
                 group = batch[:, columns]
-                per_person = vmap(
-                    grad(self._loss, has_aux=True),
-                    in_dims=(0, 0, 0, 0, 0, None) if shared is None else (0, (0,) * 5 + (None,) + (0,) * 4, 0, 0, 0, None),
-                    chunk_size=max(1, self.chunk_windows // len(columns)),
+                in_dims = (0, 0, 0, 0, 0, None) if shared is None else (0, (0,) * 5 + (None,) + (0,) * 4, 0, 0, 0, None)
+                per_person = self._one_person(in_dims) if self.batch_size == 1 else vmap(
+                    grad(self._loss, has_aux=True), in_dims=in_dims, chunk_size=max(1, self.chunk_windows // len(columns))
                 )
                 if shared is None:
                     inputs = tuple(x[:, :, -length:] if isinstance(key, tuple) and key[0] == keys.HISTORY else x

@@ -9,7 +9,8 @@
   the activation: the authors' head on their linear encoder.
 
 Every head has ``forward(features, current, obj, action_mask) -> (logits, theta_hat or None)`` where
-``current`` = ``StepEmbedding.current(...)`` (B, 2 * token_dim); build one by name with :func:`make_head`.
+``current`` = ``StepEmbedding.current(...)`` (B, 2 * token_dim), or None for a head with ``reads_current = False``
+(the prior heads: theta_hat[a_h] needs only the object); build one by name with :func:`make_head`.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ class NoPriorHead(nn.Module):
     """logits = MLP([features, phi_s(s), phi_h(a_h)]) masked: Dropout -> Linear -> GELU -> Linear(L)."""
 
     produces_theta = False
+    reads_current = True  #: the logits read phi_s(s) and phi_h(a_h) of the current decision
     activation = True  #: GELU between the two layers (False: the authors' head on their linear encoder)
 
     def __init__(
@@ -64,6 +66,7 @@ class PriorHead(nn.Module):
     """theta_hat = Linear(Dropout(features)) reshaped (B, O, L); logits = theta_hat[a_h] masked."""
 
     produces_theta = True
+    reads_current = False  #: the bilinear policy reads a_h alone, so phi of the current decision is not computed
 
     def __init__(self, in_dim: int, current_dim: int, num_objects: int, num_locations: int, dropout: float, **_):
         super().__init__()

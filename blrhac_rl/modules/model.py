@@ -264,7 +264,9 @@ class PreferenceNet(nn.Module):
         theta_hat (..., O, L) for the prior head, logits alone for no_prior."""
         batch, n, o, l = obj.shape, obj.numel(), self.num_objects, self.num_locations
         obj_flat = obj.reshape(n).long()
-        current = self.embed.current(obj_flat, rack.reshape(n, l).long(), remaining.reshape(n, o).long())
+        current = None
+        if self.head.reads_current:
+            current = self.embed.current(obj_flat, rack.reshape(n, l).long(), remaining.reshape(n, o).long())
         logits, theta_hat = self.head(features, current, obj_flat, action_mask.reshape(n, l))
         logits = logits.reshape(*batch, l)
         if theta_hat is None:

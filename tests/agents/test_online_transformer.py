@@ -409,3 +409,20 @@ def test_the_shared_steps_fine_tuning_equals_the_windows_fine_tuning(transformer
     slow.fine_tune(data, 3, 5e-2)
     for name, value in leaves(slow.params).items():
         torch.testing.assert_close(fast.params.get(name), value, rtol=1e-5, atol=1e-7, msg=str(name))
+
+
+def test_one_person_fine_tunes_by_plain_autograd_and_it_is_still_sgd_on_their_copy(transformer):
+    """A batch of one (the live assistant, compute.csv) skips vmap; the update is still torch.optim.SGD on a copy."""
+    env = make_env(batch_size=1)
+    agent = OnlineTransformerAgent(transformer, 1, lr=5e-2, sgd_steps=3)
+    agent.begin()
+    for _ in range(3):
+        play_episode(env, agent)
+        before = agent.person_state(0)
+        agent.end_episode()
+    assert agent.models.shared_steps(agent.data) is not None
+    expected = sgd_on_a_copy(transformer, before, agent.data[0], 5e-2, [torch.arange(agent.data.shape[1])] * 3)
+    after = agent.person_state(0)
+    for name, value in expected.items():
+        torch.testing.assert_close(after[name], value, rtol=1e-4, atol=1e-6, msg=name)
+    assert agent.last_loss.shape == (1,)
