@@ -101,7 +101,7 @@ def repeat_run(data: str | Path, run_dir: str | Path, threads: int | None = None
     torch.manual_seed(derive_seed(seed, "init", model_cfg.backbone, model_cfg.head))
     model = make_model(record["env"]["name"], model_cfg)
     model.train()
-    opt = torch.optim.AdamW(model.parameters(), lr=optim.lr, weight_decay=optim.weight_decay)
+    opt = torch.optim.AdamW(model.parameters(), lr=optim.lr, weight_decay=optim.weight_decay, foreach=True)
     step = bare_step(dataset["train"], model, opt, optim.batch_size, k, seed, optim.grad_clip)
     eval_split = dataset["eval"]
     index = torch.randperm(len(eval_split), generator=generator(seed, "eval_windows"))[: train.eval_windows]

@@ -75,7 +75,9 @@ def make_loss(cfg: PretrainConfig, model: PreferenceModel) -> LossModule:
 
 
 def make_optimizer(cfg: ExperimentConfig, model: torch.nn.Module) -> torch.optim.Optimizer:
-    return torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+    """AdamW with the multi-tensor (``foreach``) update, which CPU tensors do not get by default: a third of
+    the per-parameter loop of a tiny model's step, and the same numbers as the one-tensor loop."""
+    return torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, foreach=True)
 
 
 def make_logger(cfg: ExperimentConfig, log_dir: str | Path, run_name: str, where: World = World()) -> Loggers:
