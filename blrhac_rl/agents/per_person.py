@@ -15,6 +15,10 @@ The copy's attention and its tokeniser's bag run unfused
 = False): the fused CPU kernels have no vmap batching rule, so under vmap PyTorch would loop over people inside
 them; the unfused forms are the same computation as batched matmuls, gathers and sums. The models run in eval mode (no dropout): an update is a
 deterministic function of the person's data, which keeps people independent and runs reproducible.
+
+The fine-tuning windows of consecutive decisions slide by one step, so they are gathered from one sequence of
+steps per person (:meth:`PersonModels.shared_steps`, ``PreferenceNet.forward_shared``): phi and the step
+projection run once per step, not once per window position. A batch of one skips vmap (:meth:`PersonModels._one_person`).
 """
 
 from __future__ import annotations
