@@ -29,7 +29,6 @@ import warnings
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch.func import grad, vmap
-from torch.utils._pytree import tree_map
 
 from .. import keys
 from ..objectives.bc import bc_nll
@@ -119,21 +118,17 @@ class PersonModels:
         steps = ((steps + bucket - 1) // bucket * bucket).clamp(1, k)
         return [(int(n), (steps == n).nonzero().squeeze(1)) for n in steps.unique().tolist()]
 
-    def _one_person(self, in_dims):
+    def _one_person(self, params, inputs, label, weight, total, shared):
         """``vmap(grad(loss))``'s result for a batch of one person, by plain autograd on their copy: vmap's and
-        grad's per-op cost is most of a one-person update (the live assistant's, compute.csv's), 4x its arithmetic."""
-
-        def per_person(params, *args):
-            args = [tree_map(lambda x: x[0], a) if d == 0 else (tuple(x[0] if dd == 0 else x for x, dd in zip(a, d))
-                    if isinstance(d, tuple) else a) for a, d in zip(args, in_dims[1:])]
-            leaves = params[0].clone().requires_grad_(True)
-            with torch.enable_grad():
-                loss, value = self._loss(leaves, *args)
-                names = list(leaves.keys(include_nested=True, leaves_only=True))
-                grads = torch.autograd.grad(loss, [leaves.get(name) for name in names])
-            return TensorDict(dict(zip(names, grads)), batch_size=[]).unsqueeze(0), value.unsqueeze(0)
-
-        return per_person
+        grad's per-op cost is most of a one-person update (the live assistant's, compute.csv's), 4x its arithmetic.
+        Every input has the batch dimension first, except the shared path's window index (position 5)."""
+        inputs = tuple(x if shared and i == 5 else x[0] for i, x in enumerate(inputs))
+        leaves = params[0].clone().requires_grad_(True)
+        with torch.enable_grad():
+            loss, value = self._loss(leaves, inputs, label[0], weight[0], total[0], shared)
+            names = list(leaves.keys(include_nested=True, leaves_only=True))
+            grads = torch.autograd.grad(loss, [leaves.get(name) for name in names])
+        return TensorDict(dict(zip(names, grads)), batch_size=[]).unsqueeze(0), value.unsqueeze(0)
 
     def shared_steps(self, data: TensorDict) -> tuple[TensorDict, torch.Tensor] | None:
         """``data``'s windows as one sequence of steps per person, when they are that: ``(steps, index)``, the
@@ -176,6 +171,7 @@ class PersonModels:
         t = data.shape[1]
         size = t if not batch_windows else min(t, batch_windows)
         shared = self.shared_steps(data)
+        in_dims = (0, 0, 0, 0, 0, None) if shared is None else (0, (0,) * 5 + (None,) + (0,) * 4, 0, 0, 0, None)
         for _ in range(steps):
             batch, chosen = data, torch.arange(t, device=data.device)
             if size < t:
@@ -185,8 +181,7 @@ class PersonModels:
             grads = loss = None
             for length, columns in self.column_groups(batch):
                 group = batch[:, columns]
-                in_dims = (0, 0, 0, 0, 0, None) if shared is None else (0, (0,) * 5 + (None,) + (0,) * 4, 0, 0, 0, None)
-                per_person = self._one_person(in_dims) if self.batch_size == 1 else vmap(
+                per_person = self._one_person if self.batch_size == 1 else vmap(
                     grad(self._loss, has_aux=True), in_dims=in_dims, chunk_size=max(1, self.chunk_windows // len(columns))
                 )
                 if shared is None:
