@@ -6,15 +6,20 @@ import os
 from pathlib import Path
 from typing import Mapping, Sequence
 
-import matplotlib
+from ..agents.methods import METHODS
+from ..evaluation.asking import asks
+from ..evaluation.stats import mean_ci
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from ..agents.methods import METHODS  # noqa: E402
-from ..evaluation.asking import asks  # noqa: E402
-from ..evaluation.stats import mean_ci  # noqa: E402
+def pyplot():
+    """``matplotlib.pyplot`` on the Agg backend, imported on first use: a recipe that draws nothing (pretraining,
+    a torchrun rank) does not pay its 0.4 s import."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
@@ -23,7 +28,7 @@ def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
     fig.savefig(tmp, dpi=dpi)
-    plt.close(fig)
+    pyplot().close(fig)
     os.replace(tmp, path)
     return path
 
@@ -74,7 +79,7 @@ def adaptation_figure(
     rows = [r for r in rows if r["setting"] == setting and int(r["episode"]) >= 1]
     envs = list(dict.fromkeys(r["env"] for r in rows))
     splits = [s for s in ("eval", "test", "test_far") if any(r["split"] == s for r in rows)]
-    fig, axes = plt.subplots(len(splits), len(envs), figsize=(4.2 * len(envs), 3.2 * len(splits)), squeeze=False, sharey=True)
+    fig, axes = pyplot().subplots(len(splits), len(envs), figsize=(4.2 * len(envs), 3.2 * len(splits)), squeeze=False, sharey=True)
     for i, split in enumerate(splits):
         for j, env in enumerate(envs):
             ax = axes[i][j]
@@ -104,7 +109,7 @@ def participants_figure(curves: Mapping[str, Sequence[Sequence[float]]], path: s
     """The live assistant's people: accuracy per episode, mean and 95% CI over the participants who finished that
     episode (their number under each point), one line per method (or condition) of ``curves``: label -> each
     participant's accuracies in episode order."""
-    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    fig, ax = pyplot().subplots(figsize=(6.4, 3.6))
     for name, people in curves.items():
         longest = max((len(p) for p in people), default=0)
         x, mean, low, high, count = [], [], [], [], []
@@ -120,6 +125,8 @@ def participants_figure(curves: Mapping[str, Sequence[Sequence[float]]], path: s
             ax.annotate(str(n), (xi, yi), textcoords="offset points", xytext=(0, 6), ha="center", fontsize=7)
     if not any(curves.values()):
         ax.text(0.5, 0.5, "no finished episodes yet", ha="center", va="center", transform=ax.transAxes)
+    from matplotlib.ticker import MaxNLocator
+
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("episode")
     ax.set_ylabel("accuracy")
@@ -140,7 +147,7 @@ def asking_figure(summary: Sequence[dict], path: str | Path, split: str = "test"
     envs = list(dict.fromkeys(r["env"] for r in rows))
     if not envs:
         return None
-    fig, axes = plt.subplots(2, len(envs), figsize=(4.2 * len(envs), 6.0), squeeze=False)
+    fig, axes = pyplot().subplots(2, len(envs), figsize=(4.2 * len(envs), 6.0), squeeze=False)
     for column, env in enumerate(envs):
         top, bottom = axes[0][column], axes[1][column]
         for method in dict.fromkeys(r["method"] for r in rows if r["env"] == env):

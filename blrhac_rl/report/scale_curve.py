@@ -5,14 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-from . import paper  # noqa: E402
-from .figures import save_figure  # noqa: E402
-from .tables import markdown_table  # noqa: E402
+from . import paper
+from .figures import pyplot, save_figure
+from .tables import markdown_table
 
 #: the reference rows and how the figure draws them (grey, one line style each)
 REFERENCES = {"random": ":", "population_mean": "-.", "mode_oracle": (0, (5, 1))}
@@ -46,7 +41,7 @@ def scale_curve_figures(rows: Sequence[dict], out_dir: str | Path) -> dict[str, 
     budgets = _budgets(rows)
     for env in dict.fromkeys(r["env"] for r in rows):
         protocols = list(dict.fromkeys(r["protocol"] for r in rows if r["env"] == env))
-        fig, axes = plt.subplots(1, len(protocols), figsize=(5.0 * len(protocols), 3.6), squeeze=False, sharey=True)
+        fig, axes = pyplot().subplots(1, len(protocols), figsize=(5.0 * len(protocols), 3.6), squeeze=False, sharey=True)
         for ax, protocol in zip(axes[0], protocols):
             mine = [r for r in rows if r["env"] == env and r["protocol"] == protocol]
             for backbone, head in dict.fromkeys((r["backbone"], r["head"]) for r in mine):

@@ -6,13 +6,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-import matplotlib
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-from .figures import _style, save_figure  # noqa: E402
-from .tables import _fmt, markdown_table  # noqa: E402
+from .figures import _style, pyplot, save_figure
+from .tables import _fmt, markdown_table
 
 
 @dataclass(frozen=True)
@@ -53,7 +49,7 @@ def sweep_markdown(name: str, recipe: str, parameters: Sequence[str], rows: Sequ
 def sweep_figure(points: Sequence[SweepPoint], path: str | Path, title: str) -> Path:
     """Accuracy per candidate, one line per method, one panel per env x split x setting; the chosen ones starred."""
     panels = list(dict.fromkeys(p.panel for p in points))
-    fig, axes = plt.subplots(1, len(panels), figsize=(5.0 * len(panels), 3.8), squeeze=False)
+    fig, axes = pyplot().subplots(1, len(panels), figsize=(5.0 * len(panels), 3.8), squeeze=False)
     for ax, panel in zip(axes[0], panels):
         mine = [p for p in points if p.panel == panel]
         ticks = list(dict.fromkeys(p.label for p in mine))

@@ -91,7 +91,7 @@ class LoggerConfig:
     backends: list[str] = field(default_factory=lambda: ["wandb", "csv"])  #: any of wandb, csv, tensorboard
     project: str = "blrhac-rl"  #: wandb project
     wandb_mode: str = "offline"  #: offline (default, no account needed), online, or disabled
-    log_env_packages: bool = True  #: let wandb record installed packages (tests turn it off)
+    log_env_packages: bool = True  #: let wandb record installed packages (torchrl's env metadata and wandb's requirements.txt; tests turn it off)
     group: str | None = None  #: wandb group (reproduce: the out_dir's name, so its runs share one dashboard)
     job_type: str | None = None  #: wandb job type (recipes: the recipe's name, so a sweep's dashboard splits by it)
     wandb_dir: str | None = None  #: where wandb writes its runs (default: each run's own log dir; reproduce: its out_dir)

@@ -27,6 +27,8 @@ class Loggers:
                     continue
                 os.environ.setdefault("WANDB_SILENT", "true")
                 extra = {k: v for k, v in (("group", cfg.group), ("job_type", cfg.job_type)) if v}
+                if not cfg.log_env_packages:  # nor wandb's own requirements.txt: it reads every installed package
+                    extra["settings"] = {"x_save_requirements": False}
                 logger = get_logger(
                     "wandb",
                     logger_name=str(cfg.wandb_dir or self.log_dir),

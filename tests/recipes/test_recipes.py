@@ -13,6 +13,8 @@ ROOT = Path(__file__).resolve().parents[2]
 TINY_TRAIN = [
     "train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "logger.backends=[csv]", "progress=false", "workers=1",
 ]
+#: A narrower psi with a shorter history than the quick preset's, for the runs whose checks do not depend on its size.
+TINY_MODEL = ["model.d_model=16", "model.history=8"]
 
 
 def run(recipe, *args, cwd):
@@ -22,7 +24,7 @@ def run(recipe, *args, cwd):
 def test_zero_shot_recipe(tmp_path):
     """Table 1's pretrainings in 2 spawned worker processes give the table they give in the recipe's process."""
     out, here = tmp_path / "zs", tmp_path / "zs-one-worker"
-    args = ["env=kitchen", "backbones=[mlp]", "heads=[prior,no_prior]", *[a for a in TINY_TRAIN if a != "workers=1"]]
+    args = ["env=kitchen", "backbones=[mlp]", "heads=[prior,no_prior]", *TINY_MODEL, *[a for a in TINY_TRAIN if a != "workers=1"]]
     proc = run("zero_shot.py", *args, "workers=2", f"out_dir={out}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     proc = run("zero_shot.py", *args, "workers=1", f"out_dir={here}", cwd=tmp_path)
@@ -39,7 +41,7 @@ def test_zero_shot_recipe_under_both_protocols_attributes_each_option(tmp_path):
     trains models of its own (the unmasked one only for the no-prior head), shared by the protocols that need
     the same model."""
     out = tmp_path / "zs"
-    proc = run("zero_shot.py", "env=small", "backbones=[shallow_linear]", "protocol=both", *TINY_TRAIN,
+    proc = run("zero_shot.py", "env=small", "backbones=[shallow_linear]", "protocol=both", *TINY_MODEL, *TINY_TRAIN,
                f"out_dir={out}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = read_csv(out / "zero_shot.csv")
@@ -83,7 +85,7 @@ def test_adapt_recipe(tmp_path):
     out = tmp_path / "adapt"
     proc = run(
         "adapt.py", "env=small", "setting=nonstationary", "adapt.methods=[linear,blrhac_once]", "adapt.num_people=8",
-        "adapt.episodes=3", "adapt.switch_episode=1", "adapt.update=logistic", *TINY_TRAIN, f"out_dir={out}", cwd=tmp_path,
+        "adapt.episodes=3", "adapt.switch_episode=1", "adapt.update=logistic", *TINY_MODEL, *TINY_TRAIN, f"out_dir={out}", cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = read_csv(out / "adaptation.csv")
@@ -100,7 +102,7 @@ def test_adapt_recipe_fits_the_prior_precision_on_eval_and_scores_asking(tmp_pat
     out = tmp_path / "adapt"
     proc = run(
         "adapt.py", "env=small", "setting=stationary", "adapt.methods=[linear,blrhac_bayes,blrhac_alpaca]", "adapt.num_people=8",
-        "adapt.sweep_people=8", "adapt.episodes=3", "adapt.switch_episode=1", "adapt.ask_epsilon=[0.1,0.3]", *TINY_TRAIN,
+        "adapt.sweep_people=8", "adapt.episodes=3", "adapt.switch_episode=1", "adapt.ask_epsilon=[0.1,0.3]", *TINY_MODEL, *TINY_TRAIN,
         f"out_dir={out}", cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -163,7 +165,7 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
     out = tmp_path / "adapt"
     proc = run(
         "adapt.py", "env=small", "adapt.methods=[linear,blrhac,online_transformer]", "adapt.num_people=4",
-        "adapt.episodes=4", "adapt.switch_episode=2", "adapt.ot_lr=1e-3", "protocol=both", *TINY_TRAIN,
+        "adapt.episodes=4", "adapt.switch_episode=2", "adapt.ot_lr=1e-3", "protocol=both", *TINY_MODEL, *TINY_TRAIN,
         f"out_dir={out}", cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]

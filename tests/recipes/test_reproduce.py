@@ -19,7 +19,7 @@ from blrhac_rl.report.tables import read_csv
 ROOT = Path(__file__).resolve().parents[2]
 TINY = [
     "env=small", "scale=quick", "seed=0", "backbones=[shallow_linear,transformer]",
-    "train.max_steps=20", "train.eval_interval=10", "train.eval_windows=64",
+    "model.d_model=16", "model.history=8", "train.max_steps=20", "train.eval_interval=10", "train.eval_windows=64",
     "adapt.num_people=12", "adapt.episodes=4", "adapt.switch_episode=2", "adapt.ot_batch=4", "adapt.sweep_people=3",
     "logger.backends=[wandb,csv]", "logger.log_env_packages=false", "progress=false", "workers=1",
 ]

@@ -25,7 +25,8 @@ from recipe_process import StartedRecipe, run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ["train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "progress=false", "workers=1"]
-TINY_ADAPT = ["env=small", "adapt.num_people=4", "adapt.episodes=2", "adapt.switch_episode=1", *TINY]
+TINY_ADAPT = ["env=small", "adapt.num_people=4", "adapt.episodes=2", "adapt.switch_episode=1", "model.d_model=16",
+              "model.history=8", *TINY]
 CSV = "logger.backends=[csv]"
 WANDB = ["logger.backends=[wandb,csv]", "logger.log_env_packages=false"]
 
