@@ -22,19 +22,30 @@ import tempfile
 import threading
 import time
 import traceback
+import weakref
 
-#: Modules without import-time files: wandb is left out, since it makes its media folder at import and the first
-#: child's exit handlers would remove it under every later child.
+#: wandb (and what its first ``wandb.init`` imports) makes temporary folders at import, its media and artifact
+#: staging folders; each child gets folders of its own (:func:`rehome`), so that one child's exit handlers cannot
+#: remove them under the next.
 PRELOAD = (
     "torch", "tensordict", "torchrl", "hydra", "omegaconf", "matplotlib.pyplot", "blrhac_rl",
     "blrhac_rl.config", "blrhac_rl.studies.reproduce", "blrhac_rl.studies.table1",
     "blrhac_rl.studies.adaptation_study", "blrhac_rl.studies.sweep", "blrhac_rl.training",
-    "blrhac_rl.benchmarks", "blrhac_rl.assistant.app",
+    "blrhac_rl.benchmarks", "blrhac_rl.assistant.app", "wandb", "wandb.sdk.launch.inputs.internal",
 )
 
 
-def preload() -> bytes:
-    """Import :data:`PRELOAD` with fd 2 sent to a file; returns what was written there."""
+def preload() -> tuple[bytes, list[tempfile.TemporaryDirectory]]:
+    """Import :data:`PRELOAD` with fd 2 sent to a file; returns what was written there and the temporary folders
+    the imports made."""
+    made = []
+    make = tempfile.TemporaryDirectory.__init__
+
+    def recorded(self, *args, **kwargs):
+        make(self, *args, **kwargs)
+        made.append(self)
+
+    tempfile.TemporaryDirectory.__init__ = recorded
     with tempfile.TemporaryFile() as err:
         saved = os.dup(2)
         os.dup2(err.fileno(), 2)
@@ -43,17 +54,31 @@ def preload() -> bytes:
                 importlib.import_module(name)
             sys.stderr.flush()
         finally:
+            tempfile.TemporaryDirectory.__init__ = make
             os.dup2(saved, 2)
             os.close(saved)
         err.seek(0)
-        return err.read()
+        return err.read(), made
 
 
-def child(request: dict, banner: bytes) -> None:
+def rehome(folders: list[tempfile.TemporaryDirectory]) -> None:
+    """In a child: each import-time temporary folder becomes a fresh one of the child's, removed at its exit as
+    the import would have arranged; the server's folders are left to the server."""
+    for folder in folders:
+        folder._finalizer.detach()
+        folder.name = tempfile.mkdtemp(suffix=os.path.basename(folder.name)[-20:])
+        folder._finalizer = weakref.finalize(
+            folder, folder._cleanup, folder.name, warn_message=f"Implicitly cleaning up {folder!r}",
+            ignore_errors=folder._ignore_cleanup_errors,
+        )
+
+
+def child(request: dict, banner: bytes, folders: list[tempfile.TemporaryDirectory]) -> None:
     """In the forked child: become ``python script args...`` in ``cwd`` with ``env``, run, exit with its code."""
     code = 1
     try:
         os.setpgid(0, 0)
+        rehome(folders)
         os.chdir(request["cwd"])
         os.environ.clear()
         os.environ.update(request["env"])
@@ -130,9 +155,7 @@ def exited(pid: int, timeout: float) -> int | None:
 
 
 def main() -> None:
-    banner = preload()
-    if "wandb" in sys.modules:
-        raise SystemExit("recipe_server: a preloaded module imported wandb, whose import-time media folder a child removes")
+    banner, folders = preload()
     if threading.active_count() != 1:
         raise SystemExit(f"recipe_server: the imports started threads {threading.enumerate()}; forking is unsafe")
     for line in sys.stdin:
@@ -143,7 +166,7 @@ def main() -> None:
             sys.stdout.flush()
             pid = os.fork()
             if pid == 0:
-                child(request, banner)
+                child(request, banner, folders)
             if request.get("start"):
                 answer = {"pid": pid}
             else:
