@@ -61,12 +61,13 @@ def preload() -> tuple[bytes, list[tempfile.TemporaryDirectory]]:
         return err.read(), made
 
 
-def rehome(folders: list[tempfile.TemporaryDirectory]) -> None:
-    """In a child: each import-time temporary folder becomes a fresh one of the child's, removed at its exit as
-    the import would have arranged; the server's folders are left to the server."""
+def rehome(folders: list[tempfile.TemporaryDirectory], under: str) -> None:
+    """In a child: each import-time temporary folder becomes a fresh one of the child's in ``under`` (the run's
+    own temporary folder, which the test removes, so a killed child leaves nothing), removed at its exit as the
+    import would have arranged; the server's folders are left to the server."""
     for folder in folders:
         folder._finalizer.detach()
-        folder.name = tempfile.mkdtemp(suffix=os.path.basename(folder.name)[-20:])
+        folder.name = tempfile.mkdtemp(suffix=os.path.basename(folder.name)[-20:], dir=under)
         folder._finalizer = weakref.finalize(
             folder, folder._cleanup, folder.name, warn_message=f"Implicitly cleaning up {folder!r}",
             ignore_errors=folder._ignore_cleanup_errors,
@@ -78,7 +79,7 @@ def child(request: dict, banner: bytes, folders: list[tempfile.TemporaryDirector
     code = 1
     try:
         os.setpgid(0, 0)
-        rehome(folders)
+        rehome(folders, os.path.dirname(request["stdout"]))
         os.chdir(request["cwd"])
         os.environ.clear()
         os.environ.update(request["env"])
