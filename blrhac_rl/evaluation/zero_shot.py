@@ -15,7 +15,9 @@ Reference rows computed directly from theta: ``random`` (uniform over vacant loc
 
 A model is scored on windows made as its training windows were (``ModelConfig.history_padding``: ours, or the
 authors' first-step padding of issue 16); a ``no_prior`` head trained without the vacancy mask
-(``mask_occupied=False``, the authors') is scored by its argmax over every location, as it was trained.
+(``mask_occupied=False``, the authors') is scored by its argmax over every location, as it was trained; with
+outputs beyond the locations (``head_outputs``, the authors' 208) by its argmax over all of them, a choice that
+names no location being wrong, with the regret of the worst vacant location.
 """
 
 from __future__ import annotations
@@ -78,8 +80,12 @@ def evaluate_policy(
         theta = split.theta[pref]
         rows = torch.arange(len(pref))
         correct.append((action == target).double())
-        choice.append((batch[keys.ACTION_MASK].sum(-1) >= 2).double())
-        regret.append((theta[rows, obj, target] - theta[rows, obj, action]).double())
+        mask = batch[keys.ACTION_MASK]
+        choice.append((mask.sum(-1) >= 2).double())
+        placed = action < mask.shape[-1]  # a head with outputs beyond the locations may choose one: nothing placed
+        value = theta[rows, obj, action.clamp(max=mask.shape[-1] - 1)]
+        worst = theta[rows, obj].masked_fill(~mask, torch.inf).amin(-1)  # regret of nothing placed: the worst vacant
+        regret.append((theta[rows, obj, target] - torch.where(placed, value, worst)).double())
     n = split.horizon
     correct, choice = torch.cat(correct).view(-1, n), torch.cat(choice).view(-1, n)
     return {

@@ -6,7 +6,9 @@
 * ``no_prior`` (baseline): an MLP maps ``[features, phi_s(s), phi_h(a_h)]`` of the current decision straight to
   L location logits, occupied locations at -inf (``mask_occupied=False``: not masked, in training and scoring,
   as the authors' head, whose softmax spans every token). No theta_hat. ``no_prior_linear`` is the same without
-  the activation: the authors' head on their linear encoder.
+  the activation: the authors' head on their linear encoder. ``outputs`` N > L (unmasked only): N logits, the L
+  locations first, then N - L that no label ever names, as the authors' head spans their 208 tokens; an argmax
+  there is a decision that places nothing, so it is wrong.
 
 Every head has ``forward(features, current, obj, action_mask) -> (logits, theta_hat or None)`` where
 ``current`` = ``StepEmbedding.current(...)`` (B, 2 * token_dim), or None for a head with ``reads_current = False``
@@ -35,15 +37,19 @@ class NoPriorHead(nn.Module):
 
     def __init__(
         self, in_dim: int, current_dim: int, num_objects: int, num_locations: int, dropout: float, hidden: int,
-        mask_occupied: bool = True, **_
+        mask_occupied: bool = True, outputs: int = 0, **_
     ):
         super().__init__()
+        if outputs and outputs < num_locations:
+            raise ValueError(f"head_outputs: expected 0 or at least the {num_locations} locations, got {outputs}")
+        if outputs and mask_occupied:
+            raise ValueError("head_outputs: outputs beyond the locations need mask_occupied=false")
         self.mask_occupied = mask_occupied
         self.mlp = nn.Sequential(
             nn.Dropout(dropout),
             nn.Linear(in_dim + current_dim, hidden),
             *([nn.GELU()] if self.activation else []),
-            nn.Linear(hidden, num_locations),
+            nn.Linear(hidden, outputs or num_locations),
         )
 
     def forward(self, features, current, obj, action_mask):
@@ -114,8 +120,10 @@ def make_head(
     dropout: float = 0.0,
     hidden: int | None = None,
     mask_occupied: bool = True,
+    outputs: int = 0,
 ) -> nn.Module:
-    """The head registered as ``name`` (see :data:`HEADS`); ``hidden`` defaults to ``in_dim``."""
+    """The head registered as ``name`` (see :data:`HEADS`); ``hidden`` defaults to ``in_dim``; ``outputs``: the
+    no-prior head's logits (0 = the L locations)."""
     return HEADS[name](
         in_dim=in_dim,
         current_dim=current_dim,
@@ -124,4 +132,5 @@ def make_head(
         dropout=dropout,
         hidden=hidden or in_dim,
         mask_occupied=mask_occupied,
+        outputs=outputs,
     )

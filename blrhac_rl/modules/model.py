@@ -53,6 +53,7 @@ class ModelConfig:
     token_dim: int | None = None  #: width of each phi part (step feature = 3 * token_dim); None = d_model
     history_padding: str = "left_pad"  #: left_pad (ours: PAD steps; training windows reach into earlier episodes) or first_step (the authors': windows stay in the episode, padded with its first step, whose label they hold at its first decision)
     mask_occupied: bool = True  #: no_prior head: occupied locations at -inf in training and scoring (ours); false: the authors' head, whose softmax and argmax span every location
+    head_outputs: int = 0  #: no_prior head, unmasked: logits out (0 = the L locations, ours); N > L: the L locations then N - L outputs that are never a label, as the authors' head spans their 208 tokens (a decision there is wrong)
 
     def __post_init__(self):
         self.validate()
@@ -62,7 +63,8 @@ class ModelConfig:
         """The fidelity fields that differ from ours, joined (``first_step``, ``unmasked``, both; "" for ours):
         the suffix of the model's folder in a study."""
         parts = [self.history_padding] if self.history_padding != "left_pad" else []
-        return "-".join(parts + ([] if self.mask_occupied else ["unmasked"]))
+        parts += [] if self.mask_occupied else ["unmasked"]
+        return "-".join(parts + ([f"{self.head_outputs}outputs"] if self.head_outputs else []))
 
     @property
     def cross_episode(self) -> bool:
@@ -94,6 +96,12 @@ class ModelConfig:
                 f"mask_occupied: false applies to the no-prior heads only; the {self.head} head's bilinear policy "
                 "always masks occupied locations"
             )
+        checks.integer(self.head_outputs, "head_outputs", low=0)
+        if self.head_outputs and self.mask_occupied:
+            raise ValueError(
+                "head_outputs: outputs beyond the locations belong to the unmasked no-prior head (the authors'); "
+                "set mask_occupied=false or head_outputs=0"
+            )
         for name in ("dropout", "head_dropout"):
             checks.number(getattr(self, name), name, low=0.0, high=1.0)
         if self.backbone == "transformer" and self.d_model % self.num_heads:
@@ -105,7 +113,7 @@ class ModelConfig:
 
 #: Model fields added after checkpoints were first signed, with the value every earlier model had: a signature
 #: (and a study's config.json) leaves them out at that value, so earlier checkpoints and out_dirs still match.
-LATER_FIELDS = {"history_padding": "left_pad", "mask_occupied": True}
+LATER_FIELDS = {"history_padding": "left_pad", "mask_occupied": True, "head_outputs": 0}
 
 #: The paper's (authors') configuration: causal transformer, theta prior, 10 layers of width 256, 2 heads.
 AUTHORS = ModelConfig(
@@ -185,6 +193,7 @@ class PreferenceNet(nn.Module):
             dropout=cfg.head_dropout,
             hidden=cfg.d_model,
             mask_occupied=cfg.mask_occupied,
+            outputs=cfg.head_outputs,
         )
 
     def forward(
@@ -261,14 +270,14 @@ class PreferenceNet(nn.Module):
 
     def _decide(self, features, obj, action_mask, rack, remaining):
         """The head on psi's features (n, H) of the decisions ``obj`` (batch shape ...): logits (..., L) and
-        theta_hat (..., O, L) for the prior head, logits alone for no_prior."""
+        theta_hat (..., O, L) for the prior head, logits alone for no_prior (..., head_outputs when set)."""
         batch, n, o, l = obj.shape, obj.numel(), self.num_objects, self.num_locations
         obj_flat = obj.reshape(n).long()
         current = None
         if self.head.reads_current:
             current = self.embed.current(obj_flat, rack.reshape(n, l).long(), remaining.reshape(n, o).long())
         logits, theta_hat = self.head(features, current, obj_flat, action_mask.reshape(n, l))
-        logits = logits.reshape(*batch, l)
+        logits = logits.reshape(*batch, logits.shape[-1])  # L, or more for a head with head_outputs
         if theta_hat is None:
             return logits
         return logits, theta_hat.reshape(*batch, o, l)

@@ -82,7 +82,7 @@ class BCLoss(LossModule):
             raise KeyError(
                 f"BCLoss: no {missing} in the batch (the model writes {written}); remap key names with set_keys"
             )
-        num_locations = logits.shape[-1]
+        num_locations = mask.shape[-1]  # an unmasked head may have outputs beyond them (ModelConfig.head_outputs)
         if corr.shape != logits.shape[:-1] or corr.is_floating_point():
             raise ValueError(
                 f"{tk.correction}: expected integer labels of shape {tuple(logits.shape[:-1])}, got {tuple(corr.shape)}"
@@ -102,6 +102,8 @@ class BCLoss(LossModule):
         nll = -log_p.gather(-1, corr.unsqueeze(-1)).squeeze(-1)  # bc_nll's numbers, its log-softmax reused below
         with torch.no_grad():
             log_p = log_p.detach()
+            if logits.shape[-1] > num_locations:  # the outputs that name no location count like vacant ones
+                mask = torch.cat([mask, mask.new_ones(*mask.shape[:-1], logits.shape[-1] - num_locations)], -1)
             entropy = -(log_p.exp() * log_p.masked_fill(~mask, 0.0)).sum(-1)
             accuracy = (logits.argmax(-1) == corr).float()
         return TensorDict(

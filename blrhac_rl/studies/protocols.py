@@ -12,7 +12,9 @@ the models are trained on, so a model with an option is a model of its own (``mo
 * ``bc_mask`` (model field ``mask_occupied`` of the ``no_prior`` head): ours ``masked``; theirs ``unmasked``: the
   head without a theta prior is trained by a cross-entropy over every token and scored by the argmax over every
   token, with no vacancy mask (``trainers.py``'s BC loss over ``action_r_preds``, ``eval_prefs``'s argmax); ours
-  masks occupied locations in both. (Their logits also span the non-location tokens; ours span the L locations.)
+  masks occupied locations in both. ``unmasked`` spans the L locations; ``tokens`` also spans their non-location
+  tokens (:data:`AUTHORS_HEAD_OUTPUTS` logits, ``model.head_outputs``), never a label, which their argmax may
+  choose (protocol ``authors_bc_tokens``, outside ``both`` and ``authors`` until its effect is measured).
   Theta heads are masked under every protocol, as theirs are at evaluation.
 * ``warm_start`` (adaptation, BLR-HAC): ours ``last`` (psi's last warm-up output, online steps from the first
   correction); theirs ``authors``: in the stationary run their ``eval_online`` (5 SGD steps on a per-person
@@ -48,7 +50,10 @@ from ..modules.heads import HEADS
 from ..modules.model import ModelConfig
 from ..registry import Registry
 
-BC_MASKS = ("masked", "unmasked")
+BC_MASKS = ("masked", "unmasked", "tokens")
+#: their BC head's outputs: d_all, the width of a row of their data (6 + 100 + 100 + 1 + 1, trainers.py), of which
+#: the L location tokens are the labels
+AUTHORS_HEAD_OUTPUTS = 208
 WARM_STARTS = ("last", "authors")
 SWITCH_ALPHAS = ("sweep", "one")
 #: the options each study reads (the others leave it as ours)
@@ -61,7 +66,7 @@ class ProtocolOptions:
     """How the models are trained and scored (see the module doc); the defaults are ours."""
 
     history_padding: str = "left_pad"  #: left_pad (ours) or first_step (the authors'): the models' windows
-    bc_mask: str = "masked"  #: masked (ours) or unmasked (the authors'): the no_prior head's softmax and argmax
+    bc_mask: str = "masked"  #: masked (ours), unmasked (the authors', over the L locations) or tokens (over their 208 outputs): the no_prior head's softmax and argmax
     warm_start: str = "last"  #: last (ours) or authors (their eval_online / eval_online_switching): BLR-HAC's warm start
     switch_alpha: str = "sweep"  #: sweep (ours: adapt.lr) or one (the authors'): alpha in the nonstationary run
     switch_schedule: str = "partner"  #: partner (ours) or blocks (the authors'): how the nonstationary run meets people
@@ -87,7 +92,8 @@ class ProtocolOptions:
     def model(self, model: ModelConfig) -> ModelConfig:
         """``model`` trained and scored under these options."""
         masked = self.bc_mask == "masked" or HEADS[model.head].produces_theta
-        return dataclasses.replace(model, history_padding=self.history_padding, mask_occupied=masked)
+        outputs = AUTHORS_HEAD_OUTPUTS if self.bc_mask == "tokens" and not masked else 0
+        return dataclasses.replace(model, history_padding=self.history_padding, mask_occupied=masked, head_outputs=outputs)
 
 
 #: Protocols by name: ``ours``, ``authors`` (every option), then one per option alone (``authors_<field>``).
@@ -99,6 +105,7 @@ AUTHORS = ProtocolOptions(
 PROTOCOLS.register("authors", AUTHORS)
 for _field in dataclasses.fields(ProtocolOptions):
     PROTOCOLS.register(f"authors_{_field.name}", ProtocolOptions(**{_field.name: getattr(AUTHORS, _field.name)}))
+PROTOCOLS.register("authors_bc_tokens", ProtocolOptions(bc_mask="tokens"))
 #: ``protocol=both``: ours, the authors', and each of their options alone.
 BOTH = "both"
 

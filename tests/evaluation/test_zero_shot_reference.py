@@ -77,6 +77,35 @@ def test_reference_evaluator_equals_the_fast_one_under_the_authors_protocol(data
     assert torch.equal(fast["accuracy"], correct)
 
 
+def test_reference_evaluator_equals_the_fast_one_for_a_head_over_their_tokens(dataset):
+    """The authors' no-prior head over their 208 outputs (head_outputs): the argmax over all of them, a choice
+    beyond the locations wrong, its regret that of the worst vacant location."""
+    torch.manual_seed(0)
+    cfg = ModelConfig(backbone="mlp", head="no_prior", history=K, d_model=16, num_layers=1, head_dropout=0.0,
+                      history_padding="first_step", mask_occupied=False, head_outputs=208)
+    model = make_model(dataset.preset, cfg).eval()
+    split = dataset["test"]
+    with torch.no_grad():
+        fast = evaluate_policy(lambda b: model(b)[keys.LOGITS], split, "zero_shot", K, batch_size=7, seed=0,
+                               padding="first_step")
+        slow = reference_decisions(model, split, masked=False)
+    assert torch.equal(fast["action"], slow)
+    steps = split.transitions[:, 0]
+    locations = dataset.preset.num_locations
+    assert (slow >= locations).any(), "an untrained head over 208 outputs chose no non-location: a weak check"
+    assert torch.equal(fast["accuracy"], (slow == steps[keys.CORRECTION].long()).double().mean(1))
+    theta = split.theta[steps[keys.PREFERENCE_ID][:, 0]]  # (P, O, L)
+    regret = torch.empty(slow.shape, dtype=torch.double)
+    for person in range(slow.shape[0]):
+        for i in range(slow.shape[1]):
+            row = theta[person, int(steps[keys.OBJECT][person, i])]
+            vacant = steps[keys.RACK][person, i] == 0
+            chosen = int(slow[person, i])
+            value = row[chosen] if chosen < locations else row[vacant].min()
+            regret[person, i] = float(row[int(steps[keys.CORRECTION][person, i])] - value)
+    torch.testing.assert_close(fast["regret"], regret.mean(1))
+
+
 def test_reference_evaluator_sees_the_label_at_the_first_decision_only(dataset):
     """The leak the padding makes: a 'model' that copies the newest previous correction is right at every
     episode's first decision under first_step padding, and reads nothing there under ours."""

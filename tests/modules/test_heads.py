@@ -88,3 +88,23 @@ def test_registry_and_unknown_head():
     assert HEADS["prior"].produces_theta and not HEADS["no_prior"].produces_theta
     with pytest.raises(ValueError, match="head.*'linear'.*no_prior.*prior"):
         make_head("linear", H, C, O, L)
+
+
+def test_outputs_beyond_the_locations_are_the_authors_head_over_their_tokens():
+    """head_outputs N > L (issue 16, fact 2): N logits, the L locations first; only the unmasked head has them."""
+    torch.manual_seed(0)
+    head = make_head("no_prior", H, C, O, L, dropout=0.0, hidden=16, mask_occupied=False, outputs=208).eval()
+    feats, current, obj, mask = inputs()
+    logits, theta = head(feats, current, obj, mask)
+    assert theta is None and logits.shape == (B, 208) and torch.isfinite(logits).all()
+    with pytest.raises(ValueError, match="head_outputs: expected 0 or at least the 8 locations, got 5"):
+        make_head("no_prior", H, C, O, L, mask_occupied=False, outputs=5)
+    with pytest.raises(ValueError, match="head_outputs: outputs beyond the locations"):
+        ModelConfig(head="no_prior", head_outputs=208)
+    with pytest.raises(ValueError, match="head_outputs: expected an integer >= 0"):
+        ModelConfig(head="no_prior", mask_occupied=False, head_outputs=-1)
+    cfg = ModelConfig(head="no_prior", mask_occupied=False, head_outputs=208)
+    assert cfg.variant == "unmasked-208outputs"
+    preset = load_preset("small")
+    assert "head_outputs" not in model_signature(preset, ModelConfig())["model"]
+    assert model_signature(preset, cfg)["model"]["head_outputs"] == 208

@@ -119,6 +119,24 @@ def test_bad_labels_are_refused():
         BCLoss(None)(td)
 
 
+def test_outputs_beyond_the_locations_are_in_the_softmax_and_an_argmax_there_is_wrong():
+    """A head with head_outputs (the authors' tokens): the cross-entropy over every output, closed form."""
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(4, 7, generator=g, requires_grad=True)  # 3 locations, 4 outputs that are never a label
+    mask = torch.tensor([[True, True, False], [True, False, True], [False, True, True], [True, True, True]])
+    corr = torch.tensor([0, 2, 1, 1])
+    with torch.no_grad():
+        logits[3, 5] = 10.0  # its argmax names no location
+    out = BCLoss(None)(TensorDict({"logits": logits, "correction": corr, "action_mask": mask}, batch_size=[4]))
+    expected = -(logits.log_softmax(-1)[torch.arange(4), corr]).mean()
+    torch.testing.assert_close(out["loss_bc"], expected)
+    assert float(out["accuracy"]) == float((logits.argmax(-1) == corr).float().mean()) and logits.argmax(-1)[3] == 5
+    assert torch.isfinite(out["entropy"])
+    td = TensorDict({"logits": logits.detach(), "correction": torch.tensor([0, 2, 1, 3]), "action_mask": mask}, [4])
+    with pytest.raises(ValueError, match="correction.*locations in \\[0, 3\\)"):
+        BCLoss(None)(td)  # a label is a location, even where the head has more outputs
+
+
 def test_registries():
     assert BC_LOSSES["bc"] is BCLoss
     with pytest.raises(ValueError, match="loss.*'dpo'.*bc"):

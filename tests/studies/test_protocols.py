@@ -37,6 +37,9 @@ def test_the_options_map_onto_the_model_and_the_agents_settings():
     prior, no_prior = ModelConfig(head="prior"), ModelConfig(head="no_prior")
     assert AUTHORS.model(prior).variant == "first_step" and AUTHORS.model(no_prior).variant == "first_step-unmasked"
     assert PROTOCOLS["authors_bc_mask"].model(prior).variant == ""  # a theta head is masked under every protocol
+    tokens = PROTOCOLS["authors_bc_tokens"]  # their head's 208 outputs, not in "both" until measured
+    assert tokens.model(no_prior).variant == "unmasked-208outputs" and tokens.model(prior).variant == ""
+    assert "authors_bc_tokens" not in expand_protocol("both") and AUTHORS.model(no_prior).head_outputs == 0
 
 
 def test_protocols_share_every_run_whose_params_agree_on_what_the_method_reads():
