@@ -60,8 +60,8 @@ class ModelConfig:
 
     @property
     def variant(self) -> str:
-        """The fidelity fields that differ from ours, joined (``first_step``, ``unmasked``, both; "" for ours):
-        the suffix of the model's folder in a study."""
+        """The fidelity fields that differ from ours, joined (``first_step``, ``unmasked``, ``<N>outputs``; ""
+        for ours): the suffix of the model's folder in a study."""
         parts = [self.history_padding] if self.history_padding != "left_pad" else []
         parts += [] if self.mask_occupied else ["unmasked"]
         return "-".join(parts + ([f"{self.head_outputs}outputs"] if self.head_outputs else []))

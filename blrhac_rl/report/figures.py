@@ -109,6 +109,8 @@ def participants_figure(curves: Mapping[str, Sequence[Sequence[float]]], path: s
     """The live assistant's people: accuracy per episode, mean and 95% CI over the participants who finished that
     episode (their number under each point), one line per method (or condition) of ``curves``: label -> each
     participant's accuracies in episode order."""
+    from matplotlib.ticker import MaxNLocator
+
     fig, ax = pyplot().subplots(figsize=(6.4, 3.6))
     for name, people in curves.items():
         longest = max((len(p) for p in people), default=0)
@@ -125,8 +127,6 @@ def participants_figure(curves: Mapping[str, Sequence[Sequence[float]]], path: s
             ax.annotate(str(n), (xi, yi), textcoords="offset points", xytext=(0, 6), ha="center", fontsize=7)
     if not any(curves.values()):
         ax.text(0.5, 0.5, "no finished episodes yet", ha="center", va="center", transform=ax.transAxes)
-    from matplotlib.ticker import MaxNLocator
-
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("episode")
     ax.set_ylabel("accuracy")

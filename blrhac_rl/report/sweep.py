@@ -6,7 +6,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-
 from .figures import _style, pyplot, save_figure
 from .tables import _fmt, markdown_table
 
