@@ -149,11 +149,17 @@ class ExperimentConfig:
         resolve_device(self.device)
         if isinstance(self.env, Preset):  # a study hands its already-loaded preset to each pretraining run
             self._presets = [self.env]
-            return
-        names = list(PAPER_ENVS) if self.env == "all" else [e for e in str(self.env).split(",") if e]
-        if not names:
-            raise ConfigError("env: expected a preset name, a comma-separated list, or all")
-        self._presets = [load_preset(name) for name in names]
+        else:
+            names = list(PAPER_ENVS) if self.env == "all" else [e for e in str(self.env).split(",") if e]
+            if not names:
+                raise ConfigError("env: expected a preset name, a comma-separated list, or all")
+            self._presets = [load_preset(name) for name in names]
+        for preset in self._presets:
+            if 0 < self.model.head_outputs < preset.num_locations:
+                raise ConfigError(
+                    f"model.head_outputs: expected 0 or at least the {preset.num_locations} locations of "
+                    f"{preset.name}, got {self.model.head_outputs}"
+                )
 
     @property
     def presets(self) -> list[Preset]:

@@ -8,6 +8,8 @@ from blrhac_rl.checkpoint import model_signature
 from blrhac_rl.modules.heads import HEADS, make_head
 from blrhac_rl.modules.model import ModelConfig
 from blrhac_rl.presets import load_preset
+from blrhac_rl.errors import ConfigError
+from blrhac_rl.training.config import ExperimentConfig
 
 B, H, C, O, L = 7, 10, 6, 12, 8
 
@@ -105,6 +107,8 @@ def test_outputs_beyond_the_locations_are_the_authors_head_over_their_tokens():
         ModelConfig(head="no_prior", mask_occupied=False, head_outputs=-1)
     cfg = ModelConfig(head="no_prior", mask_occupied=False, head_outputs=208)
     assert cfg.variant == "unmasked-208outputs"
+    with pytest.raises(ConfigError, match="model.head_outputs: expected 0 or at least the 5 locations of small, got 3"):
+        ExperimentConfig(env="small", model=ModelConfig(head="no_prior", mask_occupied=False, head_outputs=3))
     preset = load_preset("small")
     assert "head_outputs" not in model_signature(preset, ModelConfig())["model"]
     assert model_signature(preset, cfg)["model"]["head_outputs"] == 208
