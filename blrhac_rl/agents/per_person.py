@@ -24,6 +24,7 @@ projection run once per step, not once per window position. A batch of one skips
 from __future__ import annotations
 
 import copy
+import functools
 import warnings
 
 import torch
@@ -118,11 +119,12 @@ class PersonModels:
         steps = ((steps + bucket - 1) // bucket * bucket).clamp(1, k)
         return [(int(n), (steps == n).nonzero().squeeze(1)) for n in steps.unique().tolist()]
 
-    def _one_person(self, params, inputs, label, weight, total, shared):
-        """``vmap(grad(loss))``'s result for a batch of one person, by plain autograd on their copy: vmap's and
-        grad's per-op cost is most of a one-person update (the live assistant's, compute.csv's), 4x its arithmetic.
-        Every input has the batch dimension first, except the shared path's window index (position 5)."""
-        inputs = tuple(x if shared and i == 5 else x[0] for i, x in enumerate(inputs))
+    def _one_person(self, input_dims, params, inputs, label, weight, total, shared):
+        """``vmap(grad(loss), in_dims=(0, input_dims, 0, 0, 0, None))``'s result for a batch of one person, by plain
+        autograd on their copy: vmap's and grad's per-op cost is most of a one-person update (the live
+        assistant's, compute.csv's), 4x its arithmetic."""
+        dims = input_dims if isinstance(input_dims, tuple) else (input_dims,) * len(inputs)
+        inputs = tuple(x if d is None else x[0] for x, d in zip(inputs, dims))
         leaves = params[0].clone().requires_grad_(True)
         with torch.enable_grad():
             loss, value = self._loss(leaves, inputs, label[0], weight[0], total[0], shared)
@@ -171,7 +173,8 @@ class PersonModels:
         t = data.shape[1]
         size = t if not batch_windows else min(t, batch_windows)
         shared = self.shared_steps(data)
-        in_dims = (0, 0, 0, 0, 0, None) if shared is None else (0, (0,) * 5 + (None,) + (0,) * 4, 0, 0, 0, None)
+        input_dims = 0 if shared is None else (0,) * 5 + (None,) + (0,) * 4  # the shared path's window index: one for all
+        in_dims = (0, input_dims, 0, 0, 0, None)
         for _ in range(steps):
             batch, chosen = data, torch.arange(t, device=data.device)
             if size < t:
@@ -181,7 +184,7 @@ class PersonModels:
             grads = loss = None
             for length, columns in self.column_groups(batch):
                 group = batch[:, columns]
-                per_person = self._one_person if self.batch_size == 1 else vmap(
+                per_person = functools.partial(self._one_person, input_dims) if self.batch_size == 1 else vmap(
                     grad(self._loss, has_aux=True), in_dims=in_dims, chunk_size=max(1, self.chunk_windows // len(columns))
                 )
                 if shared is None:

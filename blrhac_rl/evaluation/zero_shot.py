@@ -84,8 +84,9 @@ def evaluate_policy(
         choice.append((mask.sum(-1) >= 2).double())
         placed = action < mask.shape[-1]  # a head with outputs beyond the locations may choose one: nothing placed
         value = theta[rows, obj, action.clamp(max=mask.shape[-1] - 1)]
-        worst = theta[rows, obj].masked_fill(~mask, torch.inf).amin(-1)  # regret of nothing placed: the worst vacant
-        regret.append((theta[rows, obj, target] - torch.where(placed, value, worst)).double())
+        if not placed.all():  # the regret of placing nothing: that of the worst vacant location
+            value = torch.where(placed, value, theta[rows, obj].masked_fill(~mask, torch.inf).amin(-1))
+        regret.append((theta[rows, obj, target] - value).double())
     n = split.horizon
     correct, choice = torch.cat(correct).view(-1, n), torch.cat(choice).view(-1, n)
     return {
