@@ -5,6 +5,7 @@ ACTION = "action"  #: a_r, the location where the agent places the object, shape
 ACTION_MASK = "action_mask"  #: vacant locations, shape (B, L), bool
 CORRECTION = "correction"  #: a_c, where the person wants the object (in ``next``; -1 before the first step)
 RACK = "rack"  #: content of every location: 0 = empty, o + 1 = object type o, shape (B, L)
+OCCUPANCY = "occupancy"  #: the true rack where a model is shown another (ModelConfig.rack); the vacancy mask reads it
 REMAINING = "remaining"  #: count of not-yet-placed instances per object type, shape (B, O)
 STEP_INDEX = "step_index"  #: t, placements made so far in this episode, shape (B,)
 REWARD = "reward"  #: 1 if a_r == a_c else 0, shape (B, 1)

@@ -276,6 +276,38 @@ WINDOW_FIELDS = (
 _HISTORY_FIELDS = (keys.OBJECT, keys.CORRECTION, keys.RACK, keys.REMAINING, keys.STEP_INDEX, keys.EPISODE_ID)
 
 
+#: The rack a model is shown (``ModelConfig.rack``): ``episode`` (ours: what this episode placed where) or
+#: ``first_sequence`` (the authors' generator, :func:`first_sequence_rack`); the fidelity option of issue 16.
+RACKS = ("episode", "first_sequence")
+
+
+def first_sequence_rack(split: SplitData) -> SplitData:
+    """``split`` with the racks the authors' generator writes, in memory; the true racks become ``occupancy``,
+    which the vacancy mask (``action_mask``) and nothing else reads.
+
+    Their ``sample_sequences.py`` fills the rack of step t with ``rack[sequences[t - 1][7]] = object``:
+    ``sequences`` is the split's whole table, so the location is read from its first sequence, the object from
+    the current one. At step t an episode's rack therefore shows the object it placed at each step s < t where
+    the split's first episode (person 0, episode 0) placed its step s: the same cells fill in the same order in
+    every episode, whatever the person chose.
+    """
+    transitions = split.transitions
+    obj, true_rack = transitions[keys.OBJECT], transitions[keys.RACK]
+    first = transitions[keys.CORRECTION][0, 0].long()  # (N,)
+    shown = torch.zeros_like(true_rack)
+    for s in range(split.horizon - 1):
+        shown[:, :, s + 1 :, first[s]] = (obj[:, :, s] + 1).unsqueeze(-1).to(shown.dtype)
+    fields = {k: v for k, v in transitions.items()}
+    fields.update({keys.RACK: shown, keys.OCCUPANCY: true_rack.clone()})
+    return SplitData(split.name, TensorDict(fields, batch_size=transitions.batch_size), split.theta, split.mode_id)
+
+
+def shown_rack(split: SplitData, rack: str) -> SplitData:
+    """``split`` as a model with ``ModelConfig.rack`` = ``rack`` sees it (itself for ours)."""
+    checks.choice(rack, "rack", RACKS)
+    return split if rack == "episode" else first_sequence_rack(split)
+
+
 #: What fills a window's positions before the start of its block (see :func:`gather_windows`):
 #: ``left_pad`` (ours): PAD steps, ``valid`` False, which embed as zeros;
 #: ``first_step`` (the authors' ``get_batch`` and evaluators): copies of the block's first step, valid, its
@@ -322,10 +354,12 @@ def gather_windows(flat: TensorDict, index: torch.Tensor, history: int, block: i
     hist[keys.OBJECT].masked_fill_(invalid, -1)
     hist[keys.VALID] = valid
     rack = current[keys.RACK]
+    occupancy = flat.get(keys.OCCUPANCY, None)  # the true rack where the model is shown another (first_sequence_rack)
+    occupied = rack if occupancy is None else occupancy.index_select(0, index)
     return TensorDict(
         {
             keys.OBJECT: current[keys.OBJECT],
-            keys.ACTION_MASK: rack == 0,
+            keys.ACTION_MASK: occupied == 0,
             keys.RACK: rack,
             keys.REMAINING: current[keys.REMAINING],
             keys.STEP_INDEX: current[keys.STEP_INDEX],

@@ -23,7 +23,7 @@ from tensordict import TensorDict
 from torchrl.data import TensorDictReplayBuffer, TensorStorage
 from torchrl.data.replay_buffers.samplers import Sampler
 
-from .. import checks
+from .. import checks, keys
 from ..seeding import derive_seed
 from .dataset import PADDINGS, WINDOW_FIELDS, SplitData, gather_windows, window_block
 
@@ -101,7 +101,7 @@ class WindowStorage(TensorStorage):
         self, split: SplitData, history: int, cross_episode: bool = True, device: torch.device | None = None,
         padding: str = "left_pad",
     ):
-        fields = split.flat.select(*WINDOW_FIELDS)
+        fields = split.flat.select(*WINDOW_FIELDS, keys.OCCUPANCY, strict=False)  # occupancy: first_sequence_rack
         super().__init__(fields if device is None else fields.to(device))
         self.history = checks.integer(history, "history", low=1)
         self.block = window_block(split, cross_episode)

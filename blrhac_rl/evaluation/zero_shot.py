@@ -28,7 +28,7 @@ import torch
 from tensordict import TensorDict
 
 from .. import keys
-from ..data.dataset import SplitData
+from ..data.dataset import SplitData, shown_rack
 from ..modules.bilinear import bilinear_logits, greedy_action
 from ..seeding import generator
 from .stats import mean_ci
@@ -133,13 +133,13 @@ def zero_shot_rows(
     protocol: str = "ours",
 ) -> list[dict]:
     """Table 1 rows of one model: both test splits x both regimes (ties broken by the run's seed), its windows
-    padded as it was trained."""
+    padded, and shown the rack, as it was trained."""
     rows = []
     for split in TEST_SPLITS:
         for regime in REGIMES:
             per_person = evaluate_policy(
-                policy, dataset[split], regime, model_cfg.history, batch_size, device=device, seed=seed,
-                padding=model_cfg.history_padding,
+                policy, shown_rack(dataset[split], model_cfg.rack), regime, model_cfg.history, batch_size,
+                device=device, seed=seed, padding=model_cfg.history_padding,
             )
             rows.append(summary_row(env, model_cfg.backbone, model_cfg.head, split, regime, per_person, protocol))
     return rows

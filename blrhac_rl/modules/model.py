@@ -31,7 +31,7 @@ from torch import nn
 from tensordict.nn import TensorDictModule
 
 from .. import checks, keys
-from ..data.dataset import PADDINGS
+from ..data.dataset import PADDINGS, RACKS
 from ..presets import Preset, load_preset
 from .backbones import BACKBONES, make_backbone
 from .heads import HEADS, make_head
@@ -52,6 +52,7 @@ class ModelConfig:
     head_dropout: float = 0.25  #: dropout on psi's features before the head (paper: 0.25)
     token_dim: int | None = None  #: width of each phi part (step feature = 3 * token_dim); None = d_model
     history_padding: str = "left_pad"  #: left_pad (ours: PAD steps; training windows reach into earlier episodes) or first_step (the authors': windows stay in the episode, padded with its first step, whose label they hold at its first decision)
+    rack: str = "episode"  #: the rack psi is shown: episode (ours: what this episode placed where) or first_sequence (the authors' generator: this episode's objects where the split's first episode placed its own, step by step; data.dataset.first_sequence_rack)
     mask_occupied: bool = True  #: no_prior head: occupied locations at -inf in training and scoring (ours); false: the authors' head, whose softmax and argmax span every location
     head_outputs: int = 0  #: no_prior head, unmasked: logits out (0 = the L locations, ours); N > L: the L locations then N - L outputs that are never a label, as the authors' head spans their 208 tokens (a decision there is wrong)
 
@@ -60,9 +61,10 @@ class ModelConfig:
 
     @property
     def variant(self) -> str:
-        """The fidelity fields that differ from ours, joined (``first_step``, ``unmasked``, ``<N>outputs``; ""
-        for ours): the suffix of the model's folder in a study."""
+        """The fidelity fields that differ from ours, joined (``first_step``, ``first_sequence_rack``, ``unmasked``,
+        ``<N>outputs``; "" for ours): the suffix of the model's folder in a study."""
         parts = [self.history_padding] if self.history_padding != "left_pad" else []
+        parts += [] if self.rack == "episode" else [f"{self.rack}_rack"]
         parts += [] if self.mask_occupied else ["unmasked"]
         return "-".join(parts + ([f"{self.head_outputs}outputs"] if self.head_outputs else []))
 
@@ -89,6 +91,7 @@ class ModelConfig:
             checks.positive_int(self.token_dim, "token_dim")
         checks.number(self.mlp_ratio, "mlp_ratio", low=0, strict=True)
         checks.choice(self.history_padding, "history_padding", PADDINGS)
+        checks.choice(self.rack, "rack", RACKS)
         if not isinstance(self.mask_occupied, bool):
             raise ValueError(f"mask_occupied: expected true or false, got {self.mask_occupied!r}")
         if not self.mask_occupied and HEADS[self.head].produces_theta:
@@ -113,7 +116,7 @@ class ModelConfig:
 
 #: Model fields added after checkpoints were first signed, with the value every earlier model had: a signature
 #: (and a study's config.json) leaves them out at that value, so earlier checkpoints and out_dirs still match.
-LATER_FIELDS = {"history_padding": "left_pad", "mask_occupied": True, "head_outputs": 0}
+LATER_FIELDS = {"history_padding": "left_pad", "rack": "episode", "mask_occupied": True, "head_outputs": 0}
 
 #: The paper's (authors') configuration: causal transformer, theta prior, 10 layers of width 256, 2 heads.
 AUTHORS = ModelConfig(

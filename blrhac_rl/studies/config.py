@@ -118,9 +118,9 @@ class ZeroShotConfig(StudyConfig):
         self.protocols = expand_protocol(self.protocol, TABLE1_OPTIONS)
         if self.model.variant:
             raise ValueError(
-                f"model.history_padding / model.mask_occupied / model.head_outputs: a study sets them per protocol "
-                f"({self.model.variant!r} given); use protocol=authors, authors_history_padding, authors_bc_mask or "
-                "authors_bc_tokens instead"
+                f"model.history_padding / model.rack / model.mask_occupied / model.head_outputs: a study sets them per "
+                f"protocol ({self.model.variant!r} given); use protocol=authors, authors_history_padding, authors_rack, "
+                "authors_bc_mask or authors_bc_tokens instead"
             )
 
 

@@ -9,6 +9,11 @@ the models are trained on, so a model with an option is a model of its own (``mo
   stay in the episode and the positions before its start are copies of its first step, correction included, so
   at an episode's first decision the window holds that decision's label (``trainers.py`` ``get_batch``,
   ``evaluators.py`` ``ind = max(i - (pid + 1), 0)``).
+* ``rack`` (model field ``rack``): ours ``episode``; theirs ``first_sequence``: their generator
+  (``sample_sequences.py``) writes each step's rack with the location read from the split's *first* sequence
+  (``sequences[step_i-1][7]``, the whole table indexed by step), so psi is shown this episode's objects where that
+  sequence placed its own, in training and at evaluation alike; the vacancy mask still reads the true placements
+  (their ``placement_map``, from the logged corrections). :func:`blrhac_rl.data.dataset.first_sequence_rack`.
 * ``bc_mask`` (model field ``mask_occupied`` of the ``no_prior`` head): ours ``masked``; theirs ``unmasked``: the
   head without a theta prior is trained by a cross-entropy over every token and scored by the argmax over every
   token, with no vacancy mask (``trainers.py``'s BC loss over ``action_r_preds``, ``eval_prefs``'s argmax); ours
@@ -32,7 +37,7 @@ the models are trained on, so a model with an option is a model of its own (``mo
   Online Transformer, as theirs, forgets its data at each new person and fine-tunes only after each person's
   first episode (``adapt.ot_finetune=first_episode``, their update_counter 10000).
 
-Table 1 reads the first two, the adaptation study the last three. ``protocol=both`` runs ours, the authors'
+Table 1 reads the first three, the adaptation study the last three. ``protocol=both`` runs ours, the authors'
 (every option), and each option of the study alone, so every difference between the two is attributed to an
 option (the ``protocol`` column of ``zero_shot.csv``, ``adaptation.csv`` and ``adaptation_switch.csv``).
 """
@@ -44,7 +49,7 @@ from dataclasses import dataclass
 
 from .. import checks
 from ..agents.methods import AgentParams
-from ..data.dataset import PADDINGS
+from ..data.dataset import PADDINGS, RACKS
 from ..evaluation.adaptation import SWITCH_SCHEDULES
 from ..modules.heads import HEADS
 from ..modules.model import ModelConfig
@@ -57,7 +62,7 @@ AUTHORS_HEAD_OUTPUTS = 208
 WARM_STARTS = ("last", "authors")
 SWITCH_ALPHAS = ("sweep", "one")
 #: the options each study reads (the others leave it as ours)
-TABLE1_OPTIONS = ("history_padding", "bc_mask")
+TABLE1_OPTIONS = ("history_padding", "rack", "bc_mask")
 ADAPT_OPTIONS = ("warm_start", "switch_alpha", "switch_schedule")
 
 
@@ -66,6 +71,7 @@ class ProtocolOptions:
     """How the models are trained and scored (see the module doc); the defaults are ours."""
 
     history_padding: str = "left_pad"  #: left_pad (ours) or first_step (the authors'): the models' windows
+    rack: str = "episode"  #: episode (ours) or first_sequence (the authors' generator): the rack the models are shown
     bc_mask: str = "masked"  #: masked (ours), unmasked (the authors', over the L locations) or tokens (over their 208 outputs): the no_prior head's softmax and argmax
     warm_start: str = "last"  #: last (ours) or authors (their eval_online / eval_online_switching): BLR-HAC's warm start
     switch_alpha: str = "sweep"  #: sweep (ours: adapt.lr) or one (the authors'): alpha in the nonstationary run
@@ -73,6 +79,7 @@ class ProtocolOptions:
 
     def __post_init__(self):
         checks.choice(self.history_padding, "protocol.history_padding", PADDINGS)
+        checks.choice(self.rack, "protocol.rack", RACKS)
         checks.choice(self.bc_mask, "protocol.bc_mask", BC_MASKS)
         checks.choice(self.warm_start, "protocol.warm_start", WARM_STARTS)
         checks.choice(self.switch_alpha, "protocol.switch_alpha", SWITCH_ALPHAS)
@@ -91,16 +98,20 @@ class ProtocolOptions:
 
     def model(self, model: ModelConfig) -> ModelConfig:
         """``model`` trained and scored under these options."""
-        masked = self.bc_mask == "masked" or HEADS[model.head].produces_theta
+        theta = HEADS[model.head].produces_theta
+        masked = self.bc_mask == "masked" or theta
         outputs = AUTHORS_HEAD_OUTPUTS if self.bc_mask == "tokens" and not masked else 0
-        return dataclasses.replace(model, history_padding=self.history_padding, mask_occupied=masked, head_outputs=outputs)
+        return dataclasses.replace(
+            model, history_padding=self.history_padding, rack=self.rack, mask_occupied=masked, head_outputs=outputs,
+        )
 
 
 #: Protocols by name: ``ours``, ``authors`` (every option), then one per option alone (``authors_<field>``).
 PROTOCOLS: Registry[ProtocolOptions] = Registry("protocol")
 PROTOCOLS.register("ours", ProtocolOptions())
 AUTHORS = ProtocolOptions(
-    history_padding="first_step", bc_mask="unmasked", warm_start="authors", switch_alpha="one", switch_schedule="blocks",
+    history_padding="first_step", rack="first_sequence", bc_mask="unmasked", warm_start="authors", switch_alpha="one",
+    switch_schedule="blocks",
 )
 PROTOCOLS.register("authors", AUTHORS)
 for _field in dataclasses.fields(ProtocolOptions):

@@ -32,7 +32,7 @@ from torchrl.objectives import LossModule
 from .. import checks, keys
 from ..checkpoint import load_checkpoint, load_model, model_signature, save_checkpoint
 from ..data import Dataset, generate_dataset, load_dataset
-from ..data.dataset import WINDOW_FIELDS, SplitData
+from ..data.dataset import WINDOW_FIELDS, SplitData, shown_rack
 from ..data.generate import expected_manifest
 from ..errors import ConfigError, OutDirError
 from ..jsonio import write_json
@@ -311,11 +311,12 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
     best_path, last_path = out_dir / "best.pt", out_dir / "last.pt"
     k, patience = cfg.model.history, cfg.train.patience
     dataset = make_dataset(cfg, cfg.data_dir, preset, where)
+    train_split = shown_rack(dataset["train"], cfg.model.rack)
     buffer = make_replay_buffer(
-        dataset["train"], cfg.optim.batch_size, k, cfg.seed, cfg.model.cross_episode, where.rank, where.world_size,
-        data_device(dataset["train"], device, cfg.train), cfg.model.history_padding,
+        train_split, cfg.optim.batch_size, k, cfg.seed, cfg.model.cross_episode, where.rank, where.world_size,
+        data_device(train_split, device, cfg.train), cfg.model.history_padding,
     )
-    eval_split, eval_index = dataset["eval"], eval_indices(dataset["eval"], cfg)
+    eval_split, eval_index = shown_rack(dataset["eval"], cfg.model.rack), eval_indices(dataset["eval"], cfg)
     model = make_model(cfg, preset, device)
     loss_module = make_loss(cfg, make_train_module(model, cfg.train, where, device))
     optimizer = make_optimizer(cfg, model)

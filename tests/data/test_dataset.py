@@ -11,6 +11,8 @@ import torch
 
 from blrhac_rl import keys, make_population
 from blrhac_rl.data import DatasetError, DatasetScale, SplitScale, generate_dataset, load_dataset
+from blrhac_rl.data.dataset import shown_rack
+from blrhac_rl.data.sampler import make_replay_buffer
 from blrhac_rl.presets import PresetError
 from recipe_process import run_recipe
 
@@ -68,6 +70,9 @@ def test_stored_transitions_follow_the_greedy_person(small_dataset):
                 assert int(row[keys.ACTION]) == corr and int(row[keys.REWARD]) == 1
                 rack[corr] = obj + 1
             assert int(t[p, e, 0][keys.REMAINING].sum()) == 5
+    # Every location is corrected once per episode (N = L, capacity 1), so the authors' class-balanced BC weights
+    # (scikit-learn's 'balanced' over the training corrections, trainers.py) are all 1: their loss is ours.
+    assert (t[keys.CORRECTION].long().sort(-1).values == torch.arange(5)).all()
 
 
 def test_same_seed_gives_byte_identical_data_and_other_seed_differs(tmp_path, small_dataset):
@@ -146,6 +151,36 @@ def test_history_windows_cross_episode_and_zero_shot(small_dataset):
     assert torch.equal(cross[keys.CORRECTION], flat[keys.CORRECTION][index].long())
     assert torch.equal(cross[keys.ACTION_MASK], flat[keys.RACK][index] == 0)
     assert (zero[keys.HISTORY][keys.OBJECT][0, :5] == -1).all()
+
+
+def test_the_authors_rack_places_this_episodes_objects_where_the_first_episode_placed_its_own(small_dataset):
+    """first_sequence_rack against their generator's loop, step by step (``rack[sequences[t-1][7]] = object``,
+    the location read from the split's first sequence); the vacancy mask still reads the true placements."""
+    data = load_dataset(small_dataset)["train"]
+    shown = shown_rack(data, "first_sequence")
+    assert shown_rack(data, "episode") is data
+    first = data.transitions[keys.CORRECTION][0, 0].tolist()
+    for p in range(data.num_preferences):
+        for e in range(data.num_episodes):
+            rack = [0] * 5
+            for t in range(data.horizon):
+                assert shown.transitions[keys.RACK][p, e, t].tolist() == rack, (p, e, t)
+                rack[first[t]] = int(data.transitions[keys.OBJECT][p, e, t]) + 1
+    # the first episode is the one whose locations are read: its rack is its own; the others' are not
+    assert torch.equal(shown.transitions[keys.RACK][0, 0], data.transitions[keys.RACK][0, 0])
+    assert not torch.equal(shown.transitions[keys.RACK], data.transitions[keys.RACK])
+    index = torch.arange(len(data))
+    theirs, ours = shown.windows(index, 8, cross_episode=False), data.windows(index, 8, cross_episode=False)
+    assert torch.equal(theirs[keys.ACTION_MASK], ours[keys.ACTION_MASK])  # vacancy: the true rack
+    assert torch.equal(theirs[keys.RACK], shown.flat[keys.RACK].long())
+    assert torch.equal(theirs[keys.HISTORY][keys.OBJECT], ours[keys.HISTORY][keys.OBJECT])
+    assert not torch.equal(theirs[keys.HISTORY][keys.RACK], ours[keys.HISTORY][keys.RACK])
+    buffer = make_replay_buffer(shown, 16, 8, seed=0, cross_episode=False)  # the training windows: the same view
+    batch = buffer.sample()
+    assert torch.equal(batch[keys.ACTION_MASK], data.flat[keys.RACK][batch["index"]] == 0)
+    assert torch.equal(batch[keys.RACK], shown.flat[keys.RACK][batch["index"]].long())
+    with pytest.raises(ValueError, match="rack"):
+        shown_rack(data, "last_sequence")
 
 
 def test_generate_recipe_writes_and_prints(tmp_path):

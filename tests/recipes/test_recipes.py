@@ -46,17 +46,22 @@ def test_zero_shot_recipe_under_both_protocols_attributes_each_option(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = read_csv(out / "zero_shot.csv")
     by = {(r["protocol"], r["head"], r["split"], r["regime"]): r for r in rows if r["backbone"] == "shallow_linear"}
-    assert {r["protocol"] for r in rows} == {"ours", "authors", "authors_history_padding", "authors_bc_mask"}
+    assert {r["protocol"] for r in rows} == {
+        "ours", "authors", "authors_history_padding", "authors_rack", "authors_bc_mask"}
     def same(a, b, head, split, regime):
         return all(by[(a, head, split, regime)][c] == by[(b, head, split, regime)][c] for c in ("accuracy", "regret"))
 
     views = {(k[2], k[3]) for k in by}
-    for view in views:  # a theta head is masked under every protocol: only the padding moves it
-        assert same("authors", "authors_history_padding", "prior", *view) and same("authors_bc_mask", "ours", "prior", *view)
+    for view in views:  # a theta head is masked under every protocol
+        assert same("authors_bc_mask", "ours", "prior", *view)
     assert not all(same("ours", "authors_bc_mask", "no_prior", *view) for view in views), "the unmasked head changed nothing"
+    for option in ("authors_history_padding", "authors_rack"):  # what both heads are shown
+        assert not all(same("ours", option, head, *view) for view in views for head in ("prior", "no_prior")), option
     assert sorted(p.name for p in (out / "small" / "models").iterdir()) == [
-        "shallow_linear-no_prior", "shallow_linear-no_prior-first_step", "shallow_linear-no_prior-first_step-unmasked",
-        "shallow_linear-no_prior-unmasked", "shallow_linear-prior", "shallow_linear-prior-first_step",
+        "shallow_linear-no_prior", "shallow_linear-no_prior-first_sequence_rack",
+        "shallow_linear-no_prior-first_step", "shallow_linear-no_prior-first_step-first_sequence_rack-unmasked",
+        "shallow_linear-no_prior-unmasked", "shallow_linear-prior", "shallow_linear-prior-first_sequence_rack",
+        "shallow_linear-prior-first_step", "shallow_linear-prior-first_step-first_sequence_rack",
     ]
     assert "## Under the authors' protocol and each of its options" in (out / "zero_shot.md").read_text()
     bad = run("zero_shot.py", "env=small", "protocol=theirs", f"out_dir={tmp_path / 'bad'}", cwd=tmp_path)

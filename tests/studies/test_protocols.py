@@ -11,7 +11,8 @@ from blrhac_rl.studies.protocols import AUTHORS, PROTOCOLS, ProtocolOptions, exp
 
 
 def test_both_is_ours_the_authors_and_each_option_of_the_study_alone():
-    assert ZeroShotConfig(protocol="both").protocols == ["ours", "authors", "authors_history_padding", "authors_bc_mask"]
+    assert ZeroShotConfig(protocol="both").protocols == [
+        "ours", "authors", "authors_history_padding", "authors_rack", "authors_bc_mask"]
     assert AdaptConfig(protocol="both").protocols == [
         "ours", "authors", "authors_warm_start", "authors_switch_alpha", "authors_switch_schedule"]
     for name in expand_protocol("both"):
@@ -35,7 +36,10 @@ def test_the_options_map_onto_the_model_and_the_agents_settings():
     assert [theirs.protocol("nonstationary", m).block for m in ("blrhac", "linear", "online_transformer")] == [4, 4, 2]
     assert theirs.protocol("stationary", "blrhac").block == 0 and base.protocol("nonstationary", "blrhac").block == 0
     prior, no_prior = ModelConfig(head="prior"), ModelConfig(head="no_prior")
-    assert AUTHORS.model(prior).variant == "first_step" and AUTHORS.model(no_prior).variant == "first_step-unmasked"
+    assert AUTHORS.model(prior).variant == "first_step-first_sequence_rack"
+    assert AUTHORS.model(no_prior).variant == "first_step-first_sequence_rack-unmasked"
+    rack = PROTOCOLS["authors_rack"]  # their generator's rack: what both heads are shown
+    assert rack.model(prior).variant == rack.model(no_prior).variant == "first_sequence_rack"
     assert PROTOCOLS["authors_bc_mask"].model(prior).variant == ""  # a theta head is masked under every protocol
     tokens = PROTOCOLS["authors_bc_tokens"]  # their head's 208 outputs, not in "both" until measured
     assert tokens.model(no_prior).variant == "unmasked-208outputs" and tokens.model(prior).variant == ""
