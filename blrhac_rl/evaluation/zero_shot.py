@@ -9,7 +9,11 @@ Two regimes over a split's people:
 Accuracy and regret are averaged per person first; the table reports the mean over people with a 95% CI.
 ``accuracy`` counts every decision; ``accuracy_choice`` only those with at least two vacant locations, the
 authors' zero-shot metric (their evaluator skips the last step, where one location is left and every agent is
-right); it is the one to set beside the paper's Table 1.
+right); it is the one to set beside the paper's Table 1. ``accuracy_authors`` is their per-episode number as
+their evaluator computes it (issue 16, fact 5): the last N entries of rolling buffers that run across episodes,
+so an episode's N - 1 counted decisions share the window with the last counted decision of the episode scored
+before it (they score episodes in a random order; here the split's people in a seeded one), over N; the first
+episode scored has no such decision.
 Reference rows computed directly from theta: ``random`` (uniform over vacant locations, in expectation) and
 ``population_mean`` (argmax of the mean train theta).
 
@@ -37,10 +41,24 @@ REGIMES = ("zero_shot", "with_history")
 TEST_SPLITS = ("test", "test_far")
 TABLE_COLUMNS = (
     "protocol", "env", "backbone", "head", "split", "regime", "accuracy", "ci_low", "ci_high", "accuracy_choice", "choice_ci_low",
-    "choice_ci_high", "regret", "people",
+    "choice_ci_high", "regret", "people", "accuracy_authors",
 )
 
 Policy = Callable[[TensorDict], torch.Tensor]  #: window batch -> location logits (B, L), -inf where occupied
+
+
+def rolling_window_accuracy(correct: torch.Tensor, choice: torch.Tensor, seed: int) -> torch.Tensor:
+    """The authors' per-episode accuracy (P,) from each person's per-decision ``correct`` and ``choice`` (P, N):
+    (the counted decisions right + the last counted decision of the person scored before, in the seeded order of
+    ``seed``) / N, as their rolling buffers give it (``acc = sum(action_r[-L:] == action_c[-L:]) / L``). Expected
+    values (a random policy's probabilities) work too."""
+    people, n = correct.shape
+    last = (choice.sum(1).long() - 1).clamp_min(0).unsqueeze(1)  # counted decisions come first: vacancy only falls
+    carried = correct.gather(1, last).squeeze(1) * choice.gather(1, last).squeeze(1)
+    order = torch.randperm(people, generator=generator(seed, "zero_shot", "authors_order"))
+    before = torch.zeros(people, dtype=correct.dtype)
+    before[order[1:]] = carried[order[:-1]]
+    return ((correct * choice).sum(1) + before) / n
 
 
 def decision_indices(split: SplitData, regime: str) -> torch.Tensor:
@@ -92,13 +110,14 @@ def evaluate_policy(
     return {
         "accuracy": correct.mean(1),
         "accuracy_choice": (correct * choice).sum(1) / choice.sum(1).clamp_min(1),
+        "accuracy_authors": rolling_window_accuracy(correct, choice, seed),
         "regret": torch.cat(regret).view(-1, n).mean(1),
         "action": torch.cat(actions).view(-1, n),
     }
 
 
 @torch.no_grad()
-def random_reference(split: SplitData, regime: str) -> dict[str, torch.Tensor]:
+def random_reference(split: SplitData, regime: str, seed: int) -> dict[str, torch.Tensor]:
     """Expected per-person accuracy and regret of a uniformly random vacant location (exact, no sampling)."""
     index = decision_indices(split, regime)
     flat = split.flat
@@ -111,9 +130,11 @@ def random_reference(split: SplitData, regime: str) -> dict[str, torch.Tensor]:
     mean_value = (values.double() * vacant).sum(1) / count
     n = split.horizon
     real = (count >= 2).double().view(-1, n)
+    right = (1.0 / count).view(-1, n)
     return {
-        "accuracy": (1.0 / count).view(-1, n).mean(1),
-        "accuracy_choice": ((1.0 / count).view(-1, n) * real).sum(1) / real.sum(1).clamp_min(1),
+        "accuracy": right.mean(1),
+        "accuracy_choice": (right * real).sum(1) / real.sum(1).clamp_min(1),
+        "accuracy_authors": rolling_window_accuracy(right, real, seed),
         "regret": (values[rows, target].double() - mean_value).view(-1, n).mean(1),
     }
 
@@ -177,4 +198,5 @@ def summary_row(
         "choice_ci_high": choice_high,
         "regret": float(per_person["regret"].mean()),
         "people": int(per_person["accuracy"].numel()),
+        "accuracy_authors": float(per_person["accuracy_authors"].mean()),
     }

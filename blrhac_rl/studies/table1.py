@@ -7,9 +7,10 @@ import json
 from pathlib import Path
 from typing import Any
 
-from ..checkpoint import load_checkpoint, model_signature
+from ..checkpoint import load_checkpoint, load_model, model_signature
 from ..data import Dataset
 from ..errors import OutDirError
+from ..jsonio import write_json
 from ..locks import hold_out_dir
 from ..evaluation.zero_shot import REGIMES, TABLE_COLUMNS, TEST_SPLITS, evaluate_policy, fixed_theta_policy, random_reference, summary_row, zero_shot_scorer
 from ..parallel import resolve_workers, run_jobs
@@ -42,6 +43,8 @@ def pretrain_config(
     )
 
 
+#: the columns a model's stored Table 1 rows must hold to be reused as they are (the others are the study's)
+SCORED_COLUMNS = tuple(c for c in TABLE_COLUMNS if c != "protocol")
 #: how long a study waits for another run training the same model (the jobs of a sweep share one store)
 PRETRAIN_WAIT_S = 4 * 3600
 
@@ -60,7 +63,15 @@ def train_or_reuse(cfg: PretrainConfig) -> dict[str, Any]:
     stored = json.loads(metrics.read_text())
     if stored.get("signature") != signature:
         raise OutDirError(f"out_dir: {metrics} belongs to another model config; choose another out_dir")
-    load_checkpoint(Path(cfg.out_dir) / "best.pt", expected_signature=signature)  # the reused rows are its rows
+    best = Path(cfg.out_dir) / "best.pt"
+    load_checkpoint(best, expected_signature=signature)  # the reused rows are its rows
+    if all(set(SCORED_COLUMNS) <= set(row) for row in stored["zero_shot"]):
+        return stored
+    with hold_out_dir(cfg.out_dir, wait=PRETRAIN_WAIT_S):  # scored before a column existed: score it again
+        scorer = zero_shot_scorer(cfg.preset.name, cfg.model, cfg.seed, cfg.torch_device, cfg.train.eval_batch)
+        dataset = make_dataset(cfg, cfg.data_dir, cfg.preset)
+        stored["zero_shot"], _ = scorer(load_model(best, cfg.preset, cfg.model, cfg.torch_device), dataset)
+        write_json(metrics, stored)
     return stored
 
 
@@ -83,7 +94,7 @@ def reference_rows(preset: Preset, dataset: Dataset, seed: int, history: int) ->
     rows = []
     for split in TEST_SPLITS:
         for regime in REGIMES:
-            rows.append(summary_row(preset.name, "random", "-", split, regime, random_reference(dataset[split], regime)))
+            rows.append(summary_row(preset.name, "random", "-", split, regime, random_reference(dataset[split], regime, seed)))
             per_person = evaluate_policy(fixed_theta_policy(mean_theta), dataset[split], regime, history, seed=seed)
             rows.append(summary_row(preset.name, "population_mean", "-", split, regime, per_person))
     return rows

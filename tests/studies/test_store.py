@@ -1,5 +1,6 @@
 """A study's store (``store_dir``): where its datasets and models live, shared by the jobs of a sweep."""
 
+import json
 import time
 
 import pytest
@@ -54,3 +55,24 @@ def test_a_model_another_run_is_training_is_waited_for_then_reused(tmp_path):
     assert time.monotonic() - start >= 1 and holder.wait(timeout=30) == 0
     assert again == first and (model / "best.pt").read_bytes() == before  # reused, not trained again
     assert not lock_path(model).exists()
+
+
+def test_a_model_scored_before_a_column_existed_is_scored_again_and_kept(tmp_path):
+    """A reused model whose metrics.json rows lack a column of today's Table 1 (accuracy_authors came later) is
+    scored again from its best.pt, the rows rewritten in place; its weights are not touched."""
+    cfg = AdaptConfig(
+        env="small", scale=TINY, out_dir=str(tmp_path / "job"), progress=False,
+        model=ModelConfig(history=6, d_model=8, num_layers=1, num_heads=2),
+        train=TrainConfig(max_steps=4, eval_interval=2, eval_windows=16), logger=LoggerConfig(backends=["csv"]),
+    )
+    run = pretrain_config(cfg, load_preset("small"), "transformer", "prior")
+    first = train_or_reuse(run)
+    model = tmp_path / "job" / "small" / "models" / "transformer-prior"
+    before = (model / "best.pt").read_bytes()
+    old = json.loads((model / "metrics.json").read_text())
+    for row in old["zero_shot"]:
+        del row["accuracy_authors"]
+    (model / "metrics.json").write_text(json.dumps(old))
+    again = train_or_reuse(run)
+    assert again == first and json.loads((model / "metrics.json").read_text()) == first
+    assert (model / "best.pt").read_bytes() == before and not lock_path(model).exists()
