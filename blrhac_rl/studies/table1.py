@@ -50,8 +50,9 @@ PRETRAIN_WAIT_S = 4 * 3600
 
 
 def train_or_reuse(cfg: PretrainConfig) -> dict[str, Any]:
-    """metrics.json of the run: reused when it matches, resumed when interrupted, trained otherwise; when another
-    run is training it (a sweep's job beside this one), after waiting for that run to finish."""
+    """metrics.json of the run: reused when it matches (its best.pt scored again when its rows predate a Table 1
+    column), resumed when interrupted, trained otherwise; when another run is training it (a sweep's job beside
+    this one), after waiting for that run to finish."""
     metrics = Path(cfg.out_dir) / "metrics.json"
     if not metrics.is_file():
         with hold_out_dir(cfg.out_dir, wait=PRETRAIN_WAIT_S):
