@@ -157,10 +157,11 @@ def zero_shot_rows(
     padded, and shown the rack, as it was trained."""
     rows = []
     for split in TEST_SPLITS:
+        shown = shown_rack(dataset[split], model_cfg.rack)  # made once for both regimes
         for regime in REGIMES:
             per_person = evaluate_policy(
-                policy, shown_rack(dataset[split], model_cfg.rack), regime, model_cfg.history, batch_size,
-                device=device, seed=seed, padding=model_cfg.history_padding,
+                policy, shown, regime, model_cfg.history, batch_size, device=device, seed=seed,
+                padding=model_cfg.history_padding,
             )
             rows.append(summary_row(env, model_cfg.backbone, model_cfg.head, split, regime, per_person, protocol))
     return rows
