@@ -33,6 +33,10 @@ from ..seeding import derive_seed
 class Agent:
     """Base agent: greedy bilinear policy on :meth:`estimate`, ties broken by the agent's own generator.
 
+    ``authors_rolling_window``: the authors score this method's nonstationary run as ``eval_online_switching``
+    does, BLR-HAC's and Linear's, over a rolling window of decisions (``evaluation.adaptation``, issue 16 fact 5);
+    False for the Online Transformer, whose ``eval_switching_sgd`` keeps every decision.
+
     Args:
         num_objects: O.
         num_locations: L.
@@ -40,6 +44,8 @@ class Agent:
         seed: seeds the tie-breaking stream (same seed, same ties).
         device: where the agent's state lives.
     """
+
+    authors_rolling_window = True
 
     def __init__(
         self, num_objects: int, num_locations: int, batch_size: int, seed: int = 0, device: str | torch.device = "cpu"

@@ -62,6 +62,7 @@ class OnlineTransformerAgent(Agent):
     """
 
     heavy_update = True
+    authors_rolling_window = False  # their eval_switching_sgd keeps every decision's hit
 
     def __init__(
         self,

@@ -28,6 +28,22 @@ Each batch element of the batched TorchRL env is one person, with one agent stat
 per person and episode: ``accuracy`` over every decision (the paper's online curves) and ``accuracy_choice``
 over the decisions with at least two vacant locations (the paper's zero-shot metric: it skips the forced last
 placement, where every agent is right).
+
+A third, ``accuracy_authors``, is the episode's number as the authors' evaluators give it (issue 16, fact 5).
+Their stationary evaluators (``eval_online``, ``eval_online_sgd``) and the Online Transformer's switching one
+(``eval_switching_sgd``) keep every decision's hit: there it equals ``accuracy``. The switching evaluator of
+BLR-HAC and Linear (``eval_online_switching``) scores each episode as ``sum(action_r[-L:] == action_c[-L:]) / L``
+over rolling buffers of the decisions with a choice (each episode's last, forced one is skipped) that restart
+with every person: here, where N = L, the episode's counted decisions right plus the last counted decision of
+the same person's episode before, over L. So a person's first episode, after a switch included, counts at most
+(L - 1) / L. Agents say which evaluator scores
+them (:attr:`~blrhac_rl.agents.base.Agent.authors_rolling_window`).
+
+``accuracy_first`` is the share of people whose episode's first decision was right. The authors' evaluators
+build psi's window of an episode's first decision from that decision itself, its label included (fact 1), so a
+method that runs psi there (the Online Transformer, at every decision) may read the answer: ``accuracy + (1 -
+accuracy_first) / N`` bounds what that leak could add to its curve. Building the leak in a live protocol would
+need the person's correction before the agent acts.
 """
 
 from __future__ import annotations
@@ -52,15 +68,15 @@ SETTINGS = ("stationary", "nonstationary")
 SWITCHES = ("random", "cross_mode")
 #: how the nonstationary setting meets people: ours (every person, then a partner) or the authors' (blocks)
 SWITCH_SCHEDULES = ("partner", "blocks")
-METRICS = ("accuracy", "accuracy_choice")
+METRICS = ("accuracy", "accuracy_choice", "accuracy_authors", "accuracy_first")
 ADAPTATION_COLUMNS = (
     "protocol", "env", "split", "setting", "method", "episode", "accuracy", "ci_low", "ci_high", "accuracy_choice",
     "choice_ci_low", "choice_ci_high", "seed_ci_low", "seed_ci_high", "people", "seeds", "ask_epsilon", "questions",
-    "interventions",
+    "interventions", "accuracy_authors", "accuracy_first",
 )
 SUMMARY_COLUMNS = (
     "protocol", "env", "split", "method", "before_switch", "after_switch", "drop", "final", "recovery", "switch",
-    "same_mode_share",
+    "same_mode_share", "drop_authors",
 )
 
 
@@ -111,7 +127,7 @@ class Protocol:
 
 @dataclass
 class ProtocolResult:
-    """Per person (per switch, for blocks) and played episode (P, warmup + episodes): both accuracies; the
+    """Per person (per switch, for blocks) and played episode (P, warmup + episodes): the accuracies; the
     switch's partners."""
 
     accuracy: torch.Tensor
@@ -120,6 +136,14 @@ class ProtocolResult:
     same_mode_share: float  #: share of partners of the person's own mode (nan when stationary)
     confidence: torch.Tensor | None = None  #: with ``record``: each decision's confidence (P, warmup + episodes, N)
     correct: torch.Tensor | None = None  #: with ``record``: whether each decision's placement was right (P, E, N)
+    accuracy_authors: torch.Tensor | None = None  #: the authors' evaluator's number (module doc); None: ``accuracy``
+    accuracy_first: torch.Tensor | None = None  #: whether each episode's first decision was right (module doc)
+
+    def __post_init__(self):
+        if self.accuracy_authors is None:
+            self.accuracy_authors = self.accuracy
+        if self.accuracy_first is None:
+            self.accuracy_first = torch.full_like(self.accuracy, float("nan"))
 
 
 def random_derangement(num_people: int, seed: int) -> torch.Tensor:
@@ -201,14 +225,28 @@ class _Run:
     accuracy: torch.Tensor
     choice: torch.Tensor
     choices: torch.Tensor
+    rolling: torch.Tensor  #: (P, episodes): the authors' rolling-window accuracy at each episode's end
+    first: torch.Tensor  #: (P, episodes): whether each episode's first decision was right
     confidence: torch.Tensor | None = None  #: (P, episodes, N) when recording (the agent writes ``confidence``)
     correct: torch.Tensor | None = None
+    window: torch.Tensor | None = None  #: (P, L): the hits of the current person's last L counted decisions
 
-    def play(self, episode: int, theta: torch.Tensor, on_step: Callable | None = None) -> None:
+    def play(self, episode: int, theta: torch.Tensor, on_step: Callable | None = None, new_person: bool = False) -> None:
+        """Play one episode with the preferences ``theta``; ``new_person``: it starts with another person (the
+        authors' rolling window restarts)."""
+        locations = self.env.preset.num_locations
+        if self.window is None or new_person:
+            self.window = torch.zeros((len(self.accuracy), locations), dtype=torch.float64)
+
         def count_choices(t, td):
             real = td.get(keys.ACTION_MASK).sum(-1).cpu() >= 2  # the decision had at least two vacant locations
+            right = td.get(("next", keys.REWARD)).squeeze(-1).cpu().double()
             self.choices[:, episode] += real.double()
-            self.choice[:, episode] += (td.get(("next", keys.REWARD)).squeeze(-1).cpu() * real).double()
+            self.choice[:, episode] += right * real
+            if t == 0:
+                self.first[:, episode] = right
+            shifted = torch.cat([self.window[:, 1:], right.unsqueeze(1)], dim=1)
+            self.window = torch.where(real.unsqueeze(1), shifted, self.window)
             if self.confidence is not None:
                 self.confidence[:, episode, t] = td.get(keys.CONFIDENCE).cpu().double()
                 self.correct[:, episode, t] = td.get(("next", keys.REWARD)).squeeze(-1).cpu() > 0
@@ -217,6 +255,7 @@ class _Run:
 
         reset = TensorDict({keys.THETA: theta}, batch_size=self.env.batch_size)
         self.accuracy[:, episode] = run_episode(self.env, self.agent.act, reset, learn=self.agent.learn, on_step=count_choices)
+        self.rolling[:, episode] = self.window.sum(1) / locations
         self.agent.end_episode()
 
     def fork(self) -> "_Run":
@@ -264,7 +303,7 @@ def run_protocols(
         if protocol.setting == "nonstationary" and protocol.switch not in partners:
             partners[protocol.switch] = switch_partners(people.mode_id[:p], derive_seed(seed, split), protocol.switch)
     total = max(protocol.total_episodes for protocol in protocols)
-    counts = [torch.zeros((p, total), dtype=torch.float64) for _ in range(3)]
+    counts = [torch.zeros((p, total), dtype=torch.float64) for _ in range(5)]
     agent.begin()
     agent.record_confidence = record
     run = _Run(agent, env, *counts)
@@ -282,13 +321,18 @@ def run_protocols(
             modes, partner = people.mode_id[:p], partners[protocol.switch]
             share = float((modes[partner] == modes).double().mean())
             after = theta[partner.to(env.device)]
+        switch = protocol.warmup_episodes + protocol.switch_after
         for episode in range(shared, protocol.total_episodes):
-            branch.play(episode, theta if episode < protocol.warmup_episodes + protocol.switch_after else after, on_step)
-        accuracy = branch.accuracy[:, : protocol.total_episodes] / env.preset.horizon
-        choice = branch.choice[:, : protocol.total_episodes] / branch.choices[:, : protocol.total_episodes].clamp_min(1)
+            changed = protocol.setting == "nonstationary" and episode == switch
+            branch.play(episode, theta if episode < switch else after, on_step, new_person=changed)
+        played = slice(0, protocol.total_episodes)
+        accuracy = branch.accuracy[:, played] / env.preset.horizon
+        choice = branch.choice[:, played] / branch.choices[:, played].clamp_min(1)
+        authors = branch.rolling[:, played] if protocol.setting == "nonstationary" and agent.authors_rolling_window else None
         results.append(ProtocolResult(
             accuracy, choice, partners.get(protocol.switch) if protocol.setting == "nonstationary" else None, share,
-            *(None if x is None else x[:, : protocol.total_episodes] for x in (branch.confidence, branch.correct)),
+            *(None if x is None else x[:, played] for x in (branch.confidence, branch.correct)), authors,
+            branch.first[:, played],
         ))
     return results
 
@@ -302,15 +346,17 @@ def _run_blocks(agent, env, theta, mode_id, protocol: Protocol, seed: int, on_st
     turns = torch.stack([torch.cat([b, b[-1:].expand(longest - len(b))]) for b in blocks])  # (blocks, longest)
     warmup, each = protocol.warmup_episodes, protocol.switch_after
     total = warmup + longest * each
-    run = _Run(agent, env, *[torch.zeros((len(blocks), total), dtype=torch.float64) for _ in range(3)])
+    run = _Run(agent, env, *[torch.zeros((len(blocks), total), dtype=torch.float64) for _ in range(5)])
     agent.begin()
     for episode in range(total):
         turn = max(0, episode - warmup) // each
-        if episode > warmup and (episode - warmup) % each == 0:
+        changed = episode > warmup and (episode - warmup) % each == 0
+        if changed:
             agent.next_person()
-        run.play(episode, theta[turns[:, turn].to(theta.device)], on_step)
+        run.play(episode, theta[turns[:, turn].to(theta.device)], on_step, new_person=changed)
     accuracy = run.accuracy / env.preset.horizon
     choice = run.choice / run.choices.clamp_min(1)
+    authors = run.rolling if agent.authors_rolling_window else accuracy
     units = [(b, j) for b, block in enumerate(blocks) for j in range(1, len(block))]
     rows, before = torch.tensor([b for b, _ in units]), torch.tensor([j - 1 for _, j in units])
 
@@ -320,7 +366,8 @@ def _run_blocks(agent, env, theta, mode_id, protocol: Protocol, seed: int, on_st
 
     outgoing, incoming = turns[rows, before], turns[rows, before + 1]
     share = float((mode_id[incoming] == mode_id[outgoing]).double().mean())
-    return ProtocolResult(cut(accuracy), cut(choice), incoming, share)
+    return ProtocolResult(cut(accuracy), cut(choice), incoming, share, accuracy_authors=cut(authors),
+                          accuracy_first=cut(run.first))
 
 
 def adaptation_rows(
@@ -353,29 +400,35 @@ def adaptation_rows(
             "choice_ci_low": choice_low, "choice_ci_high": choice_high, "seed_ci_low": seed_low,
             "seed_ci_high": seed_high, "people": p, "seeds": s, "ask_epsilon": "", "questions": 0.0,
             "interventions": decisions * (1.0 - mean),
+            "accuracy_authors": float(by_metric["accuracy_authors"][:, :, index].mean(0).mean()),
+            "accuracy_first": float(by_metric["accuracy_first"][:, :, index].mean(0).mean()),
         })
     return rows
 
 
 def switch_summary(rows: Sequence[dict], switch_after: int, switches: dict | None = None) -> list[dict]:
     """Per (protocol, env, split, method) of the nonstationary rows: accuracy before/after the switch, drop,
-    recovery (rows without a ``protocol`` are ours).
+    recovery (rows without a ``protocol`` are ours), and the drop in ``accuracy_authors`` (``drop_authors``: the
+    authors' evaluator's number; rows without the column count as ``accuracy``).
 
     ``switches`` maps (protocol, env, split, method) to (how people switch, same-mode share) for the columns
     that describe the switch.
     """
     groups: dict[tuple, dict[int, float]] = {}
+    theirs: dict[tuple, dict[int, float]] = {}
     for r in rows:
         if r["setting"] == "nonstationary" and int(r["episode"]) >= 1:
             key = (r.get("protocol") or "ours", r["env"], r["split"], r["method"])
             groups.setdefault(key, {})[int(r["episode"])] = float(r["accuracy"])
+            theirs.setdefault(key, {})[int(r["episode"])] = float(r.get("accuracy_authors", r["accuracy"]))
     out = []
-    for (protocol, env, split, method), acc in groups.items():
+    for key, acc in groups.items():
+        protocol, env, split, method = key
         before, after, final = acc[switch_after], acc[switch_after + 1], acc[max(acc)]
-        switch, share = (switches or {}).get((protocol, env, split, method), ("", float("nan")))
+        switch, share = (switches or {}).get(key, ("", float("nan")))
         out.append({
             "protocol": protocol, "env": env, "split": split, "method": method, "before_switch": before, "after_switch": after,
             "drop": before - after, "final": final, "recovery": final - after, "switch": switch,
-            "same_mode_share": share,
+            "same_mode_share": share, "drop_authors": theirs[key][switch_after] - theirs[key][switch_after + 1],
         })
     return out

@@ -9,8 +9,10 @@ the authors' protocol, and which single option moves ours the most.
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
+from ..presets import load_preset
 from . import paper
 from .tables import markdown_table
 
@@ -112,13 +114,17 @@ def switch_attribution_markdown(switch: Sequence[dict], split: str = "test") -> 
         if any((p, env, method) not in cell for p in protocols):
             continue  # an ablation: ours only
         drops = [f"{float(cell[(p, env, method)]['drop']):+.3f}" for p in protocols]
+        theirs = cell.get((AUTHORS, env, method), {}).get("drop_authors")
+        scored = "—" if theirs in ("", None) else f"{float(theirs):+.3f}"
         how = " / ".join(cell[(p, env, method)].get("switch") or "?" for p in (OURS, AUTHORS) if p in protocols)
-        body.append([env, method, *drops, how])
+        body.append([env, method, *drops, scored, how])
     return "\n".join([
         f"Drop at the switch (accuracy at the last episode before it minus the first after it, `{split}`), one column "
-        "per protocol; the last column says how people switched under ours / the authors' (a random other person, "
-        "or every change of person inside the authors' blocks).", "",
-        markdown_table(["env", "method", *protocols, "switch (ours / authors)"], body),
+        "per protocol; `authors, their score`: the authors' protocol scored as their evaluators score "
+        "(`accuracy_authors`: BLR-HAC and Linear by their rolling window, issue 16 fact 5); the last column says how "
+        "people switched under ours / the authors' (a random other person, or every change of person inside the "
+        "authors' blocks).", "",
+        markdown_table(["env", "method", *protocols, "authors, their score", "switch (ours / authors)"], body),
     ])
 
 
@@ -142,3 +148,38 @@ def authors_switch_markdown(evidence: Sequence[dict], switch: Sequence[dict]) ->
             parts.append(f"Online Transformer (ours): {sum(ot) / len(ot):.3f}")
         lines.append(f"- {env}, test: drop at the switch — " + "; ".join(parts) + ".")
     return lines
+
+
+def first_label_bound_markdown(adaptation: Sequence[dict], switch_after: int = 10, split: str = "test") -> str:
+    """What fact 1 could add to the Online Transformer's curves (not built in the live protocol): their windows
+    show psi each episode's first label, and the Online Transformer runs psi at every decision, so at most its
+    wrong first decisions become right: ``accuracy + (1 - accuracy_first) / N``. Per protocol (ours, the
+    authors'), env and setting: its mean over the scored episodes and its drop at the switch, as run and with
+    every first decision right. Empty without ``accuracy_first`` rows."""
+    body = []
+    for protocol in (OURS, AUTHORS):
+        for env in dict.fromkeys(r["env"] for r in adaptation):
+            decisions = load_preset(env).horizon
+            for setting in ("stationary", "nonstationary"):
+                curve = {int(r["episode"]): (float(r["accuracy"]), float(r["accuracy_first"])) for r in adaptation
+                         if (protocol_of(r), r["env"], r["split"], r["setting"], r["method"]) ==
+                         (protocol, env, split, setting, "online_transformer")
+                         and int(r["episode"]) >= 1 and r.get("accuracy_first") not in ("", None)}
+                if not curve or any(math.isnan(first) for _, first in curve.values()):
+                    continue
+                leaked = {e: acc + (1 - first) / decisions for e, (acc, first) in curve.items()}
+                mean = sum(acc for acc, _ in curve.values()) / len(curve)
+                drop = bound = "—"
+                if setting == "nonstationary" and {switch_after, switch_after + 1} <= set(curve):
+                    drop = f"{curve[switch_after][0] - curve[switch_after + 1][0]:+.3f}"
+                    bound = f"{leaked[switch_after] - leaked[switch_after + 1]:+.3f}"
+                body.append([protocol, env, setting, f"{mean:.3f}", f"{sum(leaked.values()) / len(leaked):.3f}", drop, bound])
+    if not body:
+        return ""
+    return "\n".join([
+        "The Online Transformer if it read each episode's first label (fact 1 at evaluation: their windows hold it, "
+        "and it runs psi at every decision; not built here, since a live protocol has no correction before the "
+        f"decision): its `{split}` mean over the scored episodes and its drop at the switch, as run and with every "
+        "first decision counted right (`accuracy + (1 - accuracy_first) / N`, the most the leak could add).", "",
+        markdown_table(["protocol", "env", "setting", "mean", "first decisions right", "drop", "first decisions right"], body),
+    ])

@@ -12,7 +12,9 @@ from ..agents.methods import METHODS
 from ..training.logger import Loggers
 from . import paper
 from .asking import ASKING_METRICS, asking_markdown
-from .fidelity import authors_switch_markdown, fidelity_markdown, protocol_of, rows_of, switch_attribution_markdown
+from .fidelity import (
+    authors_switch_markdown, fidelity_markdown, first_label_bound_markdown, protocol_of, rows_of, switch_attribution_markdown,
+)
 from .figures import adaptation_figures
 from .seeds import INTERVALS, judged, over_seeds
 from .table1 import claims_over_seeds, paper_markdown, table1_markdown
@@ -101,11 +103,15 @@ def tracking_claim(rows: Sequence[dict], compute: Sequence[dict], split: str = "
     return ok, "; ".join(lines) + f" (tracking: mean gap ≤ {tolerance})"
 
 
-def switch_claim(summary: Sequence[dict], split: str = "test", switch_after: int = 10) -> tuple[bool | None, str]:
-    """At the switch BLR-HAC drops least."""
+def switch_claim(
+    summary: Sequence[dict], split: str = "test", switch_after: int = 10, column: str = "drop"
+) -> tuple[bool | None, str]:
+    """At the switch BLR-HAC drops least (by ``column``: ``drop``, or ``drop_authors``, the authors' number)."""
     lines, ok = [], True
+    if column != "drop" and any(r.get(column) in ("", None) for r in summary):
+        return None, f"needs {column} (adaptation_switch.csv made before it existed)"
     for env in _envs(summary):
-        drops = {r["method"]: float(r["drop"]) for r in summary if r["env"] == env and r["split"] == split
+        drops = {r["method"]: float(r[column]) for r in summary if r["env"] == env and r["split"] == split
                  and r["method"] in METHODS and METHODS[r["method"]].group == "paper"}
         if "blrhac" not in drops or len(drops) < 2:
             return None, "needs nonstationary rows of blrhac and another of the paper's methods"
@@ -237,9 +243,10 @@ def write_report(
     table = lambda name: {s: per_seed[s][name] for s in seeds}  # noqa: E731
     every_protocol = over_seeds(table("zero_shot"), ZERO_SHOT_KEY, {m: INTERVALS[m] for m in INTERVALS} | {"regret": None})
     zero_shot = rows_of(every_protocol)
-    every_adaptation = over_seeds(table("adaptation"), ADAPT_KEY, dict(INTERVALS))
+    every_adaptation = over_seeds(table("adaptation"), ADAPT_KEY, dict(INTERVALS) | {"accuracy_authors": None, "accuracy_first": None})
     every_switch = over_seeds(table("switch"), SWITCH_KEY, {c: None for c in ("before_switch", "after_switch", "drop",
-                                                                              "final", "recovery", "same_mode_share")})
+                                                                              "final", "recovery", "same_mode_share",
+                                                                              "drop_authors")})
     adaptation, switch = rows_of(every_adaptation), rows_of(every_switch)
     compute = per_seed[seeds[0]]["compute"]
     interval = "95% CI over seeds" if several else "95% CI over people"
@@ -339,12 +346,21 @@ def write_report(
             under = "" if protocols == ["ours"] else f" (protocol {protocol})"
             parts += [f"**{title}**{under} **{verdict[0].upper() + verdict[1:]}.** {evidence}", ""]
     if "authors" in protocols:
+        verdict, evidence = judged([switch_claim(rows_of(per_seed[s]["switch"], "authors"), switch_after=switch_after,
+                                                 column="drop_authors") for s in seeds], seeds)
+        parts += [f"**At the switch BLR-HAC drops least** (protocol authors, scored as their evaluators score: "
+                  f"`accuracy_authors`, BLR-HAC and Linear by their rolling window, issue 16 fact 5) "
+                  f"**{verdict[0].upper() + verdict[1:]}.** {evidence}", ""]
+    if "authors" in protocols:
         parts += ["Under the authors' protocol: figures `adaptation_<setting>_authors.png`; every protocol's curves "
                   "and switch drops, each option alone included, are in `adaptation.csv` and `adaptation_switch.csv` "
                   "(`protocol` column).", ""]
     attribution = switch_attribution_markdown(every_switch)
     if attribution:
         parts += [attribution, ""]
+    bound = first_label_bound_markdown(every_adaptation, switch_after)
+    if bound and "authors" in protocols:
+        parts += [bound, ""]
     evidence = [r for s in seeds for r in per_seed[s].get("authors_switch", [])]
     if evidence:
         parts += ["**The switch under the authors' switching evaluator's settings** (`evidence_authors_switch.csv`: "

@@ -32,7 +32,7 @@ def over_seeds(
         row = dict(zip(key, values))
         first = by_seed[seeds[0]]
         for column, interval in metrics.items():
-            if any(by_seed[s][column] in ("", None) for s in seeds):  # not a number in this row (never asked: no tau)
+            if any(by_seed[s].get(column) in ("", None) for s in seeds):  # not a number here (never asked: no tau; an older CSV)
                 continue
             numbers = [float(by_seed[s][column]) for s in seeds]
             mean, low, high = mean_ci(numbers)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from blrhac_rl import keys, make_population
-from blrhac_rl.agents import LinearAgent
+from blrhac_rl.agents import LinearAgent, OnlineTransformerAgent
 from blrhac_rl.evaluation.adaptation import (
     ADAPTATION_COLUMNS,
     Protocol,
@@ -20,6 +20,7 @@ from blrhac_rl.evaluation.adaptation import (
     switch_summary,
 )
 from blrhac_rl.evaluation.stats import mean_ci
+from blrhac_rl.modules.model import ModelConfig, make_model
 from blrhac_rl.report.figures import adaptation_figure
 from blrhac_rl.report.tables import read_csv, write_csv
 
@@ -63,6 +64,27 @@ def test_accuracy_choice_skips_the_forced_last_placement(population):
     # every episode: accuracy = (4 * accuracy_choice + 1) / 5
     torch.testing.assert_close(result.accuracy, (4 * result.accuracy_choice + 1) / 5)
     assert (result.accuracy_choice < result.accuracy).any()
+
+
+def test_the_authors_episode_accuracy_is_their_rolling_window_in_the_switch_and_every_decision_elsewhere(population):
+    """Fact 5 (issue 16): BLR-HAC's and Linear's switching evaluator scores an episode as (its 4 counted decisions
+    right + the last counted one of the same person's episode before) / 5; the stationary runs and the Online
+    Transformer's switching run keep every decision (``accuracy``). The decisions themselves are the same."""
+    protocol = Protocol("nonstationary", 4, 2, warmup_episodes=1)
+    switched = run_protocol(agent(30), population, "test", protocol, num_people=30, record=True)
+    assert torch.equal(switched.accuracy_first, switched.correct[:, :, 0].double())  # each episode's first decision
+    stationary = run_protocol(agent(30), population, "test", Protocol("stationary", 4, 2, warmup_episodes=1), num_people=30)
+    assert torch.equal(stationary.accuracy_authors, stationary.accuracy)
+    choice_right = 4 * switched.accuracy_choice
+    first = [0, protocol.warmup_episodes + protocol.switch_after]  # the person's first episode, and the partner's
+    torch.testing.assert_close(switched.accuracy_authors[:, first], choice_right[:, first] / 5)
+    later = [e for e in range(protocol.total_episodes) if e not in first]
+    carried = 5 * switched.accuracy_authors[:, later] - choice_right[:, later]
+    assert set(carried.round().unique().tolist()) <= {0.0, 1.0} and carried.sum() > 0
+    torch.manual_seed(0)
+    psi = make_model("small", ModelConfig(history=6, d_model=16, num_layers=1, num_heads=2))
+    ot = run_protocol(OnlineTransformerAgent(psi, 6, lr=1e-3, sgd_steps=1), population, "test", protocol, num_people=6)
+    assert torch.equal(ot.accuracy_authors, ot.accuracy)
 
 
 def test_random_derangement_has_no_fixed_points_and_is_seeded():

@@ -7,9 +7,11 @@ the agent acts with psi's output of that decision, no online step, and sums psi'
 a choice; then theta_hat = that sum / (their number - 1), and every later decision is the argmax over vacant
 locations of theta_hat's row, followed by the rank-one update with no step size (alpha = 1), through the switch
 without a reset. psi's window is built here from the recorded steps: the last K - 1 steps of the person across
-episodes, left-padded, then the current one with its correction unknown. ``pytest -k reference_evaluator``.
+episodes, left-padded, then the current one with its correction unknown. The episode accuracy (fact 5) is kept
+in their rolling buffers, restarted with every person. ``pytest -k reference_evaluator``.
 """
 
+import pytest
 import torch
 from tensordict import TensorDict
 
@@ -73,6 +75,27 @@ class Reference:
         return action
 
 
+class RollingScore:
+    """Their episode accuracy in ``eval_online_switching`` (fact 5), written out: buffers of the placements and
+    the corrections of every decision but an episode's last, restarted with every person; at an episode's end
+    ``sum(action_r[-L:] == action_c[-L:]) / L``."""
+
+    def __init__(self, locations: int):
+        self.locations, self.placed, self.wanted = locations, [], []
+
+    def new_person(self):
+        self.placed, self.wanted = [], []
+
+    def decision(self, action: int, correction: int, last: bool):
+        if not last:
+            self.placed.append(action)
+            self.wanted.append(correction)
+
+    def episode_accuracy(self) -> float:
+        recent = zip(self.placed[-self.locations:], self.wanted[-self.locations:])
+        return sum(a == c for a, c in recent) / self.locations
+
+
 def test_reference_evaluator_of_the_authors_switching_loop_equals_the_fast_protocol():
     preset = load_preset("small")
     torch.manual_seed(0)
@@ -82,18 +105,28 @@ def test_reference_evaluator_of_the_authors_switching_loop_equals_the_fast_proto
     agent = BLRHACAgent(model, PEOPLE, update=params.update, lr=params.lr, init=params.warm_start_init, seed=3)
     protocol = Protocol("nonstationary", episodes=4, switch_after=2, warmup_episodes=1)
     recorded = []
-    run_protocol(agent, make_population(preset, 2), "test", protocol, seed=5, num_people=PEOPLE,
-                 on_step=lambda e, t, td: recorded.append((e, td.clone())))
+    result = run_protocol(agent, make_population(preset, 2), "test", protocol, seed=5, num_people=PEOPLE,
+                          on_step=lambda e, t, td: recorded.append((e, td.clone())))
     assert len(recorded) == protocol.total_episodes * preset.horizon
 
+    switch = protocol.warmup_episodes + protocol.switch_after
     for person in range(PEOPLE):
-        reference = Reference(model, preset)
-        for episode, td in recorded:
+        reference, score = Reference(model, preset), RollingScore(preset.num_locations)
+        for t, (episode, td) in enumerate(recorded):
+            if episode == switch and t % preset.horizon == 0:
+                score.new_person()  # their loop meets the partner's preference as another person
             now = {"object": td[keys.OBJECT][person].long(), "rack": td[keys.RACK][person].long(),
                    "remaining": td[keys.REMAINING][person].long()}
-            action = reference.decide(episode < protocol.warmup_episodes, now, int(td["next", keys.CORRECTION][person]))
+            correction = int(td["next", keys.CORRECTION][person])
+            action = reference.decide(episode < protocol.warmup_episodes, now, correction)
             assert action == int(td[keys.ACTION][person]), (person, episode)
+            score.decision(action, correction, last=t % preset.horizon == preset.horizon - 1)
+            if t % preset.horizon == preset.horizon - 1:
+                assert float(result.accuracy_authors[person, episode]) == pytest.approx(score.episode_accuracy()), (person, episode)
     assert reference.theta_hat is not None and reference.counted == preset.horizon - 1
+    # a person's first episode counts L - 1 decisions over L; the later ones carry one from the episode before
+    assert (result.accuracy_authors[:, [0, switch]] <= (preset.horizon - 1) / preset.horizon).all()
+    assert not torch.equal(result.accuracy_authors, result.accuracy)
 
 
 def test_reference_evaluator_of_the_authors_blocks_equals_the_fast_protocol():
@@ -113,12 +146,15 @@ def test_reference_evaluator_of_the_authors_blocks_equals_the_fast_protocol():
     result = run_protocol(agent, population, "test", protocol, seed=5, num_people=PEOPLE,
                           on_step=lambda e, t, td: recorded.append((e, td.clone())))
     theta = population["test"].theta
-    hits = {}
+    hits, rolling, first = {}, {}, {}
     for b, block in enumerate(blocks):
-        reference = Reference(model, preset)
-        for episode, td in recorded:
+        reference, score, previous = Reference(model, preset), RollingScore(preset.num_locations), None
+        for t, (episode, td) in enumerate(recorded):
             turn = max(0, episode - protocol.warmup_episodes) // protocol.switch_after
             person = int(block[min(turn, len(block) - 1)])
+            if previous is not None and turn != previous and t % preset.horizon == 0:
+                score.new_person()
+            previous = turn
             now = {"object": td[keys.OBJECT][b].long(), "rack": td[keys.RACK][b].long(),
                    "remaining": td[keys.REMAINING][b].long()}
             correction = int(td["next", keys.CORRECTION][b])
@@ -127,10 +163,17 @@ def test_reference_evaluator_of_the_authors_blocks_equals_the_fast_protocol():
             action = reference.decide(episode < protocol.warmup_episodes, now, correction)
             assert action == int(td[keys.ACTION][b]), (b, episode)
             hits[(b, episode)] = hits.get((b, episode), 0) + int(action == correction)
+            score.decision(action, correction, last=t % preset.horizon == preset.horizon - 1)
+            rolling[(b, episode)] = score.episode_accuracy()
+            if t % preset.horizon == 0:
+                first[(b, episode)] = float(action == correction)
     units = [(b, j) for b, block in enumerate(blocks) for j in range(1, len(block))]
     assert result.accuracy.shape == (len(units), protocol.total_episodes)
     for u, (b, j) in enumerate(units):
         played = [0] + [protocol.warmup_episodes + (j - 1) * protocol.switch_after + k for k in range(protocol.episodes)]
         expected = torch.tensor([hits[(b, e)] / preset.horizon for e in played], dtype=torch.float64)
         assert torch.allclose(result.accuracy[u], expected), u
+        theirs = torch.tensor([rolling[(b, e)] for e in played], dtype=torch.float64)
+        assert torch.allclose(result.accuracy_authors[u], theirs), u
+        assert result.accuracy_first[u].tolist() == [first[(b, e)] for e in played], u
         assert int(result.partners[u]) == int(blocks[b][j])

@@ -199,4 +199,11 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
     how = {(r["protocol"], r["method"]): r["switch"] for r in switch if r["split"] == "test"}
     assert how[("ours", "blrhac")] == "random" and how[("authors", "blrhac")] == "blocks of 4"
     assert how[("authors", "online_transformer")] == "blocks of 2"
+    # fact 5: BLR-HAC's and Linear's switching runs as their evaluator scores them; every other run as it is
+    for r in rows:
+        if r["setting"] == "stationary" or r["method"] == "online_transformer":
+            assert r["accuracy_authors"] == r["accuracy"], (r["protocol"], r["method"], r["setting"], r["episode"])
+    theirs = [r for r in rows if r["setting"] == "nonstationary" and r["method"] != "online_transformer"]
+    assert any(r["accuracy_authors"] != r["accuracy"] for r in theirs)
+    assert all(r["drop_authors"] != "" for r in switch)
     assert (out / "adaptation_nonstationary_authors.png").is_file() and (out / "adaptation_stationary.png").is_file()

@@ -1,24 +1,26 @@
 """The switch drops under every protocol, one column each (issue 16, item 3)."""
 
-from blrhac_rl.report.fidelity import authors_switch_markdown, switch_attribution_markdown
+from blrhac_rl.report.fidelity import authors_switch_markdown, first_label_bound_markdown, switch_attribution_markdown
 
 
-def row(protocol, method, drop, switch, split="test"):
-    return {"protocol": protocol, "env": "small", "split": split, "method": method, "drop": drop, "switch": switch}
+def row(protocol, method, drop, switch, split="test", drop_authors=None):
+    return {"protocol": protocol, "env": "small", "split": split, "method": method, "drop": drop, "switch": switch,
+            "drop_authors": drop if drop_authors is None else drop_authors}
 
 
 def test_switch_drops_one_column_per_protocol_and_how_people_switched():
     rows = [
         row("ours", "blrhac", 0.406, "random"), row("ours", "online_transformer", 0.430, "random"),
         row("ours", "blrhac_once", 0.5, "random"), row("ours", "blrhac", 0.9, "random", split="test_far"),
-        row("authors", "blrhac", 0.352, "blocks of 4"), row("authors", "online_transformer", 0.192, "blocks of 2"),
+        row("authors", "blrhac", 0.352, "blocks of 4", drop_authors=0.48),
+        row("authors", "online_transformer", 0.192, "blocks of 2"),
         row("authors_switch_schedule", "blrhac", 0.371, "blocks of 4"),
         row("authors_switch_schedule", "online_transformer", 0.192, "blocks of 2"),
     ]
     table = switch_attribution_markdown(rows).splitlines()
-    assert "| env | method | ours | authors | authors_switch_schedule | switch (ours / authors) |" in table
-    assert "| small | blrhac | +0.406 | +0.352 | +0.371 | random / blocks of 4 |" in table
-    assert "| small | online_transformer | +0.430 | +0.192 | +0.192 | random / blocks of 2 |" in table
+    assert "| env | method | ours | authors | authors_switch_schedule | authors, their score | switch (ours / authors) |" in table
+    assert "| small | blrhac | +0.406 | +0.352 | +0.371 | +0.480 | random / blocks of 4 |" in table
+    assert "| small | online_transformer | +0.430 | +0.192 | +0.192 | +0.192 | random / blocks of 2 |" in table
     assert not any("blrhac_once" in line or "0.900" in line for line in table)  # an ablation (ours only); another split
     assert switch_attribution_markdown([r for r in rows if r["protocol"] == "ours"]) == ""
 
@@ -28,3 +30,17 @@ def test_the_evidence_line_gives_the_online_transformers_drop_under_ours():
     switch = [row("ours", "online_transformer", 0.430, "random"), row("authors", "online_transformer", 0.192, "blocks of 2")]
     (line,) = authors_switch_markdown(evidence, switch)
     assert line.endswith("Online Transformer (ours): 0.430.")
+
+
+def test_the_first_label_bound_counts_every_wrong_first_decision_right():
+    def ot(protocol, setting, episode, accuracy, first):
+        return {"protocol": protocol, "env": "small", "split": "test", "setting": setting, "method": "online_transformer",
+                "episode": episode, "accuracy": accuracy, "accuracy_first": first}
+    rows = [ot("authors", "stationary", 0, 0.1, 0.0), ot("authors", "stationary", 1, 0.8, 0.5),
+            ot("authors", "stationary", 2, 0.9, 1.0), ot("authors", "nonstationary", 1, 0.9, 1.0),
+            ot("authors", "nonstationary", 2, 0.5, 0.0)]
+    table = first_label_bound_markdown(rows, switch_after=1).splitlines()
+    # small: N = 5; the warm-up (episode 0) is left out
+    assert "| authors | small | stationary | 0.850 | 0.900 | — | — |" in table
+    assert "| authors | small | nonstationary | 0.700 | 0.800 | +0.400 | +0.200 |" in table
+    assert first_label_bound_markdown([{**r, "accuracy_first": ""} for r in rows]) == ""
