@@ -36,8 +36,7 @@ BLR-HAC and Linear (``eval_online_switching``) scores each episode as ``sum(acti
 over rolling buffers of the decisions with a choice (each episode's last, forced one is skipped) that restart
 with every person: here, where N = L, the episode's counted decisions right plus the last counted decision of
 the same person's episode before, over L. So a person's first episode, after a switch included, counts at most
-(L - 1) / L. Agents say which evaluator scores
-them (:attr:`~blrhac_rl.agents.base.Agent.authors_rolling_window`).
+(L - 1) / L. Agents say which evaluator scores them (:attr:`~blrhac_rl.agents.base.Agent.authors_rolling_window`).
 
 ``accuracy_first`` is the share of people whose episode's first decision was right. The authors' evaluators
 build psi's window of an episode's first decision from that decision itself, its label included (fact 1), so a

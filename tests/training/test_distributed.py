@@ -30,8 +30,10 @@ TINY = [
 
 
 def run(cmd, cwd, **extra_env):
-    """``cmd`` (torchrun) as a fresh process, or a recipe ``[script, args...]`` as a process of its own."""
-    env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1", **extra_env}
+    """``cmd`` (torchrun) as a fresh process, or a recipe ``[script, args...]`` as a process of its own. Its
+    temporary files (torchrun's ``torchelastic_*`` log folders, which it never removes) go into ``cwd``, the
+    test's own folder, not the machine's ``/tmp``."""
+    env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1", "TMPDIR": str(cwd), **extra_env}
     if cmd[0] != sys.executable:
         return run_recipe(Path(cmd[0]).name, *cmd[1:], cwd=cwd, env=env, timeout=600)
     return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
