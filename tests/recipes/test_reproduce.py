@@ -186,3 +186,31 @@ def test_notebook_runs_on_the_reproduction(reproduced, monkeypatch):
     assert not [o for o in outputs if o.get("output_type") == "error"]
     assert any("image/png" in o.get("data", {}) for o in outputs), "figures were not shown"
     assert any("zero-shot rows" in "".join(o.get("text", "")) for o in outputs)
+
+
+def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_scores(tmp_path):
+    """``reproduce.py protocol=both`` (one model, three methods): Table 1's attribution, each adaptation claim under
+    ours and the authors' protocol, the switch claim by their episode accuracy (fact 5), the drops under every
+    protocol and the bound on what fact 1 could add to the Online Transformer."""
+    out = tmp_path / "both"
+    args = [a for a in TINY if not a.startswith("backbones=")] + [
+        "backbones=[transformer]", "heads=[prior]", "adapt.methods=[linear,blrhac,online_transformer]", "protocol=both",
+        "logger.backends=[csv]",
+    ]
+    proc = run_recipe("reproduce.py", *args, f"out_dir={out}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    zero_shot = read_csv(out / "zero_shot.csv")
+    assert {r["protocol"] for r in zero_shot} >= {"ours", "authors", "authors_history_padding", "authors_rack"}
+    switch = {(r["protocol"], r["method"]): r for r in read_csv(out / "adaptation_switch.csv") if r["split"] == "test"}
+    assert switch[("authors", "online_transformer")]["drop_authors"] == switch[("authors", "online_transformer")]["drop"]
+    assert switch[("authors", "blrhac")]["drop_authors"] != switch[("authors", "blrhac")]["drop"]
+    report = (out / "report.md").read_text()
+    for claim in ("BLR-HAC and the Online Transformer start above Linear, and the gap grows with env size.",
+                  "BLR-HAC tracks the Online Transformer over 20 episodes at a tiny fraction of the update compute.",
+                  "At the switch BLR-HAC drops least."):
+        for protocol in ("ours", "authors"):
+            assert f"**{claim}** (protocol {protocol}) **Holds in" in report, (claim, protocol)
+    assert "scored as their evaluators score: `accuracy_authors`" in report
+    assert "| env | method | ours | authors | authors_warm_start | authors_switch_alpha | authors_switch_schedule | authors, their score |" in report
+    assert "The Online Transformer if it read each episode's first label" in report
+    assert "| authors | small | nonstationary |" in report

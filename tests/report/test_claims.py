@@ -56,3 +56,13 @@ def test_adaptation_claims():
     summary[0]["drop"] = 0.5
     assert switch_claim(summary)[0] is False
     assert switch_claim([])[0] is None
+
+
+def test_the_switch_claim_by_the_authors_score_reads_drop_authors():
+    summary = [{"env": "small", "split": "test", "method": m, "drop": d, "drop_authors": t}
+               for m, d, t in [("blrhac", 0.1, 0.5), ("linear", 0.3, 0.4)]]
+    assert switch_claim(summary)[0] is True
+    ok, text = switch_claim(summary, column="drop_authors")
+    assert ok is False and "blrhac +0.500" in text
+    older = [{k: v for k, v in r.items() if k != "drop_authors"} for r in summary]  # a CSV from before the column
+    assert switch_claim(older, column="drop_authors") == (None, "needs drop_authors (adaptation_switch.csv made before it existed)")
