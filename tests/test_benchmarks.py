@@ -90,6 +90,7 @@ def test_every_section_has_run_and_format():
     ({"scale_preset": "nope"}, "scale_preset: unknown preset"),
     ({"scale_steps": 0}, "scale_steps: "),
     ({"training_steps": 0}, "training_steps: "),
+    ({"training_repeats": 0}, "training_repeats: "),
     ({"training_backbones": ["resnet"]}, "training_backbones: unknown backbone 'resnet'"),
     ({"load_competitors": -1}, "load_competitors: "),
     ({"study_participants": 0}, "study_participants: "),
@@ -149,15 +150,15 @@ LATENCY = {"median_us": 120.0, "p99_us": 340.0}
 
 def _training_row(ratio):
     return {"recipe_samples_per_s": 900.0 * ratio, "recipe_logged_samples_per_s": 950.0, "bare_samples_per_s": 900.0,
-            "ratio": ratio, "met": ratio >= 0.87, "threads": 1, "recipe_recorded_threads": True,
-            "decision_latency": LATENCY}
+            "pair_ratios": [ratio - 0.1, ratio, ratio + 0.05], "ratio": ratio, "met": ratio >= 0.87, "threads": 1,
+            "recipe_recorded_threads": True, "decision_latency": LATENCY}
 
 
 # By hand: each needs fresh recipe processes (training, zero_shot_wall, scale, load, main_job, protocol_cost), a server and
 # thousands of HTTP requests (assistant) or tens of seconds of latency loops even on env small (adaptation).
 HAND_BUILT = {
     "training": {
-        "preset": "small", "steps": 100, "target_ratio": 0.87, "batch_size": 128, "eval_interval": 50, "met": False,
+        "preset": "small", "steps": 100, "repeats": 3, "target_ratio": 0.87, "batch_size": 128, "eval_interval": 50, "met": False,
         "backbones": {"mlp": _training_row(0.95), "transformer": _training_row(0.8)},
     },
     "adaptation": {
@@ -218,6 +219,7 @@ def test_format_reads_the_run_dict(name):
 def test_training_format_says_which_backbone_misses_the_target():
     text = section("training").format(HAND_BUILT["training"])
     assert "0.95" in text and "0.80" in text and "met False" in text
+    assert "medians of 3 recipe/bare pairs" in text and "0.70 0.80 0.85" in text  # every pair's ratio beside the median
 
 
 def test_main_job_format_without_timing_json():

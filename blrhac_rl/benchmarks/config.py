@@ -25,6 +25,7 @@ class BenchmarkConfig:
     scale_preset: str = "large"  #: scale: env of the authors-size training figures
     scale_steps: int = 4  #: scale: training steps per run
     training_steps: int = 100  #: training: optimiser steps of each recipe run (and of its bare loop)
+    training_repeats: int = 3  #: training: recipe/bare pairs per backbone, one after the other; the figures are each side's median
     training_backbones: list[str] = field(default_factory=table1_backbones)  #: training: backbones timed (head prior)
     study_participants: int = 200  #: study: simulated participants going through the whole study flow at once
     study_rate: float = 100.0  #: study: requests/s they offer in all (seeded exponential think times)
@@ -61,6 +62,7 @@ class BenchmarkConfig:
             raise ConfigError(f"scale_preset: {err}") from None
         checks.positive_int(self.scale_steps, "scale_steps")
         checks.positive_int(self.training_steps, "training_steps")
+        checks.positive_int(self.training_repeats, "training_repeats")
         self.training_backbones = list(self.training_backbones)
         if not self.training_backbones:
             raise ConfigError(f"training_backbones: expected at least one of {BACKBONES.names()}")

@@ -7,11 +7,16 @@ the recipe's default batch ``optim.batch_size``, eval cadence ``train.eval_inter
 its own ``metrics.json``. Beside it, :func:`~blrhac_rl.benchmarks.bare.repeat_run` repeats that run as a bare
 loop (same model, initialisation, optimiser, batches, steps and evaluations) in a fresh process with the same
 thread count (``threads`` of the run's ``metrics.json``; without it, a fresh process's default).
+
+One pair of short fresh processes varies by ±0.15 in its ratio on this machine, more than the 15% it is judged
+by, so each backbone runs ``repeats`` pairs, recipe then bare, one after the other; its figures are the medians
+of each side (both sides treated alike), and every pair's ratio is kept beside them.
 """
 
 from __future__ import annotations
 
 import json
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -72,29 +77,39 @@ def bare_run(data: Path, run_dir: Path, threads: int | None) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def training_benchmark(preset: str = "small", backbones=tuple(BACKBONES.names()), steps: int = 100, seed: int = 0) -> dict:
-    """Per backbone: the recipe's samples/s, the bare loop's, their ratio and whether it meets
-    :data:`TARGET_RATIO`, and the batch-1 decision latency of the run's best checkpoint (this process's threads)."""
+def training_benchmark(
+    preset: str = "small", backbones=tuple(BACKBONES.names()), steps: int = 100, seed: int = 0, repeats: int = 3
+) -> dict:
+    """Per backbone: the recipe's samples/s, the bare loop's (medians over ``repeats`` pairs), their ratio and
+    whether it meets :data:`TARGET_RATIO`, each pair's ratio, and the batch-1 decision latency of the run's best
+    checkpoint (this process's threads)."""
     spec = load_preset(preset)
-    out: dict = {"preset": preset, "steps": steps, "target_ratio": TARGET_RATIO, "backbones": {}}
+    out: dict = {"preset": preset, "steps": steps, "repeats": repeats, "target_ratio": TARGET_RATIO, "backbones": {}}
     with tempfile.TemporaryDirectory() as tmp:
         data = Path(tmp) / "data"
         split = load_dataset(generate_dataset(preset, "quick", seed, data, progress=False))["train"]
         for backbone in backbones:
-            run_dir = Path(tmp) / backbone
-            ours = recipe_run(preset, backbone, steps, seed, data, run_dir)
-            bare = bare_run(data, run_dir, ours["threads"])
+            pairs = []
+            for r in range(repeats):
+                run_dir = Path(tmp) / f"{backbone}-{r}"
+                ours = recipe_run(preset, backbone, steps, seed, data, run_dir)
+                pairs.append((ours, bare_run(data, run_dir, ours["threads"])))
+            recipe = statistics.median(o["samples_per_s"] for o, _ in pairs)
+            bare = statistics.median(b["samples_per_s"] for _, b in pairs)
+            logged = [o["logged_samples_per_s"] for o, _ in pairs if o["logged_samples_per_s"] is not None]
+            ours, bare_last = pairs[-1]
             cfg = ModelConfig(backbone=backbone, head=HEAD)
             model = load_model(run_dir / "best.pt", spec, cfg)
             window = split.windows(torch.tensor([len(split) // 2]), cfg.history, cross_episode=True)
-            ratio = ours["samples_per_s"] / bare["samples_per_s"]
+            ratio = recipe / bare
             out["backbones"][backbone] = {
-                "recipe_samples_per_s": ours["samples_per_s"],
-                "recipe_logged_samples_per_s": ours["logged_samples_per_s"],
-                "bare_samples_per_s": bare["samples_per_s"],
+                "recipe_samples_per_s": recipe,
+                "recipe_logged_samples_per_s": statistics.median(logged) if logged else None,
+                "bare_samples_per_s": bare,
+                "pair_ratios": [o["samples_per_s"] / b["samples_per_s"] for o, b in pairs],
                 "ratio": ratio,
                 "met": ratio >= TARGET_RATIO,
-                "threads": bare["threads"],
+                "threads": bare_last["threads"],
                 "recipe_recorded_threads": ours["threads"] is not None,
                 "decision_latency": latency(lambda: model(window.clone()), warmup=10, repeats=200, no_grad=True),
             }
@@ -104,14 +119,15 @@ def training_benchmark(preset: str = "small", backbones=tuple(BACKBONES.names())
 
 
 def run(cfg) -> dict:
-    return training_benchmark(backbones=cfg.training_backbones, steps=cfg.training_steps)
+    return training_benchmark(backbones=cfg.training_backbones, steps=cfg.training_steps, repeats=cfg.training_repeats)
 
 
 def format(result: dict) -> str:
     lines = [
         f"training ({result['preset']}, quick config; the recipe's step: {result['steps']} steps of batch "
-        f"{result['batch_size']}, eval every {result['eval_interval']} steps)",
-        "  backbone          recipe samples/s   bare loop   recipe/bare  threads   decision p50/p99 (us)",
+        f"{result['batch_size']}, eval every {result['eval_interval']} steps; medians of {result.get('repeats', 1)} "
+        "recipe/bare pairs)",
+        "  backbone          recipe samples/s   bare loop   recipe/bare  threads   decision p50/p99 (us)   each pair",
     ]
     for name, row in result["backbones"].items():
         lat = row["decision_latency"]
@@ -119,6 +135,7 @@ def format(result: dict) -> str:
         lines.append(
             f"  {name:<16} {row['recipe_samples_per_s']:>17,.0f} {row['bare_samples_per_s']:>11,.0f} "
             f"{row['ratio']:>12.2f} {threads:>8} {lat['median_us']:>13,.0f} / {lat['p99_us']:,.0f}"
+            + ("   " + " ".join(f"{x:.2f}" for x in row["pair_ratios"]) if row.get("pair_ratios") else "")
         )
     if not all(row["recipe_recorded_threads"] for row in result["backbones"].values()):
         lines.append("  * the run's metrics.json records no thread count: the bare loop ran at a fresh process's default")
