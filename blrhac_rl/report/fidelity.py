@@ -10,9 +10,8 @@ the authors' protocol, and which single option moves ours the most.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Mapping, Sequence
 
-from ..presets import load_preset
 from . import paper
 from .tables import markdown_table
 
@@ -150,16 +149,19 @@ def authors_switch_markdown(evidence: Sequence[dict], switch: Sequence[dict]) ->
     return lines
 
 
-def first_label_bound_markdown(adaptation: Sequence[dict], switch_after: int = 10, split: str = "test") -> str:
+def first_label_bound_markdown(
+    adaptation: Sequence[dict], decisions: Mapping[str, int], switch_after: int = 10, split: str = "test"
+) -> str:
     """What fact 1 could add to the Online Transformer's curves (not built in the live protocol): their windows
     show psi each episode's first label, and the Online Transformer runs psi at every decision, so at most its
     wrong first decisions become right: ``accuracy + (1 - accuracy_first) / N``. Per protocol (ours, the
-    authors'), env and setting: its mean over the scored episodes and its drop at the switch, as run and with
-    every first decision right. Empty without ``accuracy_first`` rows."""
+    authors'), env (``decisions``: N per env; an env without it is left out) and setting: its mean over the scored
+    episodes and its drop at the switch, as run and with every first decision right. Empty without
+    ``accuracy_first`` rows."""
     body = []
     for protocol in (OURS, AUTHORS):
-        for env in dict.fromkeys(r["env"] for r in adaptation):
-            decisions = load_preset(env).horizon
+        for env in (e for e in dict.fromkeys(r["env"] for r in adaptation) if e in decisions):
+            n = decisions[env]
             for setting in ("stationary", "nonstationary"):
                 curve = {int(r["episode"]): (float(r["accuracy"]), float(r["accuracy_first"])) for r in adaptation
                          if (protocol_of(r), r["env"], r["split"], r["setting"], r["method"]) ==
@@ -167,7 +169,7 @@ def first_label_bound_markdown(adaptation: Sequence[dict], switch_after: int = 1
                          and int(r["episode"]) >= 1 and r.get("accuracy_first") not in ("", None)}
                 if not curve or any(math.isnan(first) for _, first in curve.values()):
                     continue
-                leaked = {e: acc + (1 - first) / decisions for e, (acc, first) in curve.items()}
+                leaked = {e: acc + (1 - first) / n for e, (acc, first) in curve.items()}
                 mean = sum(acc for acc, _ in curve.values()) / len(curve)
                 drop = bound = "—"
                 if setting == "nonstationary" and {switch_after, switch_after + 1} <= set(curve):

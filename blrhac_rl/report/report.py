@@ -235,8 +235,10 @@ def write_report(
     header: str = "",
     logger=None,
     switch_after: int = 10,
+    decisions: Mapping[str, int] | None = None,
 ) -> Path:
-    """report.md (+ the tables over seeds and the figures) in ``out_dir`` from every seed's result tables."""
+    """report.md (+ the tables over seeds and the figures) in ``out_dir`` from every seed's result tables;
+    ``decisions``: each env's decisions per episode (N), which the bound on the authors' first-label leak reads."""
     out_dir = Path(out_dir)
     seeds = list(per_seed)
     several = len(seeds) > 1
@@ -358,7 +360,7 @@ def write_report(
     attribution = switch_attribution_markdown(every_switch)
     if attribution:
         parts += [attribution, ""]
-    bound = first_label_bound_markdown(every_adaptation, switch_after)
+    bound = first_label_bound_markdown(every_adaptation, decisions or {}, switch_after)
     if bound and "authors" in protocols:
         parts += [bound, ""]
     evidence = [r for s in seeds for r in per_seed[s].get("authors_switch", [])]

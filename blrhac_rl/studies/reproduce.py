@@ -89,6 +89,7 @@ def reproduce(cfg: ReproduceConfig) -> Path:
     out_dir = Path(cfg.out_dir)
     start = time.perf_counter()
     cfg = with_group(cfg, out_dir)
+    decisions = {preset.name: preset.horizon for preset in cfg.presets}
     if cfg.seeds is None:
         clock = reproduce_seed(cfg)
         per_seed = {cfg.seed: load_results(out_dir)}
@@ -103,7 +104,7 @@ def reproduce(cfg: ReproduceConfig) -> Path:
                 per_seed[seed] = load_results(Path(one.out_dir))
                 with seed_clock("report"):
                     write_report(one.out_dir, {seed: per_seed[seed]}, f"seed {seed} of a multi-seed reproduction", None,
-                                 cfg.adapt.switch_episode)
+                                 cfg.adapt.switch_episode, decisions)
                 seed_clock.write(Path(one.out_dir) / TIMING)
     params = cfg.adapt
     header = (
@@ -118,7 +119,7 @@ def reproduce(cfg: ReproduceConfig) -> Path:
         f"This run: {time.perf_counter() - start:.0f} s."
     )
     with clock("report"):
-        report = write_report(out_dir, per_seed, header, cfg.logger, params.switch_episode)
+        report = write_report(out_dir, per_seed, header, cfg.logger, params.switch_episode, decisions)
     clock.write(out_dir / TIMING)
     return report
 

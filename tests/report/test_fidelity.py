@@ -39,8 +39,9 @@ def test_the_first_label_bound_counts_every_wrong_first_decision_right():
     rows = [ot("authors", "stationary", 0, 0.1, 0.0), ot("authors", "stationary", 1, 0.8, 0.5),
             ot("authors", "stationary", 2, 0.9, 1.0), ot("authors", "nonstationary", 1, 0.9, 1.0),
             ot("authors", "nonstationary", 2, 0.5, 0.0)]
-    table = first_label_bound_markdown(rows, switch_after=1).splitlines()
+    assert first_label_bound_markdown(rows, {}, switch_after=1) == ""  # N unknown for the env: left out
+    table = first_label_bound_markdown(rows, {"small": 5}, switch_after=1).splitlines()
     # small: N = 5; the warm-up (episode 0) is left out
     assert "| authors | small | stationary | 0.850 | 0.900 | — | — |" in table
     assert "| authors | small | nonstationary | 0.700 | 0.800 | +0.400 | +0.200 |" in table
-    assert first_label_bound_markdown([{**r, "accuracy_first": ""} for r in rows]) == ""
+    assert first_label_bound_markdown([{**r, "accuracy_first": ""} for r in rows], {"small": 5}) == ""
