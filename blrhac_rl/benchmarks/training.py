@@ -89,17 +89,16 @@ def training_benchmark(
         data = Path(tmp) / "data"
         split = load_dataset(generate_dataset(preset, "quick", seed, data, progress=False))["train"]
         for backbone in backbones:
-            pairs = []
-            for r in range(repeats):
-                run_dir = Path(tmp) / f"{backbone}-{r}"
+            pairs, run_dirs = [], [Path(tmp) / f"{backbone}-{r}" for r in range(repeats)]
+            for run_dir in run_dirs:
                 ours = recipe_run(preset, backbone, steps, seed, data, run_dir)
                 pairs.append((ours, bare_run(data, run_dir, ours["threads"])))
             recipe = statistics.median(o["samples_per_s"] for o, _ in pairs)
             bare = statistics.median(b["samples_per_s"] for _, b in pairs)
             logged = [o["logged_samples_per_s"] for o, _ in pairs if o["logged_samples_per_s"] is not None]
-            ours, bare_last = pairs[-1]
+            ours, bare_last = pairs[-1]  # batch, cadence and threads are the same in every pair
             cfg = ModelConfig(backbone=backbone, head=HEAD)
-            model = load_model(run_dir / "best.pt", spec, cfg)
+            model = load_model(run_dirs[-1] / "best.pt", spec, cfg)
             window = split.windows(torch.tensor([len(split) // 2]), cfg.history, cross_episode=True)
             ratio = recipe / bare
             out["backbones"][backbone] = {

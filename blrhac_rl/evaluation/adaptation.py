@@ -248,7 +248,7 @@ class _Run:
             self.window = torch.where(real.unsqueeze(1), shifted, self.window)
             if self.confidence is not None:
                 self.confidence[:, episode, t] = td.get(keys.CONFIDENCE).cpu().double()
-                self.correct[:, episode, t] = td.get(("next", keys.REWARD)).squeeze(-1).cpu() > 0
+                self.correct[:, episode, t] = right > 0
             if on_step is not None:
                 on_step(episode, t, td)
 
@@ -355,7 +355,7 @@ def _run_blocks(agent, env, theta, mode_id, protocol: Protocol, seed: int, on_st
         run.play(episode, theta[turns[:, turn].to(theta.device)], on_step, new_person=changed)
     accuracy = run.accuracy / env.preset.horizon
     choice = run.choice / run.choices.clamp_min(1)
-    authors = run.rolling if agent.authors_rolling_window else accuracy
+    authors = run.rolling if agent.authors_rolling_window else None
     units = [(b, j) for b, block in enumerate(blocks) for j in range(1, len(block))]
     rows, before = torch.tensor([b for b, _ in units]), torch.tensor([j - 1 for _, j in units])
 
@@ -365,7 +365,7 @@ def _run_blocks(agent, env, theta, mode_id, protocol: Protocol, seed: int, on_st
 
     outgoing, incoming = turns[rows, before], turns[rows, before + 1]
     share = float((mode_id[incoming] == mode_id[outgoing]).double().mean())
-    return ProtocolResult(cut(accuracy), cut(choice), incoming, share, accuracy_authors=cut(authors),
+    return ProtocolResult(cut(accuracy), cut(choice), incoming, share, accuracy_authors=None if authors is None else cut(authors),
                           accuracy_first=cut(run.first))
 
 
@@ -413,21 +413,20 @@ def switch_summary(rows: Sequence[dict], switch_after: int, switches: dict | Non
     ``switches`` maps (protocol, env, split, method) to (how people switch, same-mode share) for the columns
     that describe the switch.
     """
-    groups: dict[tuple, dict[int, float]] = {}
-    theirs: dict[tuple, dict[int, float]] = {}
+    groups: dict[tuple, dict[int, tuple[float, float]]] = {}  # episode -> (accuracy, accuracy_authors)
     for r in rows:
         if r["setting"] == "nonstationary" and int(r["episode"]) >= 1:
             key = (r.get("protocol") or "ours", r["env"], r["split"], r["method"])
-            groups.setdefault(key, {})[int(r["episode"])] = float(r["accuracy"])
-            theirs.setdefault(key, {})[int(r["episode"])] = float(r.get("accuracy_authors", r["accuracy"]))
+            groups.setdefault(key, {})[int(r["episode"])] = (float(r["accuracy"]), float(r.get("accuracy_authors", r["accuracy"])))
     out = []
-    for key, acc in groups.items():
+    for key, by_episode in groups.items():
         protocol, env, split, method = key
-        before, after, final = acc[switch_after], acc[switch_after + 1], acc[max(acc)]
+        (before, theirs_before), (after, theirs_after) = by_episode[switch_after], by_episode[switch_after + 1]
+        final = by_episode[max(by_episode)][0]
         switch, share = (switches or {}).get(key, ("", float("nan")))
         out.append({
             "protocol": protocol, "env": env, "split": split, "method": method, "before_switch": before, "after_switch": after,
             "drop": before - after, "final": final, "recovery": final - after, "switch": switch,
-            "same_mode_share": share, "drop_authors": theirs[key][switch_after] - theirs[key][switch_after + 1],
+            "same_mode_share": share, "drop_authors": theirs_before - theirs_after,
         })
     return out
