@@ -183,5 +183,5 @@ def first_label_bound_markdown(
         "and it runs psi at every decision; not built here, since a live protocol has no correction before the "
         f"decision): its `{split}` mean over the scored episodes and its drop at the switch, as run and with every "
         "first decision counted right (`accuracy + (1 - accuracy_first) / N`, the most the leak could add).", "",
-        markdown_table(["protocol", "env", "setting", "mean", "first decisions right", "drop", "first decisions right"], body),
+        markdown_table(["protocol", "env", "setting", "mean", "mean, first decisions right", "drop", "drop, first decisions right"], body),
     ])

@@ -41,6 +41,7 @@ def test_the_first_label_bound_counts_every_wrong_first_decision_right():
             ot("authors", "nonstationary", 2, 0.5, 0.0)]
     assert first_label_bound_markdown(rows, {}, switch_after=1) == ""  # N unknown for the env: left out
     table = first_label_bound_markdown(rows, {"small": 5}, switch_after=1).splitlines()
+    assert "| protocol | env | setting | mean | mean, first decisions right | drop | drop, first decisions right |" in table
     # small: N = 5; the warm-up (episode 0) is left out
     assert "| authors | small | stationary | 0.850 | 0.900 | — | — |" in table
     assert "| authors | small | nonstationary | 0.700 | 0.800 | +0.400 | +0.200 |" in table
