@@ -18,7 +18,7 @@ import hydra
 from omegaconf import OmegaConf
 
 from blrhac_rl.benchmarks import section
-from blrhac_rl.benchmarks.common import machine, write_json
+from blrhac_rl.benchmarks.common import machine, write_json, yardstick
 from blrhac_rl.config import BenchmarkRecipe, fail, register_configs
 from blrhac_rl.errors import ConfigError
 
@@ -39,6 +39,7 @@ def main(cfg) -> None:
             print(module.format(results[name]), flush=True)
     except ConfigError as err:
         fail(err)
+    results["machine"]["yardstick_after"] = yardstick()  # the machine's speed drifts within a long run too
     print(f"wrote {write_json(results, config.out)}")
     print(json.dumps(results["machine"]))
 

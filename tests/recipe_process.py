@@ -7,8 +7,9 @@ environment and argv, runs the script as ``__main__`` (:func:`runpy.run_path`), 
 exit handlers and exits with the script's code. The recipe's own code path is untouched, its output and exit
 code come back as a :class:`subprocess.CompletedProcess`, and what it starts (spawned workers, wandb) are
 processes of its own. A server (``serve.py``) is started the same way and runs beside the test
-(:class:`StartedRecipe`), in about 0.3 s instead of 5. Runs that must not share the warm interpreter's imports (torchrun, a hidden extra, a
-wheel install, import-time checks) use :mod:`subprocess` directly.
+(:class:`StartedRecipe`), in about 0.3 s instead of 5; so is torchrun's launcher (its ranks are the fresh
+interpreters it starts). Runs that must not share the warm interpreter's imports (a hidden extra, a wheel
+install, import-time checks) use :mod:`subprocess` directly.
 """
 
 from __future__ import annotations

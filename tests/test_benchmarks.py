@@ -55,6 +55,10 @@ def test_the_recipe_writes_the_json(tmp_path):
     results = json.loads(out.read_text())
     assert set(results) == {"machine", "env"}
     assert {"cpus", "torch_threads", "torch"} <= set(results["machine"])
+    for when in ("yardstick", "yardstick_after"):  # the machine's speed, beside every figure
+        stick = results["machine"][when]
+        assert set(stick) == {"python_loop_s", "matmul_gflops_1thread", "loadavg_1min"}
+        assert stick["python_loop_s"] > 0 and stick["matmul_gflops_1thread"] > 0 and stick["loadavg_1min"] >= 0
     assert set(results["env"]["presets"]) == {"small", "medium", "large"}
     assert "paper_generation_large" not in results["env"]
     assert "env steps/s" in proc.stdout and f"wrote {out}" in proc.stdout

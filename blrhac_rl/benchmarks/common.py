@@ -32,13 +32,50 @@ def write_json(results: dict, path: str | Path) -> Path:
 
 
 def machine() -> dict:
+    """What the figures were measured on, with :func:`yardstick`: this machine's speed now."""
     return {
         "cpus": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
         "torch": torch.__version__,
         "cuda": torch.cuda.is_available(),
         "python": sys.version.split()[0],
+        "yardstick": yardstick(),
     }
+
+
+#: the yardstick's matmul: one pretraining step's widest product (batch 128 x history 50 tokens, d 32 -> MLP 128)
+YARDSTICK_MM = (6400, 32, 128)
+
+
+def yardstick(repeats: int = 5) -> dict:
+    """Two fixed workloads timed now, the best of ``repeats`` (the least disturbed): the interpreter (``python_loop_s``, 10^6 iterations
+    of a Python loop, what a tiny model's step overhead runs on) and one core's fp32 matmul throughput
+    (``matmul_gflops_1thread``, :data:`YARDSTICK_MM`, what the pretraining and the Online Transformer's fine-tuning
+    are bound by), with the 1-minute load average. This machine's speed drifts by a quarter or more between days
+    (docs/speed-history.md); a figure taken beside its yardstick can be compared with one taken on another day."""
+    def loop() -> float:
+        start, total = time.perf_counter(), 0
+        for i in range(1_000_000):
+            total += i & 7
+        return time.perf_counter() - start
+
+    m, k, n = YARDSTICK_MM
+    a, b = torch.rand(m, k, generator=torch.Generator().manual_seed(0)), torch.rand(k, n, generator=torch.Generator().manual_seed(1))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        def matmul() -> float:
+            start = time.perf_counter()
+            for _ in range(50):
+                torch.mm(a, b)
+            return 50 * 2 * m * k * n / (time.perf_counter() - start) / 1e9
+
+        matmul()  # warm-up
+        gflops = max(matmul() for _ in range(repeats))
+    finally:
+        torch.set_num_threads(threads)
+    return {"python_loop_s": min(loop() for _ in range(repeats)), "matmul_gflops_1thread": gflops,
+            "loadavg_1min": os.getloadavg()[0]}
 
 
 def latency(fn, warmup: int, repeats: int, no_grad: bool = False) -> dict:

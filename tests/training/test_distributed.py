@@ -8,12 +8,11 @@ the shares' gradients. Dropout is off here: under DDP each rank draws its own ma
 import json
 import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+import torch.distributed.run
 
 from blrhac_rl.checkpoint import load_checkpoint
 from blrhac_rl.report.tables import read_csv
@@ -22,6 +21,7 @@ from recipe_process import run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 PRETRAIN = str(ROOT / "recipes" / "pretrain.py")
+TORCHRUN = torch.distributed.run.__file__
 TINY = [
     "env=small", "scale=quick", "seed=3", "model.backbone=transformer", "model.head=prior", "model.head_dropout=0",
     "model.d_model=16", "model.history=8", "optim.batch_size=32", "train.max_steps=6", "train.eval_interval=2",
@@ -30,13 +30,12 @@ TINY = [
 
 
 def run(cmd, cwd, **extra_env):
-    """``cmd`` (torchrun) as a fresh process, or a recipe ``[script, args...]`` as a process of its own. Its
+    """A script ``[path, args...]`` (a recipe, or torchrun's own ``torch/distributed/run.py``) as a process of its
+    own, forked from the warm recipe server (torchrun's ranks are fresh interpreters it starts, as always). Its
     temporary files (torchrun's ``torchelastic_*`` log folders, which it never removes) go into ``cwd``, the
     test's own folder, not the machine's ``/tmp``."""
     env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1", "TMPDIR": str(cwd), **extra_env}
-    if cmd[0] != sys.executable:
-        return run_recipe(Path(cmd[0]).name, *cmd[1:], cwd=cwd, env=env, timeout=600)
-    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
+    return run_recipe(str(cmd[0]), *cmd[1:], cwd=cwd, env=env, timeout=600)
 
 
 #: The DDP runs also accumulate over 2 micro-batches per rank, so the oracle covers DDP's no_sync path too.
@@ -44,7 +43,9 @@ MICRO = "train.micro_batch=8"
 
 
 def torchrun(nproc: int, *args, cwd):
-    return run([sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}", PRETRAIN, *args], cwd)
+    """``torchrun --standalone --nproc-per-node=<nproc> recipes/pretrain.py args...`` (the ``torchrun`` console
+    script is ``torch.distributed.run:main``)."""
+    return run([TORCHRUN, "--standalone", f"--nproc-per-node={nproc}", PRETRAIN, *args], cwd)
 
 
 def weights(path: Path) -> dict:
