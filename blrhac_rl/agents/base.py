@@ -25,6 +25,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from .. import checks, keys
+from ..data.live import LiveHistory
 from ..modules.bilinear import BilinearPolicy
 from ..objectives.online import OnlineLoss, make_online_loss
 from ..seeding import derive_seed
@@ -230,3 +231,17 @@ class OnlineAgent(Agent):
         tk = self.loss.tensor_keys
         accuracy = (tensordict.get(tk.action) == tensordict.get(tk.correction)).float().mean()
         return TensorDict({"accuracy": accuracy, "update_norm": step.norm(dim=1).mean()}, batch_size=[])
+
+
+def psi_history(model, batch_size: int, device, first_sequence=None) -> LiveHistory:
+    """The :class:`~blrhac_rl.data.live.LiveHistory` psi's windows come from: shown the rack psi was trained on
+    (``model.config.rack``), so a psi trained on the authors' rack needs the split's ``first_sequence`` and ours
+    takes none."""
+    rack = model.config.rack
+    if rack == "first_sequence" and first_sequence is None:
+        raise ValueError("first_sequence: psi was trained on the authors' rack (model.rack=first_sequence); pass the "
+                         "split's first sequence (its person 0, episode 0 corrections)")
+    if rack != "first_sequence" and first_sequence is not None:
+        raise ValueError(f"first_sequence: psi was trained on the true rack (model.rack={rack}); it takes no first sequence")
+    return LiveHistory(batch_size, model.config.history, model.num_objects, model.num_locations, device=device,
+                       first_sequence=first_sequence)

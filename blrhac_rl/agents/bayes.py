@@ -39,6 +39,7 @@ class BayesAgent(BLRHACAgent):
         seed: seeds the tie-breaking stream and the samples.
         device: where psi and the posterior live.
         warm_episodes: episodes per person during which psi runs (the paper's warm start: 1).
+        first_sequence: for a psi trained on the authors' rack (as :class:`~.blrhac.BLRHACAgent`).
     """
 
     def __init__(
@@ -50,9 +51,10 @@ class BayesAgent(BLRHACAgent):
         seed: int = 0,
         device: str | torch.device = "cpu",
         warm_episodes: int = 1,
+        first_sequence=None,
     ):
         super().__init__(model, batch_size, update="laplace", lr=1.0, schedule="warm_start", seed=seed, device=device,
-                         warm_episodes=warm_episodes)
+                         warm_episodes=warm_episodes, first_sequence=first_sequence)
         if prior_precision is None:
             learned = getattr(self.psi.module.head, "precision", None)
             if learned is None:

@@ -33,9 +33,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from .. import checks, keys
-from ..data.live import LiveHistory
 from ..modules.model import frozen_copy
-from .base import OnlineAgent
+from .base import OnlineAgent, psi_history
 from .per_person import PersonModels
 
 SCHEDULES = ("warm_start", "once", "every_step")
@@ -85,6 +84,9 @@ class BLRHACAgent(OnlineAgent):
         psi_lr: ``init="authors"``: the SGD learning rate of the fine-tuning (the authors use their Online
             Transformer's).
         psi_steps: ``init="authors"``: SGD steps (the authors: 5).
+        first_sequence: the split's first sequence's locations, for a psi trained on the authors' rack
+            (``model.config.rack = "first_sequence"``, issue 16 fact 8): psi is shown their rack
+            (:class:`~blrhac_rl.data.live.LiveHistory`); None for ours.
 
     State per batch element: a :class:`~blrhac_rl.data.live.LiveHistory` of the last K - 1 steps (K =
     ``model.config.history``; it spans episodes, like the cross-episode windows psi was trained on), ``base``,
@@ -106,6 +108,7 @@ class BLRHACAgent(OnlineAgent):
         init: str = "last",
         psi_lr: float = 1e-2,
         psi_steps: int = 5,
+        first_sequence=None,
     ):
         check_prior_model(model, "BLRHACAgent")
         checks.choice(schedule, "schedule", SCHEDULES)
@@ -118,9 +121,7 @@ class BLRHACAgent(OnlineAgent):
         self.psi_lr = checks.learning_rate(psi_lr, "psi_lr")
         self.psi_steps = checks.integer(psi_steps, "psi_steps", low=0)
         self.psi = frozen_copy(model, self.device)
-        self.history = LiveHistory(
-            self.batch_size, self.psi.config.history, self.num_objects, self.num_locations, device=self.device
-        )
+        self.history = psi_history(self.psi, self.batch_size, self.device, first_sequence)
         shape = (self.batch_size, self.num_objects, self.num_locations)
         self.delta = torch.zeros(shape, dtype=torch.float32, device=self.device)  #: the online steps, summed
         self.base = torch.zeros(shape, dtype=torch.float32, device=self.device)  #: what Delta is added to

@@ -28,6 +28,7 @@ from tensordict import TensorDict
 
 from .. import checks, keys
 from ..checkpoint import CheckpointError, load_model
+from ..data.dataset import RACKS
 from ..data.live import LiveHistory
 from ..modules.model import ModelConfig
 from ..objectives.online import UPDATE_RULES
@@ -62,6 +63,7 @@ class AgentParams:
     ot_batch: int = 0  #: Online Transformer decisions per SGD step: 0 = all of the last K (the authors); >0 a random minibatch
     ot_finetune: str = "every_episode"  #: Online Transformer fine-tunes after every_episode or after each person's first_episode only (the authors' switching evaluator)
     bayes_precision: float | None = None  #: prior precision of blrhac_bayes / blrhac_thompson's posterior; None = chosen from PRECISION_SWEEP on the eval split
+    psi_rack: str = "episode"  #: the rack psi is trained on and shown: episode (ours) or first_sequence (the authors' generator, issue 16 fact 8: psi from models/<backbone>-<head>-first_sequence_rack, shown the split's first sequence)
 
     def __post_init__(self):
         UPDATE_RULES.check(self.update, "adapt.update")
@@ -75,6 +77,7 @@ class AgentParams:
         checks.choice(self.ot_finetune, "adapt.ot_finetune", FINETUNES)
         if self.bayes_precision is not None:
             checks.number(self.bayes_precision, "adapt.bayes_precision", low=0, strict=True)
+        checks.choice(self.psi_rack, "adapt.psi_rack", RACKS)
 
     @property
     def psi_lr(self) -> float:
@@ -133,27 +136,30 @@ def _linear(preset, batch_size, model, params, seed, device, init="zeros"):
     return LinearAgent(preset, batch_size, update=params.update, lr=params.lr, init=init, seed=seed, device=device)
 
 
-def _blrhac(preset, batch_size, model, params, seed, device, schedule=None):
+def _blrhac(preset, batch_size, model, params, seed, device, schedule=None, first_sequence=None):
     schedule = schedule or params.schedule
     authors = schedule == "warm_start" and params.warm_start_init == "authors"
     return BLRHACAgent(
         model, batch_size, update=params.update, lr=params.lr, schedule=schedule, seed=seed, device=device,
         init=params.warm_start_init, psi_lr=params.psi_lr if authors else 1e-2, psi_steps=params.sgd_steps,
+        first_sequence=first_sequence,
     )
 
 
-def _bayes(preset, batch_size, model, params, seed, device, thompson=False, learned=False):
+def _bayes(preset, batch_size, model, params, seed, device, thompson=False, learned=False, first_sequence=None):
     if learned:
-        return BayesAgent(model, batch_size, prior_precision=None, thompson=thompson, seed=seed, device=device)
+        return BayesAgent(model, batch_size, prior_precision=None, thompson=thompson, seed=seed, device=device,
+                          first_sequence=first_sequence)
     if params.bayes_precision is None:
         raise ValueError("adapt.bayes_precision: not chosen yet; the adaptation study fits it on the eval split")
-    return BayesAgent(model, batch_size, prior_precision=params.bayes_precision, thompson=thompson, seed=seed, device=device)
+    return BayesAgent(model, batch_size, prior_precision=params.bayes_precision, thompson=thompson, seed=seed, device=device,
+                      first_sequence=first_sequence)
 
 
-def _online_transformer(preset, batch_size, model, params, seed, device):
+def _online_transformer(preset, batch_size, model, params, seed, device, first_sequence=None):
     return OnlineTransformerAgent(
         model, batch_size, lr=params.psi_lr, sgd_steps=params.sgd_steps, batch_windows=params.ot_batch, seed=seed,
-        device=device, finetune=params.ot_finetune,
+        device=device, finetune=params.ot_finetune, first_sequence=first_sequence,
     )
 
 
@@ -164,8 +170,8 @@ GROUPS = ("paper", "ablation", "extension")
 #: Adaptation methods by name: the paper's three, two ablations and one extension, each labelled as such.
 METHODS: Registry[Method] = Registry("method")
 LINEAR_READS = ("update", "lr")
-BLRHAC_READS = ("update", "lr", "schedule", "warm_start_init", "ot_lr", "sgd_steps")
-OT_READS = ("ot_lr", "sgd_steps", "ot_batch", "ot_finetune")
+BLRHAC_READS = ("update", "lr", "schedule", "warm_start_init", "ot_lr", "sgd_steps", "psi_rack")
+OT_READS = ("ot_lr", "sgd_steps", "ot_batch", "ot_finetune", "psi_rack")
 METHODS.register("linear", Method(LinearAgent, _linear, None, "Linear (from zeros)", "tab:gray", reads=LINEAR_READS))
 METHODS.register("blrhac", Method(BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC", "tab:red", reads=BLRHAC_READS))
 METHODS.register(
@@ -196,7 +202,7 @@ METHODS.register(
 )
 
 
-BAYES_READS = ("bayes_precision",)
+BAYES_READS = ("bayes_precision", "psi_rack")
 METHODS.register(
     "blrhac_bayes",
     Method(BayesAgent, _bayes, TRANSFORMER_PRIOR, "BLR-HAC (Bayes)", "tab:green", group="extension", reads=BAYES_READS),
@@ -209,7 +215,7 @@ METHODS.register(
 METHODS.register(
     "blrhac_alpaca",
     Method(BayesAgent, _bayes, ("transformer", "prior_bayes"), "BLR-HAC (ALPaCA-style)", "tab:brown", {"learned": True},
-           group="extension"),
+           group="extension", reads=("psi_rack",)),
 )
 
 
@@ -242,16 +248,30 @@ def make_agent(
     model_config: ModelConfig | None = None,
     seed: int = 0,
     device: str | torch.device = "cpu",
+    first_sequence: torch.Tensor | None = None,
 ) -> Agent:
     """The agent of ``method`` (a :data:`METHODS` name) for ``batch_size`` people of ``preset``.
 
     Only the checkpoint the method needs is read; with ``model_config`` its whole architecture (with the
-    method's backbone and head) must match.
+    method's backbone and head) must match. Under ``params.psi_rack = "first_sequence"`` psi must be a model
+    trained on the authors' rack and ``first_sequence`` the locations of the split's first sequence
+    (:class:`~blrhac_rl.data.live.LiveHistory`).
     """
     entry = METHODS[method]
     params = params if params is not None else AgentParams()
     model = load_method_model(method, preset, checkpoints, model_config, device)
-    return entry.build(preset, batch_size, model, params, seed, device, **entry.options)
+    shown = "psi_rack" in entry.reads  # the methods whose psi reads the rack at test time
+    if not shown or params.psi_rack == "episode":
+        if first_sequence is not None:
+            raise ValueError(f"first_sequence: only a psi under adapt.psi_rack=first_sequence reads one ({method}, "
+                             f"psi_rack={params.psi_rack})")
+        extra = {}
+    else:
+        extra = {"first_sequence": first_sequence}
+    if shown and model.config.rack != params.psi_rack:
+        raise ValueError(f"adapt.psi_rack: {method}'s psi was trained on rack={model.config.rack!r}, the params say "
+                         f"{params.psi_rack!r}; load models/<backbone>-<head>-first_sequence_rack for the authors' rack")
+    return entry.build(preset, batch_size, model, params, seed, device, **entry.options, **extra)
 
 
 def load_method_model(

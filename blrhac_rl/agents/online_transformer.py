@@ -27,8 +27,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from .. import checks, keys
-from ..data.live import LiveHistory
-from .base import Agent
+from .base import Agent, psi_history
 from .blrhac import check_prior_model, correction_of
 from .per_person import CHUNK_WINDOWS, PersonModels
 
@@ -55,6 +54,8 @@ class OnlineTransformerAgent(Agent):
         context: how many of the person's latest decisions the fine-tuning sees (default: the model's K).
         finetune: ``every_episode`` (the paper; the authors' stationary ``eval_online_sgd``) or ``first_episode``
             (the authors' ``eval_switching_sgd``: only after each person's first episode; see the module doc).
+        first_sequence: the split's first sequence's locations, for a psi trained on the authors' rack (as
+            :class:`~blrhac_rl.agents.blrhac.BLRHACAgent`); None for ours.
 
     ``act`` reads ``object``, ``action_mask``, ``rack``, ``remaining``, ``step_index``; ``learn`` (after
     ``env.step``) reads ``("next", "correction")``, stores (window, correction) and records the step into the
@@ -76,6 +77,7 @@ class OnlineTransformerAgent(Agent):
         batch_windows: int = 0,
         context: int | None = None,
         finetune: str = "every_episode",
+        first_sequence=None,
     ):
         check_prior_model(model, "OnlineTransformerAgent")
         super().__init__(model.num_objects, model.num_locations, batch_size, seed=seed, device=device)
@@ -88,9 +90,7 @@ class OnlineTransformerAgent(Agent):
         self.finetune = checks.choice(finetune, "finetune", FINETUNES)
         self._first_episode = True  # no episode ended yet with the current people (finetune="first_episode")
         self.models = PersonModels(model, self.batch_size, self.device, chunk_windows)
-        self.history = LiveHistory(
-            self.batch_size, model.config.history, self.num_objects, self.num_locations, device=self.device
-        )
+        self.history = psi_history(model, self.batch_size, self.device, first_sequence)
         self._window: TensorDict | None = None
         self._episode: list[TensorDict] = []  # this episode's (window, label) per decision, each (B,)
         self.data: TensorDict | None = None  #: the last ``context`` decisions, (B, T); ``weight`` False = forgotten

@@ -21,6 +21,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+
+from .. import keys
 from ..agents.methods import METHODS, OT_LR_SWEEP, PRECISION_SWEEP, AgentParams, checkpoint_key, make_agent
 from ..evaluation.adaptation import (
     ADAPTATION_COLUMNS, SUMMARY_COLUMNS, ProtocolResult, adaptation_rows, block_batch, run_protocols, switch_summary,
@@ -39,18 +42,55 @@ from ..training.pretrain import make_dataset
 from . import layout
 from .accounting import COMPUTE_COLUMNS, compute_row
 from .config import SWEEP_SPLIT, AdaptConfig, AdaptParams
-from .protocols import PROTOCOLS
+from .protocols import PROTOCOLS, ProtocolOptions
 from .table1 import pretrain_all, pretrain_config
 
 SWEEP_COLUMNS = ("env", "ot_lr", "accuracy", "people", "episodes", "chosen")
 PRECISION_COLUMNS = ("env", "bayes_precision", "accuracy", "people", "episodes", "chosen")
 
 
-def pretrain_needed(cfg: AdaptConfig, preset) -> dict[str, Path]:
-    """Train (or reuse) the models ``cfg.adapt.methods`` need; their ``best.pt`` by ``"<backbone>-<head>"``."""
+@dataclass
+class Psi:
+    """One env's pretrained models by the rack they were trained on (``adapt.psi_rack``): their ``best.pt`` by
+    ``"<backbone>-<head>"`` and their config; and each split's first sequence (person 0, episode 0's
+    corrections), which a psi trained on the authors' rack is shown (issue 16, fact 8)."""
+
+    checkpoints: dict[str, dict[str, Path]]
+    models: dict[str, ModelConfig]
+    first_sequences: dict[str, tuple[int, ...]]
+
+    def of(self, params: AgentParams, method: str, split: str) -> tuple[dict[str, Path], ModelConfig, tuple | None]:
+        """The checkpoints, model config and first sequence a job of ``method`` on ``split`` with ``params`` reads."""
+        rack = params.psi_rack if "psi_rack" in METHODS[method].reads else "episode"
+        return self.checkpoints[rack], self.models[rack], self.first_sequences[split] if rack != "episode" else None
+
+
+def psi_racks(cfg: AdaptConfig) -> list[str]:
+    """The racks the study's psi must have been trained on: ours (the sweeps, compute.csv, every method without a
+    psi at test time), and every rack a protocol shows a method that reads one."""
+    racks = {"episode"}
+    for name in cfg.protocols:
+        for method in protocol_methods(cfg, name):
+            if "psi_rack" in METHODS[method].reads:
+                racks |= {PROTOCOLS[name].params(cfg.adapt, setting).psi_rack for setting in cfg.settings}
+    return sorted(racks)
+
+
+def pretrain_needed(cfg: AdaptConfig, preset, dataset) -> Psi:
+    """Train (or reuse) the models ``cfg.adapt.methods`` need, on every rack of :func:`psi_racks`."""
     needed = sorted({METHODS[m].checkpoint for m in cfg.adapt.methods} - {None})
-    pretrain_all(cfg, [pretrain_config(cfg, preset, backbone, head) for backbone, head in needed])
-    return {checkpoint_key(b, h): layout.best_checkpoint(layout.store(cfg), preset.name, b, h) for b, h in needed}
+    racks = psi_racks(cfg)
+    runs = {rack: [pretrain_config(cfg, preset, b, h, ProtocolOptions(rack=rack)) for b, h in needed] for rack in racks}
+    pretrain_all(cfg, [run for rack in racks for run in runs[rack]])
+    store = layout.store(cfg)
+    checkpoints = {
+        rack: {checkpoint_key(b, h): layout.best_checkpoint(store, preset.name, b, h, run.model.variant)
+               for (b, h), run in zip(needed, runs[rack])}
+        for rack in racks
+    }
+    models = {rack: ProtocolOptions(rack=rack).model(cfg.model) for rack in racks}
+    firsts = {split: tuple(dataset[split].transitions[keys.CORRECTION][0, 0].tolist()) for split in (*cfg.adapt.splits, SWEEP_SPLIT)}
+    return Psi(checkpoints, models, firsts)
 
 
 def needs_precision(params, methods=None) -> bool:
@@ -81,8 +121,7 @@ class ProtocolJob:
     split: str
     settings: list[str]
     params: AdaptParams
-    checkpoints: dict[str, Path]
-    model: ModelConfig
+    psi: Psi
     seed: int  #: the protocol's seed
     agent_seed: int
     device: str
@@ -97,10 +136,12 @@ def play(job: ProtocolJob) -> tuple[list[ProtocolResult], float]:
     protocols = [job.params.protocol(setting, job.method) for setting in job.settings]
     groups = [[i for i, p in enumerate(protocols) if not p.block]] + [[i] for i, p in enumerate(protocols) if p.block]
     results: list[ProtocolResult | None] = [None] * len(protocols)
+    checkpoints, model, first = job.psi.of(job.params, job.method, job.split)
     for group in filter(None, groups):
         agent = make_agent(
             job.method, job.preset, block_batch(job.people, protocols[group[0]].block), params=job.params,
-            checkpoints=job.checkpoints, model_config=job.model, seed=job.agent_seed, device=job.device,
+            checkpoints=checkpoints, model_config=model, seed=job.agent_seed, device=job.device,
+            first_sequence=None if first is None else torch.tensor(first),
         )
         outcome = run_protocols(agent, job.population, job.split, [protocols[i] for i in group], seed=job.seed,
                                 device=job.device, num_people=job.people, record=job.record and not protocols[group[0]].block)
@@ -116,34 +157,34 @@ def job_timing(job: ProtocolJob, seconds: float) -> dict:
             "ot_lr": lr, "people": job.people, "seconds": round(seconds, 2)}
 
 
-def sweep_jobs(cfg: AdaptConfig, preset, population, checkpoints) -> list[ProtocolJob]:
+def sweep_jobs(cfg: AdaptConfig, preset, population, psi: Psi) -> list[ProtocolJob]:
     """The paper's sweep on the eval split (see the module doc): one stationary Online Transformer job per lr."""
     params = cfg.adapt
     seed = derive_seed(cfg.seed, "ot_lr_sweep")
     return [
         ProtocolJob("online_transformer", preset, population, SWEEP_SPLIT, ["stationary"],
-                    dataclasses.replace(params, ot_lr=lr), checkpoints, cfg.model, seed, derive_seed(seed, "agent"),
+                    dataclasses.replace(params, ot_lr=lr), psi, seed, derive_seed(seed, "agent"),
                     str(cfg.torch_device), min(params.sweep_people, len(population[SWEEP_SPLIT])))
         for lr in OT_LR_SWEEP
     ]
 
 
-def precision_jobs(cfg: AdaptConfig, preset, population, checkpoints) -> list[ProtocolJob]:
+def precision_jobs(cfg: AdaptConfig, preset, population, psi: Psi) -> list[ProtocolJob]:
     """The prior precision's sweep on the eval split: one stationary blrhac_bayes job per value."""
     seed = derive_seed(cfg.seed, "precision_sweep")
     return [
         ProtocolJob("blrhac_bayes", preset, population, SWEEP_SPLIT, ["stationary"],
-                    dataclasses.replace(cfg.adapt, bayes_precision=value), checkpoints, cfg.model, seed,
+                    dataclasses.replace(cfg.adapt, bayes_precision=value), psi, seed,
                     derive_seed(seed, "agent"), str(cfg.torch_device), min(cfg.adapt.sweep_people, len(population[SWEEP_SPLIT])))
         for value in PRECISION_SWEEP
     ]
 
 
-def calibration_jobs(cfg: AdaptConfig, preset, population, checkpoints, params) -> list[ProtocolJob]:
+def calibration_jobs(cfg: AdaptConfig, preset, population, psi: Psi, params) -> list[ProtocolJob]:
     """asking's calibration: every method of our protocol, stationary, on the eval split, recorded."""
     seed = derive_seed(cfg.seed, "ask_calibration")
     people = min(cfg.adapt.sweep_people, len(population[SWEEP_SPLIT]))
-    return [ProtocolJob(method, preset, population, SWEEP_SPLIT, ["stationary"], params, checkpoints, cfg.model, seed,
+    return [ProtocolJob(method, preset, population, SWEEP_SPLIT, ["stationary"], params, psi, seed,
                         derive_seed(seed, "agent", method), str(cfg.torch_device), people, record=True)
             for method in protocol_methods(cfg, "ours")]
 
@@ -171,7 +212,7 @@ def sweep_rows(preset, jobs: list[ProtocolJob], results: list[list[ProtocolResul
 
 
 def study_jobs(
-    cfg: AdaptConfig, preset, population, checkpoints, params, methods, settings=None
+    cfg: AdaptConfig, preset, population, psi: Psi, params, methods, settings=None
 ) -> list[ProtocolJob]:
     """Every (method, split, protocol seed) of ``methods`` with ``params``, the ``settings`` (default: the
     config's) in one job."""
@@ -181,7 +222,7 @@ def study_jobs(
             for k in range(params.seeds):
                 run_seed = derive_seed(cfg.seed, "protocol", k)
                 jobs.append(ProtocolJob(
-                    method, preset, population, split, list(settings or cfg.settings), params, checkpoints, cfg.model,
+                    method, preset, population, split, list(settings or cfg.settings), params, psi,
                     run_seed, derive_seed(run_seed, "agent", method), str(cfg.torch_device),
                     min(params.num_people, len(population[split])), record=bool(params.ask_epsilon),
                 ))
@@ -246,8 +287,8 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
     out_dir = Path(cfg.out_dir)
     envs = []
     for preset in cfg.presets:
-        make_dataset(cfg, layout.data_dir(layout.store(cfg), preset.name), preset)
-        envs.append((preset, make_population(preset, cfg.seed), pretrain_needed(cfg, preset)))
+        dataset = make_dataset(cfg, layout.data_dir(layout.store(cfg), preset.name), preset)
+        envs.append((preset, make_population(preset, cfg.seed), pretrain_needed(cfg, preset, dataset)))
     base = cfg.adapt
     variants, alias = plan_variants(cfg, base)
     lr_late = [v for v in variants if base.ot_lr is None and needs_psi_lr(v.params, [v.method])]
@@ -261,28 +302,28 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
     sweep, precision_sweep, params_of, done, timing, calibration = [], [], {}, {}, [], {}
     with progress_bar(cfg.progress, total=total, desc="adapt", unit="job") as bar, \
             JobPool(cfg.job_workers, cfg.job_threads, total, on_done=lambda: bar.update(1)) as pool:
-        def submit(preset, population, checkpoints, chosen):
+        def submit(preset, population, psi, chosen):
             pairs = []
             for variant in chosen:
                 params = variant.params  # a late run takes the lr and the prior precision its env's sweeps chose
                 if variant in late:
                     chosen = params_of[preset.name]
                     params = dataclasses.replace(params, ot_lr=chosen.ot_lr, bayes_precision=chosen.bayes_precision)
-                for job in study_jobs(cfg, preset, population, checkpoints, params, [variant.method], variant.settings):
+                for job in study_jobs(cfg, preset, population, psi, params, [variant.method], variant.settings):
                     pairs.append((run_key(variant.method, variant.params), job, pool.submit(play, job)))
             return pairs
 
         sweeps, precisions = {}, {}
-        for preset, population, checkpoints in envs:  # the sweeps first: the late runs wait for them
+        for preset, population, psi in envs:  # the sweeps first: the late runs wait for them
             if lr_late:
-                jobs = sweep_jobs(cfg, preset, population, checkpoints)
+                jobs = sweep_jobs(cfg, preset, population, psi)
                 sweeps[preset.name] = (jobs, [pool.submit(play, job) for job in jobs])
             if precision_late:
-                jobs = precision_jobs(cfg, preset, population, checkpoints)
+                jobs = precision_jobs(cfg, preset, population, psi)
                 precisions[preset.name] = (jobs, [pool.submit(play, job) for job in jobs])
-        for preset, population, checkpoints in envs:
-            done[preset.name] = submit(preset, population, checkpoints, early)
-        for preset, population, checkpoints in envs:
+        for preset, population, psi in envs:
+            done[preset.name] = submit(preset, population, psi, early)
+        for preset, population, psi in envs:
             params_of[preset.name] = base
             for chosen, field, rows in ((sweeps, "ot_lr", sweep), (precisions, "bayes_precision", precision_sweep)):
                 if preset.name in chosen:
@@ -293,9 +334,9 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
                     rows += trials
                     params_of[preset.name] = dataclasses.replace(params_of[preset.name], **{field: value})
             if late:
-                done[preset.name] += submit(preset, population, checkpoints, late)
+                done[preset.name] += submit(preset, population, psi, late)
             if base.ask_epsilon:
-                jobs = calibration_jobs(cfg, preset, population, checkpoints, params_of[preset.name])
+                jobs = calibration_jobs(cfg, preset, population, psi, params_of[preset.name])
                 calibration[preset.name] = [(job, pool.submit(play, job)) for job in jobs]
         finished = {name: [(key, job, future.result()) for key, job, future in triples] for name, triples in done.items()}
         calibrated = {}
@@ -305,7 +346,7 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
             calibrated[name] = {job.method: thresholds(results[0], base) for job, (results, _) in outcomes}
 
     rows, compute, switches, asked, asked_summary = [], [], {}, [], []
-    for preset, population, checkpoints in envs:
+    for preset, population, psi in envs:
         params = params_of[preset.name]
         results = {}
         for key, job, (outcome, seconds) in finished[preset.name]:
@@ -338,10 +379,11 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
         start = time.perf_counter()
         with intra_op_threads(cfg.job_threads):
             for method in base.methods:
+                ours = dataclasses.replace(params, psi_rack="episode")  # the cost of acting is the rack's alike
                 compute.append(compute_row(
                     method, population, lambda b, m=method: make_agent(
-                        m, preset, b, params=params, checkpoints=checkpoints, model_config=cfg.model, seed=cfg.seed,
-                        device="cpu",
+                        m, preset, b, params=ours, checkpoints=psi.checkpoints["episode"],
+                        model_config=psi.models["episode"], seed=cfg.seed, device="cpu",
                     ), cfg.seed, params.protocol("stationary"),
                 ))
         timing.append({"env": preset.name, "method": "compute.csv", "seconds": round(time.perf_counter() - start, 2)})

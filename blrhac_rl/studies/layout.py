@@ -49,8 +49,8 @@ def model_dir(out_dir: str | Path, env: str, backbone: str, head: str, variant: 
     return env_dir(out_dir, env) / "models" / (checkpoint_key(backbone, head) + (f"-{variant}" if variant else ""))
 
 
-def best_checkpoint(out_dir: str | Path, env: str, backbone: str, head: str) -> Path:
-    return model_dir(out_dir, env, backbone, head) / "best.pt"
+def best_checkpoint(out_dir: str | Path, env: str, backbone: str, head: str, variant: str = "") -> Path:
+    return model_dir(out_dir, env, backbone, head, variant) / "best.pt"
 
 
 def seed_dir(out_dir: str | Path, seed: int) -> Path:

@@ -1,5 +1,6 @@
 """Tiny pretrained models shared by the agent tests (trained once per session on the ``small`` preset)."""
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -39,6 +40,12 @@ def transformer(checkpoints):
 def shallow(checkpoints):
     """The tiny pretrained shallow_linear/prior model (eval mode)."""
     return load_model(checkpoints["shallow_linear-prior"], load_preset("small"))
+
+
+@pytest.fixture(scope="session")
+def rack_checkpoint(tmp_path_factory) -> Path:
+    """A transformer/prior checkpoint trained on the authors' rack (``model.rack=first_sequence``), 10 steps."""
+    return _train("small", dataclasses.replace(TRANSFORMER, rack="first_sequence"), tmp_path_factory.mktemp("agents-rack"), 10)
 
 
 @pytest.fixture(scope="session")

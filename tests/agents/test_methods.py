@@ -12,6 +12,8 @@ from blrhac_rl.checkpoint import CheckpointError
 from blrhac_rl.data.live import LiveHistory
 from blrhac_rl.evaluation.adaptation import Protocol, run_protocol, run_protocols, shared_episodes
 from blrhac_rl.population import make_population
+from blrhac_rl.envs.runner import run_episode
+from blrhac_rl.envs.torchrl_env import SurfaceRearrangementEnv
 from blrhac_rl.presets import load_preset
 
 B = 3
@@ -148,3 +150,43 @@ def test_both_settings_in_one_forked_run_equal_two_fresh_runs(method, checkpoint
         assert torch.equal(one.accuracy, both.accuracy) and torch.equal(one.accuracy_choice, both.accuracy_choice)
     assert torch.equal(alone[1].partners, forked[1].partners) and forked[0].partners is None
     assert not torch.equal(forked[0].accuracy, forked[1].accuracy)  # the switch did happen in one branch only
+
+
+@pytest.mark.parametrize("method", ["blrhac_every_step", "online_transformer"])
+def test_a_psi_trained_on_the_authors_rack_is_shown_it_and_masks_by_the_true_one(rack_checkpoint, checkpoints, method):
+    """Issue 16, fact 8 live: at every decision psi's window holds the object placed at each earlier step s of the
+    episode in the cell the first sequence filled at s, its history the same, and vacancy is the true rack's."""
+    first = torch.tensor([3, 0, 4, 1, 2])
+    params = AgentParams(psi_rack="first_sequence", ot_lr=1e-3, sgd_steps=1)
+    agent = make_agent(method, SMALL, B, params=params, checkpoints={"transformer-prior": rack_checkpoint}, first_sequence=first)
+    population = make_population(SMALL, 0)
+    env = SurfaceRearrangementEnv(SMALL, batch_size=B, seed=0, split="test", population=population)
+    theta = TensorDict({keys.THETA: population["test"].theta[:B]}, batch_size=[B])
+    placed, seen, shown = [], [], []
+
+    def act(obs):
+        window = agent.history.window(obs)
+        t = int(obs[keys.STEP_INDEX][0])
+        theirs = torch.zeros(B, 5, dtype=torch.long)
+        for s, objects in enumerate(placed[:t]):
+            theirs[:, first[s]] = objects + 1
+        assert torch.equal(window[keys.RACK], theirs) and torch.equal(window[keys.HISTORY][keys.RACK][:, -1], theirs)
+        if shown:  # the step before, this episode's or the last one's, as it was shown then
+            assert torch.equal(window[keys.HISTORY][keys.RACK][:, -2], shown[-1])
+        assert torch.equal(window[keys.ACTION_MASK], obs[keys.RACK] == 0)
+        seen.append(not torch.equal(theirs, obs[keys.RACK]))
+        placed.append(obs[keys.OBJECT].clone())
+        shown.append(theirs)
+        return agent.act(obs)
+
+    for episode in range(2):
+        placed.clear()
+        run_episode(env, act, theta, learn=agent.learn)
+        agent.end_episode()
+    assert any(seen), "the authors' rack never differed from the true one"
+    with pytest.raises(ValueError, match="first_sequence: psi was trained on the authors' rack"):
+        make_agent(method, SMALL, B, params=params, checkpoints={"transformer-prior": rack_checkpoint})
+    with pytest.raises(ValueError, match="adapt.psi_rack: .* trained on rack='episode'"):
+        make_agent(method, SMALL, B, params=params, checkpoints=checkpoints, first_sequence=first)
+    with pytest.raises(ValueError, match="first_sequence: only a psi under adapt.psi_rack=first_sequence"):
+        make_agent("linear", SMALL, B, params=params, first_sequence=first)

@@ -1,24 +1,31 @@
 """Live history windows equal the windows read from a stored dataset of the same interaction."""
 
+import pytest
 import torch
 from tensordict import TensorDict
 
 from blrhac_rl import keys
 from blrhac_rl.data import DatasetScale, generate_dataset, load_dataset
+from blrhac_rl.data.dataset import first_sequence_rack
 from blrhac_rl.data.live import LiveHistory
 
 TINY = DatasetScale.of("tiny", train=(3, 3), others=(1, 1))
 
 
-def test_live_windows_match_stored_windows(tmp_path):
-    split = load_dataset(generate_dataset("kitchen", TINY, 0, tmp_path / "d", progress=False))["train"]
+@pytest.mark.parametrize("rack", ["episode", "first_sequence"])
+def test_live_windows_match_stored_windows(tmp_path, rack):
+    """Ours, and the authors' rack (issue 16, fact 8): live windows given the split's first sequence show the
+    rack their generator writes, and the vacancy mask reads the true one, as the stored windows do."""
+    stored = load_dataset(generate_dataset("kitchen", TINY, 0, tmp_path / "d", progress=False))["train"]
+    split = stored if rack == "episode" else first_sequence_rack(stored)
+    first = None if rack == "episode" else stored.transitions[keys.CORRECTION][0, 0]
     k, n = 12, split.horizon
-    live = LiveHistory(split.num_preferences, k, 12, 8)
+    live = LiveHistory(split.num_preferences, k, 12, 8, first_sequence=first)
     for episode in range(split.num_episodes):
         if episode:
             live.new_episode()
         for t in range(n):
-            rows = split.transitions[:, episode, t]
+            rows = stored.transitions[:, episode, t]  # what the env shows: the true rack
             obs = TensorDict(
                 {key: rows[key].long() for key in (keys.OBJECT, keys.RACK, keys.REMAINING, keys.STEP_INDEX)},
                 batch_size=[split.num_preferences],
@@ -37,3 +44,15 @@ def test_live_windows_match_stored_windows(tmp_path):
     live.clear(torch.tensor([True, False, False]))
     window = live.window(obs)
     assert window[keys.HISTORY][keys.VALID][0].sum() == 1 and window[keys.HISTORY][keys.VALID][1].all()
+    if first is not None:  # the shown rack's state travels with the rest (a restored session goes on alike)
+        again = LiveHistory(split.num_preferences, k, 12, 8, first_sequence=first)
+        again.load_state_dict(live.state_dict())
+        assert (again.window(obs) == live.window(obs)).all()
+
+
+@pytest.mark.parametrize("first, match", [
+    ([0, 0, 1], "distinct locations"), ([0, 8], r"in \[0, 8\)"), ([[0, 1]], "1-D integer"), ([0.5], "1-D integer"),
+])
+def test_a_first_sequence_that_is_not_distinct_locations_is_refused(first, match):
+    with pytest.raises(ValueError, match=match):
+        LiveHistory(2, 4, 12, 8, first_sequence=torch.tensor(first))

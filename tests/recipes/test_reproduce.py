@@ -211,6 +211,6 @@ def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_
         for protocol in ("ours", "authors"):
             assert f"**{claim}** (protocol {protocol}) **Holds in" in report, (claim, protocol)
     assert "scored as their evaluators score: `accuracy_authors`" in report
-    assert "| env | method | ours | authors | authors_warm_start | authors_switch_alpha | authors_switch_schedule | authors, their score |" in report
+    assert "| env | method | ours | authors | authors_rack | authors_warm_start | authors_switch_alpha | authors_switch_schedule | authors, their score |" in report
     assert "The Online Transformer if it read each episode's first label" in report
     assert "| authors | small | nonstationary |" in report
