@@ -15,6 +15,7 @@ from pathlib import Path
 import torch
 
 from .. import jsonio
+from ..seeding import generator
 from ..timing import latency_us
 
 #: the recipes' folder of this checkout (the sections that time a recipe run it from here)
@@ -48,11 +49,12 @@ YARDSTICK_MM = (6400, 32, 128)
 
 
 def yardstick(repeats: int = 5) -> dict:
-    """Two fixed workloads timed now, the best of ``repeats`` (the least disturbed): the interpreter (``python_loop_s``, 10^6 iterations
-    of a Python loop, what a tiny model's step overhead runs on) and one core's fp32 matmul throughput
-    (``matmul_gflops_1thread``, :data:`YARDSTICK_MM`, what the pretraining and the Online Transformer's fine-tuning
-    are bound by), with the 1-minute load average. This machine's speed drifts by a quarter or more between days
-    (docs/speed-history.md); a figure taken beside its yardstick can be compared with one taken on another day."""
+    """Two fixed workloads timed now, the best of ``repeats`` (the least disturbed): the interpreter
+    (``python_loop_s``, 10^6 iterations of a Python loop, what a tiny model's step overhead runs on) and one core's
+    fp32 matmul throughput (``matmul_gflops_1thread``, :data:`YARDSTICK_MM`, what the pretraining and the Online
+    Transformer's fine-tuning are bound by), with the 1-minute load average. This machine's speed drifts between
+    days and within seconds (docs/speed-history.md); a figure taken beside its yardstick can be set beside one
+    taken on another day."""
     def loop() -> float:
         start, total = time.perf_counter(), 0
         for i in range(1_000_000):
@@ -60,7 +62,7 @@ def yardstick(repeats: int = 5) -> dict:
         return time.perf_counter() - start
 
     m, k, n = YARDSTICK_MM
-    a, b = torch.rand(m, k, generator=torch.Generator().manual_seed(0)), torch.rand(k, n, generator=torch.Generator().manual_seed(1))
+    a, b = torch.rand(m, k, generator=generator(0, "yardstick", "a")), torch.rand(k, n, generator=generator(0, "yardstick", "b"))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
