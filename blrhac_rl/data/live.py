@@ -76,10 +76,8 @@ class LiveHistory:
         rack = obs[keys.RACK].long()
         if self.first_sequence is None:
             return rack
-        steps = len(self.first_sequence)
-        before = torch.arange(steps, device=self.device) < obs[keys.STEP_INDEX].long().unsqueeze(1)  # (B, N): s < t
-        objects = torch.where(before & (self._placed >= 0), self._placed + 1, 0)
-        return torch.zeros_like(rack).scatter_(1, self.first_sequence.expand(self.batch_size, steps), objects)
+        objects = (self._placed + 1).clamp(min=0)  # this episode's steps s < t so far; 0 where none yet
+        return torch.zeros_like(rack).scatter_(1, self.first_sequence.expand_as(objects), objects)
 
     def _current(self, obs: TensorDictBase, correction: torch.Tensor, rack: torch.Tensor) -> TensorDict:
         return TensorDict(
