@@ -150,11 +150,14 @@ def play(job: ProtocolJob) -> tuple[list[ProtocolResult], float]:
     return results, time.perf_counter() - start
 
 
-def job_timing(job: ProtocolJob, seconds: float) -> dict:
-    """One row of the study's ``timing``: which job, how long."""
+def job_timing(job: ProtocolJob, seconds: float, protocols: list[str] | None = None) -> dict:
+    """One row of the study's ``timing``: which job, for which protocols (a study run; none for a sweep's or a
+    calibration's job), how long."""
     lr = job.params.ot_lr if job.method == "online_transformer" else None
-    return {"env": job.preset.name, "method": job.method, "split": job.split, "settings": "+".join(job.settings),
-            "ot_lr": lr, "people": job.people, "seconds": round(seconds, 2)}
+    row = {"env": job.preset.name, "method": job.method, "split": job.split, "settings": "+".join(job.settings)}
+    if protocols is not None:
+        row["protocols"] = "+".join(protocols)
+    return {**row, "ot_lr": lr, "people": job.people, "seconds": round(seconds, 2)}
 
 
 def sweep_jobs(cfg: AdaptConfig, preset, population, psi: Psi) -> list[ProtocolJob]:
@@ -350,7 +353,7 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
         params = params_of[preset.name]
         results = {}
         for key, job, (outcome, seconds) in finished[preset.name]:
-            timing.append(job_timing(job, seconds))
+            timing.append(job_timing(job, seconds, list(dict.fromkeys(n for (n, _, _), k in alias.items() if k == key))))
             for setting, result in zip(job.settings, outcome):
                 results.setdefault((key, job.split, setting), []).append(result)
         for name in cfg.protocols:

@@ -214,3 +214,14 @@ def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_
     assert "| env | method | ours | authors | authors_rack | authors_warm_start | authors_switch_alpha | authors_switch_schedule | authors, their score |" in report
     assert "The Online Transformer if it read each episode's first label" in report
     assert "| authors | small | nonstationary |" in report
+    # timing.json names the protocols each study job serves: the Online Transformer's runs of ours and of the
+    # authors' rack are two (the rack's read another psi); Linear's one run serves both
+    jobs = json.loads((out / "timing.json").read_text())["jobs"]
+    served = {}
+    for job in jobs:
+        if "protocols" in job:
+            served.setdefault((job["method"], job["split"], job["settings"]), []).append(set(job["protocols"].split("+")))
+    ot = served[("online_transformer", "test", "stationary+nonstationary")]
+    assert len(ot) == 2 and any("ours" in s for s in ot) and not any({"ours", "authors_rack"} <= s for s in ot)
+    assert any({"ours", "authors_rack"} <= s for s in served[("linear", "test", "stationary+nonstationary")])
+    assert all("protocols" not in j for j in jobs if j.get("split") == "eval")  # the lr sweep serves none
