@@ -16,6 +16,7 @@ import pytest
 
 from blrhac_rl.benchmarks import EXTRAS, SECTIONS, section
 from blrhac_rl.benchmarks import load as load_section
+from blrhac_rl.benchmarks import main_job as main_job_section
 from blrhac_rl.benchmarks.config import BenchmarkConfig
 from blrhac_rl.errors import ConfigError
 
@@ -204,12 +205,30 @@ HAND_BUILT = {
     "load": {"env": "small", "competitors": 2, "quiet_s": 60.0, "loaded_s": 120.0, "slowdown": 2.0,
              "target_slowdown": 2.5, "met": True},
     "main_job": {"env": "small", "wall_s": 250.0, "stages": {"generate": 10.0, "pretrain": 200.0}, "total_s": 248.0,
+                 "worker_s": {"models": 8, "pretraining": 100.0, "ours": 300.0, "others_only": 0.0, "rest": 90.0},
                  "target_s": 300.0, "met": True},
 }
 HAND_BUILT["protocol_cost"] = {
-    "ours": HAND_BUILT["main_job"], "both": {**HAND_BUILT["main_job"], "total_s": 320.0},
+    "ours": HAND_BUILT["main_job"],
+    "both": {**HAND_BUILT["main_job"], "total_s": 320.0,
+             "worker_s": {"models": 36, "pretraining": 450.5, "ours": 310.0, "others_only": 186.2, "rest": 90.0}},
     "seconds": {"ours": 248.0, "both": 320.0}, "ratio": 320.0 / 248.0, "target_ratio": 1.5, "met": True,
 }
+
+
+def test_worker_seconds_split_a_runs_jobs_by_the_protocols_they_serve():
+    timing = {"pretraining": {"small/a": 10.0, "small/b": 2.5}, "jobs": [
+        {"method": "online_transformer", "split": "eval", "seconds": 4.0},  # an lr sweep job serves no protocol
+        {"method": "linear", "split": "test", "protocols": "ours+authors_rack", "seconds": 1.5},
+        {"method": "online_transformer", "split": "test", "protocols": "ours", "seconds": 30.0},
+        {"method": "online_transformer", "split": "test", "protocols": "authors_rack", "seconds": 28.0},
+        {"method": "blrhac", "split": "test", "protocols": "authors+authors_warm_start", "seconds": 2.0},
+        {"method": "compute.csv", "seconds": 3.0},
+    ]}
+    assert main_job_section.worker_seconds(timing) == {"models": 2, "pretraining": 12.5, "ours": 31.5, "others_only": 30.0,
+                                                       "rest": 7.0}
+    text = section("protocol_cost").format(HAND_BUILT["protocol_cost"])
+    assert "both, worker-seconds: 450.5 in 36 pretrainings, 310.0 in runs serving ours, 186.2 in runs serving only" in text
 
 
 @pytest.mark.parametrize("name", sorted(HAND_BUILT))

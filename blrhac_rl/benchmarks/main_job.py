@@ -26,7 +26,21 @@ def main_job_benchmark(env: str = "small", seed: int = 0, extra: tuple[str, ...]
         timing = out_dir / TIMING_FILE
         recorded = json.loads(timing.read_text()) if timing.is_file() else {}
     return {"env": env, "wall_s": wall, "stages": recorded.get("stages"), "total_s": recorded.get("total_s"),
-            "target_s": TARGET_S, "met": wall <= TARGET_S}
+            "worker_s": worker_seconds(recorded) if recorded else None, "target_s": TARGET_S, "met": wall <= TARGET_S}
+
+
+def worker_seconds(timing: dict) -> dict:
+    """Where a run's worker time went, from its ``timing.json``: its pretrainings (and how many), its study runs
+    that serve our protocol, those that serve only other protocols (``protocol=both``'s own cost), and the rest
+    (the sweeps on eval, the compute accounting)."""
+    pretraining = timing.get("pretraining", {})
+    out = {"models": len(pretraining), "pretraining": sum(pretraining.values()), "ours": 0.0, "others_only": 0.0,
+           "rest": 0.0}
+    for job in timing.get("jobs", []):
+        served = job.get("protocols")
+        bucket = "rest" if served is None else "ours" if "ours" in served.split("+") else "others_only"
+        out[bucket] += job["seconds"]
+    return {key: value if key == "models" else round(value, 1) for key, value in out.items()}
 
 
 def run(cfg) -> dict:

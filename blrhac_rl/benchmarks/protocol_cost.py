@@ -31,4 +31,10 @@ def format(result: dict) -> str:
     for name in ("ours", "both"):
         stages = result[name]["stages"] or {}
         lines.append(f"  {name}: " + ", ".join(f"{stage} {seconds:.1f} s" for stage, seconds in stages.items()))
+    for name in ("ours", "both"):
+        work = result[name].get("worker_s")
+        if work:
+            lines.append(f"  {name}, worker-seconds: {work['pretraining']:.1f} in {work['models']} pretrainings, "
+                         f"{work['ours']:.1f} in runs serving ours, {work['others_only']:.1f} in runs serving only "
+                         f"the authors' protocol or its options, {work['rest']:.1f} in the sweeps and the accounting")
     return "\n".join(lines)
