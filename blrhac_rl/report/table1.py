@@ -109,13 +109,17 @@ def table1_claims(rows: Sequence[dict], split: str = "test", regime: str = "zero
 
 def paper_markdown(rows: Sequence[dict], split: str = "test", regime: str = "zero_shot") -> str:
     """Ours beside the paper's Table 1: per env, ``ours`` and ``paper`` as no-prior / prior (``accuracy_choice``,
-    the paper's metric). Envs the paper does not have show ours only."""
+    the paper's metric). Envs the paper does not have show ours only; a backbone neither run nor in the paper
+    (``authors_linear`` in a study of the default backbones) has no row."""
     idx, envs = _index(rows), _envs(rows)
     header = ["model"]
     for env in envs:
         header += [f"{env} ours", f"{env} paper"] if any((env, b) in paper.TABLE1 for b in _backbones()) else [f"{env} ours"]
     body = []
     for backbone in [*_backbones(), *REFERENCE_ROWS]:
+        if not any(key[:2] == (env, backbone) for key in idx for env in envs) and not any(
+                paper.table1(env, backbone, h) is not None for env in envs for h in ("no_prior", "prior")):
+            continue
         cells = [backbone]
         for env in envs:
             heads = ["-", "-"] if backbone in REFERENCE_ROWS else ["no_prior", "prior"]

@@ -1,7 +1,7 @@
 """The claim checks of the reports decide from the tables: each verdict flips when the numbers do."""
 
 from blrhac_rl.report.report import start_claim, switch_claim, tracking_claim
-from blrhac_rl.report.table1 import table1_claims, table1_markdown
+from blrhac_rl.report.table1 import paper_markdown, table1_claims, table1_markdown
 
 
 def zs_rows(scores):
@@ -32,6 +32,17 @@ def test_table1_claims_hold_and_fail_with_the_numbers():
     assert [ok for _, ok, _ in table1_claims(zs_rows(broken))] == [False, True, None, False]
     table = table1_markdown(rows)
     assert "| model | small no-prior | small prior | medium no-prior | medium prior |" in table
+
+
+def test_beside_the_paper_leaves_out_a_backbone_neither_run_nor_in_the_paper():
+    rows = [{**r, "accuracy_choice": r["accuracy"]} for r in zs_rows({("small", "transformer", "prior"): 0.7,
+                                                                     ("small", "transformer", "no_prior"): 0.6})]
+    table = paper_markdown(rows)
+    assert "| transformer | 0.600 / 0.700 | 0.729 / 0.771 |" in table
+    assert "| mlp | — / — | 0.605 / 0.759 |" in table  # not run here, but the paper has it
+    assert "authors_linear" not in table  # neither run nor in the paper
+    with_it = rows + [{**rows[0], "backbone": "authors_linear"}]
+    assert "| authors_linear |" in paper_markdown(with_it)
 
 
 def ad_rows(values):
