@@ -272,6 +272,11 @@ def plan_variants(cfg: AdaptConfig, base: AgentParams) -> tuple[list[Variant], d
     return list(variants.values()), alias
 
 
+def served_by(alias: dict[tuple, tuple], key: tuple) -> list[str]:
+    """The protocols (in the study's order) that read the run ``key``, from :func:`plan_variants`' alias map."""
+    return list(dict.fromkeys(name for (name, _, _), run in alias.items() if run == key))
+
+
 def choose_on_eval(candidates, setting):
     """The candidate with the highest eval-split ``accuracy``; ties go to the larger ``setting(candidate)`` (the
     larger learning rate). The one rule behind the ot_lr choice and a sweep summary's best per method."""
@@ -353,7 +358,7 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
         params = params_of[preset.name]
         results = {}
         for key, job, (outcome, seconds) in finished[preset.name]:
-            timing.append(job_timing(job, seconds, list(dict.fromkeys(n for (n, _, _), k in alias.items() if k == key))))
+            timing.append(job_timing(job, seconds, served_by(alias, key)))
             for setting, result in zip(job.settings, outcome):
                 results.setdefault((key, job.split, setting), []).append(result)
         for name in cfg.protocols:
