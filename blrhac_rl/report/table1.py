@@ -115,10 +115,9 @@ def paper_markdown(rows: Sequence[dict], split: str = "test", regime: str = "zer
     header = ["model"]
     for env in envs:
         header += [f"{env} ours", f"{env} paper"] if any((env, b) in paper.TABLE1 for b in _backbones()) else [f"{env} ours"]
-    body = []
+    body, ran = [], {key[:2] for key in idx}
     for backbone in [*_backbones(), *REFERENCE_ROWS]:
-        if not any(key[:2] == (env, backbone) for key in idx for env in envs) and not any(
-                paper.table1(env, backbone, h) is not None for env in envs for h in ("no_prior", "prior")):
+        if not any((env, backbone) in ran or (env, backbone) in paper.TABLE1 for env in envs):
             continue
         cells = [backbone]
         for env in envs:
