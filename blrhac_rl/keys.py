@@ -26,3 +26,4 @@ THETA_HAT = "theta_hat"  #: a model's or agent's estimate of theta, shape (B, O,
 LOGITS = "logits"  #: location logits, occupied locations at -inf, shape (B, L)
 FEATURES = "features"  #: backbone output features, shape (B, D)
 CONFIDENCE = "confidence"  #: the agent's probability that its action is the person's choice, shape (B,)
+LEAKED_LABEL = "leaked_label"  #: the current decision's correction (B,), drawn already by the simulated person; read only by a psi trained with the authors' first-step padding, whose window of an episode's first decision holds it (issue 16, fact 1)

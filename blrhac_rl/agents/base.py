@@ -62,6 +62,14 @@ class Agent:
         self.psi_calls = 0  #: act calls that ran a network (psi or the agent's own model); compute accounting reads it
         self.record_confidence = False  #: act also writes ``confidence`` (what asking reads; the protocol sets it)
 
+    @property
+    def needs_label(self) -> bool:
+        """Whether :meth:`act` reads the observation's ``leaked_label``: a psi trained with the authors' first-step
+        padding (issue 16, fact 1), whose window of an episode's first decision holds that decision's correction.
+        The adaptation protocol then hands it the simulated person's, drawn before the agent acts."""
+        history = getattr(self, "history", None)
+        return history is not None and history.needs_label
+
     # ------------------------------------------------------------------ people
     def begin(self) -> None:
         """Start fresh people in every batch element (forget everything learned)."""
@@ -236,7 +244,7 @@ class OnlineAgent(Agent):
 def psi_history(model, batch_size: int, device, first_sequence=None) -> LiveHistory:
     """The :class:`~blrhac_rl.data.live.LiveHistory` psi's windows come from: shown the rack psi was trained on
     (``model.config.rack``), so a psi trained on the authors' rack needs the split's ``first_sequence`` and ours
-    takes none."""
+    takes none; padded as psi's training windows were (``model.config.history_padding``)."""
     rack = model.config.rack
     if rack == "first_sequence" and first_sequence is None:
         raise ValueError("first_sequence: psi was trained on the authors' rack (model.rack=first_sequence); pass the "
@@ -244,4 +252,4 @@ def psi_history(model, batch_size: int, device, first_sequence=None) -> LiveHist
     if rack != "first_sequence" and first_sequence is not None:
         raise ValueError(f"first_sequence: psi was trained on the true rack (model.rack={rack}); it takes no first sequence")
     return LiveHistory(batch_size, model.config.history, model.num_objects, model.num_locations, device=device,
-                       first_sequence=first_sequence)
+                       first_sequence=first_sequence, padding=model.config.history_padding)

@@ -28,7 +28,7 @@ from tensordict import TensorDict
 
 from .. import checks, keys
 from ..checkpoint import CheckpointError, load_model
-from ..data.dataset import RACKS
+from ..data.dataset import PADDINGS, RACKS
 from ..data.live import LiveHistory
 from ..modules.model import ModelConfig
 from ..objectives.online import UPDATE_RULES
@@ -64,6 +64,7 @@ class AgentParams:
     ot_finetune: str = "every_episode"  #: Online Transformer fine-tunes after every_episode or after each person's first_episode only (the authors' switching evaluator)
     bayes_precision: float | None = None  #: prior precision of blrhac_bayes / blrhac_thompson's posterior; None = chosen from PRECISION_SWEEP on the eval split
     psi_rack: str = "episode"  #: the rack psi is trained on and shown: episode (ours) or first_sequence (the authors' generator, issue 16 fact 8: psi from models/<backbone>-<head>-first_sequence_rack, shown the split's first sequence)
+    psi_padding: str = "left_pad"  #: the windows psi is trained on and shown: left_pad (ours) or first_step (the authors', issue 16 fact 1: in the episode, padded with its first step; psi from models/<backbone>-<head>-first_step, its window of an episode's first decision holds the simulated person's correction)
 
     def __post_init__(self):
         UPDATE_RULES.check(self.update, "adapt.update")
@@ -78,6 +79,7 @@ class AgentParams:
         if self.bayes_precision is not None:
             checks.number(self.bayes_precision, "adapt.bayes_precision", low=0, strict=True)
         checks.choice(self.psi_rack, "adapt.psi_rack", RACKS)
+        checks.choice(self.psi_padding, "adapt.psi_padding", PADDINGS)
 
     @property
     def psi_lr(self) -> float:
@@ -170,8 +172,10 @@ GROUPS = ("paper", "ablation", "extension")
 #: Adaptation methods by name: the paper's three, two ablations and one extension, each labelled as such.
 METHODS: Registry[Method] = Registry("method")
 LINEAR_READS = ("update", "lr")
-BLRHAC_READS = ("update", "lr", "schedule", "warm_start_init", "ot_lr", "sgd_steps", "psi_rack")
-OT_READS = ("ot_lr", "sgd_steps", "ot_batch", "ot_finetune", "psi_rack")
+#: psi's options (issue 16): a method that runs psi reads both, so a run under the authors' rack or padding is its own
+PSI_READS = ("psi_rack", "psi_padding")
+BLRHAC_READS = ("update", "lr", "schedule", "warm_start_init", "ot_lr", "sgd_steps", *PSI_READS)
+OT_READS = ("ot_lr", "sgd_steps", "ot_batch", "ot_finetune", *PSI_READS)
 METHODS.register("linear", Method(LinearAgent, _linear, None, "Linear (from zeros)", "tab:gray", reads=LINEAR_READS))
 METHODS.register("blrhac", Method(BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC", "tab:red", reads=BLRHAC_READS))
 METHODS.register(
@@ -202,7 +206,7 @@ METHODS.register(
 )
 
 
-BAYES_READS = ("bayes_precision", "psi_rack")
+BAYES_READS = ("bayes_precision", *PSI_READS)
 METHODS.register(
     "blrhac_bayes",
     Method(BayesAgent, _bayes, TRANSFORMER_PRIOR, "BLR-HAC (Bayes)", "tab:green", group="extension", reads=BAYES_READS),
@@ -215,7 +219,7 @@ METHODS.register(
 METHODS.register(
     "blrhac_alpaca",
     Method(BayesAgent, _bayes, ("transformer", "prior_bayes"), "BLR-HAC (ALPaCA-style)", "tab:brown", {"learned": True},
-           group="extension", reads=("psi_rack",)),
+           group="extension", reads=PSI_READS),
 )
 
 
@@ -255,7 +259,8 @@ def make_agent(
     Only the checkpoint the method needs is read; with ``model_config`` its whole architecture (with the
     method's backbone and head) must match. Under ``params.psi_rack = "first_sequence"`` psi must be a model
     trained on the authors' rack and ``first_sequence`` the locations of the split's first sequence
-    (:class:`~blrhac_rl.data.live.LiveHistory`).
+    (:class:`~blrhac_rl.data.live.LiveHistory`); under ``params.psi_padding = "first_step"`` a model trained
+    with the authors' padding.
     """
     entry = METHODS[method]
     params = params if params is not None else AgentParams()
@@ -271,6 +276,10 @@ def make_agent(
     if shown and model.config.rack != params.psi_rack:
         raise ValueError(f"adapt.psi_rack: {method}'s psi was trained on rack={model.config.rack!r}, the params say "
                          f"{params.psi_rack!r}; load models/<backbone>-<head>-first_sequence_rack for the authors' rack")
+    if shown and model.config.history_padding != params.psi_padding:
+        raise ValueError(f"adapt.psi_padding: {method}'s psi was trained with history_padding="
+                         f"{model.config.history_padding!r}, the params say {params.psi_padding!r}; load "
+                         "models/<backbone>-<head>-first_step for the authors' padding")
     return entry.build(preset, batch_size, model, params, seed, device, **entry.options, **extra)
 
 

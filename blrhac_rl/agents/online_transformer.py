@@ -162,7 +162,7 @@ class OnlineTransformerAgent(Agent):
         correction = correction_of(tensordict)
         if self._window is None:
             raise RuntimeError("OnlineTransformerAgent.learn: call act on this step's observation first")
-        sample = self._window.select(*self.models.in_keys)
+        sample = self._window.select(*self.models.in_keys, keys.STEP_INDEX)  # the step: where its episode began
         sample.set(keys.CORRECTION, correction.to(self.device).long())
         sample.set("weight", torch.ones(self.batch_size, dtype=torch.bool, device=self.device))
         self._episode.append(sample)

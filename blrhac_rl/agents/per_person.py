@@ -139,8 +139,11 @@ class PersonModels:
         The windows of consecutive decisions slide by one step: window t is steps t .. t + K - 2 of the person's
         sequence (each with its correction, the label of its own decision) followed by decision t's current step
         (correction unknown). So S = T + K - 1 known steps and T current ones hold all T x K window positions.
-        Checked, not assumed: any difference (a person forgotten in the middle of the data, windows that stop
-        at the episode's start) gives None, and the windows are used as they are."""
+        Windows of the authors' padding (issue 16, fact 1) stop at their episode's start and repeat its first
+        step before it: the same steps, window t's positions clamped at its episode's first decision, found from
+        the decisions' ``step_index`` when ``data`` has it (the same for every person). Checked, not assumed: any
+        other difference (a person forgotten in the middle of the data) gives None, and the windows are used as
+        they are."""
         history = [key for key in self.in_keys if isinstance(key, tuple) and key[0] == keys.HISTORY]
         if getattr(self.model.module.backbone, "reads_tokens", False) or len(history) != 5:
             return None
@@ -155,7 +158,13 @@ class PersonModels:
         if not (bool((fields[1][:, :, -1] == -1).all()) and bool(fields[4][:, :, -1].all())):
             return None
         if not all(torch.equal(x[:, :, :-1], seq[:, slide]) for x, seq in zip(fields, known)):
-            return None
+            step = data.get(keys.STEP_INDEX, None)  # (B, T): each decision's step in its episode
+            if step is None or not bool((step == step[:1]).all()):
+                return None
+            first = torch.arange(t, device=label.device) - step[0].to(label.device)  # each episode's first decision
+            slide = torch.maximum(slide, (first + k - 1).unsqueeze(1))  # its known row, where the window is padded
+            if not all(torch.equal(x[:, :, :-1], seq[:, slide]) for x, seq in zip(fields, known)):
+                return None
         s = t + k - 1
         steps = TensorDict(
             {str(i): torch.cat([seq, x[:, :, -1]], 1) for i, (seq, x) in enumerate(zip(known, fields))},

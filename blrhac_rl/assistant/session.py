@@ -33,7 +33,7 @@ from ..agents.methods import METHODS, AgentParams, load_method_model
 from ..errors import ConfigError
 from ..evaluation.adaptation import Protocol, run_protocol
 from ..evaluation.asking import calibrate
-from ..modules.model import frozen_copy
+from ..modules.model import ModelConfig, frozen_copy
 from ..population import make_population
 from ..presets import Preset, load_preset
 
@@ -50,6 +50,25 @@ def check_checkpoint(method: str, checkpoint) -> None:
     needed = METHODS[method].checkpoint
     if needed is not None and not checkpoint:
         raise ConfigError(f"checkpoint: the {method} method needs a {needed[0]}/{needed[1]} checkpoint (checkpoint=PATH to its best.pt)")
+
+
+def check_servable(model: ModelConfig, checkpoint) -> None:
+    """A psi trained with one of the authors' options that a real person cannot give it is refused (issue 16):
+    their padding's window of an episode's first decision holds the person's correction, not known before the
+    agent acts; their rack is a split's first sequence, which a session does not have."""
+    if model.history_padding != "left_pad":
+        raise ConfigError(
+            f"checkpoint: {checkpoint} was trained with the authors' first-step padding (model.history_padding="
+            f"{model.history_padding}), whose window of an episode's first decision holds the person's correction, "
+            "not known before the agent acts; serve a model trained with history_padding=left_pad"
+        )
+    if model.rack != "episode":
+        raise ConfigError(
+            f"checkpoint: {checkpoint} was trained on the authors' rack (model.rack={model.rack}), read from a "
+            "split's first sequence that a session does not have; serve a model trained with rack=episode"
+        )
+
+
 STATE_FORMAT = 1
 
 
@@ -127,6 +146,8 @@ class Assistant:
         self.entry = METHODS[method]
         check_checkpoint(method, checkpoint)
         loaded = load_method_model(method, self.preset, {method: checkpoint} if checkpoint else None, device=self.device)
+        if loaded is not None:
+            check_servable(loaded.config, checkpoint)
         # one read-only psi, shared by every session's agent
         self.model = None if loaded is None else frozen_copy(loaded, self.device)
         if "bayes_precision" in self.entry.reads and self.params.bayes_precision is None:

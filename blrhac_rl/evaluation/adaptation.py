@@ -39,10 +39,10 @@ the same person's episode before, over L. So a person's first episode, after a s
 (L - 1) / L. Agents say which evaluator scores them (:attr:`~blrhac_rl.agents.base.Agent.authors_rolling_window`).
 
 ``accuracy_first`` is the share of people whose episode's first decision was right. The authors' evaluators
-build psi's window of an episode's first decision from that decision itself, its label included (fact 1), so a
-method that runs psi there (the Online Transformer, at every decision) may read the answer: ``accuracy + (1 -
-accuracy_first) / N`` bounds what that leak could add to its curve. Building the leak in a live protocol would
-need the person's correction before the agent acts.
+build psi's window of an episode's first decision from that decision itself, its label included (fact 1). A
+psi trained that way (``ModelConfig.history_padding = "first_step"``) is played so here: the simulated person
+draws the object and the place they want it together, before the agent acts, and :meth:`_Run.act` hands that
+correction (``leaked_label``) to the agent's psi window only (:attr:`~blrhac_rl.agents.base.Agent.needs_label`).
 """
 
 from __future__ import annotations
@@ -253,9 +253,16 @@ class _Run:
                 on_step(episode, t, td)
 
         reset = TensorDict({keys.THETA: theta}, batch_size=self.env.batch_size)
-        self.accuracy[:, episode] = run_episode(self.env, self.agent.act, reset, learn=self.agent.learn, on_step=count_choices)
+        self.accuracy[:, episode] = run_episode(self.env, self.act, reset, learn=self.agent.learn, on_step=count_choices)
         self.rolling[:, episode] = self.window.sum(1) / locations
         self.agent.end_episode()
+
+    def act(self, td):
+        """The agent's decision; a psi trained with the authors' padding is handed the correction the simulated
+        person has drawn already, as their replayed windows hold it (fact 1)."""
+        if self.agent.needs_label:
+            td.set(keys.LEAKED_LABEL, self.env.pending_correction.clone())
+        return self.agent.act(td)
 
     def fork(self) -> "_Run":
         """An independent copy that continues exactly as this run would (the agent's deferred work done first,

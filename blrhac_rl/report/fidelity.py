@@ -149,17 +149,21 @@ def authors_switch_markdown(evidence: Sequence[dict], switch: Sequence[dict]) ->
     return lines
 
 
-def first_label_bound_markdown(
+#: the protocols whose Online Transformer reads each episode's first label (fact 1), after ours
+FIRST_LABEL_PROTOCOLS = (OURS, "authors_history_padding", AUTHORS)
+
+
+def first_label_markdown(
     adaptation: Sequence[dict], decisions: Mapping[str, int], switch_after: int = 10, split: str = "test"
 ) -> str:
-    """What fact 1 could add to the Online Transformer's curves (not built in the live protocol): their windows
-    show psi each episode's first label, and the Online Transformer runs psi at every decision, so at most its
-    wrong first decisions become right: ``accuracy + (1 - accuracy_first) / N``. Per protocol (ours, the
-    authors'), env (``decisions``: N per env; an env without it is left out) and setting: its mean over the scored
-    episodes and its drop at the switch, as run and with every first decision right. Empty without
+    """Fact 1 in the adaptation study: the Online Transformer runs psi at every decision, and under the authors'
+    padding (``authors_history_padding``, ``authors``) psi's window of an episode's first decision holds its label.
+    Per protocol, env (``decisions``: N per env; an env without it is left out) and setting: its mean over the
+    scored episodes, its first decisions' accuracy (``accuracy_first``), its drop at the switch, and as a ceiling
+    both with every first decision right (``accuracy + (1 - accuracy_first) / N``). Empty without
     ``accuracy_first`` rows."""
     body = []
-    for protocol in (OURS, AUTHORS):
+    for protocol in FIRST_LABEL_PROTOCOLS:
         for env in (e for e in dict.fromkeys(r["env"] for r in adaptation) if e in decisions):
             n = decisions[env]
             for setting in ("stationary", "nonstationary"):
@@ -171,17 +175,22 @@ def first_label_bound_markdown(
                     continue
                 leaked = {e: acc + (1 - first) / n for e, (acc, first) in curve.items()}
                 mean = sum(acc for acc, _ in curve.values()) / len(curve)
+                first = sum(f for _, f in curve.values()) / len(curve)
                 drop = bound = "—"
                 if setting == "nonstationary" and {switch_after, switch_after + 1} <= set(curve):
                     drop = f"{curve[switch_after][0] - curve[switch_after + 1][0]:+.3f}"
                     bound = f"{leaked[switch_after] - leaked[switch_after + 1]:+.3f}"
-                body.append([protocol, env, setting, f"{mean:.3f}", f"{sum(leaked.values()) / len(leaked):.3f}", drop, bound])
+                body.append([protocol, env, setting, f"{mean:.3f}", f"{first:.3f}",
+                             f"{sum(leaked.values()) / len(leaked):.3f}", drop, bound])
     if not body:
         return ""
     return "\n".join([
-        "The Online Transformer if it read each episode's first label (fact 1 at evaluation: their windows hold it, "
-        "and it runs psi at every decision; not built here, since a live protocol has no correction before the "
-        f"decision): its `{split}` mean over the scored episodes and its drop at the switch, as run and with every "
-        "first decision counted right (`accuracy + (1 - accuracy_first) / N`, the most the leak could add).", "",
-        markdown_table(["protocol", "env", "setting", "mean", "mean, first decisions right", "drop", "drop, first decisions right"], body),
+        "The Online Transformer and each episode's first label (fact 1: the authors' windows hold it, and it runs "
+        "psi at every decision). Under `authors_history_padding` and `authors` its psi is trained with their padding "
+        "and played so: the simulated person's correction, drawn before the agent acts, is in psi's window of each "
+        f"episode's first decision. Its `{split}` mean over the scored episodes, how often its first decisions are "
+        "right, its drop at the switch, and as a ceiling both with every first decision right "
+        "(`accuracy + (1 - accuracy_first) / N`).", "",
+        markdown_table(["protocol", "env", "setting", "mean", "first decisions right", "mean, every first right", "drop",
+                        "drop, every first right"], body),
     ])

@@ -13,7 +13,7 @@ from ..training.logger import Loggers
 from . import paper
 from .asking import ASKING_METRICS, asking_markdown
 from .fidelity import (
-    authors_switch_markdown, fidelity_markdown, first_label_bound_markdown, protocol_of, rows_of, switch_attribution_markdown,
+    authors_switch_markdown, fidelity_markdown, first_label_markdown, protocol_of, rows_of, switch_attribution_markdown,
 )
 from .figures import adaptation_figures
 from .seeds import INTERVALS, judged, over_seeds
@@ -238,7 +238,7 @@ def write_report(
     decisions: Mapping[str, int] | None = None,
 ) -> Path:
     """report.md (+ the tables over seeds and the figures) in ``out_dir`` from every seed's result tables;
-    ``decisions``: each env's decisions per episode (N), which the bound on the authors' first-label leak reads."""
+    ``decisions``: each env's decisions per episode (N), which the ceiling of the authors' first-label leak reads."""
     out_dir = Path(out_dir)
     seeds = list(per_seed)
     several = len(seeds) > 1
@@ -360,9 +360,9 @@ def write_report(
     attribution = switch_attribution_markdown(every_switch)
     if attribution:
         parts += [attribution, ""]
-    bound = first_label_bound_markdown(every_adaptation, decisions or {}, switch_after)
-    if bound and "authors" in protocols:
-        parts += [bound, ""]
+    first_label = first_label_markdown(every_adaptation, decisions or {}, switch_after)
+    if first_label and "authors" in protocols:
+        parts += [first_label, ""]
     evidence = [r for s in seeds for r in per_seed[s].get("authors_switch", [])]
     if evidence:
         parts += ["**The switch under the authors' switching evaluator's settings** (`evidence_authors_switch.csv`: "

@@ -49,46 +49,61 @@ SWEEP_COLUMNS = ("env", "ot_lr", "accuracy", "people", "episodes", "chosen")
 PRECISION_COLUMNS = ("env", "bayes_precision", "accuracy", "people", "episodes", "chosen")
 
 
+#: how psi was trained, as an adaptation run reads it: (``adapt.psi_rack``, ``adapt.psi_padding``); ours first
+PsiOptions = tuple[str, str]
+OURS_PSI: PsiOptions = ("episode", "left_pad")
+
+
+def psi_options(params: AgentParams, method: str) -> PsiOptions:
+    """The psi a job of ``method`` with ``params`` runs: ours for a method that runs no psi at test time."""
+    return (params.psi_rack, params.psi_padding) if "psi_rack" in METHODS[method].reads else OURS_PSI
+
+
 @dataclass
 class Psi:
-    """One env's pretrained models by the rack they were trained on (``adapt.psi_rack``): their ``best.pt`` by
-    ``"<backbone>-<head>"`` and their config; and each split's first sequence (person 0, episode 0's
-    corrections), which a psi trained on the authors' rack is shown (issue 16, fact 8)."""
+    """One env's pretrained models by how they were trained (:data:`PsiOptions`: the authors' rack and padding
+    options of issue 16, facts 8 and 1): their ``best.pt`` by ``"<backbone>-<head>"`` and their config; and each
+    split's first sequence (person 0, episode 0's corrections), which a psi trained on the authors' rack is shown."""
 
-    checkpoints: dict[str, dict[str, Path]]
-    models: dict[str, ModelConfig]
+    checkpoints: dict[PsiOptions, dict[str, Path]]
+    models: dict[PsiOptions, ModelConfig]
     first_sequences: dict[str, tuple[int, ...]]
 
     def of(self, params: AgentParams, method: str, split: str) -> tuple[dict[str, Path], ModelConfig, tuple | None]:
         """The checkpoints, model config and first sequence a job of ``method`` on ``split`` with ``params`` reads."""
-        rack = params.psi_rack if "psi_rack" in METHODS[method].reads else "episode"
-        return self.checkpoints[rack], self.models[rack], self.first_sequences[split] if rack != "episode" else None
+        options = psi_options(params, method)
+        first = self.first_sequences[split] if options[0] != "episode" else None
+        return self.checkpoints[options], self.models[options], first
 
 
-def psi_racks(cfg: AdaptConfig) -> list[str]:
-    """The racks the study's psi must have been trained on: ours (the sweeps, compute.csv, every method without a
-    psi at test time), and every rack a protocol shows a method that reads one."""
-    racks = {"episode"}
+def psi_needed(cfg: AdaptConfig) -> list[PsiOptions]:
+    """How the study's psi must have been trained: ours (the sweeps, compute.csv, every method without a psi at
+    test time), and every rack and padding a protocol shows a method that reads them."""
+    needed = {OURS_PSI}
     for name in cfg.protocols:
         for method in protocol_methods(cfg, name):
-            if "psi_rack" in METHODS[method].reads:
-                racks |= {PROTOCOLS[name].params(cfg.adapt, setting).psi_rack for setting in cfg.settings}
-    return sorted(racks)
+            needed |= {psi_options(PROTOCOLS[name].params(cfg.adapt, setting), method) for setting in cfg.settings}
+    return sorted(needed)
+
+
+def psi_protocol(options: PsiOptions) -> ProtocolOptions:
+    rack, padding = options
+    return ProtocolOptions(rack=rack, history_padding=padding)
 
 
 def pretrain_needed(cfg: AdaptConfig, preset, dataset) -> Psi:
-    """Train (or reuse) the models ``cfg.adapt.methods`` need, on every rack of :func:`psi_racks`."""
+    """Train (or reuse) the models ``cfg.adapt.methods`` need, every way of :func:`psi_needed`."""
     needed = sorted({METHODS[m].checkpoint for m in cfg.adapt.methods} - {None})
-    racks = psi_racks(cfg)
-    runs = {rack: [pretrain_config(cfg, preset, b, h, ProtocolOptions(rack=rack)) for b, h in needed] for rack in racks}
-    pretrain_all(cfg, [run for rack in racks for run in runs[rack]])
+    ways = psi_needed(cfg)
+    runs = {way: [pretrain_config(cfg, preset, b, h, psi_protocol(way)) for b, h in needed] for way in ways}
+    pretrain_all(cfg, [run for way in ways for run in runs[way]])
     store = layout.store(cfg)
     checkpoints = {
-        rack: {checkpoint_key(b, h): layout.best_checkpoint(store, preset.name, b, h, run.model.variant)
-               for (b, h), run in zip(needed, runs[rack])}
-        for rack in racks
+        way: {checkpoint_key(b, h): layout.best_checkpoint(store, preset.name, b, h, run.model.variant)
+              for (b, h), run in zip(needed, runs[way])}
+        for way in ways
     }
-    models = {rack: ProtocolOptions(rack=rack).model(cfg.model) for rack in racks}
+    models = {way: psi_protocol(way).model(cfg.model) for way in ways}
     firsts = {split: tuple(dataset[split].transitions[keys.CORRECTION][0, 0].tolist()) for split in (*cfg.adapt.splits, SWEEP_SPLIT)}
     return Psi(checkpoints, models, firsts)
 
@@ -387,11 +402,12 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
         start = time.perf_counter()
         with intra_op_threads(cfg.job_threads):
             for method in base.methods:
-                ours = dataclasses.replace(params, psi_rack="episode")  # the cost of acting is the rack's alike
+                # the cost of acting is alike whatever rack and padding psi was trained on
+                ours = dataclasses.replace(params, psi_rack=OURS_PSI[0], psi_padding=OURS_PSI[1])
                 compute.append(compute_row(
                     method, population, lambda b, m=method: make_agent(
-                        m, preset, b, params=ours, checkpoints=psi.checkpoints["episode"],
-                        model_config=psi.models["episode"], seed=cfg.seed, device="cpu",
+                        m, preset, b, params=ours, checkpoints=psi.checkpoints[OURS_PSI],
+                        model_config=psi.models[OURS_PSI], seed=cfg.seed, device="cpu",
                     ), cfg.seed, params.protocol("stationary"),
                 ))
         timing.append({"env": preset.name, "method": "compute.csv", "seconds": round(time.perf_counter() - start, 2)})

@@ -37,13 +37,14 @@ the models are trained on, so a model with an option is a model of its own (``mo
   Online Transformer, as theirs, forgets its data at each new person and fine-tunes only after each person's
   first episode (``adapt.ot_finetune=first_episode``, their update_counter 10000).
 
-Table 1 reads the first three, the adaptation study the rack and the last three: under the authors' rack,
-BLR-HAC's warm-up and the Online Transformer run a psi trained on it (``adapt.psi_rack``), shown the rack their
-generator would write for the episode being played (:class:`~blrhac_rl.data.live.LiveHistory` given the split's
-first sequence). The history padding cannot be played live: its windows hold each episode's first label before
-the decision (the report bounds what it could add). ``protocol=both`` runs ours, the authors'
-(every option), and each option of the study alone, so every difference between the two is attributed to an
-option (the ``protocol`` column of ``zero_shot.csv``, ``adaptation.csv`` and ``adaptation_switch.csv``).
+Table 1 reads the first three, the adaptation study the padding, the rack and the last three: under the
+authors' rack or padding, BLR-HAC's warm-up and the Online Transformer run a psi trained on it (``adapt.psi_rack``,
+``adapt.psi_padding``), shown the rack their generator would write for the episode being played
+(:class:`~blrhac_rl.data.live.LiveHistory` given the split's first sequence) and windows padded as theirs are:
+at an episode's first decision the simulated person's correction, drawn before the agent acts, is in the window,
+as in their replayed episodes. ``protocol=both`` runs ours, the authors' (every option), and each option of the
+study alone, so every difference between the two is attributed to an option (the ``protocol`` column of
+``zero_shot.csv``, ``adaptation.csv`` and ``adaptation_switch.csv``).
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ WARM_STARTS = ("last", "authors")
 SWITCH_ALPHAS = ("sweep", "one")
 #: the options each study reads (the others leave it as ours)
 TABLE1_OPTIONS = ("history_padding", "rack", "bc_mask")
-ADAPT_OPTIONS = ("rack", "warm_start", "switch_alpha", "switch_schedule")
+ADAPT_OPTIONS = ("history_padding", "rack", "warm_start", "switch_alpha", "switch_schedule")
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,8 @@ class ProtocolOptions:
             changes.update(switch_schedule="blocks", ot_finetune="first_episode")
         if self.rack != "episode":
             changes["psi_rack"] = self.rack
+        if self.history_padding != "left_pad":
+            changes["psi_padding"] = self.history_padding
         return dataclasses.replace(params, **changes) if changes else params
 
     def model(self, model: ModelConfig) -> ModelConfig:

@@ -1,6 +1,7 @@
 """OnlineTransformerAgent: acts with psi(history), fine-tunes one model per person between episodes."""
 
 import copy
+import dataclasses
 
 import pytest
 import torch
@@ -426,3 +427,48 @@ def test_one_person_fine_tunes_by_plain_autograd_and_it_is_still_sgd_on_their_co
     for name, value in expected.items():
         torch.testing.assert_close(after[name], value, rtol=1e-4, atol=1e-6, msg=name)
     assert agent.last_loss.shape == (1,)
+
+
+def test_the_authors_padding_acts_and_fine_tunes_on_windows_holding_each_episodes_first_label(transformer):
+    """A psi trained with the authors' padding (issue 16, fact 1): the windows it acts on and stores stay in the
+    episode, and at an episode's first decision every earlier position is that decision with its correction, the
+    label the protocol hands over (``leaked_label``). Fine-tuning on them through the shared steps (when it takes
+    them) equals fine-tuning on the windows themselves."""
+    model = make_model(blrhac_rl.load_preset("small"), dataclasses.replace(transformer.config, history_padding="first_step"))
+    model.load_state_dict(transformer.state_dict())
+    agent = OnlineTransformerAgent(model.eval(), B, lr=0.0, sgd_steps=1)
+    assert agent.needs_label and not OnlineTransformerAgent(transformer, B).needs_label
+    env = make_env()
+    agent.begin()
+    for _ in range(2):
+        td = env.reset()
+        with pytest.raises(ValueError, match=keys.LEAKED_LABEL):
+            agent.act(td.clone())
+        for _ in range(env.preset.horizon):
+            td.set(keys.LEAKED_LABEL, env.pending_correction.clone())
+            td = env.step(agent.act(td))
+            agent.learn(td)
+            td = step_mdp(td)
+        agent.end_episode()
+    data, n, k = agent.data, env.preset.horizon, model.config.history
+    assert data.shape == (B, 2 * n)
+    history = data.get(keys.HISTORY)
+    for first in (0, n):  # each episode's first decision: its label K - 1 times, then the step with it hidden
+        label = data.get(keys.CORRECTION)[:, first]
+        assert torch.equal(history.get(keys.CORRECTION)[:, first, :-1], label.unsqueeze(1).expand(B, k - 1))
+        assert torch.equal(history.get(keys.OBJECT)[:, first], data.get(keys.OBJECT)[:, first].unsqueeze(1).expand(B, k))
+        assert (history.get(keys.CORRECTION)[:, first, -1] == -1).all() and bool(history.get(keys.VALID).all())
+    # the second episode's windows never reach into the first: their oldest position is the episode's first step
+    assert torch.equal(history.get(keys.OBJECT)[:, n + 1, 0], data.get(keys.OBJECT)[:, n])
+    steps, index = agent.models.shared_steps(data)  # the same steps, each window clamped at its episode's start
+    for i, key in enumerate(HISTORY_KEYS):
+        assert torch.equal(steps.get(str(i))[:, index], data.get(key)), key
+    assert agent.models.shared_steps(data.exclude(keys.STEP_INDEX)) is None  # not a sliding window: not assumed
+    fast = agent.models
+    slow = copy.copy(fast)
+    slow.params = fast.params.clone()
+    slow.shared_steps = lambda data: None
+    fast.fine_tune(data, 2, 5e-2)
+    slow.fine_tune(data, 2, 5e-2)
+    for name, value in leaves(slow.params).items():
+        torch.testing.assert_close(fast.params.get(name), value, rtol=1e-5, atol=1e-7, msg=str(name))

@@ -137,3 +137,19 @@ def test_assistant_refuses_a_missing_or_foreign_checkpoint(kitchen_checkpoint):
         Assistant("small", checkpoint=kitchen_checkpoint)
     with pytest.raises(ConfigError, match="method: expected one of"):
         Assistant("kitchen", method="online_transformer", checkpoint=kitchen_checkpoint)
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("history_padding", "first_step", "first-step padding"), ("rack", "first_sequence", "authors' rack"),
+])
+def test_assistant_refuses_a_psi_trained_with_an_option_a_person_cannot_serve(kitchen_checkpoint, tmp_path, field, value, match):
+    """Issue 16: the authors' padding puts the person's correction in psi's window before the agent acts; their
+    rack needs a split's first sequence. A checkpoint trained either way is refused before any session."""
+    from blrhac_rl.checkpoint import save_checkpoint
+    from blrhac_rl.errors import ConfigError
+
+    payload = torch.load(kitchen_checkpoint, weights_only=True)
+    payload["signature"]["model"][field] = value
+    theirs = save_checkpoint(tmp_path / "best.pt", {k: v for k, v in payload.items() if k != "format_version"})
+    with pytest.raises(ConfigError, match=match):
+        Assistant("kitchen", checkpoint=theirs)

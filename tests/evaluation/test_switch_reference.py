@@ -6,9 +6,11 @@ depend on the agent's placements, so an open-loop replay sees what the live run 
 the agent acts with psi's output of that decision, no online step, and sums psi's outputs over the decisions with
 a choice; then theta_hat = that sum / (their number - 1), and every later decision is the argmax over vacant
 locations of theta_hat's row, followed by the rank-one update with no step size (alpha = 1), through the switch
-without a reset. psi's window is built here from the recorded steps: the last K - 1 steps of the person across
-episodes, left-padded, then the current one with its correction unknown. The episode accuracy (fact 5) is kept
-in their rolling buffers, restarted with every person. ``pytest -k reference_evaluator``.
+without a reset. psi's window is built here from the recorded steps, then the current one with its correction
+unknown: for a psi of ours the last K - 1 steps of the person across episodes, left-padded; for a psi trained with
+their padding (fact 1) the last K - 1 steps of this episode, padded with its first step, which at the episode's
+first decision is the current step with its correction, the label. The episode accuracy (fact 5) is kept in their
+rolling buffers, restarted with every person. ``pytest -k reference_evaluator``.
 """
 
 import pytest
@@ -27,11 +29,17 @@ from blrhac_rl.studies.protocols import AUTHORS
 K, PEOPLE = 6, 5
 
 
-def window(past: list[dict], now: dict) -> TensorDict:
-    """psi's input, written out: K - 1 past steps (left-padded), then the current one."""
+def window(past: list[dict], now: dict, episode: list[dict], correction: int, padding: str) -> TensorDict:
+    """psi's input, written out: K - 1 past steps, then the current one. ``left_pad``: the person's last steps
+    (``past``), PAD before them; ``first_step``: this ``episode``'s, its first step before them (the current step
+    with its ``correction`` while the episode has none)."""
     o, l = now["remaining"].numel(), now["rack"].numel()
-    pad = {"object": torch.tensor(-1), "correction": torch.tensor(-1), "rack": torch.zeros(l, dtype=torch.long),
-           "remaining": torch.zeros(o, dtype=torch.long), "valid": torch.tensor(False)}
+    if padding == "left_pad":
+        pad = {"object": torch.tensor(-1), "correction": torch.tensor(-1), "rack": torch.zeros(l, dtype=torch.long),
+               "remaining": torch.zeros(o, dtype=torch.long), "valid": torch.tensor(False)}
+    else:
+        past = episode
+        pad = {**(episode[0] if episode else {**now, "correction": torch.tensor(correction)}), "valid": torch.tensor(True)}
     steps = [pad] * (K - 1 - len(past[-(K - 1):])) + [{**s, "valid": torch.tensor(True)} for s in past[-(K - 1):]]
     steps.append({**now, "correction": torch.tensor(-1), "valid": torch.tensor(True)})
     history = TensorDict({key: torch.stack([s[key] for s in steps]) for key in pad}, batch_size=[K])
@@ -50,16 +58,20 @@ class Reference:
     """Their switching loop for one batch element (one person, or one block of people), one decision at a time."""
 
     def __init__(self, model, preset):
-        self.model, self.past, self.theta_hat = model, [], None
+        self.model, self.past, self.episode, self.theta_hat = model, [], [], None
         self.psi_sum, self.counted = torch.zeros(preset.num_objects, preset.num_locations), 0
 
-    def decide(self, warm_up: bool, now: dict, correction: int) -> int:
-        """The placement of this decision: psi's argmax in the warm-up (its outputs summed over the decisions
-        with a choice), then theta_hat = that sum / (their number - 1) with the rank-one update, alpha = 1."""
+    def decide(self, warm_up: bool, now: dict, correction: int, first: bool) -> int:
+        """The placement of this decision (``first``: the episode's first): psi's argmax in the warm-up (its
+        outputs summed over the decisions with a choice), then theta_hat = that sum / (their number - 1) with the
+        rank-one update, alpha = 1."""
         vacant = now["rack"] == 0
+        if first:
+            self.episode = []
         if warm_up:
             with torch.no_grad():
-                psi = self.model(window(self.past, now))[keys.THETA_HAT][0]
+                inputs = window(self.past, now, self.episode, correction, self.model.config.history_padding)
+                psi = self.model(inputs)[keys.THETA_HAT][0]
             if int(vacant.sum()) >= 2:
                 self.psi_sum, self.counted = self.psi_sum + psi, self.counted + 1
             action = unique_argmax(psi[now["object"]].masked_fill(~vacant, -torch.inf))
@@ -72,6 +84,7 @@ class Reference:
                 self.theta_hat[row, correction] += 1.0
                 self.theta_hat[row, action] -= 1.0
         self.past.append({**now, "correction": torch.tensor(correction)})
+        self.episode.append(self.past[-1])
         return action
 
 
@@ -96,10 +109,16 @@ class RollingScore:
         return sum(a == c for a, c in recent) / self.locations
 
 
-def test_reference_evaluator_of_the_authors_switching_loop_equals_the_fast_protocol():
+def tiny_model(preset, padding: str):
+    config = ModelConfig(history=K, d_model=16, num_layers=1, num_heads=2, head_dropout=0.0, history_padding=padding)
+    return make_model(preset, config).eval()
+
+
+@pytest.mark.parametrize("padding", ["left_pad", "first_step"])
+def test_reference_evaluator_of_the_authors_switching_loop_equals_the_fast_protocol(padding):
     preset = load_preset("small")
     torch.manual_seed(0)
-    model = make_model(preset, ModelConfig(history=K, d_model=16, num_layers=1, num_heads=2, head_dropout=0.0)).eval()
+    model = tiny_model(preset, padding)
     params = AUTHORS.params(AdaptParams(lr=10.0), "nonstationary")
     assert (params.lr, params.warm_start_init) == (1.0, "authors_sum")
     agent = BLRHACAgent(model, PEOPLE, update=params.update, lr=params.lr, init=params.warm_start_init, seed=3)
@@ -118,7 +137,7 @@ def test_reference_evaluator_of_the_authors_switching_loop_equals_the_fast_proto
             now = {"object": td[keys.OBJECT][person].long(), "rack": td[keys.RACK][person].long(),
                    "remaining": td[keys.REMAINING][person].long()}
             correction = int(td["next", keys.CORRECTION][person])
-            action = reference.decide(episode < protocol.warmup_episodes, now, correction)
+            action = reference.decide(episode < protocol.warmup_episodes, now, correction, t % preset.horizon == 0)
             assert action == int(td[keys.ACTION][person]), (person, episode)
             score.decision(action, correction, last=t % preset.horizon == preset.horizon - 1)
             if t % preset.horizon == preset.horizon - 1:
@@ -129,12 +148,13 @@ def test_reference_evaluator_of_the_authors_switching_loop_equals_the_fast_proto
     assert not torch.equal(result.accuracy_authors, result.accuracy)
 
 
-def test_reference_evaluator_of_the_authors_blocks_equals_the_fast_protocol():
+@pytest.mark.parametrize("padding", ["left_pad", "first_step"])
+def test_reference_evaluator_of_the_authors_blocks_equals_the_fast_protocol(padding):
     """Their blocks (facts 4 and 7): a block's people in turn, ``switch_after`` episodes each, warm-up and reset
     only at the block's start; every change of person is one unit of the result (outgoing, then incoming)."""
     preset = load_preset("small")
     torch.manual_seed(1)
-    model = make_model(preset, ModelConfig(history=K, d_model=16, num_layers=1, num_heads=2, head_dropout=0.0)).eval()
+    model = tiny_model(preset, padding)
     params = AUTHORS.params(AdaptParams(lr=10.0), "nonstationary")
     assert (params.lr, params.warm_start_init, params.switch_schedule) == (1.0, "authors_sum", "blocks")
     protocol = Protocol("nonstationary", episodes=4, switch_after=2, warmup_episodes=1, block=2)
@@ -160,7 +180,7 @@ def test_reference_evaluator_of_the_authors_blocks_equals_the_fast_protocol():
             correction = int(td["next", keys.CORRECTION][b])
             wanted = theta[person][now["object"]]  # this turn's person (greedy, temperature 0) put it at a best spot
             assert wanted[correction] == wanted[now["rack"] == 0].max(), (b, episode)
-            action = reference.decide(episode < protocol.warmup_episodes, now, correction)
+            action = reference.decide(episode < protocol.warmup_episodes, now, correction, t % preset.horizon == 0)
             assert action == int(td[keys.ACTION][b]), (b, episode)
             hits[(b, episode)] = hits.get((b, episode), 0) + int(action == correction)
             score.decision(action, correction, last=t % preset.horizon == preset.horizon - 1)

@@ -166,8 +166,9 @@ def test_scale_curve_recipe_runs_one_study_per_budget_and_draws_the_references(t
 def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
     """protocol=both: a protocol column in adaptation.csv and adaptation_switch.csv; Linear's stationary run (no
     option of the authors' changes it) is one run for every protocol, the Online Transformer's for every protocol
-    that keeps our rack; the authors' rack trains a psi of its own (fact 8); their blocks are runs of their own;
-    the authors' protocol has figures of its own."""
+    that keeps our rack and padding; the authors' rack and their padding each train a psi of their own (facts 8
+    and 1), and both together another; their blocks are runs of their own; the authors' protocol has figures of
+    its own."""
     out = tmp_path / "adapt"
     proc = run(
         "adapt.py", "env=small", "adapt.methods=[linear,blrhac,online_transformer]", "adapt.num_people=4",
@@ -176,9 +177,12 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = read_csv(out / "adaptation.csv")
-    protocols = ["ours", "authors", "authors_rack", "authors_warm_start", "authors_switch_alpha", "authors_switch_schedule"]
+    protocols = ["ours", "authors", "authors_history_padding", "authors_rack", "authors_warm_start", "authors_switch_alpha",
+                 "authors_switch_schedule"]
     assert list(dict.fromkeys(r["protocol"] for r in rows)) == protocols
-    assert sorted(p.name for p in (out / "small" / "models").iterdir()) == ["transformer-prior", "transformer-prior-first_sequence_rack"]
+    assert sorted(p.name for p in (out / "small" / "models").iterdir()) == [
+        "transformer-prior", "transformer-prior-first_sequence_rack", "transformer-prior-first_step",
+        "transformer-prior-first_step-first_sequence_rack"]
 
     def curve(protocol, method, setting, split="test"):
         return [(r["episode"], r["accuracy"], int(r["people"])) for r in rows
@@ -190,11 +194,13 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
         assert curve(protocol, "online_transformer", "stationary") == curve("ours", "online_transformer", "stationary")
     for protocol in ("authors_warm_start", "authors_switch_alpha"):
         assert curve(protocol, "online_transformer", "nonstationary") == curve("ours", "online_transformer", "nonstationary")
-    for setting in ("stationary", "nonstationary"):  # their rack: psi is another model, shown another rack
-        assert curve("authors_rack", "online_transformer", setting) != curve("ours", "online_transformer", setting)
-        assert curve("authors_rack", "blrhac", setting) != curve("ours", "blrhac", setting)
-        assert curve("authors_rack", "linear", setting) == curve("ours", "linear", setting)
-    assert curve("authors", "online_transformer", "stationary") == curve("authors_rack", "online_transformer", "stationary")
+    for setting in ("stationary", "nonstationary"):  # their rack or padding: psi is another model, shown its inputs
+        for option in ("authors_rack", "authors_history_padding"):
+            assert curve(option, "online_transformer", setting) != curve("ours", "online_transformer", setting)
+            assert curve(option, "blrhac", setting) != curve("ours", "blrhac", setting)
+            assert curve(option, "linear", setting) == curve("ours", "linear", setting)
+    for option in ("authors_rack", "authors_history_padding"):  # the authors' psi has both
+        assert curve("authors", "online_transformer", "stationary") != curve(option, "online_transformer", "stationary")
     assert curve("authors", "online_transformer", "nonstationary") != curve("authors_switch_schedule", "online_transformer", "nonstationary")
     assert curve("authors_warm_start", "blrhac", "stationary") != curve("ours", "blrhac", "stationary")
     # the blocks: 4 people are one block of 4 (3 switches) for BLR-HAC and Linear, two of 2 for the Online Transformer

@@ -191,7 +191,8 @@ def test_notebook_runs_on_the_reproduction(reproduced, monkeypatch):
 def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_scores(tmp_path):
     """``reproduce.py protocol=both`` (one model, three methods): Table 1's attribution, each adaptation claim under
     ours and the authors' protocol, the switch claim by their episode accuracy (fact 5), the drops under every
-    protocol and the bound on what fact 1 could add to the Online Transformer."""
+    protocol and the Online Transformer under the authors' padding (fact 1), its psi shown each episode's first
+    label."""
     out = tmp_path / "both"
     args = [a for a in TINY if not a.startswith("backbones=")] + [
         "backbones=[transformer]", "heads=[prior]", "adapt.methods=[linear,blrhac,online_transformer]", "protocol=both",
@@ -211,17 +212,23 @@ def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_
         for protocol in ("ours", "authors"):
             assert f"**{claim}** (protocol {protocol}) **Holds in" in report, (claim, protocol)
     assert "scored as their evaluators score: `accuracy_authors`" in report
-    assert "| env | method | ours | authors | authors_rack | authors_warm_start | authors_switch_alpha | authors_switch_schedule | authors, their score |" in report
-    assert "The Online Transformer if it read each episode's first label" in report
-    assert "| authors | small | nonstationary |" in report
-    # timing.json names the protocols each study job serves: the Online Transformer's runs of ours and of the
-    # authors' rack are two (the rack's read another psi); Linear's one run serves both
-    jobs = json.loads((out / "timing.json").read_text())["jobs"]
+    assert ("| env | method | ours | authors | authors_history_padding | authors_rack | authors_warm_start | "
+            "authors_switch_alpha | authors_switch_schedule | authors, their score |") in report
+    assert "The Online Transformer and each episode's first label" in report
+    assert "| authors_history_padding | small | stationary |" in report and "| authors | small | nonstationary |" in report
+    # the adaptation study's psi with the authors' padding, rack or both are Table 1's models of those protocols
+    timing = json.loads((out / "timing.json").read_text())
+    assert set(timing["pretraining"]) == {f"small/transformer-prior{v}" for v in (
+        "", "-first_step", "-first_sequence_rack", "-first_step-first_sequence_rack")}
+    # timing.json names the protocols each study job serves: the Online Transformer's runs of ours, of the
+    # authors' padding and of their rack are three (each reads another psi); Linear's one run serves them all
+    jobs = timing["jobs"]
     served = {}
     for job in jobs:
         if "protocols" in job:
             served.setdefault((job["method"], job["split"], job["settings"]), []).append(set(job["protocols"].split("+")))
     ot = served[("online_transformer", "test", "stationary+nonstationary")]
-    assert len(ot) == 2 and any("ours" in s for s in ot) and not any({"ours", "authors_rack"} <= s for s in ot)
-    assert any({"ours", "authors_rack"} <= s for s in served[("linear", "test", "stationary+nonstationary")])
+    assert len(ot) == 3 and any("ours" in s for s in ot) and all(len(s & {"ours", "authors_rack", "authors_history_padding"}) == 1 for s in ot)
+    assert any({"ours", "authors_rack", "authors_history_padding"} <= s
+               for s in served[("linear", "test", "stationary+nonstationary")])
     assert all("protocols" not in j for j in jobs if j.get("split") == "eval")  # the lr sweep serves none

@@ -1,6 +1,6 @@
 """The switch drops under every protocol, one column each (issue 16, item 3)."""
 
-from blrhac_rl.report.fidelity import authors_switch_markdown, first_label_bound_markdown, switch_attribution_markdown
+from blrhac_rl.report.fidelity import authors_switch_markdown, first_label_markdown, switch_attribution_markdown
 
 
 def row(protocol, method, drop, switch, split="test", drop_authors=None):
@@ -32,17 +32,24 @@ def test_the_evidence_line_gives_the_online_transformers_drop_under_ours():
     assert line.endswith("Online Transformer (ours): 0.430.")
 
 
-def test_the_first_label_bound_counts_every_wrong_first_decision_right():
+def test_the_first_label_table_reads_each_protocol_and_counts_every_wrong_first_decision_right_as_a_ceiling():
     def ot(protocol, setting, episode, accuracy, first):
         return {"protocol": protocol, "env": "small", "split": "test", "setting": setting, "method": "online_transformer",
                 "episode": episode, "accuracy": accuracy, "accuracy_first": first}
     rows = [ot("authors", "stationary", 0, 0.1, 0.0), ot("authors", "stationary", 1, 0.8, 0.5),
             ot("authors", "stationary", 2, 0.9, 1.0), ot("authors", "nonstationary", 1, 0.9, 1.0),
-            ot("authors", "nonstationary", 2, 0.5, 0.0)]
-    assert first_label_bound_markdown(rows, {}, switch_after=1) == ""  # N unknown for the env: left out
-    table = first_label_bound_markdown(rows, {"small": 5}, switch_after=1).splitlines()
-    assert "| protocol | env | setting | mean | mean, first decisions right | drop | drop, first decisions right |" in table
-    # small: N = 5; the warm-up (episode 0) is left out
-    assert "| authors | small | stationary | 0.850 | 0.900 | — | — |" in table
-    assert "| authors | small | nonstationary | 0.700 | 0.800 | +0.400 | +0.200 |" in table
-    assert first_label_bound_markdown([{**r, "accuracy_first": ""} for r in rows], {"small": 5}) == ""
+            ot("authors", "nonstationary", 2, 0.5, 0.0), ot("authors_history_padding", "stationary", 1, 0.6, 1.0),
+            ot("authors_rack", "stationary", 1, 0.6, 1.0)]
+    assert first_label_markdown(rows, {}, switch_after=1) == ""  # N unknown for the env: left out
+    table = first_label_markdown(rows, {"small": 5}, switch_after=1).splitlines()
+    header = ("| protocol | env | setting | mean | first decisions right | mean, every first right | drop | "
+              "drop, every first right |")
+    assert header in table
+    # small: N = 5; the warm-up (episode 0) is left out; the padding alone before the authors', the rack not read
+    rows_of_table = [line for line in table if line.startswith("| authors")]
+    assert rows_of_table == [
+        "| authors_history_padding | small | stationary | 0.600 | 1.000 | 0.600 | — | — |",
+        "| authors | small | stationary | 0.850 | 0.750 | 0.900 | — | — |",
+        "| authors | small | nonstationary | 0.700 | 0.500 | 0.800 | +0.400 | +0.200 |",
+    ]
+    assert first_label_markdown([{**r, "accuracy_first": ""} for r in rows], {"small": 5}) == ""

@@ -14,7 +14,8 @@ def test_both_is_ours_the_authors_and_each_option_of_the_study_alone():
     assert ZeroShotConfig(protocol="both").protocols == [
         "ours", "authors", "authors_history_padding", "authors_rack", "authors_bc_mask"]
     assert AdaptConfig(protocol="both").protocols == [
-        "ours", "authors", "authors_rack", "authors_warm_start", "authors_switch_alpha", "authors_switch_schedule"]
+        "ours", "authors", "authors_history_padding", "authors_rack", "authors_warm_start", "authors_switch_alpha",
+        "authors_switch_schedule"]
     for name in expand_protocol("both"):
         assert name in PROTOCOLS
     with pytest.raises(ConfigError, match="protocol"):
@@ -53,32 +54,37 @@ def test_protocols_share_every_run_whose_params_agree_on_what_the_method_reads()
         return getattr(v.params, name) if name in METHODS[v.method].reads else default
 
     runs = {
-        (v.method, v.params.switch_schedule, v.params.lr, read(v, "warm_start_init"), read(v, "psi_rack", "episode")):
-            sorted(v.settings)
+        (v.method, v.params.switch_schedule, v.params.lr, read(v, "warm_start_init"), read(v, "psi_rack", "episode"),
+         read(v, "psi_padding", "left_pad")): sorted(v.settings)
         for v in variants
     }
-    first = "first_sequence"  # the authors' rack: psi trained and shown their generator's rack (fact 8)
+    # the authors' rack (fact 8) and padding (fact 1): psi trained and shown their generator's rack, their windows
+    first, pad, ours = "first_sequence", "first_step", "left_pad"
     assert runs == {
-        ("linear", "partner", 10.0, "-", "episode"): ["nonstationary", "stationary"],
-        ("linear", "partner", 1.0, "-", "episode"): ["nonstationary"],  # Linear reads no warm start and no psi
-        ("linear", "blocks", 10.0, "-", "episode"): ["nonstationary"],
-        ("linear", "blocks", 1.0, "-", "episode"): ["nonstationary"],
-        ("blrhac", "partner", 10.0, "last", "episode"): ["nonstationary", "stationary"],
-        ("blrhac", "partner", 10.0, "last", first): ["nonstationary", "stationary"],  # the rack alone
-        ("blrhac", "partner", 10.0, "authors", "episode"): ["stationary"],
-        ("blrhac", "partner", 10.0, "authors", first): ["stationary"],  # the authors'
-        ("blrhac", "partner", 10.0, "authors_sum", "episode"): ["nonstationary"],
-        ("blrhac", "partner", 1.0, "last", "episode"): ["nonstationary"],
-        ("blrhac", "blocks", 10.0, "last", "episode"): ["nonstationary"],
-        ("blrhac", "blocks", 1.0, "authors_sum", first): ["nonstationary"],  # the authors'
-        ("online_transformer", "partner", 10.0, "-", "episode"): ["nonstationary", "stationary"],  # ours and 2 options
-        ("online_transformer", "partner", 10.0, "-", first): ["nonstationary", "stationary"],  # the authors' (stationary) and the rack alone
-        ("online_transformer", "blocks", 10.0, "-", "episode"): ["nonstationary"],  # the schedule alone
-        ("online_transformer", "blocks", 1.0, "-", first): ["nonstationary"],  # the authors'
-        ("blrhac_once", "partner", 10.0, "last", "episode"): ["nonstationary", "stationary"],  # an ablation: ours only
+        ("linear", "partner", 10.0, "-", "episode", ours): ["nonstationary", "stationary"],
+        ("linear", "partner", 1.0, "-", "episode", ours): ["nonstationary"],  # Linear reads no warm start and no psi
+        ("linear", "blocks", 10.0, "-", "episode", ours): ["nonstationary"],
+        ("linear", "blocks", 1.0, "-", "episode", ours): ["nonstationary"],
+        ("blrhac", "partner", 10.0, "last", "episode", ours): ["nonstationary", "stationary"],
+        ("blrhac", "partner", 10.0, "last", "episode", pad): ["nonstationary", "stationary"],  # the padding alone
+        ("blrhac", "partner", 10.0, "last", first, ours): ["nonstationary", "stationary"],  # the rack alone
+        ("blrhac", "partner", 10.0, "authors", "episode", ours): ["stationary"],
+        ("blrhac", "partner", 10.0, "authors", first, pad): ["stationary"],  # the authors'
+        ("blrhac", "partner", 10.0, "authors_sum", "episode", ours): ["nonstationary"],
+        ("blrhac", "partner", 1.0, "last", "episode", ours): ["nonstationary"],
+        ("blrhac", "blocks", 10.0, "last", "episode", ours): ["nonstationary"],
+        ("blrhac", "blocks", 1.0, "authors_sum", first, pad): ["nonstationary"],  # the authors'
+        ("online_transformer", "partner", 10.0, "-", "episode", ours): ["nonstationary", "stationary"],  # ours and 2 options
+        ("online_transformer", "partner", 10.0, "-", "episode", pad): ["nonstationary", "stationary"],  # the padding alone
+        ("online_transformer", "partner", 10.0, "-", first, ours): ["nonstationary", "stationary"],  # the rack alone
+        ("online_transformer", "partner", 10.0, "-", first, pad): ["stationary"],  # the authors'
+        ("online_transformer", "blocks", 10.0, "-", "episode", ours): ["nonstationary"],  # the schedule alone
+        ("online_transformer", "blocks", 1.0, "-", first, pad): ["nonstationary"],  # the authors'
+        ("blrhac_once", "partner", 10.0, "last", "episode", ours): ["nonstationary", "stationary"],  # an ablation: ours only
     }
     ot = {p: alias[(p, "online_transformer", "nonstationary")] for p in cfg.protocols}
     assert ot["ours"] == ot["authors_warm_start"] == ot["authors_switch_alpha"] == alias[("ours", "online_transformer", "stationary")]
     assert ot["authors_switch_schedule"] != ot["ours"] and ot["authors"] not in (ot["ours"], ot["authors_switch_schedule"])
-    assert alias[("authors", "online_transformer", "stationary")] == alias[("authors_rack", "online_transformer", "stationary")]
+    stationary = {p: alias[(p, "online_transformer", "stationary")] for p in ("authors", "authors_rack", "authors_history_padding")}
+    assert len(set(stationary.values())) == 3  # the authors' psi is trained with their rack and their padding
     assert ("authors", "blrhac_once", "stationary") not in alias
