@@ -38,7 +38,7 @@ from .base import Agent
 from .bayes import BayesAgent
 from .blrhac import SCHEDULES, WARM_START_INITS, BLRHACAgent
 from .linear import LinearAgent
-from .online_transformer import FINETUNES, OnlineTransformerAgent
+from .online_transformer import ACTINGS, FINETUNES, OnlineTransformerAgent
 
 
 #: the paper's sweep of the Online Transformer's SGD learning rate
@@ -62,6 +62,7 @@ class AgentParams:
     sgd_steps: int = 5  #: Online Transformer SGD steps after every episode (authors: 5)
     ot_batch: int = 0  #: Online Transformer decisions per SGD step: 0 = all of the last K (the authors); >0 a random minibatch
     ot_finetune: str = "every_episode"  #: Online Transformer fine-tunes after every_episode or after each person's first_episode only (the authors' switching evaluator)
+    ot_acting: str = "live"  #: Online Transformer acts with psi on the live history at every decision (live) or, as the authors' evaluators, with a theta_hat per step index remade after each fine-tuning (step_table; issue 16 fact 9)
     bayes_precision: float | None = None  #: prior precision of blrhac_bayes / blrhac_thompson's posterior; None = chosen from PRECISION_SWEEP on the eval split
     psi_rack: str = "episode"  #: the rack psi is trained on and shown: episode (ours) or first_sequence (the authors' generator, issue 16 fact 8: psi from models/<backbone>-<head>-first_sequence_rack, shown the split's first sequence)
     psi_padding: str = "left_pad"  #: the windows psi is trained on and shown: left_pad (ours) or first_step (the authors', issue 16 fact 1: in the episode, padded with its first step; psi from models/<backbone>-<head>-first_step, its window of an episode's first decision holds the simulated person's correction)
@@ -76,6 +77,7 @@ class AgentParams:
         checks.positive_int(self.sgd_steps, "adapt.sgd_steps")
         checks.integer(self.ot_batch, "adapt.ot_batch", low=0)
         checks.choice(self.ot_finetune, "adapt.ot_finetune", FINETUNES)
+        checks.choice(self.ot_acting, "adapt.ot_acting", ACTINGS)
         if self.bayes_precision is not None:
             checks.number(self.bayes_precision, "adapt.bayes_precision", low=0, strict=True)
         checks.choice(self.psi_rack, "adapt.psi_rack", RACKS)
@@ -161,7 +163,7 @@ def _bayes(preset, batch_size, model, params, seed, device, thompson=False, lear
 def _online_transformer(preset, batch_size, model, params, seed, device, first_sequence=None):
     return OnlineTransformerAgent(
         model, batch_size, lr=params.psi_lr, sgd_steps=params.sgd_steps, batch_windows=params.ot_batch, seed=seed,
-        device=device, finetune=params.ot_finetune, first_sequence=first_sequence,
+        device=device, finetune=params.ot_finetune, first_sequence=first_sequence, acting=params.ot_acting,
     )
 
 
@@ -175,7 +177,7 @@ LINEAR_READS = ("update", "lr")
 #: psi's options (issue 16): a method that runs psi reads both, so a run under the authors' rack or padding is its own
 PSI_READS = ("psi_rack", "psi_padding")
 BLRHAC_READS = ("update", "lr", "schedule", "warm_start_init", "ot_lr", "sgd_steps", *PSI_READS)
-OT_READS = ("ot_lr", "sgd_steps", "ot_batch", "ot_finetune", *PSI_READS)
+OT_READS = ("ot_lr", "sgd_steps", "ot_batch", "ot_finetune", "ot_acting", *PSI_READS)
 METHODS.register("linear", Method(LinearAgent, _linear, None, "Linear (from zeros)", "tab:gray", reads=LINEAR_READS))
 METHODS.register("blrhac", Method(BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC", "tab:red", reads=BLRHAC_READS))
 METHODS.register(

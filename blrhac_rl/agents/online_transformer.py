@@ -19,6 +19,14 @@ models, batched: no Python loop over people and no B deep copies of the module.
 ``finetune="first_episode"`` is the authors' nonstationary evaluator (``eval_switching_sgd``, update_counter
 10000): the weights are fine-tuned only after the first episode with each person, on that episode's decisions;
 :meth:`~OnlineTransformerAgent.next_person` (their per-person buffers) forgets the data and keeps the weights.
+
+``acting="step_table"`` is how both of the authors' evaluators (``eval_online_sgd``, ``eval_switching_sgd``) act
+(issue 16, fact 9): not with psi on the live history at every decision, but with a theta_hat per step index of the
+episode (their ``pref_recon[i]``). In the first episode after a reset it is psi's output at that step's decision
+(psi runs there, as ours does); after every fine-tuning it becomes, for each step index, the mean of the
+fine-tuned model's outputs over the person's kept decisions at that step index, and psi runs at no decision
+until the next fine-tuning. So after a switch of person without a reset the agent acts with the last person's
+table until it fine-tunes again.
 """
 
 from __future__ import annotations
@@ -33,6 +41,8 @@ from .per_person import CHUNK_WINDOWS, PersonModels
 
 #: when the weights are fine-tuned: after every episode, or after each person's first only
 FINETUNES = ("every_episode", "first_episode")
+#: how the agent acts: psi on the live history at every decision (ours), or the authors' table per step index
+ACTINGS = ("live", "step_table")
 
 
 class OnlineTransformerAgent(Agent):
@@ -56,6 +66,7 @@ class OnlineTransformerAgent(Agent):
             (the authors' ``eval_switching_sgd``: only after each person's first episode; see the module doc).
         first_sequence: the split's first sequence's locations, for a psi trained on the authors' rack (as
             :class:`~blrhac_rl.agents.blrhac.BLRHACAgent`); None for ours.
+        acting: ``live`` (ours) or ``step_table`` (the authors' evaluators; see the module doc).
 
     ``act`` reads ``object``, ``action_mask``, ``rack``, ``remaining``, ``step_index``; ``learn`` (after
     ``env.step``) reads ``("next", "correction")``, stores (window, correction) and records the step into the
@@ -78,6 +89,7 @@ class OnlineTransformerAgent(Agent):
         context: int | None = None,
         finetune: str = "every_episode",
         first_sequence=None,
+        acting: str = "live",
     ):
         check_prior_model(model, "OnlineTransformerAgent")
         super().__init__(model.num_objects, model.num_locations, batch_size, seed=seed, device=device)
@@ -88,6 +100,12 @@ class OnlineTransformerAgent(Agent):
         self.context = checks.positive_int(context if context is not None else model.config.history, "context")
         self.sgd_steps, self.batch_windows = sgd_steps, batch_windows
         self.finetune = checks.choice(finetune, "finetune", FINETUNES)
+        self.acting = checks.choice(acting, "acting", ACTINGS)
+        #: acting="step_table": theta_hat per step index (B, L, O, L; an episode has at most L steps), and which
+        #: people act with psi at the decisions (their first episode after a reset)
+        o, l = model.num_objects, model.num_locations
+        self.table = torch.zeros((self.batch_size, l, o, l), device=self.device)
+        self.live = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
         self._first_episode = True  # no episode ended yet with the current people (finetune="first_episode")
         self.models = PersonModels(model, self.batch_size, self.device, chunk_windows)
         self.history = psi_history(model, self.batch_size, self.device, first_sequence)
@@ -126,6 +144,8 @@ class OnlineTransformerAgent(Agent):
         self.flush()
         self.models.reset(rows)
         self.history.clear(bool_mask)
+        self.table[rows] = 0.0
+        self.live[rows] = True
         self._window = None
         for step in self._episode:
             step.set("weight", step.get("weight") & ~bool_mask)
@@ -150,9 +170,33 @@ class OnlineTransformerAgent(Agent):
         self.flush()
         window = self.history.window(tensordict)
         self._window = window
+        if self.acting == "step_table" and not bool(self.live.any()):
+            return self._table_row(window)
         self.psi_calls += 1
         _, theta_hat = self.models(window.select(*self.models.in_keys).unsqueeze(1))
-        return theta_hat.squeeze(1)
+        theta_hat = theta_hat.squeeze(1)
+        if self.acting == "step_table":  # their pref_recon[i] = psi's output, in the first episode after a reset
+            rows = torch.arange(self.batch_size, device=self.device)
+            step = window.get(keys.STEP_INDEX).to(self.device)
+            self.table[rows[self.live], step[self.live]] = theta_hat[self.live]
+            theta_hat = torch.where(self.live.view(-1, 1, 1), theta_hat, self._table_row(window))
+        return theta_hat
+
+    def _table_row(self, window: TensorDictBase) -> torch.Tensor:
+        rows = torch.arange(self.batch_size, device=self.device)
+        return self.table[rows, window.get(keys.STEP_INDEX).to(self.device)].clone()
+
+    def _refresh_table(self) -> None:
+        """The authors' ``pref_recon`` after a fine-tuning: for every step index, the mean of each person's
+        fine-tuned model's theta_hat over their kept decisions at that step index (a step with none keeps its row)."""
+        step, kept = self.data.get(keys.STEP_INDEX).long(), self.data.get("weight")
+        t = self.data.shape[1]
+        width = max(1, self.models.chunk_windows // self.batch_size)
+        theta = torch.cat([self.models(self.data[:, i:i + width].select(*self.models.in_keys))[1] for i in range(0, t, width)], 1)
+        onehot = torch.nn.functional.one_hot(step, self.table.shape[1]).to(theta.dtype) * kept.unsqueeze(-1)  # (B, T, S)
+        counts = onehot.sum(1)  # (B, S)
+        means = torch.einsum("bts,btol->bsol", onehot, theta) / counts.clamp_min(1).view(*counts.shape, 1, 1)
+        self.table = torch.where((counts > 0).view(*counts.shape, 1, 1), means, self.table)
 
     # ------------------------------------------------------------------ learning
     def learn(self, tensordict: TensorDictBase) -> TensorDict:
@@ -197,6 +241,9 @@ class OnlineTransformerAgent(Agent):
         due = self._first_episode or self.finetune == "every_episode"
         self._first_episode = False
         self._pending = due and self.data is not None and self.lr > 0 and self.sgd_steps > 0
+        if self.acting == "step_table":  # their table is remade after every update, at a zero lr too
+            self._pending = self._pending or (due and self.data is not None)
+            self.live[:] = False
 
     def flush(self) -> None:
         """Take the SGD steps the last :meth:`end_episode` owes, if not yet taken. Everything that reads the
@@ -205,7 +252,10 @@ class OnlineTransformerAgent(Agent):
         last of the protocol's 21 updates, the costliest with a full context)."""
         if self._pending:
             self._pending = False
-            self.models.fine_tune(self.data, self.sgd_steps, self.lr, self.batch_windows, self.generator)
+            if self.lr > 0 and self.sgd_steps > 0:
+                self.models.fine_tune(self.data, self.sgd_steps, self.lr, self.batch_windows, self.generator)
+            if self.acting == "step_table":
+                self._refresh_table()
 
     def person_state(self, index: int) -> dict[str, torch.Tensor]:
         """Person ``index``'s current model as a state dict of the wrapped model (loads into a copy of it)."""

@@ -156,8 +156,8 @@ FIRST_LABEL_PROTOCOLS = (OURS, "authors_history_padding", AUTHORS)
 def first_label_markdown(
     adaptation: Sequence[dict], decisions: Mapping[str, int], switch_after: int = 10, split: str = "test"
 ) -> str:
-    """Fact 1 in the adaptation study: the Online Transformer runs psi at every decision, and under the authors'
-    padding (``authors_history_padding``, ``authors``) psi's window of an episode's first decision holds its label.
+    """Fact 1 in the adaptation study: under the authors' padding (``authors_history_padding``, ``authors``) psi's
+    window of an episode's first decision holds its label, which the Online Transformer reads wherever it runs psi.
     Per protocol, env (``decisions``: N per env; an env without it is left out) and setting: its mean over the
     scored episodes, its first decisions' accuracy (``accuracy_first``), its drop at the switch, and as a ceiling
     both with every first decision right (``accuracy + (1 - accuracy_first) / N``). Empty without
@@ -185,10 +185,11 @@ def first_label_markdown(
     if not body:
         return ""
     return "\n".join([
-        "The Online Transformer and each episode's first label (fact 1: the authors' windows hold it, and it runs "
-        "psi at every decision). Under `authors_history_padding` and `authors` its psi is trained with their padding "
-        "and played so: the simulated person's correction, drawn before the agent acts, is in psi's window of each "
-        f"episode's first decision. Its `{split}` mean over the scored episodes, how often its first decisions are "
+        "The Online Transformer and each episode's first label (fact 1: the authors' windows hold it; ours runs psi "
+        "at every decision, theirs, under `authors` (fact 9), at the first episode's decisions and on its buffered "
+        "decisions after each fine-tuning). Under `authors_history_padding` and `authors` its psi is trained with "
+        "their padding and played so: the simulated person's correction, drawn before the agent acts, is in psi's "
+        f"window of each episode's first decision. Its `{split}` mean over the scored episodes, how often its first decisions are "
         "right, its drop at the switch, and as a ceiling both with every first decision right "
         "(`accuracy + (1 - accuracy_first) / N`).", "",
         markdown_table(["protocol", "env", "setting", "mean", "first decisions right", "mean, every first right", "drop",

@@ -36,8 +36,13 @@ the models are trained on, so a model with an option is a model of its own (``mo
   (``eval_switching_sgd``, ``switch_every = 2``), each block's people in turn with no reset between them; the
   Online Transformer, as theirs, forgets its data at each new person and fine-tunes only after each person's
   first episode (``adapt.ot_finetune=first_episode``, their update_counter 10000).
+* ``ot_acting`` (adaptation, the Online Transformer): ours ``live`` (psi on the live history at every
+  decision); theirs ``step_table`` (``adapt.ot_acting=step_table``; ``eval_online_sgd`` and
+  ``eval_switching_sgd``: a theta_hat per step index, their ``pref_recon[i]``, which is psi's output at the
+  decisions of the first episode after a reset and, after every fine-tuning, the mean of the fine-tuned model's
+  outputs over the buffered decisions at that step index; psi runs at no other decision).
 
-Table 1 reads the first three, the adaptation study the padding, the rack and the last three: under the
+Table 1 reads the first three, the adaptation study the padding, the rack and the last four: under the
 authors' rack or padding, BLR-HAC's warm-up and the Online Transformer run a psi trained on it (``adapt.psi_rack``,
 ``adapt.psi_padding``), shown the rack their generator would write for the episode being played
 (:class:`~blrhac_rl.data.live.LiveHistory` given the split's first sequence) and windows padded as theirs are:
@@ -54,6 +59,7 @@ from dataclasses import dataclass
 
 from .. import checks
 from ..agents.methods import AgentParams
+from ..agents.online_transformer import ACTINGS
 from ..data.dataset import PADDINGS, RACKS
 from ..evaluation.adaptation import SWITCH_SCHEDULES
 from ..modules.heads import HEADS
@@ -68,7 +74,7 @@ WARM_STARTS = ("last", "authors")
 SWITCH_ALPHAS = ("sweep", "one")
 #: the options each study reads (the others leave it as ours)
 TABLE1_OPTIONS = ("history_padding", "rack", "bc_mask")
-ADAPT_OPTIONS = ("history_padding", "rack", "warm_start", "switch_alpha", "switch_schedule")
+ADAPT_OPTIONS = ("history_padding", "rack", "warm_start", "switch_alpha", "switch_schedule", "ot_acting")
 
 
 @dataclass(frozen=True)
@@ -81,6 +87,7 @@ class ProtocolOptions:
     warm_start: str = "last"  #: last (ours) or authors (their eval_online / eval_online_switching): BLR-HAC's warm start
     switch_alpha: str = "sweep"  #: sweep (ours: adapt.lr) or one (the authors'): alpha in the nonstationary run
     switch_schedule: str = "partner"  #: partner (ours) or blocks (the authors'): how the nonstationary run meets people
+    ot_acting: str = "live"  #: live (ours) or step_table (the authors'): how the Online Transformer acts between its fine-tunings
 
     def __post_init__(self):
         checks.choice(self.history_padding, "protocol.history_padding", PADDINGS)
@@ -89,6 +96,7 @@ class ProtocolOptions:
         checks.choice(self.warm_start, "protocol.warm_start", WARM_STARTS)
         checks.choice(self.switch_alpha, "protocol.switch_alpha", SWITCH_ALPHAS)
         checks.choice(self.switch_schedule, "protocol.switch_schedule", SWITCH_SCHEDULES)
+        checks.choice(self.ot_acting, "protocol.ot_acting", ACTINGS)
 
     def params(self, params: AgentParams, setting: str) -> AgentParams:
         """The agents' settings of one adaptation setting under these options (``params``: ours)."""
@@ -103,6 +111,8 @@ class ProtocolOptions:
             changes["psi_rack"] = self.rack
         if self.history_padding != "left_pad":
             changes["psi_padding"] = self.history_padding
+        if self.ot_acting != "live":
+            changes["ot_acting"] = self.ot_acting
         return dataclasses.replace(params, **changes) if changes else params
 
     def model(self, model: ModelConfig) -> ModelConfig:
@@ -120,7 +130,7 @@ PROTOCOLS: Registry[ProtocolOptions] = Registry("protocol")
 PROTOCOLS.register("ours", ProtocolOptions())
 AUTHORS = ProtocolOptions(
     history_padding="first_step", rack="first_sequence", bc_mask="unmasked", warm_start="authors", switch_alpha="one",
-    switch_schedule="blocks",
+    switch_schedule="blocks", ot_acting="step_table",
 )
 PROTOCOLS.register("authors", AUTHORS)
 for _field in dataclasses.fields(ProtocolOptions):

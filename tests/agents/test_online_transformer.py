@@ -472,3 +472,51 @@ def test_the_authors_padding_acts_and_fine_tunes_on_windows_holding_each_episode
     slow.fine_tune(data, 2, 5e-2)
     for name, value in leaves(slow.params).items():
         torch.testing.assert_close(fast.params.get(name), value, rtol=1e-5, atol=1e-7, msg=str(name))
+
+
+def test_the_authors_step_table_acts_with_psi_in_the_first_episode_then_with_the_fine_tuned_means_per_step(transformer):
+    """Their evaluators' acting (issue 16, fact 9): in the first episode after a reset, psi at every decision (the
+    same decisions as ours); after each fine-tuning, for each step index the mean of the person's fine-tuned
+    model's theta_hat over their kept decisions at that step index (written out here on a plain copy of each
+    person's model); between fine-tunings psi runs at no decision, and a new person of a block (next_person) meets
+    the last person's table."""
+    theirs = OnlineTransformerAgent(transformer, B, lr=5e-2, sgd_steps=1, acting="step_table")
+    ours = OnlineTransformerAgent(transformer, B, lr=5e-2, sgd_steps=1)
+    first = {}
+    for name, agent in (("theirs", theirs), ("ours", ours)):
+        agent.begin()
+        first[name], _ = play_episode(make_env(), agent)
+        agent.end_episode()
+    for a, b in zip(first["theirs"], first["ours"]):
+        assert torch.equal(a[keys.ACTION], b[keys.ACTION]) and torch.equal(a[keys.THETA_HAT], b[keys.THETA_HAT])
+    theirs.flush()
+    calls = theirs.psi_calls
+    n = make_env().preset.horizon
+    for person in range(B):
+        model = copy.deepcopy(transformer).eval()
+        model.load_state_dict(theirs.person_state(person))
+        row = theirs.data[person]
+        with torch.no_grad():
+            theta = model(row.select(*model.in_keys))[keys.THETA_HAT]  # (T, O, L)
+        for step in range(n):
+            expected = theta[row.get(keys.STEP_INDEX) == step].mean(0)
+            torch.testing.assert_close(theirs.table[person, step], expected, rtol=1e-5, atol=1e-6)
+    env = make_env()
+    env.reset()
+    stepped, _ = play_episode(env, theirs)
+    assert theirs.psi_calls == calls  # no psi at the decisions between fine-tunings
+    rows = torch.arange(B)
+    for td in stepped:
+        assert torch.equal(td[keys.THETA_HAT], theirs.table[rows, td[keys.STEP_INDEX]])
+    table = theirs.table.clone()
+    theirs.end_episode()
+    theirs.flush()
+    assert not torch.equal(theirs.table, table)  # every_episode: remade after the second episode's fine-tuning
+    theirs.next_person()  # a block's next person: acts with the last person's table, no psi, until it fine-tunes
+    stepped, _ = play_episode(make_env(seed=1), theirs)
+    assert theirs.psi_calls == calls and torch.equal(stepped[0][keys.THETA_HAT], theirs.table[rows, 0])
+    theirs.new_person()  # a reset: psi at the decisions of the first episode again
+    play_episode(make_env(), theirs)
+    assert theirs.psi_calls == calls + n
+    with pytest.raises(ValueError, match="acting"):
+        OnlineTransformerAgent(transformer, B, acting="table")

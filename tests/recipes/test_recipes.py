@@ -178,7 +178,7 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = read_csv(out / "adaptation.csv")
     protocols = ["ours", "authors", "authors_history_padding", "authors_rack", "authors_warm_start", "authors_switch_alpha",
-                 "authors_switch_schedule"]
+                 "authors_switch_schedule", "authors_ot_acting"]
     assert list(dict.fromkeys(r["protocol"] for r in rows)) == protocols
     assert sorted(p.name for p in (out / "small" / "models").iterdir()) == [
         "transformer-prior", "transformer-prior-first_sequence_rack", "transformer-prior-first_step",
@@ -192,6 +192,10 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
         assert curve(protocol, "linear", "stationary") == curve("ours", "linear", "stationary")
     for protocol in ("authors_warm_start", "authors_switch_alpha", "authors_switch_schedule"):
         assert curve(protocol, "online_transformer", "stationary") == curve("ours", "online_transformer", "stationary")
+    for setting in ("stationary", "nonstationary"):  # their acting (fact 9): the Online Transformer's own run
+        assert curve("authors_ot_acting", "online_transformer", setting) != curve("ours", "online_transformer", setting)
+        for method in ("linear", "blrhac"):
+            assert curve("authors_ot_acting", method, setting) == curve("ours", method, setting)
     for protocol in ("authors_warm_start", "authors_switch_alpha"):
         assert curve(protocol, "online_transformer", "nonstationary") == curve("ours", "online_transformer", "nonstationary")
     for setting in ("stationary", "nonstationary"):  # their rack or padding: psi is another model, shown its inputs

@@ -213,7 +213,7 @@ def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_
             assert f"**{claim}** (protocol {protocol}) **Holds in" in report, (claim, protocol)
     assert "scored as their evaluators score: `accuracy_authors`" in report
     assert ("| env | method | ours | authors | authors_history_padding | authors_rack | authors_warm_start | "
-            "authors_switch_alpha | authors_switch_schedule | authors, their score |") in report
+            "authors_switch_alpha | authors_switch_schedule | authors_ot_acting | authors, their score |") in report
     assert "The Online Transformer and each episode's first label" in report
     assert "| authors_history_padding | small | stationary |" in report and "| authors | small | nonstationary |" in report
     # the adaptation study's psi with the authors' padding, rack or both are Table 1's models of those protocols
@@ -221,14 +221,15 @@ def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_
     assert set(timing["pretraining"]) == {f"small/transformer-prior{v}" for v in (
         "", "-first_step", "-first_sequence_rack", "-first_step-first_sequence_rack")}
     # timing.json names the protocols each study job serves: the Online Transformer's runs of ours, of the
-    # authors' padding and of their rack are three (each reads another psi); Linear's one run serves them all
+    # authors' padding, of their rack (each reads another psi) and of their acting are four; Linear's one run
+    # serves them all
     jobs = timing["jobs"]
     served = {}
     for job in jobs:
         if "protocols" in job:
             served.setdefault((job["method"], job["split"], job["settings"]), []).append(set(job["protocols"].split("+")))
     ot = served[("online_transformer", "test", "stationary+nonstationary")]
-    assert len(ot) == 3 and any("ours" in s for s in ot) and all(len(s & {"ours", "authors_rack", "authors_history_padding"}) == 1 for s in ot)
-    assert any({"ours", "authors_rack", "authors_history_padding"} <= s
-               for s in served[("linear", "test", "stationary+nonstationary")])
+    own = {"ours", "authors_rack", "authors_history_padding", "authors_ot_acting"}
+    assert len(ot) == 4 and any("ours" in s for s in ot) and all(len(s & own) == 1 for s in ot)
+    assert any(own <= s for s in served[("linear", "test", "stationary+nonstationary")])
     assert all("protocols" not in j for j in jobs if j.get("split") == "eval")  # the lr sweep serves none

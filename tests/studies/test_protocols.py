@@ -15,7 +15,7 @@ def test_both_is_ours_the_authors_and_each_option_of_the_study_alone():
         "ours", "authors", "authors_history_padding", "authors_rack", "authors_bc_mask"]
     assert AdaptConfig(protocol="both").protocols == [
         "ours", "authors", "authors_history_padding", "authors_rack", "authors_warm_start", "authors_switch_alpha",
-        "authors_switch_schedule"]
+        "authors_switch_schedule", "authors_ot_acting"]
     for name in expand_protocol("both"):
         assert name in PROTOCOLS
     with pytest.raises(ConfigError, match="protocol"):
@@ -55,32 +55,35 @@ def test_protocols_share_every_run_whose_params_agree_on_what_the_method_reads()
 
     runs = {
         (v.method, v.params.switch_schedule, v.params.lr, read(v, "warm_start_init"), read(v, "psi_rack", "episode"),
-         read(v, "psi_padding", "left_pad")): sorted(v.settings)
+         read(v, "psi_padding", "left_pad"), read(v, "ot_acting", "live")): sorted(v.settings)
         for v in variants
     }
-    # the authors' rack (fact 8) and padding (fact 1): psi trained and shown their generator's rack, their windows
-    first, pad, ours = "first_sequence", "first_step", "left_pad"
+    # the authors' rack (fact 8) and padding (fact 1): psi trained and shown their generator's rack, their windows;
+    # their Online Transformer acts with a table per step index (fact 9)
+    first, pad, ours, table = "first_sequence", "first_step", "left_pad", "step_table"
+    both = ["nonstationary", "stationary"]
     assert runs == {
-        ("linear", "partner", 10.0, "-", "episode", ours): ["nonstationary", "stationary"],
-        ("linear", "partner", 1.0, "-", "episode", ours): ["nonstationary"],  # Linear reads no warm start and no psi
-        ("linear", "blocks", 10.0, "-", "episode", ours): ["nonstationary"],
-        ("linear", "blocks", 1.0, "-", "episode", ours): ["nonstationary"],
-        ("blrhac", "partner", 10.0, "last", "episode", ours): ["nonstationary", "stationary"],
-        ("blrhac", "partner", 10.0, "last", "episode", pad): ["nonstationary", "stationary"],  # the padding alone
-        ("blrhac", "partner", 10.0, "last", first, ours): ["nonstationary", "stationary"],  # the rack alone
-        ("blrhac", "partner", 10.0, "authors", "episode", ours): ["stationary"],
-        ("blrhac", "partner", 10.0, "authors", first, pad): ["stationary"],  # the authors'
-        ("blrhac", "partner", 10.0, "authors_sum", "episode", ours): ["nonstationary"],
-        ("blrhac", "partner", 1.0, "last", "episode", ours): ["nonstationary"],
-        ("blrhac", "blocks", 10.0, "last", "episode", ours): ["nonstationary"],
-        ("blrhac", "blocks", 1.0, "authors_sum", first, pad): ["nonstationary"],  # the authors'
-        ("online_transformer", "partner", 10.0, "-", "episode", ours): ["nonstationary", "stationary"],  # ours and 2 options
-        ("online_transformer", "partner", 10.0, "-", "episode", pad): ["nonstationary", "stationary"],  # the padding alone
-        ("online_transformer", "partner", 10.0, "-", first, ours): ["nonstationary", "stationary"],  # the rack alone
-        ("online_transformer", "partner", 10.0, "-", first, pad): ["stationary"],  # the authors'
-        ("online_transformer", "blocks", 10.0, "-", "episode", ours): ["nonstationary"],  # the schedule alone
-        ("online_transformer", "blocks", 1.0, "-", first, pad): ["nonstationary"],  # the authors'
-        ("blrhac_once", "partner", 10.0, "last", "episode", ours): ["nonstationary", "stationary"],  # an ablation: ours only
+        ("linear", "partner", 10.0, "-", "episode", ours, "live"): both,
+        ("linear", "partner", 1.0, "-", "episode", ours, "live"): ["nonstationary"],  # Linear reads no warm start and no psi
+        ("linear", "blocks", 10.0, "-", "episode", ours, "live"): ["nonstationary"],
+        ("linear", "blocks", 1.0, "-", "episode", ours, "live"): ["nonstationary"],
+        ("blrhac", "partner", 10.0, "last", "episode", ours, "live"): both,  # ours, and the Online Transformer's acting
+        ("blrhac", "partner", 10.0, "last", "episode", pad, "live"): both,  # the padding alone
+        ("blrhac", "partner", 10.0, "last", first, ours, "live"): both,  # the rack alone
+        ("blrhac", "partner", 10.0, "authors", "episode", ours, "live"): ["stationary"],
+        ("blrhac", "partner", 10.0, "authors", first, pad, "live"): ["stationary"],  # the authors'
+        ("blrhac", "partner", 10.0, "authors_sum", "episode", ours, "live"): ["nonstationary"],
+        ("blrhac", "partner", 1.0, "last", "episode", ours, "live"): ["nonstationary"],
+        ("blrhac", "blocks", 10.0, "last", "episode", ours, "live"): ["nonstationary"],
+        ("blrhac", "blocks", 1.0, "authors_sum", first, pad, "live"): ["nonstationary"],  # the authors'
+        ("online_transformer", "partner", 10.0, "-", "episode", ours, "live"): both,  # ours and 2 options
+        ("online_transformer", "partner", 10.0, "-", "episode", pad, "live"): both,  # the padding alone
+        ("online_transformer", "partner", 10.0, "-", first, ours, "live"): both,  # the rack alone
+        ("online_transformer", "partner", 10.0, "-", "episode", ours, table): both,  # the acting alone
+        ("online_transformer", "partner", 10.0, "-", first, pad, table): ["stationary"],  # the authors'
+        ("online_transformer", "blocks", 10.0, "-", "episode", ours, "live"): ["nonstationary"],  # the schedule alone
+        ("online_transformer", "blocks", 1.0, "-", first, pad, table): ["nonstationary"],  # the authors'
+        ("blrhac_once", "partner", 10.0, "last", "episode", ours, "live"): both,  # an ablation: ours only
     }
     ot = {p: alias[(p, "online_transformer", "nonstationary")] for p in cfg.protocols}
     assert ot["ours"] == ot["authors_warm_start"] == ot["authors_switch_alpha"] == alias[("ours", "online_transformer", "stationary")]
