@@ -62,7 +62,7 @@ class AgentParams:
     sgd_steps: int = 5  #: Online Transformer SGD steps after every episode (authors: 5)
     ot_batch: int = 0  #: Online Transformer decisions per SGD step: 0 = all of the last K (the authors); >0 a random minibatch
     ot_finetune: str = "every_episode"  #: Online Transformer fine-tunes after every_episode or after each person's first_episode only (the authors' switching evaluator)
-    ot_acting: str = "live"  #: Online Transformer acts with psi on the live history at every decision (live) or, as the authors' evaluators, with a theta_hat per step index remade after each fine-tuning (step_table; issue 16 fact 9)
+    ot_acting: str = "live"  #: Online Transformer acts with psi on the live history at every decision (live) or, as the authors' evaluators, with a theta_hat per step index remade after each fine-tuning (step_table; issue 16 fact 10)
     bayes_precision: float | None = None  #: prior precision of blrhac_bayes / blrhac_thompson's posterior; None = chosen from PRECISION_SWEEP on the eval split
     psi_rack: str = "episode"  #: the rack psi is trained on and shown: episode (ours) or first_sequence (the authors' generator, issue 16 fact 8: psi from models/<backbone>-<head>-first_sequence_rack, shown the split's first sequence)
     psi_padding: str = "left_pad"  #: the windows psi is trained on and shown: left_pad (ours) or first_step (the authors', issue 16 fact 1: in the episode, padded with its first step; psi from models/<backbone>-<head>-first_step, its window of an episode's first decision holds the simulated person's correction)

@@ -21,7 +21,7 @@ models, batched: no Python loop over people and no B deep copies of the module.
 :meth:`~OnlineTransformerAgent.next_person` (their per-person buffers) forgets the data and keeps the weights.
 
 ``acting="step_table"`` is how both of the authors' evaluators (``eval_online_sgd``, ``eval_switching_sgd``) act
-(issue 16, fact 9): not with psi on the live history at every decision, but with a theta_hat per step index of the
+(issue 16, fact 10): not with psi on the live history at every decision, but with a theta_hat per step index of the
 episode (their ``pref_recon[i]``). In the first episode after a reset it is psi's output at that step's decision
 (psi runs there, as ours does); after every fine-tuning it becomes, for each step index, the mean of the
 fine-tuned model's outputs over the person's kept decisions at that step index, and psi runs at no decision

@@ -186,7 +186,7 @@ def first_label_markdown(
         return ""
     return "\n".join([
         "The Online Transformer and each episode's first label (fact 1: the authors' windows hold it; ours runs psi "
-        "at every decision, theirs, under `authors` (fact 9), at the first episode's decisions and on its buffered "
+        "at every decision, theirs, under `authors` (fact 10), at the first episode's decisions and on its buffered "
         "decisions after each fine-tuning). Under `authors_history_padding` and `authors` its psi is trained with "
         "their padding and played so: the simulated person's correction, drawn before the agent acts, is in psi's "
         f"window of each episode's first decision. Its `{split}` mean over the scored episodes, how often its first decisions are "

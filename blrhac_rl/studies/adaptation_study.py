@@ -87,6 +87,7 @@ def psi_needed(cfg: AdaptConfig) -> list[PsiOptions]:
 
 
 def psi_protocol(options: PsiOptions) -> ProtocolOptions:
+    """The protocol options a psi of ``options`` is trained under (what names its model's folder)."""
     rack, padding = options
     return ProtocolOptions(rack=rack, history_padding=padding)
 

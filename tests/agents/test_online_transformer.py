@@ -475,7 +475,7 @@ def test_the_authors_padding_acts_and_fine_tunes_on_windows_holding_each_episode
 
 
 def test_the_authors_step_table_acts_with_psi_in_the_first_episode_then_with_the_fine_tuned_means_per_step(transformer):
-    """Their evaluators' acting (issue 16, fact 9): in the first episode after a reset, psi at every decision (the
+    """Their evaluators' acting (issue 16, fact 10): in the first episode after a reset, psi at every decision (the
     same decisions as ours); after each fine-tuning, for each step index the mean of the person's fine-tuned
     model's theta_hat over their kept decisions at that step index (written out here on a plain copy of each
     person's model); between fine-tunings psi runs at no decision, and a new person of a block (next_person) meets

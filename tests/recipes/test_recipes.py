@@ -192,7 +192,7 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
         assert curve(protocol, "linear", "stationary") == curve("ours", "linear", "stationary")
     for protocol in ("authors_warm_start", "authors_switch_alpha", "authors_switch_schedule"):
         assert curve(protocol, "online_transformer", "stationary") == curve("ours", "online_transformer", "stationary")
-    for setting in ("stationary", "nonstationary"):  # their acting (fact 9): the Online Transformer's own run
+    for setting in ("stationary", "nonstationary"):  # their acting (fact 10): the Online Transformer's own run
         assert curve("authors_ot_acting", "online_transformer", setting) != curve("ours", "online_transformer", setting)
         for method in ("linear", "blrhac"):
             assert curve("authors_ot_acting", method, setting) == curve("ours", method, setting)

@@ -59,7 +59,7 @@ def test_protocols_share_every_run_whose_params_agree_on_what_the_method_reads()
         for v in variants
     }
     # the authors' rack (fact 8) and padding (fact 1): psi trained and shown their generator's rack, their windows;
-    # their Online Transformer acts with a table per step index (fact 9)
+    # their Online Transformer acts with a table per step index (fact 10)
     first, pad, ours, table = "first_sequence", "first_step", "left_pad", "step_table"
     both = ["nonstationary", "stationary"]
     assert runs == {
