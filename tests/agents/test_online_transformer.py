@@ -401,13 +401,17 @@ def test_the_shared_steps_fine_tuning_equals_the_windows_fine_tuning(transformer
     """The same SGD steps through forward_shared and through forward: the same weights up to float rounding
     (only the sums of the step table's gradients are taken in another order)."""
     agent, _ = played(transformer, 3)
-    data = agent.data
-    fast = agent.models
+    assert_shared_steps_fine_tune_alike(agent.models, agent.data, 3)
+
+
+def assert_shared_steps_fine_tune_alike(fast, data, steps: int):
+    """``steps`` SGD steps of ``fast`` (through the shared steps) and of a copy made to take the windows themselves
+    end at the same weights up to float rounding."""
     slow = copy.copy(fast)
     slow.params = fast.params.clone()
     slow.shared_steps = lambda data: None
-    fast.fine_tune(data, 3, 5e-2)
-    slow.fine_tune(data, 3, 5e-2)
+    fast.fine_tune(data, steps, 5e-2)
+    slow.fine_tune(data, steps, 5e-2)
     for name, value in leaves(slow.params).items():
         torch.testing.assert_close(fast.params.get(name), value, rtol=1e-5, atol=1e-7, msg=str(name))
 
@@ -464,14 +468,7 @@ def test_the_authors_padding_acts_and_fine_tunes_on_windows_holding_each_episode
     for i, key in enumerate(HISTORY_KEYS):
         assert torch.equal(steps.get(str(i))[:, index], data.get(key)), key
     assert agent.models.shared_steps(data.exclude(keys.STEP_INDEX)) is None  # not a sliding window: not assumed
-    fast = agent.models
-    slow = copy.copy(fast)
-    slow.params = fast.params.clone()
-    slow.shared_steps = lambda data: None
-    fast.fine_tune(data, 2, 5e-2)
-    slow.fine_tune(data, 2, 5e-2)
-    for name, value in leaves(slow.params).items():
-        torch.testing.assert_close(fast.params.get(name), value, rtol=1e-5, atol=1e-7, msg=str(name))
+    assert_shared_steps_fine_tune_alike(agent.models, data, 2)
 
 
 def test_the_authors_step_table_acts_with_psi_in_the_first_episode_then_with_the_fine_tuned_means_per_step(transformer):
