@@ -162,7 +162,7 @@ class LiveHistory:
                 )
             now = self._current(obs, label.to(self.device), rack)
             has = self._has_first
-            first = {key: torch.where(has.view(-1, *[1] * (v.dim() - 1)), v, now[key].to(v.dtype)) for key, v in first.items()}
+            first = {key: _where_rows(has, v, now[key].to(v.dtype)) for key, v in first.items()}
         pad = ~hist[keys.VALID]
         for key, value in first.items():
             row = value.unsqueeze(1).expand_as(hist[key])
@@ -210,14 +210,18 @@ class LiveHistory:
         if self.padding == "first_step" and not bool(self._has_first.all()):
             new = ~self._has_first
             for key, old in self._first.items():
-                value = now[key].to(self.device, old.dtype)
-                self._first[key] = torch.where(new.view(-1, *[1] * (old.dim() - 1)), value, old)
+                self._first[key] = _where_rows(new, now[key].to(self.device, old.dtype), old)
             self._has_first = torch.ones_like(self._has_first)
         # new tensors, as before: a state_dict() handed out earlier keeps its values
         self._fields = {
             key: torch.cat([old[:, 1:], now[key].to(self.device, old.dtype).unsqueeze(1)], dim=1)
             for key, old in self._fields.items()
         }
+
+
+def _where_rows(rows: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a`` in the batch rows where ``rows`` (B,) is true, else ``b``, whatever their trailing dims."""
+    return torch.where(rows.view(-1, *[1] * (a.dim() - 1)), a, b)
 
 
 def _locations(first_sequence, num_locations: int, device) -> torch.Tensor:
