@@ -14,3 +14,19 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 torch.set_num_threads(1)
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "cost(seconds): about how long the test takes on the CI machine; the costliest start first")
+
+
+def pytest_collection_modifyitems(items):
+    """The costliest tests first, the rest in their order. pytest-xdist hands each test to whichever worker is
+    free next (groups of ``xdist_group`` go before single tests), so a long test collected last would run alone
+    on one core at the end: the compile test did, for 30 of the suite's 207 s."""
+    def cost(item):
+        marker = item.get_closest_marker("cost")
+        return marker.args[0] if marker else 0
+
+    items.sort(key=lambda item: -cost(item))

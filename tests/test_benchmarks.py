@@ -65,6 +65,7 @@ def test_the_recipe_writes_the_json(tmp_path):
     assert "env steps/s" in proc.stdout and f"wrote {out}" in proc.stdout
 
 
+@pytest.mark.cost(6)
 def test_sections_load_lazily():
     """Importing the package (or the recipes' configs) imports no section: a missing extra breaks only its own."""
     code = (
@@ -128,6 +129,7 @@ STUDY_KEYS = {f"study/{key}" for key in (
     "server_cpu_ms_per_request", "met", "target_round_trip_ms_p99")}
 
 
+@pytest.mark.cost(7)
 def test_study_runs_the_whole_flow_against_a_real_server():
     """The section for real at a small size: 4 simulated participants through consent, instructions, the practice,
     both conditions and the questionnaire against a real serve.py process; nothing refused, nothing lost."""

@@ -85,6 +85,7 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+@pytest.mark.cost(7)
 def test_workers_end_with_the_process_that_started_them(tmp_path):
     """A study killed mid-job leaves no worker running its job for nobody (they were seen using both cores for
     minutes after the recipe's process was gone)."""

@@ -173,6 +173,7 @@ def test_split_size():
         pop.split_size("validation")
 
 
+@pytest.mark.cost(7)
 def test_presets_ship_inside_the_wheel(tmp_path):
     """A user who installs the wheel (no source checkout) still finds every shipped preset."""
     import subprocess

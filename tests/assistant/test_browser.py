@@ -47,6 +47,7 @@ def placed(page) -> int:
     return page.locator(".cell.occupied").count()
 
 
+@pytest.mark.cost(5)
 def test_a_person_plays_an_episode_by_clicks(page, tmp_path):
     page, server, _ = page
     rack = page.locator("#rack button.object")
@@ -113,6 +114,7 @@ def box(page, name):
     return page.locator(".cell", has=page.locator(".name", has_text=re.compile(f"^{name}$"))).bounding_box()
 
 
+@pytest.mark.cost(8)
 def test_the_page_draws_the_kitchen_plays_by_keyboard_fits_a_phone_and_survives_a_blip(page):
     page, server, errors = page
     expect(page.locator("#rack button.object")).to_have_count(8)
@@ -155,6 +157,7 @@ def test_the_page_draws_the_kitchen_plays_by_keyboard_fits_a_phone_and_survives_
     expect(page.locator("#episode-label")).to_contain_text("Episode 2")
 
 
+@pytest.mark.cost(7)
 def test_the_researcher_sees_participants_withdraws_one_and_starts_the_next(tmp_path, kitchen_checkpoint):
     if not Path(CHROMIUM).is_file():
         pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (README)")
@@ -193,6 +196,7 @@ def test_the_researcher_sees_participants_withdraws_one_and_starts_the_next(tmp_
         server.kill()
 
 
+@pytest.mark.cost(9)
 def test_a_participant_goes_through_the_whole_study_and_the_lab_hands_over(tmp_path, kitchen_checkpoint):
     """consent -> instructions -> practice -> two conditions -> questionnaire -> completion code, by keyboard and
     clicks, axe-clean at every stage; then the researcher sees them done and starts the next one here."""
@@ -267,6 +271,7 @@ def test_a_participant_goes_through_the_whole_study_and_the_lab_hands_over(tmp_p
         server.kill()
 
 
+@pytest.mark.cost(6)
 def test_an_assistant_that_asks_shows_a_question_instead_of_a_suggestion(tmp_path, kitchen_checkpoint):
     if not Path(CHROMIUM).is_file():
         pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (README)")

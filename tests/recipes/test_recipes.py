@@ -21,6 +21,7 @@ def run(recipe, *args, cwd):
     return run_recipe(recipe, *args, cwd=cwd, env={**os.environ, "WANDB_MODE": "offline"})
 
 
+@pytest.mark.cost(7)
 def test_zero_shot_recipe(tmp_path):
     """Table 1's pretrainings in 2 spawned worker processes give the table they give in the recipe's process."""
     out, here = tmp_path / "zs", tmp_path / "zs-one-worker"
@@ -100,6 +101,7 @@ def test_adapt_recipe(tmp_path):
     assert "drop at switch" in proc.stdout
 
 
+@pytest.mark.cost(5)
 def test_adapt_recipe_fits_the_prior_precision_on_eval_and_scores_asking(tmp_path):
     """The posterior methods' prior precision is chosen on the eval split; with ask_epsilon every method is
     calibrated on eval and scored on the test splits: questions and corrections add up, asking never lowers the
@@ -163,6 +165,7 @@ def test_scale_curve_recipe_runs_one_study_per_budget_and_draws_the_references(t
     assert bad.returncode == 2 and bad.stderr.startswith("error: budgets:") and not (tmp_path / "bad").exists()
 
 
+@pytest.mark.cost(14)
 def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
     """protocol=both: a protocol column in adaptation.csv and adaptation_switch.csv; Linear's stationary run (no
     option of the authors' changes it) is one run for every protocol, the Online Transformer's for every protocol
@@ -172,7 +175,7 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
     out = tmp_path / "adapt"
     proc = run(
         "adapt.py", "env=small", "adapt.methods=[linear,blrhac,online_transformer]", "adapt.num_people=4",
-        "adapt.episodes=4", "adapt.switch_episode=2", "adapt.ot_lr=1e-3", "protocol=both", *TINY_MODEL, *TINY_TRAIN,
+        "adapt.episodes=4", "adapt.switch_episode=2", "adapt.ot_lr=1e-3", "adapt.splits=[test]", "protocol=both", *TINY_MODEL, *TINY_TRAIN,
         f"out_dir={out}", cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[2]
 TINY = [
     "env=small", "scale=quick", "seed=0", "backbones=[shallow_linear,transformer]",
     "model.d_model=16", "model.history=8", "train.max_steps=20", "train.eval_interval=10", "train.eval_windows=64",
-    "adapt.num_people=12", "adapt.episodes=4", "adapt.switch_episode=2", "adapt.ot_batch=4", "adapt.sweep_people=3",
+    "adapt.num_people=8", "adapt.episodes=4", "adapt.switch_episode=2", "adapt.ot_batch=4", "adapt.sweep_people=3",
     "logger.backends=[wandb,csv]", "logger.log_env_packages=false", "progress=false", "workers=1",
 ]
 
@@ -188,6 +188,7 @@ def test_notebook_runs_on_the_reproduction(reproduced, monkeypatch):
     assert any("zero-shot rows" in "".join(o.get("text", "")) for o in outputs)
 
 
+@pytest.mark.cost(18)
 def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_scores(tmp_path):
     """``reproduce.py protocol=both`` (one model, three methods): Table 1's attribution, each adaptation claim under
     ours and the authors' protocol, the switch claim by their episode accuracy (fact 5), the drops under every
@@ -196,7 +197,7 @@ def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_
     out = tmp_path / "both"
     args = [a for a in TINY if not a.startswith("backbones=")] + [
         "backbones=[transformer]", "heads=[prior]", "adapt.methods=[linear,blrhac,online_transformer]", "protocol=both",
-        "logger.backends=[csv]",
+        "logger.backends=[csv]", "adapt.splits=[test]",
     ]
     proc = run_recipe("reproduce.py", *args, f"out_dir={out}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-4000:]

@@ -79,6 +79,7 @@ def wandb_run(run_dir: Path):
     raise AssertionError(f"no run record in {path}")
 
 
+@pytest.mark.cost(5)
 def test_pretrain_multirun_gives_each_job_its_out_dir_one_wandb_group_and_summarize_collects_it(tmp_path):
     args = ["--multirun", "seed=0", "optim.lr=1e-3,1e-4", *TINY, "train.eval_interval=5"]
     for line in ok(run("pretrain.py", *args, "train.interrupt_after=5", CSV, cwd=tmp_path)).stdout.splitlines():
@@ -115,6 +116,7 @@ def test_pretrain_multirun_gives_each_job_its_out_dir_one_wandb_group_and_summar
     assert (record.run_group, record.job_type) == (sweep.name, "summarize")
 
 
+@pytest.mark.cost(10)
 def test_submitit_local_runs_a_two_job_sweep_over_one_dataset(tmp_path):
     sweep = tmp_path / "sweep"
     ok(run("pretrain.py", "--multirun", "hydra/launcher=submitit_local", f"hydra.sweep.dir={sweep}", "seed=1",
@@ -146,6 +148,7 @@ def test_a_run_waits_for_the_live_run_generating_the_same_dataset_then_reuses_it
     assert not lock_path(data).exists()
 
 
+@pytest.mark.cost(6)
 def test_the_paper_sweep_chooses_alpha_and_the_ot_lr_per_method_on_eval(tmp_path):
     sweep = tmp_path / "paper"
     ok(run("adapt.py", "--multirun", "+sweep=paper", f"hydra.sweep.dir={sweep}", *TINY_ADAPT, CSV, cwd=tmp_path))
@@ -197,6 +200,7 @@ def test_the_slurm_launcher_carries_the_project_defaults_and_takes_overrides():
     assert local["_target_"].endswith("LocalLauncher") and (local["timeout_min"], local["gpus_per_node"]) == (720, 0)
 
 
+@pytest.mark.cost(6)
 def test_a_submitit_launcher_without_the_cluster_extra_is_one_error_naming_the_fix(tmp_path):
     launcher = "submitit_slurm"
     hide = ("-c", "import sys, runpy; sys.modules['hydra_plugins.hydra_submitit_launcher'] = None; "

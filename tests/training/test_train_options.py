@@ -76,6 +76,7 @@ def test_bf16_autocast_stays_close_and_keeps_fp32_weights(split, reference):
         torch.testing.assert_close(params[name], value, rtol=0, atol=2e-2, msg=name)
 
 
+@pytest.mark.cost(30)
 def test_torch_compile_matches_eager(split):
     """Without dropout: compiled code draws its dropout masks from inductor's own generator. One block: inductor's
     compile time grows with the graph, and a second block adds nothing a first does not test."""
