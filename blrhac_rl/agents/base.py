@@ -30,6 +30,10 @@ from ..modules.bilinear import BilinearPolicy
 from ..objectives.online import OnlineLoss, make_online_loss
 from ..seeding import derive_seed
 
+#: which estimate a decision acts with and learns into: the person's one (ours), or the one of its step index in
+#: the episode (the authors' stationary evaluator, issue 16 fact 12)
+THETA_INDICES = ("person", "step")
+
 
 class Agent:
     """Base agent: greedy bilinear policy on :meth:`estimate`, ties broken by the agent's own generator.
@@ -188,9 +192,15 @@ class OnlineAgent(Agent):
     :meth:`act` wrote into) and hands ``lr * grad`` to :meth:`apply_step`, which subtracts it from whatever
     per-batch-element tensor the subclass keeps.
 
+    With ``theta_index="step"`` the state holds one estimate per step index of the episode (B, L, O, L; an
+    episode has at most L decisions), as the authors' stationary evaluator ``eval_online`` keeps its
+    ``pref_recon[i]`` (issue 16, fact 12): the decision at step i acts with estimate i and its correction moves
+    estimate i alone. :meth:`slot` says which estimate a decision uses.
+
     Args:
         update: the online rule's name, one of :data:`~blrhac_rl.objectives.online.UPDATE_RULES`.
         lr: alpha, the SGD learning rate, >= 0 (0 freezes the agent).
+        theta_index: ``"person"`` (one estimate per person, the paper's) or ``"step"`` (one per step index).
         Other arguments as :class:`Agent`.
     """
 
@@ -203,11 +213,30 @@ class OnlineAgent(Agent):
         lr: float = 1.0,
         seed: int = 0,
         device: str | torch.device = "cpu",
+        theta_index: str = "person",
     ):
         super().__init__(num_objects, num_locations, batch_size, seed=seed, device=device)
         self.loss: OnlineLoss = make_online_loss(update)
         self.update_rule = update
         self.lr = checks.learning_rate(lr)
+        self.theta_index = checks.choice(theta_index, "theta_index", THETA_INDICES)
+        self._learning: tuple[torch.Tensor, ...] | None = None  #: the slot of the decision being learned from
+
+    def state_shape(self) -> tuple[int, ...]:
+        """The shape of one learned estimate tensor: (B, O, L), or (B, L, O, L) with ``theta_index="step"``."""
+        steps = (self.num_locations,) if self.theta_index == "step" else ()
+        return (self.batch_size, *steps, self.num_objects, self.num_locations)
+
+    def slot(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        """The index into a :meth:`state_shape` tensor of the estimate each row of ``tensordict``'s decision
+        uses: its row, and with ``theta_index="step"`` its ``step_index`` too."""
+        rows = torch.arange(self.batch_size, device=self.device)
+        if self.theta_index == "person":
+            return (rows,)
+        step = tensordict.get(keys.STEP_INDEX, None)
+        if step is None:
+            raise KeyError(f"theta_index='step': the tensordict lacks {keys.STEP_INDEX!r}, the decision's step index")
+        return rows, step.to(self.device).long().clamp(0, self.num_locations - 1)
 
     def apply_step(self, step: torch.Tensor) -> None:
         """Subtract ``step`` = lr * grad (B, O, L) from the learned per-batch-element state."""
@@ -225,6 +254,7 @@ class OnlineAgent(Agent):
         autograd's); returns the row step taken (B, L). This is what compute accounting times as an update."""
         obj, row = self.loss.gradient(tensordict)
         step = self.lr * row
+        self._learning = self.slot(tensordict)
         self.apply_row_step(obj, step)
         return step
 

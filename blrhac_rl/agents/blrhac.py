@@ -87,6 +87,10 @@ class BLRHACAgent(OnlineAgent):
         first_sequence: the split's first sequence's locations, for a psi trained on the authors' rack
             (``model.config.rack = "first_sequence"``, issue 16 fact 8): psi is shown their rack
             (:class:`~blrhac_rl.data.live.LiveHistory`); None for ours.
+        theta_index: ``"person"`` (one theta_hat per person) or ``"step"`` (the authors' stationary ``eval_online``,
+            issue 16 fact 12: ``base`` and Delta per step index of the episode; a warm start freezes step i's
+            ``base`` at psi's output at the warm-up's decision of step i, or with ``init="authors"`` at the
+            fine-tuned psi's mean output over the warm-up's decisions of step i).
 
     State per batch element: a :class:`~blrhac_rl.data.live.LiveHistory` of the last K - 1 steps (K =
     ``model.config.history``; it spans episodes, like the cross-episode windows psi was trained on), ``base``,
@@ -109,12 +113,17 @@ class BLRHACAgent(OnlineAgent):
         psi_lr: float = 1e-2,
         psi_steps: int = 5,
         first_sequence=None,
+        theta_index: str = "person",
     ):
         check_prior_model(model, "BLRHACAgent")
         checks.choice(schedule, "schedule", SCHEDULES)
         checks.choice(init, "init", WARM_START_INITS)
+        if theta_index == "step" and init == "authors_sum":
+            raise ValueError("theta_index: init='authors_sum' is the authors' switching evaluator, which keeps one "
+                             "theta_hat per person; use theta_index='person'")
         super().__init__(
-            model.num_objects, model.num_locations, batch_size, update=update, lr=lr, seed=seed, device=device
+            model.num_objects, model.num_locations, batch_size, update=update, lr=lr, seed=seed, device=device,
+            theta_index=theta_index,
         )
         self.schedule, self.init = schedule, init
         self.warm_episodes = checks.positive_int(warm_episodes, "warm_episodes")
@@ -123,8 +132,10 @@ class BLRHACAgent(OnlineAgent):
         self.psi = frozen_copy(model, self.device)
         self.history = psi_history(self.psi, self.batch_size, self.device, first_sequence)
         shape = (self.batch_size, self.num_objects, self.num_locations)
-        self.delta = torch.zeros(shape, dtype=torch.float32, device=self.device)  #: the online steps, summed
-        self.base = torch.zeros(shape, dtype=torch.float32, device=self.device)  #: what Delta is added to
+        self.delta = torch.zeros(self.state_shape(), dtype=torch.float32, device=self.device)  #: the online steps, summed
+        self.base = torch.zeros(self.state_shape(), dtype=torch.float32, device=self.device)  #: what Delta is added to
+        #: theta_index="step": psi's output at the last live decision of each step index
+        self._step_prior = torch.zeros(self.state_shape(), device=self.device) if theta_index == "step" else None
         self.live = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)  #: psi runs for this person
         self.episodes = torch.zeros(self.batch_size, dtype=torch.long, device=self.device)  #: finished, per person
         self._last_prior = torch.zeros(shape, dtype=torch.float32, device=self.device)
@@ -139,7 +150,9 @@ class BLRHACAgent(OnlineAgent):
         bool_mask = torch.zeros(self.batch_size, dtype=torch.bool, device=self.device)
         bool_mask[rows] = True
         self.history.clear(bool_mask)
-        for name in ("delta", "base", "episodes", "_prior_sum", "_prior_count"):
+        for name in ("delta", "base", "episodes", "_prior_sum", "_prior_count", "_step_prior"):
+            if getattr(self, name) is None:
+                continue
             state = getattr(self, name).clone()  # a new tensor: estimates already handed out stay as they were
             state[rows] = 0
             setattr(self, name, state)
@@ -162,8 +175,8 @@ class BLRHACAgent(OnlineAgent):
         elif self.init == "authors_sum":
             base = self._prior_sum / (self._prior_count - 1).clamp_min(1).view(-1, 1, 1)
         else:
-            base = self._last_prior
-        self.base = torch.where(ending.view(-1, 1, 1), base, self.base)
+            base = self._last_prior if self._step_prior is None else self._step_prior
+        self.base = torch.where(ending.view(-1, *[1] * (base.dim() - 1)), base, self.base)
         self.live = self.live & ~ending
         if not bool(self.live.any()):
             self._warm = []
@@ -172,21 +185,30 @@ class BLRHACAgent(OnlineAgent):
     def _authors_base(self) -> torch.Tensor:
         """The authors' warm-start estimate: psi fine-tuned per person on the warm-up, its mean output there."""
         if not self._warm:
-            return self._last_prior
+            return self._last_prior if self._step_prior is None else self._step_prior
         data = torch.stack(self._warm, dim=1)
         models = PersonModels(self.psi, self.batch_size, self.device)
         with torch.enable_grad():
             models.fine_tune(data, self.psi_steps, self.psi_lr)
         _, theta = models(data)
         w = data.get("weight").to(theta.dtype).view(*data.shape, 1, 1)
-        return (theta * w).sum(1) / w.sum(1).clamp_min(1.0)
+        mean = (theta * w).sum(1) / w.sum(1).clamp_min(1.0)
+        if self.theta_index == "person":
+            return mean
+        # their pref_recon[i]: the mean over the buffered decisions of step i (one per warm-up episode)
+        step = data.get(keys.STEP_INDEX).long().clamp(0, self.num_locations - 1)
+        at = torch.nn.functional.one_hot(step, self.num_locations).to(theta.dtype) * w.view(*data.shape, 1)
+        count = at.sum(1)  # (B, S)
+        per_step = torch.einsum("bts,btol->bsol", at, theta) / count.clamp_min(1.0).view(*count.shape, 1, 1)
+        return torch.where((count > 0).view(*count.shape, 1, 1), per_step, mean.unsqueeze(1))
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, object]:
         """Delta, ``prior`` (what Delta is added to: theta_hat = prior + Delta; psi's last output while psi still
         runs for the person), ``live``, ``episodes``, the history window and the decision count."""
-        if self.init != "last":
-            raise NotImplementedError(f"state_dict: init={self.init!r} keeps the warm-up's sums; use init='last'")
+        if self.init != "last" or self.theta_index != "person":
+            raise NotImplementedError("state_dict: init='last' and theta_index='person' only (the others keep the "
+                                      "warm-up's sums or one estimate per step)")
         prior = torch.where(self.live.view(-1, 1, 1), self._last_prior, self.base)
         return {
             **super().state_dict(), "delta": self.delta, "prior": prior, "live": self.live,
@@ -194,8 +216,8 @@ class BLRHACAgent(OnlineAgent):
         }
 
     def load_state_dict(self, state: dict[str, object]) -> None:
-        if self.init != "last":
-            raise NotImplementedError(f"load_state_dict: init={self.init!r} keeps the warm-up's sums; use init='last'")
+        if self.init != "last" or self.theta_index != "person":
+            raise NotImplementedError("load_state_dict: init='last' and theta_index='person' only")
         shape = self.delta.shape
         matrices = {}
         for name in ("delta", "prior"):
@@ -229,34 +251,46 @@ class BLRHACAgent(OnlineAgent):
         return lambda: self.psi(window)
 
     def estimate(self, tensordict: TensorDictBase) -> torch.Tensor:
+        slot = self.slot(tensordict)
+        delta = self.delta[slot] if self.theta_index == "step" else self.delta
         if self.schedule == "every_step":
             self.psi_calls += 1
-            return self.prior(tensordict) + self.delta
+            return self.prior(tensordict) + delta
         if not bool(self.live.any()):
-            return self.base + self.delta
+            return (self.base[slot] if self.theta_index == "step" else self.base) + delta
         self.psi_calls += 1
         prior = self.prior(tensordict)
         self._last_prior = prior
         live = self.live.view(-1, 1, 1)
         if self.schedule == "once":
-            self.base = torch.where(live, prior, self.base)
+            spread = prior.unsqueeze(1) if self.theta_index == "step" else prior  # every step's base
+            self.base = torch.where(live.view(-1, *[1] * (self.base.dim() - 1)), spread, self.base)
             self.live = torch.zeros_like(self.live)
-            return self.base + self.delta
+            return (self.base[slot] if self.theta_index == "step" else self.base) + delta
+        if self._step_prior is not None:
+            step_prior = self._step_prior.clone()  # a new tensor: estimates already handed out stay as they were
+            step_prior[slot] = torch.where(live, prior, step_prior[slot])
+            self._step_prior = step_prior
         if self.init == "authors_sum":
             counted = self.live & (tensordict.get(keys.ACTION_MASK).sum(-1) >= 2).to(self.device)
             self._prior_sum = self._prior_sum + torch.where(counted.view(-1, 1, 1), prior, 0.0)
             self._prior_count = self._prior_count + counted.float()
-        during = prior if self.init != "last" else prior + self.delta
-        return torch.where(live, during, self.base + self.delta)
+        during = prior if self.init != "last" else prior + delta
+        return torch.where(live, during, (self.base[slot] if self.theta_index == "step" else self.base) + delta)
 
     # ------------------------------------------------------------------ learning
     def apply_step(self, step: torch.Tensor) -> None:
+        if self.theta_index == "step":
+            delta = self.delta.clone()
+            delta[self._learning] -= step
+            self.delta = delta
+            return
         self.delta = self.delta - step
 
     def apply_row_step(self, obj: torch.Tensor, row_step: torch.Tensor) -> None:
-        rows = torch.arange(self.batch_size, device=row_step.device)
+        slot = self._learning if self.theta_index == "step" else (torch.arange(self.batch_size, device=row_step.device),)
         delta = self.delta.clone()  # a new tensor: estimates already handed out stay as they were
-        delta[rows, obj] -= row_step
+        delta[(*slot, obj)] -= row_step
         self.delta = delta
 
     def learn(self, tensordict: TensorDictBase) -> TensorDict:
@@ -269,6 +303,8 @@ class BLRHACAgent(OnlineAgent):
             self.delta = torch.where(warming.view(-1, 1, 1), 0.0, self.delta)
         if self.init == "authors" and self.schedule == "warm_start" and self._window is not None and bool(self.live.any()):
             sample = self._window.select(*self.psi.in_keys)
+            if self.theta_index == "step":
+                sample.set(keys.STEP_INDEX, tensordict.get(keys.STEP_INDEX).to(self.device).long())
             sample.set(keys.CORRECTION, correction.to(self.device).long())
             sample.set("weight", self.live.clone())
             self._warm.append(sample)

@@ -40,6 +40,8 @@ class LinearAgent(OnlineAgent):
             tensor of shape (O, L) shared by every person or (B, O, L) one per person.
         seed: seeds the tie-breaking stream.
         device: where theta_hat lives.
+        theta_index: ``"person"`` or ``"step"`` (one theta_hat per step index, each starting at ``init``; see
+            :class:`~blrhac_rl.agents.base.OnlineAgent`).
 
     ``act`` reads ``object`` and ``action_mask``; ``learn`` reads ``theta_hat``, ``object``, ``action_mask``,
     ``action`` and ``("next", "correction")``.
@@ -54,9 +56,11 @@ class LinearAgent(OnlineAgent):
         init: str | torch.Tensor = "zeros",
         seed: int = 0,
         device: str | torch.device = "cpu",
+        theta_index: str = "person",
     ):
         num_objects, num_locations = _shape_of(preset)
-        super().__init__(num_objects, num_locations, batch_size, update=update, lr=lr, seed=seed, device=device)
+        super().__init__(num_objects, num_locations, batch_size, update=update, lr=lr, seed=seed, device=device,
+                         theta_index=theta_index)
         self._init = self._check_init(init)
         self.theta_hat = self._init.clone()
 
@@ -65,14 +69,17 @@ class LinearAgent(OnlineAgent):
         if isinstance(init, str):
             if init not in INITS:
                 raise ValueError(f"init: expected one of {list(INITS)} or a tensor, got {init!r}")
-            return torch.zeros((b, o, l), dtype=torch.float32, device=self.device)
+            return torch.zeros(self.state_shape(), dtype=torch.float32, device=self.device)
         if not isinstance(init, torch.Tensor):
             raise ValueError(f"init: expected one of {list(INITS)} or a tensor, got {type(init).__name__}")
         if init.shape not in ((o, l), (b, o, l)):
             raise ValueError(f"init: expected shape ({o}, {l}) or ({b}, {o}, {l}), got {tuple(init.shape)}")
         if not init.is_floating_point() or not bool(torch.isfinite(init).all()):
             raise ValueError("init: expected finite floating-point values")
-        return init.detach().to(device=self.device, dtype=torch.float32).expand(b, o, l).clone()
+        init = init.detach().to(device=self.device, dtype=torch.float32).expand(b, o, l)
+        if self.theta_index == "step":
+            init = init.unsqueeze(1).expand(self.state_shape())
+        return init.clone()
 
     def new_person(self, mask: torch.Tensor | None = None) -> None:
         rows = self._rows(mask)
@@ -80,10 +87,12 @@ class LinearAgent(OnlineAgent):
         self.theta_hat[rows] = self._init[rows]
 
     def estimate(self, tensordict: TensorDictBase) -> torch.Tensor:
+        if self.theta_index == "step":
+            return self.theta_hat[self.slot(tensordict)]
         return self.theta_hat
 
     def state_dict(self) -> dict[str, object]:
-        """theta_hat (B, O, L) and the decision count."""
+        """theta_hat (B, O, L; B, L, O, L with ``theta_index="step"``) and the decision count."""
         return {**super().state_dict(), "theta_hat": self.theta_hat}
 
     def load_state_dict(self, state: dict[str, object]) -> None:
@@ -94,10 +103,15 @@ class LinearAgent(OnlineAgent):
         self.theta_hat = theta_hat.clone()
 
     def apply_step(self, step: torch.Tensor) -> None:
+        if self.theta_index == "step":
+            theta_hat = self.theta_hat.clone()
+            theta_hat[self._learning] -= step
+            self.theta_hat = theta_hat
+            return
         self.theta_hat = self.theta_hat - step
 
     def apply_row_step(self, obj: torch.Tensor, row_step: torch.Tensor) -> None:
-        rows = torch.arange(self.batch_size, device=row_step.device)
+        slot = self._learning if self.theta_index == "step" else (torch.arange(self.batch_size, device=row_step.device),)
         theta_hat = self.theta_hat.clone()  # a new tensor: estimates already handed out stay as they were
-        theta_hat[rows, obj] -= row_step
+        theta_hat[(*slot, obj)] -= row_step
         self.theta_hat = theta_hat

@@ -34,7 +34,7 @@ from ..modules.model import ModelConfig
 from ..objectives.online import UPDATE_RULES
 from ..presets import Preset
 from ..registry import Registry
-from .base import Agent
+from .base import THETA_INDICES, Agent
 from .bayes import BayesAgent
 from .blrhac import SCHEDULES, WARM_START_INITS, BLRHACAgent
 from .linear import LinearAgent
@@ -65,6 +65,7 @@ class AgentParams:
     ot_acting: str = "live"  #: Online Transformer acts with psi on the live history at every decision (live) or, as the authors' evaluators, with a theta_hat per step index remade after each fine-tuning (step_table; issue 16 fact 10)
     bayes_precision: float | None = None  #: prior precision of blrhac_bayes / blrhac_thompson's posterior; None = chosen from PRECISION_SWEEP on the eval split
     psi_rack: str = "episode"  #: the rack psi is trained on and shown: episode (ours) or first_sequence (the authors' generator, issue 16 fact 8: psi from models/<backbone>-<head>-first_sequence_rack, shown the split's first sequence)
+    theta_index: str = "person"  #: Linear and BLR-HAC keep one theta_hat per person (person) or, as the authors' stationary evaluator eval_online, one per step index of the episode, each moved by that step's corrections only (step; issue 16 fact 12)
     psi_padding: str = "left_pad"  #: the windows psi is trained on and shown: left_pad (ours) or first_step (the authors', issue 16 fact 1: in the episode, padded with its first step; psi from models/<backbone>-<head>-first_step, its window of an episode's first decision holds the simulated person's correction)
 
     def __post_init__(self):
@@ -82,6 +83,10 @@ class AgentParams:
             checks.number(self.bayes_precision, "adapt.bayes_precision", low=0, strict=True)
         checks.choice(self.psi_rack, "adapt.psi_rack", RACKS)
         checks.choice(self.psi_padding, "adapt.psi_padding", PADDINGS)
+        checks.choice(self.theta_index, "adapt.theta_index", THETA_INDICES)
+        if self.theta_index == "step" and self.warm_start_init == "authors_sum":
+            raise ValueError("adapt.theta_index: warm_start_init=authors_sum is the authors' switching evaluator, "
+                             "which keeps one theta_hat per person; use adapt.theta_index=person")
 
     @property
     def psi_lr(self) -> float:
@@ -137,7 +142,8 @@ def population_theta(model) -> torch.Tensor:
 
 def _linear(preset, batch_size, model, params, seed, device, init="zeros"):
     init = population_theta(model) if init == "population" else init
-    return LinearAgent(preset, batch_size, update=params.update, lr=params.lr, init=init, seed=seed, device=device)
+    return LinearAgent(preset, batch_size, update=params.update, lr=params.lr, init=init, seed=seed, device=device,
+                       theta_index=params.theta_index)
 
 
 def _blrhac(preset, batch_size, model, params, seed, device, schedule=None, first_sequence=None):
@@ -146,7 +152,7 @@ def _blrhac(preset, batch_size, model, params, seed, device, schedule=None, firs
     return BLRHACAgent(
         model, batch_size, update=params.update, lr=params.lr, schedule=schedule, seed=seed, device=device,
         init=params.warm_start_init, psi_lr=params.psi_lr if authors else 1e-2, psi_steps=params.sgd_steps,
-        first_sequence=first_sequence,
+        first_sequence=first_sequence, theta_index=params.theta_index,
     )
 
 
@@ -173,10 +179,10 @@ GROUPS = ("paper", "ablation", "extension")
 
 #: Adaptation methods by name: the paper's three, two ablations and one extension, each labelled as such.
 METHODS: Registry[Method] = Registry("method")
-LINEAR_READS = ("update", "lr")
+LINEAR_READS = ("update", "lr", "theta_index")
 #: psi's options (issue 16): a method that runs psi reads both, so a run under the authors' rack or padding is its own
 PSI_READS = ("psi_rack", "psi_padding")
-BLRHAC_READS = ("update", "lr", "schedule", "warm_start_init", "ot_lr", "sgd_steps", *PSI_READS)
+BLRHAC_READS = ("update", "lr", "schedule", "warm_start_init", "ot_lr", "sgd_steps", "theta_index", *PSI_READS)
 OT_READS = ("ot_lr", "sgd_steps", "ot_batch", "ot_finetune", "ot_acting", *PSI_READS)
 METHODS.register("linear", Method(LinearAgent, _linear, None, "Linear (from zeros)", "tab:gray", reads=LINEAR_READS))
 METHODS.register("blrhac", Method(BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC", "tab:red", reads=BLRHAC_READS))

@@ -22,7 +22,10 @@ one after another, ``switch_after`` episodes each, never reset in between (and n
 change of person inside a block is one switch, and one unit of the result: its ``episodes = 2 x switch_after``
 scored episodes are the outgoing person's last ``switch_after`` and the incoming person's first, its warm-up
 episodes the block's. So a block of 4 gives three switches, and the later ones start from a theta_hat that has
-already met two or three people.
+already met two or three people. Stationary blocks are the authors' ``eval_online`` and ``eval_online_sgd``,
+which reload the model and theta_hat only every ``reload_every`` = 2 people (issue 16, fact 11): the block's
+first person is warmed up, the second continues from the state the first left, with no warm-up of its own, for
+``episodes`` episodes. Every person is a unit: its warm-up episodes are the block's, its scored ones its own.
 
 Each batch element of the batched TorchRL env is one person, with one agent state per element. Two accuracies
 per person and episode: ``accuracy`` over every decision (the paper's online curves) and ``accuracy_choice``
@@ -67,6 +70,10 @@ SETTINGS = ("stationary", "nonstationary")
 SWITCHES = ("random", "cross_mode")
 #: how the nonstationary setting meets people: ours (every person, then a partner) or the authors' (blocks)
 SWITCH_SCHEDULES = ("partner", "blocks")
+#: how the stationary setting meets people: ours (each from the start) or the authors' (pairs: their reload_every)
+STATIONARY_SCHEDULES = ("person", "pairs")
+#: the authors' reload_every (configs/sweep-train-dt-0.yaml): their stationary evaluators reload every 2 people
+AUTHORS_RELOAD_EVERY = 2
 METRICS = ("accuracy", "accuracy_choice", "accuracy_authors", "accuracy_first")
 ADAPTATION_COLUMNS = (
     "protocol", "env", "split", "setting", "method", "episode", "accuracy", "ci_low", "ci_high", "accuracy_choice",
@@ -98,7 +105,7 @@ class Protocol:
     switch_after: int = 10  #: nonstationary: the last scored episode before the switch
     warmup_episodes: int = 1  #: unscored episodes first (the authors' warm start: 1; 0 allowed)
     switch: str = "random"  #: nonstationary partners: random (a derangement) or cross_mode
-    block: int = 0  #: nonstationary: 0 = every person then one partner; G >= 2 = the authors' blocks of G people
+    block: int = 0  #: 0 = every person on their own (ours); G >= 2 = the authors' blocks of G people (module doc)
 
     def __post_init__(self):
         check_protocol(self.setting, self.episodes, self.switch_after)
@@ -106,9 +113,9 @@ class Protocol:
         checks.choice(self.switch, "adapt.switch", SWITCHES)
         checks.integer(self.block, "adapt.block", low=0)
         if self.block:
-            if self.setting != "nonstationary" or self.block < 2:
-                raise ValueError(f"block: expected 0, or a block of >= 2 people in the nonstationary setting, got {self.block} ({self.setting})")
-            if self.episodes != 2 * self.switch_after:
+            if self.block < 2:
+                raise ValueError(f"block: expected 0, or a block of >= 2 people, got {self.block} ({self.setting})")
+            if self.setting == "nonstationary" and self.episodes != 2 * self.switch_after:
                 raise ValueError(
                     f"adapt.episodes: the authors' blocks play switch_episode episodes with each person, so a switch "
                     f"spans episodes = 2 x switch_episode = {2 * self.switch_after}, got {self.episodes}"
@@ -117,6 +124,12 @@ class Protocol:
     @property
     def total_episodes(self) -> int:
         return self.warmup_episodes + self.episodes
+
+    @property
+    def turn(self) -> int:
+        """Blocks: the episodes each person of a block plays (``switch_after`` nonstationary, ``episodes``
+        stationary)."""
+        return self.switch_after if self.setting == "nonstationary" else self.episodes
 
     @property
     def labels(self) -> list[int]:
@@ -345,12 +358,13 @@ def run_protocols(
 
 def _run_blocks(agent, env, theta, mode_id, protocol: Protocol, seed: int, on_step) -> ProtocolResult:
     """The authors' blocks (see the module doc): one batch element per block, its people in turn, then every
-    change of person cut out as one switch (units in block order, then by position in the block)."""
+    change of person cut out as one switch (units in block order, then by position in the block); stationary,
+    every person is a unit: the block's warm-up, then their own ``episodes`` (in the order of ``theta``)."""
     blocks = person_blocks(len(theta), protocol.block, derive_seed(seed, "blocks"))
     longest = max(len(b) for b in blocks)
     # a shorter block's element meets its last person again in the longest block's extra turn, which no unit reads
     turns = torch.stack([torch.cat([b, b[-1:].expand(longest - len(b))]) for b in blocks])  # (blocks, longest)
-    warmup, each = protocol.warmup_episodes, protocol.switch_after
+    warmup, each = protocol.warmup_episodes, protocol.turn
     total = warmup + longest * each
     run = _Run(agent, env, *[torch.zeros((len(blocks), total), dtype=torch.float64) for _ in range(5)])
     agent.begin()
@@ -362,6 +376,8 @@ def _run_blocks(agent, env, theta, mode_id, protocol: Protocol, seed: int, on_st
         run.play(episode, theta[turns[:, turn].to(theta.device)], on_step, new_person=changed)
     accuracy = run.accuracy / env.preset.horizon
     choice = run.choice / run.choices.clamp_min(1)
+    if protocol.setting == "stationary":
+        return _person_units(run, blocks, warmup, each, accuracy, choice)
     authors = run.rolling if agent.authors_rolling_window else None
     units = [(b, j) for b, block in enumerate(blocks) for j in range(1, len(block))]
     rows, before = torch.tensor([b for b, _ in units]), torch.tensor([j - 1 for _, j in units])
@@ -374,6 +390,19 @@ def _run_blocks(agent, env, theta, mode_id, protocol: Protocol, seed: int, on_st
     share = float((mode_id[incoming] == mode_id[outgoing]).double().mean())
     return ProtocolResult(cut(accuracy), cut(choice), incoming, share, accuracy_authors=None if authors is None else cut(authors),
                           accuracy_first=cut(run.first))
+
+
+def _person_units(run, blocks, warmup: int, each: int, accuracy, choice) -> ProtocolResult:
+    """Stationary blocks: person ``blocks[b][j]``'s row is the block's warm-up and their own ``each`` episodes."""
+    where = {int(person): (b, j) for b, block in enumerate(blocks) for j, person in enumerate(block)}
+    order = [where[person] for person in sorted(where)]
+    rows = torch.tensor([b for b, _ in order])
+
+    def cut(values: torch.Tensor) -> torch.Tensor:
+        own = torch.stack([values[b, warmup + j * each: warmup + (j + 1) * each] for b, j in order])
+        return torch.cat([values[rows, :warmup], own], dim=1)
+
+    return ProtocolResult(cut(accuracy), cut(choice), None, float("nan"), accuracy_first=cut(run.first))
 
 
 def adaptation_rows(

@@ -127,6 +127,35 @@ def switch_attribution_markdown(switch: Sequence[dict], split: str = "test") -> 
     ])
 
 
+def stationary_attribution_markdown(adaptation: Sequence[dict], split: str = "test") -> str:
+    """The stationary curves of the paper's methods under every protocol (``adaptation.csv``, mean over seeds):
+    per env and method, one column per protocol holding the first scored episode's accuracy and the mean over the
+    scored episodes, so each option's share of a gap in Fig. 3 is read along a row. Empty when the rows hold ours
+    only."""
+    curves: dict[tuple, dict[int, float]] = {}
+    for r in adaptation:
+        if r["setting"] == "stationary" and r["split"] == split and int(r["episode"]) >= 1:
+            curves.setdefault((protocol_of(r), r["env"], r["method"]), {})[int(r["episode"])] = float(r["accuracy"])
+    protocols = list(dict.fromkeys(p for p, _, _ in curves))
+    if protocols == [OURS]:
+        return ""
+    body = []
+    for env, method in dict.fromkeys((e, m) for _, e, m in curves):
+        if any((p, env, method) not in curves for p in protocols):
+            continue  # an ablation: ours only
+        cells = []
+        for p in protocols:
+            curve = curves[(p, env, method)]
+            cells.append(f"{curve[min(curve)]:.3f} / {sum(curve.values()) / len(curve):.3f}")
+        body.append([env, method, *cells])
+    return "\n".join([
+        f"Stationary curves (Fig. 3), `{split}`: the first scored episode's accuracy / the mean over the scored "
+        "episodes, one column per protocol (their per-step θ̂, `authors_theta_index`, and their pairs, "
+        "`authors_stationary_schedule`, change only these curves).", "",
+        markdown_table(["env", "method", *protocols], body),
+    ])
+
+
 def authors_switch_markdown(evidence: Sequence[dict], switch: Sequence[dict]) -> list[str]:
     """One line per env: the drop at the switch of BLR-HAC and Linear under ours and each of the authors'
     switching settings (``evidence_authors_switch.csv``, mean over seeds), beside the Online Transformer's

@@ -13,7 +13,8 @@ from ..training.logger import Loggers
 from . import paper
 from .asking import ASKING_METRICS, asking_markdown
 from .fidelity import (
-    authors_switch_markdown, fidelity_markdown, first_label_markdown, protocol_of, rows_of, switch_attribution_markdown,
+    authors_switch_markdown, fidelity_markdown, first_label_markdown, protocol_of, rows_of,
+    stationary_attribution_markdown, switch_attribution_markdown,
 )
 from .figures import adaptation_figures
 from .seeds import INTERVALS, judged, over_seeds
@@ -357,9 +358,9 @@ def write_report(
         parts += ["Under the authors' protocol: figures `adaptation_<setting>_authors.png`; every protocol's curves "
                   "and switch drops, each option alone included, are in `adaptation.csv` and `adaptation_switch.csv` "
                   "(`protocol` column).", ""]
-    attribution = switch_attribution_markdown(every_switch)
-    if attribution:
-        parts += [attribution, ""]
+    for attribution in (stationary_attribution_markdown(every_adaptation), switch_attribution_markdown(every_switch)):
+        if attribution:
+            parts += [attribution, ""]
     first_label = first_label_markdown(every_adaptation, decisions or {}, switch_after)
     if first_label and "authors" in protocols:
         parts += [first_label, ""]
@@ -378,9 +379,10 @@ def write_report(
     ) or ["(no paper env in this run)"]
     parts += ["", "Protocol notes (from the authors' `evaluators.py`): their online evaluator replays stored test "
               "episodes, so the person's corrections do not depend on the robot's placements; ours are live simulated "
-              "people whose corrections do not depend on them either, so the two agree. Their warm-start estimate is "
-              "kept per step index of the episode (θ̂ used at step i is updated only by corrections at step i); ours "
-              "is one θ̂ per person, as the paper's text describes.", ""]
+              "people whose corrections do not depend on them either, so the two agree. Their stationary evaluator "
+              "keeps θ̂ per step index of the episode (θ̂ used at step i is updated only by corrections at step i; "
+              "`authors_theta_index`) and reloads it only every second person (`authors_stationary_schedule`); ours "
+              "is one θ̂ per person, as the paper's text describes, each person from the pretrained ψ.", ""]
     path = write_text(out_dir / "report.md", "\n".join(parts))
     if logger is not None:
         loggers = Loggers(logger, out_dir, f"report-{out_dir.name}")

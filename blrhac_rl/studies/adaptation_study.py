@@ -257,8 +257,9 @@ def protocol_methods(cfg: AdaptConfig, protocol: str) -> list[str]:
 
 def run_key(method: str, params: AgentParams) -> tuple:
     """What makes two runs of ``method`` the same run: the params fields its builder reads, and how the
-    nonstationary setting meets people."""
-    return (method, params.switch_schedule, *(getattr(params, name) for name in METHODS[method].reads))
+    two settings meet people."""
+    return (method, params.switch_schedule, params.stationary_schedule,
+            *(getattr(params, name) for name in METHODS[method].reads))
 
 
 @dataclass

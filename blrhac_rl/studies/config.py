@@ -9,7 +9,9 @@ from pathlib import Path
 from .. import checks
 from ..errors import ConfigError
 from ..agents.methods import METHODS, AgentParams
-from ..evaluation.adaptation import SETTINGS, SWITCH_SCHEDULES, SWITCHES, Protocol, check_protocol
+from ..evaluation.adaptation import (
+    AUTHORS_RELOAD_EVERY, SETTINGS, STATIONARY_SCHEDULES, SWITCH_SCHEDULES, SWITCHES, Protocol, check_protocol,
+)
 from ..evaluation.asking import check_epsilons
 from ..evaluation.zero_shot import TEST_SPLITS
 from ..modules.backbones import BACKBONES, table1_backbones
@@ -33,6 +35,7 @@ class AdaptParams(AgentParams):
     warmup_episodes: int = 1  #: unscored episodes first, every method acting and learning (authors: 1; CSV episode <= 0)
     switch: str = "random"  #: nonstationary partners: random (a derangement of the split) or cross_mode
     switch_schedule: str = "partner"  #: nonstationary: partner (every person, then their partner) or blocks (the authors': blocks of a method's METHODS block size, people in turn, switch_episode episodes each)
+    stationary_schedule: str = "person"  #: stationary: person (every person from the pretrained psi) or pairs (the authors' eval_online / eval_online_sgd, reload_every 2: people in a random order in pairs, the second continuing from the state the first left, with no warm-up; issue 16 fact 11)
     seeds: int = 1  #: protocol seeds, each a stream named ("protocol", k) under seed; >= 2 adds CIs over seeds
     num_people: int = 100  #: test people per split (at most the split's size)
     splits: list[str] = field(default_factory=lambda: list(TEST_SPLITS))  #: splits to run (test, test_far; eval for sweeps that choose settings)
@@ -49,6 +52,7 @@ class AdaptParams(AgentParams):
         checks.integer(self.warmup_episodes, "adapt.warmup_episodes", low=0)
         checks.choice(self.switch, "adapt.switch", SWITCHES)
         checks.choice(self.switch_schedule, "adapt.switch_schedule", SWITCH_SCHEDULES)
+        checks.choice(self.stationary_schedule, "adapt.stationary_schedule", STATIONARY_SCHEDULES)
         if self.switch_schedule == "blocks":
             Protocol("nonstationary", self.episodes, self.switch_episode, self.warmup_episodes, block=2)
             if self.switch != "random":
@@ -56,8 +60,9 @@ class AdaptParams(AgentParams):
         for name in ("seeds", "num_people", "sweep_people"):
             checks.positive_int(getattr(self, name), f"adapt.{name}")
         self.ask_epsilon = check_epsilons(self.ask_epsilon)
-        if self.ask_epsilon and self.switch_schedule == "blocks":
-            raise ValueError("adapt.ask_epsilon: asking is scored under our protocol; leave adapt.switch_schedule=partner")
+        if self.ask_epsilon and (self.switch_schedule, self.stationary_schedule) != ("partner", "person"):
+            raise ValueError("adapt.ask_epsilon: asking is scored under our protocol; leave adapt.switch_schedule=partner "
+                             "and adapt.stationary_schedule=person")
         for split in self.splits:
             checks.choice(split, "adapt.splits", [*TEST_SPLITS, SWEEP_SPLIT])
         if self.switch == "cross_mode" and "test_far" in self.splits:
@@ -67,11 +72,14 @@ class AdaptParams(AgentParams):
             )
 
     def protocol(self, setting: str, method: str | None = None) -> Protocol:
-        """The protocol of ``setting``; with blocks, nonstationary, that of ``method`` (its block size)."""
+        """The protocol of ``setting``; with blocks, nonstationary, that of ``method`` (its block size);
+        stationary pairs are blocks of the authors' ``reload_every`` for every method."""
         blocks = self.switch_schedule == "blocks" and setting == "nonstationary"
         if blocks and method is None:
             raise ValueError("adapt.switch_schedule=blocks: the block size is the method's; name the method")
         block = METHODS[method].block if blocks else 0
+        if setting == "stationary" and self.stationary_schedule == "pairs":
+            block = AUTHORS_RELOAD_EVERY
         return Protocol(setting, self.episodes, self.switch_episode, self.warmup_episodes, self.switch, block)
 
 

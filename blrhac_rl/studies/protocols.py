@@ -41,8 +41,18 @@ the models are trained on, so a model with an option is a model of its own (``mo
   ``eval_switching_sgd``: a theta_hat per step index, their ``pref_recon[i]``, which is psi's output at the
   decisions of the first episode after a reset and, after every fine-tuning, the mean of the fine-tuned model's
   outputs over the buffered decisions at that step index; psi runs at no other decision).
+* ``theta_index`` (adaptation, Linear and BLR-HAC in the stationary run): ours ``person`` (one theta_hat per
+  person, as the paper's text describes); theirs ``step`` (``adapt.theta_index=step``; ``eval_online`` keeps
+  ``pref_recon[i]`` per step index i of the episode: the decision at step i acts with it and its correction
+  moves it alone, so each estimate learns from one correction per episode). Their switching evaluator keeps one
+  theta_hat (``pref_recon[0, -1]``), so the nonstationary run keeps ours.
+* ``stationary_schedule`` (adaptation, every method's stationary run): ours ``person`` (every person starts from
+  the pretrained psi); theirs ``pairs`` (``adapt.stationary_schedule=pairs``): ``eval_online`` and
+  ``eval_online_sgd`` reload the model and ``pref_recon`` only every ``reload_every`` = 2 people, so the people,
+  in a random order, come in pairs and the second of each continues from the first's theta_hat (and, for the
+  Online Transformer, its fine-tuned weights and table) with no warm-up of its own.
 
-Table 1 reads the first three, the adaptation study the padding, the rack and the last four: under the
+Table 1 reads the first three, the adaptation study the padding, the rack and the last six: under the
 authors' rack or padding, BLR-HAC's warm-up and the Online Transformer run a psi trained on it (``adapt.psi_rack``,
 ``adapt.psi_padding``), shown the rack their generator would write for the episode being played
 (:class:`~blrhac_rl.data.live.LiveHistory` given the split's first sequence) and windows padded as theirs are:
@@ -58,10 +68,11 @@ import dataclasses
 from dataclasses import dataclass
 
 from .. import checks
+from ..agents.base import THETA_INDICES
 from ..agents.methods import AgentParams
 from ..agents.online_transformer import ACTINGS
 from ..data.dataset import PADDINGS, RACKS
-from ..evaluation.adaptation import SWITCH_SCHEDULES
+from ..evaluation.adaptation import STATIONARY_SCHEDULES, SWITCH_SCHEDULES
 from ..modules.heads import HEADS
 from ..modules.model import ModelConfig
 from ..registry import Registry
@@ -74,7 +85,10 @@ WARM_STARTS = ("last", "authors")
 SWITCH_ALPHAS = ("sweep", "one")
 #: the options each study reads (the others leave it as ours)
 TABLE1_OPTIONS = ("history_padding", "rack", "bc_mask")
-ADAPT_OPTIONS = ("history_padding", "rack", "warm_start", "switch_alpha", "switch_schedule", "ot_acting")
+ADAPT_OPTIONS = (
+    "history_padding", "rack", "warm_start", "switch_alpha", "switch_schedule", "ot_acting", "theta_index",
+    "stationary_schedule",
+)
 
 
 @dataclass(frozen=True)
@@ -88,6 +102,8 @@ class ProtocolOptions:
     switch_alpha: str = "sweep"  #: sweep (ours: adapt.lr) or one (the authors'): alpha in the nonstationary run
     switch_schedule: str = "partner"  #: partner (ours) or blocks (the authors'): how the nonstationary run meets people
     ot_acting: str = "live"  #: live (ours) or step_table (the authors'): how the Online Transformer acts between its fine-tunings
+    theta_index: str = "person"  #: person (ours) or step (the authors' eval_online): Linear's and BLR-HAC's theta_hat in the stationary run, one per person or one per step index
+    stationary_schedule: str = "person"  #: person (ours) or pairs (the authors' reload_every 2): how the stationary run meets people
 
     def __post_init__(self):
         checks.choice(self.history_padding, "protocol.history_padding", PADDINGS)
@@ -97,6 +113,8 @@ class ProtocolOptions:
         checks.choice(self.switch_alpha, "protocol.switch_alpha", SWITCH_ALPHAS)
         checks.choice(self.switch_schedule, "protocol.switch_schedule", SWITCH_SCHEDULES)
         checks.choice(self.ot_acting, "protocol.ot_acting", ACTINGS)
+        checks.choice(self.theta_index, "protocol.theta_index", THETA_INDICES)
+        checks.choice(self.stationary_schedule, "protocol.stationary_schedule", STATIONARY_SCHEDULES)
 
     def params(self, params: AgentParams, setting: str) -> AgentParams:
         """The agents' settings of one adaptation setting under these options (``params``: ours)."""
@@ -113,6 +131,10 @@ class ProtocolOptions:
             changes["psi_padding"] = self.history_padding
         if self.ot_acting != "live":
             changes["ot_acting"] = self.ot_acting
+        if self.theta_index != "person" and setting == "stationary":
+            changes["theta_index"] = self.theta_index
+        if self.stationary_schedule != "person" and setting == "stationary":
+            changes["stationary_schedule"] = self.stationary_schedule
         return dataclasses.replace(params, **changes) if changes else params
 
     def model(self, model: ModelConfig) -> ModelConfig:
@@ -130,7 +152,7 @@ PROTOCOLS: Registry[ProtocolOptions] = Registry("protocol")
 PROTOCOLS.register("ours", ProtocolOptions())
 AUTHORS = ProtocolOptions(
     history_padding="first_step", rack="first_sequence", bc_mask="unmasked", warm_start="authors", switch_alpha="one",
-    switch_schedule="blocks", ot_acting="step_table",
+    switch_schedule="blocks", ot_acting="step_table", theta_index="step", stationary_schedule="pairs",
 )
 PROTOCOLS.register("authors", AUTHORS)
 for _field in dataclasses.fields(ProtocolOptions):

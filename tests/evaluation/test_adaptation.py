@@ -14,12 +14,14 @@ from blrhac_rl.evaluation.adaptation import (
     ProtocolResult,
     adaptation_rows,
     check_protocol,
+    person_blocks,
     random_derangement,
     run_protocol,
     switch_partners,
     switch_summary,
 )
 from blrhac_rl.evaluation.stats import mean_ci
+from blrhac_rl.seeding import derive_seed
 from blrhac_rl.modules.model import ModelConfig, make_model
 from blrhac_rl.report.figures import adaptation_figure
 from blrhac_rl.report.tables import read_csv, write_csv
@@ -85,6 +87,27 @@ def test_the_authors_episode_accuracy_is_their_rolling_window_in_the_switch_and_
     psi = make_model("small", ModelConfig(history=6, d_model=16, num_layers=1, num_heads=2))
     ot = run_protocol(OnlineTransformerAgent(psi, 6, lr=1e-3, sgd_steps=1), population, "test", protocol, num_people=6)
     assert torch.equal(ot.accuracy_authors, ot.accuracy)
+
+
+def test_stationary_pairs_cut_the_authors_blocks_into_one_row_per_person(population):
+    """Stationary blocks of 2 (their reload_every, issue 16 fact 11) play what nonstationary blocks of 2 with twice
+    the episodes play (the blocks switching reference evaluator checks those): the block's first person after its
+    warm-up, then the second with nothing reset; each person's row is the block's warm-up and their own episodes,
+    in the people's order."""
+    people, each = 10, 3
+    pairs = Protocol("stationary", each, 1, warmup_episodes=1, block=2)
+    blocks = Protocol("nonstationary", 2 * each, each, warmup_episodes=1, block=2)
+    stationary = run_protocol(agent(people // 2), population, "test", pairs, seed=3, num_people=people)
+    switching = run_protocol(agent(people // 2), population, "test", blocks, seed=3, num_people=people)
+    assert stationary.accuracy.shape == (people, 1 + each) and stationary.partners is None
+    order = person_blocks(people, 2, derive_seed(3, "blocks"))
+    for unit, (first, second) in enumerate(order):
+        for metric in ("accuracy", "accuracy_choice", "accuracy_first"):
+            mine, theirs = getattr(stationary, metric), getattr(switching, metric)
+            assert torch.equal(mine[first], theirs[unit, : 1 + each]), (metric, unit)
+            assert torch.equal(mine[second, 1:], theirs[unit, 1 + each:]), (metric, unit)
+            assert torch.equal(mine[second, :1], theirs[unit, :1])  # the block's warm-up, not one of their own
+    assert Protocol("stationary", 20, 10, block=2).turn == 20 and Protocol("nonstationary", 20, 10, block=2).turn == 10
 
 
 def test_random_derangement_has_no_fixed_points_and_is_seeded():

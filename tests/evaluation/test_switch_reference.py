@@ -1,4 +1,5 @@
-"""The authors' switching loop (issue 16, facts 3, 4, 6 and 7) against an independent reference evaluator.
+"""The authors' switching loop (issue 16, facts 3, 4, 6 and 7) and their stationary loop (facts 3, 11 and 12)
+against independent reference evaluators.
 
 The reference follows the description of ``eval_online_switching`` (issue 16 and its fact check), one person
 and one decision at a time, replaying what the fast batched protocol recorded (a person's corrections do not
@@ -12,6 +13,9 @@ their padding (fact 1) the last K - 1 steps of this episode, padded with its fir
 first decision is the current step with its correction, the label. The episode accuracy (fact 5) is kept in their
 rolling buffers, restarted with every person. ``pytest -k reference_evaluator``.
 """
+
+import copy
+import dataclasses
 
 import pytest
 import torch
@@ -197,3 +201,94 @@ def test_reference_evaluator_of_the_authors_blocks_equals_the_fast_protocol(padd
         assert torch.allclose(result.accuracy_authors[u], theirs), u
         assert result.accuracy_first[u].tolist() == [first[(b, e)] for e in played], u
         assert int(result.partners[u]) == int(blocks[b][j])
+
+
+class StationaryReference:
+    """Their stationary loop (``eval_online``, issue 16 facts 3, 11 and 12) for one block of people, one decision
+    at a time: in the block's warm-up episode the agent acts with psi's output of the decision and keeps each
+    step's rank-one update aside; then psi is fine-tuned (plain SGD on a copy, the mean BC loss over the warm-up
+    decisions, as ours is: fact 13 notes theirs sums it unmasked, with dropout on) and step i's theta_hat is the
+    fine-tuned psi's output at the warm-up's decision of step i plus that step's updates; every later decision at
+    step i acts with theta_hat_i and moves theta_hat_i alone, alpha times the rank-one update, through the
+    block's second person with nothing reloaded."""
+
+    def __init__(self, model, preset, alpha: float, steps: int, lr: float):
+        self.model, self.alpha, self.steps, self.lr = model, alpha, steps, lr
+        self.past, self.episode, self.warm, self.theta = [], [], [], None
+        self.kept = torch.zeros(preset.num_locations, preset.num_objects, preset.num_locations)
+
+    def update(self, theta: torch.Tensor, row: int, action: int, correction: int) -> None:
+        if action != correction:
+            theta[row, correction] += self.alpha
+            theta[row, action] -= self.alpha
+
+    def decide(self, warm_up: bool, now: dict, correction: int, step: int) -> int:
+        vacant, row = now["rack"] == 0, int(now["object"])
+        if step == 0:
+            self.episode = []
+        if warm_up:
+            inputs = window(self.past, now, self.episode, correction, self.model.config.history_padding)
+            with torch.no_grad():
+                psi = self.model(inputs)[keys.THETA_HAT][0]
+            action = unique_argmax(psi[row].masked_fill(~vacant, -torch.inf))
+            self.warm.append((step, inputs, correction))
+            self.update(self.kept[step], row, action, correction)
+        else:
+            if self.theta is None:
+                self.theta = self.fine_tuned_theta()
+            action = unique_argmax(self.theta[step][row].masked_fill(~vacant, -torch.inf))
+            self.update(self.theta[step], row, action, correction)
+        self.past.append({**now, "correction": torch.tensor(correction)})
+        self.episode.append(self.past[-1])
+        return action
+
+    def fine_tuned_theta(self) -> torch.Tensor:
+        tuned = copy.deepcopy(self.model).eval()
+        weights = [p for p in tuned.parameters() if p.requires_grad]
+        for _ in range(self.steps):
+            loss = sum(-torch.log_softmax(tuned(x)[keys.LOGITS][0], -1)[c] for _, x, c in self.warm) / len(self.warm)
+            grads = torch.autograd.grad(loss, weights)
+            with torch.no_grad():
+                for p, g in zip(weights, grads):
+                    p -= self.lr * g
+        theta = self.kept.clone()
+        with torch.no_grad():
+            for step, x, _ in self.warm:
+                theta[step] += tuned(x)[keys.THETA_HAT][0]
+        return theta
+
+
+@pytest.mark.parametrize("padding", ["left_pad", "first_step"])
+def test_reference_evaluator_of_the_authors_stationary_loop_equals_the_fast_protocol(padding):
+    """Their stationary evaluator: blocks of 2 (reload_every), the fine-tuned warm start, a theta_hat per step."""
+    preset = load_preset("small")
+    torch.manual_seed(2)
+    model = tiny_model(preset, padding)
+    params = AUTHORS.params(AdaptParams(lr=10.0, ot_lr=0.1), "stationary")
+    assert (params.warm_start_init, params.theta_index, params.stationary_schedule) == ("authors", "step", "pairs")
+    protocol = params.protocol("stationary")
+    assert protocol.block == 2
+    protocol = dataclasses.replace(protocol, episodes=3, switch_after=1)
+    population = make_population(preset, 2)
+    blocks = person_blocks(PEOPLE, 2, derive_seed(5, "blocks"))
+    agent = BLRHACAgent(model, len(blocks), update=params.update, lr=params.lr, init=params.warm_start_init, seed=3,
+                        psi_lr=params.psi_lr, psi_steps=params.sgd_steps, theta_index=params.theta_index)
+    recorded = []
+    result = run_protocol(agent, population, "test", protocol, seed=5, num_people=PEOPLE,
+                          on_step=lambda e, t, td: recorded.append((e, td.clone())))
+    hits = {}
+    for b, block in enumerate(blocks):
+        reference = StationaryReference(model, preset, params.lr, params.sgd_steps, params.psi_lr)
+        for t, (episode, td) in enumerate(recorded):
+            now = {"object": td[keys.OBJECT][b].long(), "rack": td[keys.RACK][b].long(),
+                   "remaining": td[keys.REMAINING][b].long()}
+            correction = int(td["next", keys.CORRECTION][b])
+            action = reference.decide(episode < protocol.warmup_episodes, now, correction, t % preset.horizon)
+            assert action == int(td[keys.ACTION][b]), (b, episode, t % preset.horizon)
+            hits[(b, episode)] = hits.get((b, episode), 0) + int(action == correction)
+    assert result.accuracy.shape == (PEOPLE, protocol.total_episodes)
+    for b, block in enumerate(blocks):
+        for j, person in enumerate(block.tolist()):
+            played = [0] + [protocol.warmup_episodes + j * protocol.episodes + k for k in range(protocol.episodes)]
+            expected = torch.tensor([hits[(b, e)] / preset.horizon for e in played], dtype=torch.float64)
+            assert torch.allclose(result.accuracy[person], expected), (b, person)

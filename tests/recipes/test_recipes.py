@@ -167,8 +167,9 @@ def test_scale_curve_recipe_runs_one_study_per_budget_and_draws_the_references(t
 
 @pytest.mark.cost(14)
 def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
-    """protocol=both: a protocol column in adaptation.csv and adaptation_switch.csv; Linear's stationary run (no
-    option of the authors' changes it) is one run for every protocol, the Online Transformer's for every protocol
+    """protocol=both: a protocol column in adaptation.csv and adaptation_switch.csv; Linear's stationary run is one
+    run for every protocol but those with a theta_hat per step index (fact 12) or their pairs (fact 11), the Online
+    Transformer's for every protocol
     that keeps our rack and padding; the authors' rack and their padding each train a psi of their own (facts 8
     and 1), and both together another; their blocks are runs of their own; the authors' protocol has figures of
     its own."""
@@ -181,7 +182,7 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = read_csv(out / "adaptation.csv")
     protocols = ["ours", "authors", "authors_history_padding", "authors_rack", "authors_warm_start", "authors_switch_alpha",
-                 "authors_switch_schedule", "authors_ot_acting"]
+                 "authors_switch_schedule", "authors_ot_acting", "authors_theta_index", "authors_stationary_schedule"]
     assert list(dict.fromkeys(r["protocol"] for r in rows)) == protocols
     assert sorted(p.name for p in (out / "small" / "models").iterdir()) == [
         "transformer-prior", "transformer-prior-first_sequence_rack", "transformer-prior-first_step",
@@ -192,7 +193,12 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
                 if (r["protocol"], r["method"], r["setting"], r["split"]) == (protocol, method, setting, split)]
 
     for protocol in protocols[1:]:
-        assert curve(protocol, "linear", "stationary") == curve("ours", "linear", "stationary")
+        if protocol not in ("authors", "authors_theta_index", "authors_stationary_schedule"):
+            assert curve(protocol, "linear", "stationary") == curve("ours", "linear", "stationary")
+    for method in ("linear", "blrhac", "online_transformer"):  # their pairs (fact 11): every stationary run its own
+        assert curve("authors_stationary_schedule", method, "stationary") != curve("ours", method, "stationary")
+        assert curve("authors_stationary_schedule", method, "nonstationary") == curve("ours", method, "nonstationary")
+    assert {c[2] for c in curve("authors_stationary_schedule", "blrhac", "stationary")} == {4}  # a row per person
     for protocol in ("authors_warm_start", "authors_switch_alpha", "authors_switch_schedule"):
         assert curve(protocol, "online_transformer", "stationary") == curve("ours", "online_transformer", "stationary")
     for setting in ("stationary", "nonstationary"):  # their acting (fact 10): the Online Transformer's own run
@@ -201,6 +207,11 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
             assert curve("authors_ot_acting", method, setting) == curve("ours", method, setting)
     for protocol in ("authors_warm_start", "authors_switch_alpha"):
         assert curve(protocol, "online_transformer", "nonstationary") == curve("ours", "online_transformer", "nonstationary")
+    for method in ("linear", "blrhac"):  # a theta_hat per step index (fact 12): their stationary evaluator only
+        assert curve("authors_theta_index", method, "stationary") != curve("ours", method, "stationary")
+        assert curve("authors_theta_index", method, "nonstationary") == curve("ours", method, "nonstationary")
+    for setting in ("stationary", "nonstationary"):
+        assert curve("authors_theta_index", "online_transformer", setting) == curve("ours", "online_transformer", setting)
     for setting in ("stationary", "nonstationary"):  # their rack or padding: psi is another model, shown its inputs
         for option in ("authors_rack", "authors_history_padding"):
             assert curve(option, "online_transformer", setting) != curve("ours", "online_transformer", setting)

@@ -214,8 +214,9 @@ def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_
             assert f"**{claim}** (protocol {protocol}) **Holds in" in report, (claim, protocol)
     assert "scored as their evaluators score: `accuracy_authors`" in report
     assert ("| env | method | ours | authors | authors_history_padding | authors_rack | authors_warm_start | "
-            "authors_switch_alpha | authors_switch_schedule | authors_ot_acting | authors, their score |") in report
+            "authors_switch_alpha | authors_switch_schedule | authors_ot_acting | authors_theta_index | authors_stationary_schedule | authors, their score |") in report
     assert "The Online Transformer and each episode's first label" in report
+    assert "Stationary curves (Fig. 3), `test`" in report and "| small | blrhac |" in report
     assert "| authors_history_padding | small | stationary |" in report and "| authors | small | nonstationary |" in report
     # the adaptation study's psi with the authors' padding, rack or both are Table 1's models of those protocols
     timing = json.loads((out / "timing.json").read_text())

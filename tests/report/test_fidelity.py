@@ -1,6 +1,8 @@
-"""The switch drops under every protocol, one column each (issue 16, item 3)."""
+"""The switch drops and the stationary curves under every protocol, one column each (issue 16, item 3)."""
 
-from blrhac_rl.report.fidelity import authors_switch_markdown, first_label_markdown, switch_attribution_markdown
+from blrhac_rl.report.fidelity import (
+    authors_switch_markdown, first_label_markdown, stationary_attribution_markdown, switch_attribution_markdown,
+)
 
 
 def row(protocol, method, drop, switch, split="test", drop_authors=None):
@@ -23,6 +25,21 @@ def test_switch_drops_one_column_per_protocol_and_how_people_switched():
     assert "| small | online_transformer | +0.430 | +0.192 | +0.192 | +0.192 | random / blocks of 2 |" in table
     assert not any("blrhac_once" in line or "0.900" in line for line in table)  # an ablation (ours only); another split
     assert switch_attribution_markdown([r for r in rows if r["protocol"] == "ours"]) == ""
+
+
+def test_stationary_curves_one_column_per_protocol_first_episode_and_mean():
+    def point(protocol, method, episode, accuracy, setting="stationary", split="test"):
+        return {"protocol": protocol, "env": "small", "split": split, "setting": setting, "method": method,
+                "episode": episode, "accuracy": accuracy}
+    rows = [point("ours", "blrhac", 0, 0.1), point("ours", "blrhac", 1, 0.7), point("ours", "blrhac", 2, 0.9),
+            point("authors", "blrhac", 1, 0.6), point("authors", "blrhac", 2, 0.7),
+            point("ours", "blrhac_once", 1, 0.5), point("ours", "blrhac", 1, 0.2, setting="nonstationary"),
+            point("ours", "blrhac", 1, 0.3, split="test_far")]
+    table = stationary_attribution_markdown(rows).splitlines()
+    assert "| env | method | ours | authors |" in table
+    assert "| small | blrhac | 0.700 / 0.800 | 0.600 / 0.650 |" in table  # the warm-up (episode 0) left out
+    assert not any("blrhac_once" in line for line in table)  # an ablation: ours only
+    assert stationary_attribution_markdown([r for r in rows if r["protocol"] == "ours"]) == ""
 
 
 def test_the_evidence_line_gives_the_online_transformers_drop_under_ours():

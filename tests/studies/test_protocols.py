@@ -15,7 +15,7 @@ def test_both_is_ours_the_authors_and_each_option_of_the_study_alone():
         "ours", "authors", "authors_history_padding", "authors_rack", "authors_bc_mask"]
     assert AdaptConfig(protocol="both").protocols == [
         "ours", "authors", "authors_history_padding", "authors_rack", "authors_warm_start", "authors_switch_alpha",
-        "authors_switch_schedule", "authors_ot_acting"]
+        "authors_switch_schedule", "authors_ot_acting", "authors_theta_index", "authors_stationary_schedule"]
     for name in expand_protocol("both"):
         assert name in PROTOCOLS
     with pytest.raises(ConfigError, match="protocol"):
@@ -54,36 +54,43 @@ def test_protocols_share_every_run_whose_params_agree_on_what_the_method_reads()
         return getattr(v.params, name) if name in METHODS[v.method].reads else default
 
     runs = {
-        (v.method, v.params.switch_schedule, v.params.lr, read(v, "warm_start_init"), read(v, "psi_rack", "episode"),
-         read(v, "psi_padding", "left_pad"), read(v, "ot_acting", "live")): sorted(v.settings)
+        (v.method, v.params.switch_schedule, v.params.stationary_schedule, v.params.lr, read(v, "warm_start_init"), read(v, "psi_rack", "episode"),
+         read(v, "psi_padding", "left_pad"), read(v, "ot_acting", "live"), read(v, "theta_index", "person")): sorted(v.settings)
         for v in variants
     }
     # the authors' rack (fact 8) and padding (fact 1): psi trained and shown their generator's rack, their windows;
-    # their Online Transformer acts with a table per step index (fact 10)
-    first, pad, ours, table = "first_sequence", "first_step", "left_pad", "step_table"
+    # their Online Transformer acts with a table per step index (fact 10); their stationary Linear and BLR-HAC keep
+    # a theta_hat per step index (fact 12); their stationary runs reload every second person (fact 11)
+    first, pad, ours, table, step, pairs = "first_sequence", "first_step", "left_pad", "step_table", "step", "pairs"
     both = ["nonstationary", "stationary"]
     assert runs == {
-        ("linear", "partner", 10.0, "-", "episode", ours, "live"): both,
-        ("linear", "partner", 1.0, "-", "episode", ours, "live"): ["nonstationary"],  # Linear reads no warm start and no psi
-        ("linear", "blocks", 10.0, "-", "episode", ours, "live"): ["nonstationary"],
-        ("linear", "blocks", 1.0, "-", "episode", ours, "live"): ["nonstationary"],
-        ("blrhac", "partner", 10.0, "last", "episode", ours, "live"): both,  # ours, and the Online Transformer's acting
-        ("blrhac", "partner", 10.0, "last", "episode", pad, "live"): both,  # the padding alone
-        ("blrhac", "partner", 10.0, "last", first, ours, "live"): both,  # the rack alone
-        ("blrhac", "partner", 10.0, "authors", "episode", ours, "live"): ["stationary"],
-        ("blrhac", "partner", 10.0, "authors", first, pad, "live"): ["stationary"],  # the authors'
-        ("blrhac", "partner", 10.0, "authors_sum", "episode", ours, "live"): ["nonstationary"],
-        ("blrhac", "partner", 1.0, "last", "episode", ours, "live"): ["nonstationary"],
-        ("blrhac", "blocks", 10.0, "last", "episode", ours, "live"): ["nonstationary"],
-        ("blrhac", "blocks", 1.0, "authors_sum", first, pad, "live"): ["nonstationary"],  # the authors'
-        ("online_transformer", "partner", 10.0, "-", "episode", ours, "live"): both,  # ours and 2 options
-        ("online_transformer", "partner", 10.0, "-", "episode", pad, "live"): both,  # the padding alone
-        ("online_transformer", "partner", 10.0, "-", first, ours, "live"): both,  # the rack alone
-        ("online_transformer", "partner", 10.0, "-", "episode", ours, table): both,  # the acting alone
-        ("online_transformer", "partner", 10.0, "-", first, pad, table): ["stationary"],  # the authors'
-        ("online_transformer", "blocks", 10.0, "-", "episode", ours, "live"): ["nonstationary"],  # the schedule alone
-        ("online_transformer", "blocks", 1.0, "-", first, pad, table): ["nonstationary"],  # the authors'
-        ("blrhac_once", "partner", 10.0, "last", "episode", ours, "live"): both,  # an ablation: ours only
+        ("linear", "partner", "person", 10.0, "-", "episode", ours, "live", "person"): both,
+        ("linear", "partner", "person", 1.0, "-", "episode", ours, "live", "person"): ["nonstationary"],  # Linear reads no warm start and no psi
+        ("linear", "blocks", "person", 10.0, "-", "episode", ours, "live", "person"): ["nonstationary"],
+        ("linear", "blocks", "person", 1.0, "-", "episode", ours, "live", "person"): ["nonstationary"],
+        ("linear", "partner", "person", 10.0, "-", "episode", ours, "live", step): ["stationary"],  # fact 12 alone
+        ("linear", "partner", pairs, 10.0, "-", "episode", ours, "live", step): ["stationary"],  # the authors'
+        ("linear", "partner", pairs, 10.0, "-", "episode", ours, "live", "person"): ["stationary"],  # fact 11 alone
+        ("blrhac", "partner", "person", 10.0, "last", "episode", ours, "live", "person"): both,  # ours, and the Online Transformer's acting
+        ("blrhac", "partner", "person", 10.0, "last", "episode", pad, "live", "person"): both,  # the padding alone
+        ("blrhac", "partner", "person", 10.0, "last", first, ours, "live", "person"): both,  # the rack alone
+        ("blrhac", "partner", "person", 10.0, "authors", "episode", ours, "live", "person"): ["stationary"],
+        ("blrhac", "partner", pairs, 10.0, "authors", first, pad, "live", step): ["stationary"],  # the authors'
+        ("blrhac", "partner", pairs, 10.0, "last", "episode", ours, "live", "person"): ["stationary"],  # fact 11 alone
+        ("blrhac", "partner", "person", 10.0, "last", "episode", ours, "live", step): ["stationary"],  # fact 12 alone
+        ("blrhac", "partner", "person", 10.0, "authors_sum", "episode", ours, "live", "person"): ["nonstationary"],
+        ("blrhac", "partner", "person", 1.0, "last", "episode", ours, "live", "person"): ["nonstationary"],
+        ("blrhac", "blocks", "person", 10.0, "last", "episode", ours, "live", "person"): ["nonstationary"],
+        ("blrhac", "blocks", "person", 1.0, "authors_sum", first, pad, "live", "person"): ["nonstationary"],  # the authors'
+        ("online_transformer", "partner", "person", 10.0, "-", "episode", ours, "live", "person"): both,  # ours and 2 options
+        ("online_transformer", "partner", "person", 10.0, "-", "episode", pad, "live", "person"): both,  # the padding alone
+        ("online_transformer", "partner", "person", 10.0, "-", first, ours, "live", "person"): both,  # the rack alone
+        ("online_transformer", "partner", "person", 10.0, "-", "episode", ours, table, "person"): both,  # the acting alone
+        ("online_transformer", "partner", pairs, 10.0, "-", first, pad, table, "person"): ["stationary"],  # the authors'
+        ("online_transformer", "partner", pairs, 10.0, "-", "episode", ours, "live", "person"): ["stationary"],  # fact 11 alone
+        ("online_transformer", "blocks", "person", 10.0, "-", "episode", ours, "live", "person"): ["nonstationary"],  # the schedule alone
+        ("online_transformer", "blocks", "person", 1.0, "-", first, pad, table, "person"): ["nonstationary"],  # the authors'
+        ("blrhac_once", "partner", "person", 10.0, "last", "episode", ours, "live", "person"): both,  # an ablation: ours only
     }
     ot = {p: alias[(p, "online_transformer", "nonstationary")] for p in cfg.protocols}
     assert ot["ours"] == ot["authors_warm_start"] == ot["authors_switch_alpha"] == alias[("ours", "online_transformer", "stationary")]
