@@ -238,6 +238,26 @@ class OnlineAgent(Agent):
             raise KeyError(f"theta_index='step': the tensordict lacks {keys.STEP_INDEX!r}, the decision's step index")
         return rows, step.to(self.device).long().clamp(0, self.num_locations - 1)
 
+    def at(self, state: torch.Tensor, slot: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """The (B, O, L) estimates of ``slot`` (:meth:`slot`) in a :meth:`state_shape` tensor."""
+        return state[slot] if self.theta_index == "step" else state
+
+    def minus_step(self, state: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        """``state`` less ``step`` (B, O, L) at the slot being learned, as a new tensor (estimates already handed
+        out stay as they were)."""
+        if self.theta_index == "person":
+            return state - step
+        state = state.clone()
+        state[self._learning] -= step
+        return state
+
+    def minus_row_step(self, state: torch.Tensor, obj: torch.Tensor, row_step: torch.Tensor) -> torch.Tensor:
+        """``state`` less ``row_step`` (B, L) on row ``obj`` (B,) at the slot being learned, as a new tensor."""
+        slot = self._learning if self.theta_index == "step" else (torch.arange(self.batch_size, device=row_step.device),)
+        state = state.clone()
+        state[(*slot, obj)] -= row_step
+        return state
+
     def apply_step(self, step: torch.Tensor) -> None:
         """Subtract ``step`` = lr * grad (B, O, L) from the learned per-batch-element state."""
         raise NotImplementedError

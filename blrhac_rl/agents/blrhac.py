@@ -252,12 +252,12 @@ class BLRHACAgent(OnlineAgent):
 
     def estimate(self, tensordict: TensorDictBase) -> torch.Tensor:
         slot = self.slot(tensordict)
-        delta = self.delta[slot] if self.theta_index == "step" else self.delta
+        delta = self.at(self.delta, slot)
         if self.schedule == "every_step":
             self.psi_calls += 1
             return self.prior(tensordict) + delta
         if not bool(self.live.any()):
-            return (self.base[slot] if self.theta_index == "step" else self.base) + delta
+            return self.at(self.base, slot) + delta
         self.psi_calls += 1
         prior = self.prior(tensordict)
         self._last_prior = prior
@@ -266,7 +266,7 @@ class BLRHACAgent(OnlineAgent):
             spread = prior.unsqueeze(1) if self.theta_index == "step" else prior  # every step's base
             self.base = torch.where(live.view(-1, *[1] * (self.base.dim() - 1)), spread, self.base)
             self.live = torch.zeros_like(self.live)
-            return (self.base[slot] if self.theta_index == "step" else self.base) + delta
+            return self.at(self.base, slot) + delta
         if self._step_prior is not None:
             step_prior = self._step_prior.clone()  # a new tensor: estimates already handed out stay as they were
             step_prior[slot] = torch.where(live, prior, step_prior[slot])
@@ -276,22 +276,14 @@ class BLRHACAgent(OnlineAgent):
             self._prior_sum = self._prior_sum + torch.where(counted.view(-1, 1, 1), prior, 0.0)
             self._prior_count = self._prior_count + counted.float()
         during = prior if self.init != "last" else prior + delta
-        return torch.where(live, during, (self.base[slot] if self.theta_index == "step" else self.base) + delta)
+        return torch.where(live, during, self.at(self.base, slot) + delta)
 
     # ------------------------------------------------------------------ learning
     def apply_step(self, step: torch.Tensor) -> None:
-        if self.theta_index == "step":
-            delta = self.delta.clone()
-            delta[self._learning] -= step
-            self.delta = delta
-            return
-        self.delta = self.delta - step
+        self.delta = self.minus_step(self.delta, step)
 
     def apply_row_step(self, obj: torch.Tensor, row_step: torch.Tensor) -> None:
-        slot = self._learning if self.theta_index == "step" else (torch.arange(self.batch_size, device=row_step.device),)
-        delta = self.delta.clone()  # a new tensor: estimates already handed out stay as they were
-        delta[(*slot, obj)] -= row_step
-        self.delta = delta
+        self.delta = self.minus_row_step(self.delta, obj, row_step)
 
     def learn(self, tensordict: TensorDictBase) -> TensorDict:
         """The online rule's step (see :class:`~blrhac_rl.agents.base.OnlineAgent`), then the step is appended to

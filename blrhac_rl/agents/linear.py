@@ -87,9 +87,7 @@ class LinearAgent(OnlineAgent):
         self.theta_hat[rows] = self._init[rows]
 
     def estimate(self, tensordict: TensorDictBase) -> torch.Tensor:
-        if self.theta_index == "step":
-            return self.theta_hat[self.slot(tensordict)]
-        return self.theta_hat
+        return self.at(self.theta_hat, self.slot(tensordict))
 
     def state_dict(self) -> dict[str, object]:
         """theta_hat (B, O, L; B, L, O, L with ``theta_index="step"``) and the decision count."""
@@ -103,15 +101,7 @@ class LinearAgent(OnlineAgent):
         self.theta_hat = theta_hat.clone()
 
     def apply_step(self, step: torch.Tensor) -> None:
-        if self.theta_index == "step":
-            theta_hat = self.theta_hat.clone()
-            theta_hat[self._learning] -= step
-            self.theta_hat = theta_hat
-            return
-        self.theta_hat = self.theta_hat - step
+        self.theta_hat = self.minus_step(self.theta_hat, step)
 
     def apply_row_step(self, obj: torch.Tensor, row_step: torch.Tensor) -> None:
-        slot = self._learning if self.theta_index == "step" else (torch.arange(self.batch_size, device=row_step.device),)
-        theta_hat = self.theta_hat.clone()  # a new tensor: estimates already handed out stay as they were
-        theta_hat[(*slot, obj)] -= row_step
-        self.theta_hat = theta_hat
+        self.theta_hat = self.minus_row_step(self.theta_hat, obj, row_step)
