@@ -34,8 +34,9 @@ from tensordict import TensorDict, TensorDictBase
 
 from .. import checks, keys
 from ..modules.model import frozen_copy
+from ..seeding import derive_seed
 from .base import OnlineAgent, psi_history
-from .per_person import PersonModels
+from .per_person import FINETUNE_LOSSES, PersonModels
 
 SCHEDULES = ("warm_start", "once", "every_step")
 WARM_START_INITS = ("last", "authors", "authors_sum")
@@ -91,6 +92,8 @@ class BLRHACAgent(OnlineAgent):
             issue 16 fact 12: ``base`` and Delta per step index of the episode; a warm start freezes step i's
             ``base`` at psi's output at the warm-up's decision of step i, or with ``init="authors"`` at the
             fine-tuned psi's mean output over the warm-up's decisions of step i).
+        psi_loss: ``init="authors"``: the fine-tuning loss, ``bc_mean`` (ours) or ``authors_sum`` (their
+            ``loss_fn[1]`` in train mode, issue 16 fact 13; :data:`~blrhac_rl.agents.per_person.FINETUNE_LOSSES`).
 
     State per batch element: a :class:`~blrhac_rl.data.live.LiveHistory` of the last K - 1 steps (K =
     ``model.config.history``; it spans episodes, like the cross-episode windows psi was trained on), ``base``,
@@ -114,6 +117,7 @@ class BLRHACAgent(OnlineAgent):
         psi_steps: int = 5,
         first_sequence=None,
         theta_index: str = "person",
+        psi_loss: str = "bc_mean",
     ):
         check_prior_model(model, "BLRHACAgent")
         checks.choice(schedule, "schedule", SCHEDULES)
@@ -129,6 +133,9 @@ class BLRHACAgent(OnlineAgent):
         self.warm_episodes = checks.positive_int(warm_episodes, "warm_episodes")
         self.psi_lr = checks.learning_rate(psi_lr, "psi_lr")
         self.psi_steps = checks.integer(psi_steps, "psi_steps", low=0)
+        self.psi_loss = checks.choice(psi_loss, "psi_loss", FINETUNE_LOSSES)
+        #: init="authors" with the authors' loss runs psi's dropout: its masks' own stream
+        self.dropout_generator = torch.Generator(device=self.device).manual_seed(derive_seed(int(seed), "agent", "dropout"))
         self.psi = frozen_copy(model, self.device)
         self.history = psi_history(self.psi, self.batch_size, self.device, first_sequence)
         shape = (self.batch_size, self.num_objects, self.num_locations)
@@ -189,7 +196,7 @@ class BLRHACAgent(OnlineAgent):
         data = torch.stack(self._warm, dim=1)
         models = PersonModels(self.psi, self.batch_size, self.device)
         with torch.enable_grad():
-            models.fine_tune(data, self.psi_steps, self.psi_lr)
+            models.fine_tune(data, self.psi_steps, self.psi_lr, loss=self.psi_loss, dropout_generator=self.dropout_generator)
         _, theta = models(data)
         w = data.get("weight").to(theta.dtype).view(*data.shape, 1, 1)
         mean = (theta * w).sum(1) / w.sum(1).clamp_min(1.0)

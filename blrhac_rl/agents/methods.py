@@ -39,6 +39,7 @@ from .bayes import BayesAgent
 from .blrhac import SCHEDULES, WARM_START_INITS, BLRHACAgent
 from .linear import LinearAgent
 from .online_transformer import ACTINGS, FINETUNES, OnlineTransformerAgent
+from .per_person import FINETUNE_LOSSES
 
 
 #: the paper's sweep of the Online Transformer's SGD learning rate
@@ -66,6 +67,7 @@ class AgentParams:
     bayes_precision: float | None = None  #: prior precision of blrhac_bayes / blrhac_thompson's posterior; None = chosen from PRECISION_SWEEP on the eval split
     psi_rack: str = "episode"  #: the rack psi is trained on and shown: episode (ours) or first_sequence (the authors' generator, issue 16 fact 8: psi from models/<backbone>-<head>-first_sequence_rack, shown the split's first sequence)
     theta_index: str = "person"  #: Linear and BLR-HAC keep one theta_hat per person (person) or, as the authors' stationary evaluator eval_online, one per step index of the episode, each moved by that step's corrections only (step; issue 16 fact 12)
+    finetune_loss: str = "bc_mean"  #: how psi is fine-tuned at test time (the Online Transformer, BLR-HAC's authors warm start): bc_mean (ours: the BC cross-entropy over the vacant locations, mean over the decisions, eval mode) or authors_sum (their loss_fn[1], issue 16 fact 13: summed over the decisions, over all L locations, dropout on; its own lr from the sweep)
     psi_padding: str = "left_pad"  #: the windows psi is trained on and shown: left_pad (ours) or first_step (the authors', issue 16 fact 1: in the episode, padded with its first step; psi from models/<backbone>-<head>-first_step, its window of an episode's first decision holds the simulated person's correction)
 
     def __post_init__(self):
@@ -84,6 +86,7 @@ class AgentParams:
         checks.choice(self.psi_rack, "adapt.psi_rack", RACKS)
         checks.choice(self.psi_padding, "adapt.psi_padding", PADDINGS)
         checks.choice(self.theta_index, "adapt.theta_index", THETA_INDICES)
+        checks.choice(self.finetune_loss, "adapt.finetune_loss", FINETUNE_LOSSES)
         if self.theta_index == "step" and self.warm_start_init == "authors_sum":
             raise ValueError("adapt.theta_index: warm_start_init=authors_sum is the authors' switching evaluator, "
                              "which keeps one theta_hat per person; use adapt.theta_index=person")
@@ -152,7 +155,7 @@ def _blrhac(preset, batch_size, model, params, seed, device, schedule=None, firs
     return BLRHACAgent(
         model, batch_size, update=params.update, lr=params.lr, schedule=schedule, seed=seed, device=device,
         init=params.warm_start_init, psi_lr=params.psi_lr if authors else 1e-2, psi_steps=params.sgd_steps,
-        first_sequence=first_sequence, theta_index=params.theta_index,
+        first_sequence=first_sequence, theta_index=params.theta_index, psi_loss=params.finetune_loss,
     )
 
 
@@ -170,6 +173,7 @@ def _online_transformer(preset, batch_size, model, params, seed, device, first_s
     return OnlineTransformerAgent(
         model, batch_size, lr=params.psi_lr, sgd_steps=params.sgd_steps, batch_windows=params.ot_batch, seed=seed,
         device=device, finetune=params.ot_finetune, first_sequence=first_sequence, acting=params.ot_acting,
+        loss=params.finetune_loss,
     )
 
 
@@ -182,8 +186,9 @@ METHODS: Registry[Method] = Registry("method")
 LINEAR_READS = ("update", "lr", "theta_index")
 #: psi's options (issue 16): a method that runs psi reads both, so a run under the authors' rack or padding is its own
 PSI_READS = ("psi_rack", "psi_padding")
-BLRHAC_READS = ("update", "lr", "schedule", "warm_start_init", "ot_lr", "sgd_steps", "theta_index", *PSI_READS)
-OT_READS = ("ot_lr", "sgd_steps", "ot_batch", "ot_finetune", "ot_acting", *PSI_READS)
+BLRHAC_READS = ("update", "lr", "schedule", "warm_start_init", "ot_lr", "sgd_steps", "theta_index", "finetune_loss",
+                *PSI_READS)
+OT_READS = ("ot_lr", "sgd_steps", "ot_batch", "ot_finetune", "ot_acting", "finetune_loss", *PSI_READS)
 METHODS.register("linear", Method(LinearAgent, _linear, None, "Linear (from zeros)", "tab:gray", reads=LINEAR_READS))
 METHODS.register("blrhac", Method(BLRHACAgent, _blrhac, TRANSFORMER_PRIOR, "BLR-HAC", "tab:red", reads=BLRHAC_READS))
 METHODS.register(

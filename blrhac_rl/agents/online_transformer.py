@@ -35,9 +35,10 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from .. import checks, keys
+from ..seeding import derive_seed
 from .base import Agent, psi_history
 from .blrhac import check_prior_model, correction_of
-from .per_person import CHUNK_WINDOWS, PersonModels
+from .per_person import CHUNK_WINDOWS, FINETUNE_LOSSES, PersonModels
 
 #: when the weights are fine-tuned: after every episode, or after each person's first only
 FINETUNES = ("every_episode", "first_episode")
@@ -67,6 +68,8 @@ class OnlineTransformerAgent(Agent):
         first_sequence: the split's first sequence's locations, for a psi trained on the authors' rack (as
             :class:`~blrhac_rl.agents.blrhac.BLRHACAgent`); None for ours.
         acting: ``live`` (ours) or ``step_table`` (the authors' evaluators; see the module doc).
+        loss: the fine-tuning loss, ``bc_mean`` (ours) or ``authors_sum`` (their ``loss_fn[1]`` in train mode;
+            :data:`~blrhac_rl.agents.per_person.FINETUNE_LOSSES`).
 
     ``act`` reads ``object``, ``action_mask``, ``rack``, ``remaining``, ``step_index``; ``learn`` (after
     ``env.step``) reads ``("next", "correction")``, stores (window, correction) and records the step into the
@@ -90,6 +93,7 @@ class OnlineTransformerAgent(Agent):
         finetune: str = "every_episode",
         first_sequence=None,
         acting: str = "live",
+        loss: str = "bc_mean",
     ):
         check_prior_model(model, "OnlineTransformerAgent")
         super().__init__(model.num_objects, model.num_locations, batch_size, seed=seed, device=device)
@@ -101,6 +105,9 @@ class OnlineTransformerAgent(Agent):
         self.sgd_steps, self.batch_windows = sgd_steps, batch_windows
         self.finetune = checks.choice(finetune, "finetune", FINETUNES)
         self.acting = checks.choice(acting, "acting", ACTINGS)
+        self.loss = checks.choice(loss, "loss", FINETUNE_LOSSES)
+        #: the authors' loss runs the model's dropout: its masks' own stream (the tie stream is left as it was)
+        self.dropout_generator = torch.Generator(device=self.device).manual_seed(derive_seed(int(seed), "agent", "dropout"))
         #: acting="step_table": theta_hat per step index (B, L, O, L; an episode has at most L steps), and which
         #: people act with psi at the decisions (their first episode after a reset)
         o, l = model.num_objects, model.num_locations
@@ -253,7 +260,8 @@ class OnlineTransformerAgent(Agent):
         if self._pending:
             self._pending = False
             if self.lr > 0 and self.sgd_steps > 0:
-                self.models.fine_tune(self.data, self.sgd_steps, self.lr, self.batch_windows, self.generator)
+                self.models.fine_tune(self.data, self.sgd_steps, self.lr, self.batch_windows, self.generator, self.loss,
+                                      self.dropout_generator)
             if self.acting == "step_table":
                 self._refresh_table()
 

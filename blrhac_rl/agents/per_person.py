@@ -13,8 +13,16 @@ it is B independent SGD steps, without the optimizer's requirement of leaf tenso
 The copy's attention and its tokeniser's bag run unfused
 (:attr:`~blrhac_rl.modules.backbones.CausalSelfAttention.fused`, :attr:`~blrhac_rl.modules.tokens.StepEmbedding.fused`
 = False): the fused CPU kernels have no vmap batching rule, so under vmap PyTorch would loop over people inside
-them; the unfused forms are the same computation as batched matmuls, gathers and sums. The models run in eval mode (no dropout): an update is a
-deterministic function of the person's data, which keeps people independent and runs reproducible.
+them; the unfused forms are the same computation as batched matmuls, gathers and sums. Under our loss the models run in eval mode (no
+dropout): an update is a deterministic function of the person's data, which keeps people independent and runs reproducible.
+
+Two fine-tuning losses (:data:`FINETUNE_LOSSES`): ``bc_mean``, ours, the BC cross-entropy over the vacant locations,
+averaged over the person's kept decisions, in eval mode; ``authors_sum``, the authors' (issue 16, fact 13:
+``evaluators.py``'s ``loss_fn[1] = nn.CrossEntropyLoss(reduction='sum')`` on the placed object's theta row, after
+``model.train()``): summed over the decisions, over all L locations (occupied ones included), with the model's
+dropout on. A step of their loss is the mean's step times the number of decisions, so it needs its own learning
+rate. Dropout's masks come from a seed drawn for each SGD step from a generator the caller seeds (the agents'
+own ``dropout`` stream), so runs stay reproducible; a person's masks then depend on the batch they are fine-tuned in.
 
 The fine-tuning windows of consecutive decisions slide by one step, so they are gathered from one sequence of
 steps per person (:meth:`PersonModels.shared_steps`, ``PreferenceNet.forward_shared``): phi and the step
@@ -42,6 +50,8 @@ _FALLBACK_WARNING = r".*performance drop because we have not yet implemented the
 CHUNK_WINDOWS = 512
 #: Window lengths of a fine-tuning pass are rounded up to a multiple of this (fewer, larger passes).
 WINDOW_BUCKET = 10
+#: How psi is fine-tuned at test time (see the module doc): ours, or the authors' loss_fn[1] in train mode.
+FINETUNE_LOSSES = ("bc_mean", "authors_sum")
 
 
 class PersonModels:
@@ -174,11 +184,32 @@ class PersonModels:
         return steps, torch.cat([slide, current], 1)
 
     def fine_tune(
-        self, data: TensorDict, steps: int, lr: float, batch_windows: int = 0, generator: torch.Generator | None = None
+        self, data: TensorDict, steps: int, lr: float, batch_windows: int = 0, generator: torch.Generator | None = None,
+        loss: str = "bc_mean", dropout_generator: torch.Generator | None = None,
     ) -> None:
         """``steps`` SGD steps of every person's model on their rows of ``data`` (B, T: the model's inputs,
         ``correction`` and a bool ``weight``): full batch, or ``batch_windows`` random decision times per step
-        (the same times for every person, so people stay independent)."""
+        drawn from ``generator`` (the same times for every person, so people stay independent). ``loss``: one of
+        :data:`FINETUNE_LOSSES`; ``authors_sum`` draws each step's dropout seed from ``dropout_generator``."""
+        if loss not in FINETUNE_LOSSES:
+            raise ValueError(f"loss: expected one of {list(FINETUNE_LOSSES)}, got {loss!r}")
+        authors = loss == "authors_sum"
+        if authors and dropout_generator is None:
+            raise ValueError("dropout_generator: the authors' loss runs the model's dropout; pass a seeded generator")
+        if authors:
+            self.model.train()
+        try:
+            self._fine_tune(data, steps, lr, batch_windows, generator, dropout_generator if authors else None)
+        finally:
+            self.model.eval()
+
+    def _rng_devices(self) -> list[int]:
+        """The CUDA devices whose random state dropout under the authors' loss reads (none on CPU)."""
+        device = next(iter(self.pretrained.values(include_nested=True, leaves_only=True))).device
+        return [device.index or 0] if device.type == "cuda" else []
+
+    def _fine_tune(self, data, steps, lr, batch_windows, generator, dropout_generator) -> None:
+        authors = dropout_generator is not None
         t = data.shape[1]
         size = t if not batch_windows else min(t, batch_windows)
         shared = self.shared_steps(data)
@@ -190,11 +221,15 @@ class PersonModels:
                 chosen = torch.randperm(t, generator=generator, device=data.device)[:size]
                 batch = data[:, chosen]
             total = batch.get("weight").sum(1).to(torch.float32).clamp_min(1.0)
+            if authors:  # a sum over the decisions, not their mean, and its dropout masks from a seed of ours
+                total = torch.ones_like(total)
+                dropout_seed = int(torch.randint(2**62, (1,), generator=dropout_generator, device=dropout_generator.device))
             grads = loss = None
-            for length, columns in self.column_groups(batch):
+            for part_index, (length, columns) in enumerate(self.column_groups(batch)):
                 group = batch[:, columns]
                 per_person = functools.partial(self._one_person, input_dims) if self.batch_size == 1 else vmap(
-                    grad(self._loss, has_aux=True), in_dims=in_dims, chunk_size=max(1, self.chunk_windows // len(columns))
+                    grad(self._loss, has_aux=True), in_dims=in_dims, chunk_size=max(1, self.chunk_windows // len(columns)),
+                    randomness="different" if authors else "error",
                 )
                 if shared is None:
                     inputs = tuple(x[:, :, -length:] if isinstance(key, tuple) and key[0] == keys.HISTORY else x
@@ -204,8 +239,15 @@ class PersonModels:
                     part = shared[0][:, rows]
                     current = [x for key, x in zip(self.in_keys, self.inputs(group)) if not isinstance(key, tuple)]
                     inputs = (*(part.get(str(i)) for i in range(5)), index, *current)
-                with warnings.catch_warnings():
+                if authors:  # every location's logit: an all-true vacancy mask leaves the theta row as it is
+                    inputs = list(inputs)
+                    at = self.in_keys.index(keys.ACTION_MASK) - len(self.in_keys)  # the current keys end both forms
+                    inputs[at] = torch.ones_like(inputs[at])
+                    inputs = tuple(inputs)
+                with warnings.catch_warnings(), torch.random.fork_rng(devices=self._rng_devices(), enabled=authors):
                     warnings.filterwarnings("ignore", message=_FALLBACK_WARNING)
+                    if authors:
+                        torch.manual_seed(dropout_seed + part_index)
                     g, l = per_person(self.params, inputs, group.get(keys.CORRECTION), group.get("weight"), total, shared is not None)
                 grads, loss = (g, l) if grads is None else (grads.add_(g), loss + l)
             with torch.no_grad():

@@ -141,7 +141,8 @@ class CausalSelfAttention(nn.Module):
 
     ``fused`` (default) uses PyTorch's fused ``scaled_dot_product_attention``; ``fused = False`` spells the same
     softmax(q k^T / sqrt(d)) v out in matmuls, which ``torch.func.vmap`` batches (the fused CPU kernel has no
-    batching rule, so under vmap it would loop over the batch). Only the fused path applies attention dropout.
+    batching rule, so under vmap it would loop over the batch). Both apply attention dropout in train mode (the
+    unfused one runs in train mode only under the authors' fine-tuning loss, issue 16 fact 13).
     """
 
     fused = True
@@ -179,7 +180,10 @@ class CausalSelfAttention(nn.Module):
         else:
             q, kk, v = self.qkv(x).view(b, k, 3, heads, width).permute(2, 0, 3, 1, 4)
         scores = (q * width ** -0.5) @ kk.transpose(-2, -1)
-        y = scores.masked_fill(~mask, float("-inf")).softmax(-1) @ v
+        weights = scores.masked_fill(~mask, float("-inf")).softmax(-1)
+        if self.training and self.attn_dropout:
+            weights = F.dropout(weights, self.attn_dropout)
+        y = weights @ v
         return y.transpose(1, 2).reshape(b, k, d)
 
 

@@ -50,10 +50,14 @@ def adaptation_figures(
     """Per setting: ``adaptation_<setting>.png`` with the paper's methods, and, when the rows hold ablations or
     extensions, ``adaptation_<setting>_variants.png`` with them beside BLR-HAC (never mixed into the paper's).
     Rows of the authors' protocol (issue 16) get figures of their own, ``adaptation_<setting>_authors.png``;
-    the other protocols' rows (one option alone) are in the CSV only."""
+    the other protocols' rows (one option alone) are in the CSV only, unless the study ran that protocol alone
+    (``protocol=authors_<option>``): then its rows are the main figures, titled with its name."""
     out, out_dir = {}, Path(out_dir)
+    protocols = list(dict.fromkeys(r.get("protocol") or "ours" for r in rows))
     authors = [r for r in rows if r.get("protocol") == "authors"]
-    rows = [r for r in rows if (r.get("protocol") or "ours") == "ours"]
+    alone = protocols[0] if len(protocols) == 1 and protocols[0] not in ("ours", "authors") else None
+    rows = rows if alone else [r for r in rows if (r.get("protocol") or "ours") == "ours"]
+    title = f"under protocol {alone}" if alone else ""
     for setting in settings:
         if authors:
             out[f"{setting}_authors"] = adaptation_figure(
@@ -61,7 +65,8 @@ def adaptation_figures(
                 title="under the authors' protocol (issue 16)",
             )
         paper = [r for r in rows if _group(r["method"]) == "paper"]
-        out[setting] = adaptation_figure(paper, setting, out_dir / f"adaptation_{setting}.png", switch_after)
+        if paper:
+            out[setting] = adaptation_figure(paper, setting, out_dir / f"adaptation_{setting}.png", switch_after, title=title)
         variants = [r for r in rows if _group(r["method"]) != "paper" or r["method"] == "blrhac"]
         if any(_group(r["method"]) != "paper" for r in variants):
             out[f"{setting}_variants"] = adaptation_figure(

@@ -317,7 +317,9 @@ def write_report(
         for s in seeds:
             for r in per_seed[s]["sweep"]:
                 if str(r["chosen"]) == "True":
-                    chosen.setdefault(r["env"], []).append(f"seed {s}: {float(r['ot_lr']):g}")
+                    loss = r.get("finetune_loss", "bc_mean")
+                    under = "" if loss in ("", "bc_mean") else f" (their loss, `{loss}`)"
+                    chosen.setdefault(r["env"], []).append(f"seed {s}: {float(r['ot_lr']):g}{under}")
         parts += ["Online Transformer learning rate, chosen from the paper's sweep (1e-2 … 1e-5) on the **eval** "
                   "split (`ot_lr_sweep.csv`): " + "; ".join(f"{env} {', '.join(v)}" for env, v in chosen.items()) + ".", ""]
     parts += ["## Compute per decision and per update (batch 1, CPU)" + (f", seed {seeds[0]}" if several else ""), "",
@@ -382,7 +384,10 @@ def write_report(
               "people whose corrections do not depend on them either, so the two agree. Their stationary evaluator "
               "keeps θ̂ per step index of the episode (θ̂ used at step i is updated only by corrections at step i; "
               "`authors_theta_index`) and reloads it only every second person (`authors_stationary_schedule`); ours "
-              "is one θ̂ per person, as the paper's text describes, each person from the pretrained ψ.", ""]
+              "is one θ̂ per person, as the paper's text describes, each person from the pretrained ψ. Their online "
+              "fine-tuning (the Online Transformer's, their stationary warm start's) sums an unmasked cross-entropy "
+              "over the buffered decisions in train mode (`authors_finetune_loss`); ours averages the masked one in "
+              "eval mode, each loss with the learning rate its own sweep on eval chose.", ""]
     path = write_text(out_dir / "report.md", "\n".join(parts))
     if logger is not None:
         loggers = Loggers(logger, out_dir, f"report-{out_dir.name}")

@@ -4,7 +4,9 @@ accounting of each method (``compute.csv``).
 The Online Transformer's learning rate (and the SGD learning rate of BLR-HAC's ``authors`` warm start) is, unless
 ``adapt.ot_lr`` is set, chosen per env from the paper's sweep (1e-2 .. 1e-5) on the **eval** split: each
 candidate runs the stationary protocol with ``adapt.sweep_people`` eval people, the one with the highest mean
-accuracy over the scored episodes is kept (``ot_lr_sweep.csv``). The test splits never inform the choice. The
+accuracy over the scored episodes is kept (``ot_lr_sweep.csv``). A run that fine-tunes with another loss than the
+study's (the authors' ``finetune_loss``, issue 16 fact 13) gets the lr of a sweep under that loss, on the same
+people (the CSV's ``finetune_loss`` column). The test splits never inform the choice. The
 posterior methods' prior precision (``adapt.bayes_precision``) is chosen the same way from ``PRECISION_SWEEP``
 (``precision_sweep.csv``).
 
@@ -45,7 +47,7 @@ from .config import SWEEP_SPLIT, AdaptConfig, AdaptParams
 from .protocols import PROTOCOLS, ProtocolOptions
 from .table1 import pretrain_all, pretrain_config
 
-SWEEP_COLUMNS = ("env", "ot_lr", "accuracy", "people", "episodes", "chosen")
+SWEEP_COLUMNS = ("env", "ot_lr", "accuracy", "people", "episodes", "chosen", "finetune_loss")
 PRECISION_COLUMNS = ("env", "bayes_precision", "accuracy", "people", "episodes", "chosen")
 
 
@@ -176,9 +178,10 @@ def job_timing(job: ProtocolJob, seconds: float, protocols: list[str] | None = N
     return {**row, "ot_lr": lr, "people": job.people, "seconds": round(seconds, 2)}
 
 
-def sweep_jobs(cfg: AdaptConfig, preset, population, psi: Psi) -> list[ProtocolJob]:
-    """The paper's sweep on the eval split (see the module doc): one stationary Online Transformer job per lr."""
-    params = cfg.adapt
+def sweep_jobs(cfg: AdaptConfig, preset, population, psi: Psi, loss: str | None = None) -> list[ProtocolJob]:
+    """The paper's sweep on the eval split (see the module doc): one stationary Online Transformer job per lr,
+    fine-tuning with ``loss`` (default: the study's ``adapt.finetune_loss``; the same people under each loss)."""
+    params = cfg.adapt if loss is None else dataclasses.replace(cfg.adapt, finetune_loss=loss)
     seed = derive_seed(cfg.seed, "ot_lr_sweep")
     return [
         ProtocolJob("online_transformer", preset, population, SWEEP_SPLIT, ["stationary"],
@@ -224,7 +227,8 @@ def sweep_rows(preset, jobs: list[ProtocolJob], results: list[list[ProtocolResul
         protocol = job.params.protocol("stationary")
         scored = result.accuracy[:, protocol.warmup_episodes:]
         rows.append({"env": preset.name, field: getattr(job.params, field), "accuracy": float(scored.mean()),
-                     "people": job.people, "episodes": protocol.episodes, "chosen": False})
+                     "people": job.people, "episodes": protocol.episodes, "chosen": False,
+                     "finetune_loss": job.params.finetune_loss})
     best = choose_on_eval(rows, lambda r: r[field])
     best["chosen"] = True
     return best[field], rows
@@ -320,8 +324,10 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
     precision_late = [v for v in variants if needs_precision(v.params, [v.method])]
     late = lr_late + [v for v in precision_late if v not in lr_late]
     early = [v for v in variants if v not in late]
+    # the lr is swept under the study's own loss, and under each other loss a late run fine-tunes with
+    lr_losses = list(dict.fromkeys([base.finetune_loss] + [v.params.finetune_loss for v in lr_late])) if lr_late else []
     per_variant = len(base.splits) * base.seeds
-    sweeps_per_env = (len(OT_LR_SWEEP) if lr_late else 0) + (len(PRECISION_SWEEP) if precision_late else 0)
+    sweeps_per_env = len(OT_LR_SWEEP) * len(lr_losses) + (len(PRECISION_SWEEP) if precision_late else 0)
     calibrating = len(protocol_methods(cfg, "ours")) if base.ask_epsilon else 0
     total = (len(variants) * per_variant + sweeps_per_env + calibrating) * len(envs)
     sweep, precision_sweep, params_of, done, timing, calibration = [], [], {}, {}, [], {}
@@ -333,16 +339,17 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
                 params = variant.params  # a late run takes the lr and the prior precision its env's sweeps chose
                 if variant in late:
                     chosen = params_of[preset.name]
-                    params = dataclasses.replace(params, ot_lr=chosen.ot_lr, bayes_precision=chosen.bayes_precision)
+                    lr = lr_of.get((preset.name, params.finetune_loss), chosen.ot_lr)
+                    params = dataclasses.replace(params, ot_lr=lr, bayes_precision=chosen.bayes_precision)
                 for job in study_jobs(cfg, preset, population, psi, params, [variant.method], variant.settings):
                     pairs.append((run_key(variant.method, variant.params), job, pool.submit(play, job)))
             return pairs
 
-        sweeps, precisions = {}, {}
+        sweeps, precisions, lr_of = {}, {}, {}
         for preset, population, psi in envs:  # the sweeps first: the late runs wait for them
-            if lr_late:
-                jobs = sweep_jobs(cfg, preset, population, psi)
-                sweeps[preset.name] = (jobs, [pool.submit(play, job) for job in jobs])
+            for loss in lr_losses:
+                jobs = sweep_jobs(cfg, preset, population, psi, loss)
+                sweeps[(preset.name, loss)] = (jobs, [pool.submit(play, job) for job in jobs])
             if precision_late:
                 jobs = precision_jobs(cfg, preset, population, psi)
                 precisions[preset.name] = (jobs, [pool.submit(play, job) for job in jobs])
@@ -350,14 +357,21 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
             done[preset.name] = submit(preset, population, psi, early)
         for preset, population, psi in envs:
             params_of[preset.name] = base
-            for chosen, field, rows in ((sweeps, "ot_lr", sweep), (precisions, "bayes_precision", precision_sweep)):
-                if preset.name in chosen:
-                    jobs, futures = chosen[preset.name]
-                    outcomes = [f.result() for f in futures]
-                    timing += [job_timing(job, seconds) for job, (_, seconds) in zip(jobs, outcomes)]
-                    value, trials = sweep_rows(preset, jobs, outcomes, field)
-                    rows += trials
-                    params_of[preset.name] = dataclasses.replace(params_of[preset.name], **{field: value})
+            for loss in lr_losses:  # the study's own loss first: its lr is params_of's
+                jobs, futures = sweeps[(preset.name, loss)]
+                outcomes = [f.result() for f in futures]
+                timing += [job_timing(job, seconds) for job, (_, seconds) in zip(jobs, outcomes)]
+                lr_of[(preset.name, loss)], trials = sweep_rows(preset, jobs, outcomes, "ot_lr")
+                sweep += trials
+            if lr_losses:
+                params_of[preset.name] = dataclasses.replace(base, ot_lr=lr_of[(preset.name, lr_losses[0])])
+            if preset.name in precisions:
+                jobs, futures = precisions[preset.name]
+                outcomes = [f.result() for f in futures]
+                timing += [job_timing(job, seconds) for job, (_, seconds) in zip(jobs, outcomes)]
+                value, trials = sweep_rows(preset, jobs, outcomes, "bayes_precision")
+                precision_sweep += trials
+                params_of[preset.name] = dataclasses.replace(params_of[preset.name], bayes_precision=value)
             if late:
                 done[preset.name] += submit(preset, population, psi, late)
             if base.ask_epsilon:

@@ -51,8 +51,15 @@ the models are trained on, so a model with an option is a model of its own (``mo
   ``eval_online_sgd`` reload the model and ``pref_recon`` only every ``reload_every`` = 2 people, so the people,
   in a random order, come in pairs and the second of each continues from the first's theta_hat (and, for the
   Online Transformer, its fine-tuned weights and table) with no warm-up of its own.
+* ``finetune_loss`` (adaptation, every fine-tuning of psi at test time: the Online Transformer's, BLR-HAC's
+  ``authors`` warm start): ours ``bc_mean`` (the BC cross-entropy over the vacant locations, the mean over the
+  decisions, eval mode); theirs ``authors_sum`` (``adapt.finetune_loss=authors_sum``; ``evaluators.py``'s
+  ``loss_fn[1] = nn.CrossEntropyLoss(reduction='sum')`` on the placed object's theta row after ``model.train()``:
+  summed over the buffered decisions, over all L locations, with psi's dropout on). A sum's step is the mean's
+  times the number of decisions, so the study sweeps the learning rate under each loss a run uses, on the eval
+  split as ours (``ot_lr_sweep.csv``'s ``finetune_loss`` column).
 
-Table 1 reads the first three, the adaptation study the padding, the rack and the last six: under the
+Table 1 reads the first three, the adaptation study the padding, the rack and the last seven: under the
 authors' rack or padding, BLR-HAC's warm-up and the Online Transformer run a psi trained on it (``adapt.psi_rack``,
 ``adapt.psi_padding``), shown the rack their generator would write for the episode being played
 (:class:`~blrhac_rl.data.live.LiveHistory` given the split's first sequence) and windows padded as theirs are:
@@ -71,6 +78,7 @@ from .. import checks
 from ..agents.base import THETA_INDICES
 from ..agents.methods import AgentParams
 from ..agents.online_transformer import ACTINGS
+from ..agents.per_person import FINETUNE_LOSSES
 from ..data.dataset import PADDINGS, RACKS
 from ..evaluation.adaptation import STATIONARY_SCHEDULES, SWITCH_SCHEDULES
 from ..modules.heads import HEADS
@@ -87,7 +95,7 @@ SWITCH_ALPHAS = ("sweep", "one")
 TABLE1_OPTIONS = ("history_padding", "rack", "bc_mask")
 ADAPT_OPTIONS = (
     "history_padding", "rack", "warm_start", "switch_alpha", "switch_schedule", "ot_acting", "theta_index",
-    "stationary_schedule",
+    "stationary_schedule", "finetune_loss",
 )
 
 
@@ -104,6 +112,7 @@ class ProtocolOptions:
     ot_acting: str = "live"  #: live (ours) or step_table (the authors'): how the Online Transformer acts between its fine-tunings
     theta_index: str = "person"  #: person (ours) or step (the authors' eval_online): Linear's and BLR-HAC's theta_hat in the stationary run, one per person or one per step index
     stationary_schedule: str = "person"  #: person (ours) or pairs (the authors' reload_every 2): how the stationary run meets people
+    finetune_loss: str = "bc_mean"  #: bc_mean (ours) or authors_sum (their loss_fn[1] in train mode): how psi is fine-tuned at test time
 
     def __post_init__(self):
         checks.choice(self.history_padding, "protocol.history_padding", PADDINGS)
@@ -115,6 +124,7 @@ class ProtocolOptions:
         checks.choice(self.ot_acting, "protocol.ot_acting", ACTINGS)
         checks.choice(self.theta_index, "protocol.theta_index", THETA_INDICES)
         checks.choice(self.stationary_schedule, "protocol.stationary_schedule", STATIONARY_SCHEDULES)
+        checks.choice(self.finetune_loss, "protocol.finetune_loss", FINETUNE_LOSSES)
 
     def params(self, params: AgentParams, setting: str) -> AgentParams:
         """The agents' settings of one adaptation setting under these options (``params``: ours)."""
@@ -135,6 +145,8 @@ class ProtocolOptions:
             changes["theta_index"] = self.theta_index
         if self.stationary_schedule != "person" and setting == "stationary":
             changes["stationary_schedule"] = self.stationary_schedule
+        if self.finetune_loss != "bc_mean":
+            changes["finetune_loss"] = self.finetune_loss
         return dataclasses.replace(params, **changes) if changes else params
 
     def model(self, model: ModelConfig) -> ModelConfig:
@@ -153,6 +165,7 @@ PROTOCOLS.register("ours", ProtocolOptions())
 AUTHORS = ProtocolOptions(
     history_padding="first_step", rack="first_sequence", bc_mask="unmasked", warm_start="authors", switch_alpha="one",
     switch_schedule="blocks", ot_acting="step_table", theta_index="step", stationary_schedule="pairs",
+    finetune_loss="authors_sum",
 )
 PROTOCOLS.register("authors", AUTHORS)
 for _field in dataclasses.fields(ProtocolOptions):

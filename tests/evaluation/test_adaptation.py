@@ -23,7 +23,7 @@ from blrhac_rl.evaluation.adaptation import (
 from blrhac_rl.evaluation.stats import mean_ci
 from blrhac_rl.seeding import derive_seed
 from blrhac_rl.modules.model import ModelConfig, make_model
-from blrhac_rl.report.figures import adaptation_figure
+from blrhac_rl.report.figures import adaptation_figure, adaptation_figures
 from blrhac_rl.report.tables import read_csv, write_csv
 
 
@@ -226,6 +226,10 @@ def test_rows_summary_csv_and_figure(population, tmp_path):
     assert list(back[0]) == list(ADAPTATION_COLUMNS) and len(back) == 7
     png = adaptation_figure(back, "nonstationary", tmp_path / "fig.png", switch_after=3)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    # a study of one protocol other than ours (adapt.py protocol=authors_rack, or authors) draws its own rows
+    for protocol, names in (("authors_rack", {"nonstationary"}), ("authors", {"nonstationary_authors"})):
+        figures = adaptation_figures([{**r, "protocol": protocol} for r in back], ["nonstationary"], tmp_path / protocol, 3)
+        assert set(figures) == names and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in figures.values())
 
 
 def test_mean_ci_matches_t_interval():

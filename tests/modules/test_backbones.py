@@ -174,6 +174,25 @@ def test_unfused_attention_is_the_fused_kernel_and_vmaps():
     torch.testing.assert_close(batched, fused, rtol=1e-5, atol=1e-6)
 
 
+def test_unfused_attention_drops_attention_weights_in_train_mode_only():
+    """The authors' fine-tuning loss runs the per-person copies (unfused) in train mode: attention dropout is on
+    there, as in the fused kernel, and off in eval mode."""
+    from blrhac_rl.modules.backbones import CausalSelfAttention
+
+    torch.manual_seed(0)
+    attn = CausalSelfAttention(d_model=8, num_heads=2, dropout=0.5)
+    attn.fused = False
+    x, mask = torch.randn(3, 6, 8), torch.ones(3, 1, 6, 6, dtype=torch.bool).tril()
+    attn.resid_dropout.p = 0.0  # the attention weights' dropout alone
+    attn.eval()
+    plain = attn(x, mask)
+    assert torch.equal(attn(x, mask), plain)
+    attn.train()
+    assert not torch.allclose(attn(x, mask), plain)
+    attn.attn_dropout = 0.0
+    torch.testing.assert_close(attn(x, mask), plain)
+
+
 @pytest.mark.parametrize("fused", [True, False])
 def test_the_last_position_read_out_skips_no_information(fused):
     """forward computes the last block for the last query only: the same features as the full sequence's last."""

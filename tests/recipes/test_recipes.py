@@ -182,7 +182,8 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = read_csv(out / "adaptation.csv")
     protocols = ["ours", "authors", "authors_history_padding", "authors_rack", "authors_warm_start", "authors_switch_alpha",
-                 "authors_switch_schedule", "authors_ot_acting", "authors_theta_index", "authors_stationary_schedule"]
+                 "authors_switch_schedule", "authors_ot_acting", "authors_theta_index", "authors_stationary_schedule",
+                 "authors_finetune_loss"]
     assert list(dict.fromkeys(r["protocol"] for r in rows)) == protocols
     assert sorted(p.name for p in (out / "small" / "models").iterdir()) == [
         "transformer-prior", "transformer-prior-first_sequence_rack", "transformer-prior-first_step",
@@ -207,6 +208,10 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
             assert curve("authors_ot_acting", method, setting) == curve("ours", method, setting)
     for protocol in ("authors_warm_start", "authors_switch_alpha"):
         assert curve(protocol, "online_transformer", "nonstationary") == curve("ours", "online_transformer", "nonstationary")
+    for setting in ("stationary", "nonstationary"):  # their fine-tuning loss (fact 13): the Online Transformer's alone
+        assert curve("authors_finetune_loss", "online_transformer", setting) != curve("ours", "online_transformer", setting)
+        for method in ("linear", "blrhac"):  # BLR-HAC's warm start of ours fine-tunes nothing
+            assert curve("authors_finetune_loss", method, setting) == curve("ours", method, setting)
     for method in ("linear", "blrhac"):  # a theta_hat per step index (fact 12): their stationary evaluator only
         assert curve("authors_theta_index", method, "stationary") != curve("ours", method, "stationary")
         assert curve("authors_theta_index", method, "nonstationary") == curve("ours", method, "nonstationary")

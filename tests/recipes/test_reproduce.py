@@ -214,7 +214,8 @@ def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_
             assert f"**{claim}** (protocol {protocol}) **Holds in" in report, (claim, protocol)
     assert "scored as their evaluators score: `accuracy_authors`" in report
     assert ("| env | method | ours | authors | authors_history_padding | authors_rack | authors_warm_start | "
-            "authors_switch_alpha | authors_switch_schedule | authors_ot_acting | authors_theta_index | authors_stationary_schedule | authors, their score |") in report
+            "authors_switch_alpha | authors_switch_schedule | authors_ot_acting | authors_theta_index | authors_stationary_schedule | "
+            "authors_finetune_loss | authors, their score |") in report
     assert "The Online Transformer and each episode's first label" in report
     assert "Stationary curves (Fig. 3), `test`" in report and "| small | blrhac |" in report
     assert "| authors_history_padding | small | stationary |" in report and "| authors | small | nonstationary |" in report
@@ -223,15 +224,27 @@ def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_
     assert set(timing["pretraining"]) == {f"small/transformer-prior{v}" for v in (
         "", "-first_step", "-first_sequence_rack", "-first_step-first_sequence_rack")}
     # timing.json names the protocols each study job serves: the Online Transformer's runs of ours, of the
-    # authors' padding, of their rack (each reads another psi) and of their acting are four; Linear's one run
-    # serves them all
+    # authors' padding, of their rack (each reads another psi), of their acting and of their loss are five;
+    # Linear's one run serves them all
     jobs = timing["jobs"]
     served = {}
     for job in jobs:
         if "protocols" in job:
             served.setdefault((job["method"], job["split"], job["settings"]), []).append(set(job["protocols"].split("+")))
     ot = served[("online_transformer", "test", "stationary+nonstationary")]
-    own = {"ours", "authors_rack", "authors_history_padding", "authors_ot_acting"}
-    assert len(ot) == 4 and any("ours" in s for s in ot) and all(len(s & own) == 1 for s in ot)
+    own = {"ours", "authors_rack", "authors_history_padding", "authors_ot_acting", "authors_finetune_loss"}
+    assert len(ot) == 5 and any("ours" in s for s in ot) and all(len(s & own) == 1 for s in ot)
     assert any(own <= s for s in served[("linear", "test", "stationary+nonstationary")])
     assert all("protocols" not in j for j in jobs if j.get("split") == "eval")  # the lr sweep serves none
+    # the lr is swept under our loss and under theirs (fact 13), on the same eval people; each loss's runs take
+    # the lr of its own sweep
+    sweep = read_csv(out / "ot_lr_sweep.csv")
+    assert sorted((r["finetune_loss"], float(r["ot_lr"])) for r in sweep) == sorted(
+        (loss, lr) for loss in ("bc_mean", "authors_sum") for lr in (1e-2, 1e-3, 1e-4, 1e-5))
+    chosen = {r["finetune_loss"]: float(r["ot_lr"]) for r in sweep if r["chosen"] == "True"}
+    assert set(chosen) == {"bc_mean", "authors_sum"} and len({r["people"] for r in sweep}) == 1
+    lrs = {tuple(sorted(j["protocols"].split("+"))): float(j["ot_lr"]) for j in jobs
+           if j["method"] == "online_transformer" and "protocols" in j}
+    for served_protocols, lr in lrs.items():
+        theirs = "authors" in served_protocols or "authors_finetune_loss" in served_protocols
+        assert lr == chosen["authors_sum" if theirs else "bc_mean"], served_protocols

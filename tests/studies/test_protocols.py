@@ -15,7 +15,8 @@ def test_both_is_ours_the_authors_and_each_option_of_the_study_alone():
         "ours", "authors", "authors_history_padding", "authors_rack", "authors_bc_mask"]
     assert AdaptConfig(protocol="both").protocols == [
         "ours", "authors", "authors_history_padding", "authors_rack", "authors_warm_start", "authors_switch_alpha",
-        "authors_switch_schedule", "authors_ot_acting", "authors_theta_index", "authors_stationary_schedule"]
+        "authors_switch_schedule", "authors_ot_acting", "authors_theta_index", "authors_stationary_schedule",
+        "authors_finetune_loss"]
     for name in expand_protocol("both"):
         assert name in PROTOCOLS
     with pytest.raises(ConfigError, match="protocol"):
@@ -55,42 +56,47 @@ def test_protocols_share_every_run_whose_params_agree_on_what_the_method_reads()
 
     runs = {
         (v.method, v.params.switch_schedule, v.params.stationary_schedule, v.params.lr, read(v, "warm_start_init"), read(v, "psi_rack", "episode"),
-         read(v, "psi_padding", "left_pad"), read(v, "ot_acting", "live"), read(v, "theta_index", "person")): sorted(v.settings)
+         read(v, "psi_padding", "left_pad"), read(v, "ot_acting", "live"), read(v, "theta_index", "person"),
+         read(v, "finetune_loss", "bc_mean")): sorted(v.settings)
         for v in variants
     }
     # the authors' rack (fact 8) and padding (fact 1): psi trained and shown their generator's rack, their windows;
     # their Online Transformer acts with a table per step index (fact 10); their stationary Linear and BLR-HAC keep
     # a theta_hat per step index (fact 12); their stationary runs reload every second person (fact 11)
+    # and they fine-tune psi with their summed, unmasked loss in train mode (fact 13)
     first, pad, ours, table, step, pairs = "first_sequence", "first_step", "left_pad", "step_table", "step", "pairs"
+    mean, theirs = "bc_mean", "authors_sum"
     both = ["nonstationary", "stationary"]
     assert runs == {
-        ("linear", "partner", "person", 10.0, "-", "episode", ours, "live", "person"): both,
-        ("linear", "partner", "person", 1.0, "-", "episode", ours, "live", "person"): ["nonstationary"],  # Linear reads no warm start and no psi
-        ("linear", "blocks", "person", 10.0, "-", "episode", ours, "live", "person"): ["nonstationary"],
-        ("linear", "blocks", "person", 1.0, "-", "episode", ours, "live", "person"): ["nonstationary"],
-        ("linear", "partner", "person", 10.0, "-", "episode", ours, "live", step): ["stationary"],  # fact 12 alone
-        ("linear", "partner", pairs, 10.0, "-", "episode", ours, "live", step): ["stationary"],  # the authors'
-        ("linear", "partner", pairs, 10.0, "-", "episode", ours, "live", "person"): ["stationary"],  # fact 11 alone
-        ("blrhac", "partner", "person", 10.0, "last", "episode", ours, "live", "person"): both,  # ours, and the Online Transformer's acting
-        ("blrhac", "partner", "person", 10.0, "last", "episode", pad, "live", "person"): both,  # the padding alone
-        ("blrhac", "partner", "person", 10.0, "last", first, ours, "live", "person"): both,  # the rack alone
-        ("blrhac", "partner", "person", 10.0, "authors", "episode", ours, "live", "person"): ["stationary"],
-        ("blrhac", "partner", pairs, 10.0, "authors", first, pad, "live", step): ["stationary"],  # the authors'
-        ("blrhac", "partner", pairs, 10.0, "last", "episode", ours, "live", "person"): ["stationary"],  # fact 11 alone
-        ("blrhac", "partner", "person", 10.0, "last", "episode", ours, "live", step): ["stationary"],  # fact 12 alone
-        ("blrhac", "partner", "person", 10.0, "authors_sum", "episode", ours, "live", "person"): ["nonstationary"],
-        ("blrhac", "partner", "person", 1.0, "last", "episode", ours, "live", "person"): ["nonstationary"],
-        ("blrhac", "blocks", "person", 10.0, "last", "episode", ours, "live", "person"): ["nonstationary"],
-        ("blrhac", "blocks", "person", 1.0, "authors_sum", first, pad, "live", "person"): ["nonstationary"],  # the authors'
-        ("online_transformer", "partner", "person", 10.0, "-", "episode", ours, "live", "person"): both,  # ours and 2 options
-        ("online_transformer", "partner", "person", 10.0, "-", "episode", pad, "live", "person"): both,  # the padding alone
-        ("online_transformer", "partner", "person", 10.0, "-", first, ours, "live", "person"): both,  # the rack alone
-        ("online_transformer", "partner", "person", 10.0, "-", "episode", ours, table, "person"): both,  # the acting alone
-        ("online_transformer", "partner", pairs, 10.0, "-", first, pad, table, "person"): ["stationary"],  # the authors'
-        ("online_transformer", "partner", pairs, 10.0, "-", "episode", ours, "live", "person"): ["stationary"],  # fact 11 alone
-        ("online_transformer", "blocks", "person", 10.0, "-", "episode", ours, "live", "person"): ["nonstationary"],  # the schedule alone
-        ("online_transformer", "blocks", "person", 1.0, "-", first, pad, table, "person"): ["nonstationary"],  # the authors'
-        ("blrhac_once", "partner", "person", 10.0, "last", "episode", ours, "live", "person"): both,  # an ablation: ours only
+        ("linear", "partner", "person", 10.0, "-", "episode", ours, "live", "person", mean): both,
+        ("linear", "partner", "person", 1.0, "-", "episode", ours, "live", "person", mean): ["nonstationary"],  # Linear reads no warm start and no psi
+        ("linear", "blocks", "person", 10.0, "-", "episode", ours, "live", "person", mean): ["nonstationary"],
+        ("linear", "blocks", "person", 1.0, "-", "episode", ours, "live", "person", mean): ["nonstationary"],
+        ("linear", "partner", "person", 10.0, "-", "episode", ours, "live", step, mean): ["stationary"],  # fact 12 alone
+        ("linear", "partner", pairs, 10.0, "-", "episode", ours, "live", step, mean): ["stationary"],  # the authors'
+        ("linear", "partner", pairs, 10.0, "-", "episode", ours, "live", "person", mean): ["stationary"],  # fact 11 alone
+        ("blrhac", "partner", "person", 10.0, "last", "episode", ours, "live", "person", mean): both,  # ours, and the Online Transformer's acting
+        ("blrhac", "partner", "person", 10.0, "last", "episode", pad, "live", "person", mean): both,  # the padding alone
+        ("blrhac", "partner", "person", 10.0, "last", first, ours, "live", "person", mean): both,  # the rack alone
+        ("blrhac", "partner", "person", 10.0, "authors", "episode", ours, "live", "person", mean): ["stationary"],
+        ("blrhac", "partner", pairs, 10.0, "authors", first, pad, "live", step, theirs): ["stationary"],  # the authors'
+        ("blrhac", "partner", pairs, 10.0, "last", "episode", ours, "live", "person", mean): ["stationary"],  # fact 11 alone
+        ("blrhac", "partner", "person", 10.0, "last", "episode", ours, "live", step, mean): ["stationary"],  # fact 12 alone
+        ("blrhac", "partner", "person", 10.0, "authors_sum", "episode", ours, "live", "person", mean): ["nonstationary"],
+        ("blrhac", "partner", "person", 1.0, "last", "episode", ours, "live", "person", mean): ["nonstationary"],
+        ("blrhac", "blocks", "person", 10.0, "last", "episode", ours, "live", "person", mean): ["nonstationary"],
+        ("blrhac", "blocks", "person", 1.0, "authors_sum", first, pad, "live", "person", theirs): ["nonstationary"],  # the authors'
+        ("online_transformer", "partner", "person", 10.0, "-", "episode", ours, "live", "person", mean): both,  # ours and 2 options
+        ("online_transformer", "partner", "person", 10.0, "-", "episode", pad, "live", "person", mean): both,  # the padding alone
+        ("online_transformer", "partner", "person", 10.0, "-", first, ours, "live", "person", mean): both,  # the rack alone
+        ("online_transformer", "partner", "person", 10.0, "-", "episode", ours, table, "person", mean): both,  # the acting alone
+        ("online_transformer", "partner", pairs, 10.0, "-", first, pad, table, "person", theirs): ["stationary"],  # the authors'
+        ("online_transformer", "partner", pairs, 10.0, "-", "episode", ours, "live", "person", mean): ["stationary"],  # fact 11 alone
+        ("online_transformer", "blocks", "person", 10.0, "-", "episode", ours, "live", "person", mean): ["nonstationary"],  # the schedule alone
+        ("online_transformer", "blocks", "person", 1.0, "-", first, pad, table, "person", theirs): ["nonstationary"],  # the authors'
+        ("blrhac", "partner", "person", 10.0, "last", "episode", ours, "live", "person", theirs): both,  # the loss alone: the numbers of ours, its warm start reads it only with init="authors"
+        ("online_transformer", "partner", "person", 10.0, "-", "episode", ours, "live", "person", theirs): both,  # the loss alone
+        ("blrhac_once", "partner", "person", 10.0, "last", "episode", ours, "live", "person", mean): both,  # an ablation: ours only
     }
     ot = {p: alias[(p, "online_transformer", "nonstationary")] for p in cfg.protocols}
     assert ot["ours"] == ot["authors_warm_start"] == ot["authors_switch_alpha"] == alias[("ours", "online_transformer", "stationary")]
