@@ -7,9 +7,10 @@ person's correction. At :meth:`~OnlineTransformerAgent.end_episode` it takes ``s
 (``torch.optim.SGD``'s update without momentum or weight decay) on **all** of the model's parameters, each step
 on the person's last K decisions (K = the model's context window, ``model.config.history``), with the
 behaviour-cloning cross-entropy of :mod:`blrhac_rl.objectives.bc` (:func:`~blrhac_rl.objectives.bc.bc_nll`):
-``mean_t -log softmax(logits_t)[a_c_t]`` over the vacant locations. That is the authors' evaluator
+``mean_t -log softmax(logits_t)[a_c_t]`` over the vacant locations. That is the authors' evaluator's schedule
 (``facebookresearch/blr-hac``, ``eval_online_sgd``: 5 SGD steps after every episode on the last K steps; the
-paper sweeps the learning rate over 1e-2..1e-5).
+paper sweeps the learning rate over 1e-2..1e-5); their loss is summed, unmasked and in train mode instead
+(``loss="authors_sum"``, issue 16 fact 13; :mod:`~blrhac_rl.agents.per_person`).
 
 Every person has their own copy of the weights, run and fine-tuned for all people at once under ``vmap``
 (:class:`~blrhac_rl.agents.per_person.PersonModels`). Cost: one update is ``sgd_steps`` forward+backward passes
