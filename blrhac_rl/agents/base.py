@@ -62,6 +62,9 @@ class Agent:
         self._tie_seed = derive_seed(int(seed), "agent", "ties")
         self.generator = torch.Generator(device=self.device).manual_seed(self._tie_seed)
         self.policy = BilinearPolicy(generator=self.generator)
+        #: the masks of psi's dropout where an agent fine-tunes psi with the authors' loss (issue 16, fact 13): a
+        #: stream of its own, so the tie stream stays where it was
+        self.dropout_generator = torch.Generator(device=self.device).manual_seed(derive_seed(int(seed), "agent", "dropout"))
         self.decisions = 0  #: act calls so far (each serves all B people)
         self.psi_calls = 0  #: act calls that ran a network (psi or the agent's own model); compute accounting reads it
         self.record_confidence = False  #: act also writes ``confidence`` (what asking reads; the protocol sets it)

@@ -34,7 +34,6 @@ from tensordict import TensorDict, TensorDictBase
 
 from .. import checks, keys
 from ..modules.model import frozen_copy
-from ..seeding import derive_seed
 from .base import OnlineAgent, psi_history
 from .per_person import FINETUNE_LOSSES, PersonModels
 
@@ -134,8 +133,6 @@ class BLRHACAgent(OnlineAgent):
         self.psi_lr = checks.learning_rate(psi_lr, "psi_lr")
         self.psi_steps = checks.integer(psi_steps, "psi_steps", low=0)
         self.psi_loss = checks.choice(psi_loss, "psi_loss", FINETUNE_LOSSES)
-        #: init="authors" with the authors' loss runs psi's dropout: its masks' own stream
-        self.dropout_generator = torch.Generator(device=self.device).manual_seed(derive_seed(int(seed), "agent", "dropout"))
         self.psi = frozen_copy(model, self.device)
         self.history = psi_history(self.psi, self.batch_size, self.device, first_sequence)
         shape = (self.batch_size, self.num_objects, self.num_locations)

@@ -36,7 +36,6 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from .. import checks, keys
-from ..seeding import derive_seed
 from .base import Agent, psi_history
 from .blrhac import check_prior_model, correction_of
 from .per_person import CHUNK_WINDOWS, FINETUNE_LOSSES, PersonModels
@@ -107,8 +106,6 @@ class OnlineTransformerAgent(Agent):
         self.finetune = checks.choice(finetune, "finetune", FINETUNES)
         self.acting = checks.choice(acting, "acting", ACTINGS)
         self.loss = checks.choice(loss, "loss", FINETUNE_LOSSES)
-        #: the authors' loss runs the model's dropout: its masks' own stream (the tie stream is left as it was)
-        self.dropout_generator = torch.Generator(device=self.device).manual_seed(derive_seed(int(seed), "agent", "dropout"))
         #: acting="step_table": theta_hat per step index (B, L, O, L; an episode has at most L steps), and which
         #: people act with psi at the decisions (their first episode after a reset)
         o, l = model.num_objects, model.num_locations

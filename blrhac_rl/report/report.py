@@ -317,9 +317,9 @@ def write_report(
         for s in seeds:
             for r in per_seed[s]["sweep"]:
                 if str(r["chosen"]) == "True":
-                    loss = r.get("finetune_loss", "bc_mean")
-                    under = "" if loss in ("", "bc_mean") else f" (their loss, `{loss}`)"
-                    chosen.setdefault(r["env"], []).append(f"seed {s}: {float(r['ot_lr']):g}{under}")
+                    loss = r.get("finetune_loss") or "bc_mean"
+                    where = r["env"] if loss == "bc_mean" else f"{r['env']} under their loss (`{loss}`)"
+                    chosen.setdefault(where, []).append(f"seed {s}: {float(r['ot_lr']):g}")
         parts += ["Online Transformer learning rate, chosen from the paper's sweep (1e-2 … 1e-5) on the **eval** "
                   "split (`ot_lr_sweep.csv`): " + "; ".join(f"{env} {', '.join(v)}" for env, v in chosen.items()) + ".", ""]
     parts += ["## Compute per decision and per update (batch 1, CPU)" + (f", seed {seeds[0]}" if several else ""), "",

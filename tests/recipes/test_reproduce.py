@@ -243,6 +243,7 @@ def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_
         (loss, lr) for loss in ("bc_mean", "authors_sum") for lr in (1e-2, 1e-3, 1e-4, 1e-5))
     chosen = {r["finetune_loss"]: float(r["ot_lr"]) for r in sweep if r["chosen"] == "True"}
     assert set(chosen) == {"bc_mean", "authors_sum"} and len({r["people"] for r in sweep}) == 1
+    assert f"small seed 0: {chosen['bc_mean']:g}; small under their loss (`authors_sum`) seed 0: {chosen['authors_sum']:g}." in report
     lrs = {tuple(sorted(j["protocols"].split("+"))): float(j["ot_lr"]) for j in jobs
            if j["method"] == "online_transformer" and "protocols" in j}
     for served_protocols, lr in lrs.items():
