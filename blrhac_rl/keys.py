@@ -21,7 +21,8 @@ EPISODE_ID = "episode_id"  #: index of the episode among those of its preference
 OBJECTS = "objects"  #: the N object instances of an episode; may be passed to reset, shape (B, N)
 
 HISTORY = "history"  #: sub-tensordict of the last K steps, shape (B, K)
-VALID = "valid"  #: False on left padding inside ``history``
+VALID = "valid"  #: False on left padding inside ``history`` (and past the episode's end inside ``future``)
+FUTURE = "future"  #: sub-tensordict of this and the episode's later decisions (object, correction, valid), shape (B, N); only in the batches of a loss that reads it
 THETA_HAT = "theta_hat"  #: a model's or agent's estimate of theta, shape (B, O, L)
 LOGITS = "logits"  #: location logits, occupied locations at -inf, shape (B, L)
 FEATURES = "features"  #: backbone output features, shape (B, D)

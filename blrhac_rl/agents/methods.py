@@ -31,6 +31,7 @@ from ..checkpoint import CheckpointError, load_model
 from ..data.dataset import PADDINGS, RACKS
 from ..data.live import LiveHistory
 from ..modules.model import ModelConfig
+from ..objectives.authors_future import AUTHORS_THETA_LOSS
 from ..objectives.online import UPDATE_RULES
 from ..presets import Preset
 from ..registry import Registry
@@ -68,6 +69,7 @@ class AgentParams:
     psi_rack: str = "episode"  #: the rack psi is trained on and shown: episode (ours) or first_sequence (the authors' generator, issue 16 fact 8: psi from models/<backbone>-<head>-first_sequence_rack, shown the split's first sequence)
     theta_index: str = "person"  #: Linear and BLR-HAC keep one theta_hat per person (person) or, as the authors' stationary evaluator eval_online, one per step index of the episode, each moved by that step's corrections only (step; issue 16 fact 12)
     finetune_loss: str = "bc_mean"  #: how psi is fine-tuned at test time (the Online Transformer, BLR-HAC's authors warm start): bc_mean (ours: the BC cross-entropy over the vacant locations, mean over the decisions, eval mode) or authors_sum (their loss_fn[1], issue 16 fact 13: summed over the decisions, over all L locations, dropout on; its own lr from the sweep)
+    psi_pretraining: str = "bc"  #: the loss psi's theta head was pretrained with: bc (ours) or authors_future (their trainers.py loss over the rest of the episode, issue 16 fact 14: psi from models/<backbone>-<head>[-<variant>]-authors_future)
     psi_padding: str = "left_pad"  #: the windows psi is trained on and shown: left_pad (ours) or first_step (the authors', issue 16 fact 1: in the episode, padded with its first step; psi from models/<backbone>-<head>-first_step, its window of an episode's first decision holds the simulated person's correction)
 
     def __post_init__(self):
@@ -85,6 +87,7 @@ class AgentParams:
             checks.number(self.bayes_precision, "adapt.bayes_precision", low=0, strict=True)
         checks.choice(self.psi_rack, "adapt.psi_rack", RACKS)
         checks.choice(self.psi_padding, "adapt.psi_padding", PADDINGS)
+        checks.choice(self.psi_pretraining, "adapt.psi_pretraining", ("bc", AUTHORS_THETA_LOSS))
         checks.choice(self.theta_index, "adapt.theta_index", THETA_INDICES)
         checks.choice(self.finetune_loss, "adapt.finetune_loss", FINETUNE_LOSSES)
         if self.theta_index == "step" and self.warm_start_init == "authors_sum":
@@ -185,7 +188,7 @@ GROUPS = ("paper", "ablation", "extension")
 METHODS: Registry[Method] = Registry("method")
 LINEAR_READS = ("update", "lr", "theta_index")
 #: psi's options (issue 16): a method that runs psi reads both, so a run under the authors' rack or padding is its own
-PSI_READS = ("psi_rack", "psi_padding")
+PSI_READS = ("psi_rack", "psi_padding", "psi_pretraining")
 BLRHAC_READS = ("update", "lr", "schedule", "warm_start_init", "ot_lr", "sgd_steps", "theta_index", "finetune_loss",
                 *PSI_READS)
 OT_READS = ("ot_lr", "sgd_steps", "ot_batch", "ot_finetune", "ot_acting", "finetune_loss", *PSI_READS)

@@ -373,6 +373,22 @@ def gather_windows(flat: TensorDict, index: torch.Tensor, history: int, block: i
     )
 
 
+def episode_rest(flat: TensorDict, index: torch.Tensor, horizon: int) -> TensorDict:
+    """The objects and corrections of the decisions at flat ``index`` (B,) and every later decision of their
+    episodes: a TensorDict [B, N] (N = ``horizon``) whose offset ``k`` is step ``step_index + k``, ``valid``
+    False past the episode's last step (those rows repeat it). What the authors' theta loss scores a window's
+    theta_hat against (:class:`~blrhac_rl.objectives.authors_future.AuthorsFutureLoss`)."""
+    index = index.long()
+    offsets = torch.arange(horizon, device=index.device)
+    last = (index // horizon) * horizon + horizon - 1
+    pos = index.unsqueeze(1) + offsets
+    valid = pos <= last.unsqueeze(1)
+    pos = torch.minimum(pos, last.unsqueeze(1)).reshape(-1)
+    b = index.shape[0]
+    fields = {f: flat.get(f).index_select(0, pos).view(b, horizon).long() for f in (keys.OBJECT, keys.CORRECTION)}
+    return TensorDict({**fields, keys.VALID: valid}, batch_size=(b, horizon))
+
+
 @dataclass
 class Dataset:
     """A demonstration dataset opened from disk without reading it into memory."""

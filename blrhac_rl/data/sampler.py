@@ -25,7 +25,7 @@ from torchrl.data.replay_buffers.samplers import Sampler
 
 from .. import checks, keys
 from ..seeding import derive_seed
-from .dataset import PADDINGS, WINDOW_FIELDS, SplitData, gather_windows, window_block
+from .dataset import PADDINGS, WINDOW_FIELDS, SplitData, episode_rest, gather_windows, window_block
 
 _METADATA = "window_metadata.json"
 
@@ -94,12 +94,14 @@ class WindowStorage(TensorStorage):
     memory-mapped files, so nothing is copied into RAM. The data belong to the dataset on disk: writes are
     refused, and the storage's state (``state_dict``/``dumps``) is its shape and window settings, not a copy of
     the data. ``device``: copy the window fields there once (the GPU path: windows are then gathered on the GPU, with no
-    host round trip per batch); None keeps the memory-mapped views.
+    host round trip per batch); None keeps the memory-mapped views. ``future``: each window also carries
+    ``future`` [B, N], its decision's and the episode's later decisions' objects and corrections
+    (:func:`~blrhac_rl.data.dataset.episode_rest`), for a loss that reads them.
     """
 
     def __init__(
         self, split: SplitData, history: int, cross_episode: bool = True, device: torch.device | None = None,
-        padding: str = "left_pad",
+        padding: str = "left_pad", future: bool = False,
     ):
         fields = split.flat.select(*WINDOW_FIELDS, keys.OCCUPANCY, strict=False)  # occupancy: first_sequence_rack
         super().__init__(fields if device is None else fields.to(device))
@@ -107,6 +109,9 @@ class WindowStorage(TensorStorage):
         self.block = window_block(split, cross_episode)
         self.padding = checks.choice(padding, "padding", PADDINGS)
         self.device = torch.device("cpu") if device is None else torch.device(device)
+        if not isinstance(future, bool):
+            raise ValueError(f"future: expected a bool, got {future!r}")
+        self.future, self.horizon = future, split.horizon
 
     def get(self, index) -> TensorDict:
         index = torch.as_tensor(index).to(self.device, non_blocking=True)
@@ -115,7 +120,10 @@ class WindowStorage(TensorStorage):
                 f"index: expected a 1-D integer tensor of flat transition indices, "
                 f"got {index.dtype} of shape {tuple(index.shape)}"
             )
-        return gather_windows(self._storage, index, self.history, self.block, self.padding)
+        windows = gather_windows(self._storage, index, self.history, self.block, self.padding)
+        if self.future:
+            windows.set(keys.FUTURE, episode_rest(self._storage, index, self.horizon))
+        return windows
 
     def set(self, *args, **kwargs):
         raise RuntimeError("WindowStorage is read-only: datasets are written by generate_dataset, not a replay buffer")
@@ -124,8 +132,10 @@ class WindowStorage(TensorStorage):
         raise RuntimeError("WindowStorage is read-only: it cannot be emptied")
 
     def _metadata(self) -> dict[str, int | str]:
-        """Shape and window settings (``padding`` only when not the default, so older states still load)."""
+        """Shape and window settings (``padding`` and ``future`` only when not the default, so older states
+        still load)."""
         extra = {} if self.padding == "left_pad" else {"padding": self.padding}
+        extra.update({"future": True} if self.future else {})
         return {"len": len(self), "history": self.history, "block": self.block, **extra}
 
     def state_dict(self) -> dict[str, Any]:
@@ -161,13 +171,14 @@ def make_replay_buffer(
     world_size: int = 1,
     device: torch.device | None = None,
     padding: str = "left_pad",
+    future: bool = False,
 ) -> TensorDictReplayBuffer:
     """The pretraining replay buffer of ``split``: its t-th ``sample()`` is the batch of (seed, t).
 
     Each sample is ``split.windows(index, history, cross_episode, padding)`` for that step's ``index`` (B,) (see the module
     docstring), plus the ``index`` entry that :class:`~torchrl.data.TensorDictReplayBuffer` adds. The sampler
     starts at step 0; resume with ``rb.sampler.set_step(t)``. ``batch_size`` is the global batch: with
-    ``world_size`` N each sample is rank ``rank``'s share of batch_size / N. ``device``: see
+    ``world_size`` N each sample is rank ``rank``'s share of batch_size / N. ``device`` and ``future``: see
     :class:`WindowStorage`.
     """
     checks.integer(batch_size, "batch_size", low=1)
@@ -179,7 +190,7 @@ def make_replay_buffer(
     if batch_size % world_size:
         raise ValueError(f"batch_size: the global batch {batch_size} must be divisible by world_size {world_size}")
     return TensorDictReplayBuffer(
-        storage=WindowStorage(split, history, cross_episode, device, padding),
+        storage=WindowStorage(split, history, cross_episode, device, padding, future),
         sampler=WindowSampler(seed, rank=rank, world_size=world_size),
         batch_size=batch_size // world_size,
     )

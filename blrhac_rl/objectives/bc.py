@@ -23,6 +23,7 @@ from torchrl.objectives import LossModule
 
 from .. import keys
 from ..registry import Registry
+from .authors_future import AUTHORS_THETA_LOSS, AuthorsFutureLoss
 from .marginal import MarginalLikelihoodLoss
 
 
@@ -115,6 +116,7 @@ class BCLoss(LossModule):
 BC_LOSSES: Registry[type[LossModule]] = Registry("pretraining loss")
 BC_LOSSES.register("bc", BCLoss)
 BC_LOSSES.register("marginal", MarginalLikelihoodLoss)
+BC_LOSSES.register(AUTHORS_THETA_LOSS, AuthorsFutureLoss)
 
 
 def make_bc_loss(name: str, model: TensorDictModuleBase | None, **kwargs) -> LossModule:

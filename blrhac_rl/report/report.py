@@ -387,7 +387,9 @@ def write_report(
               "is one θ̂ per person, as the paper's text describes, each person from the pretrained ψ. Their online "
               "fine-tuning (the Online Transformer's, their stationary warm start's) sums an unmasked cross-entropy "
               "over the buffered decisions in train mode (`authors_finetune_loss`); ours averages the masked one in "
-              "eval mode, each loss with the learning rate its own sweep on eval chose.", ""]
+              "eval mode, each loss with the learning rate its own sweep on eval chose. Their θ head is pretrained with "
+              "that same summed, unmasked loss against this and the episode's later corrections "
+              "(`authors_theta_loss`); ours with the masked BC loss of the current decision.", ""]
     path = write_text(out_dir / "report.md", "\n".join(parts))
     if logger is not None:
         loggers = Loggers(logger, out_dir, f"report-{out_dir.name}")

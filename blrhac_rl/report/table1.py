@@ -7,7 +7,7 @@ from typing import Sequence
 from ..modules.backbones import BACKBONES, table1_backbones
 from ..modules.heads import table1_heads
 from . import paper
-from .fidelity import fidelity_markdown, rows_of
+from .fidelity import OURS, fidelity_markdown, protocols_in, rows_of
 from .seeds import judged
 from .tables import markdown_table
 
@@ -149,9 +149,12 @@ def claims_markdown(claims) -> str:
 
 
 def zero_shot_markdown(rows: Sequence[dict]) -> str:
-    """``zero_shot.md``: the three views of Table 1 and the paper's claims checked on it."""
-    every_protocol, rows = rows, rows_of(rows)
-    parts = ["# Zero-shot coordination (Table 1)", ""]
+    """``zero_shot.md``: the three views of Table 1 and the paper's claims checked on it; a study of one of the
+    authors' options (``protocol=authors_<option>``) has no rows of ours, so its own are the tables."""
+    present = protocols_in(rows)
+    main = OURS if OURS in present or not present else present[0]
+    every_protocol, rows = rows, rows_of(rows, main)
+    parts = ["# Zero-shot coordination (Table 1)" + ("" if main == OURS else f", protocol `{main}`"), ""]
     for split, regime, title in [
         ("test", "zero_shot", "Test people, first episode (zero-shot)"),
         ("test_far", "zero_shot", "Far-mode people, first episode (zero-shot)"),

@@ -51,14 +51,15 @@ SWEEP_COLUMNS = ("env", "ot_lr", "accuracy", "people", "episodes", "chosen", "fi
 PRECISION_COLUMNS = ("env", "bayes_precision", "accuracy", "people", "episodes", "chosen")
 
 
-#: how psi was trained, as an adaptation run reads it: (``adapt.psi_rack``, ``adapt.psi_padding``); ours first
-PsiOptions = tuple[str, str]
-OURS_PSI: PsiOptions = ("episode", "left_pad")
+#: how psi was trained, as an adaptation run reads it: (``adapt.psi_rack``, ``adapt.psi_padding``,
+#: ``adapt.psi_pretraining``); ours first
+PsiOptions = tuple[str, str, str]
+OURS_PSI: PsiOptions = ("episode", "left_pad", "bc")
 
 
 def psi_options(params: AgentParams, method: str) -> PsiOptions:
     """The psi a job of ``method`` with ``params`` runs: ours for a method that runs no psi at test time."""
-    return (params.psi_rack, params.psi_padding) if "psi_rack" in METHODS[method].reads else OURS_PSI
+    return (params.psi_rack, params.psi_padding, params.psi_pretraining) if "psi_rack" in METHODS[method].reads else OURS_PSI
 
 
 @dataclass
@@ -90,8 +91,8 @@ def psi_needed(cfg: AdaptConfig) -> list[PsiOptions]:
 
 def psi_protocol(options: PsiOptions) -> ProtocolOptions:
     """The protocol options a psi of ``options`` is trained under (what names its model's folder)."""
-    rack, padding = options
-    return ProtocolOptions(rack=rack, history_padding=padding)
+    rack, padding, pretraining = options
+    return ProtocolOptions(rack=rack, history_padding=padding, theta_loss=pretraining)
 
 
 def pretrain_needed(cfg: AdaptConfig, preset, dataset) -> Psi:
@@ -102,7 +103,7 @@ def pretrain_needed(cfg: AdaptConfig, preset, dataset) -> Psi:
     pretrain_all(cfg, [run for way in ways for run in runs[way]])
     store = layout.store(cfg)
     checkpoints = {
-        way: {checkpoint_key(b, h): layout.best_checkpoint(store, preset.name, b, h, run.model.variant)
+        way: {checkpoint_key(b, h): layout.best_checkpoint(store, preset.name, b, h, run.variant)
               for (b, h), run in zip(needed, runs[way])}
         for way in ways
     }
@@ -418,8 +419,9 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
         start = time.perf_counter()
         with intra_op_threads(cfg.job_threads):
             for method in base.methods:
-                # the cost of acting is alike whatever rack and padding psi was trained on
-                ours = dataclasses.replace(params, psi_rack=OURS_PSI[0], psi_padding=OURS_PSI[1])
+                # the cost of acting is alike however psi was trained
+                rack, padding, pretraining = OURS_PSI
+                ours = dataclasses.replace(params, psi_rack=rack, psi_padding=padding, psi_pretraining=pretraining)
                 compute.append(compute_row(
                     method, population, lambda b, m=method: make_agent(
                         m, preset, b, params=ours, checkpoints=psi.checkpoints[OURS_PSI],

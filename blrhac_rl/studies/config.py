@@ -164,7 +164,7 @@ class AdaptConfig(StudyConfig):
     out_dir: str = "results/adapt-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables, figures
     setting: str = "both"  #: stationary, nonstationary or both
     adapt: AdaptParams = field(default_factory=AdaptParams)  #: methods and protocol
-    protocol: str = "ours"  #: the agents' settings: ours, authors (every option of studies.protocols read in their code: their psi, warm start, alpha, blocks, acting, step-indexed theta_hat, pairs, fine-tuning loss), one option alone (authors_<option>, e.g. authors_finetune_loss), or both (ours, authors and each option alone)
+    protocol: str = "ours"  #: the agents' settings: ours, authors (every option of studies.protocols read in their code: their psi, warm start, alpha, blocks, acting, step-indexed theta_hat, pairs, fine-tuning loss, theta pretraining loss), one option alone (authors_<option>, e.g. authors_finetune_loss), or both (ours, authors and each option alone)
     compute: bool = True  #: write compute.csv (batch-1 FLOPs and latencies per method); the paper's sweep (+sweep=paper) turns it off, its jobs only choose settings
 
     def __post_init__(self):

@@ -58,8 +58,15 @@ the models are trained on, so a model with an option is a model of its own (``mo
   summed over the buffered decisions, over all L locations, with psi's dropout on). A sum's step is the mean's
   times the number of decisions, so the study sweeps the learning rate under each loss a run uses, on the eval
   split as ours (``ot_lr_sweep.csv``'s ``finetune_loss`` column).
+* ``theta_loss`` (how a theta head is pretrained: Table 1's prior rows, the psi of BLR-HAC and the Online
+  Transformer): ours ``bc`` (the BC cross-entropy of the window's decision over the vacant locations); theirs
+  ``authors_future`` (``trainers.py``'s ``train_step`` with ``policy == 'IRL'``: the summed, unmasked
+  cross-entropy of this and the episode's later corrections through the window's theta_hat,
+  :class:`~blrhac_rl.objectives.authors_future.AuthorsFutureLoss`). A model trained with it is a model of its own
+  (``models/<backbone>-<head>[-<variant>]-authors_future``); the no-prior heads keep the BC loss (theirs is BC
+  over their tokens, ``bc_mask``).
 
-Table 1 reads the first three, the adaptation study the padding, the rack and the last seven: under the
+Table 1 reads the first three and ``theta_loss``, the adaptation study the padding, the rack and the last eight: under the
 authors' rack or padding, BLR-HAC's warm-up and the Online Transformer run a psi trained on it (``adapt.psi_rack``,
 ``adapt.psi_padding``), shown the rack their generator would write for the episode being played
 (:class:`~blrhac_rl.data.live.LiveHistory` given the split's first sequence) and windows padded as theirs are:
@@ -83,6 +90,7 @@ from ..data.dataset import PADDINGS, RACKS
 from ..evaluation.adaptation import STATIONARY_SCHEDULES, SWITCH_SCHEDULES
 from ..modules.heads import HEADS
 from ..modules.model import ModelConfig
+from ..objectives.authors_future import AUTHORS_THETA_LOSS
 from ..registry import Registry
 
 BC_MASKS = ("masked", "unmasked", "tokens")
@@ -91,11 +99,12 @@ BC_MASKS = ("masked", "unmasked", "tokens")
 AUTHORS_HEAD_OUTPUTS = 208
 WARM_STARTS = ("last", "authors")
 SWITCH_ALPHAS = ("sweep", "one")
+THETA_LOSSES = ("bc", AUTHORS_THETA_LOSS)
 #: the options each study reads (the others leave it as ours)
-TABLE1_OPTIONS = ("history_padding", "rack", "bc_mask")
+TABLE1_OPTIONS = ("history_padding", "rack", "bc_mask", "theta_loss")
 ADAPT_OPTIONS = (
     "history_padding", "rack", "warm_start", "switch_alpha", "switch_schedule", "ot_acting", "theta_index",
-    "stationary_schedule", "finetune_loss",
+    "stationary_schedule", "finetune_loss", "theta_loss",
 )
 
 
@@ -113,6 +122,7 @@ class ProtocolOptions:
     theta_index: str = "person"  #: person (ours) or step (the authors' eval_online): Linear's and BLR-HAC's theta_hat in the stationary run, one per person or one per step index
     stationary_schedule: str = "person"  #: person (ours) or pairs (the authors' reload_every 2): how the stationary run meets people
     finetune_loss: str = "bc_mean"  #: bc_mean (ours) or authors_sum (their loss_fn[1] in train mode): how psi is fine-tuned at test time
+    theta_loss: str = "bc"  #: bc (ours) or authors_future (their trainers.py IRL loss over the rest of the episode): how a theta head is pretrained
 
     def __post_init__(self):
         checks.choice(self.history_padding, "protocol.history_padding", PADDINGS)
@@ -125,6 +135,7 @@ class ProtocolOptions:
         checks.choice(self.theta_index, "protocol.theta_index", THETA_INDICES)
         checks.choice(self.stationary_schedule, "protocol.stationary_schedule", STATIONARY_SCHEDULES)
         checks.choice(self.finetune_loss, "protocol.finetune_loss", FINETUNE_LOSSES)
+        checks.choice(self.theta_loss, "protocol.theta_loss", THETA_LOSSES)
 
     def params(self, params: AgentParams, setting: str) -> AgentParams:
         """The agents' settings of one adaptation setting under these options (``params``: ours)."""
@@ -147,7 +158,18 @@ class ProtocolOptions:
             changes["stationary_schedule"] = self.stationary_schedule
         if self.finetune_loss != "bc_mean":
             changes["finetune_loss"] = self.finetune_loss
+        if self.theta_loss != "bc":
+            changes["psi_pretraining"] = self.theta_loss
         return dataclasses.replace(params, **changes) if changes else params
+
+    def pretraining_loss(self, head: str) -> str:
+        """The pretraining loss of a model with ``head`` under these options (``PretrainConfig.loss``): the
+        head's own where it has one (``prior_bayes``: ``marginal``), the authors' theta loss for a theta head
+        under theirs, else BC."""
+        own = getattr(HEADS[head], "pretraining_loss", None)
+        if own:
+            return own
+        return self.theta_loss if HEADS[head].produces_theta else "bc"
 
     def model(self, model: ModelConfig) -> ModelConfig:
         """``model`` trained and scored under these options."""
@@ -165,7 +187,7 @@ PROTOCOLS.register("ours", ProtocolOptions())
 AUTHORS = ProtocolOptions(
     history_padding="first_step", rack="first_sequence", bc_mask="unmasked", warm_start="authors", switch_alpha="one",
     switch_schedule="blocks", ot_acting="step_table", theta_index="step", stationary_schedule="pairs",
-    finetune_loss="authors_sum",
+    finetune_loss="authors_sum", theta_loss=AUTHORS_THETA_LOSS,
 )
 PROTOCOLS.register("authors", AUTHORS)
 for _field in dataclasses.fields(ProtocolOptions):

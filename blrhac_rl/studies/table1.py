@@ -15,12 +15,11 @@ from ..locks import hold_out_dir
 from ..evaluation.zero_shot import REGIMES, TABLE_COLUMNS, TEST_SPLITS, evaluate_policy, fixed_theta_policy, random_reference, summary_row, zero_shot_scorer
 from ..parallel import resolve_workers, run_jobs
 from ..modules.backbones import BACKBONES
-from ..modules.heads import HEADS
 from ..population import make_population
 from ..presets import Preset
 from ..report.table1 import zero_shot_markdown
 from ..report.tables import write_csv, write_text
-from ..training.config import ExperimentConfig, PretrainConfig
+from ..training.config import ExperimentConfig, PretrainConfig, run_variant
 from ..training.logger import Loggers
 from ..training.pretrain import make_dataset, pretrain
 from . import layout
@@ -35,11 +34,11 @@ def pretrain_config(
     :mod:`.layout`), its model under the protocol ``options`` (ours by default)."""
     shared = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(ExperimentConfig)}
     model = options.model(dataclasses.replace(cfg.model, backbone=backbone, head=head))
-    loss = getattr(HEADS[head], "pretraining_loss", None)  # a head that is pretrained with a loss of its own
+    loss = options.pretraining_loss(head)
     return PretrainConfig(
-        **{**shared, "env": preset, "model": model}, **({"loss": loss} if loss else {}),
+        **{**shared, "env": preset, "model": model}, loss=loss,
         data_dir=str(layout.data_dir(layout.store(cfg), preset.name)),
-        out_dir=str(layout.model_dir(layout.store(cfg), preset.name, backbone, head, model.variant)),
+        out_dir=str(layout.model_dir(layout.store(cfg), preset.name, backbone, head, run_variant(model, loss))),
     )
 
 

@@ -13,7 +13,9 @@ import torch
 from .. import checks
 from ..errors import ConfigError
 from ..data.generate import SCALES, DatasetScale
+from ..modules.heads import HEADS
 from ..modules.model import ModelConfig
+from ..objectives.authors_future import AUTHORS_THETA_LOSS
 from ..objectives.bc import BC_LOSSES
 from ..parallel import resolve_workers, threads_for
 from ..presets import Preset, load_preset
@@ -184,11 +186,18 @@ class ExperimentConfig:
         return 1 if self.job_threads > 1 else resolve_workers(0)
 
 
+def run_variant(model: ModelConfig, loss: str) -> str:
+    """The suffix of a model's folder in a study: its fidelity fields (``ModelConfig.variant``) and the authors'
+    theta loss when it is trained with it (issue 16, fact 14); "" for ours."""
+    parts = [model.variant] if model.variant else []
+    return "-".join(parts + ([loss] if loss == AUTHORS_THETA_LOSS else []))
+
+
 @dataclass
 class PretrainConfig(ExperimentConfig):
     """recipes/pretrain.py: behaviour-cloning pretraining of one backbone x head (paper Alg. 3)."""
 
-    loss: str = "bc"  #: pretraining loss module, by registry name (objectives.bc.BC_LOSSES)
+    loss: str = "bc"  #: pretraining loss module, by registry name (objectives.bc.BC_LOSSES): bc, marginal (the prior_bayes head's), authors_future (the authors' theta loss over the rest of the episode, issue 16 fact 14)
     data_dir: str = "results/${env}-${scale}-seed${seed}/data"  #: dataset (generated when missing)
     out_dir: str = "results/${env}-${scale}-seed${seed}/models/${model.backbone}-${model.head}"  #: checkpoints, metrics
     resume: bool = False  #: continue an interrupted run from out_dir/last.pt
@@ -198,7 +207,21 @@ class PretrainConfig(ExperimentConfig):
         if len(self.presets) != 1:
             raise ConfigError(f"env: pretraining takes one preset, got {self.env!r}")
         BC_LOSSES.check(self.loss, "loss")
-        world().share(self.optim.batch_size)
+        where = world()
+        where.share(self.optim.batch_size)
+        if self.loss == AUTHORS_THETA_LOSS:
+            if not HEADS[self.model.head].produces_theta:
+                raise ConfigError(f"loss={self.loss}: trains a theta head; model.head={self.model.head} has none")
+            if 0 < self.train.micro_batch < self.optim.batch_size or where.world_size > 1:
+                raise ConfigError(
+                    f"loss={self.loss}: each offset is normalised by a count over the whole batch (their trainers.py), "
+                    "which micro-batches and DDP ranks would each see part of; set train.micro_batch=0 and run one process"
+                )
+
+    @property
+    def variant(self) -> str:
+        """The suffix of the model's folder in a study (:func:`run_variant`)."""
+        return run_variant(self.model, self.loss)
 
     @property
     def preset(self) -> Preset:

@@ -315,6 +315,7 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
     buffer = make_replay_buffer(
         train_split, cfg.optim.batch_size, k, cfg.seed, cfg.model.cross_episode, where.rank, where.world_size,
         data_device(train_split, device, cfg.train), cfg.model.history_padding,
+        getattr(BC_LOSSES[cfg.loss], "reads_future", False),
     )
     eval_split, eval_index = shown_rack(dataset["eval"], cfg.model.rack), eval_indices(dataset["eval"], cfg)
     model = make_model(cfg, preset, device)

@@ -48,7 +48,7 @@ def test_zero_shot_recipe_under_both_protocols_attributes_each_option(tmp_path):
     rows = read_csv(out / "zero_shot.csv")
     by = {(r["protocol"], r["head"], r["split"], r["regime"]): r for r in rows if r["backbone"] == "shallow_linear"}
     assert {r["protocol"] for r in rows} == {
-        "ours", "authors", "authors_history_padding", "authors_rack", "authors_bc_mask"}
+        "ours", "authors", "authors_history_padding", "authors_rack", "authors_bc_mask", "authors_theta_loss"}
     def same(a, b, head, split, regime):
         return all(by[(a, head, split, regime)][c] == by[(b, head, split, regime)][c] for c in ("accuracy", "regret"))
 
@@ -56,13 +56,17 @@ def test_zero_shot_recipe_under_both_protocols_attributes_each_option(tmp_path):
     for view in views:  # a theta head is masked under every protocol
         assert same("authors_bc_mask", "ours", "prior", *view)
     assert not all(same("ours", "authors_bc_mask", "no_prior", *view) for view in views), "the unmasked head changed nothing"
+    for view in views:  # their theta loss (fact 14) trains the theta head only
+        assert same("authors_theta_loss", "ours", "no_prior", *view)
+    assert not all(same("ours", "authors_theta_loss", "prior", *view) for view in views), "their theta loss changed nothing"
     for option in ("authors_history_padding", "authors_rack"):  # what both heads are shown
         assert not all(same("ours", option, head, *view) for view in views for head in ("prior", "no_prior")), option
     assert sorted(p.name for p in (out / "small" / "models").iterdir()) == [
         "shallow_linear-no_prior", "shallow_linear-no_prior-first_sequence_rack",
         "shallow_linear-no_prior-first_step", "shallow_linear-no_prior-first_step-first_sequence_rack-unmasked",
-        "shallow_linear-no_prior-unmasked", "shallow_linear-prior", "shallow_linear-prior-first_sequence_rack",
-        "shallow_linear-prior-first_step", "shallow_linear-prior-first_step-first_sequence_rack",
+        "shallow_linear-no_prior-unmasked", "shallow_linear-prior", "shallow_linear-prior-authors_future",
+        "shallow_linear-prior-first_sequence_rack", "shallow_linear-prior-first_step",
+        "shallow_linear-prior-first_step-first_sequence_rack-authors_future",
     ]
     assert "## Under the authors' protocol and each of its options" in (out / "zero_shot.md").read_text()
     bad = run("zero_shot.py", "env=small", "protocol=theirs", f"out_dir={tmp_path / 'bad'}", cwd=tmp_path)
@@ -183,11 +187,13 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
     rows = read_csv(out / "adaptation.csv")
     protocols = ["ours", "authors", "authors_history_padding", "authors_rack", "authors_warm_start", "authors_switch_alpha",
                  "authors_switch_schedule", "authors_ot_acting", "authors_theta_index", "authors_stationary_schedule",
-                 "authors_finetune_loss"]
+                 "authors_finetune_loss", "authors_theta_loss"]
     assert list(dict.fromkeys(r["protocol"] for r in rows)) == protocols
     assert sorted(p.name for p in (out / "small" / "models").iterdir()) == [
-        "transformer-prior", "transformer-prior-first_sequence_rack", "transformer-prior-first_step",
-        "transformer-prior-first_step-first_sequence_rack"]
+        "transformer-prior", "transformer-prior-authors_future", "transformer-prior-first_sequence_rack",
+        "transformer-prior-first_step", "transformer-prior-first_step-first_sequence_rack-authors_future"]
+    config = json.loads((out / "small" / "models" / "transformer-prior-authors_future" / "config.json").read_text())
+    assert config["loss"] == "authors_future"  # their theta loss (fact 14): psi of its own
 
     def curve(protocol, method, setting, split="test"):
         return [(r["episode"], r["accuracy"], int(r["people"])) for r in rows
@@ -212,6 +218,11 @@ def test_adapt_recipe_under_both_protocols_shares_the_runs_that_agree(tmp_path):
         assert curve("authors_finetune_loss", "online_transformer", setting) != curve("ours", "online_transformer", setting)
         for method in ("linear", "blrhac"):  # BLR-HAC's warm start of ours fine-tunes nothing
             assert curve("authors_finetune_loss", method, setting) == curve("ours", method, setting)
+    for setting in ("stationary", "nonstationary"):  # psi pretrained with their theta loss (fact 14): every method with a psi
+        # (BLR-HAC reads that psi too, its run of its own in test_reproduce; a tiny psi's theta_hat can give the
+        # same decisions, the online steps of alpha 10 outweighing it from the first correction)
+        assert curve("authors_theta_loss", "online_transformer", setting) != curve("ours", "online_transformer", setting)
+        assert curve("authors_theta_loss", "linear", setting) == curve("ours", "linear", setting)
     for method in ("linear", "blrhac"):  # a theta_hat per step index (fact 12): their stationary evaluator only
         assert curve("authors_theta_index", method, "stationary") != curve("ours", method, "stationary")
         assert curve("authors_theta_index", method, "nonstationary") == curve("ours", method, "nonstationary")

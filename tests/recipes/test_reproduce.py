@@ -215,26 +215,27 @@ def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_
     assert "scored as their evaluators score: `accuracy_authors`" in report
     assert ("| env | method | ours | authors | authors_history_padding | authors_rack | authors_warm_start | "
             "authors_switch_alpha | authors_switch_schedule | authors_ot_acting | authors_theta_index | authors_stationary_schedule | "
-            "authors_finetune_loss | authors, their score |") in report
+            "authors_finetune_loss | authors_theta_loss | authors, their score |") in report
     assert "The Online Transformer and each episode's first label" in report
     assert "Stationary curves (Fig. 3), `test`" in report and "| small | blrhac |" in report
     assert "| authors_history_padding | small | stationary |" in report and "| authors | small | nonstationary |" in report
     # the adaptation study's psi with the authors' padding, rack or both are Table 1's models of those protocols
     timing = json.loads((out / "timing.json").read_text())
     assert set(timing["pretraining"]) == {f"small/transformer-prior{v}" for v in (
-        "", "-first_step", "-first_sequence_rack", "-first_step-first_sequence_rack")}
+        "", "-first_step", "-first_sequence_rack", "-authors_future", "-first_step-first_sequence_rack-authors_future")}
     # timing.json names the protocols each study job serves: the Online Transformer's runs of ours, of the
-    # authors' padding, of their rack (each reads another psi), of their acting and of their loss are five;
-    # Linear's one run serves them all
+    # authors' padding, of their rack, of their theta loss (each reads another psi), of their acting and of their
+    # fine-tuning loss are six; Linear's one run serves them all
     jobs = timing["jobs"]
     served = {}
     for job in jobs:
         if "protocols" in job:
             served.setdefault((job["method"], job["split"], job["settings"]), []).append(set(job["protocols"].split("+")))
     ot = served[("online_transformer", "test", "stationary+nonstationary")]
-    own = {"ours", "authors_rack", "authors_history_padding", "authors_ot_acting", "authors_finetune_loss"}
-    assert len(ot) == 5 and any("ours" in s for s in ot) and all(len(s & own) == 1 for s in ot)
+    own = {"ours", "authors_rack", "authors_history_padding", "authors_ot_acting", "authors_finetune_loss", "authors_theta_loss"}
+    assert len(ot) == 6 and any("ours" in s for s in ot) and all(len(s & own) == 1 for s in ot)
     assert any(own <= s for s in served[("linear", "test", "stationary+nonstationary")])
+    assert {"authors_theta_loss"} in served[("blrhac", "test", "stationary+nonstationary")]  # its psi of its own
     assert all("protocols" not in j for j in jobs if j.get("split") == "eval")  # the lr sweep serves none
     # the lr is swept under our loss and under theirs (fact 13), on the same eval people; each loss's runs take
     # the lr of its own sweep
