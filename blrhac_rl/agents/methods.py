@@ -31,7 +31,7 @@ from ..checkpoint import CheckpointError, load_model
 from ..data.dataset import PADDINGS, RACKS
 from ..data.live import LiveHistory
 from ..modules.model import ModelConfig
-from ..objectives.authors_future import AUTHORS_THETA_LOSS
+from ..objectives.authors_future import THETA_LOSSES
 from ..objectives.online import UPDATE_RULES
 from ..presets import Preset
 from ..registry import Registry
@@ -87,7 +87,7 @@ class AgentParams:
             checks.number(self.bayes_precision, "adapt.bayes_precision", low=0, strict=True)
         checks.choice(self.psi_rack, "adapt.psi_rack", RACKS)
         checks.choice(self.psi_padding, "adapt.psi_padding", PADDINGS)
-        checks.choice(self.psi_pretraining, "adapt.psi_pretraining", ("bc", AUTHORS_THETA_LOSS))
+        checks.choice(self.psi_pretraining, "adapt.psi_pretraining", THETA_LOSSES)
         checks.choice(self.theta_index, "adapt.theta_index", THETA_INDICES)
         checks.choice(self.finetune_loss, "adapt.finetune_loss", FINETUNE_LOSSES)
         if self.theta_index == "step" and self.warm_start_init == "authors_sum":

@@ -26,6 +26,8 @@ from .. import keys
 
 #: its name in the pretraining-loss registry (``loss=authors_future``, ``objectives.bc.BC_LOSSES``)
 AUTHORS_THETA_LOSS = "authors_future"
+#: how a theta head is pretrained under the protocols (issue 16): ours (BC) or the authors'
+THETA_LOSSES = ("bc", AUTHORS_THETA_LOSS)
 
 
 class AuthorsFutureLoss(LossModule):

@@ -90,7 +90,7 @@ from ..data.dataset import PADDINGS, RACKS
 from ..evaluation.adaptation import STATIONARY_SCHEDULES, SWITCH_SCHEDULES
 from ..modules.heads import HEADS
 from ..modules.model import ModelConfig
-from ..objectives.authors_future import AUTHORS_THETA_LOSS
+from ..objectives.authors_future import AUTHORS_THETA_LOSS, THETA_LOSSES
 from ..registry import Registry
 
 BC_MASKS = ("masked", "unmasked", "tokens")
@@ -99,7 +99,6 @@ BC_MASKS = ("masked", "unmasked", "tokens")
 AUTHORS_HEAD_OUTPUTS = 208
 WARM_STARTS = ("last", "authors")
 SWITCH_ALPHAS = ("sweep", "one")
-THETA_LOSSES = ("bc", AUTHORS_THETA_LOSS)
 #: the options each study reads (the others leave it as ours)
 TABLE1_OPTIONS = ("history_padding", "rack", "bc_mask", "theta_loss")
 ADAPT_OPTIONS = (
