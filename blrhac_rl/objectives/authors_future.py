@@ -33,8 +33,8 @@ THETA_LOSSES = ("bc", AUTHORS_THETA_LOSS)
 class AuthorsFutureLoss(LossModule):
     """The authors' theta loss over this and the episode's later corrections (see the module doc).
 
-    Reads the model's in-keys, ``step_index`` (B,) and ``future`` [B, N] (``object``, ``correction``: the
-    replay buffer's ``future=True``); writes ``loss_bc`` (what the training loop minimises) and ``accuracy`` (the
+    Reads the model's in-keys and ``future`` [B, N] (``object``, ``correction``, ``valid``: the replay buffer's
+    ``future=True``); writes ``loss_bc`` (what the training loop minimises) and ``accuracy`` (the
     masked argmax decision against the current correction, as :class:`~blrhac_rl.objectives.bc.BCLoss` counts it).
     """
 
@@ -50,7 +50,7 @@ class AuthorsFutureLoss(LossModule):
 
     @property
     def in_keys(self):
-        return list(getattr(self.model, "in_keys", [])) + [keys.STEP_INDEX, keys.FUTURE]
+        return list(getattr(self.model, "in_keys", [])) + [keys.FUTURE]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         future = tensordict.get(keys.FUTURE, None)
@@ -65,8 +65,7 @@ class AuthorsFutureLoss(LossModule):
         labels = future.get(keys.CORRECTION)[:, : n - 1]
         rows = theta.gather(1, objects.unsqueeze(-1).expand(-1, -1, theta.shape[-1]))  # (B, N - 1, L)
         nll = -torch.log_softmax(rows, -1).gather(-1, labels.unsqueeze(-1)).squeeze(-1)
-        step = tensordict.get(keys.STEP_INDEX).long()
-        inside = step.unsqueeze(1) + torch.arange(n - 1, device=step.device) <= n - 2
+        inside = future.get(keys.VALID)[:, 1:]  # offset k is scored while offset k + 1 is still in the episode
         past = (~inside).sum(0)
         per_offset = torch.where(inside, nll, 0.0).sum(0) / past.clamp_min(1)
         loss = torch.where(past > 0, per_offset, 0.0).sum() / (n - 1)
