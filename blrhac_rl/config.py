@@ -267,8 +267,23 @@ class BenchmarkRecipe(BenchmarkConfig):
 ASSISTANT_RECIPES = (ServeConfig, SimulateConfig, ExportConfig)
 
 
-def register_configs() -> None:
-    """Register the recipes' configs with hydra's ConfigStore (and refuse a launcher that is not installed)."""
+#: Each recipe's config node, by the name its ``hydra.main(config_name=...)`` composes.
+RECIPE_CONFIGS = {
+    "generate": GenerateConfig, "pretrain": PretrainRecipe, "zero_shot": ZeroShotRecipe,
+    "scale_curve": ScaleCurveRecipe, "adapt": AdaptRecipe, "reproduce": ReproduceRecipe,
+    "summarize": SummarizeRecipe, "serve": ServeRecipe, "simulate_clients": SimulateRecipe,
+    "export_sessions": ExportRecipe, "benchmark": BenchmarkRecipe,
+}
+
+
+def register_configs(*names: str) -> None:
+    """Register the config groups and the recipes' configs (``names``; default all of
+    :data:`RECIPE_CONFIGS`) with hydra's ConfigStore, and refuse a launcher that is not installed. A recipe
+    registers its own config only: each node is a structured config built from its dataclasses, ~30 ms apiece,
+    which every command line would pay for every recipe."""
+    unknown = [name for name in names if name not in RECIPE_CONFIGS]
+    if unknown:
+        raise ValueError(f"register_configs: expected recipe names among {sorted(RECIPE_CONFIGS)}, got {unknown}")
     try:
         check_launcher(sys.argv[1:])
     except ConfigError as err:
@@ -287,22 +302,13 @@ def register_configs() -> None:
     cs.store(group="sweep", name="paper", node=PAPER_SWEEP, package="_global_")
     for name, adapt in PAPER_TRIALS.items():
         cs.store(group="paper_trial", name=name, node={"adapt": adapt}, package="_global_")
-    cs.store(name="generate", node=GenerateConfig)
     cs.store(group="model", name="small", node=ModelConfig)
     cs.store(group="model", name="authors", node=AUTHORS)
     cs.store(group="model", name="authors_linear", node=AUTHORS_LINEAR)
     cs.store(group="optim", name="default", node=OptimConfig)
     cs.store(group="optim", name="authors", node=AUTHORS_OPTIM)
-    cs.store(name="pretrain", node=PretrainRecipe)
-    cs.store(name="zero_shot", node=ZeroShotRecipe)
-    cs.store(name="scale_curve", node=ScaleCurveRecipe)
-    cs.store(name="adapt", node=AdaptRecipe)
-    cs.store(name="reproduce", node=ReproduceRecipe)
-    cs.store(name="summarize", node=SummarizeRecipe)
-    cs.store(name="serve", node=ServeRecipe)
-    cs.store(name="simulate_clients", node=SimulateRecipe)
-    cs.store(name="export_sessions", node=ExportRecipe)
-    cs.store(name="benchmark", node=BenchmarkRecipe)
+    for name in names or RECIPE_CONFIGS:
+        cs.store(name=name, node=RECIPE_CONFIGS[name])
 
 
 def check_recipe(config) -> None:

@@ -10,7 +10,7 @@ from blrhac_rl.config import AdaptRecipe, recipe, register_configs
 from blrhac_rl.studies.adaptation_study import run_adaptation_study
 from blrhac_rl.studies.layout import claim_out_dir
 
-register_configs()
+register_configs("adapt")
 
 
 @hydra.main(config_path=None, config_name="adapt", version_base="1.3")

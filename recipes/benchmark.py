@@ -22,7 +22,7 @@ from blrhac_rl.benchmarks.common import machine, write_json, yardstick
 from blrhac_rl.config import BenchmarkRecipe, fail, register_configs
 from blrhac_rl.errors import ConfigError
 
-register_configs()
+register_configs("benchmark")
 
 
 @hydra.main(config_path=None, config_name="benchmark", version_base="1.3")

@@ -11,7 +11,7 @@ import hydra
 from blrhac_rl.assistant.export import export_sessions
 from blrhac_rl.config import ExportRecipe, recipe, register_configs
 
-register_configs()
+register_configs("export_sessions")
 
 
 @hydra.main(config_path=None, config_name="export_sessions", version_base="1.3")

@@ -10,7 +10,7 @@ from blrhac_rl.data import generate_dataset, load_dataset
 from blrhac_rl.data.summary import dataset_summary
 from blrhac_rl.training import resolve_device
 
-register_configs()
+register_configs("generate")
 
 
 @hydra.main(config_path=None, config_name="generate", version_base="1.3")

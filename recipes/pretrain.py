@@ -17,7 +17,7 @@ from blrhac_rl.config import PretrainRecipe, recipe, register_configs
 from blrhac_rl.evaluation.zero_shot import zero_shot_scorer
 from blrhac_rl.training import pretrain
 
-register_configs()
+register_configs("pretrain")
 
 
 @hydra.main(config_path=None, config_name="pretrain", version_base="1.3")

@@ -10,7 +10,7 @@ from blrhac_rl.config import ReproduceRecipe, recipe, register_configs
 from blrhac_rl.studies.layout import claim_out_dir
 from blrhac_rl.studies.reproduce import reproduce
 
-register_configs()
+register_configs("reproduce")
 
 
 @hydra.main(config_path=None, config_name="reproduce", version_base="1.3")

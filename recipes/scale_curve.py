@@ -11,7 +11,7 @@ from blrhac_rl.report.scale_curve import scale_curve_markdown
 from blrhac_rl.studies.layout import claim_out_dir
 from blrhac_rl.studies.scale_curve import run_scale_curve
 
-register_configs()
+register_configs("scale_curve")
 
 
 @hydra.main(config_path=None, config_name="scale_curve", version_base="1.3")

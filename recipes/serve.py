@@ -21,7 +21,7 @@ from blrhac_rl.assistant.app import make_app
 from blrhac_rl.assistant.protocol import OneWriteH11Protocol
 from blrhac_rl.config import ServeRecipe, recipe, register_configs
 
-register_configs()
+register_configs("serve")
 
 
 @hydra.main(config_path=None, config_name="serve", version_base="1.3")

@@ -14,7 +14,7 @@ from blrhac_rl.assistant.clients import run
 from blrhac_rl.config import SimulateRecipe, recipe, register_configs
 from blrhac_rl.timing import latency_summary
 
-register_configs()
+register_configs("simulate_clients")
 
 
 @hydra.main(config_path=None, config_name="simulate_clients", version_base="1.3")

@@ -9,7 +9,7 @@ import hydra
 from blrhac_rl.config import SummarizeRecipe, recipe, register_configs
 from blrhac_rl.studies.sweep import summarize_sweep
 
-register_configs()
+register_configs("summarize")
 
 
 @hydra.main(config_path=None, config_name="summarize", version_base="1.3")

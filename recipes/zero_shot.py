@@ -11,7 +11,7 @@ from blrhac_rl.report.table1 import zero_shot_markdown
 from blrhac_rl.studies.layout import claim_out_dir
 from blrhac_rl.studies.table1 import run_zero_shot_study
 
-register_configs()
+register_configs("zero_shot")
 
 
 @hydra.main(config_path=None, config_name="zero_shot", version_base="1.3")

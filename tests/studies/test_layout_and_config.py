@@ -1,12 +1,14 @@
 """The out_dir layout, claiming an out_dir, and the hydra configs: defaults, groups, validation before work."""
 
 import json
+import re
+from pathlib import Path
 
 import pytest
 from hydra import compose, initialize
 from omegaconf import OmegaConf
 
-from blrhac_rl.config import register_configs
+from blrhac_rl.config import RECIPE_CONFIGS, register_configs
 from blrhac_rl.modules.model import AUTHORS
 from blrhac_rl.studies import layout
 from blrhac_rl.studies.config import ReproduceConfig
@@ -18,6 +20,18 @@ register_configs()
 def config(name, overrides):
     with initialize(version_base="1.3", config_path=None):
         return OmegaConf.to_object(compose(config_name=name, overrides=overrides))
+
+
+def test_every_recipe_registers_its_own_config_and_an_unknown_name_is_refused():
+    """Each recipe script registers the config its ``hydra.main`` composes, by that name, and nothing else."""
+    recipes = Path(__file__).resolve().parents[2] / "recipes"
+    for script in recipes.glob("*.py"):
+        text = script.read_text()
+        name = re.search(r'config_name="(\w+)"', text).group(1)
+        assert name in RECIPE_CONFIGS and f'register_configs("{name}")' in text, script.name
+    assert len(RECIPE_CONFIGS) == len(list(recipes.glob("*.py")))
+    with pytest.raises(ValueError, match=r"register_configs: expected recipe names among \[.*'reproduce'.*\], got \['nope'\]"):
+        register_configs("nope")
 
 
 def test_groups_then_overrides():
