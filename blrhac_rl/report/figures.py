@@ -45,14 +45,22 @@ def _group(method: str) -> str:
 
 
 def adaptation_figures(
-    rows: Sequence[dict], settings: Sequence[str], out_dir: str | Path, switch_after: int | None = None
+    rows: Sequence[dict], settings: Sequence[str], out_dir: str | Path, switch_after: int | None = None,
+    keep_existing: bool = False,
 ) -> dict[str, Path]:
     """Per setting: ``adaptation_<setting>.png`` with the paper's methods, and, when the rows hold ablations or
     extensions, ``adaptation_<setting>_variants.png`` with them beside BLR-HAC (never mixed into the paper's).
     Rows of the authors' protocol (issue 16) get figures of their own, ``adaptation_<setting>_authors.png``;
     the other protocols' rows (one option alone) are in the CSV only, unless the study ran that protocol alone
-    (``protocol=authors_<option>``): then its rows are the main figures, titled with its name."""
+    (``protocol=authors_<option>``): then its rows are the main figures, titled with its name.
+
+    ``keep_existing``: a figure already in ``out_dir`` is kept, not drawn again (a single-seed report's figures
+    are its adaptation study's, drawn from the same rows: 0.5 s each)."""
     out, out_dir = {}, Path(out_dir)
+
+    def draw(rows, setting, path, **kwargs):
+        return path if keep_existing and path.is_file() else adaptation_figure(rows, setting, path, switch_after, **kwargs)
+
     protocols = list(dict.fromkeys(r.get("protocol") or "ours" for r in rows))
     authors = [r for r in rows if r.get("protocol") == "authors"]
     alone = protocols[0] if len(protocols) == 1 and protocols[0] not in ("ours", "authors") else None
@@ -60,18 +68,16 @@ def adaptation_figures(
     title = f"under protocol {alone}" if alone else ""
     for setting in settings:
         if authors:
-            out[f"{setting}_authors"] = adaptation_figure(
-                authors, setting, out_dir / f"adaptation_{setting}_authors.png", switch_after,
-                title="under the authors' protocol (issue 16)",
+            out[f"{setting}_authors"] = draw(
+                authors, setting, out_dir / f"adaptation_{setting}_authors.png", title="under the authors' protocol (issue 16)",
             )
         paper = [r for r in rows if _group(r["method"]) == "paper"]
         if paper:
-            out[setting] = adaptation_figure(paper, setting, out_dir / f"adaptation_{setting}.png", switch_after, title=title)
+            out[setting] = draw(paper, setting, out_dir / f"adaptation_{setting}.png", title=title)
         variants = [r for r in rows if _group(r["method"]) != "paper" or r["method"] == "blrhac"]
         if any(_group(r["method"]) != "paper" for r in variants):
-            out[f"{setting}_variants"] = adaptation_figure(
-                variants, setting, out_dir / f"adaptation_{setting}_variants.png", switch_after,
-                title="ablations and extensions beside BLR-HAC",
+            out[f"{setting}_variants"] = draw(
+                variants, setting, out_dir / f"adaptation_{setting}_variants.png", title="ablations and extensions beside BLR-HAC",
             )
     return out
 

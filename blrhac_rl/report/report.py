@@ -258,7 +258,7 @@ def write_report(
         write_csv(out_dir / "adaptation_seeds.csv", every_adaptation, list(every_adaptation[0]) if every_adaptation else [])
         write_csv(out_dir / "adaptation_switch_seeds.csv", every_switch, list(every_switch[0]) if every_switch else [])
     settings = [s for s in ("stationary", "nonstationary") if any(r["setting"] == s for r in adaptation)]
-    figures = adaptation_figures(every_adaptation, settings, out_dir, switch_after)
+    figures = adaptation_figures(every_adaptation, settings, out_dir, switch_after, keep_existing=not several)
 
     parts = ["# BLR-HAC reproduction report", "", header, ""]
     if several:

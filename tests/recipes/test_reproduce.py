@@ -7,6 +7,7 @@ from pathlib import Path
 
 import nbformat
 import pytest
+from matplotlib.image import imread
 from nbclient import NotebookClient
 
 import recipe_process
@@ -14,6 +15,7 @@ import recipe_process
 from blrhac_rl.studies.accounting import COMPUTE_COLUMNS
 from blrhac_rl.evaluation.adaptation import ADAPTATION_COLUMNS
 from blrhac_rl.evaluation.zero_shot import TABLE_COLUMNS
+from blrhac_rl.report.report import RESULT_FILES, load_results, write_report
 from blrhac_rl.report.tables import read_csv
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -86,6 +88,33 @@ def test_reproduce_writes_every_artifact(reproduced):
     empty = [p for p in out.rglob("*") if p.name in ("scalars", "texts", "videos") and not any(p.iterdir())]
     assert not empty, f"the csv logger left empty folders: {empty}"
     assert "wrote" in proc.stdout
+
+
+def drawn_by_the_study(out: Path) -> list[Path]:
+    """The adaptation figures of a one-seed reproduction, each checked to be the adaptation study's (drawn from its
+    rows at full precision): older than the evidence stage's CSV, written after the study and before the report."""
+    figures = sorted(out.glob("adaptation_*.png"))
+    evidence = (out / "evidence_linear_alpha.csv").stat().st_mtime_ns
+    assert figures and all(p.stat().st_mtime_ns < evidence for p in figures), "the report drew them again"
+    return figures
+
+
+@ONE_WORKER
+def test_a_one_seed_report_keeps_its_studys_figures_which_are_what_it_would_draw(reproduced, tmp_path):
+    out, _ = reproduced
+    figures = drawn_by_the_study(out)
+    assert {p.name for p in figures} >= {"adaptation_stationary.png", "adaptation_nonstationary_variants.png"}
+    copy = tmp_path / "results"  # the result tables alone: the report draws every figure itself
+    copy.mkdir()
+    for name in RESULT_FILES.values():
+        if (out / name).is_file():
+            shutil.copy(out / name, copy / name)
+    write_report(copy, {0: load_results(copy)}, switch_after=2)
+    for figure in figures:  # the CSV's 6 digits against the study's floats move a few antialiased pixels, no more
+        ours, redrawn = imread(figure), imread(copy / figure.name)
+        assert ours.shape == redrawn.shape, figure.name
+        moved = (abs(ours - redrawn) > 0.05).any(-1).mean()  # a method's curve and band left out: 0.1 of the pixels
+        assert moved < 1e-4, (figure.name, moved)
 
 
 @ONE_WORKER
@@ -213,6 +242,7 @@ def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_
         for protocol in ("ours", "authors"):
             assert f"**{claim}** (protocol {protocol}) **Holds in" in report, (claim, protocol)
     assert "scored as their evaluators score: `accuracy_authors`" in report
+    assert {p.name for p in drawn_by_the_study(out)} >= {"adaptation_stationary_authors.png", "adaptation_nonstationary.png"}
     assert ("| env | method | ours | authors | authors_history_padding | authors_rack | authors_warm_start | "
             "authors_switch_alpha | authors_switch_schedule | authors_ot_acting | authors_theta_index | authors_stationary_schedule | "
             "authors_finetune_loss | authors_theta_loss | authors, their score |") in report
