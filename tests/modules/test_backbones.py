@@ -174,6 +174,37 @@ def test_unfused_attention_is_the_fused_kernel_and_vmaps():
     torch.testing.assert_close(batched, fused, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("last_only", [False, True])
+def test_the_additive_mask_gives_the_boolean_masks_numbers_and_gradients_exactly(last_only):
+    """The unfused blocks add 0 / -inf to the scores instead of ``masked_fill``ing them (a cheaper backward): the
+    same outputs and the same gradients, bit for bit, also under ``vmap(grad)``, as the fine-tuning runs them;
+    padded rows that may attend only themselves included."""
+    from blrhac_rl.modules.backbones import CausalSelfAttention, additive_mask
+
+    torch.manual_seed(0)
+    attn = CausalSelfAttention(d_model=16, num_heads=2, dropout=0.0).eval()
+    attn.fused = False
+    x = torch.randn(4, 3, 7, 16)  # 4 people, 3 windows each
+    valid = torch.rand(4, 3, 7) > 0.4
+    valid[..., -1] = True
+    eye = torch.eye(7, dtype=torch.bool)
+    mask = (torch.ones(7, 7, dtype=torch.bool).tril() & (valid.unsqueeze(-2) | eye)).unsqueeze(2)  # (4, 3, 1, 7, 7)
+    weights = dict(attn.named_parameters())
+
+    def loss(params, x, mask):
+        out = torch.func.functional_call(attn, params, (x, mask, last_only))
+        return (out * torch.linspace(-1, 1, out.numel()).view(out.shape)).sum()
+
+    def grads(mask):
+        return torch.func.vmap(torch.func.grad_and_value(loss), in_dims=(None, 0, 0))(weights, x, mask)
+
+    (by_bool, loss_bool), (by_add, loss_add) = grads(mask), grads(additive_mask(mask, x.dtype))
+    assert torch.equal(loss_bool, loss_add)
+    assert set(by_bool) == set(by_add) and all(torch.equal(by_bool[n], by_add[n]) for n in by_bool)
+    assert torch.equal(attn(x[0], additive_mask(mask[0], x.dtype), last_only), attn(x[0], mask[0], last_only))
+    assert additive_mask(mask, x.dtype).unique().tolist() == [float("-inf"), 0.0]
+
+
 def test_unfused_attention_drops_attention_weights_in_train_mode_only():
     """The authors' fine-tuning loss runs the per-person copies (unfused) in train mode: attention dropout is on
     there, as in the fused kernel, and off in eval mode."""
