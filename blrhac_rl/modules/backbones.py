@@ -140,8 +140,8 @@ def additive_mask(mask: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
     """A boolean attention mask (True = may attend) as 0 / -inf to add to the scores. Softmax gives the same
     numbers as after ``masked_fill(~mask, -inf)``, and the backward is cheaper: an addition passes the gradient on
     as it is, where ``masked_fill`` copies it to zero the masked positions, whose gradient softmax has already made
-    0 (its output there is 0). The Online Transformer's fine-tuning (the unfused attention, under vmap) ran 10-13%
-    faster with it, with the same decisions."""
+    0 (its output there is 0). In the Online Transformer's fine-tuning (the unfused attention, under vmap)
+    ``masked_fill`` and its copies were ~5% of the samples."""
     return torch.where(mask, torch.zeros((), dtype=dtype, device=mask.device), float("-inf"))
 
 
