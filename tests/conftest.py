@@ -13,6 +13,11 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# Bytecode caches, as Python writes them by default: under PYTHONDONTWRITEBYTECODE (which some images set, this
+# machine's among them) each of the suite's ~50 fresh interpreters would compile the package's modules again,
+# and each worker would rewrite every test module's asserts again.
+sys.dont_write_bytecode = False
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 torch.set_num_threads(1)
 
 

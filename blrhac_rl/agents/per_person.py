@@ -227,8 +227,10 @@ class PersonModels:
             grads = loss = None
             for part_index, (length, columns) in enumerate(self.column_groups(batch)):
                 group = batch[:, columns]
+                people = max(1, self.chunk_windows // len(columns))  # per pass; one pass skips vmap's chunking
                 per_person = functools.partial(self._one_person, input_dims) if self.batch_size == 1 else vmap(
-                    grad(self._loss, has_aux=True), in_dims=in_dims, chunk_size=max(1, self.chunk_windows // len(columns)),
+                    grad(self._loss, has_aux=True), in_dims=in_dims,
+                    chunk_size=people if people < self.batch_size else None,
                     randomness="different" if authors else "error",
                 )
                 if shared is None:
