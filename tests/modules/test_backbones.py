@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from blrhac_rl.modules.backbones import BACKBONES, CausalTransformer, make_backbone
+from blrhac_rl.modules.backbones import BACKBONES, CausalSelfAttention, CausalTransformer, additive_mask, make_backbone
 
 B, K, D, H = 5, 9, 12, 16
 
@@ -158,8 +158,6 @@ def test_a_short_window_is_the_padded_window_without_its_padding(fused):
 def test_unfused_attention_is_the_fused_kernel_and_vmaps():
     """The Online Transformer runs its per-person copies unfused (vmap has no batching rule for the fused CPU
     kernel): the same function, valid and padded positions alike."""
-    from blrhac_rl.modules.backbones import CausalTransformer
-
     torch.manual_seed(0)
     net = CausalTransformer(in_dim=12, history=7, d_model=16, num_layers=2, num_heads=2).eval()
     x = torch.randn(5, 7, 12)
@@ -179,8 +177,6 @@ def test_the_additive_mask_gives_the_boolean_masks_numbers_and_gradients_exactly
     """The unfused blocks add 0 / -inf to the scores instead of ``masked_fill``ing them (a cheaper backward): the
     same outputs and the same gradients, bit for bit, also under ``vmap(grad)``, as the fine-tuning runs them;
     padded rows that may attend only themselves included."""
-    from blrhac_rl.modules.backbones import CausalSelfAttention, additive_mask
-
     torch.manual_seed(0)
     attn = CausalSelfAttention(d_model=16, num_heads=2, dropout=0.0).eval()
     attn.fused = False
@@ -208,8 +204,6 @@ def test_the_additive_mask_gives_the_boolean_masks_numbers_and_gradients_exactly
 def test_unfused_attention_drops_attention_weights_in_train_mode_only():
     """The authors' fine-tuning loss runs the per-person copies (unfused) in train mode: attention dropout is on
     there, as in the fused kernel, and off in eval mode."""
-    from blrhac_rl.modules.backbones import CausalSelfAttention
-
     torch.manual_seed(0)
     attn = CausalSelfAttention(d_model=8, num_heads=2, dropout=0.5)
     attn.fused = False
@@ -227,8 +221,6 @@ def test_unfused_attention_drops_attention_weights_in_train_mode_only():
 @pytest.mark.parametrize("fused", [True, False])
 def test_the_last_position_read_out_skips_no_information(fused):
     """forward computes the last block for the last query only: the same features as the full sequence's last."""
-    from blrhac_rl.modules.backbones import CausalTransformer
-
     torch.manual_seed(1)
     net = CausalTransformer(in_dim=9, history=6, d_model=16, num_layers=3, num_heads=4).eval()
     for module in net.modules():
