@@ -330,7 +330,7 @@ def check_recipe(config) -> None:
             raise ConfigError(
                 f"torchrun: {type(config).__name__} runs in one process; pretrain each model with "
                 "`torchrun ... recipes/pretrain.py` into the study's models/<backbone>-<head> folder first, "
-                "then run the study with python: it reuses those checkpoints (README, \"Scaling out\")"
+                "then run the study with python: it reuses those checkpoints (docs/scaling.md)"
             )
         check_study(config)
 

@@ -42,6 +42,7 @@ from . import paper
 from .fidelity import AUTHORS, OURS, protocol_of
 from .figures import pyplot
 from .scale_curve import scale_curve_markdown
+from .table1 import REFERENCE_ROWS
 from .tables import markdown_table, read_csv, write_text
 
 #: where evidence lives, relative to the repository root
@@ -239,7 +240,7 @@ class Cell:
 
     def text(self, ci: bool = True) -> str:
         """``mean [low, high]``; the mean alone where there is no interval (one value)."""
-        if not ci or self.low == self.high == self.mean:
+        if not ci or (self.seeds == 1 and self.low == self.high == self.mean):
             return f"{self.mean:.3f}"
         return f"{self.mean:.3f} [{self.low:.3f}, {self.high:.3f}]"
 
@@ -332,7 +333,7 @@ def _within(theirs: float, ours: Cell | None, authors: Cell | None) -> str:
 
 def table1_headline(evidence: Sequence[Evidence]) -> str:
     per_seed = table1_indexes(evidence)
-    body = []
+    body, verdicts = [], []
     for env in _envs(per_seed):
         for backbone, head in HEADLINE:
             theirs = paper.table1(env, backbone, head)
@@ -340,14 +341,19 @@ def table1_headline(evidence: Sequence[Evidence]) -> str:
             authors = over_seeds(per_seed, (AUTHORS, env, backbone, head), "accuracy_choice", CHOICE_CI)
             if theirs is None or ours is None:
                 continue
+            verdicts.append(_within(theirs, ours, authors))
             body.append([env, _model(backbone, head), f"{theirs:.3f}", ours.text(),
-                         authors.text() if authors else "—", WITHIN[_within(theirs, ours, authors)]])
+                         authors.text() if authors else "—", WITHIN[verdicts[-1]]])
     header = ["env", "model", "paper", f"ours ({_seeds(evidence)})", f"the authors' protocol ({_seeds(evidence)})",
               "the paper within the CI of"]
+    theirs_in = sum(v in ("authors", "both") for v in verdicts)
+    ours_in = sum(v in ("ours", "both") for v in verdicts)
     return "\n".join([
         markdown_table(header, body), "",
         "Test people, first episode, `accuracy_choice` (the paper's metric: decisions with ≥ 2 vacant locations), "
-        "quick scale; mean [95% t-interval over seeds, each seed a whole study].",
+        "quick scale; mean [95% t-interval over seeds, each seed a whole study]. "
+        f"**The paper's number lies within the authors' protocol's interval in {theirs_in} of {len(verdicts)} cells, "
+        f"within ours' in {ours_in}.**",
     ])
 
 
@@ -355,7 +361,7 @@ def table1_attribution(evidence: Sequence[Evidence]) -> str:
     per_seed = table1_indexes(evidence)
     protocols = _protocols(r for idx in per_seed for r in idx.values())
     options = [p for p in protocols if p not in (OURS, AUTHORS)]
-    body, verdicts = [], []
+    body, verdicts, option_seeds = [], [], set()
     for env in _envs(per_seed):
         for backbone, head in ATTRIBUTED:
             theirs = paper.table1(env, backbone, head)
@@ -368,22 +374,30 @@ def table1_attribution(evidence: Sequence[Evidence]) -> str:
                 pairs = [(_float(idx.get((option, env, backbone, head)), "accuracy_choice"),
                           _float(idx.get((OURS, env, backbone, head)), "accuracy_choice")) for idx in per_seed]
                 pairs = [a - b for a, b in pairs if a is not None and b is not None]
+                option_seeds.add(len(pairs))
                 moves.append(f"{_mean(pairs):+.3f}" if pairs else "—")
             verdict = _within(theirs, ours, authors)
-            verdicts.append(verdict)
+            verdicts.append((ours.seeds, verdict))
             body.append([env, _model(backbone, head), f"{theirs:.3f}", str(ours.seeds), ours.text(),
                          authors.text() if authors else "—", *moves, WITHIN[verdict]])
     header = ["env", "model", "paper", "seeds", "ours", "the authors' protocol",
               *[f"{o.removeprefix('authors_')} alone" for o in options], "the paper within the CI of"]
-    count = {v: verdicts.count(v) for v in WITHIN}
+    counts = []
+    for seeds in sorted({n for n, _ in verdicts}, reverse=True):
+        found = [v for n, v in verdicts if n == seeds]
+        count = {v: found.count(v) for v in WITHIN}
+        counts.append(
+            f"of the {len(found)} cells of {seeds} seed{'s' if seeds > 1 else ''}, **{len(found) - count['neither']} lie "
+            f"within a protocol's CI** (the authors' only {count['authors']}, ours only {count['ours']}, both "
+            f"{count['both']}; neither {count['neither']})"
+        )
+    alone = ", ".join(str(n) for n in sorted(option_seeds - {0})) or "0"
     return "\n".join([
         markdown_table(header, body), "",
         "`accuracy_choice`, test people, first episode, quick scale; mean [95% t-interval over the seeds; with one "
-        "seed, its interval over the 100 test people]. \"alone\": that option on top of ours, minus ours (the mean "
-        "over seeds of the difference). "
-        f"**The paper lies within a protocol's CI in {len(verdicts) - count['neither']} of {len(verdicts)} cells**: "
-        f"within the authors' only in {count['authors']}, ours only in {count['ours']}, both in {count['both']}; "
-        f"neither in {count['neither']}.",
+        "seed, its interval over the 100 test people, which is narrower]. \"alone\": that option on top of ours, "
+        f"minus ours, paired within a seed ({alone} seed{'s' if alone != '1' else ''}: the runs of every option). "
+        f"The paper's number: {'; '.join(counts)}.",
     ])
 
 
@@ -401,10 +415,11 @@ def table1_authors_score(evidence: Sequence[Evidence]) -> str:
                 cells += ["—", "—"] if choice is None or scored is None else [choice.text(False), scored.text()]
             if theirs is not None and cells[0] != "—":
                 body.append([env, _model(backbone, head), f"{theirs:.3f}", *cells])
-        random = over_seeds(per_seed, (OURS, env, "random", "-"), "accuracy_choice")
-        random_scored = over_seeds(per_seed, (OURS, env, "random", "-"), "accuracy_authors")
-        if random and random_scored:
-            body.append([env, "random", "", random.text(False), random_scored.text(False), "", ""])
+        for reference in REFERENCE_ROWS:  # read nothing of the person: random, the population-mean theta
+            choice = over_seeds(per_seed, (OURS, env, reference, "-"), "accuracy_choice")
+            scored = over_seeds(per_seed, (OURS, env, reference, "-"), "accuracy_authors")
+            if choice and scored:
+                body.append([env, reference.replace("_", " "), "", choice.text(False), scored.text(False), "", ""])
     header = ["env", "model", "paper", "ours, `accuracy_choice`", "ours, their score", "the authors' protocol, "
               "`accuracy_choice`", "the authors' protocol, their score"]
     return "\n".join([

@@ -1,4 +1,4 @@
-"""The package's imports only point down the layers (README "Architecture"); nothing imports upward."""
+"""The package's imports only point down the layers (docs/architecture.md); nothing imports upward."""
 
 import ast
 from pathlib import Path

@@ -1,7 +1,8 @@
 """A real browser (Debian's chromium, driven by Playwright) plays one episode by clicks against a real server.
 
-Chromium must be installed (``apt-get install chromium``; ``.ci/run`` does it): without it this test fails, it
-is never skipped. ``BLRHAC_SCREENSHOT=docs/assistant.png`` also writes the README's screenshot there.
+Chromium must be installed (``apt-get install chromium``; ``scripts/test.sh``, the README's test command, does
+it): without it this test fails, it is never skipped. ``BLRHAC_SCREENSHOT=docs/assistant.png`` also writes the
+docs' screenshot there.
 """
 
 import os
@@ -23,7 +24,7 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-net
 @pytest.fixture()
 def page(tmp_path, kitchen_checkpoint):
     if not Path(CHROMIUM).is_file():
-        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (README)")
+        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (docs/checks.md)")
     server = Server(f"checkpoint={kitchen_checkpoint}", f"db={tmp_path / 'sessions.sqlite'}", "env=kitchen")
     try:
         with sync_playwright() as playwright:
@@ -160,7 +161,7 @@ def test_the_page_draws_the_kitchen_plays_by_keyboard_fits_a_phone_and_survives_
 @pytest.mark.cost(7)
 def test_the_researcher_sees_participants_withdraws_one_and_starts_the_next(tmp_path, kitchen_checkpoint):
     if not Path(CHROMIUM).is_file():
-        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (README)")
+        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (docs/checks.md)")
     secret = "researcher secret"
     server = Server(f"checkpoint={kitchen_checkpoint}", f"db={tmp_path / 'sessions.sqlite'}", "env=kitchen",
                     env={"BLRHAC_PASSWORD": secret})
@@ -201,7 +202,7 @@ def test_a_participant_goes_through_the_whole_study_and_the_lab_hands_over(tmp_p
     """consent -> instructions -> practice -> two conditions -> questionnaire -> completion code, by keyboard and
     clicks, axe-clean at every stage; then the researcher sees them done and starts the next one here."""
     if not Path(CHROMIUM).is_file():
-        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (README)")
+        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (docs/checks.md)")
     from test_study import study_file
 
     secret = "researcher secret"
@@ -274,7 +275,7 @@ def test_a_participant_goes_through_the_whole_study_and_the_lab_hands_over(tmp_p
 @pytest.mark.cost(6)
 def test_an_assistant_that_asks_shows_a_question_instead_of_a_suggestion(tmp_path, kitchen_checkpoint):
     if not Path(CHROMIUM).is_file():
-        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (README)")
+        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (docs/checks.md)")
     server = Server(f"checkpoint={kitchen_checkpoint}", f"db={tmp_path / 'ask.sqlite'}", "env=kitchen", "method=blrhac_bayes",
                     "adapt.bayes_precision=0.3", "ask_epsilon=0.000001")
     try:
