@@ -50,6 +50,22 @@ def asking_against(summary: Sequence[dict], method: str = "blrhac_bayes", baseli
     return out
 
 
+def error_target_line(summary: Sequence[dict], setting: str = "stationary") -> str:
+    """Whether the placements' error rate stayed within its target ε in each asking run (every run listed that
+    did not), computed from the rows; empty without asking rows."""
+    asked = [r for r in summary if r["setting"] == setting and asks(r) and r.get("error_rate") not in ("", None)]
+    if not asked:
+        return ""
+    over = [r for r in asked if float(r["error_rate"]) > float(r["ask_epsilon"])]
+    text = (f"The error rate of the placements made is at most ε in {len(asked) - len(over)} of the {len(asked)} "
+            f"asking runs here ({setting})")
+    if not over:
+        return text + "."
+    return text + "; above it in " + ", ".join(
+        f"{r['env']} {r['split']} {r['method']} at ε = {float(r['ask_epsilon']):g} ({float(r['error_rate']):.3f})"
+        for r in over) + "."
+
+
 def asking_markdown(summary: Sequence[dict], precision: Sequence[dict], setting: str = "stationary") -> list[str]:
     """The section's lines: the chosen prior precisions, the posterior against BLR-HAC, and the asking table."""
     if not summary and not precision:
@@ -78,7 +94,10 @@ def asking_markdown(summary: Sequence[dict], precision: Sequence[dict], setting:
               "have cost one with probability 1 − p ≤ 1. What it buys is the error rate of the placements the "
               "person sees, paid for in questions (it pays in interventions only when a wrong placement costs more "
               "than a question). Where the agent errs less than ε anyway, τ falls to its lowest confidences and it "
-              "hardly asks: its error rate then stays below ε.", ""]
+              "hardly asks.", ""]
+    target = error_target_line(summary, setting)
+    if target:
+        parts += [target, ""]
     same = asking_against(summary, setting=setting)
     if same:
         parts += ["Both asking at the same ε: interventions per person, and the error rate of the placements made "

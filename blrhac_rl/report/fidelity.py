@@ -32,6 +32,23 @@ def protocols_in(rows: Sequence[dict]) -> list[str]:
     return list(dict.fromkeys(protocol_of(r) for r in rows))
 
 
+def _models(rows: Sequence[dict], protocol: str) -> set[tuple]:
+    return {(r["env"], r["backbone"], r["head"]) for r in rows if protocol_of(r) == protocol and r["head"] != "-"}
+
+
+def partial_protocols(rows: Sequence[dict]) -> list[str]:
+    """The protocols that scored only some of the models ours scored (the main job's headline cells): their rows
+    are the headline's, not a Table 1 of their own, so the tables and claims of a whole protocol leave them out."""
+    ours = _models(rows, OURS)
+    return [p for p in protocols_in(rows) if p != OURS and ours and _models(rows, p) < ours]
+
+
+def whole_protocols(rows: Sequence[dict]) -> list[dict]:
+    """``rows`` without those of :func:`partial_protocols`."""
+    partial = set(partial_protocols(rows))
+    return [r for r in rows if protocol_of(r) not in partial]
+
+
 def _cell(rows, protocol, env, backbone, head, split, regime):
     for r in rows:
         if (protocol_of(r), r["env"], r["backbone"], r["head"], r["split"], r["regime"]) == (
@@ -75,7 +92,9 @@ def attribution(rows: Sequence[dict], split: str = "test", regime: str = "zero_s
 
 
 def fidelity_markdown(rows: Sequence[dict], split: str = "test", regime: str = "zero_shot") -> str:
-    """The table and one line per cell (empty when the rows hold ours only)."""
+    """The table and one line per cell (empty when the rows hold ours only; a protocol that scored only the
+    headline's cells is the headline's, :func:`partial_protocols`)."""
+    rows = whole_protocols(rows)
     protocols = protocols_in(rows)
     if protocols == [OURS]:
         return ""

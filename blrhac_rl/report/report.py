@@ -13,9 +13,10 @@ from ..training.logger import Loggers
 from . import paper
 from .asking import ASKING_METRICS, asking_markdown
 from .fidelity import (
-    authors_switch_markdown, fidelity_markdown, first_label_markdown, protocol_of, rows_of,
-    stationary_attribution_markdown, switch_attribution_markdown,
+    AUTHORS, OURS, authors_switch_markdown, fidelity_markdown, first_label_markdown, protocol_of, rows_of,
+    stationary_attribution_markdown, switch_attribution_markdown, whole_protocols,
 )
+from .headline import PADDING, headline_cells, headline_markdown
 from .figures import adaptation_figures
 from .seeds import INTERVALS, judged, over_seeds
 from .table1 import claims_over_seeds, paper_markdown, table1_markdown
@@ -56,7 +57,9 @@ def _envs(rows) -> list[str]:
 
 
 def start_claim(rows: Sequence[dict], split: str = "test") -> tuple[bool | None, str]:
-    """BLR-HAC and the Online Transformer start above Linear, and the gap grows with env size."""
+    """BLR-HAC and the Online Transformer start above Linear, and the gap grows with env size. With one env the
+    second part cannot be checked, so the claim is not checkable (None), as the Table 1 claim of a growing gap;
+    the evidence still says whether they start above Linear there."""
     gaps, lines, ok = [], [], True
     for env in _envs(rows):
         lin = _acc(rows, env, split, "stationary", "linear", 1)
@@ -67,20 +70,38 @@ def start_claim(rows: Sequence[dict], split: str = "test") -> tuple[bool | None,
         ok = ok and bl > lin and ot > lin
         gaps.append(min(bl, ot) - lin)
         lines.append(f"{env}: episode 1 Linear {lin:.3f}, BLR-HAC {bl:.3f}, Online Transformer {ot:.3f}")
-    grows = all(b > a for a, b in zip(gaps, gaps[1:])) if len(gaps) > 1 else None
+    if not gaps:
+        return None, "no stationary rows"
     text = "; ".join(lines)
-    if len(gaps) > 1:
-        text += f"; gap (smaller of the two minus Linear) {', '.join(f'{g:+.3f}' for g in gaps)}"
-        text += " — grows with env size" if grows else " — does not grow monotonically with env size"
-        ok = ok and bool(grows)
-    else:
-        text += " (the growth with env size needs env=all)"
-    return ok, text
+    if len(gaps) == 1:
+        return None, text + (f" (they start above Linear: {'yes' if ok else 'no'}; whether the gap grows with env size "
+                             "needs several envs, e.g. env=all)")
+    grows = all(b > a for a, b in zip(gaps, gaps[1:]))
+    text += f"; gap (smaller of the two minus Linear) {', '.join(f'{g:+.3f}' for g in gaps)}"
+    text += " — grows with env size" if grows else " — does not grow monotonically with env size"
+    return ok and grows, text
+
+
+#: "a tiny fraction of the update compute": BLR-HAC's update FLOPs (applied densely, O x L) against the Online
+#: Transformer's at least a tenth of the ratio the paper states for the env (its 2 O L against ~400 M: ~10^6-10^7),
+#: i.e. within an order of magnitude of the paper's own ratio.
+PAPER_RATIO_SHARE = 0.1
+
+
+def _number(value) -> float | None:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return None if math.isnan(v) else v
 
 
 def tracking_claim(rows: Sequence[dict], compute: Sequence[dict], split: str = "test", tolerance: float = 0.05):
-    """BLR-HAC tracks the Online Transformer (mean |difference| <= tolerance) at a tiny fraction of the
-    update compute."""
+    """BLR-HAC tracks the Online Transformer (mean |difference| over the scored episodes <= tolerance) at a tiny
+    fraction of the update compute: the Online Transformer's update FLOPs over BLR-HAC's (applied densely) at least
+    :data:`PAPER_RATIO_SHARE` of the paper's ratio for the env (``compute.csv``'s ``paper_flops_update``). The
+    update latency ratio is given beside it, not judged: at batch 1 BLR-HAC's update is bound by Python's
+    overhead, not by its 2 O L FLOPs."""
     lines, ok = [], True
     episodes = [e for e in sorted({int(r["episode"]) for r in rows}) if e >= 1]
     for env in _envs(rows):
@@ -95,27 +116,40 @@ def tracking_claim(rows: Sequence[dict], compute: Sequence[dict], split: str = "
         c = {r["method"]: r for r in compute if r["env"] == env}
         if "blrhac" not in c or "online_transformer" not in c:
             return None, "needs compute rows of blrhac and online_transformer"
+        ours = [_number(c["online_transformer"].get("flops_update")), _number(c["blrhac"].get("flops_update_dense"))]
+        theirs = [_number(c["online_transformer"].get("paper_flops_update")), _number(c["blrhac"].get("paper_flops_update"))]
+        if None in ours + theirs or not ours[1] or not theirs[1]:
+            return None, "needs compute.csv's update FLOPs (flops_update, flops_update_dense, paper_flops_update)"
+        ratio, paper_ratio = ours[0] / ours[1], theirs[0] / theirs[1]
         lat_ratio = float(c["online_transformer"]["latency_update_us"]) / max(float(c["blrhac"]["latency_update_us"]), 1e-9)
-        ok = ok and mean_abs <= tolerance and lat_ratio > 10
+        ok = ok and mean_abs <= tolerance and ratio >= PAPER_RATIO_SHARE * paper_ratio
         lines.append(
-            f"{env}: mean |BLR-HAC − OT| {mean_abs:.3f} (signed {sum(diffs) / len(diffs):+.3f}), update latency ratio "
-            f"{lat_ratio:,.0f}×"
+            f"{env}: mean |BLR-HAC − OT| {mean_abs:.3f} (signed {sum(diffs) / len(diffs):+.3f}), update FLOPs ratio "
+            f"{ratio:.1e} (the paper's {paper_ratio:.1e}), update latency ratio {lat_ratio:,.0f}×"
         )
-    return ok, "; ".join(lines) + f" (tracking: mean gap ≤ {tolerance})"
+    if not lines:
+        return None, "no stationary rows"
+    return ok, "; ".join(lines) + (f" (tracking: mean gap ≤ {tolerance}; a tiny fraction: the FLOPs ratio at least "
+                                   f"{PAPER_RATIO_SHARE:g} × the paper's)")
+
+
+#: the paper's three methods, each needed by its adaptation claims
+PAPER_METHODS = tuple(m for m in METHODS.names() if METHODS[m].group == "paper")
 
 
 def switch_claim(
     summary: Sequence[dict], split: str = "test", switch_after: int = 10, column: str = "drop"
 ) -> tuple[bool | None, str]:
-    """At the switch BLR-HAC drops least (by ``column``: ``drop``, or ``drop_authors``, the authors' number)."""
+    """At the switch BLR-HAC drops least (by ``column``: ``drop``, or ``drop_authors``, the authors' number) of
+    the paper's three methods; not checkable (None) without every one of them."""
     lines, ok = [], True
     if column != "drop" and any(r.get(column) in ("", None) for r in summary):
         return None, f"needs {column} (adaptation_switch.csv made before it existed)"
     for env in _envs(summary):
         drops = {r["method"]: float(r[column]) for r in summary if r["env"] == env and r["split"] == split
-                 and r["method"] in METHODS and METHODS[r["method"]].group == "paper"}
-        if "blrhac" not in drops or len(drops) < 2:
-            return None, "needs nonstationary rows of blrhac and another of the paper's methods"
+                 and r["method"] in PAPER_METHODS}
+        if set(drops) != set(PAPER_METHODS):
+            return None, f"needs nonstationary rows of {', '.join(PAPER_METHODS)}"
         ok = ok and min(drops, key=drops.get) == "blrhac"
         lines.append(f"{env}: drop {switch_after}→{switch_after + 1} " + ", ".join(f"{m} {d:+.3f}" for m, d in drops.items()))
     if not lines:
@@ -151,8 +185,67 @@ def _mean_over_episodes(rows, env, split, setting, method) -> float | None:
     return sum(values) / len(values) if values else None
 
 
-def differences_markdown(zero_shot: Sequence[dict], population: Sequence[dict], alpha: Sequence[dict]) -> list[str]:
-    """Where we differ from the paper: Table 1 cell by cell, and the experiments that explain it."""
+#: below this mean of ours − paper over the prior cells, the report says why our prior heads score lower
+PRIOR_GAP = -0.03
+#: where the findings this run does not measure are set out, each table generated from committed evidence
+DOCS_PAGE = "`docs/reproduction.md`"
+
+
+def prior_heads_lines(mean_gap: float, headline: Sequence[dict]) -> list[str]:
+    """Why our prior heads differ from the paper's: from this run's headline cells when it has them (the
+    authors' protocol and their padding alone), else a pointer to where it was measured."""
+    if mean_gap >= PRIOR_GAP:
+        return []
+    lines = []
+    if headline:
+        padding = [c[PADDING][0] - c[OURS][0] for c in headline]
+        rest = [c[AUTHORS][0] - c[PADDING][0] for c in headline]
+        closer = sum(abs(c[AUTHORS][0] - c["paper"]) < abs(c[OURS][0] - c["paper"]) for c in headline)
+        lines.append(
+            f"  - Our prior heads score below the paper's. This run measured why (the headline above): the authors' "
+            f"protocol is closer to the paper in {closer} of its {len(headline)} cells; their history padding alone "
+            f"moves them by {sum(padding) / len(padding):+.3f} on average, their rack and θ loss on top by "
+            f"{sum(rest) / len(rest):+.3f}."
+        )
+    else:
+        lines.append(
+            "  - Our prior heads score below the paper's. This run did not measure why (`headline=false`): the "
+            f"authors' protocol, cell by cell and option by option, is in {DOCS_PAGE}."
+        )
+    lines.append(
+        "  - Not run here: whether the training budget is the cause. The scale curve (`recipes/scale_curve.py`) "
+        f"settled it: flat under our protocol as the budget grows, at the paper's level under theirs ({DOCS_PAGE}, "
+        "\"Is quick scale the cause?\", from its committed evidence)."
+    )
+    return lines
+
+
+def linear_sweep_line(alpha: Sequence[dict]) -> str:
+    """The Linear learning-rate sweep (``evidence_linear_alpha.csv``): whether any alpha changed a decision."""
+    by_env: dict[str, list[dict]] = {}
+    for r in alpha:
+        by_env.setdefault(r["env"], []).append(r)
+    parts, every = [], True
+    for env, rows in by_env.items():
+        same = all(str(r["same_decisions_as_first"]) == "True" for r in rows)
+        every = every and same
+        accs = ", ".join(f"α={float(r['lr']):g}: {float(r['accuracy']):.3f}" for r in rows[:3])
+        parts.append(f"{env} ({accs}; identical decisions: {'yes' if same else 'no'})")
+    alphas = ", ".join(dict.fromkeys(f"{float(r['lr']):g}" for r in alpha))
+    if every:
+        return ("- **The Linear learning-rate sweep changes nothing.** From θ̂ = 0 the perceptron keeps θ̂ = α × (a sum "
+                f"of ±1 updates) and the argmax ignores that positive scale, so α ∈ {{{alphas}}} (the paper's sweep) "
+                "gives the same decisions: " + "; ".join(parts) + ".")
+    return ("- **The Linear learning-rate sweep changes Linear's decisions here**: α ∈ {" + alphas + "} does not give "
+            "the same decisions in every env (the scale argument holds for the perceptron from θ̂ = 0 only): "
+            + "; ".join(parts) + ".")
+
+
+def differences_markdown(
+    zero_shot: Sequence[dict], population: Sequence[dict], alpha: Sequence[dict], headline: Sequence[dict] = ()
+) -> list[str]:
+    """Where we differ from the paper: Table 1 cell by cell, and the experiments that explain it (``headline``:
+    :func:`~.headline.headline_cells` of the run, when it has them)."""
     lines = []
     cells = []
     for r in zero_shot:
@@ -197,12 +290,8 @@ def differences_markdown(zero_shot: Sequence[dict], population: Sequence[dict], 
                 text += "The paper's sit above the population-mean policy too."
             lines.append(text)
         prior = [(o, t) for e, b, h, o, t in cells if h == "prior"]
-        if prior and sum(o - t for o, t in prior) / len(prior) < -0.03:
-            lines.append(
-                "  - Our prior heads score below the paper's. Not tested here: the quick scale trains on 20 episodes "
-                "per train person for 600 steps of a 32-wide model (the paper: 1000 episodes, a 256-wide model), the "
-                "first suspect; `scale=paper model=authors optim=authors` is the run that would settle it."
-            )
+        if prior:
+            lines += prior_heads_lines(sum(o - t for o, t in prior) / len(prior), headline)
     if population:
         by_env: dict[str, list[float]] = {}
         for r in population:
@@ -214,19 +303,7 @@ def differences_markdown(zero_shot: Sequence[dict], population: Sequence[dict], 
             "farther than the rest, so `test_far` cannot show a large out-of-distribution gap there."
         )
     if alpha:
-        by_env = {}
-        for r in alpha:
-            by_env.setdefault(r["env"], []).append(r)
-        parts = []
-        for env, rows in by_env.items():
-            same = all(str(r["same_decisions_as_first"]) == "True" for r in rows)
-            accs = ", ".join(f"α={float(r['lr']):g}: {float(r['accuracy']):.3f}" for r in rows[:3])
-            parts.append(f"{env} ({accs}; identical decisions: {'yes' if same else 'no'})")
-        lines.append(
-            "- **The Linear learning-rate sweep changes nothing.** From θ̂ = 0 the perceptron keeps θ̂ = α × (a sum "
-            "of ±1 updates) and the argmax ignores that positive scale, so α ∈ {1, 5, 10} (the paper's sweep) gives "
-            "the same decisions: " + "; ".join(parts) + "."
-        )
+        lines.append(linear_sweep_line(alpha))
     return lines
 
 
@@ -261,6 +338,7 @@ def write_report(
     figures = adaptation_figures(every_adaptation, settings, out_dir, switch_after, keep_existing=not several)
 
     parts = ["# BLR-HAC reproduction report", "", header, ""]
+    parts += headline_markdown(every_protocol, interval)
     if several:
         parts += [f"{len(seeds)} seeds, each a whole reproduction (population, data, models, protocols) in `seed<k>/`. "
                   "Every number below is the mean over seeds with a 95% t-interval over the seeds' values; per-person "
@@ -276,11 +354,14 @@ def write_report(
     fidelity = fidelity_markdown(every_protocol)
     if fidelity:
         parts += ["### Table 1 under the authors' protocol (issue 16)", "", fidelity, ""]
-    if rows_of(every_protocol, "authors"):
+    if rows_of(whole_protocols(every_protocol), AUTHORS):
         parts += ["Claims under the authors' protocol:", "",
-                  claims_over_seeds({s: rows_of(per_seed[s]["zero_shot"], "authors") for s in seeds}), ""]
+                  claims_over_seeds({s: rows_of(per_seed[s]["zero_shot"], AUTHORS) for s in seeds}), ""]
+    final_episode = max((int(r["episode"]) for r in adaptation), default=0)
+    warmups = len({int(r["episode"]) for r in adaptation if int(r["episode"]) <= 0})
     parts += ["## Online adaptation (Figs 3–4)", "",
-              f"Episodes 1–20 after the warm-up episode(s) (the CSVs keep them as episode ≤ 0); accuracy over all "
+              f"Episodes 1–{final_episode} after {warmups} warm-up episode{'' if warmups == 1 else 's'} (the CSVs keep "
+              f"them as episode ≤ 0); accuracy over all "
               f"decisions, as the paper's curves; bands: {interval}. BLR-HAC is the paper's warm-start schedule (ψ "
               "runs only during the warm-up, then the bilinear policy alone); the ablation (ψ once) and the extension "
               "(ψ every step: in-context adaptation by the transformer at a transformer forward per decision) are "
@@ -300,8 +381,8 @@ def write_report(
                     group = METHODS[method].group if method in METHODS else "?"
                     rows.append([env, setting, method, group, _ci(first[0]), _ci(final),
                                  _fmt(_mean_over_episodes(adaptation, env, "test", setting, method))])
-    parts += ["Test people, accuracy at episode 1 and 20, and the mean over episodes 1–20:", "",
-              markdown_table(["env", "setting", "method", "group", "episode 1", "episode 20", "mean 1–20"], rows), ""]
+    parts += [f"Test people, accuracy at episode 1 and {final_episode}, and the mean over episodes 1–{final_episode}:", "",
+              markdown_table(["env", "setting", "method", "group", "episode 1", f"episode {final_episode}", f"mean 1–{final_episode}"], rows), ""]
     if switch:
         parts += [f"Switch (nonstationary, partners: {switch[0].get('switch') or '?'}): accuracy at episode "
                   f"{switch_after}, {switch_after + 1} and the last; `same-mode` is the share of people whose new "
@@ -320,11 +401,12 @@ def write_report(
                     loss = r.get("finetune_loss") or "bc_mean"
                     where = r["env"] if loss == "bc_mean" else f"{r['env']} under their loss (`{loss}`)"
                     chosen.setdefault(where, []).append(f"seed {s}: {float(r['ot_lr']):g}")
-        parts += ["Online Transformer learning rate, chosen from the paper's sweep (1e-2 … 1e-5) on the **eval** "
-                  "split (`ot_lr_sweep.csv`): " + "; ".join(f"{env} {', '.join(v)}" for env, v in chosen.items()) + ".", ""]
+        grid = sorted({float(r["ot_lr"]) for r in sweep}, reverse=True)
+        parts += [f"Online Transformer learning rate, chosen from the paper's sweep ({', '.join(f'{lr:g}' for lr in grid)}) "
+                  "on the **eval** split (`ot_lr_sweep.csv`): " + "; ".join(f"{env} {', '.join(v)}" for env, v in chosen.items()) + ".", ""]
     parts += ["## Compute per decision and per update (batch 1, CPU)" + (f", seed {seeds[0]}" if several else ""), "",
               "A decision costs the bilinear policy plus, in the share `ψ share` of decisions that run one, a network "
-              "forward: amortised over the whole protocol (warm-up + 20 episodes). FLOPs from "
+              f"forward: amortised over the whole protocol ({warmups} warm-up + {final_episode} episodes). FLOPs from "
               "`torch.utils.flop_counter.FlopCounterMode` (matmuls only, so the bilinear rule counts 0 there — "
               "`dense` counts its O×L elementwise work). `paper` columns: the paper's text (inference ≈ O×L for both, "
               "update 2·O·L for BLR-HAC and ≈ 400 M for the Online Transformer).", "",
@@ -341,7 +423,7 @@ def write_report(
     for title, check in [
         ("BLR-HAC and the Online Transformer start above Linear, and the gap grows with env size.",
          lambda s, p: start_claim(rows_of(per_seed[s]["adaptation"], p))),
-        ("BLR-HAC tracks the Online Transformer over 20 episodes at a tiny fraction of the update compute.",
+        (f"BLR-HAC tracks the Online Transformer over {final_episode} episodes at a tiny fraction of the update compute.",
          lambda s, p: tracking_claim(rows_of(per_seed[s]["adaptation"], p), per_seed[s]["compute"])),
         ("At the switch BLR-HAC drops least.",
          lambda s, p: switch_claim(rows_of(per_seed[s]["switch"], p), switch_after=switch_after)),
@@ -377,7 +459,8 @@ def write_report(
     parts += asking_markdown(asking, [r for s in seeds for r in per_seed[s].get("precision_sweep", [])])
     parts += ["## Where we differ from the paper, and why", ""]
     parts += differences_markdown(
-        zero_shot, [r for s in seeds for r in per_seed[s]["population"]], [r for s in seeds for r in per_seed[s]["alpha"]]
+        zero_shot, [r for s in seeds for r in per_seed[s]["population"]], [r for s in seeds for r in per_seed[s]["alpha"]],
+        headline_cells(every_protocol),
     ) or ["(no paper env in this run)"]
     parts += ["", "Protocol notes (from the authors' `evaluators.py`): their online evaluator replays stored test "
               "episodes, so the person's corrections do not depend on the robot's placements; ours are live simulated "

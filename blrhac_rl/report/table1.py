@@ -7,7 +7,8 @@ from typing import Sequence
 from ..modules.backbones import BACKBONES, table1_backbones
 from ..modules.heads import table1_heads
 from . import paper
-from .fidelity import OURS, fidelity_markdown, protocols_in, rows_of
+from .fidelity import OURS, fidelity_markdown, protocols_in, rows_of, whole_protocols
+from .headline import headline_markdown
 from .seeds import judged
 from .tables import markdown_table
 
@@ -162,10 +163,11 @@ def zero_shot_markdown(rows: Sequence[dict]) -> str:
     ]:
         parts += [f"## {title}", "", "Accuracy [95% CI over people].", "", table1_markdown(rows, split, regime), ""]
     parts += ["## The paper's claims, checked on the test split (zero-shot)", "", claims_markdown(table1_claims(rows)), ""]
+    parts += headline_markdown(every_protocol)
     fidelity = fidelity_markdown(every_protocol)
     if fidelity:
         parts += ["## Under the authors' protocol and each of its options (issue 16)", "", fidelity, ""]
-    authors = rows_of(every_protocol, "authors")
+    authors = rows_of(whole_protocols(every_protocol), "authors")
     if authors:
         parts += ["## The paper's claims under the authors' protocol", "", claims_markdown(table1_claims(authors)), ""]
     return "\n".join(parts)

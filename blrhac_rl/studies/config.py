@@ -185,9 +185,12 @@ class ReproduceConfig(ZeroShotConfig):
     setting: str = "both"  #: adaptation settings: stationary, nonstationary or both
     adapt: AdaptParams = field(default_factory=AdaptParams)  #: methods and protocol
     seeds: list[int] | None = None  #: several whole reproductions (data, models, protocols), one per seed, in out_dir/seed<k>/; None = just ``seed``
+    headline: bool = True  #: the report's headline: also train and score Table 1's Transformer/prior and ShallowLinear/prior under the authors' protocol and their history padding alone (report.headline; 4 more models, none when protocol=both has them); false leaves them out
 
     def __post_init__(self):
         super().__post_init__()
+        if not isinstance(self.headline, bool):
+            raise ConfigError(f"headline: expected true or false, got {self.headline!r}")
         self.settings = expand_settings(self.setting)
         if "nonstationary" in self.settings:
             check_adapt_protocols(self.adapt, self.protocol)

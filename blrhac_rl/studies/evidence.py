@@ -5,7 +5,8 @@
   people.
 * ``linear_alpha_rows``: the Linear baseline from zeros under the paper's alpha sweep {1, 5, 10}. The perceptron
   rule from theta_hat = 0 makes theta_hat = alpha x (a sum of +-1 updates), and the argmax is invariant to that
-  positive scale, so the sweep cannot change a single decision; the rows show it does not.
+  positive scale, so the sweep cannot change a single decision; the rows show whether it does (every decision
+  compared with the first alpha's).
 * ``authors_switch_rows``: the nonstationary protocol of BLR-HAC and Linear (test split, the study's first
   protocol seed) under our settings and under the authors' switching evaluator's (issue 16): alpha = 1 (their
   ``eval_online_switching`` has no step size; fact 6), their warm start (sum / (decisions - 1), no step during
@@ -18,6 +19,7 @@ import dataclasses
 
 import torch
 
+from .. import keys
 from ..agents.methods import make_agent
 from ..evaluation.adaptation import block_batch, run_protocol
 from ..population import Population
@@ -50,23 +52,27 @@ def population_rows(population: Population, seed: int) -> list[dict]:
     }]
 
 
-def linear_alpha_rows(cfg, preset, population: Population, params, seed: int) -> list[dict]:
-    """Linear from zeros, stationary test protocol, for every alpha of the paper's sweep."""
+def linear_alpha_rows(cfg, preset, population: Population, params, seed: int, alphas=LINEAR_ALPHAS) -> list[dict]:
+    """Linear from zeros, stationary test protocol, for every alpha of the paper's sweep (``alphas``): its mean
+    accuracy over the scored episodes and whether it made every decision (every person's location at every step,
+    the warm-up's included) the first alpha made."""
     protocol = params.protocol("stationary")
     people = min(params.num_people, len(population["test"]))
     rows, first = [], None
-    for alpha in LINEAR_ALPHAS:
+    for alpha in alphas:
         agent = make_agent(
             "linear", preset, people, params=dataclasses.replace(params, lr=alpha), seed=derive_seed(seed, "alpha"),
             device=cfg.torch_device,
         )
+        decisions = []
         result = run_protocol(agent, population, "test", protocol, seed=derive_seed(seed, "alpha"), device=cfg.torch_device,
-                              num_people=people)
+                              num_people=people, on_step=lambda episode, t, td: decisions.append(td[keys.ACTION].clone()))
         acc = result.accuracy[:, protocol.warmup_episodes:]
-        first = acc if first is None else first
+        decisions = torch.stack(decisions)
+        first = decisions if first is None else first
         rows.append({
             "env": preset.name, "seed": seed, "method": "linear", "lr": alpha, "accuracy": float(acc.mean()),
-            "people": people, "same_decisions_as_first": bool(torch.equal(acc, first)),
+            "people": people, "same_decisions_as_first": bool(torch.equal(decisions, first)),
         })
     return rows
 

@@ -24,8 +24,11 @@ from ..errors import OutDirError
 from ..locks import check_out_dir
 from ..modules.model import LATER_FIELDS as LATER_MODEL_FIELDS
 
-#: Config fields that do not change results; an out_dir may be reused with other values of these.
-NON_RESULT_FIELDS = ("out_dir", "store_dir", "device", "progress", "workers", "threads", "logger", "hydra", "defaults")
+#: Config fields that do not change results (``headline`` only adds rows); an out_dir may be reused with other
+#: values of these.
+NON_RESULT_FIELDS = (
+    "out_dir", "store_dir", "device", "progress", "workers", "threads", "logger", "hydra", "defaults", "headline",
+)
 
 
 def store(cfg) -> Path:

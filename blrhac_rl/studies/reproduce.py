@@ -14,8 +14,10 @@ import time
 from pathlib import Path
 
 from ..population import make_population
+from ..report.fidelity import OURS, protocol_of
+from ..report.headline import HEADLINE_CELLS, HEADLINE_PROTOCOLS
 from ..report.report import RESULT_FILES, load_results, write_report
-from ..report.tables import write_csv
+from ..report.tables import read_csv, write_csv
 from ..timing import Stopwatch
 from ..training.pretrain import make_dataset
 from . import layout
@@ -42,6 +44,25 @@ def with_group(cfg: ReproduceConfig, out_dir: Path) -> ReproduceConfig:
     return dataclasses.replace(cfg, logger=logger)
 
 
+def headline_runs(cfg: ReproduceConfig) -> dict[str, list[tuple[str, str]]]:
+    """The protocols and (backbone, head) cells the report's headline adds to Table 1 (:mod:`..report.headline`):
+    its cells this study trains, under each of its protocols that ``cfg.protocols`` lacks; none with
+    ``headline=false`` or without our protocol to set them beside."""
+    if not cfg.headline or OURS not in cfg.protocols:
+        return {}
+    cells = [(b, h) for b, h in HEADLINE_CELLS if b in cfg.backbones and h in cfg.heads]
+    return {name: cells for name in HEADLINE_PROTOCOLS if cells and name not in cfg.protocols}
+
+
+def zero_shot_done(cfg: ReproduceConfig) -> bool:
+    """Whether ``zero_shot.csv`` holds every protocol the run needs (an older one may lack the headline's)."""
+    path = Path(cfg.out_dir) / "zero_shot.csv"
+    if not path.is_file():
+        return False
+    present = {protocol_of(r) for r in read_csv(path)}
+    return set(cfg.protocols) | set(headline_runs(cfg)) <= present
+
+
 def reproduce_seed(cfg: ReproduceConfig) -> "Stopwatch":
     """Every stage of one seed into ``cfg.out_dir`` (finished stages are reused); returns how long each took
     (wall seconds per stage, per pretraining and per protocol job), which the caller writes into ``timing.json``
@@ -51,9 +72,9 @@ def reproduce_seed(cfg: ReproduceConfig) -> "Stopwatch":
     with clock("generate"):
         for preset in cfg.presets:
             make_dataset(cfg, layout.data_dir(layout.store(cfg), preset.name), preset)
-    if not (out_dir / "zero_shot.csv").is_file():
+    if not zero_shot_done(cfg):
         with clock("pretrain + Table 1"):
-            run_zero_shot_study(cfg)
+            run_zero_shot_study(cfg, headline_runs(cfg))
     jobs = []
     if not all((out_dir / name).is_file() for name in ("adaptation.csv", "adaptation_switch.csv", "compute.csv")):
         with clock("adaptation"):
@@ -75,7 +96,7 @@ def reproduce_seed(cfg: ReproduceConfig) -> "Stopwatch":
                 rows += authors_switch_rows(cfg, preset, make_population(preset, cfg.seed), cfg.adapt, cfg.seed, checkpoints)
             write_csv(out_dir / "evidence_authors_switch.csv", rows, SWITCH_COLUMNS)
     pretraining = {}
-    for run in dict.fromkeys(run.out_dir for runs in study_runs(cfg).values() for run in runs):
+    for run in dict.fromkeys(run.out_dir for runs in study_runs(cfg, headline_runs(cfg)).values() for run in runs):
         folder = Path(run)
         if (folder / "metrics.json").is_file():
             seconds = json.loads((folder / "metrics.json").read_text())["train_seconds"]
@@ -124,4 +145,4 @@ def reproduce(cfg: ReproduceConfig) -> Path:
     return report
 
 
-__all__ = ["RESULT_FILES", "adapt_config", "reproduce", "reproduce_seed"]
+__all__ = ["RESULT_FILES", "adapt_config", "headline_runs", "reproduce", "reproduce_seed"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping, Sequence
 
 from ..checkpoint import load_checkpoint, load_model, model_signature
 from ..data import Dataset
@@ -100,21 +100,27 @@ def reference_rows(preset: Preset, dataset: Dataset, seed: int, history: int) ->
     return rows
 
 
-def study_runs(cfg: ZeroShotConfig) -> dict[str, list[PretrainConfig]]:
-    """Every protocol's pretraining runs (per env, backbone and head), by protocol name; protocols that need the
-    same model share its run (the same out_dir)."""
-    return {
+def study_runs(cfg: ZeroShotConfig, extra: Mapping[str, Sequence[tuple[str, str]]] | None = None) -> dict[str, list[PretrainConfig]]:
+    """Every protocol's pretraining runs (per env, backbone and head), by protocol name, then those of ``extra``:
+    more protocols, each for the (backbone, head) cells it names only (one not in ``cfg.protocols``; the main
+    job's headline); protocols that need the same model share its run (the same out_dir)."""
+    runs = {
         name: [pretrain_config(cfg, p, b, h, PROTOCOLS[name]) for p in cfg.presets for b in cfg.backbones for h in cfg.heads]
         for name in cfg.protocols
     }
+    for name, cells in (extra or {}).items():
+        if name not in runs:
+            runs[name] = [pretrain_config(cfg, p, b, h, PROTOCOLS[name]) for p in cfg.presets for b, h in cells]
+    return runs
 
 
-def run_zero_shot_study(cfg: ZeroShotConfig) -> list[dict]:
+def run_zero_shot_study(cfg: ZeroShotConfig, extra: Mapping[str, Sequence[tuple[str, str]]] | None = None) -> list[dict]:
     """Train (or reuse) every backbone x head per env, as every protocol needs it; write zero_shot.csv and
-    zero_shot.md into ``cfg.out_dir``, one block of rows per protocol (``protocol`` column)."""
+    zero_shot.md into ``cfg.out_dir``, one block of rows per protocol (``protocol`` column). ``extra``
+    (:func:`study_runs`): the cells of more protocols, whose blocks follow, their models' rows only."""
     out_dir = Path(cfg.out_dir)
     datasets = {preset.name: make_dataset(cfg, layout.data_dir(layout.store(cfg), preset.name), preset) for preset in cfg.presets}
-    by_protocol = study_runs(cfg)
+    by_protocol = study_runs(cfg, extra)
     runs = list({run.out_dir: run for runs_ in by_protocol.values() for run in runs_}.values())
     metrics = dict(zip((run.out_dir for run in runs), pretrain_all(cfg, runs)))
     references = {p.name: reference_rows(p, datasets[p.name], cfg.seed, cfg.model.history) for p in cfg.presets}
@@ -124,7 +130,8 @@ def run_zero_shot_study(cfg: ZeroShotConfig) -> list[dict]:
             for run in runs_:
                 if run.preset.name == preset.name:
                     rows += [{**row, "protocol": name} for row in metrics[run.out_dir]["zero_shot"]]
-            rows += [{**row, "protocol": name} for row in references[preset.name]]
+            if name in cfg.protocols:
+                rows += [{**row, "protocol": name} for row in references[preset.name]]
     write_csv(out_dir / "zero_shot.csv", rows, TABLE_COLUMNS)
     write_text(out_dir / "zero_shot.md", zero_shot_markdown(rows))
     loggers = Loggers(cfg.logger, out_dir, f"zero-shot-{'-'.join(p.name for p in cfg.presets)}-seed{cfg.seed}")

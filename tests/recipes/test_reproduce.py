@@ -84,6 +84,23 @@ def test_reproduce_writes_every_artifact(reproduced):
     for needle in ("Table 1", "beside the paper", "0.729 / 0.771", "adaptation_nonstationary.png", "At the switch BLR-HAC drops least",
                    "FlopCounterMode", "holds in", "Where we differ from the paper", "identical decisions: yes"):
         assert needle in report, needle
+    # the headline: Table 1's two prior cells under the authors' protocol and their padding alone, trained by this
+    # run; their rows follow ours in zero_shot.csv (their models' rows only), marked by the protocol column
+    blocks = list(dict.fromkeys(r["protocol"] for r in zero_shot))
+    assert blocks == ["ours", "authors", "authors_history_padding"]
+    for protocol in blocks[1:]:
+        assert {(r["backbone"], r["head"]) for r in zero_shot if r["protocol"] == protocol} == {
+            ("transformer", "prior"), ("shallow_linear", "prior")}
+    assert "## Headline: why our Table 1 differs from the paper's" in report
+    assert "| small | Transformer/prior | 0.771 |" in report and "| small | ShallowLinear/prior | 0.665 |" in report
+    assert "their history padding shows the model each episode's first answer; worth " in report.lower()
+    assert "This run measured why (the headline above)" in report or "Our prior heads score below" not in report
+    assert "Claims under the authors' protocol" not in report  # two cells are no Table 1 of theirs
+    # every count of episodes is the run's (adapt.episodes=4 after 1 warm-up episode), not the paper's 20
+    for needle in ("Episodes 1–4 after 1 warm-up episode", "accuracy at episode 1 and 4, and the mean over episodes 1–4",
+                   "| episode 1 | episode 4 | mean 1–4 |", "over 4 episodes at a tiny fraction", "(1 warm-up + 4 episodes)"):
+        assert needle in report, needle
+    assert "20 episodes" not in report and "1–20" not in report and "first suspect" not in report
     assert list(out.rglob("offline-run-*")), "no wandb offline run written"
     empty = [p for p in out.rglob("*") if p.name in ("scalars", "texts", "videos") and not any(p.iterdir())]
     assert not empty, f"the csv logger left empty folders: {empty}"
@@ -147,7 +164,8 @@ def test_worker_processes_never_change_a_result(reproduced, tmp_path):
     timing = json.loads((other / "timing.json").read_text())
     assert set(timing["stages"]) == {"generate", "pretrain + Table 1", "adaptation", "evidence",
                                      "evidence: the authors' switch settings", "report"}
-    assert len(timing["pretraining"]) == 4 and all(s > 0 for s in timing["pretraining"].values())
+    assert len(timing["pretraining"]) == 8 and all(s > 0 for s in timing["pretraining"].values())  # 4 + the headline's 4
+    assert {"small/transformer-prior-first_step", "small/shallow_linear-prior-first_step-first_sequence_rack-authors_future"} <= set(timing["pretraining"])
     jobs = {(j["method"], j.get("split")) for j in timing["jobs"]}
     assert ("online_transformer", "eval") in jobs and ("blrhac", "test_far") in jobs and ("compute.csv", None) in jobs
     assert timing["total_s"] >= sum(timing["stages"].values()) * 0.99
@@ -236,11 +254,14 @@ def test_protocol_both_reports_every_claim_under_both_protocols_and_the_authors_
     assert switch[("authors", "online_transformer")]["drop_authors"] == switch[("authors", "online_transformer")]["drop"]
     assert switch[("authors", "blrhac")]["drop_authors"] != switch[("authors", "blrhac")]["drop"]
     report = (out / "report.md").read_text()
-    for claim in ("BLR-HAC and the Online Transformer start above Linear, and the gap grows with env size.",
-                  "BLR-HAC tracks the Online Transformer over 20 episodes at a tiny fraction of the update compute.",
+    for claim in ("BLR-HAC tracks the Online Transformer over 4 episodes at a tiny fraction of the update compute.",
                   "At the switch BLR-HAC drops least."):
         for protocol in ("ours", "authors"):
             assert f"**{claim}** (protocol {protocol}) **Holds in" in report, (claim, protocol)
+    for protocol in ("ours", "authors"):  # one env: whether the gap grows with env size cannot be checked
+        assert (f"**BLR-HAC and the Online Transformer start above Linear, and the gap grows with env size.** (protocol "
+                f"{protocol}) **Not checkable") in report, protocol
+    assert "## Headline: why our Table 1 differs from the paper's" in report  # protocol=both has the headline's rows
     assert "scored as their evaluators score: `accuracy_authors`" in report
     assert {p.name for p in drawn_by_the_study(out)} >= {"adaptation_stationary_authors.png", "adaptation_nonstationary.png"}
     assert ("| env | method | ours | authors | authors_history_padding | authors_rack | authors_warm_start | "

@@ -25,3 +25,14 @@ def test_the_section_compares_the_posterior_with_blrhac_and_judges_the_target():
     assert "| small | test | 0.10 | 8.0 | 0.100 | 20.0 | 0.090 | 60% |" in text
     assert "asking cannot lower the interventions" in text
     assert asking_markdown([], []) == []
+
+
+def test_the_error_target_is_judged_from_the_rows_not_asserted():
+    summary = [row("blrhac", "", 10.0, 0.2), row("blrhac", 0.1, 20.0, 0.09), row("blrhac_bayes", 0.1, 8.0, 0.1),
+               row("blrhac_bayes", 0.05, 8.0, 0.07)]
+    text = "\n".join(asking_markdown(summary, []))
+    assert "its error rate then stays below ε" not in text
+    assert ("The error rate of the placements made is at most ε in 2 of the 3 asking runs here (stationary); above it "
+            "in small test blrhac_bayes at ε = 0.05 (0.070).") in text
+    within = "\n".join(asking_markdown(summary[:3], []))
+    assert "at most ε in 2 of the 2 asking runs here (stationary)." in within

@@ -52,26 +52,73 @@ def ad_rows(values):
     ]
 
 
-def test_adaptation_claims():
-    rows = ad_rows({("small", "linear"): [0.4, 0.8], ("small", "blrhac"): [0.6, 0.85], ("small", "online_transformer"): [0.62, 0.86]})
-    compute = [
-        {"env": "small", "method": "blrhac", "latency_update_us": 10, "flops_update_dense": 50},
-        {"env": "small", "method": "online_transformer", "latency_update_us": 100000, "flops_update": 1e8},
+def compute_rows(env="small", ot_flops=1e9, ot_latency=100000, blrhac_latency=10):
+    """compute.csv rows: BLR-HAC's dense update 2·O·L = 50 FLOPs (the paper's too), the Online Transformer's
+    ``ot_flops`` (the paper's 400 M: a ratio of 8e6)."""
+    return [
+        {"env": env, "method": "blrhac", "latency_update_us": blrhac_latency, "flops_update": 0, "flops_update_dense": 50,
+         "paper_flops_update": 50},
+        {"env": env, "method": "online_transformer", "latency_update_us": ot_latency, "flops_update": ot_flops,
+         "flops_update_dense": "nan", "paper_flops_update": 4e8},
     ]
-    assert start_claim(rows)[0] is True
-    assert tracking_claim(rows, compute)[0] is True
-    far = ad_rows({("small", "linear"): [0.4, 0.8], ("small", "blrhac"): [0.3, 0.6], ("small", "online_transformer"): [0.62, 0.86]})
-    assert start_claim(far)[0] is False and tracking_claim(far, compute)[0] is False
-    summary = [{"env": "small", "split": "test", "method": m, "drop": d} for m, d in [("blrhac", 0.1), ("linear", 0.3)]]
-    assert switch_claim(summary)[0] is True
-    summary[0]["drop"] = 0.5
-    assert switch_claim(summary)[0] is False
+
+
+START = {("small", "linear"): [0.4, 0.8], ("small", "blrhac"): [0.6, 0.85], ("small", "online_transformer"): [0.62, 0.86]}
+
+
+def test_the_start_claim_is_not_checkable_with_one_env_whatever_its_first_part_says():
+    """"... start above Linear, and the gap grows with env size": one env cannot show growth (as Table 1's growing
+    gap is None with one env), so the whole claim is not checkable; the evidence still says how they started."""
+    ok, text = start_claim(ad_rows(START))
+    assert ok is None and "they start above Linear: yes" in text and "needs several envs" in text
+    below = {**START, ("small", "blrhac"): [0.3, 0.6]}
+    ok, text = start_claim(ad_rows(below))
+    assert ok is None and "they start above Linear: no" in text
+
+
+def test_the_start_claim_over_envs_needs_both_parts():
+    medium = {("medium", m): [a - 0.2 if m == "linear" else a, b] for (_, m), (a, b) in START.items()}
+    assert start_claim(ad_rows({**START, **medium}))[0] is True  # gaps +0.2, then +0.4: grows
+    shrinking = {("medium", m): [a + 0.05 if m == "linear" else a, b] for (_, m), (a, b) in START.items()}
+    ok, text = start_claim(ad_rows({**START, **shrinking}))
+    assert ok is False and "does not grow monotonically" in text
+    below = {**START, ("small", "online_transformer"): [0.3, 0.86]}
+    assert start_claim(ad_rows({**below, **medium}))[0] is False  # grows, but one starts below Linear
+    assert start_claim(ad_rows({("small", "linear"): [0.4]}))[0] is None
+
+
+def test_the_tracking_claim_reads_the_update_flops_against_the_papers_ratio_not_the_latency():
+    rows = ad_rows(START)
+    ok, text = tracking_claim(rows, compute_rows())
+    assert ok is True and "update FLOPs ratio 2.0e+07 (the paper's 8.0e+06)" in text and "0.1 × the paper's" in text
+    # a latency ratio of 10,000x with only 100x the FLOPs (a ratio 8e4 short of the paper's 8e6 / 10): no tiny fraction
+    ok, text = tracking_claim(rows, compute_rows(ot_flops=5000))
+    assert ok is False and "update latency ratio 10,000×" in text
+    assert tracking_claim(rows, compute_rows(ot_flops=8e6 * 50 * 0.1))[0] is True  # the threshold itself holds
+    far = ad_rows({**START, ("small", "blrhac"): [0.3, 0.6]})
+    assert tracking_claim(far, compute_rows())[0] is False  # far from the Online Transformer
+    older = [{k: v for k, v in r.items() if k != "paper_flops_update"} for r in compute_rows()]
+    assert tracking_claim(rows, older)[0] is None
+    assert tracking_claim(rows, compute_rows()[:1])[0] is None
+
+
+def switch_rows(drops, split="test"):
+    return [{"env": "small", "split": split, "method": m, "drop": d} for m, d in drops.items()]
+
+
+def test_the_switch_claim_needs_the_papers_three_methods():
+    assert switch_claim(switch_rows({"blrhac": 0.1, "linear": 0.3, "online_transformer": 0.2}))[0] is True
+    assert switch_claim(switch_rows({"blrhac": 0.25, "linear": 0.3, "online_transformer": 0.2}))[0] is False
+    ok, text = switch_claim(switch_rows({"blrhac": 0.1, "linear": 0.3}))  # the Online Transformer absent
+    assert ok is None and "needs nonstationary rows of linear, blrhac, online_transformer" in text
+    with_ablation = switch_rows({"blrhac": 0.1, "linear": 0.3, "online_transformer": 0.2, "blrhac_once": 0.0})
+    assert switch_claim(with_ablation)[0] is True  # an ablation is not one of the paper's methods
     assert switch_claim([])[0] is None
 
 
 def test_the_switch_claim_by_the_authors_score_reads_drop_authors():
     summary = [{"env": "small", "split": "test", "method": m, "drop": d, "drop_authors": t}
-               for m, d, t in [("blrhac", 0.1, 0.5), ("linear", 0.3, 0.4)]]
+               for m, d, t in [("blrhac", 0.1, 0.5), ("linear", 0.3, 0.4), ("online_transformer", 0.2, 0.2)]]
     assert switch_claim(summary)[0] is True
     ok, text = switch_claim(summary, column="drop_authors")
     assert ok is False and "blrhac +0.500" in text
