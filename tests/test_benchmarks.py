@@ -1,10 +1,7 @@
-"""The benchmarks package and its recipe: config checks, each section's formatter, the JSON the recipe writes.
-
-Only the env section (a fraction of a second at tiny settings) and the study section (4 participants against a
-real server, a few seconds) are cheap enough to run for real here; every other section starts recipes in fresh
-processes or times thousands of calls (tens of seconds to hours), so its formatter is fed a dict of exactly the
-keys its ``run()`` returns, built by hand below.
-"""
+"""The benchmarks package and its recipe: config checks, the JSON the recipe writes, and every section's real
+``run()`` at a tiny size (its config's sizes and the overrides of the recipes it starts), its ``met`` arithmetic
+and its ``format``: the figures are not the target's, but the code that measures and judges them is the one
+the README's targets table reads."""
 
 import importlib.util
 import json
@@ -79,7 +76,7 @@ def test_sections_load_lazily():
 def test_every_section_has_run_and_format():
     assert SECTIONS.names() == [
         "env", "training", "adaptation", "zero_shot_wall", "scale", "assistant", "study", "load", "main_job",
-        "protocol_cost",
+        "protocol_cost", "headline_cost",
     ]
     for name in SECTIONS:
         if missing_extra(name):
@@ -101,6 +98,11 @@ def test_every_section_has_run_and_format():
     ({"load_competitors": -1}, "load_competitors: "),
     ({"study_participants": 0}, "study_participants: "),
     ({"study_rate": 0}, "study_rate: "),
+    ({"scale_micro_batch": 0}, "scale_micro_batch: "),
+    ({"adaptation_preset": "attic"}, "adaptation_preset: unknown preset"),
+    ({"adaptation_episodes": 1}, "adaptation_episodes: expected an integer >= 2"),
+    ({"assistant_people": 10, "assistant_live_sessions": 20}, r"assistant_live_sessions: expected an integer >= 3 x assistant_people \(30\)"),
+    ({"reproduce_overrides": ["headline"]}, "reproduce_overrides: expected key=value overrides, got 'headline'"),
 ])
 def test_config_names_the_bad_field(overrides, match):
     with pytest.raises(ConfigError, match=match):
@@ -152,70 +154,132 @@ def test_study_runs_the_whole_flow_against_a_real_server():
     assert text.startswith("study flow (4 simulated participants") and "160 of 160 acknowledged corrections" in text
 
 
-LATENCY = {"median_us": 120.0, "p99_us": 340.0}
+#: the main job at a tiny size: one model, Linear alone, the stationary setting (the sections' own arguments first)
+REPRODUCE_TINY = [
+    "backbones=[transformer]", "heads=[prior]", "model.d_model=8", "model.history=4", "train.max_steps=2",
+    "train.eval_interval=2", "train.eval_windows=16", "adapt.num_people=2", "adapt.episodes=2", "adapt.switch_episode=1",
+    "adapt.methods=[linear]", "setting=stationary", "logger.backends=[csv]", "logger.log_env_packages=false", "workers=1",
+]
+ZERO_SHOT_TINY = ["backbones=[shallow_linear]", "heads=[prior]", "model.d_model=8", "model.history=4", "train.max_steps=2",
+                  "train.eval_interval=2", "train.eval_windows=16", "logger.log_env_packages=false", "workers=1"]
 
 
-def _training_row(ratio):
-    return {"recipe_samples_per_s": 900.0 * ratio, "recipe_logged_samples_per_s": 950.0, "bare_samples_per_s": 900.0,
-            "pair_ratios": [ratio - 0.1, ratio, ratio + 0.05], "ratio": ratio, "met": ratio >= 0.87, "threads": 1,
-            "recipe_recorded_threads": True, "decision_latency": LATENCY}
+def tiny(section, **fields):
+    """The config of one section, run at a tiny size: each figure measured for real, not at the target's size."""
+    return BenchmarkConfig(sections=[section], **fields)
 
 
-# By hand: each needs fresh recipe processes (training, zero_shot_wall, scale, load, main_job, protocol_cost), a server and
-# thousands of HTTP requests (assistant) or tens of seconds of latency loops even on env small (adaptation).
-HAND_BUILT = {
-    "training": {
-        "preset": "small", "steps": 100, "repeats": 3, "target_ratio": 0.87, "batch_size": 128, "eval_interval": 50, "met": False,
-        "backbones": {"mlp": _training_row(0.95), "transformer": _training_row(0.8)},
-    },
-    "adaptation": {
-        "bilinear_decision": {"preset": "large", **LATENCY},
-        "adaptation": {
-            "preset": "large",
-            "decision_latency_after_warmup": {"blrhac": LATENCY, "online_transformer": LATENCY},
-            "update_latency": {"blrhac": LATENCY, "online_transformer": LATENCY},
-            "update_ratio_online_transformer_over_blrhac": 1.0,
-            "person_steps_per_s": {"linear": 1e5, "blrhac": 5e4, "online_transformer_fused_attention": 100.0,
-                                   "online_transformer": 113.0},
-            "online_transformer_speedup_unfused_over_fused": 1.13,
-            "people": {"linear": 100, "blrhac": 100, "online_transformer": 20},
-        },
-    },
-    "zero_shot_wall": {"env": "small", "wall_s": 95.0},
-    "scale": {
-        "preset": "large", "steps": 4, "threads": 2, "micro_batch": 80, "matmul_peak_gflops": 100.0,
-        "authors_code": {"samples_per_s": 7.0, "peak_rss_gib": 22.5}, "targets": {}, "model_gflops_per_sample": 1.5,
-        "ours": {"samples_per_s": 25.0, "peak_rss_mib": 1500.0, "wall_s": 200.0, "fixed_s": 100.0, "mfu": 0.4},
-        "bare": {"samples_per_s": 27.0, "peak_rss_mib": 1200.0, "forward_flops": 1e12, "mfu": 0.42},
-        "speedup_over_authors": 3.6, "rss_over_authors": 0.065, "ours_over_bare": 0.93,
-        "ddp": {"processes": 2, "threads_per_process": 1, "samples_per_s": 22.0, "peak_rss_mib_per_process": 900.0,
-                "scaling_efficiency": 0.88},
-        "met": {"speedup_over_authors": True, "peak_rss": True, "mfu": True},
-    },
-    "assistant": {
-        **{f"serve/{key}": 1.0 for key in (
-            "offered_corrections_per_s", "round_trip_ms_p50", "round_trip_ms_p99", "corrections_per_s", "late_ms_p99",
-            "warmup_round_trip_ms_p50", "warmup_round_trip_ms_p99", "server_cpu_ms_per_correction",
-            "warmup_server_cpu_ms_per_correction", "half_rate_round_trip_ms_p50", "half_rate_round_trip_ms_p99",
-            "half_rate_corrections_per_s", "capacity_corrections_per_s", "saturated_round_trip_ms_p50",
-            "rss_mib_live_sessions", "export_s")},
-        **{f"serve/{key}": 10 for key in (
-            "clients", "late_clicks", "half_rate_late_clicks", "durable_steps", "all_corrections", "live_sessions",
-            "export_episodes")},
-        "serve/preset": "large",
-    },
-    "load": {"env": "small", "competitors": 2, "quiet_s": 60.0, "loaded_s": 120.0, "slowdown": 2.0,
-             "target_slowdown": 2.5, "met": True},
-    "main_job": {"env": "small", "wall_s": 250.0, "stages": {"generate": 10.0, "pretrain": 200.0}, "total_s": 248.0,
-                 "worker_s": {"models": 8, "pretraining": 100.0, "ours": 300.0, "others_only": 0.0, "rest": 90.0},
-                 "target_s": 300.0, "met": True},
-}
-HAND_BUILT["protocol_cost"] = {
-    "ours": HAND_BUILT["main_job"],
-    "both": {**HAND_BUILT["main_job"], "total_s": 320.0,
-             "worker_s": {"models": 36, "pretraining": 450.5, "ours": 310.0, "others_only": 186.2, "rest": 90.0}},
-    "seconds": {"ours": 248.0, "both": 320.0}, "ratio": 320.0 / 248.0, "target_ratio": 1.5, "met": True,
-}
+def run_section(name, cfg):
+    """``run(cfg)`` of section ``name`` and what its ``format`` prints of it."""
+    module = section(name)
+    result = module.run(cfg)
+    text = module.format(result)
+    assert isinstance(text, str) and text.strip()
+    return result, text
+
+
+@pytest.mark.cost(25)
+def test_training_runs_the_recipe_and_the_bare_loop_and_judges_each_backbone():
+    result, text = run_section("training", tiny("training", training_steps=3, training_repeats=1,
+                                                training_backbones=["shallow_linear"]))
+    row = result["backbones"]["shallow_linear"]
+    assert result["steps"] == 3 and result["repeats"] == 1 and len(row["pair_ratios"]) == 1
+    assert row["recipe_samples_per_s"] > 0 and row["bare_samples_per_s"] > 0 and row["recipe_recorded_threads"]
+    assert row["ratio"] == pytest.approx(row["recipe_samples_per_s"] / row["bare_samples_per_s"])
+    assert row["met"] == (row["ratio"] >= result["target_ratio"]) and result["met"] == row["met"]
+    assert f"met {result['met']}" in text and "medians of 1 recipe/bare pairs" in text
+    assert " ".join(f"{x:.2f}" for x in row["pair_ratios"]) in text  # every pair's ratio beside the median
+
+
+@pytest.mark.cost(8)
+def test_adaptation_times_both_agents_and_the_batched_throughput():
+    result, text = run_section("adaptation", tiny("adaptation", adaptation_preset="small", adaptation_people=3,
+                                                  adaptation_ot_people=2, adaptation_episodes=2))
+    adapt = result["adaptation"]
+    lat = adapt["update_latency"]
+    assert adapt["update_ratio_online_transformer_over_blrhac"] == pytest.approx(
+        lat["online_transformer"]["median_us"] / lat["blrhac"]["median_us"])
+    assert adapt["people"] == {"linear": 3, "blrhac": 3, "online_transformer": 2}
+    assert all(rate > 0 for rate in adapt["person_steps_per_s"].values())
+    assert result["bilinear_decision"]["preset"] == "small" and "update latency (small, batch 1)" in text
+
+
+@pytest.mark.cost(15)
+def test_zero_shot_wall_runs_the_recipe():
+    result, text = run_section("zero_shot_wall", tiny("zero_shot_wall", zero_shot_overrides=ZERO_SHOT_TINY))
+    assert result["models"] == 1 and result["wall_s"] > 0 and "(1 models)" in text
+
+
+@pytest.mark.cost(40)
+def test_scale_runs_the_recipe_the_bare_loop_and_ddp_and_says_the_authors_figure_is_stored():
+    overrides = ["model.d_model=16", "model.num_layers=1", "model.num_heads=2", "model.history=8", "optim.batch_size=16",
+                 "train.eval_windows=16", "logger.log_env_packages=false"]
+    result, text = run_section("scale", tiny("scale", scale_preset="small", scale_steps=3, scale_micro_batch=8,
+                                             pretrain_overrides=overrides))
+    assert result["batch_size"] == 16 and result["bare"]["batch"] == 16  # the bare loop ran the recipe's model and batch
+    assert result["speedup_over_authors"] == pytest.approx(result["ours"]["samples_per_s"] / 7.0)
+    assert result["met"]["speedup_over_authors"] == (result["speedup_over_authors"] >= 3.0)
+    assert result["met"]["peak_rss"] == (result["ours"]["peak_rss_mib"] <= 22.5 * 1024 / 10)
+    assert result["met"]["mfu"] == (result["ours"]["mfu"] >= 0.35) and 0 < result["ours"]["mfu"]
+    assert result["ddp"]["scaling_efficiency"] == pytest.approx(result["ddp"]["samples_per_s"] / result["ours"]["samples_per_s"])
+    # the authors' row is a stored figure, labelled as one, with where and when it comes from
+    line = next(line for line in text.splitlines() if line.lstrip().startswith("authors' code"))
+    assert line.lstrip().startswith("authors' code *")
+    assert "* stored: issue 10's figure for the authors' code" in text and "2026-12-15" in text and "not measured in this run" in text
+
+
+@pytest.mark.cost(20)
+def test_assistant_serves_simulated_people_and_exports():
+    if missing_extra("assistant"):
+        pytest.skip(f"assistant needs the {EXTRAS['assistant'][0]} extra")
+    result, text = run_section("assistant", tiny("assistant", assistant_preset="small", assistant_people=2,
+                                                 assistant_live_sessions=8, assistant_export_episodes=40))
+    assert result["serve/clients"] == 2 and result["serve/live_sessions"] == 8 and result["serve/export_episodes"] == 40
+    assert result["serve/durable_steps"] == result["serve/all_corrections"] > 0
+    assert "assistant (small, 2 simulated people" in text and "export of 40 episodes" in text
+
+
+@pytest.mark.cost(25)
+def test_load_runs_the_study_quiet_and_beside_busy_processes():
+    result, text = run_section("load", tiny("load", load_competitors=1, zero_shot_overrides=ZERO_SHOT_TINY))
+    assert result["competitors"] == 1 and result["quiet_s"] > 0 and result["loaded_s"] > 0
+    assert result["slowdown"] == pytest.approx(result["loaded_s"] / result["quiet_s"])
+    assert result["met"] == (result["slowdown"] <= result["target_slowdown"])
+    assert f"met {result['met']}" in text and "beside 1 busy CPU process " in text
+
+
+@pytest.mark.cost(15)
+def test_main_job_runs_the_reproduction_and_reads_its_timing(tmp_path):
+    result, text = run_section("main_job", tiny("main_job", reproduce_overrides=REPRODUCE_TINY, runs_dir=str(tmp_path)))
+    assert result["met"] == (result["wall_s"] <= result["target_s"])
+    assert set(result["stages"]) >= {"generate", "pretrain + Table 1", "adaptation", "report"}
+    assert result["worker_s"]["models"] == 3  # transformer/prior, and the headline's under their protocol and padding
+    assert (tmp_path / "main_job" / "report.md").is_file() and f"met {result['met']}" in text
+    assert "total (timing.json)" in text
+
+
+@pytest.mark.cost(45)
+def test_protocol_cost_runs_ours_and_both_and_judges_the_ratio():
+    result, text = run_section("protocol_cost", tiny("protocol_cost", reproduce_overrides=REPRODUCE_TINY))
+    assert result["seconds"] == {name: result[name]["total_s"] for name in ("ours", "both")}
+    assert result["ratio"] == pytest.approx(result["seconds"]["both"] / result["seconds"]["ours"])
+    assert result["met"] == (result["ratio"] <= 1.5)
+    assert result["both"]["worker_s"]["models"] > result["ours"]["worker_s"]["models"]
+    assert f"= {result['ratio']:.2f}x (target <= 1.5x): met {result['met']}" in text
+
+
+@pytest.mark.cost(30)
+def test_headline_cost_runs_the_main_job_without_and_with_its_headline(tmp_path):
+    result, text = run_section("headline_cost", tiny("headline_cost", reproduce_overrides=REPRODUCE_TINY,
+                                                     runs_dir=str(tmp_path)))
+    assert result["seconds"] == {name: result[name]["total_s"] for name in ("without", "with")}
+    assert result["ratio"] == pytest.approx(result["seconds"]["with"] / result["seconds"]["without"])
+    assert result["met"] == (result["ratio"] <= 1.3)
+    assert (result["without"]["worker_s"]["models"], result["with"]["worker_s"]["models"]) == (1, 3)
+    assert "## Headline" in (tmp_path / "headline_with" / "report.md").read_text()
+    assert "## Headline" not in (tmp_path / "headline_without" / "report.md").read_text()
+    assert f"= {result['ratio']:.2f}x (target <= 1.3x): met {result['met']}" in text
+    assert "pretraining worker-seconds:" in text and "in 1 models without" in text
 
 
 def test_worker_seconds_split_a_runs_jobs_by_the_protocols_they_serve():
@@ -229,26 +293,12 @@ def test_worker_seconds_split_a_runs_jobs_by_the_protocols_they_serve():
     ]}
     assert main_job_section.worker_seconds(timing) == {"models": 2, "pretraining": 12.5, "ours": 31.5, "others_only": 30.0,
                                                        "rest": 7.0}
-    text = section("protocol_cost").format(HAND_BUILT["protocol_cost"])
-    assert "both, worker-seconds: 450.5 in 36 pretrainings, 310.0 in runs serving ours, 186.2 in runs serving only" in text
-
-
-@pytest.mark.parametrize("name", sorted(HAND_BUILT))
-def test_format_reads_the_run_dict(name):
-    if missing_extra(name):
-        pytest.skip(f"{name} needs the {EXTRAS[name][0]} extra")
-    text = section(name).format(HAND_BUILT[name])
-    assert isinstance(text, str) and text.strip()
-
-
-def test_training_format_says_which_backbone_misses_the_target():
-    text = section("training").format(HAND_BUILT["training"])
-    assert "0.95" in text and "0.80" in text and "met False" in text
-    assert "medians of 3 recipe/bare pairs" in text and "0.70 0.80 0.85" in text  # every pair's ratio beside the median
 
 
 def test_main_job_format_without_timing_json():
-    text = section("main_job").format({**HAND_BUILT["main_job"], "stages": None, "total_s": None})
+    result = {"env": "small", "wall_s": 250.0, "stages": None, "total_s": None, "worker_s": None, "target_s": 300.0,
+              "met": True}
+    text = section("main_job").format(result)
     assert "met True" in text and "no timing.json" in text
 
 

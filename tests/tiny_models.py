@@ -7,11 +7,12 @@ from blrhac_rl.modules.model import ModelConfig
 from blrhac_rl.training import LoggerConfig, PretrainConfig, TrainConfig, pretrain
 
 
-def train_tiny(preset: str, model: ModelConfig, root: Path, scale: DatasetScale, max_steps: int, eval_windows: int) -> Path:
-    """best.pt of ``model`` pretrained for ``max_steps`` on a ``scale`` dataset of ``preset`` under ``root``."""
+def train_tiny(preset: str, model: ModelConfig, root: Path, scale: DatasetScale, max_steps: int, eval_windows: int,
+               loss: str = "bc") -> Path:
+    """best.pt of ``model`` pretrained with ``loss`` for ``max_steps`` on a ``scale`` dataset of ``preset`` under ``root``."""
     out = root / "models" / f"{model.backbone}-{model.head}"
     pretrain(PretrainConfig(
-        env=preset, model=model, data_dir=str(root / "data"), out_dir=str(out), scale=scale, device="cpu",
+        env=preset, model=model, data_dir=str(root / "data"), out_dir=str(out), scale=scale, device="cpu", loss=loss,
         train=TrainConfig(max_steps=max_steps, eval_interval=max_steps // 2, eval_windows=eval_windows),
         logger=LoggerConfig(backends=["csv"]), progress=False,
     ))

@@ -117,7 +117,8 @@ def _fake_recording(db: Path, preset, episodes: int, seed: int = 0) -> None:
     n, o, l = preset.horizon, preset.num_objects, preset.num_locations
     people = max(2, episodes // 20)
     with store.transaction():
-        store.db.executemany("INSERT INTO sessions VALUES (?, '', 0, 0, '{}', 0)", [(f"p{i}",) for i in range(people)])
+        store.db.executemany("INSERT INTO sessions (id, token_sha256, seed, created, state, state_episodes) "
+                             "VALUES (?, '', 0, 0, '{}', 0)", [(f"p{i}",) for i in range(people)])
         episode_rows, step_rows = [], []
         for e in range(episodes):
             sid, index = f"p{e % people}", e // people
@@ -126,8 +127,10 @@ def _fake_recording(db: Path, preset, episodes: int, seed: int = 0) -> None:
             proposal = np.where(rng.random(n) < 0.7, where, rng.integers(l, size=n))
             episode_rows.append((sid, index, json.dumps(objects.tolist()), 0.0, 1.0, int((proposal == where).sum())))
             step_rows.extend((sid, index, t, int(objects[t]), int(proposal[t]), int(where[t]), 0.0, 1.0) for t in range(n))
-        store.db.executemany("INSERT INTO episodes VALUES (?, ?, ?, ?, ?, ?)", episode_rows)
-        store.db.executemany("INSERT INTO steps VALUES (?, ?, ?, ?, ?, ?, ?, ?)", step_rows)
+        store.db.executemany("INSERT INTO episodes (session, episode, rack, started, finished, correct) "
+                             "VALUES (?, ?, ?, ?, ?, ?)", episode_rows)
+        store.db.executemany("INSERT INTO steps (session, episode, t, object, proposal, correction, proposed, corrected) "
+                             "VALUES (?, ?, ?, ?, ?, ?, ?, ?)", step_rows)
     store.close()
 
 

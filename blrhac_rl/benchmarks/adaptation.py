@@ -102,8 +102,12 @@ def adaptation_benchmark(preset: str = "large", people: int = 100, ot_people: in
 
 
 def run(cfg) -> dict:
-    """``bilinear_decision`` and ``adaptation``, both on env large."""
-    return {"bilinear_decision": bilinear_decision_latency("large"), "adaptation": adaptation_benchmark("large")}
+    """``bilinear_decision`` and ``adaptation``, both on ``cfg.adaptation_preset`` (large)."""
+    return {
+        "bilinear_decision": bilinear_decision_latency(cfg.adaptation_preset),
+        "adaptation": adaptation_benchmark(cfg.adaptation_preset, people=cfg.adaptation_people,
+                                           ot_people=cfg.adaptation_ot_people, episodes=cfg.adaptation_episodes),
+    }
 
 
 def format(result: dict) -> str:

@@ -14,7 +14,8 @@ def assistant_benchmark(preset: str = "large", people: int = 50, episodes: int =
 
 
 def run(cfg) -> dict:
-    return assistant_benchmark()
+    return assistant_benchmark(cfg.assistant_preset, people=cfg.assistant_people, live_sessions=cfg.assistant_live_sessions,
+                               export_episodes=cfg.assistant_export_episodes)
 
 
 def format(result: dict) -> str:

@@ -61,7 +61,7 @@ def load_benchmark(env: str = "small", competitors: int = 2, seed: int = 0, extr
 
 
 def run(cfg) -> dict:
-    return load_benchmark("small", competitors=cfg.load_competitors)
+    return load_benchmark("small", competitors=cfg.load_competitors, extra=tuple(cfg.zero_shot_overrides))
 
 
 def format(result: dict) -> str:

@@ -44,7 +44,8 @@ def worker_seconds(timing: dict) -> dict:
 
 
 def run(cfg) -> dict:
-    return main_job_benchmark("small", keep=str(Path(cfg.runs_dir) / "main_job") if cfg.runs_dir else "")
+    return main_job_benchmark("small", extra=tuple(cfg.reproduce_overrides),
+                              keep=str(Path(cfg.runs_dir) / "main_job") if cfg.runs_dir else "")
 
 
 def format(result: dict) -> str:

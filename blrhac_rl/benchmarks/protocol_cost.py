@@ -14,8 +14,8 @@ TARGET_RATIO = 1.5
 
 def run(cfg) -> dict:
     keep = (lambda name: str(Path(cfg.runs_dir) / f"protocol_{name}")) if cfg.runs_dir else (lambda name: "")
-    ours = main_job_benchmark("small", extra=("protocol=ours",), keep=keep("ours"))
-    both = main_job_benchmark("small", extra=("protocol=both",), keep=keep("both"))
+    ours = main_job_benchmark("small", extra=("protocol=ours", *cfg.reproduce_overrides), keep=keep("ours"))
+    both = main_job_benchmark("small", extra=("protocol=both", *cfg.reproduce_overrides), keep=keep("both"))
     seconds = {name: r["total_s"] or r["wall_s"] for name, r in (("ours", ours), ("both", both))}
     ratio = seconds["both"] / seconds["ours"]
     return {"ours": ours, "both": both, "seconds": seconds, "ratio": ratio, "target_ratio": TARGET_RATIO,

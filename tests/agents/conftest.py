@@ -43,6 +43,13 @@ def shallow(checkpoints):
 
 
 @pytest.fixture(scope="session")
+def bayes_checkpoint(tmp_path_factory) -> Path:
+    """A transformer/prior_bayes checkpoint (the ALPaCA-style method's psi), trained with its own marginal loss, 10 steps."""
+    model = dataclasses.replace(TRANSFORMER, head="prior_bayes")
+    return train_tiny("small", model, tmp_path_factory.mktemp("agents-bayes"), TINY, 10, eval_windows=128, loss="marginal")
+
+
+@pytest.fixture(scope="session")
 def rack_checkpoint(tmp_path_factory) -> Path:
     """A transformer/prior checkpoint trained on the authors' rack (``model.rack=first_sequence``), 10 steps."""
     return _train("small", dataclasses.replace(TRANSFORMER, rack="first_sequence"), tmp_path_factory.mktemp("agents-rack"), 10)

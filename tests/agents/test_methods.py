@@ -132,12 +132,15 @@ def test_bad_schedule_and_update():
         AgentParams(update="hebbian")
 
 
-@pytest.mark.parametrize("method", ["online_transformer", "blrhac", "blrhac_every_step", "linear"])
-def test_both_settings_in_one_forked_run_equal_two_fresh_runs(method, checkpoints):
+@pytest.mark.parametrize("method", METHODS.names())
+def test_both_settings_in_one_forked_run_equal_two_fresh_runs(method, checkpoints, request):
     """run_protocols plays the episodes before the switch once and forks: each setting's result is exactly what a
-    fresh agent playing that setting alone gets (the Online Transformer's deferred SGD steps included)."""
+    fresh agent playing that setting alone gets, for every registered method (the Online Transformer's deferred
+    SGD steps, Thompson sampling's draws included)."""
     preset, population = load_preset("small"), make_population("small", 0)
-    params = AgentParams(ot_lr=1e-2, sgd_steps=2)
+    params = AgentParams(ot_lr=1e-2, sgd_steps=2, bayes_precision=3.0)
+    if METHODS[method].checkpoint == ("transformer", "prior_bayes"):
+        checkpoints = {**checkpoints, "transformer-prior_bayes": request.getfixturevalue("bayes_checkpoint")}
 
     def fresh():
         return make_agent(method, preset, 12, params=params, checkpoints=checkpoints, seed=4)

@@ -171,9 +171,16 @@ def test_bad_inputs_are_rejected():
         PerceptronLoss()(flat)
 
 
-@pytest.mark.parametrize("rule", ["perceptron", "logistic", "laplace"])
-def test_closed_form_row_gradient_equals_autograd(rule):
-    """Agents update with the rule's closed-form row gradient; it must be autograd's gradient exactly."""
+#: how close a closed-form row gradient is to autograd's: the perceptron's bit for bit, the softmax rules' to the
+#: rounding of their dtype (the largest difference measured: 6e-8 in float32, 1.1e-16 in float64)
+GRADIENT_ATOL = {torch.float32: 2e-7, torch.float64: 1e-15}
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("rule", UPDATE_RULES.names())
+def test_closed_form_row_gradient_equals_autograd(rule, dtype):
+    """Agents update with the rule's closed-form row gradient; it must be autograd's gradient: bit for bit for the
+    perceptron, to the dtype's rounding (:data:`GRADIENT_ATOL`) for the softmax rules."""
     from blrhac_rl.objectives.online import make_online_loss, online_grad
 
     gen = torch.Generator().manual_seed(3)
@@ -184,7 +191,7 @@ def test_closed_form_row_gradient_equals_autograd(rule):
     action = torch.multinomial(mask.float(), 1, generator=gen).squeeze(1)
     td = TensorDict(
         {
-            "theta_hat": torch.randn(b, o, l, generator=gen),
+            "theta_hat": torch.randn(b, o, l, generator=gen, dtype=dtype),
             "object": torch.randint(o, (b,), generator=gen),
             "action_mask": mask,
             "action": action,
@@ -197,10 +204,11 @@ def test_closed_form_row_gradient_equals_autograd(rule):
     obj, row = loss.gradient(td)
     closed = torch.zeros_like(dense)
     closed[torch.arange(b), obj] = row
+    assert closed.dtype == dense.dtype == dtype
     if rule == "perceptron":
         assert torch.equal(closed, dense)
     else:
-        torch.testing.assert_close(closed, dense, atol=1e-6, rtol=0)
+        torch.testing.assert_close(closed, dense, atol=GRADIENT_ATOL[dtype], rtol=0)
     assert (closed.abs().sum((1, 2)) > 0).any()
 
 

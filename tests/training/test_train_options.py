@@ -11,6 +11,7 @@ import torch
 from blrhac_rl.data import DatasetScale, generate_dataset, load_dataset
 from blrhac_rl.data.sampler import make_replay_buffer
 from blrhac_rl.errors import ConfigError
+from blrhac_rl.modules.backbones import Block
 from blrhac_rl.modules.model import ModelConfig, make_model
 from blrhac_rl.objectives import make_bc_loss
 from blrhac_rl.training import TrainConfig, train_step
@@ -28,10 +29,15 @@ def split(tmp_path_factory):
     return load_dataset(path)["train"]
 
 
-def trained(split, steps: int = 3, model_cfg: ModelConfig = MODEL, **train):
-    """Parameters and per-step losses after ``steps`` AdamW steps on the same batches and dropout seeds."""
+def trained(split, steps: int = 3, model_cfg: ModelConfig = MODEL, block_calls: list | None = None, **train):
+    """Parameters and per-step losses after ``steps`` AdamW steps on the same batches and dropout seeds;
+    ``block_calls`` gets one entry per transformer block forward (a checkpointed block runs again in backward)."""
     torch.manual_seed(0)
     model = make_model("small", model_cfg)
+    if block_calls is not None:
+        for module in model.modules():
+            if isinstance(module, Block):
+                module.register_forward_pre_hook(lambda *_: block_calls.append(torch.is_grad_enabled()))
     loss = make_bc_loss("bc", make_train_module(model, TrainConfig(**train), World(), torch.device("cpu")))
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
     buffer = make_replay_buffer(split, 32, MODEL.history, seed=0)
@@ -50,10 +56,14 @@ def reference(split):
 
 
 def test_activation_checkpointing_gives_the_same_numbers_with_dropout_on(split, reference):
-    params, losses = trained(split, activation_checkpointing=True)
+    plain, checkpointed = [], []
+    trained(split, steps=1, block_calls=plain)
+    params, losses = trained(split, activation_checkpointing=True, block_calls=checkpointed)
     assert losses == reference[1]
     for name, value in reference[0].items():
         assert torch.equal(params[name], value), name
+    # it took effect: each of the 2 blocks ran again in the backward pass of each of the 3 steps
+    assert len(plain) == MODEL.num_layers and len(checkpointed) == 3 * 2 * MODEL.num_layers
 
 
 def test_micro_batches_accumulate_the_whole_batch_step(split):
@@ -82,9 +92,13 @@ def test_torch_compile_matches_eager(split):
     compile time grows with the graph, and a second block adds nothing a first does not test."""
     no_dropout = dataclasses.replace(MODEL, dropout=0.0, head_dropout=0.0, num_layers=1)
     reference = trained(split, model_cfg=no_dropout)
+    torch._dynamo.reset()
+    torch._dynamo.utils.counters.clear()
     params, losses = trained(split, model_cfg=no_dropout, compile=True)
     assert losses == pytest.approx(reference[1], rel=1e-4)
     assert_same_parameters(params, reference[0], rtol=1e-4, atol=1e-5)
+    # it took effect: dynamo captured the network's frames as graphs (none without train.compile: eager)
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] >= 1
 
 
 def test_a_storage_copied_to_a_device_gives_the_same_windows(split):
