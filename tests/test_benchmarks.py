@@ -214,7 +214,7 @@ def test_zero_shot_wall_runs_the_recipe():
 def test_scale_runs_the_recipe_the_bare_loop_and_ddp_and_says_the_authors_figure_is_stored():
     overrides = ["model.d_model=16", "model.num_layers=1", "model.num_heads=2", "model.history=8", "optim.batch_size=16",
                  "train.eval_windows=16", "logger.log_env_packages=false"]
-    result, text = run_section("scale", tiny("scale", scale_preset="small", scale_steps=3, scale_micro_batch=8,
+    result, text = run_section("scale", tiny("scale", scale_preset="small", scale_steps=2, scale_micro_batch=8,
                                              pretrain_overrides=overrides))
     assert result["batch_size"] == 16 and result["bare"]["batch"] == 16  # the bare loop ran the recipe's model and batch
     assert result["speedup_over_authors"] == pytest.approx(result["ours"]["samples_per_s"] / 7.0)

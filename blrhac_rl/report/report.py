@@ -242,10 +242,12 @@ def linear_sweep_line(alpha: Sequence[dict]) -> str:
 
 
 def differences_markdown(
-    zero_shot: Sequence[dict], population: Sequence[dict], alpha: Sequence[dict], headline: Sequence[dict] = ()
+    zero_shot: Sequence[dict], population: Sequence[dict], alpha: Sequence[dict], headline: Sequence[dict] = (),
+    every_protocol: Sequence[dict] = (),
 ) -> list[str]:
-    """Where we differ from the paper: Table 1 cell by cell, and the experiments that explain it (``headline``:
-    :func:`~.headline.headline_cells` of the run, when it has them)."""
+    """Where we differ from the paper: Table 1 cell by cell (``zero_shot``: ours), and the experiments that explain
+    it (``headline``: :func:`~.headline.headline_cells` of the run, when it has them; ``every_protocol``: Table 1
+    under every protocol the run scored)."""
     lines = []
     cells = []
     for r in zero_shot:
@@ -289,6 +291,12 @@ def differences_markdown(
             else:
                 text += "The paper's sit above the population-mean policy too."
             lines.append(text)
+        if no_prior and not any(protocol_of(r) == AUTHORS and r["head"] == "no_prior" for r in every_protocol):
+            lines.append(
+                "  - Not run here: the no-prior heads under the authors' protocol, where their rack, their unmasked "
+                f"head and their padding together bring these cells to the paper's ({DOCS_PAGE}, from its committed "
+                "evidence; `protocol=both` runs it)."
+            )
         prior = [(o, t) for e, b, h, o, t in cells if h == "prior"]
         if prior:
             lines += prior_heads_lines(sum(o - t for o, t in prior) / len(prior), headline)
@@ -460,7 +468,7 @@ def write_report(
     parts += ["## Where we differ from the paper, and why", ""]
     parts += differences_markdown(
         zero_shot, [r for s in seeds for r in per_seed[s]["population"]], [r for s in seeds for r in per_seed[s]["alpha"]],
-        headline_cells(every_protocol),
+        headline_cells(every_protocol), every_protocol,
     ) or ["(no paper env in this run)"]
     parts += ["", "Protocol notes (from the authors' `evaluators.py`): their online evaluator replays stored test "
               "episodes, so the person's corrections do not depend on the robot's placements; ours are live simulated "

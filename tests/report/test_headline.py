@@ -5,7 +5,7 @@ import pytest
 
 from blrhac_rl.report.fidelity import fidelity_markdown, partial_protocols, whole_protocols
 from blrhac_rl.report.headline import HEADLINE_PROTOCOLS, headline_cells, headline_markdown, headline_reading
-from blrhac_rl.report.report import linear_sweep_line, prior_heads_lines
+from blrhac_rl.report.report import differences_markdown, linear_sweep_line, prior_heads_lines
 from blrhac_rl.report.table1 import zero_shot_markdown
 
 PAPER = {"transformer": 0.771, "shallow_linear": 0.665}  # small, prior (paper Table 1)
@@ -128,3 +128,12 @@ def test_the_linear_sweep_line_follows_its_own_flag():
     assert changed.startswith("- **The Linear learning-rate sweep changes Linear's decisions here**")
     assert "medium (α=1: 0.850, α=5: 0.850, α=10: 0.850; identical decisions: no)" in changed
     assert "changes nothing" not in changed
+
+
+def test_the_no_prior_cells_point_to_where_the_authors_protocol_was_run_unless_this_run_ran_it():
+    ours = [row("ours", b, a, head="no_prior") for b, a in (("shallow_linear", 0.63), ("transformer", 0.64))]
+    ours += [{**row("ours", "population_mean", 0.53, head="-")}]
+    pointer = "Not run here: the no-prior heads under the authors' protocol"
+    assert any(pointer in line for line in differences_markdown(ours, [], [], (), ours))
+    theirs = [{**r, "protocol": "authors"} for r in ours]
+    assert not any(pointer in line for line in differences_markdown(ours, [], [], (), ours + theirs))
