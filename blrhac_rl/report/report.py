@@ -286,8 +286,7 @@ def differences_markdown(
             elif abs(theirs - means[env]) <= 0.05:
                 text += (f"The paper's sit at what that fixed policy scores in our populations, ours "
                          f"{ours - means[env]:+.3f} above it: ours also infer the person from the episode's earlier "
-                         "corrections. That inference is the gap; whether the paper's heads lacked it or their "
-                         "populations leave less to infer, these runs cannot tell.")
+                         "corrections.")
             else:
                 text += "The paper's sit above the population-mean policy too."
             lines.append(text)

@@ -13,6 +13,7 @@ import json
 import time
 from pathlib import Path
 
+from ..data.generate import resolve_scale
 from ..population import make_population
 from ..report.fidelity import OURS, protocol_of
 from ..report.headline import HEADLINE_CELLS, HEADLINE_PROTOCOLS
@@ -128,9 +129,12 @@ def reproduce(cfg: ReproduceConfig) -> Path:
                                  cfg.adapt.switch_episode, decisions)
                 seed_clock.write(Path(one.out_dir) / TIMING)
     params = cfg.adapt
+    scale = resolve_scale(cfg.scale)
     header = (
-        f"envs {', '.join(p.name for p in cfg.presets)} · scale {cfg.scale} · seeds {', '.join(map(str, per_seed))} · "
-        f"{len(cfg.backbones)} backbones × {len(cfg.heads)} heads · adaptation: {', '.join(params.methods)}, "
+        f"envs {', '.join(p.name for p in cfg.presets)} · scale {scale.name} · seeds {', '.join(map(str, per_seed))} · "
+        f"{len(cfg.backbones)} backbones × {len(cfg.heads)} heads, pretrained on {scale.train.episodes} episodes per "
+        f"train person for at most {cfg.train.max_steps} steps of batch {cfg.optim.batch_size} (d_model "
+        f"{cfg.model.d_model}, {cfg.model.num_layers} transformer layers) · adaptation: {', '.join(params.methods)}, "
         f"{params.num_people} people per test split, {params.warmup_episodes} warm-up + {params.episodes} episodes, switch ({params.switch}) after episode "
         f"{params.switch_episode}, {params.seeds} protocol seed(s) per seed, update {params.update} (α = {params.lr}), "
         f"BLR-HAC schedule {params.schedule} (init {params.warm_start_init}), Online Transformer "

@@ -98,7 +98,10 @@ def test_reproduce_writes_every_artifact(reproduced):
     assert "Claims under the authors' protocol" not in report  # two cells are no Table 1 of theirs
     # every count of episodes is the run's (adapt.episodes=4 after 1 warm-up episode), not the paper's 20
     for needle in ("Episodes 1–4 after 1 warm-up episode", "accuracy at episode 1 and 4, and the mean over episodes 1–4",
-                   "| episode 1 | episode 4 | mean 1–4 |", "over 4 episodes at a tiny fraction", "(1 warm-up + 4 episodes)"):
+                   "| episode 1 | episode 4 | mean 1–4 |", "over 4 episodes at a tiny fraction", "(1 warm-up + 4 episodes)",
+                   # and the budget is this run's config (scale quick, train.max_steps=20, model.d_model=16)
+                   "pretrained on 20 episodes per train person for at most 20 steps of batch 128 (d_model 16, 2 "
+                   "transformer layers)"):
         assert needle in report, needle
     assert "20 episodes" not in report and "1–20" not in report and "first suspect" not in report
     assert list(out.rglob("offline-run-*")), "no wandb offline run written"

@@ -137,3 +137,15 @@ def test_the_no_prior_cells_point_to_where_the_authors_protocol_was_run_unless_t
     assert any(pointer in line for line in differences_markdown(ours, [], [], (), ours))
     theirs = [{**r, "protocol": "authors"} for r in ours]
     assert not any(pointer in line for line in differences_markdown(ours, [], [], (), ours + theirs))
+
+
+def test_the_no_prior_cells_are_set_beside_the_population_mean_policy():
+    """Small's paper no-prior cells average (0.413 + 0.729) / 2 = 0.571: below, at or above a fixed policy."""
+    def rows(mean_policy):
+        ours = [row("ours", b, a, head="no_prior") for b, a in (("shallow_linear", 0.63), ("transformer", 0.64))]
+        return ours + [row("ours", "population_mean", mean_policy, head="-")]
+    def line(mean_policy):
+        return next(l for l in differences_markdown(rows(mean_policy), [], []) if l.startswith("  - small: our no-prior"))
+    assert "fall below even that fixed policy" in line(0.65)
+    assert "sit at what that fixed policy scores in our populations, ours +0.075 above it" in line(0.56)
+    assert "sit above the population-mean policy too" in line(0.45)
