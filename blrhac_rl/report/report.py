@@ -256,16 +256,17 @@ def differences_markdown(
         theirs = paper.table1(r["env"], r["backbone"], r["head"])
         if theirs is not None:
             cells.append((r["env"], r["backbone"], r["head"], float(r["accuracy_choice"]), theirs))
+    def heads_line(head: str) -> list[str]:
+        diffs = [(e, b, o - t) for e, b, h, o, t in cells if h == head]
+        if not diffs:
+            return []
+        mean = sum(d for *_, d in diffs) / len(diffs)
+        worst = max(diffs, key=lambda x: abs(x[2]))
+        return [f"- **{head.replace('_', '-')} heads**: ours − paper averages {mean:+.3f} over {len(diffs)} cells "
+                f"(largest {worst[2]:+.3f}, {worst[0]} {worst[1]})."]
+
     if cells:
-        for head in ("no_prior", "prior"):
-            diffs = [(e, b, o - t) for e, b, h, o, t in cells if h == head]
-            if diffs:
-                mean = sum(d for *_, d in diffs) / len(diffs)
-                worst = max(diffs, key=lambda x: abs(x[2]))
-                lines.append(
-                    f"- **{head.replace('_', '-')} heads**: ours − paper averages {mean:+.3f} over {len(diffs)} cells "
-                    f"(largest {worst[2]:+.3f}, {worst[0]} {worst[1]})."
-                )
+        lines += heads_line("no_prior")
         means = {(r["env"]): float(r["accuracy_choice"]) for r in zero_shot if r["backbone"] == "population_mean"
                  and r["split"] == "test" and r["regime"] == "zero_shot"}
         no_prior = {}
@@ -296,6 +297,7 @@ def differences_markdown(
                 f"head and their padding together bring these cells to the paper's ({DOCS_PAGE}, from its committed "
                 "evidence; `protocol=both` runs it)."
             )
+        lines += heads_line("prior")
         prior = [(o, t) for e, b, h, o, t in cells if h == "prior"]
         if prior:
             lines += prior_heads_lines(sum(o - t for o, t in prior) / len(prior), headline)
