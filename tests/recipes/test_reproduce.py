@@ -103,7 +103,8 @@ def test_reproduce_writes_every_artifact(reproduced):
                    "pretrained on 20 episodes per train person for at most 20 steps of batch 128 (d_model 16, 2 "
                    "transformer layers)"):
         assert needle in report, needle
-    assert "20 episodes" not in report and "1–20" not in report and "first suspect" not in report
+    for stale in ("Episodes 1–20", "episode 20", "mean 1–20", "over 20 episodes", "warm-up + 20 episodes", "first suspect"):
+        assert stale not in report, stale
     assert list(out.rglob("offline-run-*")), "no wandb offline run written"
     empty = [p for p in out.rglob("*") if p.name in ("scalars", "texts", "videos") and not any(p.iterdir())]
     assert not empty, f"the csv logger left empty folders: {empty}"
