@@ -18,6 +18,7 @@ import yaml
 
 from . import checks
 from .errors import ConfigError
+from .housekeep import load_annotations
 
 #: Largest number of object types / locations. Object and location codes are stored as ``uint8`` on disk
 #: (rack cells hold ``object + 1``, 0 = empty), which keeps a paper-scale ``large`` dataset near 1 GB; and a
@@ -34,6 +35,14 @@ SPLITS = ("train", "eval", "test", "test_far")
 #: argmax person in all but name).
 MIN_TEMPERATURE = 1e-6
 PICKS = ("greedy", "uniform")
+#: How a population is made: ``modes``, the paper's Gaussian modes; ``housekeep``, people built from the Housekeep
+#: human rankings (:mod:`blrhac_rl.housekeep`). :func:`blrhac_rl.population.make_population` has one builder each.
+POPULATION_KINDS = ("modes", "housekeep")
+#: The population fields each kind reads; a field of the other kind in a preset file is an error, not ignored.
+_KIND_FIELDS = {
+    "modes": ("num_modes", "sigma"),
+    "housekeep": ("room", "eval_annotations", "test_annotations", "far_annotations"),
+}
 
 
 class PresetError(ConfigError):
@@ -50,6 +59,11 @@ class PopulationConfig:
     eval: int = 100  #: preferences in the eval split (near modes)
     test: int = 100  #: preferences in the test split (near modes)
     test_far: int = 100  #: preferences in the test_far split (far mode)
+    kind: str = "modes"  #: modes = the paper's Gaussian modes; housekeep = people from the Housekeep human rankings
+    room: str | None = None  #: housekeep: the Housekeep room whose receptacles location_names name
+    eval_annotations: int = 1  #: housekeep: annotations of each object held out for eval's people
+    test_annotations: int = 2  #: housekeep: annotations of each object held out for test's people
+    far_annotations: int = 2  #: housekeep: minority annotations of each object held out for test_far's people
 
     def split_size(self, split: str) -> int:
         if split not in SPLITS:
@@ -90,6 +104,14 @@ class Preset:
         field but the display-only ``location_positions``."""
         data = dataclasses.asdict(self)
         del data["location_positions"]
+        population = data["population"]
+        for name, default in _LATER_POPULATION_FIELDS.items():  # earlier presets keep their identity
+            if population[name] == default:
+                del population[name]
+        for kind, fields in _KIND_FIELDS.items():  # and no preset records the fields of another kind
+            if kind != self.population.kind:
+                for name in fields:
+                    population.pop(name, None)
         return data
 
     def replace(self, **changes: Any) -> "Preset":
@@ -101,6 +123,13 @@ class Preset:
             else:
                 data[key] = value
         return preset_from_dict(data, source=f"preset {self.name!r} with overrides")
+
+
+#: Population fields added after the first datasets and session databases were written: recorded only when set.
+_LATER_POPULATION_FIELDS = {
+    name: PopulationConfig.__dataclass_fields__[name].default
+    for name in ("kind", "room", "eval_annotations", "test_annotations", "far_annotations")
+}
 
 
 def _check_int(name: str, value: Any, low: int, high: int | None = None) -> int:
@@ -194,6 +223,12 @@ def preset_from_dict(data: Mapping[str, Any], source: str = "preset") -> Preset:
     pop_known = {f.name for f in dataclasses.fields(PopulationConfig)}
     if set(pop_raw) - pop_known:
         raise PresetError(f"{source}: population: unknown field(s) {sorted(set(pop_raw) - pop_known)}")
+    kind = pop_raw.get("kind", "modes")
+    if kind not in POPULATION_KINDS:
+        raise PresetError(f"{source}: population.kind: expected one of {list(POPULATION_KINDS)}, got {kind!r}")
+    foreign = sorted(f for other, fields in _KIND_FIELDS.items() if other != kind for f in fields if f in pop_raw)
+    if foreign:
+        raise PresetError(f"{source}: population: field(s) {foreign} do not apply to kind {kind!r}")
     pop = PopulationConfig(**pop_raw)
     _check_int(f"{source}: population.num_modes", pop.num_modes, 2, MAX_MODES)
     for split in SPLITS:
@@ -217,18 +252,46 @@ def preset_from_dict(data: Mapping[str, Any], source: str = "preset") -> Preset:
         )
     person = dataclasses.replace(person, temperature=t)
 
+    object_names = _check_names(f"{source}: object_names", data.get("object_names"), o)
+    location_names = _check_names(f"{source}: location_names", data.get("location_names"), l)
+    if kind == "housekeep":
+        _check_housekeep(source, pop, object_names, location_names)
     return Preset(
         name=name,
         num_objects=o,
         num_locations=l,
         num_instances=n,
         replacement=replacement,
-        object_names=_check_names(f"{source}: object_names", data.get("object_names"), o),
-        location_names=_check_names(f"{source}: location_names", data.get("location_names"), l),
+        object_names=object_names,
+        location_names=location_names,
         location_positions=_check_positions(f"{source}: location_positions", data.get("location_positions"), l),
         population=pop,
         person=person,
     )
+
+
+def _check_housekeep(source: str, pop: PopulationConfig, objects, locations) -> None:
+    """A housekeep population names a Housekeep room, its receptacles (location_names) and Housekeep objects
+    (object_names), and holds out at most what leaves each object 2 train annotations."""
+    data = load_annotations()
+    if not isinstance(pop.room, str) or pop.room not in data.rooms:
+        raise PresetError(f"{source}: population.room: expected one of the Housekeep rooms {list(data.rooms)}, got {pop.room!r}")
+    if objects is None or locations is None:
+        raise PresetError(f"{source}: a housekeep population needs object_names (Housekeep objects) and location_names "
+                          f"(receptacles of {pop.room!r})")
+    try:
+        for name in objects:
+            data.object_index(name)
+        for name in locations:
+            data.receptacle_index(pop.room, name)
+    except ConfigError as err:
+        raise PresetError(f"{source}: {err}") from None
+    held = 0
+    for field_ in ("eval_annotations", "test_annotations", "far_annotations"):
+        held += _check_int(f"{source}: population.{field_}", getattr(pop, field_), 1, data.ranks.shape[2])
+    if held > data.ranks.shape[2] - 2:
+        raise PresetError(f"{source}: population: eval, test and far annotations hold out {held} of each object's "
+                          f"{data.ranks.shape[2]}; at most {data.ranks.shape[2] - 2} leave 2 for train")
 
 
 def _preset_dirs() -> list[Path]:

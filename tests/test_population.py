@@ -27,7 +27,10 @@ def test_different_seeds_differ():
         assert not torch.equal(a[split].theta, b[split].theta)
 
 
-@pytest.mark.parametrize("name", available_presets())
+MODE_PRESETS = [name for name in available_presets() if load_preset(name).population.kind == "modes"]
+
+
+@pytest.mark.parametrize("name", MODE_PRESETS)
 def test_split_sizes_shapes_and_modes(name):
     preset = load_preset(name)
     pop = make_population(preset, 0)

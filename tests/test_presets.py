@@ -196,14 +196,17 @@ def test_presets_ship_inside_the_wheel(tmp_path):
     with zipfile.ZipFile(wheel) as zf:
         names = zf.namelist()
         zf.extractall(target)
-    assert {f"blrhac_rl/_presets/{p}.yaml" for p in ("small", "medium", "large", "kitchen")} <= set(names)
+    assert {f"blrhac_rl/_presets/{p}.yaml" for p in ("small", "medium", "large", "kitchen", "housekeep_kitchen")} <= set(names)
+    assert {f"blrhac_rl/_data/{f}" for f in ("housekeep.npz", "housekeep.json", "housekeep-LICENSE.txt")} <= set(names)
     packages = {p.parent.relative_to(root).as_posix() for p in (root / "blrhac_rl").rglob("__init__.py")}
     missing = sorted(p for p in packages if f"{p}/__init__.py" not in names)
     assert not missing, f"subpackages missing from the wheel (pyproject packages): {missing}"
     probe = subprocess.run(
         [sys.executable, "-c", "import blrhac_rl, blrhac_rl.config, blrhac_rl.studies.reproduce; "
-         "print(blrhac_rl.__file__); print(blrhac_rl.available_presets())"],
+         "print(blrhac_rl.__file__); print(blrhac_rl.available_presets()); "
+         "print(blrhac_rl.make_population('housekeep_kitchen', 0)['test'].theta.shape)"],
         capture_output=True, text=True, cwd=tmp_path, env={"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"},
     )
     assert probe.returncode == 0, probe.stderr[-2000:]
     assert str(target) in probe.stdout and "'kitchen', 'large', 'medium', 'small'" in probe.stdout
+    assert "torch.Size([100, 12, 16])" in probe.stdout  # the Housekeep data ships and loads from the wheel

@@ -10,6 +10,7 @@ PACKAGE = Path(__file__).resolve().parents[2] / "blrhac_rl"
 #: Bottom to top. A module may import from its own layer and the layers before it, never from one after it.
 LAYERS = [
     ["_version", "errors", "keys", "seeding", "progress", "registry", "checks", "timing", "jsonio", "locks", "parallel"],
+    ["housekeep"],
     ["presets"],
     ["population"],
     ["person"],
