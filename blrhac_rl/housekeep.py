@@ -40,6 +40,12 @@ SHIPPED_SHA256 = {
 }
 
 
+#: The rooms with a shipped preset (envs/housekeep_<room>.yaml, written by recipes/housekeep_presets.py), by their
+#: number of receptacles (9, 13, 14, 16): ``env=housekeep``'s order, in which the claims of growth with env size read.
+HOUSEKEEP_ROOMS = ("bathroom", "bedroom", "living_room", "kitchen")
+HOUSEKEEP_ENVS = tuple(f"housekeep_{room}" for room in HOUSEKEEP_ROOMS)
+
+
 class HousekeepDataError(ConfigError):
     """A shipped Housekeep file is missing, corrupted or edited; the message names the file."""
 

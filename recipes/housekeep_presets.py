@@ -4,7 +4,7 @@
 
 The rule (``RULE`` below, repeated in each file's header):
 
-* rooms: kitchen, bathroom, bedroom, living_room;
+* rooms: bathroom, bedroom, living_room, kitchen (by their number of receptacles);
 * locations: every receptacle of the room, in the data's order;
 * objects: ``OBJECTS`` per room, by :func:`blrhac_rl.housekeep.select_objects`: of the objects every annotator gives
   a correct place in the room and with at least ``far_annotations`` minority annotations there, those for which
@@ -28,10 +28,10 @@ from pathlib import Path
 
 import yaml
 
-from blrhac_rl.housekeep import LICENCE_FILE, load_annotations, receptacles, select_objects
+from blrhac_rl.housekeep import HOUSEKEEP_ROOMS, LICENCE_FILE, load_annotations, receptacles, select_objects
 from blrhac_rl.presets import PopulationConfig, load_preset
 
-ROOMS = ("kitchen", "bathroom", "bedroom", "living_room")
+ROOMS = HOUSEKEEP_ROOMS
 OBJECTS = 12
 INSTANCES = 8
 CAPACITY = 2

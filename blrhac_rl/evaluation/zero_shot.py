@@ -149,6 +149,16 @@ def fixed_theta_policy(theta: torch.Tensor) -> Policy:
     return policy
 
 
+def oracle_policy(split: SplitData) -> Policy:
+    """The bilinear argmax policy of each person's own theta: the ceiling of a theta policy."""
+
+    def policy(batch: TensorDict) -> torch.Tensor:
+        theta = split.theta.to(batch.device)[batch[keys.PREFERENCE_ID].long()]
+        return bilinear_logits(theta, batch[keys.OBJECT], batch[keys.ACTION_MASK])
+
+    return policy
+
+
 def zero_shot_rows(
     policy: Policy, dataset, env: str, model_cfg, seed: int, device="cpu", batch_size: int = 1024,
     protocol: str = "ours",

@@ -17,6 +17,7 @@ from .fidelity import (
     stationary_attribution_markdown, switch_attribution_markdown,
 )
 from .figures import adaptation_figures
+from .housekeep import real_preferences_markdown
 from .seeds import INTERVALS, judged, over_seeds
 from .table1 import claims_over_seeds, paper_markdown, table1_markdown
 from .tables import markdown_table, read_csv, write_csv, write_text
@@ -375,6 +376,7 @@ def write_report(
     asking = over_seeds(table("asking_summary"), ("env", "split", "setting", "method", "ask_epsilon"),
                         {m: None for m in ASKING_METRICS}) if all(per_seed[s].get("asking_summary") for s in seeds) else []
     parts += asking_markdown(asking, [r for s in seeds for r in per_seed[s].get("precision_sweep", [])])
+    parts += real_preferences_markdown(per_seed, zero_shot, adaptation, switch_after, start_claim, tracking_claim, switch_claim, rows_of)
     parts += ["## Where we differ from the paper, and why", ""]
     parts += differences_markdown(
         zero_shot, [r for s in seeds for r in per_seed[s]["population"]], [r for s in seeds for r in per_seed[s]["alpha"]]

@@ -11,7 +11,8 @@ from .fidelity import OURS, fidelity_markdown, protocols_in, rows_of
 from .seeds import judged
 from .tables import markdown_table
 
-REFERENCE_ROWS = ("random", "population_mean")
+#: the theta policies Table 1 shows under the backbones (majority and oracle: housekeep populations only)
+REFERENCE_ROWS = ("random", "population_mean", "majority", "oracle")
 
 
 def _backbones() -> list[str]:

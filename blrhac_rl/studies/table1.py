@@ -12,7 +12,7 @@ from ..data import Dataset
 from ..errors import OutDirError
 from ..jsonio import write_json
 from ..locks import hold_out_dir
-from ..evaluation.zero_shot import REGIMES, TABLE_COLUMNS, TEST_SPLITS, evaluate_policy, fixed_theta_policy, random_reference, summary_row, zero_shot_scorer
+from ..evaluation.zero_shot import REGIMES, TABLE_COLUMNS, TEST_SPLITS, evaluate_policy, fixed_theta_policy, oracle_policy, random_reference, summary_row, zero_shot_scorer
 from ..parallel import resolve_workers, run_jobs
 from ..modules.backbones import BACKBONES
 from ..population import make_population
@@ -89,14 +89,21 @@ def pretrain_all(cfg: ExperimentConfig, runs: list[PretrainConfig]) -> list[dict
 
 def reference_rows(preset: Preset, dataset: Dataset, seed: int, history: int) -> list[dict]:
     """``random`` and ``population_mean`` rows for both test splits and both regimes (theta policies, which read
-    no history and are scored masked: the same under every protocol)."""
-    mean_theta = make_population(preset, seed).mean_theta
+    no history and are scored masked: the same under every protocol); for a population with a ``majority`` theta
+    (housekeep) also ``majority`` (the per-object majority choice of the train annotations: the best a person-blind
+    policy can do) and ``oracle`` (each person's own theta)."""
+    population = make_population(preset, seed)
+    policies = {"population_mean": lambda split: fixed_theta_policy(population.mean_theta)}
+    if population.majority is not None:
+        policies["majority"] = lambda split: fixed_theta_policy(population.majority)
+        policies["oracle"] = lambda split: oracle_policy(dataset[split])
     rows = []
     for split in TEST_SPLITS:
         for regime in REGIMES:
             rows.append(summary_row(preset.name, "random", "-", split, regime, random_reference(dataset[split], regime, seed)))
-            per_person = evaluate_policy(fixed_theta_policy(mean_theta), dataset[split], regime, history, seed=seed)
-            rows.append(summary_row(preset.name, "population_mean", "-", split, regime, per_person))
+            for name, policy in policies.items():
+                per_person = evaluate_policy(policy(split), dataset[split], regime, history, seed=seed)
+                rows.append(summary_row(preset.name, name, "-", split, regime, per_person))
     return rows
 
 

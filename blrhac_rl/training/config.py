@@ -12,6 +12,7 @@ import torch
 
 from .. import checks
 from ..errors import ConfigError
+from ..housekeep import HOUSEKEEP_ENVS
 from ..data.generate import SCALES, DatasetScale
 from ..modules.heads import HEADS
 from ..modules.model import ModelConfig
@@ -124,13 +125,15 @@ def resolve_device(device: str) -> torch.device:
 
 #: ``env=all`` in the studies: the paper's three envs.
 PAPER_ENVS = ("small", "medium", "large")
+#: Names a study's ``env`` may give for several presets at once.
+ENV_GROUPS = {"all": PAPER_ENVS, "housekeep": HOUSEKEEP_ENVS}
 
 
 @dataclass
 class ExperimentConfig:
     """Fields shared by every recipe that pretrains psi (pretrain, zero_shot, adapt, reproduce)."""
 
-    env: str = "small"  #: a preset name or YAML path (studies: a comma-separated list, or all = small, medium, large)
+    env: str = "small"  #: a preset name or YAML path (studies: a comma-separated list, all = small, medium, large, or housekeep = the 4 Housekeep rooms)
     scale: str = "quick"  #: dataset scale (quick or paper; Python callers may pass a DatasetScale)
     seed: int = 0  #: seeds data, initialisation, batches, dropout and the protocols
     device: str = "auto"  #: auto = CUDA when present, else CPU
@@ -152,9 +155,9 @@ class ExperimentConfig:
         if isinstance(self.env, Preset):  # a study hands its already-loaded preset to each pretraining run
             self._presets = [self.env]
         else:
-            names = list(PAPER_ENVS) if self.env == "all" else [e for e in str(self.env).split(",") if e]
+            names = list(ENV_GROUPS.get(self.env, [e for e in str(self.env).split(",") if e]))
             if not names:
-                raise ConfigError("env: expected a preset name, a comma-separated list, or all")
+                raise ConfigError(f"env: expected a preset name, a comma-separated list, or one of {list(ENV_GROUPS)}")
             self._presets = [load_preset(name) for name in names]
         for preset in self._presets:
             if 0 < self.model.head_outputs < preset.num_locations:
