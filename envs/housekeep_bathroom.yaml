@@ -8,6 +8,7 @@ name: housekeep_bathroom
 num_objects: 12
 num_locations: 9
 num_instances: 8
+capacity: 2
 replacement: true
 object_names:
 - soap_dispenser

@@ -8,6 +8,7 @@ name: housekeep_bedroom
 num_objects: 12
 num_locations: 13
 num_instances: 8
+capacity: 2
 replacement: true
 object_names:
 - lipstick

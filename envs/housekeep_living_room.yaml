@@ -8,6 +8,7 @@ name: housekeep_living_room
 num_objects: 12
 num_locations: 14
 num_instances: 8
+capacity: 2
 replacement: true
 object_names:
 - fitness_tracker_wristband

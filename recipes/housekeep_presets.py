@@ -50,6 +50,7 @@ def preset_text(room: str) -> str:
         "num_objects": len(objects),
         "num_locations": len(locations),
         "num_instances": INSTANCES,
+        "capacity": CAPACITY,
         "replacement": True,
         "object_names": list(objects),
         "location_names": list(locations),
