@@ -10,6 +10,7 @@
     python recipes/benchmark.py sections=[study]                 # 200 participants through a whole study flow (serve extra)
     python recipes/benchmark.py sections=[load] load_competitors=2   # the main job's pretraining beside busy processes
     python recipes/benchmark.py sections=[main_job]              # recipes/reproduce.py env=small scale=quick, wall time
+    python recipes/benchmark.py sections=[housekeep_cost]        # env=housekeep_kitchen against env=small, side by side
 """
 
 import json

@@ -79,7 +79,7 @@ def test_sections_load_lazily():
 def test_every_section_has_run_and_format():
     assert SECTIONS.names() == [
         "env", "training", "adaptation", "zero_shot_wall", "scale", "assistant", "study", "load", "main_job",
-        "protocol_cost",
+        "protocol_cost", "housekeep_cost",
     ]
     for name in SECTIONS:
         if missing_extra(name):
@@ -215,6 +215,12 @@ HAND_BUILT["protocol_cost"] = {
     "both": {**HAND_BUILT["main_job"], "total_s": 320.0,
              "worker_s": {"models": 36, "pretraining": 450.5, "ours": 310.0, "others_only": 186.2, "rest": 90.0}},
     "seconds": {"ours": 248.0, "both": 320.0}, "ratio": 320.0 / 248.0, "target_ratio": 1.5, "met": True,
+}
+
+HAND_BUILT["housekeep_cost"] = {
+    "small": HAND_BUILT["main_job"],
+    "housekeep_kitchen": {**HAND_BUILT["main_job"], "env": "housekeep_kitchen", "total_s": 400.0},
+    "seconds": {"small": 248.0, "housekeep_kitchen": 400.0}, "ratio": 400.0 / 248.0, "target_ratio": 2.0, "met": True,
 }
 
 

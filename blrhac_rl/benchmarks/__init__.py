@@ -16,7 +16,7 @@ from ..registry import Registry
 #: section name -> the module that measures and formats it (imported by :func:`section`)
 SECTIONS: Registry[str] = Registry("section")
 for _name in ("env", "training", "adaptation", "zero_shot_wall", "scale", "assistant", "study", "load", "main_job",
-              "protocol_cost"):
+              "protocol_cost", "housekeep_cost"):
     SECTIONS.register(_name, f"{__name__}.{_name}")
 
 #: sections that need an optional extra: name -> (the extra, the modules it installs)

@@ -283,11 +283,11 @@ def _reference(zero_shot: Sequence[dict], env: str, name: str, split: str = "tes
     return None
 
 
-def _adapt(adaptation: Sequence[dict], env: str, method: str, episode: int, split: str = "test") -> float | None:
-    for r in adaptation:
-        if (r["env"], r["split"], r["setting"], r["method"], int(r["episode"])) == (env, split, "stationary", method, episode):
-            return float(r["accuracy"])
-    return None
+def _adapt(adaptation: Sequence[dict], env: str, method: str, split: str = "test") -> tuple[float, float] | None:
+    """Stationary accuracy at episode 1 and at the last episode."""
+    curve = {int(r["episode"]): float(r["accuracy"]) for r in adaptation
+             if (r["env"], r["split"], r["setting"], r["method"]) == (env, split, "stationary", method)}
+    return (curve[1], curve[max(curve)]) if 1 in curve else None
 
 
 def references_markdown(zero_shot: Sequence[dict], adaptation: Sequence[dict], envs: Sequence[str]) -> str:
@@ -301,11 +301,11 @@ def references_markdown(zero_shot: Sequence[dict], adaptation: Sequence[dict], e
             cells = [env, split, *("—" if v is None else f"{v:.3f}" for v in refs),
                      "—" if best is None else f"{float(best['accuracy']):.3f} ({best['backbone']}/{best['head']})"]
             for method in ("linear", "blrhac", "online_transformer", "blrhac_bayes"):
-                first, last = _adapt(adaptation, env, method, 1, split), _adapt(adaptation, env, method, 20, split)
-                cells.append("—" if first is None else f"{first:.3f} → {last:.3f}")
+                curve = _adapt(adaptation, env, method, split)
+                cells.append("—" if curve is None else f"{curve[0]:.3f} → {curve[1]:.3f}")
             rows.append(cells)
     return markdown_table(["env", "split", "random", "majority (train)", "oracle", "best Table 1 model",
-                           "Linear ep 1 → 20", "BLR-HAC", "Online Transformer", "blrhac_bayes"], rows)
+                           "Linear, first → last episode", "BLR-HAC", "Online Transformer", "blrhac_bayes"], rows)
 
 
 def real_preferences_markdown(
@@ -333,7 +333,7 @@ def real_preferences_markdown(
              f"**Is annotation index j one person across objects?** Permutation tests ({PERMUTATIONS} shuffles of j "
              "within every object), per room, and what knowing j's choices on the room's other objects adds to "
              "predicting j's first choice (leave-one-out):", "", index_table, "", index_verdict(data, tests), "",
-             "**Reference lines and the methods** (test people, first episode; adaptation stationary, episode 1 → 20; "
+             "**Reference lines and the methods** (first episode; adaptation stationary, first → last episode; "
              "mean over seeds):", "", references_markdown(zero_shot, adaptation, envs), "",
              "**The paper's claims on the Housekeep presets** (seeds in which each holds; the last column judges "
              "all presets together, ordered by their number of receptacles):", "",

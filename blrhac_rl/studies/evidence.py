@@ -38,7 +38,10 @@ SWITCH_OPTIONS = {
 
 
 def population_rows(population: Population, seed: int) -> list[dict]:
-    """Mean Frobenius distance of every mode centre to the others: the far mode's, the next largest, the ratio."""
+    """Mean Frobenius distance of every mode centre to the others: the far mode's, the next largest, the ratio
+    (none for a population without modes: Housekeep's)."""
+    if population.centres is None:
+        return []
     centres = population.centres.flatten(1).double()
     dist = torch.cdist(centres, centres)
     mean = dist.sum(1) / (len(centres) - 1)
