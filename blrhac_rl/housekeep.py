@@ -5,7 +5,7 @@ into *correct* places (ranked, 1 = first), *misplaced* ones (where the object wo
 *implausible* ones. ``ranks[r, o, j]`` is annotation j's rank of room-receptacle r for object o: k > 0 the k-th
 correct place, k < 0 misplaced, 0 implausible.
 
-``recipes/convert_housekeep.py`` converted the source once (a restricted unpickler, run by hand); the package
+``scripts/convert_housekeep.py`` converted the source once (a restricted unpickler, run by hand); the package
 reads only its output: ``_data/housekeep.npz`` (int8 ranks, loaded with ``allow_pickle=False``) and
 ``_data/housekeep.json`` (the names and the provenance), both checked against the sha256 they were shipped with,
 and ``_data/housekeep-LICENSE.txt``. A corrupted or edited file is refused in one line naming it.
@@ -35,12 +35,12 @@ SOURCE_PATH = "cos_eor/scripts/orm/amt_data/data.npy"
 #: The sha256 of the files shipped in the package (``load_annotations`` checks them; a new conversion updates them).
 SHIPPED_SHA256 = {
     NPZ_FILE: "1a7da11a481921923e1797415d0f18ed2fe8a8b4737ace1a1f0be2da5a0df290",
-    META_FILE: "8b68364b2b20d6353ce44ea53f47023baa93a33897b76bbcb3c228b2df558304",
+    META_FILE: "1e38bbe3ff71a3cf66dd546f8daa7a0625b420e64b7e888d3a35ad4f2c435438",
     LICENCE_FILE: "5f50a345a79a82bdfeaec3aac8025735f441793393aa8d20ec4dade9729aee78",
 }
 
 
-#: The rooms with a shipped preset (envs/housekeep_<room>.yaml, written by recipes/housekeep_presets.py), by their
+#: The rooms with a shipped preset (envs/housekeep_<room>.yaml, written by scripts/housekeep_presets.py), by their
 #: number of receptacles (9, 13, 14, 16): ``env=housekeep``'s order, in which the claims of growth with env size read.
 HOUSEKEEP_ROOMS = ("bathroom", "bedroom", "living_room", "kitchen")
 HOUSEKEEP_ENVS = tuple(f"housekeep_{room}" for room in HOUSEKEEP_ROOMS)
@@ -100,7 +100,7 @@ def _read(path: Path) -> bytes:
 def _refuse(path: Path, why: str) -> HousekeepDataError:
     return HousekeepDataError(
         f"Housekeep data file {str(path)!r}: {why}; it is corrupted or was edited (reinstall the package, or "
-        f"rerun recipes/convert_housekeep.py and update housekeep.SHIPPED_SHA256)")
+        f"rerun scripts/convert_housekeep.py and update housekeep.SHIPPED_SHA256)")
 
 
 @functools.lru_cache(maxsize=4)

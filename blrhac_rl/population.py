@@ -44,7 +44,8 @@ class Population:
     ``modes``: the M ``centres``; the one with the largest mean distance to the others is the held-out *far* mode
     (``test_far``), the other (*near*) modes feed train/eval/test. ``housekeep``: no centres (None); ``majority``
     (O, L) is the per-object majority choice of the train annotations as a theta (first-choice counts, ties broken
-    by the mean train utility): the best a person-blind policy can do.
+    by the mean train utility): the best a person-blind policy can do; ``pools`` the annotation indices (O, n)
+    each split's people draw from.
     """
 
     preset: Preset
@@ -54,6 +55,7 @@ class Population:
     near_modes: tuple[int, ...]
     splits: dict[str, Split]
     majority: torch.Tensor | None = None
+    pools: dict[str, np.ndarray] | None = None
 
     def __getitem__(self, split: str) -> Split:
         if split not in self.splits:
@@ -130,7 +132,7 @@ def _housekeep_population(preset: Preset, seed: int) -> Population:
     votes = torch.zeros((preset.num_objects, preset.num_locations)).scatter_add_(1, first, torch.ones(first.shape))
     mean = utility[objects[:, None], train].mean(1)
     tie_break = (mean - mean.amin(1, keepdim=True)) / (mean.amax(1, keepdim=True) - mean.amin(1, keepdim=True) + 1e-6)
-    return Population(preset, seed, None, None, (), splits, majority=votes + 0.5 * tie_break)
+    return Population(preset, seed, None, None, (), splits, majority=votes + 0.5 * tie_break, pools=pools)
 
 
 _BUILDERS = {"modes": _modes_population, "housekeep": _housekeep_population}

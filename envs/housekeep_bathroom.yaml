@@ -1,6 +1,6 @@
 # Housekeep bathroom: real people's rankings (Kant et al., ECCV 2022; MIT, see blrhac_rl/_data/housekeep-LICENSE.txt),
 # yashkant/housekeep@ff57c791412e cos_eor/scripts/orm/amt_data/data.npy (sha256 40d083e88eaf4d2e...).
-# Written by recipes/housekeep_presets.py; do not edit: rerun it. The rule: every receptacle of the room;
+# Written by scripts/housekeep_presets.py; do not edit: rerun it. The rule: every receptacle of the room;
 # the 12 objects every annotator places somewhere in the room, with >= 2 minority annotations, for which
 # the room is most plausible against the other rooms; 8 objects per episode (with replacement); capacity
 # 2 per receptacle; the person takes a random object to their best free place (docs/housekeep.md).

@@ -23,7 +23,6 @@ from blrhac_rl.housekeep import (
 )
 from blrhac_rl.population import make_population
 from blrhac_rl.presets import SPLITS, PresetError, available_presets, load_preset
-from recipe_process import run_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 HOUSEKEEP = [name for name in available_presets() if name.startswith("housekeep_")]
@@ -126,8 +125,9 @@ def _source_npy(path: Path, ranks=None) -> Path:
 
 def _convert(tmp_path, npy):
     (tmp_path / "license.txt").write_text(LICENCE)
-    return run_recipe("convert_housekeep.py", "--npy", npy, "--licence", tmp_path / "license.txt", "--commit", COMMIT,
-                      "--out", tmp_path / "out", cwd=tmp_path)
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / "convert_housekeep.py"), "--npy", str(npy), "--licence",
+                           str(tmp_path / "license.txt"), "--commit", COMMIT, "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True, cwd=tmp_path)
 
 
 def test_the_converter_writes_what_the_package_reads(tmp_path):
@@ -278,7 +278,7 @@ def test_allocation_names_an_object_without_enough_minority_annotations():
 # ---- the presets --------------------------------------------------------------------------------------------------
 
 def test_the_shipped_presets_are_what_the_rule_writes(tmp_path):
-    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "housekeep_presets.py"), "--check"],
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "housekeep_presets.py"), "--check"],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert len(HOUSEKEEP) >= 4 and "housekeep_kitchen" in HOUSEKEEP

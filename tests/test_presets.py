@@ -182,7 +182,7 @@ def test_capacity_defaults_to_one_and_stays_out_of_the_record():
     """Every preset without the field holds one object per location, and records (to_dict: datasets,
     checkpoints, session databases) exactly what it did before capacities existed."""
     for name in SHIPPED:
-        if name.startswith("housekeep_"):  # made with capacities (recipes/housekeep_presets.py)
+        if name.startswith("housekeep_"):  # made with capacities (scripts/housekeep_presets.py)
             continue
         preset = load_preset(name)
         assert preset.capacity == 1 and preset.capacities == (1,) * preset.num_locations

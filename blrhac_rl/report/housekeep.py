@@ -13,7 +13,9 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import torch
 
-from ..housekeep import HOUSEKEEP_ROOMS, Annotations, first_choices, load_annotations, receptacles, room_ranks
+from ..housekeep import (
+    HOUSEKEEP_ROOMS, Annotations, first_choices, fit_rank_utility, load_annotations, rank_loglik, receptacles, room_ranks,
+)
 from ..population import make_population
 from ..presets import load_preset
 from ..seeding import generator
@@ -180,12 +182,14 @@ def spread_markdown(data: Annotations, envs: Sequence[str]) -> str:
         room = preset.population.room
         for label, stats in ((f"{env} ({len(preset.object_names)} objects)", room_stats(data, room, preset.object_names)),
                              (f"{room}, every object placed there", room_stats(data, room))):
-            rows.append([label, stats["locations"], stats["objects"], *_cells(stats)])
+            rows.append([label, stats["locations"], stats["objects"],
+                         f"{stats['correct_median']:.0f} ({stats['correct_mean']:.1f})", *_cells(stats)])
     for name in SYNTHETIC:
         preset = load_preset(name)
         rows.append([f"{name} (synthetic: train people of seed 0 in groups of 10)", preset.num_locations,
-                     preset.num_objects, *_cells(synthetic_stats(name))])
-    return markdown_table(["population", "locations", "objects", "first-choice entropy (bits)", "majority share",
+                     preset.num_objects, "—", *_cells(synthetic_stats(name))])
+    return markdown_table(["population", "locations", "objects", "correct places: median (mean)",
+                           "first-choice entropy (bits)", "majority share",
                            "effective modes", "distinct first choices", "acc. others' majority",
                            "acc. + who agrees elsewhere"], rows)
 
@@ -241,6 +245,22 @@ def index_verdict(data: Annotations, tests: Sequence[IndexTest]) -> str:
         + " over the majority: there a person's other placements reveal their mode, and with it this one.")
     return rater + preference + " " + contrast
 
+
+
+def fit_markdown(data: Annotations, envs: Sequence[str], seed: int = 0) -> str:
+    """The Plackett-Luce fit of a person's ordered correct places from the other train annotators' utilities
+    (``housekeep.fit_rank_utility`` on seed ``seed``'s train annotations), per preset."""
+    rows = []
+    for env in envs:
+        preset = load_preset(env)
+        ranks = room_ranks(data, preset.population.room, preset.object_names, preset.location_names)
+        train = make_population(preset, seed).pools["train"]
+        fit = fit_rank_utility(ranks, train)
+        best = float(rank_loglik(ranks, train, torch.tensor(np.log(fit.as_tuple()))))
+        flat = float(rank_loglik(ranks, train, torch.full((3,), -8.0, dtype=torch.float64)))
+        rows.append([env, f"{fit.gamma:.3f}", f"{fit.misplaced:.2f}", f"{fit.implausible:.2f}", f"{best:.2f}", f"{flat:.2f}"])
+    return markdown_table(["env", "γ (per log-rank)", "misplaced gap", "implausible gap", "log-lik per annotation",
+                           "uniform over the remaining"], rows)
 
 
 Claim = Callable[..., tuple[bool | None, str]]

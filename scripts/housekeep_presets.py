@@ -1,6 +1,6 @@
 """Write the Housekeep presets, envs/housekeep_<room>.yaml, from the shipped annotations, by one written rule.
 
-    python recipes/housekeep_presets.py [--out envs] [--check]
+    python scripts/housekeep_presets.py [--out envs] [--check]
 
 The rule (``RULE`` below, repeated in each file's header):
 
@@ -64,7 +64,7 @@ def preset_text(room: str) -> str:
     header = (
         f"# Housekeep {room}: real people's rankings (Kant et al., ECCV 2022; MIT, see blrhac_rl/_data/{LICENCE_FILE}),\n"
         f"# {source['repository']}@{source['commit'][:12]} {source['path']} (sha256 {source['sha256'][:16]}...).\n"
-        f"# Written by recipes/housekeep_presets.py; do not edit: rerun it. The rule: every receptacle of the room;\n"
+        f"# Written by scripts/housekeep_presets.py; do not edit: rerun it. The rule: every receptacle of the room;\n"
         f"# the {OBJECTS} objects every annotator places somewhere in the room, with >= {held.far_annotations} minority annotations, for which\n"
         f"# the room is most plausible against the other rooms; {INSTANCES} objects per episode (with replacement); capacity\n"
         f"# {CAPACITY} per receptacle; the person takes a random object to their best free place (docs/housekeep.md).\n"
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         os.replace(tmp, path)
         print(f"wrote {path}")
     if stale:
-        print(f"error: {', '.join(stale)}: not what recipes/housekeep_presets.py writes; rerun it", file=sys.stderr)
+        print(f"error: {', '.join(stale)}: not what scripts/housekeep_presets.py writes; rerun it", file=sys.stderr)
         return 1
     return 0
 

@@ -1,7 +1,7 @@
 """Convert the Housekeep human annotations (Kant et al., ECCV 2022; MIT) once into the safe files the package ships.
 
-    python recipes/convert_housekeep.py --git-dir /path/to/yashkant/housekeep/.git [--commit HEX] [--out DIR]
-    python recipes/convert_housekeep.py --npy data.npy --licence license.txt --commit HEX [--out DIR]
+    python scripts/convert_housekeep.py --git-dir /path/to/yashkant/housekeep/.git [--commit HEX] [--out DIR]
+    python scripts/convert_housekeep.py --npy data.npy --licence license.txt --commit HEX [--out DIR]
 
 The source, ``cos_eor/scripts/orm/amt_data/data.npy``, is a pickled numpy object array (a dict of ``ranks``
 (128 room-receptacles x 269 objects x 10 annotations, int64), ``objects`` and ``room_receptacles`` as numpy
@@ -151,7 +151,7 @@ def convert(raw: bytes, licence: str, commit: str, out: Path, what: str) -> dict
         "rank_meaning": "k > 0: a correct place, k-th in the annotator's order (1 = first); k < 0: misplaced; 0: implausible",
         "objects": data["objects"],
         "room_receptacles": data["room_receptacles"],
-        "converted_by": "recipes/convert_housekeep.py",
+        "converted_by": "scripts/convert_housekeep.py",
     }
     write_json(out / META_FILE, meta, indent=1)
     return meta
