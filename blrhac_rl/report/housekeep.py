@@ -328,35 +328,56 @@ def references_markdown(zero_shot: Sequence[dict], adaptation: Sequence[dict], e
                            "Linear, first → last episode", "BLR-HAC", "Online Transformer", "blrhac_bayes"], rows)
 
 
+def housekeep_envs(zero_shot: Sequence[dict]) -> list[str]:
+    """The Housekeep presets among a run's envs, in the run's order."""
+    return [env for env in dict.fromkeys(r["env"] for r in zero_shot) if _is_housekeep(env)]
+
+
+def section_blocks(
+    per_seed: Mapping[int, Mapping[str, Sequence[dict]]], zero_shot: Sequence[dict], adaptation: Sequence[dict],
+    switch_after: int, start: Claim, tracking: Claim, switch: Claim, rows_of: Callable,
+) -> dict[str, str]:
+    """The section's tables (and the verdict on index j) by name: ``spread``, ``index``, ``index_verdict``,
+    ``fit``, ``references``, ``claims`` (docs/housekeep.md holds the same blocks, from its committed evidence)."""
+    envs = housekeep_envs(zero_shot)
+    data = load_annotations()
+    rooms = [r for r in HOUSEKEEP_ROOMS if r in {load_preset(e).population.room for e in envs}]
+    index_table, tests = index_markdown(data, rooms)
+    claims = markdown_table(["claim", *envs, *(["all"] if len(envs) > 1 else [])],
+                            claims_table(per_seed, envs, switch_after, start, tracking, switch, rows_of))
+    return {"spread": spread_markdown(data, envs), "index": index_table, "index_verdict": index_verdict(data, tests),
+            "fit": fit_markdown(data, envs), "references": references_markdown(zero_shot, adaptation, envs),
+            "claims": claims}
+
+
 def real_preferences_markdown(
     per_seed: Mapping[int, Mapping[str, Sequence[dict]]], zero_shot: Sequence[dict], adaptation: Sequence[dict],
     switch_after: int, start: Claim, tracking: Claim, switch: Claim, rows_of: Callable,
 ) -> list[str]:
     """The section's lines, or none when the run has no Housekeep preset. ``zero_shot`` and ``adaptation`` are
     the rows over seeds; the claim functions are the report's own, judged per preset here."""
-    envs = [env for env in dict.fromkeys(r["env"] for r in zero_shot) if _is_housekeep(env)]
-    if not envs:
+    if not housekeep_envs(zero_shot):
         return []
-    data = load_annotations()
-    source = data.source
-    rooms = [r for r in HOUSEKEEP_ROOMS if r in {load_preset(e).population.room for e in envs}]
-    index_table, tests = index_markdown(data, rooms)
-    parts = ["## Real preferences against the paper's population", "",
-             f"People built from the Housekeep human rankings ({source['repository']}@{source['commit'][:12]}, "
-             f"`{source['path']}`, sha256 `{source['sha256'][:16]}…`, MIT; docs/housekeep.md): each person takes, for "
-             "each object, one annotator's ranking of the room's receptacles and puts the object at its best free "
-             "place. The paper's population draws θ around 5 Gaussian modes.", "",
-             "**How spread are the people?** Per object, over its people's first choices (mean over objects; the "
-             "synthetic populations in groups of 10 people, as each Housekeep object has 10 annotators; the last two "
-             "columns predict a person's first choice from the others', leave-one-out):", "",
-             spread_markdown(data, envs), "",
-             f"**Is annotation index j one person across objects?** Permutation tests ({PERMUTATIONS} shuffles of j "
-             "within every object), per room, and what knowing j's choices on the room's other objects adds to "
-             "predicting j's first choice (leave-one-out):", "", index_table, "", index_verdict(data, tests), "",
-             "**Reference lines and the methods** (first episode; adaptation stationary, first → last episode; "
-             "mean over seeds):", "", references_markdown(zero_shot, adaptation, envs), "",
-             "**The paper's claims on the Housekeep presets** (seeds in which each holds; the last column judges "
-             "all presets together, ordered by their number of receptacles):", "",
-             markdown_table(["claim", *envs, *(["all"] if len(envs) > 1 else [])],
-                            claims_table(per_seed, envs, switch_after, start, tracking, switch, rows_of)), ""]
-    return parts
+    b = section_blocks(per_seed, zero_shot, adaptation, switch_after, start, tracking, switch, rows_of)
+    source = load_annotations().source
+    return ["## Real preferences against the paper's population", "",
+            f"People built from the Housekeep human rankings ({source['repository']}@{source['commit'][:12]}, "
+            f"`{source['path']}`, sha256 `{source['sha256'][:16]}…`, MIT; docs/housekeep.md): each person takes, for "
+            "each object, one annotator's ranking of the room's receptacles and puts the object at its best free "
+            "place. The paper's population draws θ around 5 Gaussian modes.", "",
+            "**How spread are the people?** Per object, over its people's first choices (mean over objects; the "
+            "synthetic populations in groups of 10 people, as each Housekeep object has 10 annotators; the last two "
+            "columns predict a person's first choice from the others', leave-one-out):", "", b["spread"], "",
+            f"**Is annotation index j one person across objects?** Permutation tests ({PERMUTATIONS} shuffles of j "
+            "within every object), per room, and what knowing j's choices on the room's other objects adds to "
+            "predicting j's first choice (leave-one-out):", "", b["index"], "", b["index_verdict"], "",
+            "**How well do the others predict a person's order?** The Plackett–Luce model of each train annotation's "
+            "ordered correct places, under the mean utility the object's *other* train annotations give every "
+            "receptacle (the k-th correct place −γ·log k, misplaced and implausible ones below by the gaps; fitted by "
+            "maximum likelihood on seed 0's train annotations). A person's own temperature is not fitted there: under "
+            "a person's own utilities every factor of their ranking's likelihood grows as the temperature falls, so "
+            "its maximum is at 0, the argmax person the presets use.", "", b["fit"], "",
+            "**Reference lines and the methods** (first episode; adaptation stationary, first → last episode; "
+            "mean over seeds):", "", b["references"], "",
+            "**The paper's claims on the Housekeep presets** (seeds in which each holds; the last column judges "
+            "all presets together, ordered by their number of receptacles):", "", b["claims"], ""]
