@@ -328,6 +328,45 @@ def references_markdown(zero_shot: Sequence[dict], adaptation: Sequence[dict], e
                            "Linear, first → last episode", "BLR-HAC", "Online Transformer", "blrhac_bayes"], rows)
 
 
+def _zs(zero_shot, env, backbone, head, split="test", regime="zero_shot") -> float | None:
+    for r in zero_shot:
+        if (r["env"], r["backbone"], r["head"], r["split"], r["regime"]) == (env, backbone, head, split, regime):
+            return float(r["accuracy"])
+    return None
+
+
+def discussion_markdown(zero_shot: Sequence[dict], adaptation: Sequence[dict], envs: Sequence[str]) -> str:
+    """What the numbers say, per preset, in words chosen by the numbers: the prior against the person-blind
+    ceiling (the train majority), what history adds, the far people, and adaptation against the oracle."""
+    lines = []
+    for env in envs:
+        maj, far_maj = _zs(zero_shot, env, "majority", "-"), _zs(zero_shot, env, "majority", "-", "test_far")
+        oracle = _zs(zero_shot, env, "oracle", "-")
+        prior, far_prior = _zs(zero_shot, env, "transformer", "prior"), _zs(zero_shot, env, "transformer", "prior", "test_far")
+        later = _zs(zero_shot, env, "transformer", "prior", "test", "with_history")
+        curves = {m: _adapt(adaptation, env, m) for m in ("linear", "blrhac", "online_transformer", "blrhac_bayes")}
+        far = {m: _adapt(adaptation, env, m, "test_far") for m in ("linear", "blrhac")}
+        if None in (maj, far_maj, oracle, prior, far_prior, later) or curves["blrhac"] is None or curves["linear"] is None:
+            continue
+        gap = prior - maj
+        where = ("at the person-blind ceiling" if abs(gap) <= 0.03 else "below the person-blind ceiling" if gap < 0
+                 else "above the person-blind ceiling (the episode's own repeats of an object tell where it goes)")
+        text = (f"- **{env}**: the Transformer/prior starts at {prior:.3f}, the train majority scores {maj:.3f} "
+                f"(oracle {oracle:.3f}): the prior is {where}. With the history of earlier episodes it reaches "
+                f"{later:.3f} ({later - prior:+.3f}). For the far people the majority is wrong by construction "
+                f"({far_maj:.3f}) and so is the prior ({far_prior:.3f}). In adaptation BLR-HAC goes "
+                f"{curves['blrhac'][0]:.3f} → {curves['blrhac'][1]:.3f} and Linear {curves['linear'][0]:.3f} → "
+                f"{curves['linear'][1]:.3f}")
+        if far["blrhac"] and far["linear"]:
+            text += (f"; far people: BLR-HAC {far['blrhac'][0]:.3f} → {far['blrhac'][1]:.3f}, Linear "
+                     f"{far['linear'][0]:.3f} → {far['linear'][1]:.3f}")
+        ot = curves["online_transformer"]
+        if ot is not None:
+            text += f"; the Online Transformer {ot[0]:.3f} → {ot[1]:.3f}"
+        lines.append(text + ".")
+    return "\n".join(lines)
+
+
 def housekeep_envs(zero_shot: Sequence[dict]) -> list[str]:
     """The Housekeep presets among a run's envs, in the run's order."""
     return [env for env in dict.fromkeys(r["env"] for r in zero_shot) if _is_housekeep(env)]
@@ -347,7 +386,7 @@ def section_blocks(
                             claims_table(per_seed, envs, switch_after, start, tracking, switch, rows_of))
     return {"spread": spread_markdown(data, envs), "index": index_table, "index_verdict": index_verdict(data, tests),
             "fit": fit_markdown(data, envs), "references": references_markdown(zero_shot, adaptation, envs),
-            "claims": claims}
+            "claims": claims, "discussion": discussion_markdown(zero_shot, adaptation, envs)}
 
 
 def real_preferences_markdown(
@@ -380,4 +419,6 @@ def real_preferences_markdown(
             "**Reference lines and the methods** (first episode; adaptation stationary, first → last episode; "
             "mean over seeds):", "", b["references"], "",
             "**The paper's claims on the Housekeep presets** (seeds in which each holds; the last column judges "
-            "all presets together, ordered by their number of receptacles):", "", b["claims"], ""]
+            "all presets together, ordered by their number of receptacles):", "", b["claims"], "",
+            "**What changes against the paper's population, and why** (test people unless said):", "",
+            b["discussion"], ""]

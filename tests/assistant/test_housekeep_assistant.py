@@ -2,7 +2,6 @@
 object and receptacle names and plays an episode into receptacles of two places."""
 
 import os
-import re
 from pathlib import Path
 
 import pytest
@@ -65,12 +64,13 @@ def test_the_page_shows_the_datas_names_and_plays_an_episode(tmp_path):
             assert all(any(n in text for n in names) for text in rack.all_inner_texts())
             shown = set(page.locator(".cell .name").all_inner_texts())
             assert {_label(n) for n in preset.location_names} <= shown  # fridge, top cabinet, ... from the data
-            for t in range(preset.horizon):  # the whole episode by keyboard: a digit picks, Enter accepts
-                page.keyboard.press("1")
-                page.keyboard.press("Enter")
-                expect(page.locator("#rack button.object:not([disabled])")).to_have_count(preset.horizon - t - 1)
-            expect(page.locator("#rack-hint")).to_contain_text("Next episode")
-            expect(page.locator("#chart text.value")).to_have_text([re.compile(r"^\d+%$")])
+            expect(page.locator(".cell .places")).to_have_text(["2 of 2 places free"] * preset.num_locations)
+            for t in range(preset.horizon):  # the whole episode: pick the first object, accept the suggestion
+                page.locator("#rack button.object:not([disabled])").first.click()
+                expect(page.locator(".cell.proposed")).to_have_count(1)
+                page.locator("#accept").click()
+                expect(page.locator(".cell .item:not(.suggestion)")).to_have_count(t + 1)
+            expect(page.locator("#summary-title")).to_have_text("Episode 1 finished")
             context.close()
             assert not errors, errors
     finally:
