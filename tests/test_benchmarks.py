@@ -76,7 +76,7 @@ def test_sections_load_lazily():
 def test_every_section_has_run_and_format():
     assert SECTIONS.names() == [
         "env", "training", "adaptation", "zero_shot_wall", "scale", "assistant", "study", "load", "main_job",
-        "protocol_cost", "headline_cost",
+        "protocol_cost", "headline_cost", "housekeep_cost",
     ]
     for name in SECTIONS:
         if missing_extra(name):
@@ -280,6 +280,16 @@ def test_headline_cost_runs_the_main_job_without_and_with_its_headline(tmp_path)
     assert "## Headline" not in (tmp_path / "headline_without" / "report.md").read_text()
     assert f"= {result['ratio']:.2f}x (target <= 1.3x): met {result['met']}" in text
     assert "pretraining worker-seconds:" in text and "in 1 models without" in text
+
+@pytest.mark.cost(30)
+def test_housekeep_cost_runs_the_kitchen_and_small_side_by_side(tmp_path):
+    result, text = run_section("housekeep_cost", tiny("housekeep_cost", reproduce_overrides=REPRODUCE_TINY,
+                                                      runs_dir=str(tmp_path)))
+    assert result["seconds"] == {name: result[name]["total_s"] for name in ("small", "housekeep_kitchen")}
+    assert result["ratio"] == pytest.approx(result["seconds"]["housekeep_kitchen"] / result["seconds"]["small"])
+    assert result["met"] == (result["ratio"] <= 2.0)
+    assert (tmp_path / "cost_housekeep_kitchen" / "report.md").is_file()
+    assert f"= {result['ratio']:.2f}x (target <= 2.0x): met {result['met']}" in text
 
 
 def test_worker_seconds_split_a_runs_jobs_by_the_protocols_they_serve():

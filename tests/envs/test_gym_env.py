@@ -302,8 +302,9 @@ def test_bad_constructor_arguments():
 # ------------------------------------------------------------------------------------------ equivalence
 @pytest.mark.parametrize("preset", PRESETS, ids=PRESET_IDS)
 def test_same_trajectories_as_the_torchrl_env(preset):
-    """Same theta, objects and agent actions: the batched env and the reference env agree step for step."""
-    preset = load_preset(preset)
+    """Same theta, objects and agent actions: the batched env and the reference env agree step for step (the
+    argmax person: a random pick, the Housekeep presets' person, draws from each env's own generator)."""
+    preset = load_preset(preset).replace(person={"pick": "greedy"})
     b, n = 4, preset.horizon
     gen = torch.Generator().manual_seed(21)
     theta = torch.rand((b, preset.num_objects, preset.num_locations), generator=gen) * 2 - 1

@@ -162,7 +162,7 @@ def test_expert_actions_earn_full_reward():
 
 @pytest.mark.parametrize("preset", PRESETS, ids=PRESET_IDS)
 def test_explicit_theta_and_objects_are_used(preset):
-    preset = _preset(preset)
+    preset = _preset(preset).replace(person={"pick": "greedy"})  # the Housekeep presets' person picks at random
     b = 4
     theta = _random_theta(b, preset, seed=3)
     objects = draw_objects(b, preset.num_objects, preset.horizon, preset.replacement, torch.Generator().manual_seed(3))
