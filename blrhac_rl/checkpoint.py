@@ -3,11 +3,16 @@
 This is the one place that reads or writes a model file. A checkpoint is a plain dict of tensors and Python
 primitives: ``signature`` (:func:`model_signature`), ``model`` (state dict), and for training state
 ``optimizer``, ``step``, ``best``, ``extra``.
+
+The signature names the pretraining loss (its spec, e.g. ``bc_smooth@epsilon=0.1``) when it is not the head's
+own, so a model trained with one loss is never loaded as another's. A checkpoint signed before losses were
+records none: its loss is the one its run's ``config.json`` beside it records (:func:`stored_loss`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -16,6 +21,7 @@ import torch
 
 from . import checks
 from .errors import ConfigError
+from .modules.heads import default_loss
 from .modules.model import LATER_FIELDS, ModelConfig, PreferenceModel, config_from_dict, make_model
 from .presets import Preset
 
@@ -26,17 +32,18 @@ class CheckpointError(ConfigError):
     """A checkpoint is missing, corrupted or belongs to another model/preset."""
 
 
-def model_signature(preset: Preset, model_cfg: ModelConfig) -> dict[str, Any]:
-    """What a checkpoint records so that it is only ever loaded into the same preset and architecture.
+def model_signature(preset: Preset, model_cfg: ModelConfig, loss: str | None = None) -> dict[str, Any]:
+    """What a checkpoint records so that it is only ever loaded into the same preset, architecture and loss.
 
     The fields added later (:data:`~blrhac_rl.modules.model.LATER_FIELDS`) are recorded only when they differ
-    from the value every earlier model had, so earlier checkpoints keep their signature and load.
+    from the value every earlier model had, so earlier checkpoints keep their signature and load; so is the
+    pretraining ``loss`` (a spec), only when it is not the head's own (``bc``; ``prior_bayes``: ``marginal``).
     """
     model = dataclasses.asdict(model_cfg)
     for name, default in LATER_FIELDS.items():
         if model[name] == default:
             del model[name]
-    return {
+    signature = {
         "preset": preset.name,
         "num_objects": preset.num_objects,
         "num_locations": preset.num_locations,
@@ -44,6 +51,38 @@ def model_signature(preset: Preset, model_cfg: ModelConfig) -> dict[str, Any]:
         "head": model_cfg.head,
         "model": model,
     }
+    if loss is not None and loss != default_loss(model_cfg.head):
+        signature["loss"] = loss
+    return signature
+
+
+def stored_loss(signature: dict[str, Any], folder: str | Path) -> str:
+    """The loss a model was trained with: its signature's; for one signed before losses were (or with its head's
+    own), the ``loss`` its run's ``config.json`` in ``folder`` records; else its head's own."""
+    if "loss" in signature:
+        return signature["loss"]
+    path = Path(folder) / "config.json"
+    try:
+        recorded = json.loads(path.read_text()).get("loss") if path.is_file() else None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+        recorded = None
+    return recorded if isinstance(recorded, str) else default_loss(signature.get("head", "prior"))
+
+
+def signature_difference(stored: Any, expected: dict[str, Any], folder: str | Path, loss: str | None = None):
+    """The first (field, stored value, expected value) where a stored signature differs from ``expected``, None
+    when it matches; with ``loss`` (a spec) the model must also have been trained with it (:func:`stored_loss`)."""
+    if not isinstance(stored, dict):
+        return ("signature", type(stored).__name__, "a mapping")
+    for key, want in expected.items():
+        if key == "loss":
+            continue
+        diff = checks.differences(stored.get(key), want, key)
+        if diff:
+            return diff[0]
+    if loss is not None and stored_loss(stored, folder) != loss:
+        return ("loss", stored_loss(stored, folder), loss)
+    return None
 
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
@@ -56,8 +95,9 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     return path
 
 
-def load_checkpoint(path: str | Path, expected_signature: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Load with ``weights_only=True``; with ``expected_signature`` given, refuse any mismatch by field."""
+def load_checkpoint(path: str | Path, expected_signature: dict[str, Any] | None = None, loss: str | None = None) -> dict[str, Any]:
+    """Load with ``weights_only=True``; with ``expected_signature`` given, refuse any mismatch by field (with
+    ``loss``, a model trained with another loss too)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
@@ -68,20 +108,17 @@ def load_checkpoint(path: str | Path, expected_signature: dict[str, Any] | None 
     if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION or "model" not in payload:
         raise CheckpointError(f"checkpoint {path} is not a blrhac-rl checkpoint (format {FORMAT_VERSION})")
     if expected_signature is not None:
-        check_signature(payload, expected_signature, path)
+        check_signature(payload, expected_signature, path, loss)
     return payload
 
 
-def check_signature(payload: dict[str, Any], expected: dict[str, Any], path: str | Path) -> None:
-    """Refuse a loaded checkpoint whose signature differs from ``expected`` in any field (named in the error)."""
-    stored = payload.get("signature", {})
-    if not isinstance(stored, dict):
-        raise CheckpointError(f"checkpoint {path}: signature: expected a mapping, got {type(stored).__name__}")
-    for key, want in expected.items():
-        diff = checks.differences(stored.get(key), want, key)
-        if diff:
-            name, have, want_value = diff[0]
-            raise CheckpointError(f"checkpoint {path}: {name} is {have!r}, expected {want_value!r}")
+def check_signature(payload: dict[str, Any], expected: dict[str, Any], path: str | Path, loss: str | None = None) -> None:
+    """Refuse a loaded checkpoint whose signature differs from ``expected`` in any field (named in the error);
+    with ``loss``, one trained with another loss."""
+    diff = signature_difference(payload.get("signature", {}), expected, Path(path).parent, loss)
+    if diff:
+        name, have, want_value = diff
+        raise CheckpointError(f"checkpoint {path}: {name} is {have!r}, expected {want_value!r}")
 
 
 def load_model(
@@ -91,11 +128,12 @@ def load_model(
     device: str | torch.device = "cpu",
     backbone: str | None = None,
     head: str | None = None,
+    loss: str | None = None,
 ) -> PreferenceModel:
     """A trained model from ``path`` in eval mode, refusing one made for another preset or architecture.
 
     With ``model_cfg`` the whole architecture must match; without it the stored config is used, and
-    ``backbone``/``head`` (when given) must match.
+    ``backbone``/``head`` (when given) must match; with ``loss`` (a spec) it must have been trained with it.
     """
     payload = load_checkpoint(path)
     stored = payload.get("signature", {}).get("model", {})
@@ -107,7 +145,7 @@ def load_model(
     if model_cfg is None:
         expected.pop("model")
     expected.update({k: v for k, v in (("backbone", backbone), ("head", head)) if v is not None})
-    check_signature(payload, expected, path)
+    check_signature(payload, expected, path, loss)
     model = make_model(preset, cfg)
     try:
         model.load_state_dict(payload["model"])

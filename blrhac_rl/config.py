@@ -4,9 +4,10 @@ validated library config that the recipe passes whole; :func:`recipe` wraps ever
 everything, then hold the out_dir's lock for the run, and print our own errors as one line.
 
 Sweeps (``--multirun``): hydra's sweep dir is ``results/sweeps/<recipe>-<time>`` (or ``hydra.sweep.dir``), each
-job's out_dir is its own folder there, named by the job's overrides (``hydra.sweep.subdir``), unless the command
-line sets ``out_dir``; the jobs of one sweep share a wandb group (the sweep dir's name), with the recipe as job
-type. ``hydra/launcher=submitit_local`` / ``submitit_slurm`` carry this project's resource defaults and need
+job's out_dir is its own folder there, named by the job's overrides that change a result (``hydra.sweep.subdir``;
+paths and run settings are left out, :data:`NOT_IN_JOB_NAMES`), unless the command line sets ``out_dir``; the
+jobs of one sweep share a wandb group (the sweep dir's name), each run's job type saying what it is
+(``pretrain``, ``zero_shot``, ``adapt``, ...). ``hydra/launcher=submitit_local`` / ``submitit_slurm`` carry this project's resource defaults and need
 the ``cluster`` extra; ``+sweep=paper`` is the paper's sweep of the online learning rates (adapt.py).
 """
 
@@ -37,7 +38,7 @@ from .modules.model import AUTHORS, AUTHORS_LINEAR, ModelConfig
 from .studies.config import AdaptConfig, ReproduceConfig, ScaleCurveConfig, SummarizeConfig, ZeroShotConfig
 from .studies.preflight import check_study
 from .studies.sweep import check_sweep_dir
-from .training.config import AUTHORS_OPTIM, LoggerConfig, OptimConfig, PretrainConfig, resolve_device
+from .training.config import AUTHORS_OPTIM, LoggerConfig, OptimConfig, PretrainConfig, loss_tag, resolve_device
 from .training.distributed import is_main_process, world
 from .training.pretrain import FREE_TRAIN_FIELDS
 from . import checks
@@ -46,10 +47,12 @@ from . import checks
 #: log/output folders: each recipe writes its own resolved config into its out_dir.
 GROUP_DEFAULTS = ["_self_", {"model": "small"}, {"optim": "default"}]
 QUIET = [{"override hydra/job_logging": "none"}, {"override hydra/hydra_logging": "none"}]
-#: Overrides that never change a result, left out of a job's folder name (so ``resume=true`` finds the job again).
+#: Overrides that never change a result, left out of a job's folder name (so ``resume=true`` finds the job again),
+#: and the paths (a path's slashes in a folder name would nest the sweep's jobs: ``store_dir=/abs/store``).
 NOT_IN_JOB_NAMES = [
     "progress", "device", "workers", "threads", "resume", "score", *(f"train.{name}" for name in FREE_TRAIN_FIELDS),
     *(f"logger.{f.name}" for f in dataclasses.fields(LoggerConfig)),
+    "store_dir", "data_dir", "out_dir", "sweep_dir",
 ]
 #: A sweep's jobs go under ``results/sweeps/<recipe>-<time>/``, each in a folder named by its overrides (stable
 #: across reruns of the same sweep, unlike the job number, so a rerun reuses finished jobs).
@@ -93,19 +96,14 @@ def sweep_group() -> str | None:
     return Path(HydraConfig.get().sweep.dir).name if _multirun() else None
 
 
-def recipe_name() -> str | None:
-    """Resolver ``${recipe_name:}``: the running recipe (``hydra.job.name``, e.g. ``pretrain``); None outside one."""
-    return HydraConfig.get().job.name if HydraConfig.initialized() else None
-
-
 def per_job(default: str) -> str:
     """An out_dir default that becomes the job's own folder in a multirun (see :func:`job_dir`)."""
     return f"${{job_dir:'{default}'}}"
 
 
 def _sweep_logger():
-    """The recipes' logger: a sweep's runs share one wandb group, each typed by its recipe."""
-    return field(default_factory=lambda: LoggerConfig(group="${sweep_group:}", job_type="${recipe_name:}"))
+    """The recipes' logger: a sweep's runs share one wandb group (each run's job type says what it is)."""
+    return field(default_factory=lambda: LoggerConfig(group="${sweep_group:}"))
 
 
 @dataclass
@@ -289,7 +287,7 @@ def register_configs(*names: str) -> None:
     except ConfigError as err:
         fail(err)
     for name, resolver in (("seed_tag", seed_tag), ("job_dir", job_dir), ("sweep_group", sweep_group), ("sweep_store", sweep_store),
-                           ("recipe_name", recipe_name)):
+                           ("loss_tag", loss_tag)):
         if not OmegaConf.has_resolver(name):
             OmegaConf.register_new_resolver(name, resolver)
     cs = ConfigStore.instance()

@@ -2,6 +2,7 @@
 
     python recipes/adapt.py env=small setting=both scale=quick seed=0 out_dir=results/adapt
     python recipes/adapt.py env=all adapt.seeds=3 adapt.update=logistic
+    python recipes/adapt.py "adapt.methods=[linear,blrhac,{name:blrhac,update:normalised}]"   # two rules in one figure
 """
 
 import hydra

@@ -2,6 +2,7 @@
 
     python recipes/zero_shot.py env=small scale=quick seed=0 out_dir=results/table1
     python recipes/zero_shot.py env=all                   # small, medium and large
+    python recipes/zero_shot.py "losses=[bc,{name:bc_smooth,epsilon:0.1}]"   # every model under both losses (loss column)
 """
 
 import hydra

@@ -28,13 +28,15 @@ from tensordict import TensorDict
 
 from .. import checks, keys
 from ..checkpoint import CheckpointError, load_model
+from ..errors import ConfigError
 from ..data.dataset import PADDINGS, RACKS
 from ..data.live import LiveHistory
 from ..modules.model import ModelConfig
-from ..objectives.authors_future import THETA_LOSSES
+from ..modules.heads import HEADS
+from ..objectives.bc import BC_LOSSES, loss_fits
 from ..objectives.online import UPDATE_RULES
 from ..presets import Preset
-from ..registry import Registry
+from ..registry import Registry, as_pairs, format_spec, settings_fields, split_spec, spec_name, typed_value
 from .base import THETA_INDICES, Agent
 from .bayes import BayesAgent
 from .blrhac import SCHEDULES, WARM_START_INITS, BLRHACAgent
@@ -56,7 +58,7 @@ class AgentParams:
     """How the adapting agents learn (paper: alpha in {1, 5, 10} for the linear rules, the largest kept; lr in
     1e-2..1e-5 for the Online Transformer; 5 SGD steps between episodes)."""
 
-    update: str = "perceptron"  #: online rule of Linear and BLR-HAC (objectives.online.UPDATE_RULES)
+    update: Any = "perceptron"  #: online rule of Linear and BLR-HAC (objectives.online.UPDATE_RULES: perceptron, logistic, laplace, normalised); a rule with settings: {name:...,<setting>:...}
     lr: float = 10.0  #: online learning rate alpha of Linear and BLR-HAC
     schedule: str = "warm_start"  #: BLR-HAC schedule of method "blrhac": warm_start (the paper's), once or every_step
     warm_start_init: str = "last"  #: warm_start: base = psi's last output (last), the authors' stationary 5 SGD steps + mean (authors), or their nonstationary sum / (decisions - 1) with no step in the warm-up (authors_sum)
@@ -69,11 +71,11 @@ class AgentParams:
     psi_rack: str = "episode"  #: the rack psi is trained on and shown: episode (ours) or first_sequence (the authors' generator, issue 16 fact 8: psi from models/<backbone>-<head>-first_sequence_rack, shown the split's first sequence)
     theta_index: str = "person"  #: Linear and BLR-HAC keep one theta_hat per person (person) or, as the authors' stationary evaluator eval_online, one per step index of the episode, each moved by that step's corrections only (step; issue 16 fact 12)
     finetune_loss: str = "bc_mean"  #: how psi is fine-tuned at test time (the Online Transformer, BLR-HAC's authors warm start): bc_mean (ours: the BC cross-entropy over the vacant locations, mean over the decisions, eval mode) or authors_sum (their loss_fn[1], issue 16 fact 13: summed over the decisions, over all L locations, dropout on; its own lr from the sweep)
-    psi_pretraining: str = "bc"  #: the loss psi's theta head was pretrained with: bc (ours) or authors_future (their trainers.py loss over the rest of the episode, issue 16 fact 14: psi from models/<backbone>-<head>[-<variant>]-authors_future)
+    psi_pretraining: Any = "bc"  #: the loss psi's theta head was pretrained with (objectives.bc.BC_LOSSES): bc (ours), authors_future (their trainers.py loss over the rest of the episode, issue 16 fact 14: psi from models/<backbone>-<head>[-<variant>]-authors_future) or any other, e.g. {name:bc_smooth,epsilon:0.1} (psi from models/<backbone>-<head>-bc_smooth@epsilon=0.1)
     psi_padding: str = "left_pad"  #: the windows psi is trained on and shown: left_pad (ours) or first_step (the authors', issue 16 fact 1: in the episode, padded with its first step; psi from models/<backbone>-<head>-first_step, its window of an episode's first decision holds the simulated person's correction)
 
     def __post_init__(self):
-        UPDATE_RULES.check(self.update, "adapt.update")
+        self.update = UPDATE_RULES.spec(self.update, "adapt.update")
         checks.learning_rate(self.lr, "adapt.lr", allow_zero=False)
         checks.choice(self.schedule, "adapt.schedule", SCHEDULES)
         checks.choice(self.warm_start_init, "adapt.warm_start_init", WARM_START_INITS)
@@ -87,7 +89,9 @@ class AgentParams:
             checks.number(self.bayes_precision, "adapt.bayes_precision", low=0, strict=True)
         checks.choice(self.psi_rack, "adapt.psi_rack", RACKS)
         checks.choice(self.psi_padding, "adapt.psi_padding", PADDINGS)
-        checks.choice(self.psi_pretraining, "adapt.psi_pretraining", THETA_LOSSES)
+        self.psi_pretraining = BC_LOSSES.spec(self.psi_pretraining, "adapt.psi_pretraining")
+        if not loss_fits(self.psi_pretraining, "prior"):
+            raise ValueError(f"adapt.psi_pretraining: {self.psi_pretraining} cannot train psi's theta head (head=prior)")
         checks.choice(self.theta_index, "adapt.theta_index", THETA_INDICES)
         checks.choice(self.finetune_loss, "adapt.finetune_loss", FINETUNE_LOSSES)
         if self.theta_index == "step" and self.warm_start_init == "authors_sum":
@@ -239,6 +243,55 @@ METHODS.register(
 )
 
 
+def method_spec(value: Any, field: str = "method") -> str:
+    """The canonical spec of an adaptation method: a :data:`METHODS` name, or one with its own values of the
+    :class:`AgentParams` fields it reads (``Method.reads``), given as ``{name: blrhac, update: normalised}`` or
+    ``blrhac@update=normalised``: a method of its own in every table and figure, its overrides in AgentParams'
+    field order (each checked as that field is)."""
+    name, pairs = as_pairs(value, field, "method")
+    METHODS.check(name, field)
+    reads, kinds = METHODS[name].reads, settings_fields(AgentParams)
+    overrides = {}
+    for key, raw in pairs:
+        if key not in reads:
+            raise ConfigError(f"{field}.{key}: the method {name!r} does not read {key}; it reads {list(reads)}")
+        overrides[key] = typed_value(raw, kinds[key])
+    try:
+        checked = AgentParams(**overrides)
+    except ValueError as err:
+        raise ConfigError(f"{field}.{str(err).removeprefix('adapt.')}") from None
+    return format_spec(name, {key: getattr(checked, key) for key in kinds if key in overrides})
+
+
+def method_overrides(method: str) -> dict[str, Any]:
+    """The AgentParams values a method's spec sets (``{}`` for a registered method as it is)."""
+    kinds = settings_fields(AgentParams)
+    return {key: typed_value(raw, kinds[key]) for key, raw in split_spec(method)[1]}
+
+
+def with_overrides(method: str, params: AgentParams) -> AgentParams:
+    """``params`` as ``method`` runs with them: its spec's own values over the study's."""
+    overrides = method_overrides(method)
+    return dataclasses.replace(params, **overrides) if overrides else params
+
+
+def psi_loss(method: str, params: AgentParams) -> str | None:
+    """The pretraining loss (a spec) of the psi ``method`` loads: its head's own (``prior_bayes``: ``marginal``),
+    else ``adapt.psi_pretraining`` for a method that reads it, else BC; None for a method without a psi."""
+    entry = METHODS[method]
+    if entry.checkpoint is None:
+        return None
+    own = getattr(HEADS[entry.checkpoint[1]], "pretraining_loss", None)
+    return own or (with_overrides(method, params).psi_pretraining if "psi_pretraining" in entry.reads else "bc")
+
+
+def identity(method: str, params: AgentParams) -> dict[str, str]:
+    """What tells a method's rows apart beyond its name, a column each in every table: ``loss``, its psi's
+    pretraining loss, and ``update``, its online rule (``-`` for a method without one)."""
+    params = with_overrides(method, params)
+    return {"loss": psi_loss(method, params) or "-", "update": params.update if "update" in METHODS[method].reads else "-"}
+
+
 def checkpoint_key(backbone: str, head: str) -> str:
     """The model key of ``checkpoints`` maps: ``"<backbone>-<head>"``, also the studies' model directory name."""
     return f"{backbone}-{head}"
@@ -279,8 +332,8 @@ def make_agent(
     with the authors' padding.
     """
     entry = METHODS[method]
-    params = params if params is not None else AgentParams()
-    model = load_method_model(method, preset, checkpoints, model_config, device)
+    params = with_overrides(method, params if params is not None else AgentParams())
+    model = load_method_model(method, preset, checkpoints, model_config, device, psi_loss(method, params))
     shown = "psi_rack" in entry.reads  # the methods whose psi reads the rack at test time
     if not shown or params.psi_rack == "episode":
         if first_sequence is not None:
@@ -305,10 +358,12 @@ def load_method_model(
     checkpoints: Mapping[str, str | Path] | None = None,
     model_config: ModelConfig | None = None,
     device: str | torch.device = "cpu",
+    loss: str | None = None,
 ):
     """The pretrained model ``method`` needs (None for a method without one), read from its checkpoint
     (:func:`checkpoint_path`) with ``weights_only=True`` and checked against the preset, the method's backbone
-    and head, and ``model_config`` when given: the one loader of the studies and the live assistant."""
+    and head, ``model_config`` and its pretraining ``loss`` when given: the one loader of the studies and the live
+    assistant."""
     entry = METHODS[method]
     if entry.checkpoint is None:
         return None
@@ -316,6 +371,6 @@ def load_method_model(
     path = checkpoint_path(method, checkpoints)
     expected = dataclasses.replace(model_config, backbone=backbone, head=head) if model_config else None
     try:
-        return load_model(path, preset, expected, device=device, backbone=backbone, head=head)
+        return load_model(path, preset, expected, device=device, backbone=backbone, head=head, loss=loss)
     except CheckpointError as err:
         raise CheckpointError(f"{method}: expected a {backbone}/{head} checkpoint for preset {preset.name!r}: {err}") from None

@@ -75,14 +75,17 @@ STATIONARY_SCHEDULES = ("person", "pairs")
 #: the authors' reload_every (configs/sweep-train-dt-0.yaml): their stationary evaluators reload every 2 people
 AUTHORS_RELOAD_EVERY = 2
 METRICS = ("accuracy", "accuracy_choice", "accuracy_authors", "accuracy_first")
+#: the identity columns of a method's rows beside its name (``agents.methods.identity``): its psi's pretraining
+#: loss and its online rule, last so the columns before them are as they were
+IDENTITY_COLUMNS = ("loss", "update")
 ADAPTATION_COLUMNS = (
     "protocol", "env", "split", "setting", "method", "episode", "accuracy", "ci_low", "ci_high", "accuracy_choice",
     "choice_ci_low", "choice_ci_high", "seed_ci_low", "seed_ci_high", "people", "seeds", "ask_epsilon", "questions",
-    "interventions", "accuracy_authors", "accuracy_first",
+    "interventions", "accuracy_authors", "accuracy_first", *IDENTITY_COLUMNS,
 )
 SUMMARY_COLUMNS = (
     "protocol", "env", "split", "method", "before_switch", "after_switch", "drop", "final", "recovery", "switch",
-    "same_mode_share", "drop_authors",
+    "same_mode_share", "drop_authors", *IDENTITY_COLUMNS,
 )
 
 
@@ -407,9 +410,10 @@ def _person_units(run, blocks, warmup: int, each: int, accuracy, choice) -> Prot
 
 def adaptation_rows(
     env: str, split: str, setting: str, method: str, results: Sequence[ProtocolResult], labels: Sequence[int],
-    protocol: str = "ours", *, decisions: int,
+    protocol: str = "ours", *, decisions: int, identity: dict | None = None,
 ) -> list[dict]:
-    """``adaptation.csv`` rows from one :class:`ProtocolResult` per protocol seed (the same people each time).
+    """``adaptation.csv`` rows from one :class:`ProtocolResult` per protocol seed (the same people each time),
+    with the method's ``identity`` columns (its psi's loss and its rule; ``-`` each when not given).
 
     The people are the independent units: each person's accuracy is averaged over the seeds first, and the 95%
     CI is over people (pooling seeds x people would count every person S times and narrow the interval by up to
@@ -437,6 +441,7 @@ def adaptation_rows(
             "interventions": decisions * (1.0 - mean),
             "accuracy_authors": float(by_metric["accuracy_authors"][:, :, index].mean(0).mean()),
             "accuracy_first": float(by_metric["accuracy_first"][:, :, index].mean(0).mean()),
+            **{column: (identity or {}).get(column, "-") for column in IDENTITY_COLUMNS},
         })
     return rows
 
@@ -450,10 +455,12 @@ def switch_summary(rows: Sequence[dict], switch_after: int, switches: dict | Non
     that describe the switch.
     """
     groups: dict[tuple, dict[int, tuple[float, float]]] = {}  # episode -> (accuracy, accuracy_authors)
+    identities = {}
     for r in rows:
         if r["setting"] == "nonstationary" and int(r["episode"]) >= 1:
             key = (r.get("protocol") or "ours", r["env"], r["split"], r["method"])
             groups.setdefault(key, {})[int(r["episode"])] = (float(r["accuracy"]), float(r.get("accuracy_authors", r["accuracy"])))
+            identities.setdefault(key, {column: r.get(column, "-") for column in IDENTITY_COLUMNS})
     out = []
     for key, by_episode in groups.items():
         protocol, env, split, method = key
@@ -463,6 +470,6 @@ def switch_summary(rows: Sequence[dict], switch_after: int, switches: dict | Non
         out.append({
             "protocol": protocol, "env": env, "split": split, "method": method, "before_switch": before, "after_switch": after,
             "drop": before - after, "final": final, "recovery": final - after, "switch": switch,
-            "same_mode_share": share, "drop_authors": theirs_before - theirs_after,
+            "same_mode_share": share, "drop_authors": theirs_before - theirs_after, **identities[key],
         })
     return out

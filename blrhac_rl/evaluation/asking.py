@@ -30,15 +30,17 @@ import torch
 from .. import checks
 from .stats import mean_ci
 
+#: the last two: the method's identity beside its name (its psi's loss, its rule; ``agents.methods.identity``)
 ASKING_COLUMNS = (
     "protocol", "env", "split", "setting", "method", "ask_epsilon", "tau", "episode", "accuracy", "ci_low", "ci_high",
     "questions", "corrections", "interventions", "interventions_ci_low", "interventions_ci_high", "error_rate", "people",
+    "loss", "update",
 )
 ASKING_SUMMARY_COLUMNS = (
     "env", "split", "setting", "method", "ask_epsilon", "tau", "error_rate", "placed_share", "questions",
     "corrections", "interventions", "interventions_ci_low", "interventions_ci_high", "interventions_no_asking",
     "final_accuracy", "final_ci_low", "final_ci_high", "calibration_decisions", "first5_decisions",
-    "first5_interventions", "first5_regret", "first5_censored",
+    "first5_interventions", "first5_regret", "first5_censored", "loss", "update",
 )
 #: the early-adaptation span of ``first_corrections``: until the person's k-th correction
 FIRST_CORRECTIONS = 5

@@ -39,9 +39,11 @@ from .stats import mean_ci
 
 REGIMES = ("zero_shot", "with_history")
 TEST_SPLITS = ("test", "test_far")
+#: ``loss``: the model's pretraining loss (its spec; ``-`` for the reference rows), last so the columns before it
+#: are as they were
 TABLE_COLUMNS = (
     "protocol", "env", "backbone", "head", "split", "regime", "accuracy", "ci_low", "ci_high", "accuracy_choice", "choice_ci_low",
-    "choice_ci_high", "regret", "people", "accuracy_authors",
+    "choice_ci_high", "regret", "people", "accuracy_authors", "loss",
 )
 
 Policy = Callable[[TensorDict], torch.Tensor]  #: window batch -> location logits (B, L), -inf where occupied
@@ -151,10 +153,10 @@ def fixed_theta_policy(theta: torch.Tensor) -> Policy:
 
 def zero_shot_rows(
     policy: Policy, dataset, env: str, model_cfg, seed: int, device="cpu", batch_size: int = 1024,
-    protocol: str = "ours",
+    protocol: str = "ours", loss: str = "-",
 ) -> list[dict]:
-    """Table 1 rows of one model: both test splits x both regimes (ties broken by the run's seed), its windows
-    padded, and shown the rack, as it was trained."""
+    """Table 1 rows of one model (trained with ``loss``): both test splits x both regimes (ties broken by the
+    run's seed), its windows padded, and shown the rack, as it was trained."""
     rows = []
     for split in TEST_SPLITS:
         shown = shown_rack(dataset[split], model_cfg.rack)  # made once for both regimes
@@ -163,23 +165,23 @@ def zero_shot_rows(
                 policy, shown, regime, model_cfg.history, batch_size, device=device, seed=seed,
                 padding=model_cfg.history_padding,
             )
-            rows.append(summary_row(env, model_cfg.backbone, model_cfg.head, split, regime, per_person, protocol))
+            rows.append(summary_row(env, model_cfg.backbone, model_cfg.head, split, regime, per_person, protocol, loss))
     return rows
 
 
-def zero_shot_scorer(env: str, model_cfg, seed: int, device="cpu", batch_size: int = 1024):
+def zero_shot_scorer(env: str, model_cfg, seed: int, device="cpu", batch_size: int = 1024, loss: str = "-"):
     """The scorer pretraining runs on its best checkpoint: Table 1 rows, logged as ``eval/<split>/<regime>/accuracy``
     (windows scored ``batch_size`` at a time: a training run passes its ``train.eval_batch``)."""
 
     def score(model, dataset):
-        rows = zero_shot_rows(lambda b: model(b)[keys.LOGITS], dataset, env, model_cfg, seed, device, batch_size)
+        rows = zero_shot_rows(lambda b: model(b)[keys.LOGITS], dataset, env, model_cfg, seed, device, batch_size, loss=loss)
         return rows, {f"eval/{r['split']}/{r['regime']}/accuracy": r["accuracy"] for r in rows}
 
     return score
 
 
 def summary_row(
-    env: str, backbone: str, head: str, split: str, regime: str, per_person: dict, protocol: str = "ours"
+    env: str, backbone: str, head: str, split: str, regime: str, per_person: dict, protocol: str = "ours", loss: str = "-",
 ) -> dict:
     """One row of ``zero_shot.csv``: mean accuracy with its 95% CI over people, mean regret."""
     mean, low, high = mean_ci(per_person["accuracy"])
@@ -200,4 +202,5 @@ def summary_row(
         "regret": float(per_person["regret"].mean()),
         "people": int(per_person["accuracy"].numel()),
         "accuracy_authors": float(per_person["accuracy_authors"].mean()),
+        "loss": loss,
     }

@@ -16,7 +16,9 @@ Four levels of model complexity (paper Sec. "Zero-Shot Coordination"):
 
 Every backbone has ``out_dim`` (= ``d_model``), ``is_linear`` and ``forward(x, valid)`` (x: phi's step features,
 or the steps' tokens (B, K, slots) for a backbone with ``reads_tokens``); build one by name with
-:func:`make_backbone`. All H = ``d_model``. A new backbone is one class with ``@BACKBONES.register(name)``.
+:func:`make_backbone`. All H = ``d_model``. A new backbone is one class with ``@BACKBONES.register(name)``; settings
+of its own beside ``ModelConfig``'s (a ``Settings`` dataclass, ``registry``'s module doc) come as keyword arguments
+(``model.backbone={name:...,<setting>:...}``).
 """
 
 from __future__ import annotations
@@ -348,7 +350,8 @@ def make_backbone(
 ) -> nn.Module:
     """The backbone registered as ``name`` (see :data:`BACKBONES`); unused arguments are ignored (``vocab_size``
     and ``slots``, the tokens per step, are read by the backbones that read tokens)."""
-    return BACKBONES[name](
+    return BACKBONES.build(
+        name,
         in_dim=in_dim,
         history=history,
         d_model=d_model,

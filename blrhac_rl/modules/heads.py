@@ -106,6 +106,12 @@ class BayesPriorHead(PriorHead):
         return self.log_precision.exp()
 
 
+def default_loss(head: str) -> str:
+    """The pretraining loss (``objectives.bc.BC_LOSSES``) a model with ``head`` is trained with unless a run says
+    otherwise: the head's own (``pretraining_loss``; ``prior_bayes``: ``marginal``), else behaviour cloning."""
+    return getattr(HEADS[head], "pretraining_loss", None) or "bc"
+
+
 def table1_heads() -> list[str]:
     """The heads Table 1 compares by default (registry order): those not marked ``in_table1 = False``."""
     return [name for name in HEADS.names() if getattr(HEADS[name], "in_table1", True)]
@@ -124,7 +130,8 @@ def make_head(
 ) -> nn.Module:
     """The head registered as ``name`` (see :data:`HEADS`); ``hidden`` defaults to ``in_dim``; ``outputs``: the
     no-prior head's logits (0 = the L locations)."""
-    return HEADS[name](
+    return HEADS.build(
+        name,
         in_dim=in_dim,
         current_dim=current_dim,
         num_objects=num_objects,

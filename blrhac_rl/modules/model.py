@@ -41,8 +41,8 @@ from .tokens import StepEmbedding, Vocabulary
 class ModelConfig:
     """Architecture of phi, psi and the head; defaults are a small model for quick CPU runs."""
 
-    backbone: str = "transformer"  #: psi: one of BACKBONES (shallow_linear, deep_linear, mlp, transformer; authors_linear: their linear net on one-hot tokens)
-    head: str = "prior"  #: pi: "prior" (theta_hat + bilinear policy, BLR-HAC) or "no_prior" (MLP to logits)
+    backbone: Any = "transformer"  #: psi: one of BACKBONES (shallow_linear, deep_linear, mlp, transformer; authors_linear: their linear net on one-hot tokens); a backbone with settings of its own: {name:...,<setting>:...}
+    head: Any = "prior"  #: pi: one of HEADS: "prior" (theta_hat + bilinear policy, BLR-HAC) or "no_prior" (MLP to logits), ...
     history: int = 50  #: K, steps in the input window, the current one included (paper: 50)
     d_model: int = 32  #: width H of psi (transformer residual stream, hidden layers of the flat backbones); small for CPU quick runs
     num_layers: int = 2  #: transformer blocks / linear or hidden layers of deep_linear and mlp (shallow: 1)
@@ -83,8 +83,8 @@ class ModelConfig:
 
     def validate(self) -> "ModelConfig":
         """Raise ``ValueError`` naming the first bad field; returns ``self``."""
-        BACKBONES.check(self.backbone, "backbone")
-        HEADS.check(self.head, "head")
+        self.backbone = BACKBONES.spec(self.backbone, "backbone")
+        self.head = HEADS.spec(self.head, "head")
         for name in ("history", "d_model", "num_layers", "num_heads"):
             checks.positive_int(getattr(self, name), name)
         if self.token_dim is not None:

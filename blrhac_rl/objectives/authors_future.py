@@ -23,6 +23,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import LossModule
 
 from .. import keys
+from ..modules.heads import HEADS
 
 #: its name in the pretraining-loss registry (``loss=authors_future``, ``objectives.bc.BC_LOSSES``)
 AUTHORS_THETA_LOSS = "authors_future"
@@ -41,6 +42,11 @@ class AuthorsFutureLoss(LossModule):
     out_keys = ["loss_bc", "accuracy"]
     #: the batches must carry ``future`` (``make_replay_buffer(..., future=True)``)
     reads_future = True
+
+    @staticmethod
+    def fits(head: str) -> bool:
+        """It trains theta_hat: the heads that produce one."""
+        return HEADS[head].produces_theta
 
     def __init__(self, model):
         super().__init__()

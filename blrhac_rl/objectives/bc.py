@@ -46,9 +46,11 @@ class BCLoss(LossModule):
             already present in the batch.
 
     Reads ``logits`` (B, L) (written by the model), ``correction`` (B,) (a_c) and ``action_mask`` (B, L);
-    writes ``loss_bc`` (mean over B), and detached metrics ``accuracy`` (share of argmax == a_c) and
-    ``entropy`` (mean entropy of the policy over the vacant locations, nats). Remap any key with
-    :meth:`set_keys` (``loss.set_keys(logits="my_logits", correction="label")``).
+    writes ``loss_bc`` (mean over B of :meth:`decision_loss`, what training minimises), and detached metrics
+    ``accuracy`` (share of argmax == a_c), ``entropy`` (mean entropy of the policy over the vacant locations,
+    nats) and ``nll`` (the plain BC cross-entropy, so variants of BC compare on it; BC's own ``loss_bc``). Remap
+    any key with :meth:`set_keys` (``loss.set_keys(logits="my_logits", correction="label")``). A variant of BC
+    (``bc_smooth``) overrides :meth:`decision_loss` alone.
     """
 
     @dataclass
@@ -61,7 +63,7 @@ class BCLoss(LossModule):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    out_keys = ["loss_bc", "accuracy", "entropy"]
+    out_keys = ["loss_bc", "accuracy", "entropy", "nll"]
 
     def __init__(self, model: TensorDictModuleBase | None):
         super().__init__()
@@ -100,19 +102,30 @@ class BCLoss(LossModule):
                 raise ValueError(f"{tk.correction}: expected locations in [0, {num_locations})")
             raise ValueError(f"{tk.correction}: a corrected location is occupied in {tk.action_mask}")
         log_p = torch.log_softmax(logits, dim=-1)
-        nll = -log_p.gather(-1, corr.unsqueeze(-1)).squeeze(-1)  # bc_nll's numbers, its log-softmax reused below
+        loss = self.decision_loss(log_p, corr, mask)
         with torch.no_grad():
             log_p = log_p.detach()
+            nll = -log_p.gather(-1, corr.unsqueeze(-1)).squeeze(-1)
             if logits.shape[-1] > num_locations:  # the outputs that name no location count like vacant ones
                 mask = torch.cat([mask, mask.new_ones(*mask.shape[:-1], logits.shape[-1] - num_locations)], -1)
             entropy = -(log_p.exp() * log_p.masked_fill(~mask, 0.0)).sum(-1)
             accuracy = (logits.argmax(-1) == corr).float()
         return TensorDict(
-            {"loss_bc": nll.mean(), "accuracy": accuracy.mean(), "entropy": entropy.mean()}, batch_size=[]
+            {"loss_bc": loss.mean(), "accuracy": accuracy.mean(), "entropy": entropy.mean(), "nll": nll.mean()},
+            batch_size=[],
         )
 
+    def decision_loss(self, log_p: torch.Tensor, correction: torch.Tensor, vacant: torch.Tensor) -> torch.Tensor:
+        """Each decision's loss (B,) from the policy's log-probabilities ``log_p`` (B, N: the L locations, then
+        any outputs beyond them), the corrected locations (B,) and the vacant ones (B, L): BC's is
+        ``-log_p[a_c]`` (:func:`bc_nll`'s numbers)."""
+        return -log_p.gather(-1, correction.unsqueeze(-1)).squeeze(-1)
 
-#: Pretraining losses by name, so an ablation swaps them by config (``loss=...``).
+
+#: Pretraining losses by name, so an ablation swaps them by config (``loss=...``). An entry is a ``LossModule``
+#: class taking the model (and its ``Settings``, when it has any: ``registry``'s module doc) whose forward returns
+#: ``loss_bc`` (what training minimises) and its metrics (the loop logs them all under ``train/``); ``fits(head)``
+#: (optional) says which heads it can train; ``reads_future`` asks the replay buffer for the episode's rest.
 BC_LOSSES: Registry[type[LossModule]] = Registry("pretraining loss")
 BC_LOSSES.register("bc", BCLoss)
 BC_LOSSES.register("marginal", MarginalLikelihoodLoss)
@@ -120,5 +133,11 @@ BC_LOSSES.register(AUTHORS_THETA_LOSS, AuthorsFutureLoss)
 
 
 def make_bc_loss(name: str, model: TensorDictModuleBase | None, **kwargs) -> LossModule:
-    """The pretraining loss registered as ``name`` (see :data:`BC_LOSSES`) around ``model``."""
-    return BC_LOSSES[BC_LOSSES.check(name, "loss")](model, **kwargs)
+    """The pretraining loss ``name`` (a name or spec, see :data:`BC_LOSSES`) around ``model``."""
+    return BC_LOSSES.build(BC_LOSSES.spec(name, "loss"), model, **kwargs)
+
+
+def loss_fits(loss: str, head: str) -> bool:
+    """Whether the pretraining loss ``loss`` can train a model with ``head`` (its ``fits``; any head without one)."""
+    fits = getattr(BC_LOSSES[loss], "fits", None)
+    return fits is None or bool(fits(head))

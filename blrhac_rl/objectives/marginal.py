@@ -21,7 +21,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import LossModule
 
 from .. import keys
-from ..modules.heads import BayesPriorHead
+from ..modules.heads import HEADS, BayesPriorHead
 
 
 def predictive(mean_row: torch.Tensor, precision_row: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -40,6 +40,11 @@ class MarginalLikelihoodLoss(LossModule):
     """
 
     out_keys = ["loss_bc", "accuracy", "precision"]
+
+    @staticmethod
+    def fits(head: str) -> bool:
+        """It learns the prior precision: the heads that have one (``prior_bayes``)."""
+        return issubclass(HEADS[head], BayesPriorHead)
 
     def __init__(self, model):
         super().__init__()

@@ -196,7 +196,9 @@ class LaplaceLoss(LogisticLoss):
 
 
 #: Online update rules by name. A new rule is one :class:`OnlineLoss` subclass with ``per_element`` (the loss,
-#: for autograd) and ``row_gradient`` (its closed form, what agents apply) plus its entry here.
+#: for autograd) and ``row_gradient`` (its closed form, what agents apply), optionally its ``Settings`` (the
+#: constructor's keyword arguments; ``registry``'s module doc), plus its entry here. Tests check every entry's
+#: ``row_gradient`` against autograd.
 UPDATE_RULES: Registry[type[OnlineLoss]] = Registry("update rule")
 UPDATE_RULES.register("perceptron", PerceptronLoss)
 UPDATE_RULES.register("logistic", LogisticLoss)
@@ -204,8 +206,8 @@ UPDATE_RULES.register("laplace", LaplaceLoss)
 
 
 def make_online_loss(name: str) -> OnlineLoss:
-    """The online rule registered as ``name`` (see :data:`UPDATE_RULES`)."""
-    return UPDATE_RULES[UPDATE_RULES.check(name, "update")]()
+    """The online rule ``name`` (a name or spec, see :data:`UPDATE_RULES`)."""
+    return UPDATE_RULES.build(UPDATE_RULES.spec(name, "update"))
 
 
 def online_grad(loss_module: OnlineLoss, tensordict: TensorDictBase) -> tuple[torch.Tensor, TensorDict]:

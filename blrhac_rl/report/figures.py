@@ -9,6 +9,7 @@ from typing import Mapping, Sequence
 from ..agents.methods import METHODS
 from ..evaluation.asking import asks
 from ..evaluation.stats import mean_ci
+from ..registry import split_spec, spec_name
 
 
 def pyplot():
@@ -33,23 +34,46 @@ def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
     return path
 
 
+#: the line styles of a method's variants (its own settings, ``blrhac@update=normalised``), in turn
+VARIANT_STYLES = ("--", ":", "-.", (0, (5, 1)))
+
+
 def _style(method: str) -> tuple[str, str | None]:
-    """A method's label and colour from the methods registry (unknown names plot under their own name)."""
-    if method in METHODS:
-        return METHODS[method].label, METHODS[method].color
+    """A method's label and colour from the methods registry (unknown names plot under their own name); a
+    method with settings of its own is its registered one's colour, labelled with its settings."""
+    name, settings = split_spec(method)
+    if name in METHODS:
+        own = ", ".join(f"{key}={value}" for key, value in settings)
+        return METHODS[name].label + (f" ({own})" if own else ""), METHODS[name].color
     return method, None
 
 
+def _linestyles(methods: Sequence[str]) -> dict[str, object]:
+    """Each method's line style: solid, and its variants' each their own dashes."""
+    seen: dict[str, int] = {}
+    out = {}
+    for method in methods:
+        if method == spec_name(method):
+            out[method] = "-"
+        else:
+            index = seen.get(spec_name(method), 0)
+            seen[spec_name(method)] = index + 1
+            out[method] = VARIANT_STYLES[index % len(VARIANT_STYLES)]
+    return out
+
+
 def _group(method: str) -> str:
-    return METHODS[method].group if method in METHODS else "extension"
+    """A method's figure group (paper, ablation, extension): a variant of a method is in that method's."""
+    return METHODS[method].group if spec_name(method) in METHODS else "extension"
 
 
 def adaptation_figures(
     rows: Sequence[dict], settings: Sequence[str], out_dir: str | Path, switch_after: int | None = None,
     keep_existing: bool = False,
 ) -> dict[str, Path]:
-    """Per setting: ``adaptation_<setting>.png`` with the paper's methods, and, when the rows hold ablations or
-    extensions, ``adaptation_<setting>_variants.png`` with them beside BLR-HAC (never mixed into the paper's).
+    """Per setting: ``adaptation_<setting>.png`` with the paper's methods (and any of them with settings of its
+    own, ``blrhac@update=normalised``, dashed in its colour), and, when the rows hold ablations or extensions,
+    ``adaptation_<setting>_variants.png`` with them beside BLR-HAC (never mixed into the paper's).
     Rows of the authors' protocol (issue 16) get figures of their own, ``adaptation_<setting>_authors.png``;
     the other protocols' rows (one option alone) are in the CSV only, unless the study ran that protocol alone
     (``protocol=authors_<option>``): then its rows are the main figures, titled with its name.
@@ -95,11 +119,13 @@ def adaptation_figure(
         for j, env in enumerate(envs):
             ax = axes[i][j]
             methods = list(dict.fromkeys(r["method"] for r in rows if r["env"] == env and r["split"] == split))
+            styles = _linestyles(methods)
             for method in methods:
                 sel = sorted((r for r in rows if (r["env"], r["split"], r["method"]) == (env, split, method)), key=lambda r: int(r["episode"]))
                 x = [int(r["episode"]) for r in sel]
                 label, color = _style(method)
-                ax.plot(x, [float(r["accuracy"]) for r in sel], label=label, color=color, marker="o", markersize=3)
+                ax.plot(x, [float(r["accuracy"]) for r in sel], label=label, color=color, marker="o", markersize=3,
+                        linestyle=styles[method])
                 ax.fill_between(x, [float(r["ci_low"]) for r in sel], [float(r["ci_high"]) for r in sel], color=color, alpha=0.2)
             if setting == "nonstationary" and switch_after is not None:
                 ax.axvline(switch_after + 0.5, color="black", linestyle="--", linewidth=1)

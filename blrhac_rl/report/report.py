@@ -18,7 +18,7 @@ from .fidelity import (
 )
 from .figures import adaptation_figures
 from .seeds import INTERVALS, judged, over_seeds
-from .table1 import claims_over_seeds, paper_markdown, table1_markdown
+from .table1 import claims_over_seeds, first_loss_rows, paper_markdown, table1_markdown
 from .tables import markdown_table, read_csv, write_csv, write_text
 
 #: what each seed folder holds (name -> file); the report reads these only
@@ -41,6 +41,7 @@ def load_results(out_dir: str | Path) -> dict[str, list[dict]]:
         tables[name] = [{**r, "protocol": protocol_of(r)} for r in tables[name]]
     # the agents' own curves; the rows with asking (ask_epsilon set) are reported from asking_summary.csv
     tables["adaptation"] = [r for r in tables["adaptation"] if not r.get("ask_epsilon")]
+    tables["zero_shot"] = first_loss_rows(tables["zero_shot"])  # the paper's Table 1: each model's first loss
     return tables
 
 
@@ -392,7 +393,7 @@ def write_report(
               "(`authors_theta_loss`); ours with the masked BC loss of the current decision.", ""]
     path = write_text(out_dir / "report.md", "\n".join(parts))
     if logger is not None:
-        loggers = Loggers(logger, out_dir, f"report-{out_dir.name}")
+        loggers = Loggers(logger.role("report"), out_dir, f"report-{out_dir.name}")
         for name, rows_ in (("report/zero_shot", zero_shot), ("report/adaptation", adaptation), ("report/compute", compute)):
             if rows_:
                 columns = list(rows_[0])

@@ -17,18 +17,25 @@ def _budgets(rows) -> list[str]:
     return list(dict.fromkeys(r["budget"] for r in rows))
 
 
+def _model(backbone: str, head: str, loss: str, losses: int) -> str:
+    """A curve's model: ``backbone/head``, and its pretraining loss when the study compared several."""
+    name = backbone if head == "-" else f"{backbone}/{head}"
+    return f"{name} ({loss})" if losses > 1 and loss != "-" else name
+
+
 def scale_curve_markdown(rows: Sequence[dict]) -> str:
-    """One row per (protocol, env, model): ``accuracy_choice`` at every budget and the paper's number."""
+    """One row per (protocol, env, model, loss): ``accuracy_choice`` at every budget and the paper's number."""
     budgets = _budgets(rows)
-    keys = list(dict.fromkeys((r["protocol"], r["env"], r["backbone"], r["head"]) for r in rows))
-    value = {(r["budget"], r["protocol"], r["env"], r["backbone"], r["head"]): float(r["accuracy_choice"]) for r in rows}
+    losses = len({r.get("loss", "-") for r in rows} - {"-"})
+    keys = list(dict.fromkeys((r["protocol"], r["env"], r["backbone"], r["head"], r.get("loss", "-")) for r in rows))
+    value = {(r["budget"], r["protocol"], r["env"], r["backbone"], r["head"], r.get("loss", "-")): float(r["accuracy_choice"])
+             for r in rows}
     body = []
-    for protocol, env, backbone, head in keys:
+    for protocol, env, backbone, head, loss in keys:
         theirs = paper.table1(env, backbone, head) if head != "-" else None
-        cells = [f"{value[(b, protocol, env, backbone, head)]:.3f}" if (b, protocol, env, backbone, head) in value else "—"
-                 for b in budgets]
-        body.append([protocol, env, backbone if head == "-" else f"{backbone}/{head}", *cells,
-                     "" if theirs is None else f"{theirs:.3f}"])
+        cells = [f"{value[(b, protocol, env, backbone, head, loss)]:.3f}" if (b, protocol, env, backbone, head, loss) in value
+                 else "—" for b in budgets]
+        body.append([protocol, env, _model(backbone, head, loss, losses), *cells, "" if theirs is None else f"{theirs:.3f}"])
     intro = ("Test people, first episode, `accuracy_choice` (the paper's metric) as the training budget grows; "
              "`mode_oracle` knows each person's mode centre.")
     return "\n".join([intro, "", markdown_table(["protocol", "env", "model", *budgets, "paper"], body)])
@@ -44,14 +51,16 @@ def scale_curve_figures(rows: Sequence[dict], out_dir: str | Path) -> dict[str, 
         fig, axes = pyplot().subplots(1, len(protocols), figsize=(5.0 * len(protocols), 3.6), squeeze=False, sharey=True)
         for ax, protocol in zip(axes[0], protocols):
             mine = [r for r in rows if r["env"] == env and r["protocol"] == protocol]
-            for backbone, head in dict.fromkeys((r["backbone"], r["head"]) for r in mine):
-                line = {r["budget"]: float(r["accuracy_choice"]) for r in mine if (r["backbone"], r["head"]) == (backbone, head)}
+            losses = len({r.get("loss", "-") for r in mine} - {"-"})
+            for backbone, head, loss in dict.fromkeys((r["backbone"], r["head"], r.get("loss", "-")) for r in mine):
+                line = {r["budget"]: float(r["accuracy_choice"]) for r in mine
+                        if (r["backbone"], r["head"], r.get("loss", "-")) == (backbone, head, loss)}
                 xs = [i for i, b in enumerate(budgets) if b in line]
                 ys = [line[budgets[i]] for i in xs]
                 if backbone in REFERENCES:
                     ax.plot(xs, ys, color="0.45", linestyle=REFERENCES[backbone], linewidth=1.2, label=backbone)
                     continue
-                drawn = ax.plot(xs, ys, marker="o", label=f"{backbone}/{head}")[0]
+                drawn = ax.plot(xs, ys, marker="o", label=_model(backbone, head, loss, losses))[0]
                 theirs = paper.table1(env, backbone, head)
                 if theirs is not None:
                     ax.axhline(theirs, color=drawn.get_color(), linestyle="--", linewidth=0.9)

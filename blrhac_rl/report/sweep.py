@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -14,11 +15,14 @@ from .tables import _fmt, markdown_table
 class SweepPoint:
     """One candidate of one method in the figure."""
 
-    panel: str  #: "<env> <split> <setting>": one panel each
-    method: str  #: a method (adapt.py) or "<backbone>-<head>" (pretrain.py)
+    row: str  #: "<env> <setting>": one row of panels each, sharing its y-range
+    column: str  #: the split: one panel of the row each
+    method: str  #: a method (adapt.py) or "<backbone>-<head>" (pretrain.py), with its loss or rule where not the default
     label: str  #: the candidate's swept values, e.g. "adapt.lr=5"
     accuracy: float  #: mean over the candidate's seeds
     chosen: bool  #: the candidate chosen on the eval split
+    low: float = float("nan")  #: the 95% CI over its seeds (nan with one seed)
+    high: float = float("nan")
 
 
 def sweep_markdown(name: str, recipe: str, parameters: Sequence[str], rows: Sequence[dict], columns: Sequence[str],
@@ -46,27 +50,40 @@ def sweep_markdown(name: str, recipe: str, parameters: Sequence[str], rows: Sequ
 
 
 def sweep_figure(points: Sequence[SweepPoint], path: str | Path, title: str) -> Path:
-    """Accuracy per candidate, one line per method, one panel per env x split x setting; the chosen ones starred."""
-    panels = list(dict.fromkeys(p.panel for p in points))
-    fig, axes = pyplot().subplots(1, len(panels), figsize=(5.0 * len(panels), 3.8), squeeze=False)
-    for ax, panel in zip(axes[0], panels):
-        mine = [p for p in points if p.panel == panel]
-        ticks = list(dict.fromkeys(p.label for p in mine))
-        for method in dict.fromkeys(p.method for p in mine):
-            sel = [p for p in mine if p.method == method]
-            label, color = _style(method)
-            line = ax.plot([ticks.index(p.label) for p in sel], [p.accuracy for p in sel], marker="o", label=label,
-                           color=color)[0]
-            best = [p for p in sel if p.chosen]
-            ax.scatter([ticks.index(p.label) for p in best], [p.accuracy for p in best], marker="*", s=160,
-                       color=line.get_color(), zorder=3)
-        shown = [t if t != "-" else "no setting swept (seeds only)" for t in ticks]
-        many = len(ticks) > 1
-        ax.set_xticks(range(len(ticks)), shown, rotation=30 if many else 0, ha="right" if many else "center", fontsize=7)
-        ax.set_title(panel)
-        ax.set_ylabel("accuracy")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.suptitle(f"{title}\n(★ chosen on the eval split)")
+    """Accuracy per candidate, one line per method with its 95% CI over seeds (bars, where there are several),
+    one row of panels per env x setting sharing one y-range (so a gap of 0.002 looks like one), a panel per
+    split; the chosen ones starred."""
+    rows = list(dict.fromkeys(p.row for p in points))
+    columns = list(dict.fromkeys(p.column for p in points))
+    fig, axes = pyplot().subplots(len(rows), len(columns), figsize=(5.0 * len(columns), 3.8 * len(rows)), squeeze=False,
+                                  sharey="row")
+    for i, row in enumerate(rows):
+        for j, column in enumerate(columns):
+            ax, mine = axes[i][j], [p for p in points if (p.row, p.column) == (row, column)]
+            if not mine:
+                ax.set_visible(False)
+                continue
+            ticks = list(dict.fromkeys(p.label for p in mine))
+            for method in dict.fromkeys(p.method for p in mine):
+                sel = [p for p in mine if p.method == method]
+                label, color = _style(method)
+                x = [ticks.index(p.label) for p in sel]
+                line = ax.plot(x, [p.accuracy for p in sel], marker="o", label=label, color=color)[0]
+                bars = [(xi, p) for xi, p in zip(x, sel) if math.isfinite(p.low)]
+                if bars:
+                    ax.errorbar([xi for xi, _ in bars], [p.accuracy for _, p in bars], capsize=3, linestyle="none",
+                                yerr=[[p.accuracy - p.low for _, p in bars], [p.high - p.accuracy for _, p in bars]],
+                                color=line.get_color())
+                best = [p for p in sel if p.chosen]
+                ax.scatter([ticks.index(p.label) for p in best], [p.accuracy for p in best], marker="*", s=160,
+                           color=line.get_color(), zorder=3)
+            shown = [t if t != "-" else "no setting swept (seeds only)" for t in ticks]
+            many = len(ticks) > 1
+            ax.set_xticks(range(len(ticks)), shown, rotation=30 if many else 0, ha="right" if many else "center", fontsize=7)
+            ax.set_title(f"{row} — {column}")
+            ax.set_ylabel("accuracy")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.suptitle(f"{title}\n(★ chosen on the eval split; bars: 95% CI over seeds; one y-range per row)")
     fig.tight_layout()
     return save_figure(fig, path)

@@ -24,7 +24,46 @@ def _linear(linear: bool) -> list[str]:
 
 
 def _index(rows: Sequence[dict]) -> dict:
-    return {(r["env"], r["backbone"], r["head"], r["split"], r["regime"]): r for r in rows}
+    """Rows by (env, backbone, head, split, regime): of a model pretrained with several losses, the first loss's
+    (the study's first listed, ``bc`` by default: the paper's), which the claims judge."""
+    index = {}
+    for r in rows:
+        index.setdefault((r["env"], r["backbone"], r["head"], r["split"], r["regime"]), r)
+    return index
+
+
+def losses_in(rows: Sequence[dict]) -> list[str]:
+    """The pretraining losses of a table's models, in the order the study listed them (older CSVs have none)."""
+    return list(dict.fromkeys(r["loss"] for r in rows if r.get("loss") not in (None, "", "-")))
+
+
+def first_loss_rows(rows: Sequence[dict]) -> list[dict]:
+    """Each model's rows of its first loss only (and the reference rows): Table 1 as the paper has it, whatever
+    other losses a study compared (:func:`losses_markdown` shows those)."""
+    first = {}
+    for r in rows:
+        first.setdefault((r.get("protocol") or "ours", r["env"], r["backbone"], r["head"], r["split"], r["regime"]), id(r))
+    keep = set(first.values())
+    return [r for r in rows if id(r) in keep]
+
+
+def losses_markdown(rows: Sequence[dict], split: str = "test", regime: str = "zero_shot") -> str:
+    """Table 1 per pretraining loss: one row per env x model, the accuracy [95% CI over people] under each
+    loss, and each other loss's difference to the first (``—``: a loss that did not train that head)."""
+    losses = losses_in(rows)
+    cells = {(r["env"], r["backbone"], r["head"], r["loss"]): r for r in rows
+             if r["split"] == split and r["regime"] == regime and r.get("loss") not in (None, "", "-")}
+    header = ["env", "model", *(f"`{loss}`" for loss in losses), *(f"Δ `{loss}`" for loss in losses[1:])]
+    body = []
+    for env, backbone, head in dict.fromkeys(key[:3] for key in cells):
+        found = [cells.get((env, backbone, head, loss)) for loss in losses]
+        text = ["—" if r is None else f"{float(r['accuracy']):.3f} [{float(r['ci_low']):.3f}, {float(r['ci_high']):.3f}]"
+                for r in found]
+        first = found[0]
+        deltas = ["—" if r is None or first is None else f"{float(r['accuracy']) - float(first['accuracy']):+.3f}"
+                  for r in found[1:]]
+        body.append([env, f"{backbone}/{head}", *text, *deltas])
+    return markdown_table(header, body)
 
 
 def _envs(rows: Sequence[dict]) -> list[str]:
@@ -162,6 +201,12 @@ def zero_shot_markdown(rows: Sequence[dict]) -> str:
     ]:
         parts += [f"## {title}", "", "Accuracy [95% CI over people].", "", table1_markdown(rows, split, regime), ""]
     parts += ["## The paper's claims, checked on the test split (zero-shot)", "", claims_markdown(table1_claims(rows)), ""]
+    losses = losses_in(rows)
+    if len(losses) > 1:
+        parts += ["## Pretraining losses compared", "",
+                  f"Every model under each loss the study listed (the tables above: the first, `{losses[0]}`); test people, "
+                  "first episode (zero-shot), accuracy [95% CI over people], and each loss's difference to the first.", "",
+                  losses_markdown(rows), ""]
     fidelity = fidelity_markdown(every_protocol)
     if fidelity:
         parts += ["## Under the authors' protocol and each of its options (issue 16)", "", fidelity, ""]

@@ -39,6 +39,7 @@ COMPUTE_COLUMNS = (
     "env", "method", "psi_share", "flops_decision", "flops_policy", "flops_psi", "flops_update", "flops_update_analytic",
     "flops_update_dense", "latency_decision_us", "latency_policy_us", "latency_policy_p99_us", "latency_psi_us",
     "latency_update_us", "latency_update_p99_us", "paper_flops_decision", "paper_flops_update", "counter",
+    "loss", "update",  # the method's identity beside its name (agents.methods.identity)
 )
 
 
@@ -56,8 +57,10 @@ def compute_row(
     seed: int,
     protocol: Protocol = Protocol(),
     repeats: int = 50,
+    identity: dict | None = None,
 ) -> dict:
-    """One ``compute.csv`` row for ``method`` on the population's preset (batch 1, CPU)."""
+    """One ``compute.csv`` row for ``method`` on the population's preset (batch 1, CPU), with the method's
+    ``identity`` columns (``agents.methods.identity``: its psi's loss, its rule; ``-`` each when not given)."""
     preset = population.preset
     agent = make_agent(1)
     env = SurfaceRearrangementEnv(preset, batch_size=1, seed=seed, split="test", population=population)
@@ -98,4 +101,6 @@ def compute_row(
         "latency_update_p99_us": lat_update["p99"],
         **paper.compute(method, preset.num_objects, preset.num_locations),
         "counter": COUNTER,
+        "loss": (identity or {}).get("loss", "-"),
+        "update": (identity or {}).get("update", "-"),
     }

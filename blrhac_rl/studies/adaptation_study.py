@@ -26,7 +26,9 @@ from pathlib import Path
 import torch
 
 from .. import keys
-from ..agents.methods import METHODS, OT_LR_SWEEP, PRECISION_SWEEP, AgentParams, checkpoint_key, make_agent
+from ..agents.methods import (
+    METHODS, OT_LR_SWEEP, PRECISION_SWEEP, AgentParams, checkpoint_key, identity, make_agent, with_overrides,
+)
 from ..evaluation.adaptation import (
     ADAPTATION_COLUMNS, SUMMARY_COLUMNS, ProtocolResult, adaptation_rows, block_batch, run_protocols, switch_summary,
 )
@@ -36,10 +38,11 @@ from ..parallel import JobPool, intra_op_threads
 from ..population import Population, make_population
 from ..presets import Preset
 from ..progress import progress_bar
+from ..registry import spec_name
 from ..report.figures import adaptation_figures, asking_figure
 from ..report.tables import write_csv
 from ..seeding import derive_seed
-from ..training.logger import Loggers
+from ..training.logger import Loggers, logged_config
 from ..training.pretrain import make_dataset
 from . import layout
 from .accounting import COMPUTE_COLUMNS, compute_row
@@ -47,8 +50,8 @@ from .config import SWEEP_SPLIT, AdaptConfig, AdaptParams
 from .protocols import PROTOCOLS, ProtocolOptions
 from .table1 import pretrain_all, pretrain_config
 
-SWEEP_COLUMNS = ("env", "ot_lr", "accuracy", "people", "episodes", "chosen", "finetune_loss")
-PRECISION_COLUMNS = ("env", "bayes_precision", "accuracy", "people", "episodes", "chosen")
+SWEEP_COLUMNS = ("env", "ot_lr", "accuracy", "people", "episodes", "chosen", "finetune_loss", "loss")
+PRECISION_COLUMNS = ("env", "bayes_precision", "accuracy", "people", "episodes", "chosen", "loss")
 
 
 #: how psi was trained, as an adaptation run reads it: (``adapt.psi_rack``, ``adapt.psi_padding``,
@@ -58,7 +61,9 @@ OURS_PSI: PsiOptions = ("episode", "left_pad", "bc")
 
 
 def psi_options(params: AgentParams, method: str) -> PsiOptions:
-    """The psi a job of ``method`` with ``params`` runs: ours for a method that runs no psi at test time."""
+    """The psi a job of ``method`` with ``params`` (and its spec's own values) runs: ours for a method that runs no
+    psi at test time."""
+    params = with_overrides(method, params)
     return (params.psi_rack, params.psi_padding, params.psi_pretraining) if "psi_rack" in METHODS[method].reads else OURS_PSI
 
 
@@ -90,16 +95,16 @@ def psi_needed(cfg: AdaptConfig) -> list[PsiOptions]:
 
 
 def psi_protocol(options: PsiOptions) -> ProtocolOptions:
-    """The protocol options a psi of ``options`` is trained under (what names its model's folder)."""
-    rack, padding, pretraining = options
-    return ProtocolOptions(rack=rack, history_padding=padding, theta_loss=pretraining)
+    """The protocol options a psi of ``options`` is trained under (with its loss, what names its model's folder)."""
+    rack, padding, _ = options
+    return ProtocolOptions(rack=rack, history_padding=padding)
 
 
 def pretrain_needed(cfg: AdaptConfig, preset, dataset) -> Psi:
     """Train (or reuse) the models ``cfg.adapt.methods`` need, every way of :func:`psi_needed`."""
     needed = sorted({METHODS[m].checkpoint for m in cfg.adapt.methods} - {None})
     ways = psi_needed(cfg)
-    runs = {way: [pretrain_config(cfg, preset, b, h, psi_protocol(way)) for b, h in needed] for way in ways}
+    runs = {way: [pretrain_config(cfg, preset, b, h, psi_protocol(way), loss=way[2]) for b, h in needed] for way in ways}
     pretrain_all(cfg, [run for way in ways for run in runs[way]])
     store = layout.store(cfg)
     checkpoints = {
@@ -115,17 +120,17 @@ def pretrain_needed(cfg: AdaptConfig, preset, dataset) -> Psi:
 def needs_precision(params, methods=None) -> bool:
     """Whether a method of the study (or of ``methods``) has a posterior whose prior precision is not set."""
     methods = params.methods if methods is None else methods
-    return params.bayes_precision is None and any("bayes_precision" in METHODS[m].reads for m in methods)
+    return any("bayes_precision" in METHODS[m].reads and with_overrides(m, params).bayes_precision is None for m in methods)
 
 
 def needs_psi_lr(params, methods=None) -> bool:
     """Whether a method of the study (or of ``methods``) fine-tunes psi (so the SGD learning rate must be known)."""
     methods = params.methods if methods is None else methods
-    return "online_transformer" in methods or (
-        params.warm_start_init == "authors" and any(
-            m == "blrhac" and params.schedule == "warm_start" for m in methods
-        )
-    )
+    for method in methods:
+        mine, name = with_overrides(method, params), spec_name(method)
+        if name == "online_transformer" or (name == "blrhac" and mine.warm_start_init == "authors" and mine.schedule == "warm_start"):
+            return True
+    return False
 
 
 @dataclass
@@ -172,7 +177,7 @@ def play(job: ProtocolJob) -> tuple[list[ProtocolResult], float]:
 def job_timing(job: ProtocolJob, seconds: float, protocols: list[str] | None = None) -> dict:
     """One row of the study's ``timing``: which job, for which protocols (a study run; none for a sweep's or a
     calibration's job), how long."""
-    lr = job.params.ot_lr if job.method == "online_transformer" else None
+    lr = job.params.ot_lr if spec_name(job.method) == "online_transformer" else None
     row = {"env": job.preset.name, "method": job.method, "split": job.split, "settings": "+".join(job.settings)}
     if protocols is not None:
         row["protocols"] = "+".join(protocols)
@@ -222,14 +227,14 @@ def thresholds(reference: ProtocolResult, params: AdaptParams) -> tuple[dict[flo
 
 def sweep_rows(preset, jobs: list[ProtocolJob], results: list[list[ProtocolResult]], field: str = "ot_lr") -> tuple[float, list[dict]]:
     """The chosen value of ``field`` (the lr, or the prior precision) and the sweep's rows: mean accuracy over
-    the scored episodes per value."""
+    the scored episodes per value (``loss``: the swept method's psi's pretraining loss)."""
     rows = []
     for job, ((result,), _) in zip(jobs, results):
         protocol = job.params.protocol("stationary")
         scored = result.accuracy[:, protocol.warmup_episodes:]
         rows.append({"env": preset.name, field: getattr(job.params, field), "accuracy": float(scored.mean()),
                      "people": job.people, "episodes": protocol.episodes, "chosen": False,
-                     "finetune_loss": job.params.finetune_loss})
+                     "finetune_loss": job.params.finetune_loss, "loss": identity(job.method, job.params)["loss"]})
     best = choose_on_eval(rows, lambda r: r[field])
     best["chosen"] = True
     return best[field], rows
@@ -255,9 +260,9 @@ def study_jobs(
 
 def protocol_methods(cfg: AdaptConfig, protocol: str) -> list[str]:
     """The methods a protocol runs: ours every method of the study; the authors' and their options the paper's
-    methods only (their evaluators have no ablations)."""
+    methods only, as registered (their evaluators have no ablations, nor a method with other settings)."""
     methods = cfg.adapt.methods
-    return methods if protocol == "ours" else [m for m in methods if METHODS[m].group == "paper"]
+    return methods if protocol == "ours" else [m for m in methods if METHODS[m].group == "paper" and m == spec_name(m)]
 
 
 def run_key(method: str, params: AgentParams) -> tuple:
@@ -285,7 +290,7 @@ def plan_variants(cfg: AdaptConfig, base: AgentParams) -> tuple[list[Variant], d
         options = PROTOCOLS[name]
         for method in protocol_methods(cfg, name):
             for setting in cfg.settings:
-                params = options.params(base, setting)
+                params = with_overrides(method, options.params(base, setting))
                 key = run_key(method, params)
                 variants.setdefault(key, Variant(method, params, []))
                 if setting not in variants[key].settings:
@@ -399,8 +404,9 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
                     for setting in cfg.settings:
                         runs = results[(alias[(name, method, setting)], split, setting)]
                         protocol = PROTOCOLS[name].params(params, setting).protocol(setting, method)
+                        ident = identity(method, PROTOCOLS[name].params(params, setting))
                         rows += adaptation_rows(preset.name, split, setting, method, runs, protocol.labels, protocol=name,
-                                                decisions=preset.horizon)
+                                                decisions=preset.horizon, identity=ident)
                         if setting == "nonstationary":
                             how = f"blocks of {protocol.block}" if protocol.block else params.switch
                             share = sum(r.same_mode_share for r in runs) / len(runs)
@@ -408,12 +414,13 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
                         if name == "ours" and base.ask_epsilon:
                             taus, decisions = calibrated[preset.name][method]
                             warm = protocol.warmup_episodes
-                            asked_summary.append(asking_summary(preset.name, split, setting, method, runs, warm, None,
-                                                                None, decisions))
+                            asked_summary.append({**asking_summary(preset.name, split, setting, method, runs, warm, None,
+                                                                   None, decisions), **ident})
                             for epsilon, tau in taus.items():
-                                asked += asking_rows(preset.name, split, setting, method, runs, protocol.labels, epsilon, tau)
-                                asked_summary.append(asking_summary(preset.name, split, setting, method, runs, warm, epsilon,
-                                                                    tau, decisions))
+                                asked += [{**r, **ident} for r in asking_rows(preset.name, split, setting, method, runs,
+                                                                               protocol.labels, epsilon, tau)]
+                                asked_summary.append({**asking_summary(preset.name, split, setting, method, runs, warm, epsilon,
+                                                                       tau, decisions), **ident})
         if not cfg.compute:
             continue
         start = time.perf_counter()
@@ -422,11 +429,12 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
                 # the cost of acting is alike however psi was trained
                 rack, padding, pretraining = OURS_PSI
                 ours = dataclasses.replace(params, psi_rack=rack, psi_padding=padding, psi_pretraining=pretraining)
+                checkpoints, model, first = psi.of(ours, method, SWEEP_SPLIT)  # a method's own psi settings stay its own
                 compute.append(compute_row(
                     method, population, lambda b, m=method: make_agent(
-                        m, preset, b, params=ours, checkpoints=psi.checkpoints[OURS_PSI],
-                        model_config=psi.models[OURS_PSI], seed=cfg.seed, device="cpu",
-                    ), cfg.seed, params.protocol("stationary"),
+                        m, preset, b, params=ours, checkpoints=checkpoints, model_config=model, seed=cfg.seed,
+                        device="cpu", first_sequence=None if first is None else torch.tensor(first),
+                    ), cfg.seed, params.protocol("stationary"), identity=identity(method, ours),
                 ))
         timing.append({"env": preset.name, "method": "compute.csv", "seconds": round(time.perf_counter() - start, 2)})
     params = cfg.adapt
@@ -446,7 +454,11 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
             figure = asking_figure(asked_summary, out_dir / f"asking_{split}.png", split, cfg.settings[0])
             if figure is not None:
                 figures[f"asking_{split}"] = figure
-    loggers = Loggers(cfg.logger, out_dir, f"adapt-{'-'.join(p.name for p in cfg.presets)}-seed{cfg.seed}")
+    loggers = Loggers(cfg.logger.role("adapt"), out_dir, f"adapt-{'-'.join(p.name for p in cfg.presets)}-seed{cfg.seed}",
+                      config=logged_config(cfg))
+    for episode, metrics in episode_charts(rows).items():
+        loggers.log_charts(metrics, step=episode)
+    loggers.log_charts(summary_charts(summary, compute), step=max(base.episodes, 1))
     loggers.log_table("adapt/accuracy", ADAPTATION_COLUMNS, [[r[c] for c in ADAPTATION_COLUMNS] for r in rows])
     if compute:
         loggers.log_table("adapt/compute", COMPUTE_COLUMNS, [[r[c] for c in COMPUTE_COLUMNS] for r in compute])
@@ -457,3 +469,33 @@ def run_adaptation_study(cfg: AdaptConfig) -> dict[str, list[dict]]:
     loggers.close()
     return {"adaptation": rows, "switch": summary, "compute": compute, "sweep": sweep, "timing": timing,
             "precision_sweep": precision_sweep, "asking": asked, "asking_summary": asked_summary}
+
+
+def _series(r: dict) -> str:
+    """A method's series on a dashboard: ``adapt/[<protocol>/]<env>/<split>/<setting>/<method>``."""
+    protocol = [r["protocol"]] if r.get("protocol", "ours") != "ours" else []
+    return "/".join(["adapt", *protocol, r["env"], r["split"], r["setting"], r["method"]])
+
+
+def episode_charts(rows: list[dict]) -> dict[int, dict[str, float]]:
+    """The adaptation curves as scalars, per scored episode (the step): every method's ``accuracy`` and
+    ``accuracy_choice`` in every env x split x setting."""
+    out: dict[int, dict[str, float]] = {}
+    for r in rows:
+        if int(r["episode"]) >= 1:
+            for metric in ("accuracy", "accuracy_choice"):
+                out.setdefault(int(r["episode"]), {})[f"{_series(r)}/{metric}"] = float(r[metric])
+    return dict(sorted(out.items()))
+
+
+def summary_charts(summary: list[dict], compute: list[dict]) -> dict[str, float]:
+    """The switch summary's drop and recovery per method, and each method's compute (FLOPs and latency of a
+    decision and of an update), as scalars."""
+    out = {}
+    for r in summary:
+        base = _series({**r, "setting": "nonstationary"})
+        out.update({f"{base}/{k}": float(r[k]) for k in ("drop", "recovery", "final")})
+    for r in compute:
+        out.update({f"compute/{r['env']}/{r['method']}/{k}": float(r[k])
+                    for k in ("flops_decision", "flops_update", "latency_decision_us", "latency_update_us")})
+    return out

@@ -5,10 +5,11 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from .. import checks
 from ..errors import ConfigError
-from ..agents.methods import METHODS, AgentParams
+from ..agents.methods import METHODS, AgentParams, method_overrides, method_spec
 from ..evaluation.adaptation import (
     AUTHORS_RELOAD_EVERY, SETTINGS, STATIONARY_SCHEDULES, SWITCH_SCHEDULES, SWITCHES, Protocol, check_protocol,
 )
@@ -16,8 +17,9 @@ from ..evaluation.asking import check_epsilons
 from ..evaluation.zero_shot import TEST_SPLITS
 from ..modules.backbones import BACKBONES, table1_backbones
 from ..modules.heads import HEADS, table1_heads
+from ..objectives.bc import BC_LOSSES, loss_fits
 from ..training.config import ExperimentConfig, LoggerConfig
-from .protocols import ADAPT_OPTIONS, PROTOCOLS, TABLE1_OPTIONS, expand_protocol
+from .protocols import ADAPT_OPTIONS, PROTOCOLS, TABLE1_OPTIONS, ProtocolOptions, expand_protocol
 
 #: The split on which settings are chosen (the Online Transformer's lr, a sweep's best per method): never a test split.
 SWEEP_SPLIT = "eval"
@@ -27,9 +29,9 @@ SWEEP_SPLIT = "eval"
 class AdaptParams(AgentParams):
     """Methods and protocol of the adaptation study (the agents' learning settings: :class:`AgentParams`)."""
 
-    methods: list[str] = field(
+    methods: list[Any] = field(
         default_factory=lambda: ["linear", "blrhac", "online_transformer", "blrhac_once", "blrhac_every_step"]
-    )  #: any of agents.METHODS (the paper's three, then an ablation and an extension)
+    )  #: any of agents.METHODS (the paper's three, then an ablation and an extension), each also with its own values of the settings it reads, a method of its own: {name:blrhac,update:normalised} (written blrhac@update=normalised)
     episodes: int = 20  #: scored episodes with each person (paper: 20)
     switch_episode: int = 10  #: nonstationary: the last scored episode before the switch
     warmup_episodes: int = 1  #: unscored episodes first, every method acting and learning (authors: 1; CSV episode <= 0)
@@ -44,10 +46,18 @@ class AdaptParams(AgentParams):
 
     def __post_init__(self):
         super().__post_init__()
-        for method in self.methods:
-            METHODS.check(method, "adapt.methods")
-        if not self.methods:
+        if not isinstance(self.methods, (list, tuple)) or not self.methods:
             raise ValueError(f"adapt.methods: expected at least one of {METHODS.names()}")
+        self.methods = [method_spec(m, f"adapt.methods[{i}]") for i, m in enumerate(self.methods)]
+        repeated = sorted({m for m in self.methods if self.methods.count(m) > 1})
+        if repeated:
+            raise ConfigError(f"adapt.methods: expected distinct methods, got {repeated} more than once")
+        own = {f.name: getattr(self, f.name) for f in dataclasses.fields(AgentParams)}
+        for i, method in enumerate(self.methods):  # a method's own values must fit the study's others
+            try:
+                AgentParams(**{**own, **method_overrides(method)})
+            except ValueError as err:
+                raise ConfigError(f"adapt.methods[{i}] ({method}): {err}") from None
         check_protocol("nonstationary", self.episodes, self.switch_episode)
         checks.integer(self.warmup_episodes, "adapt.warmup_episodes", low=0)
         checks.choice(self.switch, "adapt.switch", SWITCHES)
@@ -107,22 +117,41 @@ class StudyConfig(ExperimentConfig):
 
     store_dir: str | None = None  #: where <env>/data and <env>/models go (default: out_dir); the jobs of a sweep pointing at one folder share them (+sweep=paper does)
 
+    def __post_init__(self):
+        super().__post_init__()
+        self.logger = self.logger.for_study(self.out_dir)  # one wandb group and directory for the study's runs
+
+
+def check_losses(losses, heads) -> list[str]:
+    """The canonical specs of a study's ``losses`` (names, specs or {name: ..., setting: ...}), each fitting one
+    of ``heads`` at least; ``bc`` stands for each head's own (:meth:`ProtocolOptions.pretraining_loss`)."""
+    if not isinstance(losses, (list, tuple)) or not losses:
+        raise ConfigError(f"losses: expected a list of pretraining losses (of {BC_LOSSES.names()}), got {losses!r}")
+    specs = [BC_LOSSES.spec(loss, f"losses[{i}]") for i, loss in enumerate(losses)]
+    repeated = sorted({spec for spec in specs if specs.count(spec) > 1})
+    if repeated:
+        raise ConfigError(f"losses: expected distinct losses, got {repeated} more than once")
+    for spec in specs:
+        if not any(loss_fits(ProtocolOptions().pretraining_loss(head, spec), head) for head in heads):
+            raise ConfigError(f"losses: {spec} cannot train any of heads={list(heads)}")
+    return specs
+
 
 @dataclass
 class ZeroShotConfig(StudyConfig):
     """recipes/zero_shot.py: Table 1, every backbone x head per env, trained or reused."""
 
     out_dir: str = "results/zero_shot-${env}-${scale}-seed${seed}"  #: per-env data/ and models/, the tables
-    backbones: list[str] = field(default_factory=table1_backbones)  #: psi backbones of the table (the paper's four; authors_linear on request)
-    heads: list[str] = field(default_factory=table1_heads)  #: heads of the table (the paper's two: prior, no_prior)
+    backbones: list[Any] = field(default_factory=table1_backbones)  #: psi backbones of the table (the paper's four; authors_linear on request)
+    heads: list[Any] = field(default_factory=table1_heads)  #: heads of the table (the paper's two: prior, no_prior)
     protocol: str = "ours"  #: how Table 1 trains and scores: ours, authors (their code's options), one option alone (authors_<option>), or both (all of them; studies.protocols)
+    losses: list[Any] = field(default_factory=lambda: ["bc"])  #: pretraining losses, each a block of the table's rows (the loss column): names or {name:...,<setting>:...}, e.g. [bc,{name:bc_smooth,epsilon:0.1}]; bc is each head's own under the protocol (prior_bayes: marginal; the authors': authors_future for the theta heads); a loss that cannot train a head skips it
 
     def __post_init__(self):
         super().__post_init__()
-        for name in self.backbones:
-            BACKBONES.check(name, "backbones")
-        for name in self.heads:
-            HEADS.check(name, "heads")
+        self.backbones = [BACKBONES.spec(name, f"backbones[{i}]") for i, name in enumerate(self.backbones)]
+        self.heads = [HEADS.spec(name, f"heads[{i}]") for i, name in enumerate(self.heads)]
+        self.losses = check_losses(self.losses, self.heads)
         self.protocols = expand_protocol(self.protocol, TABLE1_OPTIONS)
         if self.model.variant:
             raise ValueError(

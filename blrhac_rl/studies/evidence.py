@@ -18,16 +18,17 @@ import dataclasses
 
 import torch
 
-from ..agents.methods import make_agent
+from ..agents.methods import identity, make_agent
 from ..evaluation.adaptation import block_batch, run_protocol
 from ..population import Population
 from ..seeding import derive_seed
 
 LINEAR_ALPHAS = (1.0, 5.0, 10.0)
 POPULATION_COLUMNS = ("env", "seed", "far_mode", "far_distance", "next_distance", "margin")
-ALPHA_COLUMNS = ("env", "seed", "method", "lr", "accuracy", "people", "same_decisions_as_first")
+#: ``update`` (and ``loss``): the rows' online rule (and psi's pretraining loss), last
+ALPHA_COLUMNS = ("env", "seed", "method", "lr", "accuracy", "people", "same_decisions_as_first", "update")
 SWITCH_COLUMNS = ("env", "seed", "method", "protocol", "lr", "warm_start_init", "before_switch", "after_switch", "drop",
-                  "final", "people")
+                  "final", "people", "loss", "update")
 #: The authors' switching evaluator's settings (issue 16, facts 3 and 6), alone and together, over ours.
 SWITCH_OPTIONS = {
     "ours": {},
@@ -66,7 +67,7 @@ def linear_alpha_rows(cfg, preset, population: Population, params, seed: int) ->
         first = acc if first is None else first
         rows.append({
             "env": preset.name, "seed": seed, "method": "linear", "lr": alpha, "accuracy": float(acc.mean()),
-            "people": people, "same_decisions_as_first": bool(torch.equal(acc, first)),
+            "people": people, "same_decisions_as_first": bool(torch.equal(acc, first)), "update": params.update,
         })
     return rows
 
@@ -91,6 +92,6 @@ def authors_switch_rows(cfg, preset, population: Population, params, seed: int, 
                 "env": preset.name, "seed": seed, "method": method, "protocol": name, "lr": varied.lr,
                 "warm_start_init": varied.warm_start_init, "before_switch": float(acc[before]),
                 "after_switch": float(acc[after]), "drop": float(acc[before] - acc[after]), "final": float(acc[-1]),
-                "people": people,
+                "people": people, **identity(method, varied),
             })
     return rows

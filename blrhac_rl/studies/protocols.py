@@ -161,13 +161,16 @@ class ProtocolOptions:
             changes["psi_pretraining"] = self.theta_loss
         return dataclasses.replace(params, **changes) if changes else params
 
-    def pretraining_loss(self, head: str) -> str:
-        """The pretraining loss of a model with ``head`` under these options (``PretrainConfig.loss``): the
-        head's own where it has one (``prior_bayes``: ``marginal``), the authors' theta loss for a theta head
-        under theirs, else BC."""
+    def pretraining_loss(self, head: str, loss: str = "bc") -> str:
+        """The pretraining loss (``PretrainConfig.loss``) of a model with ``head`` that a study lists as ``loss``
+        (a spec; the studies' default ``bc``) under these options: the head's own where it has one
+        (``prior_bayes``: ``marginal``); for ``bc``, the authors' theta loss for a theta head under theirs, else
+        BC; any other loss as it is (an ablation's: ``bc_smooth@epsilon=0.1``)."""
         own = getattr(HEADS[head], "pretraining_loss", None)
         if own:
             return own
+        if loss != "bc":
+            return loss
         return self.theta_loss if HEADS[head].produces_theta else "bc"
 
     def model(self, model: ModelConfig) -> ModelConfig:

@@ -34,14 +34,6 @@ def adapt_config(cfg: ReproduceConfig) -> AdaptConfig:
     return AdaptConfig(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name in names})
 
 
-def with_group(cfg: ReproduceConfig, out_dir: Path) -> ReproduceConfig:
-    """Every run of one reproduction logs to one wandb group (the out_dir's name) in one wandb directory."""
-    logger = dataclasses.replace(
-        cfg.logger, group=cfg.logger.group or out_dir.name, wandb_dir=cfg.logger.wandb_dir or str(out_dir)
-    )
-    return dataclasses.replace(cfg, logger=logger)
-
-
 def reproduce_seed(cfg: ReproduceConfig) -> "Stopwatch":
     """Every stage of one seed into ``cfg.out_dir`` (finished stages are reused); returns how long each took
     (wall seconds per stage, per pretraining and per protocol job), which the caller writes into ``timing.json``
@@ -88,7 +80,6 @@ def reproduce(cfg: ReproduceConfig) -> Path:
     """Run every stage for ``cfg.env`` (every seed of ``cfg.seeds``) into ``cfg.out_dir``; returns report.md."""
     out_dir = Path(cfg.out_dir)
     start = time.perf_counter()
-    cfg = with_group(cfg, out_dir)
     decisions = {preset.name: preset.horizon for preset in cfg.presets}
     if cfg.seeds is None:
         clock = reproduce_seed(cfg)

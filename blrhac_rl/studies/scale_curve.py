@@ -44,7 +44,7 @@ BUDGETS.register("paper_data", lambda cfg: {"scale": "paper"})
 BUDGETS.register("wide", lambda cfg: {"model": dataclasses.replace(cfg.model, d_model=64)})
 
 COLUMNS = ("budget", "protocol", "env", "backbone", "head", "accuracy_choice", "choice_ci_low", "choice_ci_high",
-           "accuracy", "people")
+           "accuracy", "people", "loss")
 
 
 def mode_oracle_policy(centres: torch.Tensor) -> Policy:

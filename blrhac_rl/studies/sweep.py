@@ -20,6 +20,7 @@ from typing import Any
 import yaml
 
 from ..errors import ConfigError
+from ..evaluation.stats import mean_ci
 from ..report.sweep import SweepPoint, sweep_figure, sweep_markdown
 from ..report.tables import read_csv, write_csv, write_text
 from ..training.logger import Loggers
@@ -30,8 +31,10 @@ from .config import SWEEP_SPLIT, SummarizeConfig
 SWEEP_MARKER = "multirun.yaml"
 #: Recorded fields that differ between jobs without being swept (the dataset's digest follows the seed).
 NOT_PARAMETERS = ("data",)
-KEY_COLUMNS = ("env", "split", "setting", "method")
-SUMMARY_COLUMNS = ("job", "env", "split", "setting", "method", "accuracy", "chosen")
+#: what a row is: an env x split x setting x method, and the method's identity (psi's pretraining loss, its
+#: online rule), so jobs that differ in a loss or a rule are arms side by side, never candidates of one choice
+KEY_COLUMNS = ("env", "split", "setting", "method", "loss", "update")
+SUMMARY_COLUMNS = ("job", "env", "split", "setting", "method", "accuracy", "chosen", "loss", "update")
 FILES = ("summary.csv", "summary.md", "summary.png")
 
 
@@ -66,12 +69,12 @@ def job_results(job: Path) -> list[dict[str, Any]] | None:
         config = json.loads((job / "config.json").read_text())
         model = f"{config['model']['backbone']}-{config['model']['head']}"
         return [{"env": config["env"]["name"], "split": SWEEP_SPLIT, "setting": "pretrain", "method": model,
-                 "accuracy": float(metrics["best_eval_accuracy"])}]
+                 "loss": config.get("loss", "bc"), "update": "-", "accuracy": float(metrics["best_eval_accuracy"])}]
     if (job / "adaptation.csv").is_file():
         scored: dict[tuple, list[float]] = {}
         for r in read_csv(job / "adaptation.csv"):
             if int(r["episode"]) >= 1 and not r.get("ask_epsilon"):  # the agents' own accuracy, without asking
-                scored.setdefault(tuple(r[k] for k in KEY_COLUMNS), []).append(float(r["accuracy"]))
+                scored.setdefault(tuple(r.get(k) or "-" for k in KEY_COLUMNS), []).append(float(r["accuracy"]))
         return [{**dict(zip(KEY_COLUMNS, key)), "accuracy": mean(acc)} for key, acc in scored.items()]
     return None
 
@@ -122,15 +125,25 @@ def candidates(rows: list[dict[str, Any]], params: dict[str, dict[str, Any]]) ->
 def choose(groups: dict[tuple, list[dict[str, Any]]]) -> list[dict[str, Any]]:
     """Per env x setting x method run on the eval split: the chosen candidate; its rows are marked ``chosen``."""
     chosen = []
-    for (env, split, setting, method), cands in groups.items():
+    for (env, split, setting, method, loss, update), cands in groups.items():
         if split != SWEEP_SPLIT:
             continue
         best = choose_on_eval(cands, lambda c: tuple(_order(v) for v in c["values"].values()))
         for r in best["runs"]:
             r["chosen"] = True
-        chosen.append({"env": env, "setting": setting, "method": method, "chosen": best["values"],
+        chosen.append({"env": env, "setting": setting, "method": arm(method, loss, update), "chosen": best["values"],
                        "accuracy": best["accuracy"], "seeds": len(best["runs"]), "candidates": len(cands)})
     return chosen
+
+
+def arm(method: str, loss: str, update: str) -> str:
+    """A row's method as a summary names it: with its psi's loss and its rule where they are not the defaults."""
+    extra = []
+    if loss not in ("-", "bc"):
+        extra.append(f"loss={loss}")
+    if update not in ("-", "perceptron"):
+        extra.append(f"update={update}")
+    return method + (f" ({', '.join(extra)})" if extra else "")
 
 
 def summarize_sweep(cfg: SummarizeConfig) -> dict[str, Any]:
@@ -147,7 +160,7 @@ def summarize_sweep(cfg: SummarizeConfig) -> dict[str, Any]:
             "adaptation.csv); wait for the sweep to finish, or pass the sweep dir of a pretrain.py / adapt.py multirun"
         )
     params = {name: flatten(json.loads((sweep_dir / name / "config.json").read_text())) for name in finished}
-    names = varying(list(params.values()))
+    names = [n for n in varying(list(params.values())) if n not in KEY_COLUMNS]  # a loss is a row's identity column
     rows = [{"job": name, **{n: params[name].get(n) for n in names}, **r, "chosen": False}
             for name, job_rows in finished.items() for r in job_rows]
     groups = candidates(rows, params)
@@ -156,9 +169,9 @@ def summarize_sweep(cfg: SummarizeConfig) -> dict[str, Any]:
     write_csv(sweep_dir / "summary.csv", rows, columns)
     unfinished = sorted(set(results) - set(finished))
     write_text(sweep_dir / "summary.md", sweep_markdown(sweep_dir.name, recipe, names, rows, columns, chosen, unfinished))
-    points = [SweepPoint(f"{env} {split} {setting}", method, values_label(c["values"]), c["accuracy"],
-                         any(r["chosen"] for r in c["runs"]))
-              for (env, split, setting, method), cands in groups.items() for c in cands]
+    points = [SweepPoint(f"{env} {setting}", split, arm(method, loss, update), values_label(c["values"]), c["accuracy"],
+                         any(r["chosen"] for r in c["runs"]), *seed_interval([r["accuracy"] for r in c["runs"]]))
+              for (env, split, setting, method, loss, update), cands in groups.items() for c in cands]
     sweep_figure(points, sweep_dir / "summary.png", f"sweep {sweep_dir.name} ({recipe}.py)")
     loggers = Loggers(cfg.logger_for(sweep_dir), sweep_dir, f"summarize-{sweep_dir.name}")
     loggers.log_table("sweep/summary", columns, [[r[c] for c in columns] for r in rows])
@@ -166,6 +179,14 @@ def summarize_sweep(cfg: SummarizeConfig) -> dict[str, Any]:
     loggers.close()
     return {"rows": rows, "chosen": chosen, "parameters": names, "unfinished": unfinished,
             "files": [sweep_dir / f for f in FILES]}
+
+
+def seed_interval(values: list[float]) -> tuple[float, float]:
+    """The 95% t-interval over a candidate's seeds (nan with one seed: no interval to draw)."""
+    if len(values) < 2:
+        return float("nan"), float("nan")
+    _, low, high = mean_ci(values)
+    return low, high
 
 
 def values_label(values: dict[str, Any]) -> str:

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from ..checkpoint import load_checkpoint, load_model, model_signature
+from ..checkpoint import load_checkpoint, load_model, model_signature, signature_difference
 from ..data import Dataset
 from ..errors import OutDirError
 from ..jsonio import write_json
@@ -15,12 +15,15 @@ from ..locks import hold_out_dir
 from ..evaluation.zero_shot import REGIMES, TABLE_COLUMNS, TEST_SPLITS, evaluate_policy, fixed_theta_policy, random_reference, summary_row, zero_shot_scorer
 from ..parallel import resolve_workers, run_jobs
 from ..modules.backbones import BACKBONES
+from ..modules.heads import default_loss
+from ..objectives.bc import loss_fits
 from ..population import make_population
 from ..presets import Preset
+from ..registry import spec_name
 from ..report.table1 import zero_shot_markdown
 from ..report.tables import write_csv, write_text
 from ..training.config import ExperimentConfig, PretrainConfig, run_variant
-from ..training.logger import Loggers
+from ..training.logger import Loggers, logged_config
 from ..training.pretrain import make_dataset, pretrain
 from . import layout
 from .config import ZeroShotConfig
@@ -28,13 +31,15 @@ from .protocols import PROTOCOLS, ProtocolOptions
 
 
 def pretrain_config(
-    cfg: ExperimentConfig, preset: Preset, backbone: str, head: str, options: ProtocolOptions = ProtocolOptions()
+    cfg: ExperimentConfig, preset: Preset, backbone: str, head: str, options: ProtocolOptions = ProtocolOptions(),
+    loss: str = "bc",
 ) -> PretrainConfig:
     """The pretraining run of one backbone x head in a study's store (its out_dir unless ``store_dir``; see
-    :mod:`.layout`), its model under the protocol ``options`` (ours by default)."""
+    :mod:`.layout`), its model under the protocol ``options`` (ours by default), trained with the study's
+    ``loss`` (:meth:`~.protocols.ProtocolOptions.pretraining_loss`; a loss of its own names its folder)."""
     shared = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(ExperimentConfig)}
     model = options.model(dataclasses.replace(cfg.model, backbone=backbone, head=head))
-    loss = options.pretraining_loss(head)
+    loss = options.pretraining_loss(head, loss)
     return PretrainConfig(
         **{**shared, "env": preset, "model": model}, loss=loss,
         data_dir=str(layout.data_dir(layout.store(cfg), preset.name)),
@@ -43,7 +48,7 @@ def pretrain_config(
 
 
 #: the columns a model's stored Table 1 rows must hold to be reused as they are (the others are the study's)
-SCORED_COLUMNS = tuple(c for c in TABLE_COLUMNS if c != "protocol")
+SCORED_COLUMNS = tuple(c for c in TABLE_COLUMNS if c not in ("protocol", "loss"))
 #: how long a study waits for another run training the same model (the jobs of a sweep share one store)
 PRETRAIN_WAIT_S = 4 * 3600
 
@@ -53,24 +58,26 @@ def train_or_reuse(cfg: PretrainConfig) -> dict[str, Any]:
     column), resumed when interrupted, trained otherwise; when another run is training it (a sweep's job beside
     this one), after waiting for that run to finish."""
     metrics = Path(cfg.out_dir) / "metrics.json"
+    scorer = zero_shot_scorer(cfg.preset.name, cfg.model, cfg.seed, cfg.torch_device, cfg.train.eval_batch, cfg.loss)
     if not metrics.is_file():
         with hold_out_dir(cfg.out_dir, wait=PRETRAIN_WAIT_S):
             if not metrics.is_file():
                 resumed = dataclasses.replace(cfg, resume=(Path(cfg.out_dir) / "last.pt").exists())
-                scorer = zero_shot_scorer(cfg.preset.name, cfg.model, cfg.seed, cfg.torch_device, cfg.train.eval_batch)
                 return pretrain(resumed, score=scorer)
-    signature = model_signature(cfg.preset, cfg.model)
+    signature = model_signature(cfg.preset, cfg.model, cfg.loss)
     stored = json.loads(metrics.read_text())
-    if stored.get("signature") != signature:
-        raise OutDirError(f"out_dir: {metrics} belongs to another model config; choose another out_dir")
+    diff = signature_difference(stored.get("signature"), signature, cfg.out_dir, cfg.loss)
+    if diff:
+        name, have, want = diff
+        raise OutDirError(f"out_dir: {metrics} belongs to another model config ({name} is {have!r} there, {want!r} "
+                          "here); choose another out_dir")
     best = Path(cfg.out_dir) / "best.pt"
-    load_checkpoint(best, expected_signature=signature)  # the reused rows are its rows
+    load_checkpoint(best, expected_signature=signature, loss=cfg.loss)  # the reused rows are its rows
     if all(set(SCORED_COLUMNS) <= set(row) for row in stored["zero_shot"]):
         return stored
     with hold_out_dir(cfg.out_dir, wait=PRETRAIN_WAIT_S):  # scored before a column existed: score it again
-        scorer = zero_shot_scorer(cfg.preset.name, cfg.model, cfg.seed, cfg.torch_device, cfg.train.eval_batch)
         dataset = make_dataset(cfg, cfg.data_dir, cfg.preset)
-        stored["zero_shot"], _ = scorer(load_model(best, cfg.preset, cfg.model, cfg.torch_device), dataset)
+        stored["zero_shot"], _ = scorer(load_model(best, cfg.preset, cfg.model, cfg.torch_device, loss=cfg.loss), dataset)
         write_json(metrics, stored)
     return stored
 
@@ -80,7 +87,7 @@ def pretrain_all(cfg: ExperimentConfig, runs: list[PretrainConfig]) -> list[dict
     bar over the runs when there are several workers, each run's own otherwise); the backbones listed last in the
     registry (the transformer) start first."""
     todo = [i for i, run in enumerate(runs) if not (Path(run.out_dir) / "metrics.json").is_file()]
-    todo.sort(key=lambda i: -BACKBONES.names().index(runs[i].model.backbone))  # heavy first, light ones fill the end
+    todo.sort(key=lambda i: -BACKBONES.names().index(spec_name(runs[i].model.backbone)))  # heavy first, light ones fill the end
     workers = resolve_workers(cfg.job_workers, len(todo))
     jobs = [dataclasses.replace(runs[i], progress=False) if workers > 1 else runs[i] for i in todo]
     trained = dict(zip(todo, run_jobs(train_or_reuse, jobs, workers, cfg.job_threads, cfg.progress and workers > 1, "pretrain")))
@@ -101,12 +108,21 @@ def reference_rows(preset: Preset, dataset: Dataset, seed: int, history: int) ->
 
 
 def study_runs(cfg: ZeroShotConfig) -> dict[str, list[PretrainConfig]]:
-    """Every protocol's pretraining runs (per env, backbone and head), by protocol name; protocols that need the
-    same model share its run (the same out_dir)."""
-    return {
-        name: [pretrain_config(cfg, p, b, h, PROTOCOLS[name]) for p in cfg.presets for b in cfg.backbones for h in cfg.heads]
-        for name in cfg.protocols
-    }
+    """Every protocol's pretraining runs (per env, loss, backbone and head: a loss that cannot train a head skips
+    it, and two that resolve to one run are one), by protocol name; protocols that need the same model share its
+    run (the same out_dir)."""
+    out = {}
+    for name in cfg.protocols:
+        options, runs = PROTOCOLS[name], {}
+        for p in cfg.presets:
+            for loss in cfg.losses:
+                for b in cfg.backbones:
+                    for h in cfg.heads:
+                        if loss_fits(options.pretraining_loss(h, loss), h):
+                            run = pretrain_config(cfg, p, b, h, options, loss)
+                            runs.setdefault(run.out_dir, run)
+        out[name] = list(runs.values())
+    return out
 
 
 def run_zero_shot_study(cfg: ZeroShotConfig) -> list[dict]:
@@ -123,11 +139,29 @@ def run_zero_shot_study(cfg: ZeroShotConfig) -> list[dict]:
         for preset in cfg.presets:
             for run in runs_:
                 if run.preset.name == preset.name:
-                    rows += [{**row, "protocol": name} for row in metrics[run.out_dir]["zero_shot"]]
+                    rows += [{**row, "protocol": name, "loss": run.loss} for row in metrics[run.out_dir]["zero_shot"]]
             rows += [{**row, "protocol": name} for row in references[preset.name]]
     write_csv(out_dir / "zero_shot.csv", rows, TABLE_COLUMNS)
     write_text(out_dir / "zero_shot.md", zero_shot_markdown(rows))
-    loggers = Loggers(cfg.logger, out_dir, f"zero-shot-{'-'.join(p.name for p in cfg.presets)}-seed{cfg.seed}")
+    loggers = Loggers(cfg.logger.role("zero_shot"), out_dir, f"zero-shot-{'-'.join(p.name for p in cfg.presets)}-seed{cfg.seed}",
+                      config=logged_config(cfg))
+    loggers.log_charts(cell_metrics(rows), step=0)
     loggers.log_table("zero_shot/table", TABLE_COLUMNS, [[r[c] for c in TABLE_COLUMNS] for r in rows])
     loggers.close()
     return rows
+
+
+def cell_metrics(rows: list[dict]) -> dict[str, float]:
+    """Table 1 as scalars a dashboard charts, one per cell and metric:
+    ``zero_shot/<env>/<split>/<regime>/<backbone>-<head>[/<loss>]/<metric>`` (the loss where a row's is not its
+    head's own; the protocol first where it is not ours)."""
+    out = {}
+    for r in rows:
+        reference = r["head"] == "-"
+        model = r["backbone"] if reference else f"{r['backbone']}-{r['head']}"
+        own = reference or r["loss"] == default_loss(r["head"])
+        parts = ["zero_shot", *([r["protocol"]] if r["protocol"] != "ours" else []), r["env"], r["split"], r["regime"],
+                 model, *([] if own else [r["loss"]])]
+        for metric in ("accuracy", "accuracy_choice", "regret"):
+            out["/".join([*parts, metric])] = float(r[metric])
+    return out

@@ -6,17 +6,20 @@ directly. A config that exists is a valid config: nothing downstream re-checks i
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import torch
 
 from .. import checks
 from ..errors import ConfigError
 from ..data.generate import SCALES, DatasetScale
-from ..modules.heads import HEADS
+from ..modules.heads import default_loss
 from ..modules.model import ModelConfig
 from ..objectives.authors_future import AUTHORS_THETA_LOSS
-from ..objectives.bc import BC_LOSSES
+from ..objectives.bc import BC_LOSSES, loss_fits
 from ..parallel import resolve_workers, threads_for
 from ..presets import Preset, load_preset
 from .distributed import world
@@ -94,15 +97,25 @@ class LoggerConfig:
     project: str = "blrhac-rl"  #: wandb project
     wandb_mode: str = "offline"  #: offline (default, no account needed), online, or disabled
     log_env_packages: bool = True  #: let wandb record installed packages (torchrl's env metadata and wandb's requirements.txt; tests turn it off)
-    group: str | None = None  #: wandb group (reproduce: the out_dir's name, so its runs share one dashboard)
-    job_type: str | None = None  #: wandb job type (recipes: the recipe's name, so a sweep's dashboard splits by it)
-    wandb_dir: str | None = None  #: where wandb writes its runs (default: each run's own log dir; reproduce: its out_dir)
+    group: str | None = None  #: wandb group (default: a study's out_dir name, a sweep's dir name, so its runs share one dashboard)
+    job_type: str | None = None  #: wandb job type (default: what the run is: pretrain, zero_shot, adapt, scale_curve, report, summarize)
+    wandb_dir: str | None = None  #: where wandb writes its runs (default: a study's out_dir, every run of it in <out_dir>/wandb; a lone pretraining's own log dir)
 
     def __post_init__(self):
         unknown = sorted(set(self.backends) - set(LOGGER_BACKENDS))
         if unknown:
             raise ConfigError(f"logger.backends: unknown {unknown}; expected some of {list(LOGGER_BACKENDS)}")
         checks.choice(self.wandb_mode, "logger.wandb_mode", WANDB_MODES)
+
+    def role(self, job_type: str) -> "LoggerConfig":
+        """This logger for a run that is a ``job_type`` (``pretrain``, ``zero_shot``, ``adapt``, ...): its wandb job
+        type, unless one is configured (then every run of the study has that one)."""
+        return dataclasses.replace(self, job_type=self.job_type or job_type)
+
+    def for_study(self, out_dir: str) -> "LoggerConfig":
+        """The logger of a study in ``out_dir``: its runs (each pretraining too) share one wandb group, the
+        out_dir's name, and write into ``<out_dir>/wandb``, unless configured."""
+        return dataclasses.replace(self, group=self.group or Path(out_dir).name, wandb_dir=self.wandb_dir or str(out_dir))
 
 
 def resolve_device(device: str) -> torch.device:
@@ -187,31 +200,41 @@ class ExperimentConfig:
 
 
 def run_variant(model: ModelConfig, loss: str) -> str:
-    """The suffix of a model's folder in a study: its fidelity fields (``ModelConfig.variant``) and the authors'
-    theta loss when it is trained with it (issue 16, fact 14); "" for ours."""
+    """The suffix of a model's folder in a study: its fidelity fields (``ModelConfig.variant``) and its pretraining
+    loss's spec unless it is the head's own (:func:`~blrhac_rl.modules.heads.default_loss`: ``bc``, or
+    ``marginal`` for ``prior_bayes``), e.g. ``authors_future`` (issue 16, fact 14) or ``bc_smooth@epsilon=0.1``;
+    "" for ours."""
     parts = [model.variant] if model.variant else []
-    return "-".join(parts + ([loss] if loss == AUTHORS_THETA_LOSS else []))
+    return "-".join(parts + ([loss] if loss != default_loss(model.head) else []))
+
+
+def loss_tag(loss: Any, head: str) -> str:
+    """Resolver ``${loss_tag:${loss},${model.head}}``: ``-<spec>`` of a loss that is not the head's own, so the
+    default out_dir and run name of two pretrainings that differ in their loss differ too; "" for the default."""
+    loss = BC_LOSSES.spec(loss if isinstance(loss, (str, dict)) else dict(loss), "loss")
+    return "" if loss == default_loss(head) else f"-{loss}"
 
 
 @dataclass
 class PretrainConfig(ExperimentConfig):
     """recipes/pretrain.py: behaviour-cloning pretraining of one backbone x head (paper Alg. 3)."""
 
-    loss: str = "bc"  #: pretraining loss module, by registry name (objectives.bc.BC_LOSSES): bc, marginal (the prior_bayes head's), authors_future (the authors' theta loss over the rest of the episode, issue 16 fact 14)
+    loss: Any = "bc"  #: pretraining loss (objectives.bc.BC_LOSSES), a name or {name:...,<setting>:...}: bc, bc_smooth (settings: epsilon), marginal (the prior_bayes head's), authors_future (the authors' theta loss over the rest of the episode, issue 16 fact 14)
     data_dir: str = "results/${env}-${scale}-seed${seed}/data"  #: dataset (generated when missing)
-    out_dir: str = "results/${env}-${scale}-seed${seed}/models/${model.backbone}-${model.head}"  #: checkpoints, metrics
+    out_dir: str = "results/${env}-${scale}-seed${seed}/models/${model.backbone}-${model.head}${loss_tag:${loss},${model.head}}"  #: checkpoints, metrics (a loss other than the head's own adds -<its spec>)
     resume: bool = False  #: continue an interrupted run from out_dir/last.pt
 
     def __post_init__(self):
         super().__post_init__()
         if len(self.presets) != 1:
             raise ConfigError(f"env: pretraining takes one preset, got {self.env!r}")
-        BC_LOSSES.check(self.loss, "loss")
+        self.loss = BC_LOSSES.spec(self.loss, "loss")
         where = world()
         where.share(self.optim.batch_size)
+        if not loss_fits(self.loss, self.model.head):
+            why = (BC_LOSSES[self.loss].fits.__doc__ or "").strip().rstrip(".")
+            raise ConfigError(f"loss={self.loss}: cannot train model.head={self.model.head} ({why})")
         if self.loss == AUTHORS_THETA_LOSS:
-            if not HEADS[self.model.head].produces_theta:
-                raise ConfigError(f"loss={self.loss}: trains a theta head; model.head={self.model.head} has none")
             if 0 < self.train.micro_batch < self.optim.batch_size or where.world_size > 1:
                 raise ConfigError(
                     f"loss={self.loss}: each offset is normalised by a count over the whole batch (their trainers.py), "
@@ -222,6 +245,12 @@ class PretrainConfig(ExperimentConfig):
     def variant(self) -> str:
         """The suffix of the model's folder in a study (:func:`run_variant`)."""
         return run_variant(self.model, self.loss)
+
+    @property
+    def run_name(self) -> str:
+        """The run's name in wandb, csv and tensorboard: ``pretrain-<env>-<backbone>-<head>[-<variant>]-seed<k>``."""
+        variant = f"-{self.variant}" if self.variant else ""
+        return f"pretrain-{self.preset.name}-{self.model.backbone}-{self.model.head}{variant}-seed{self.seed}"
 
     @property
     def preset(self) -> Preset:

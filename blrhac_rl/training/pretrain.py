@@ -49,7 +49,7 @@ from ..seeding import derive_seed, generator, seed_device
 from . import distributed
 from .config import ExperimentConfig, LoggerConfig, PretrainConfig, TrainConfig
 from .distributed import World
-from .logger import Loggers
+from .logger import Loggers, logged_config
 
 
 # ---------------------------------------------------------------------------------------------- factories
@@ -71,7 +71,8 @@ def make_model(cfg: ExperimentConfig, preset: Preset, device: torch.device) -> P
 
 
 def make_loss(cfg: PretrainConfig, model: PreferenceModel) -> LossModule:
-    return BC_LOSSES[cfg.loss](model)
+    """The pretraining loss ``cfg.loss`` (a spec: its settings too) around ``model``."""
+    return BC_LOSSES.build(cfg.loss, model)
 
 
 def make_optimizer(cfg: ExperimentConfig, model: torch.nn.Module) -> torch.optim.Optimizer:
@@ -81,9 +82,10 @@ def make_optimizer(cfg: ExperimentConfig, model: torch.nn.Module) -> torch.optim
 
 
 def make_logger(cfg: ExperimentConfig, log_dir: str | Path, run_name: str, where: World = World()) -> Loggers:
-    """The run's loggers; under DDP only rank 0 logs (the others get none)."""
-    logger_cfg = cfg.logger if where.is_main else LoggerConfig(backends=[])
-    return Loggers(logger_cfg, log_dir, run_name, config=_plain(cfg))
+    """The run's loggers (wandb job type ``pretrain``, its whole config); under DDP only rank 0 logs (the others
+    get none)."""
+    logger_cfg = cfg.logger.role("pretrain") if where.is_main else LoggerConfig(backends=[])
+    return Loggers(logger_cfg, log_dir, run_name, config=logged_config(cfg))
 
 
 def make_train_module(model: PreferenceModel, train: TrainConfig, where: World, device: torch.device):
@@ -253,8 +255,8 @@ class TrainState:
                                "step": self.step, "best": self.best, "extra": extra})
 
     @classmethod
-    def load(cls, path: Path, signature: dict, model, optimizer) -> "TrainState":
-        state = load_checkpoint(path, expected_signature=signature)
+    def load(cls, path: Path, signature: dict, model, optimizer, loss: str | None = None) -> "TrainState":
+        state = load_checkpoint(path, expected_signature=signature, loss=loss)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         return cls(state["step"], state["best"], state["extra"]["since_best"], state["extra"]["elapsed"])
@@ -298,7 +300,7 @@ def _pretrain(cfg: PretrainConfig, score: Scorer | None, where: World) -> dict[s
     record = run_config(cfg, where.world_size)
     if resuming:
         check_resume(out_dir, record)
-    signature = model_signature(preset, cfg.model)
+    signature = model_signature(preset, cfg.model, cfg.loss)
     started = distributed.start(where, device)
     try:
         return _train(cfg, score, where, device, record, resuming, signature)
@@ -321,7 +323,7 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
     model = make_model(cfg, preset, device)
     loss_module = make_loss(cfg, make_train_module(model, cfg.train, where, device))
     optimizer = make_optimizer(cfg, model)
-    state = TrainState.load(last_path, signature, model, optimizer) if resuming else TrainState()
+    state = TrainState.load(last_path, signature, model, optimizer, cfg.loss) if resuming else TrainState()
     if state.step > cfg.train.max_steps:
         raise ConfigError(
             f"train.max_steps: expected at least {state.step}, the step the run in {out_dir} already reached, "
@@ -331,7 +333,7 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
         out_dir.mkdir(parents=True, exist_ok=True)
         record_run(out_dir, record, dataset, resuming)
     buffer.sampler.set_step(state.step)  # the batch of step t depends on (seed, t) only: resume is exact
-    run_name = f"pretrain-{preset.name}-{cfg.model.backbone}-{cfg.model.head}-seed{cfg.seed}"
+    run_name = cfg.run_name
     logger = make_logger(cfg, out_dir, run_name, where)
     save = where.is_main
 
@@ -346,11 +348,11 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
         state.step += 1
         bar.update(1)
         if state.step % cfg.train.log_interval == 0:
-            loss, accuracy = (distributed.all_sum(torch.stack([out["loss_bc"], out["accuracy"]]), where) / where.world_size).tolist()
+            metrics = train_metrics(out, where)
             now, steps = time.perf_counter(), state.step - logged_at[1]
             rate = steps * cfg.optim.batch_size / (now - logged_at[0])
             logged_at = (now, state.step)
-            logger.log_metrics({"train/loss": loss, "train/accuracy": accuracy, "time/samples_per_s": rate}, state.step)
+            logger.log_metrics({**metrics, "time/samples_per_s": rate}, state.step)
         if state.step % cfg.train.eval_interval == 0 or state.step == cfg.train.max_steps:
             accuracy = evaluate(model, eval_split, eval_index, k, device, cfg.train.eval_batch, where, cfg.model.history_padding)
             improved = state.record(accuracy)
@@ -373,7 +375,7 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
 
     rows = []
     if score is not None:
-        rows, metrics = score(load_model(best_path, preset, cfg.model, device), dataset)
+        rows, metrics = score(load_model(best_path, preset, cfg.model, device, loss=cfg.loss), dataset)
         logger.log_metrics(metrics, state.step)
     logger.close()
     result = {
@@ -388,6 +390,14 @@ def _train(cfg, score, where: World, device, record, resuming: bool, signature: 
     }
     _write_json(out_dir / "metrics.json", result)
     return result
+
+
+def train_metrics(out: TensorDict, where: World) -> dict[str, float]:
+    """Everything the loss returned, averaged over the ranks, as ``train/<name>`` (``loss_bc``, what is minimised,
+    as ``train/loss``), so two losses' runs chart side by side (``train/nll``: BC's cross-entropy under either)."""
+    names = list(out.keys())
+    values = (distributed.all_sum(torch.stack([out[name].float() for name in names]), where) / where.world_size).tolist()
+    return {("train/loss" if name == "loss_bc" else f"train/{name}"): value for name, value in zip(names, values)}
 
 
 def dropout_seed(seed: int, step: int, where: World) -> int:

@@ -42,7 +42,8 @@ def test_loss_is_the_masked_cross_entropy_and_leaves_the_input_alone(data):
     batch = batch_of(data["train"])
     before = set(batch.keys(include_nested=True))
     out = loss(batch)
-    assert set(out.keys()) == set(loss.out_keys) == {"loss_bc", "accuracy", "entropy"}
+    assert set(out.keys()) == set(loss.out_keys) == {"loss_bc", "accuracy", "entropy", "nll"}
+    assert torch.equal(out["nll"], out["loss_bc"].detach())  # BC's loss is its cross-entropy
     assert set(batch.keys(include_nested=True)) == before  # the model ran on a copy
     logits = model(batch.clone())["logits"]
     mask, corr = batch["action_mask"], batch["correction"]
@@ -141,7 +142,29 @@ def test_registries():
     assert BC_LOSSES["bc"] is BCLoss
     with pytest.raises(ValueError, match="loss.*'dpo'.*bc"):
         make_bc_loss("dpo", None)
-    assert set(UPDATE_RULES) == {"perceptron", "logistic", "laplace"} and make_online_loss("logistic") is not None
+    for rule in UPDATE_RULES:
+        assert isinstance(make_online_loss(rule), UPDATE_RULES[rule])
+
+
+def test_label_smoothing_is_the_cross_entropy_with_the_smoothed_target_over_the_vacant_locations():
+    """bc_smooth (the worked ablation's loss), closed form: (1 - eps) CE(a_c) + eps * mean over vacant of -log p."""
+    g = torch.Generator().manual_seed(1)
+    logits = torch.randn(5, 4, generator=g)
+    mask = torch.tensor([[True, True, False, True], [True, False, False, True], [True] * 4, [False, True, True, False],
+                         [False, False, True, False]])
+    corr = torch.tensor([1, 3, 2, 2, 2])
+    td = TensorDict({"logits": logits.masked_fill(~mask, -torch.inf), "correction": corr, "action_mask": mask}, [5])
+    out = make_bc_loss({"name": "bc_smooth", "epsilon": 0.2}, None)(td)
+    log_p = logits.masked_fill(~mask, -torch.inf).log_softmax(-1)
+    target = 0.2 * mask.float() / mask.sum(-1, keepdim=True)
+    target[torch.arange(5), corr] += 0.8
+    expected = -(target * log_p.masked_fill(~mask, 0.0)).sum(-1).mean()
+    torch.testing.assert_close(out["loss_bc"], expected)
+    torch.testing.assert_close(out["nll"], -log_p[torch.arange(5), corr].mean())  # plain BC's, to compare the two
+    plain = make_bc_loss("bc_smooth@epsilon=0", None)(td)
+    torch.testing.assert_close(plain["loss_bc"], make_bc_loss("bc", None)(td)["loss_bc"])
+    with pytest.raises(ValueError, match=r"^loss\.epsilon: expected a finite number >= 0.0 and < 1.0, got 1.5"):
+        make_bc_loss({"name": "bc_smooth", "epsilon": 1.5}, None)
 
 
 def test_short_training_run_beats_random_on_held_out_people(data):

@@ -171,9 +171,10 @@ def test_bad_inputs_are_rejected():
         PerceptronLoss()(flat)
 
 
-@pytest.mark.parametrize("rule", ["perceptron", "logistic", "laplace"])
+@pytest.mark.parametrize("rule", UPDATE_RULES.names())
 def test_closed_form_row_gradient_equals_autograd(rule):
-    """Agents update with the rule's closed-form row gradient; it must be autograd's gradient exactly."""
+    """Agents update with the rule's closed-form row gradient; it must be autograd's gradient exactly. Every
+    registered rule is checked (the registry, read at collection, is the list)."""
     from blrhac_rl.objectives.online import make_online_loss, online_grad
 
     gen = torch.Generator().manual_seed(3)

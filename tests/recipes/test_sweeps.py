@@ -2,7 +2,6 @@
 
 import json
 import os
-import struct
 import subprocess
 import sys
 import time
@@ -22,6 +21,7 @@ from blrhac_rl.studies.config import SummarizeConfig
 from blrhac_rl.studies.sweep import summarize_sweep
 from blrhac_rl.training.config import LoggerConfig
 from recipe_process import StartedRecipe, run_recipe
+from wandb_records import run_record as wandb_run
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ["train.max_steps=10", "train.eval_interval=10", "train.eval_windows=64", "progress=false", "workers=1"]
@@ -54,29 +54,6 @@ def one_line_error(proc) -> str:
 
 def jobs_of(sweep: Path) -> dict[str, Path]:
     return {p.parent.name: p.parent for p in sweep.glob("*/config.json")}
-
-
-def wandb_run(run_dir: Path):
-    """The run record (group, job type) of an offline wandb run, read from its ``run-*.wandb`` log (LevelDB log
-    format: 32 KiB blocks of chunks with a 7-byte header; a 7-byte W&B header first)."""
-    from wandb.proto import wandb_internal_pb2
-
-    (path,) = run_dir.glob("run-*.wandb")
-    data, pos, block, record = path.read_bytes(), 7, 32768, b""
-    while pos + 7 <= len(data):
-        if block - pos % block < 7:
-            pos += block - pos % block
-            continue
-        _, length, kind = struct.unpack("<IHB", data[pos : pos + 7])
-        record += data[pos + 7 : pos + 7 + length]
-        pos += 7 + length
-        if kind in (1, 4):  # a full record, or the last chunk of one
-            parsed = wandb_internal_pb2.Record()
-            parsed.ParseFromString(record)
-            if parsed.WhichOneof("record_type") == "run":
-                return parsed.run
-            record = b""
-    raise AssertionError(f"no run record in {path}")
 
 
 @pytest.mark.cost(5)
