@@ -210,9 +210,13 @@ def run_variant(model: ModelConfig, loss: str) -> str:
 
 def loss_tag(loss: Any, head: str) -> str:
     """Resolver ``${loss_tag:${loss},${model.head}}``: ``-<spec>`` of a loss that is not the head's own, so the
-    default out_dir and run name of two pretrainings that differ in their loss differ too; "" for the default."""
-    loss = BC_LOSSES.spec(loss if isinstance(loss, (str, dict)) else dict(loss), "loss")
-    return "" if loss == default_loss(head) else f"-{loss}"
+    default out_dir and run name of two pretrainings that differ in their loss differ too; "" for the default (and
+    for a bad loss: ``PretrainConfig`` then names what is wrong with it)."""
+    try:
+        loss = BC_LOSSES.spec(loss if isinstance(loss, (str, dict)) else dict(loss), "loss")
+        return "" if loss == default_loss(head) else f"-{loss}"
+    except ConfigError:
+        return ""
 
 
 @dataclass

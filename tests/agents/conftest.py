@@ -31,6 +31,19 @@ def checkpoints(tmp_path_factory) -> dict[str, Path]:
 
 
 @pytest.fixture(scope="session")
+def method_checkpoints(tmp_path_factory, checkpoints) -> dict[str, Path]:
+    """best.pt of every ``"<backbone>-<head>"`` a registered method needs (read from the methods registry), each
+    trained with its head's own loss: ``checkpoints`` and whatever else a method added to the registry needs."""
+    from blrhac_rl.agents.methods import METHODS, checkpoint_key
+
+    root, out = tmp_path_factory.mktemp("agents-methods"), dict(checkpoints)
+    for backbone, head in sorted({METHODS[m].checkpoint for m in METHODS} - {None}):
+        if checkpoint_key(backbone, head) not in out:
+            out[checkpoint_key(backbone, head)] = _train("small", dataclasses.replace(TRANSFORMER, backbone=backbone, head=head), root, 10)
+    return out
+
+
+@pytest.fixture(scope="session")
 def transformer(checkpoints):
     """The tiny pretrained transformer/prior model (eval mode)."""
     return load_model(checkpoints["transformer-prior"], load_preset("small"))

@@ -1,5 +1,6 @@
 """The methods registry and make_agent: methods by name, checkpoint checks, learning settings, population init."""
 
+import dataclasses
 import math
 
 import pytest
@@ -8,6 +9,10 @@ from tensordict import TensorDict
 
 from blrhac_rl import keys
 from blrhac_rl.agents import METHODS, AgentParams, BLRHACAgent, LinearAgent, OnlineTransformerAgent, make_agent, population_theta
+from blrhac_rl.agents.base import Agent
+from blrhac_rl.agents.methods import GROUPS, identity, method_spec
+from blrhac_rl.modules.backbones import BACKBONES
+from blrhac_rl.modules.heads import HEADS
 from blrhac_rl.checkpoint import CheckpointError
 from blrhac_rl.data.live import LiveHistory
 from blrhac_rl.evaluation.adaptation import Protocol, run_protocol, run_protocols, shared_episodes
@@ -115,14 +120,42 @@ def test_user_facing_lr_must_be_positive(field, lr):
 
 
 def test_unknown_names_and_the_registry():
-    assert METHODS.names() == [
-        "linear", "blrhac", "online_transformer", "linear_population", "blrhac_once", "blrhac_every_step",
-        "blrhac_bayes", "blrhac_thompson", "blrhac_alpaca",
-    ]
-    assert [METHODS[m].group for m in METHODS.names()] == ["paper"] * 3 + ["ablation"] * 2 + ["extension"] * 4
+    assert METHODS.names()[:3] == ["linear", "blrhac", "online_transformer"]  # the paper's three, first
+    assert {METHODS[m].group for m in METHODS.names()[:3]} == {"paper"}
+    for name, entry in METHODS.items():  # every entry, whatever the registry holds
+        assert entry.group in GROUPS and entry.label and issubclass(entry.agent, Agent), name
+        assert entry.checkpoint is None or (entry.checkpoint[0] in BACKBONES and entry.checkpoint[1] in HEADS), name
+        assert set(entry.reads) <= {f.name for f in dataclasses.fields(AgentParams)}, name
     assert METHODS["linear"].checkpoint is None and METHODS["blrhac"].checkpoint == ("transformer", "prior")
     with pytest.raises(ValueError, match=r"unknown method 'blr'.*\['linear', 'blrhac', 'online_transformer'"):
         make_agent("blr", SMALL, B)
+
+
+@pytest.mark.parametrize("method", METHODS.names())
+def test_every_registered_method_adapts_in_the_protocol(method, method_checkpoints):
+    """Every method of the registry (read at collection: a new entry is tested with no list to update) builds
+    from its checkpoint, plays the stationary protocol and keeps its accuracies in [0, 1]."""
+    params = AgentParams(ot_lr=1e-2, sgd_steps=1, bayes_precision=1.0)
+    agent = make_agent(method, SMALL, 4, params=params, checkpoints=method_checkpoints, seed=0)
+    assert isinstance(agent, METHODS[method].agent)
+    result = run_protocol(agent, make_population(SMALL, 0), "test", Protocol("stationary", 2, 1), seed=0, num_people=4)
+    assert result.accuracy.shape == (4, 3) and bool(((result.accuracy >= 0) & (result.accuracy <= 1)).all())
+
+
+def test_a_method_with_settings_of_its_own_is_a_method_of_its_own(checkpoints):
+    """``{name: blrhac, update: normalised}`` (``blrhac@update=normalised``): the study's params, its own over them."""
+    spec = method_spec({"name": "blrhac", "update": "normalised", "lr": 5})
+    assert spec == "blrhac@update=normalised@lr=5.0" == method_spec(spec)
+    agent = make_agent(spec, SMALL, B, checkpoints=checkpoints)
+    assert isinstance(agent, BLRHACAgent) and agent.update_rule == "normalised" and agent.lr == 5.0
+    assert identity(spec, AgentParams()) == {"loss": "bc", "update": "normalised"}
+    assert identity("online_transformer", AgentParams()) == {"loss": "bc", "update": "-"}
+    with pytest.raises(ValueError, match=r"^adapt.methods\[2\].update: the method 'online_transformer' does not read update"):
+        method_spec("online_transformer@update=logistic", "adapt.methods[2]")
+    with pytest.raises(ValueError, match=r"^m.update: unknown update rule 'hinge'"):
+        method_spec({"name": "linear", "update": "hinge"}, "m")
+    with pytest.raises(CheckpointError, match="loss is 'bc', expected 'bc_smooth@epsilon=0.1'"):
+        make_agent("blrhac@psi_pretraining=bc_smooth", SMALL, B, checkpoints=checkpoints)  # its psi is another loss's
 
 
 def test_bad_schedule_and_update():

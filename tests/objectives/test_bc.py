@@ -7,7 +7,11 @@ from tensordict import TensorDict
 from blrhac_rl import keys
 from blrhac_rl.data import DatasetScale, SplitScale, generate_dataset, load_dataset
 from blrhac_rl.modules import ModelConfig, make_model
-from blrhac_rl.objectives import BC_LOSSES, UPDATE_RULES, BCLoss, make_bc_loss, make_online_loss
+from blrhac_rl.checkpoint import CheckpointError, load_model
+from blrhac_rl.modules.heads import HEADS
+from blrhac_rl.objectives import BC_LOSSES, UPDATE_RULES, BCLoss, loss_fits, make_bc_loss, make_online_loss
+from blrhac_rl.presets import load_preset
+from blrhac_rl.training import LoggerConfig, PretrainConfig, TrainConfig, pretrain
 
 K = 20
 SCALE = DatasetScale(
@@ -187,3 +191,26 @@ def test_short_training_run_beats_random_on_held_out_people(data):
         result = loss(windows)
     random_baseline = (1.0 / windows["action_mask"].sum(-1).float()).mean().item()
     assert result["accuracy"].item() > random_baseline + 0.15, (result["accuracy"].item(), random_baseline)
+
+
+@pytest.mark.parametrize("loss", BC_LOSSES.names())
+def test_every_registered_loss_pretrains_a_model_it_fits_and_the_loop_logs_all_it_returns(loss, data, tmp_path):
+    """Every loss of the registry (read at collection: a new entry is tested with no list to update) trains a
+    model with a head it fits through the one BC loop; every metric it returns is logged as train/<name>; the
+    checkpoint loads as that loss's model only."""
+    head = "prior" if loss_fits(loss, "prior") else next(h for h in HEADS if loss_fits(loss, h))
+    model = cfg(head=head, history=8, d_model=8)
+    run = PretrainConfig(
+        env="small", scale=SCALE, model=model, loss=loss, device="cpu", progress=False, data_dir=str(data.path),
+        out_dir=str(tmp_path / "run"), logger=LoggerConfig(backends=["csv"]),
+        train=TrainConfig(max_steps=4, eval_interval=2, eval_windows=16, log_interval=2),
+    )
+    assert pretrain(run)["steps"] == 4
+    returned = set(make_bc_loss(run.loss, make_model("small", model)).out_keys)
+    logged = {p.relative_to(next((tmp_path / "run").glob("pretrain-*")) / "scalars").with_suffix("").as_posix()
+              for p in (tmp_path / "run").rglob("scalars/train/*.csv")}
+    assert logged == {"train/loss" if k == "loss_bc" else f"train/{k}" for k in returned}
+    assert load_model(tmp_path / "run" / "best.pt", load_preset("small"), model, loss=run.loss) is not None
+    other = next(name for name in BC_LOSSES if BC_LOSSES.spec(name) != run.loss)
+    with pytest.raises(CheckpointError, match="loss is"):
+        load_model(tmp_path / "run" / "best.pt", load_preset("small"), model, loss=BC_LOSSES.spec(other))

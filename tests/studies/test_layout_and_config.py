@@ -42,6 +42,44 @@ def test_groups_then_overrides():
     assert small.model.d_model == 32 and small.optim.batch_size == 128
 
 
+def test_a_component_is_named_with_its_settings_the_same_way_everywhere():
+    """A loss, a rule, a method: its name, or {name: ..., setting: value}, or the spec the outputs write
+    (name@setting=value, quoted on a command line); each canonical, so one component has one identity."""
+    smooth = config("pretrain", ["loss={name:bc_smooth,epsilon:0.05}"])
+    assert smooth.loss == "bc_smooth@epsilon=0.05" == config("pretrain", ["loss='bc_smooth@epsilon=0.05'"]).loss
+    assert smooth.out_dir == "results/small-quick-seed0/models/transformer-prior-bc_smooth@epsilon=0.05"
+    assert smooth.run_name == "pretrain-small-transformer-prior-bc_smooth@epsilon=0.05-seed0"
+    assert config("pretrain", ["loss=bc_smooth"]).loss == "bc_smooth@epsilon=0.1"  # every setting, at its default
+    default = config("pretrain", [])  # the default run's names are what they were
+    assert (default.loss, default.out_dir, default.run_name) == (
+        "bc", "results/small-quick-seed0/models/transformer-prior", "pretrain-small-transformer-prior-seed0")
+    assert config("pretrain", ["loss=authors_future"]).out_dir.endswith("/transformer-prior-authors_future")
+    study = config("zero_shot", ["losses=[bc,{name:bc_smooth,epsilon:0.2}]"])
+    assert study.losses == ["bc", "bc_smooth@epsilon=0.2"]
+    adapt = config("adapt", ["adapt.methods=[linear,blrhac,{name:blrhac,update:normalised},'linear@update=logistic']",
+                             "adapt.update=perceptron", "adapt.psi_pretraining={name:bc_smooth}"]).adapt
+    assert adapt.methods == ["linear", "blrhac", "blrhac@update=normalised", "linear@update=logistic"]
+    assert adapt.psi_pretraining == "bc_smooth@epsilon=0.1" and adapt.update == "perceptron"
+    assert config("pretrain", ["model.backbone=mlp"]).model.backbone == "mlp"
+
+
+@pytest.mark.parametrize("recipe, overrides, match", [
+    ("pretrain", ["loss={name:bc_smooth,epsilon:2}"], r"^loss\.epsilon: expected a finite number >= 0.0 and < 1.0, got 2"),
+    ("pretrain", ["loss={name:bc_smooth,eps:0.1}"], r"^loss\.eps: the pretraining loss 'bc_smooth' has no such setting; expected some of \['epsilon'\]"),
+    ("pretrain", ["loss={name:bc,epsilon:0.1}"], r"^loss\.epsilon: the pretraining loss 'bc' has no settings"),
+    ("pretrain", ["loss=marginal"], r"^loss=marginal: cannot train model.head=prior"),
+    ("zero_shot", ["losses=[bc,{name:bc_smooth,epsilon:-1}]"], r"^losses\[1\]\.epsilon: expected a finite number"),
+    ("zero_shot", ["losses=[bc,bc]"], r"^losses: expected distinct losses"),
+    ("adapt", ["adapt.methods=[blrhac,{name:blrhac,update:hinge}]"], r"^adapt\.methods\[1\]\.update: unknown update rule 'hinge'"),
+    ("adapt", ["adapt.methods=[{name:linear,schedule:once}]"], r"^adapt\.methods\[0\]\.schedule: the method 'linear' does not read schedule"),
+    ("adapt", ["adapt.update={name:normalised,scale:2}"], r"^adapt\.update\.scale: the update rule 'normalised' has no settings"),
+    ("adapt", ["adapt.psi_pretraining=marginal"], r"^adapt\.psi_pretraining: marginal cannot train psi's theta head"),
+])
+def test_a_bad_setting_is_one_error_naming_the_field(recipe, overrides, match):
+    with pytest.raises(ValueError, match=match):
+        config(recipe, overrides)
+
+
 @pytest.mark.parametrize("overrides, match", [
     (["optim.lr=0"], "optim.lr"),
     (["train.max_steps=0"], "train.max_steps"),
