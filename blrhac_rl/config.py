@@ -17,6 +17,7 @@ import contextlib
 import copy
 import dataclasses
 import functools
+import hashlib
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,7 +59,7 @@ NOT_IN_JOB_NAMES = [
 #: across reruns of the same sweep, unlike the job number, so a rerun reuses finished jobs).
 HYDRA_SETTINGS = {
     "run": {"dir": "."},
-    "sweep": {"dir": "results/sweeps/${hydra.job.name}-${now:%Y-%m-%d_%H-%M-%S}", "subdir": "${hydra.job.override_dirname}"},
+    "sweep": {"dir": "results/sweeps/${hydra.job.name}-${now:%Y-%m-%d_%H-%M-%S}", "subdir": "${job_name:${hydra.job.override_dirname}}"},
     "output_subdir": None,
     "job": {"chdir": False, "config": {"override_dirname": {"exclude_keys": NOT_IN_JOB_NAMES}}},
 }
@@ -80,6 +81,20 @@ def sweep_store() -> str | None:
     """Resolver ``${sweep_store:}``: in a multirun, the sweep dir's hidden ``.store`` folder, where its jobs share
     one dataset and one set of models per env (a summary skips hidden folders); otherwise None (the out_dir)."""
     return str(Path(HydraConfig.get().sweep.dir) / ".store") if _multirun() else None
+
+
+#: the longest job folder name kept as it is (a file name may hold 255 bytes)
+JOB_NAME_BYTES = 200
+
+
+def job_name(overrides: str) -> str:
+    """Resolver ``${job_name:...}``: a job's folder name, its overrides (``hydra.job.override_dirname``); one too
+    long for a file name keeps its start and gains a digest of the whole, so it stays unique and stable (a rerun
+    with ``resume=true`` finds it)."""
+    if len(overrides.encode()) <= JOB_NAME_BYTES:
+        return overrides
+    digest = hashlib.sha256(overrides.encode()).hexdigest()[:12]
+    return f"{overrides.encode()[:JOB_NAME_BYTES - 13].decode(errors='ignore')}-{digest}"
 
 
 def job_dir(default: str) -> str:
@@ -287,7 +302,7 @@ def register_configs(*names: str) -> None:
     except ConfigError as err:
         fail(err)
     for name, resolver in (("seed_tag", seed_tag), ("job_dir", job_dir), ("sweep_group", sweep_group), ("sweep_store", sweep_store),
-                           ("loss_tag", loss_tag)):
+                           ("loss_tag", loss_tag), ("job_name", job_name)):
         if not OmegaConf.has_resolver(name):
             OmegaConf.register_new_resolver(name, resolver)
     cs = ConfigStore.instance()

@@ -50,9 +50,14 @@ def sweep_markdown(name: str, recipe: str, parameters: Sequence[str], rows: Sequ
 
 
 def sweep_figure(points: Sequence[SweepPoint], path: str | Path, title: str) -> Path:
+    """``summary.png``: :func:`sweep_axes`, written atomically."""
+    return save_figure(sweep_axes(points, title), path)
+
+
+def sweep_axes(points: Sequence[SweepPoint], title: str):
     """Accuracy per candidate, one line per method with its 95% CI over seeds (bars, where there are several),
     one row of panels per env x setting sharing one y-range (so a gap of 0.002 looks like one), a panel per
-    split; the chosen ones starred."""
+    split; the chosen ones starred. Returns the matplotlib figure."""
     rows = list(dict.fromkeys(p.row for p in points))
     columns = list(dict.fromkeys(p.column for p in points))
     fig, axes = pyplot().subplots(len(rows), len(columns), figsize=(5.0 * len(columns), 3.8 * len(rows)), squeeze=False,
@@ -86,4 +91,4 @@ def sweep_figure(points: Sequence[SweepPoint], path: str | Path, title: str) -> 
             ax.legend(fontsize=7)
     fig.suptitle(f"{title}\n(★ chosen on the eval split; bars: 95% CI over seeds; one y-range per row)")
     fig.tight_layout()
-    return save_figure(fig, path)
+    return fig
