@@ -37,10 +37,10 @@ from PIL import Image
 from ..errors import ConfigError
 from ..evaluation.stats import mean_ci
 from ..jsonio import write_json
-from ..registry import Registry
+from ..registry import Registry, spec_name
 from . import paper
 from .fidelity import AUTHORS, OURS, protocol_of
-from .figures import pyplot
+from .figures import _style, pyplot
 from .scale_curve import scale_curve_markdown
 from .tables import markdown_table, read_csv, write_text
 
@@ -820,6 +820,132 @@ DOCS_TABLES.register("asking_update_cost", DocsTable(ASKING_SEEDS, asking_update
 DOCS_FIGURES.register("table1_prior", DocsFigure(
     TABLE1_SEEDS, "docs/figures/table1-prior.png", _table1_figure_data, _table1_figure_draw))
 
+
+# --- the worked ablation (issue 42: docs/ablations.md) -------------------------------------------------------------
+
+#: Table 1 with the default loss and the label-smoothed one (``losses=[bc,{name:bc_smooth,epsilon:0.1}]``)
+ABLATION_LOSSES = ("ablation-bc-smooth",)
+#: the adaptation study with the default rule and the normalised perceptron, for Linear and BLR-HAC
+ABLATION_RULES = ("ablation-normalised",)
+ABLATION_RULE_METHODS = ("linear", "blrhac")
+
+
+def ablation_losses(evidence: Sequence[Evidence]) -> str:
+    """Every model of Table 1 under each pretraining loss of the run (the ``loss`` column), test people, first
+    episode: the paper's metric with its CI over people, and each other loss's difference to the first."""
+    (run,) = evidence
+    rows = [r for r in run.rows(TABLE1_FILE) if r["split"] == "test" and r["regime"] == "zero_shot" and r["head"] != "-"]
+    idx = index(rows, ("protocol", "env", "backbone", "head", "loss"), f"{EVIDENCE_DIR / run.name}/{TABLE1_FILE}")
+    losses = list(dict.fromkeys(k[4] for k in idx))
+    body = []
+    for protocol, env, backbone, head in dict.fromkeys(k[:4] for k in idx):
+        cells = [idx.get((protocol, env, backbone, head, loss)) for loss in losses]
+        first = cells[0]
+        text = ["—" if r is None else f"{float(r['accuracy_choice']):.3f} [{float(r['choice_ci_low']):.3f}, "
+                f"{float(r['choice_ci_high']):.3f}]" for r in cells]
+        deltas = []
+        for r in cells[1:]:
+            if r is None or first is None:
+                deltas.append("—")
+                continue
+            overlap = float(r["choice_ci_low"]) <= float(first["choice_ci_high"]) and float(first["choice_ci_low"]) <= float(r["choice_ci_high"])
+            deltas.append(f"{float(r['accuracy_choice']) - float(first['accuracy_choice']):+.3f}" + ("" if overlap else " (CIs apart)"))
+        body.append([env, _model(backbone, head), *text, *deltas])
+    header = ["env", "model", *(f"`{loss}`" for loss in losses), *(f"`{loss}` − `{losses[0]}`" for loss in losses[1:])]
+    return "\n".join([
+        markdown_table(header, body), "",
+        "Test people, first episode (zero-shot), `accuracy_choice` (the paper's metric) [95% CI over people]; one "
+        "model per loss and backbone x head, each its own folder (`models/<backbone>-<head>-<loss spec>`).",
+    ])
+
+
+def _rule_rows(run: Evidence, split: str = "test") -> dict[tuple, dict]:
+    rows = [r for r in run.rows("adaptation.csv") if r["split"] == split and not r.get("ask_epsilon")
+            and int(r["episode"]) >= 1]
+    return index(rows, ("protocol", "env", "setting", "method", "update", "episode"), f"{EVIDENCE_DIR / run.name}/adaptation.csv")
+
+
+def _arms(idx: Mapping[tuple, dict]) -> list[tuple[str, str, str]]:
+    """(env, method, rule) of every arm of the run: per env, Linear's then BLR-HAC's, each before its variants."""
+    def order(arm):
+        name = spec_name(arm[1])
+        rank = ABLATION_RULE_METHODS.index(name) if name in ABLATION_RULE_METHODS else len(ABLATION_RULE_METHODS)
+        return arm[0], rank, arm[1] != name
+
+    return sorted(dict.fromkeys((k[1], k[3], k[4]) for k in idx), key=order)
+
+
+def ablation_rules(evidence: Sequence[Evidence]) -> str:
+    """Linear and BLR-HAC under each online rule (the ``update`` column): the stationary curve's first episode
+    and mean, the nonstationary drop at the switch and the recovery by the last episode."""
+    (run,) = evidence
+    idx = _rule_rows(run)
+    switch = index((r for r in run.rows("adaptation_switch.csv") if r["split"] == "test"), ("protocol", "env", "method", "update"),
+                   f"{EVIDENCE_DIR / run.name}/adaptation_switch.csv")
+    body = []
+    for env, method, rule in _arms(idx):
+        curve = [r for k, r in idx.items() if k[1:5] == (env, "stationary", method, rule)]
+        s = switch.get((OURS, env, method, rule))
+        label = METHOD_NAMES.get(spec_name(method), spec_name(method))
+        body.append([env, label, f"`{rule}`",
+                     f"{float(curve[0]['accuracy']):.3f}" if curve else "—",
+                     f"{_mean([float(r['accuracy']) for r in curve]):.3f}" if curve else "—",
+                     "—" if s is None else f"{float(s['drop']):+.3f}", "—" if s is None else f"{float(s['recovery']):+.3f}"])
+    header = ["env", "method", "rule", "stationary: episode 1", "stationary: mean over the episodes",
+              "nonstationary: drop at the switch", "recovery by the last episode"]
+    return "\n".join([
+        markdown_table(header, body), "",
+        "Test people, accuracy over all decisions after the warm-up (mean over people; the CIs are in the figure "
+        "and in `adaptation.csv`). Drop: the last episode before the switch minus the first after it.",
+    ])
+
+
+def _ablation_rules_data(evidence: Sequence[Evidence]) -> dict:
+    (run,) = evidence
+    idx = _rule_rows(run)
+    curves = {}
+    for env, method, rule in _arms(idx):
+        for setting in ("stationary", "nonstationary"):
+            points = sorted((int(k[5]), float(r["accuracy"]), float(r["ci_low"]), float(r["ci_high"]))
+                            for k, r in idx.items() if k[1:5] == (env, setting, method, rule))
+            if points:
+                curves[f"{env}|{setting}|{method}|{rule}"] = points
+    return {"curves": curves}
+
+
+def _ablation_rules_draw(data: dict, path: Path) -> None:
+    keys = [k.split("|") for k in data["curves"]]
+    envs = list(dict.fromkeys(k[0] for k in keys))
+    settings = [s for s in ("stationary", "nonstationary") if any(k[1] == s for k in keys)]
+    fig, axes = pyplot().subplots(len(envs), len(settings), figsize=(5.2 * len(settings), 3.6 * len(envs)),
+                                  squeeze=False, sharey=True)
+    for i, env in enumerate(envs):
+        for j, setting in enumerate(settings):
+            ax = axes[i][j]
+            for key, points in data["curves"].items():
+                e, s, method, rule = key.split("|")
+                if (e, s) != (env, setting):
+                    continue
+                label, color = _style(method)
+                style = "-" if method == spec_name(method) else "--"
+                x = [p[0] for p in points]
+                ax.plot(x, [p[1] for p in points], label=f"{label.split(' (')[0]}, rule {rule}", color=color,
+                        linestyle=style, marker="o", markersize=3)
+                ax.fill_between(x, [p[2] for p in points], [p[3] for p in points], color=color, alpha=0.12)
+            ax.set_title(f"{env}, {setting} (test people)")
+            ax.set_xlabel("episode")
+            ax.set_ylabel("accuracy")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle("The worked ablation: the perceptron and the normalised perceptron (95% CI over people)")
+    fig.tight_layout()
+    save_png(fig, path, data)
+
+
+DOCS_TABLES.register("ablation_losses", DocsTable(ABLATION_LOSSES, ablation_losses))
+DOCS_TABLES.register("ablation_rules", DocsTable(ABLATION_RULES, ablation_rules))
+DOCS_FIGURES.register("ablation_rules", DocsFigure(
+    ABLATION_RULES, "docs/figures/ablation-rules.png", _ablation_rules_data, _ablation_rules_draw))
 
 # --- pages ------------------------------------------------------------------------------------------------------
 

@@ -238,9 +238,11 @@ def write_report(
     logger=None,
     switch_after: int = 10,
     decisions: Mapping[str, int] | None = None,
+    config: Mapping | None = None,
 ) -> Path:
     """report.md (+ the tables over seeds and the figures) in ``out_dir`` from every seed's result tables;
-    ``decisions``: each env's decisions per episode (N), which the ceiling of the authors' first-label leak reads."""
+    ``decisions``: each env's decisions per episode (N), which the ceiling of the authors' first-label leak reads;
+    ``config``: the reproduction's whole config, which its wandb run records."""
     out_dir = Path(out_dir)
     seeds = list(per_seed)
     several = len(seeds) > 1
@@ -393,7 +395,7 @@ def write_report(
               "(`authors_theta_loss`); ours with the masked BC loss of the current decision.", ""]
     path = write_text(out_dir / "report.md", "\n".join(parts))
     if logger is not None:
-        loggers = Loggers(logger.role("report"), out_dir, f"report-{out_dir.name}")
+        loggers = Loggers(logger.role("report"), out_dir, f"report-{out_dir.name}", config=dict(config or {}))
         for name, rows_ in (("report/zero_shot", zero_shot), ("report/adaptation", adaptation), ("report/compute", compute)):
             if rows_:
                 columns = list(rows_[0])

@@ -84,7 +84,7 @@ def without_later_defaults(recorded: dict) -> dict:
 #: Result fields added after out_dirs were first recorded, by path: left out of config.json at their default, so
 #: an out_dir made before them (which had that default implicitly) still holds this config's results.
 LATER_FIELDS = {
-    ("protocol",): "ours", ("compute",): True, ("adapt", "switch_schedule"): "partner",
+    ("protocol",): "ours", ("compute",): True, ("losses",): ["bc"], ("adapt", "switch_schedule"): "partner",
     ("adapt", "ot_finetune"): "every_episode",
     **{("model", name): value for name, value in LATER_MODEL_FIELDS.items()},
 }

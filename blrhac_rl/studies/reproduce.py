@@ -17,6 +17,7 @@ from ..population import make_population
 from ..report.report import RESULT_FILES, load_results, write_report
 from ..report.tables import write_csv
 from ..timing import Stopwatch
+from ..training.logger import logged_config
 from ..training.pretrain import make_dataset
 from . import layout
 from .adaptation_study import run_adaptation_study
@@ -110,7 +111,7 @@ def reproduce(cfg: ReproduceConfig) -> Path:
         f"This run: {time.perf_counter() - start:.0f} s."
     )
     with clock("report"):
-        report = write_report(out_dir, per_seed, header, cfg.logger, params.switch_episode, decisions)
+        report = write_report(out_dir, per_seed, header, cfg.logger, params.switch_episode, decisions, logged_config(cfg))
     clock.write(out_dir / TIMING)
     return report
 

@@ -98,7 +98,7 @@ class LoggerConfig:
     wandb_mode: str = "offline"  #: offline (default, no account needed), online, or disabled
     log_env_packages: bool = True  #: let wandb record installed packages (torchrl's env metadata and wandb's requirements.txt; tests turn it off)
     group: str | None = None  #: wandb group (default: a study's out_dir name, a sweep's dir name, so its runs share one dashboard)
-    job_type: str | None = None  #: wandb job type (default: what the run is: pretrain, zero_shot, adapt, scale_curve, report, summarize)
+    job_type: str | None = None  #: wandb job type (default: what the run is: pretrain, zero_shot, adapt, report, summarize)
     wandb_dir: str | None = None  #: where wandb writes its runs (default: a study's out_dir, every run of it in <out_dir>/wandb; a lone pretraining's own log dir)
 
     def __post_init__(self):

@@ -111,6 +111,9 @@ def test_layout_and_claim(tmp_path):
     layout.claim_out_dir(cfg.out_dir, ReproduceConfig(out_dir=cfg.out_dir, progress=False))
     with pytest.raises(FileExistsError, match=r"differs in \['seed'\]"):
         layout.claim_out_dir(cfg.out_dir, ReproduceConfig(out_dir=cfg.out_dir, seed=1))
+    assert "losses" not in stored  # at its default, as an out_dir made before it existed records it
+    with pytest.raises(FileExistsError, match=r"differs in \['losses'\]"):
+        layout.claim_out_dir(cfg.out_dir, ReproduceConfig(out_dir=cfg.out_dir, losses=["bc", "bc_smooth"]))
 
 
 def test_adaptation_protocol_fields_and_the_default_out_dir_names_the_seeds():
