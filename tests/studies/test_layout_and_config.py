@@ -12,6 +12,7 @@ from blrhac_rl.config import RECIPE_CONFIGS, register_configs
 from blrhac_rl.modules.model import AUTHORS
 from blrhac_rl.studies import layout
 from blrhac_rl.studies.config import ReproduceConfig
+from blrhac_rl.studies.scale_curve import budget_config
 from blrhac_rl.training.config import AUTHORS_OPTIM
 
 register_configs()
@@ -61,6 +62,8 @@ def test_a_component_is_named_with_its_settings_the_same_way_everywhere():
     assert adapt.methods == ["linear", "blrhac", "blrhac@update=normalised", "linear@update=logistic"]
     assert adapt.psi_pretraining == "bc_smooth@epsilon=0.1" and adapt.update == "perceptron"
     assert config("pretrain", ["model.backbone=mlp"]).model.backbone == "mlp"
+    curve = config("scale_curve", ["losses=[bc,bc_smooth]", "budgets=[quick,wide]"])  # every budget's study takes them
+    assert budget_config(curve, "wide").losses == ["bc", "bc_smooth@epsilon=0.1"] == curve.losses
 
 
 @pytest.mark.parametrize("recipe, overrides, match", [
