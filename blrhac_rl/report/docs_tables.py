@@ -32,6 +32,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence
 
+from matplotlib.ticker import MaxNLocator
 from PIL import Image
 
 from ..errors import ConfigError
@@ -890,13 +891,15 @@ def ablation_rules(evidence: Sequence[Evidence]) -> str:
         body.append([env, label, f"`{rule}`",
                      f"{float(curve[0]['accuracy']):.3f}" if curve else "—",
                      f"{_mean([float(r['accuracy']) for r in curve]):.3f}" if curve else "—",
+                     *("—" if s is None else f"{float(s[c]):.3f}" for c in ("before_switch", "after_switch")),
                      "—" if s is None else f"{float(s['drop']):+.3f}", "—" if s is None else f"{float(s['recovery']):+.3f}"])
     header = ["env", "method", "rule", "stationary: episode 1", "stationary: mean over the episodes",
-              "nonstationary: drop at the switch", "recovery by the last episode"]
+              "nonstationary: before the switch", "after it", "drop", "recovery by the last episode"]
     return "\n".join([
         markdown_table(header, body), "",
         "Test people, accuracy over all decisions after the warm-up (mean over people; the CIs are in the figure "
-        "and in `adaptation.csv`). Drop: the last episode before the switch minus the first after it.",
+        "and in `adaptation.csv`). Nonstationary: the last episode before the switch, the first after it, their "
+        "difference, and the last episode minus the first after it.",
     ])
 
 
@@ -930,13 +933,14 @@ def _ablation_rules_draw(data: dict, path: Path) -> None:
                 style = "-" if method == spec_name(method) else "--"
                 x = [p[0] for p in points]
                 ax.plot(x, [p[1] for p in points], label=f"{label.split(' (')[0]}, rule {rule}", color=color,
-                        linestyle=style, marker="o", markersize=3)
+                        linestyle=style, marker="o", markersize=2.5, linewidth=1.6)
                 ax.fill_between(x, [p[2] for p in points], [p[3] for p in points], color=color, alpha=0.12)
             ax.set_title(f"{env}, {setting} (test people)")
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
             ax.set_xlabel("episode")
             ax.set_ylabel("accuracy")
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=7, loc="lower right")
+            ax.legend(fontsize=7, loc="lower right", handlelength=3.5)
     fig.suptitle("The worked ablation: the perceptron and the normalised perceptron (95% CI over people)")
     fig.tight_layout()
     save_png(fig, path, data)
