@@ -26,11 +26,12 @@ def config(name, overrides):
 def test_every_recipe_registers_its_own_config_and_an_unknown_name_is_refused():
     """Each recipe script registers the config its ``hydra.main`` composes, by that name, and nothing else."""
     recipes = Path(__file__).resolve().parents[2] / "recipes"
-    for script in recipes.glob("*.py"):
+    mains = [script for script in recipes.glob("*.py") if "@hydra.main" in script.read_text()]  # docs_tables.py: a tool
+    for script in mains:
         text = script.read_text()
         name = re.search(r'config_name="(\w+)"', text).group(1)
         assert name in RECIPE_CONFIGS and f'register_configs("{name}")' in text, script.name
-    assert len(RECIPE_CONFIGS) == len(list(recipes.glob("*.py")))
+    assert len(RECIPE_CONFIGS) == len(mains)
     with pytest.raises(ValueError, match=r"register_configs: expected recipe names among \[.*'reproduce'.*\], got \['nope'\]"):
         register_configs("nope")
 
