@@ -37,16 +37,19 @@ def model_signature(preset: Preset, model_cfg: ModelConfig, loss: str | None = N
 
     The fields added later (:data:`~blrhac_rl.modules.model.LATER_FIELDS`) are recorded only when they differ
     from the value every earlier model had, so earlier checkpoints keep their signature and load; so is the
-    pretraining ``loss`` (a spec), only when it is not the head's own (``bc``; ``prior_bayes``: ``marginal``).
+    preset's capacity (its locations' places, which size the model's rack input), recorded only where it is not 1,
+    and the pretraining ``loss`` (a spec), only when it is not the head's own (``bc``; ``prior_bayes``: ``marginal``).
     """
     model = dataclasses.asdict(model_cfg)
     for name, default in LATER_FIELDS.items():
         if model[name] == default:
             del model[name]
+    places = {} if preset.places.single else {"capacity": list(preset.capacities)}
     signature = {
         "preset": preset.name,
         "num_objects": preset.num_objects,
         "num_locations": preset.num_locations,
+        **places,
         "backbone": model_cfg.backbone,
         "head": model_cfg.head,
         "model": model,
@@ -142,6 +145,7 @@ def load_model(
     except ValueError as err:
         raise CheckpointError(f"checkpoint {path}: its model config is invalid ({err})") from None
     expected = model_signature(preset, cfg)
+    expected.setdefault("capacity", None)  # a model of a preset with capacities never loads into one without
     if model_cfg is None:
         expected.pop("model")
     expected.update({k: v for k, v in (("backbone", backbone), ("head", head)) if v is not None})
