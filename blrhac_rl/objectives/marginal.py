@@ -21,7 +21,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import LossModule
 
 from .. import keys
-from ..modules.heads import BayesPriorHead
+from ..modules.heads import HEADS, BayesPriorHead
 from ..modules.model import PreferenceNet
 
 
@@ -41,6 +41,11 @@ class MarginalLikelihoodLoss(LossModule):
     """
 
     out_keys = ["loss_bc", "accuracy", "precision"]
+
+    @staticmethod
+    def fits(head: str) -> bool:
+        """It learns the prior precision: the heads that have one (``prior_bayes``)."""
+        return issubclass(HEADS[head], BayesPriorHead)
 
     def __init__(self, model):
         super().__init__()

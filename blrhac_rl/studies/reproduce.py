@@ -15,11 +15,13 @@ from pathlib import Path
 
 from ..data.generate import resolve_scale
 from ..population import make_population
+from ..report import paper
 from ..report.fidelity import OURS, protocol_of
 from ..report.headline import HEADLINE_CELLS, HEADLINE_PROTOCOLS
 from ..report.report import RESULT_FILES, load_results, write_report
 from ..report.tables import read_csv, write_csv
 from ..timing import Stopwatch
+from ..training.logger import logged_config
 from ..training.pretrain import make_dataset
 from . import layout
 from .adaptation_study import run_adaptation_study
@@ -37,21 +39,15 @@ def adapt_config(cfg: ReproduceConfig) -> AdaptConfig:
     return AdaptConfig(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name in names})
 
 
-def with_group(cfg: ReproduceConfig, out_dir: Path) -> ReproduceConfig:
-    """Every run of one reproduction logs to one wandb group (the out_dir's name) in one wandb directory."""
-    logger = dataclasses.replace(
-        cfg.logger, group=cfg.logger.group or out_dir.name, wandb_dir=cfg.logger.wandb_dir or str(out_dir)
-    )
-    return dataclasses.replace(cfg, logger=logger)
-
-
 def headline_runs(cfg: ReproduceConfig) -> dict[str, list[tuple[str, str]]]:
     """The protocols and (backbone, head) cells the report's headline adds to Table 1 (:mod:`..report.headline`):
     its cells this study trains, under each of its protocols that ``cfg.protocols`` lacks; none with
-    ``headline=false`` or without our protocol to set them beside."""
+    ``headline=false``, without our protocol to set them beside, or in a study of envs the paper has no number
+    for (the Housekeep presets)."""
     if not cfg.headline or OURS not in cfg.protocols:
         return {}
-    cells = [(b, h) for b, h in HEADLINE_CELLS if b in cfg.backbones and h in cfg.heads]
+    cells = [(b, h) for b, h in HEADLINE_CELLS if b in cfg.backbones and h in cfg.heads
+             and any(paper.table1(p.name, b, h) is not None for p in cfg.presets)]
     return {name: cells for name in HEADLINE_PROTOCOLS if cells and name not in cfg.protocols}
 
 
@@ -110,7 +106,6 @@ def reproduce(cfg: ReproduceConfig) -> Path:
     """Run every stage for ``cfg.env`` (every seed of ``cfg.seeds``) into ``cfg.out_dir``; returns report.md."""
     out_dir = Path(cfg.out_dir)
     start = time.perf_counter()
-    cfg = with_group(cfg, out_dir)
     decisions = {preset.name: preset.horizon for preset in cfg.presets}
     if cfg.seeds is None:
         clock = reproduce_seed(cfg)
@@ -144,7 +139,7 @@ def reproduce(cfg: ReproduceConfig) -> Path:
         f"This run: {time.perf_counter() - start:.0f} s."
     )
     with clock("report"):
-        report = write_report(out_dir, per_seed, header, cfg.logger, params.switch_episode, decisions)
+        report = write_report(out_dir, per_seed, header, cfg.logger, params.switch_episode, decisions, logged_config(cfg))
     clock.write(out_dir / TIMING)
     return report
 

@@ -7,7 +7,11 @@ from tensordict import TensorDict
 from blrhac_rl import keys
 from blrhac_rl.data import DatasetScale, SplitScale, generate_dataset, load_dataset
 from blrhac_rl.modules import ModelConfig, make_model
-from blrhac_rl.objectives import BC_LOSSES, UPDATE_RULES, BCLoss, make_bc_loss, make_online_loss
+from blrhac_rl.checkpoint import CheckpointError, load_model
+from blrhac_rl.modules.heads import HEADS
+from blrhac_rl.objectives import BC_LOSSES, UPDATE_RULES, BCLoss, loss_fits, make_bc_loss, make_online_loss
+from blrhac_rl.presets import load_preset
+from blrhac_rl.training import LoggerConfig, PretrainConfig, TrainConfig, pretrain
 
 K = 20
 SCALE = DatasetScale(
@@ -42,7 +46,8 @@ def test_loss_is_the_masked_cross_entropy_and_leaves_the_input_alone(data):
     batch = batch_of(data["train"])
     before = set(batch.keys(include_nested=True))
     out = loss(batch)
-    assert set(out.keys()) == set(loss.out_keys) == {"loss_bc", "accuracy", "entropy"}
+    assert set(out.keys()) == set(loss.out_keys) == {"loss_bc", "accuracy", "entropy", "nll"}
+    assert torch.equal(out["nll"], out["loss_bc"].detach())  # BC's loss is its cross-entropy
     assert set(batch.keys(include_nested=True)) == before  # the model ran on a copy
     logits = model(batch.clone())["logits"]
     mask, corr = batch["action_mask"], batch["correction"]
@@ -141,7 +146,29 @@ def test_registries():
     assert BC_LOSSES["bc"] is BCLoss
     with pytest.raises(ValueError, match="loss.*'dpo'.*bc"):
         make_bc_loss("dpo", None)
-    assert set(UPDATE_RULES) == {"perceptron", "logistic", "laplace"} and make_online_loss("logistic") is not None
+    for rule in UPDATE_RULES:
+        assert isinstance(make_online_loss(rule), UPDATE_RULES[rule])
+
+
+def test_label_smoothing_is_the_cross_entropy_with_the_smoothed_target_over_the_vacant_locations():
+    """bc_smooth (the worked ablation's loss), closed form: (1 - eps) CE(a_c) + eps * mean over vacant of -log p."""
+    g = torch.Generator().manual_seed(1)
+    logits = torch.randn(5, 4, generator=g)
+    mask = torch.tensor([[True, True, False, True], [True, False, False, True], [True] * 4, [False, True, True, False],
+                         [False, False, True, False]])
+    corr = torch.tensor([1, 3, 2, 2, 2])
+    td = TensorDict({"logits": logits.masked_fill(~mask, -torch.inf), "correction": corr, "action_mask": mask}, [5])
+    out = make_bc_loss({"name": "bc_smooth", "epsilon": 0.2}, None)(td)
+    log_p = logits.masked_fill(~mask, -torch.inf).log_softmax(-1)
+    target = 0.2 * mask.float() / mask.sum(-1, keepdim=True)
+    target[torch.arange(5), corr] += 0.8
+    expected = -(target * log_p.masked_fill(~mask, 0.0)).sum(-1).mean()
+    torch.testing.assert_close(out["loss_bc"], expected)
+    torch.testing.assert_close(out["nll"], -log_p[torch.arange(5), corr].mean())  # plain BC's, to compare the two
+    plain = make_bc_loss("bc_smooth@epsilon=0", None)(td)
+    torch.testing.assert_close(plain["loss_bc"], make_bc_loss("bc", None)(td)["loss_bc"])
+    with pytest.raises(ValueError, match=r"^loss\.epsilon: expected a finite number >= 0.0 and < 1.0, got 1.5"):
+        make_bc_loss({"name": "bc_smooth", "epsilon": 1.5}, None)
 
 
 def test_short_training_run_beats_random_on_held_out_people(data):
@@ -164,3 +191,26 @@ def test_short_training_run_beats_random_on_held_out_people(data):
         result = loss(windows)
     random_baseline = (1.0 / windows["action_mask"].sum(-1).float()).mean().item()
     assert result["accuracy"].item() > random_baseline + 0.15, (result["accuracy"].item(), random_baseline)
+
+
+@pytest.mark.parametrize("loss", BC_LOSSES.names())
+def test_every_registered_loss_pretrains_a_model_it_fits_and_the_loop_logs_all_it_returns(loss, data, tmp_path):
+    """Every loss of the registry (read at collection: a new entry is tested with no list to update) trains a
+    model with a head it fits through the one BC loop; every metric it returns is logged as train/<name>; the
+    checkpoint loads as that loss's model only."""
+    head = "prior" if loss_fits(loss, "prior") else next(h for h in HEADS if loss_fits(loss, h))
+    model = cfg(head=head, history=8, d_model=8)
+    run = PretrainConfig(
+        env="small", scale=SCALE, model=model, loss=loss, device="cpu", progress=False, data_dir=str(data.path),
+        out_dir=str(tmp_path / "run"), logger=LoggerConfig(backends=["csv"]),
+        train=TrainConfig(max_steps=4, eval_interval=2, eval_windows=16, log_interval=2),
+    )
+    assert pretrain(run)["steps"] == 4
+    returned = set(make_bc_loss(run.loss, make_model("small", model)).out_keys)
+    logged = {p.relative_to(next((tmp_path / "run").glob("pretrain-*")) / "scalars").with_suffix("").as_posix()
+              for p in (tmp_path / "run").rglob("scalars/train/*.csv")}
+    assert logged == {"train/loss" if k == "loss_bc" else f"train/{k}" for k in returned}
+    assert load_model(tmp_path / "run" / "best.pt", load_preset("small"), model, loss=run.loss) is not None
+    other = next(name for name in BC_LOSSES if BC_LOSSES.spec(name) != run.loss)
+    with pytest.raises(CheckpointError, match="loss is"):
+        load_model(tmp_path / "run" / "best.pt", load_preset("small"), model, loss=BC_LOSSES.spec(other))

@@ -12,6 +12,7 @@ from blrhac_rl.config import RECIPE_CONFIGS, register_configs
 from blrhac_rl.modules.model import AUTHORS
 from blrhac_rl.studies import layout
 from blrhac_rl.studies.config import ReproduceConfig
+from blrhac_rl.studies.scale_curve import budget_config
 from blrhac_rl.training.config import AUTHORS_OPTIM
 
 register_configs()
@@ -25,11 +26,12 @@ def config(name, overrides):
 def test_every_recipe_registers_its_own_config_and_an_unknown_name_is_refused():
     """Each recipe script registers the config its ``hydra.main`` composes, by that name, and nothing else."""
     recipes = Path(__file__).resolve().parents[2] / "recipes"
-    for script in recipes.glob("*.py"):
+    mains = [script for script in recipes.glob("*.py") if "@hydra.main" in script.read_text()]  # docs_tables.py: a tool
+    for script in mains:
         text = script.read_text()
         name = re.search(r'config_name="(\w+)"', text).group(1)
         assert name in RECIPE_CONFIGS and f'register_configs("{name}")' in text, script.name
-    assert len(RECIPE_CONFIGS) == len(list(recipes.glob("*.py")))
+    assert len(RECIPE_CONFIGS) == len(mains)
     with pytest.raises(ValueError, match=r"register_configs: expected recipe names among \[.*'reproduce'.*\], got \['nope'\]"):
         register_configs("nope")
 
@@ -40,6 +42,46 @@ def test_groups_then_overrides():
     assert cfg.out_dir == "results/kitchen-quick-seed0/models/mlp-prior" and cfg.preset.name == "kitchen"
     small = config("pretrain", [])
     assert small.model.d_model == 32 and small.optim.batch_size == 128
+
+
+def test_a_component_is_named_with_its_settings_the_same_way_everywhere():
+    """A loss, a rule, a method: its name, or {name: ..., setting: value}, or the spec the outputs write
+    (name@setting=value, quoted on a command line); each canonical, so one component has one identity."""
+    smooth = config("pretrain", ["loss={name:bc_smooth,epsilon:0.05}"])
+    assert smooth.loss == "bc_smooth@epsilon=0.05" == config("pretrain", ["loss='bc_smooth@epsilon=0.05'"]).loss
+    assert smooth.out_dir == "results/small-quick-seed0/models/transformer-prior-bc_smooth@epsilon=0.05"
+    assert smooth.run_name == "pretrain-small-transformer-prior-bc_smooth@epsilon=0.05-seed0"
+    assert config("pretrain", ["loss=bc_smooth"]).loss == "bc_smooth@epsilon=0.1"  # every setting, at its default
+    default = config("pretrain", [])  # the default run's names are what they were
+    assert (default.loss, default.out_dir, default.run_name) == (
+        "bc", "results/small-quick-seed0/models/transformer-prior", "pretrain-small-transformer-prior-seed0")
+    assert config("pretrain", ["loss=authors_future"]).out_dir.endswith("/transformer-prior-authors_future")
+    study = config("zero_shot", ["losses=[bc,{name:bc_smooth,epsilon:0.2}]"])
+    assert study.losses == ["bc", "bc_smooth@epsilon=0.2"]
+    adapt = config("adapt", ["adapt.methods=[linear,blrhac,{name:blrhac,update:normalised},'linear@update=logistic']",
+                             "adapt.update=perceptron", "adapt.psi_pretraining={name:bc_smooth}"]).adapt
+    assert adapt.methods == ["linear", "blrhac", "blrhac@update=normalised", "linear@update=logistic"]
+    assert adapt.psi_pretraining == "bc_smooth@epsilon=0.1" and adapt.update == "perceptron"
+    assert config("pretrain", ["model.backbone=mlp"]).model.backbone == "mlp"
+    curve = config("scale_curve", ["losses=[bc,bc_smooth]", "budgets=[quick,wide]"])  # every budget's study takes them
+    assert budget_config(curve, "wide").losses == ["bc", "bc_smooth@epsilon=0.1"] == curve.losses
+
+
+@pytest.mark.parametrize("recipe, overrides, match", [
+    ("pretrain", ["loss={name:bc_smooth,epsilon:2}"], r"^loss\.epsilon: expected a finite number >= 0.0 and < 1.0, got 2"),
+    ("pretrain", ["loss={name:bc_smooth,eps:0.1}"], r"^loss\.eps: the pretraining loss 'bc_smooth' has no such setting; expected some of \['epsilon'\]"),
+    ("pretrain", ["loss={name:bc,epsilon:0.1}"], r"^loss\.epsilon: the pretraining loss 'bc' has no settings"),
+    ("pretrain", ["loss=marginal"], r"^loss=marginal: cannot train model.head=prior"),
+    ("zero_shot", ["losses=[bc,{name:bc_smooth,epsilon:-1}]"], r"^losses\[1\]\.epsilon: expected a finite number"),
+    ("zero_shot", ["losses=[bc,bc]"], r"^losses: expected distinct losses"),
+    ("adapt", ["adapt.methods=[blrhac,{name:blrhac,update:hinge}]"], r"^adapt\.methods\[1\]\.update: unknown update rule 'hinge'"),
+    ("adapt", ["adapt.methods=[{name:linear,schedule:once}]"], r"^adapt\.methods\[0\]\.schedule: the method 'linear' does not read schedule"),
+    ("adapt", ["adapt.update={name:normalised,scale:2}"], r"^adapt\.update\.scale: the update rule 'normalised' has no settings"),
+    ("adapt", ["adapt.psi_pretraining=marginal"], r"^adapt\.psi_pretraining: marginal cannot train psi's theta head"),
+])
+def test_a_bad_setting_is_one_error_naming_the_field(recipe, overrides, match):
+    with pytest.raises(ValueError, match=match):
+        config(recipe, overrides)
 
 
 @pytest.mark.parametrize("overrides, match", [
@@ -73,6 +115,9 @@ def test_layout_and_claim(tmp_path):
     layout.claim_out_dir(cfg.out_dir, ReproduceConfig(out_dir=cfg.out_dir, progress=False))
     with pytest.raises(FileExistsError, match=r"differs in \['seed'\]"):
         layout.claim_out_dir(cfg.out_dir, ReproduceConfig(out_dir=cfg.out_dir, seed=1))
+    assert "losses" not in stored  # at its default, as an out_dir made before it existed records it
+    with pytest.raises(FileExistsError, match=r"differs in \['losses'\]"):
+        layout.claim_out_dir(cfg.out_dir, ReproduceConfig(out_dir=cfg.out_dir, losses=["bc", "bc_smooth"]))
 
 
 def test_adaptation_protocol_fields_and_the_default_out_dir_names_the_seeds():
