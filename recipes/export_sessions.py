@@ -21,8 +21,11 @@ def main(config: ExportRecipe) -> None:
     source = manifest["source"]
     train = manifest["counts"]["train"]
     mixed = f", {source['mix']['achieved_weight']:.0%} of train simulated" if source["mix"] else ""
-    print(f"wrote {config.out_dir}: {source['episodes_used']} of {source['episodes']} recorded episodes, "
-          f"{source['people']['train']} people in train ({train['preferences']} blocks), {source['people']['eval']} in eval{mixed}")
+    people, sessions = source["people"], source["sessions"]
+    print(f"wrote {config.out_dir}: {source['episodes_used']} of {source['episodes']} recorded episodes of "
+          f"{people['train'] + people['eval']} people (a study's participant is one person, whatever their sessions): "
+          f"{people['train']} in train ({sessions['train']} sessions, {train['preferences']} blocks), "
+          f"{people['eval']} in eval ({sessions['eval']} sessions){mixed}")
 
 
 if __name__ == "__main__":

@@ -5,8 +5,12 @@
     python recipes/serve.py env=kitchen checkpoint=PATH/best.pt password_file=PATH  # the same, the password from a file
     python recipes/serve.py env=kitchen method=linear                                # no checkpoint needed
     python recipes/serve.py study=studies/kitchen-pilot.yaml db=kitchen-pilot.sqlite  # a study: its conditions, flow, texts
+    python recipes/serve.py study=... "trusted_proxies=[127.0.0.1]" "allowed_hosts=[study.example.org]"  # behind a proxy
 
 Binds 127.0.0.1 unless ``host=`` says otherwise. Needs the serve extra: ``pip install -e ".[serve]"``.
+uvicorn's proxy settings are set here, never left to its defaults (which believe ``X-Forwarded-For`` from
+127.0.0.1, or whatever ``FORWARDED_ALLOW_IPS`` says): ``X-Forwarded-For`` and ``X-Forwarded-Proto`` are read
+only from ``trusted_proxies`` (none by default), so a client cannot choose the address its rate limits count.
 SIGTERM and SIGINT both stop it cleanly: the answered requests finish, the database is closed (its WAL folded
 back) and the lock beside it removed.
 """
@@ -18,7 +22,7 @@ import hydra
 import uvicorn
 
 from blrhac_rl.assistant.app import make_app
-from blrhac_rl.assistant.protocol import OneWriteH11Protocol
+from blrhac_rl.assistant.protocol import h11_protocol
 from blrhac_rl.config import ServeRecipe, recipe, register_configs
 
 register_configs("serve")
@@ -34,10 +38,20 @@ def main(config: ServeRecipe) -> None:
     print(f"serving {config.preset.name} ({served} in {config.db}) on "
           f"http://{config.host}:{config.port}/" + (" (researcher page at /researcher)" if config.researcher else ""),
           flush=True)
+    for condition in study.conditions:
+        asking = recorder.assistants[condition.name].asking
+        if asking is not None:
+            print(f"condition {condition.name} asks when unsure: {asking.describe(study.preset)}", flush=True)
+    proxies = config.trusted_proxies
+    print(f"behind the trusted proxies {', '.join(proxies)}: their X-Forwarded-For and X-Forwarded-Proto are believed"
+          if proxies else "no trusted proxy: X-Forwarded-For and X-Forwarded-Proto are ignored (trusted_proxies=[...] names one)",
+          flush=True)
     # uvicorn shuts down gracefully on SIGTERM, then raises it again: as an exit, not a kill, so the lock is released
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))
     uvicorn.run(app, host=config.host, port=config.port, log_level=config.log_level, access_log=False,
-                timeout_keep_alive=30, http=OneWriteH11Protocol)
+                proxy_headers=bool(proxies), forwarded_allow_ips=list(proxies),
+                timeout_keep_alive=config.idle_timeout_s, h11_max_incomplete_event_size=config.max_header_bytes,
+                http=h11_protocol(config.header_timeout_s))
 
 
 if __name__ == "__main__":

@@ -1,29 +1,33 @@
 """The web app: a JSON API over the :class:`~.recorder.Recorder` and one page of plain HTML/CSS/JS (no build
 step, no CDN, works offline).
 
-Routes (a person's routes take ``Authorization: Bearer <token>``; the researcher's HTTP Basic auth with the
-server's password, and do not exist when the server has none):
+Routes (a person's routes take ``Authorization: Bearer <token>``; the researcher's the session cookie of
+``/api/researcher/login`` or, from a script, HTTP Basic with the server's password (:mod:`.login`), and do not
+exist when the server has none):
 
 =========================================  =====================================================================
 ``GET /``                                   the person's page
 ``GET /api/config``                         preset names, slot positions, episode length, method, the study's texts
 ``POST /api/sessions``                      a new session: ``{"seed"?, "participant"?}`` -> ``{"token", "session"}`` (201);
                                             a server of a study file refuses it (409): its people are participants
-``POST /api/participants``                  a study's new participant: ``{"participant"?}`` -> ``{"token", "participant"}``
+``POST /api/participants``                  a study's participant: ``{"participant"?, "parameters"?}`` -> ``{"token", "participant"}``;
+                                            an id that joined before is that participant again (this browser's token)
 ``GET /api/participant``                    their stage, parts and (at the end) the completion code
 ``POST /api/participant/consent``           ``{"agree"}``: true goes on, false ends the study for them
 ``POST /api/participant/instructions``      ``{}``: read; the first part begins
 ``POST /api/participant/questionnaire``     ``{"answers": {item id: answer}}`` after the last part
 ``GET /api/session``                        the session: rack, surface, pending proposal, accuracy per episode
 ``POST /api/session/episodes``              the next episode: ``{"rack"?: [object types]}`` (201)
-``POST /api/session/propose``               ``{"object"}`` -> ``{"location", "scores"}`` over vacant locations
+``POST /api/session/propose``               ``{"object"}`` -> ``{"location", "vacant", "ask"}`` (and the ``scores`` over vacant
+                                            locations, except to a study's participant: they tell the method)
 ``POST /api/session/correct``               ``{"location"}`` (the proposal to accept it) -> the step, and the
                                             episode's accuracy when it placed the last object
 ``POST /api/session/step``                  ``{"location"?, "object"?}``: correct the pending proposal and propose
                                             the next object in one request (what a robot loop sends when the
                                             person picks the next object) -> ``{"step", "proposal"}``, each null
                                             when its half was not asked for; both halves are checked first
-``GET /researcher``                         sessions with their accuracy curves
+``GET /researcher``                         sessions with their accuracy curves (the password form first)
+``POST /api/researcher/login``              ``{"password"}`` -> 204 and the session cookie; ``/logout`` ends it
 ``GET /api/researcher/sessions``            the same as JSON
 ``GET /api/researcher/participants``        a study's participants: condition order, stage, sessions, answers
 ``GET /api/researcher/steps.csv``           every recorded step as CSV (participant, condition, practice, times)
@@ -39,9 +43,10 @@ one event loop, one at a time between awaits, so no two of them use the database
 (``/api/session...``) take a session's token, or a participant's, which reaches the session
 of their part in progress. Every bad request gets a 4xx JSON ``{"error": {"field", "message"}}`` and changes
 nothing: 400 malformed body
-(or nested deeper than ``max_json_depth``, checked before parsing) or a Host header the server does not serve
-(DNS rebinding), 401 unknown token or password, 403 an Origin of another site, 404 unknown route, 409 valid but
-not now (no pending proposal, an episode in progress), 413 body too large, 415 a body that is not
+(or nested deeper than ``max_json_depth``, checked before parsing; or the client went away mid-body: logged in
+one line) or a Host header the server does not serve (DNS rebinding), 401 unknown token or password, 403 an
+Origin of another site, 404 unknown route, 408 a body that did not arrive within ``body_timeout_s``, 409 valid
+but not now (no pending proposal, an episode in progress), 413 body too large, 415 a body that is not
 ``application/json`` (a page of another site cannot send one without a CORS preflight, which is never granted),
 422 a value the session refuses (object not on the rack, occupied location), 429 too many new sessions from one
 address or in all, or too many wrong researcher passwords (with ``Retry-After``). Nothing a client sends is
@@ -50,19 +55,14 @@ unpickled or loaded as a model.
 
 from __future__ import annotations
 
+import asyncio
 import base64
 import binascii
 import contextlib
-import csv
 import dataclasses
-import io
 import json
 import logging
-import math
-import re
 import tempfile
-import time
-from collections import deque
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -73,14 +73,21 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException
+from starlette.requests import ClientDisconnect
 
+from ..agents.methods import METHODS
 from ..data.dataset import file_sha256
+from ..jsonio import finite
 from ..report.figures import participants_figure
 from .config import ServeConfig
+from .errors import ApiError, error_response
+from .limits import RateLimit, client_address
+from .login import ResearcherLogin
 from .recorder import Live, Recorder, UnknownSession
+from .safe_csv import csv_text
 from .session import Assistant, SessionError
 from .store import ParticipantRow, Store
-from .study import Study
+from .study import PARAMETER_VALUE, PARTICIPANT_ID, Study, StudyError
 
 log = logging.getLogger("blrhac_rl.assistant")
 
@@ -98,18 +105,6 @@ STATIC = {
     "/static/researcher.js": ("researcher.js", "text/javascript; charset=utf-8"),
 }
 MAX_SEED = 2**63 - 1
-
-
-class ApiError(Exception):
-    """A 4xx answer naming the field at fault."""
-
-    def __init__(self, status: int, field: str, message: str, headers: dict[str, str] | None = None):
-        super().__init__(f"{field}: {message}")
-        self.status, self.field, self.message, self.headers = status, field, message, headers
-
-
-def error_response(status: int, field: str, message: str, headers: dict[str, str] | None = None) -> JSONResponse:
-    return JSONResponse({"error": {"field": field, "message": message}}, status_code=status, headers=headers)
 
 
 def _static(name: str) -> bytes:
@@ -139,37 +134,12 @@ def json_depth(body: bytes) -> int:
     return deepest
 
 
-class RateLimit:
-    """At most ``per_minute`` events per key (a client address) in any 60 s; memory bounded by the keys seen
-    in the last minute."""
-
-    def __init__(self, per_minute: int, clock=time.monotonic):
-        self.per_minute, self.clock = per_minute, clock
-        self.events: dict[str, deque] = {}
-
-    def full(self, key: str) -> bool:
-        """Whether ``key`` has used its minute (expired events forgotten first)."""
-        now = self.clock()
-        for name in list(self.events):
-            times = self.events[name]
-            while times and now - times[0] >= 60:
-                times.popleft()
-            if not times:
-                del self.events[name]
-        return len(self.events.get(key, ())) >= self.per_minute
-
-    def add(self, key: str) -> None:
-        self.events.setdefault(key, deque()).append(self.clock())
-
-    def retry_after(self, key: str) -> str:
-        times = self.events.get(key)
-        return str(max(1, math.ceil(60 - (self.clock() - times[0])))) if times else "1"
-
-
-async def read_json(request: Request, limit: int, fields: dict[str, bool], depth: int = 8) -> dict[str, Any]:
+async def read_json(request: Request, limit: int, fields: dict[str, bool], depth: int = 8,
+                    timeout_s: float | None = None) -> dict[str, Any]:
     """The request body as a JSON object of the known ``fields`` (name -> required), at most ``limit`` bytes,
-    sent as ``application/json`` (so that no page of another site can post it without a CORS preflight) and
-    nested at most ``depth`` deep."""
+    sent as ``application/json`` (so that no page of another site can post it without a CORS preflight),
+    nested at most ``depth`` deep and arrived whole within ``timeout_s`` (408 and the connection closed after;
+    a client that went away mid-body is a 400 nobody reads and one line in the log, never an internal error)."""
     kind = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if kind != "application/json":
         raise ApiError(415, "content-type", f"expected application/json, got {kind or 'none'!r}")
@@ -177,10 +147,19 @@ async def read_json(request: Request, limit: int, fields: dict[str, bool], depth
     if length is not None and (not length.isdigit() or int(length) > limit):
         raise ApiError(413, "body", f"expected at most {limit} bytes")
     body = bytearray()
-    async for chunk in request.stream():
-        body += chunk
-        if len(body) > limit:
-            raise ApiError(413, "body", f"expected at most {limit} bytes")
+    try:
+        async with asyncio.timeout(timeout_s):
+            async for chunk in request.stream():
+                body += chunk
+                if len(body) > limit:
+                    raise ApiError(413, "body", f"expected at most {limit} bytes")
+    except TimeoutError:
+        raise ApiError(408, "body", f"the body did not arrive within {timeout_s:g} s ({len(body)} of {length or '?'} bytes)",
+                       {"Connection": "close"}) from None
+    except ClientDisconnect:
+        log.warning("%s %s from %s: the client went away mid-body (%d of %s bytes); nothing changed", request.method,
+                    request.url.path, client_address(request), len(body), length or "?")
+        raise ApiError(400, "body", "the client went away before sending the whole body") from None
     if not body.strip():
         data: Any = {}
     else:
@@ -208,25 +187,33 @@ def _integer(data: dict, name: str, low: int, high: int) -> int:
     return value
 
 
-#: what a participant label may be (what crowd platforms pass in a URL: letters, digits, ``_``, ``-``, ``.``)
-PARTICIPANT = re.compile(r"[A-Za-z0-9_.-]{1,64}")
-
-
 def _participant(value: Any) -> str:
-    if not isinstance(value, str) or not PARTICIPANT.fullmatch(value):
-        raise ApiError(422, "participant", "expected 1 to 64 letters, digits, '_', '-' or '.'")
+    """A participant id (what crowd platforms pass in a URL); never one a spreadsheet reads as a formula."""
+    if not isinstance(value, str) or not PARTICIPANT_ID.fullmatch(value):
+        raise ApiError(422, "participant", "expected an id of 1 to 64 letters, digits, '_', '-' or '.', starting with "
+                                           f"a letter, a digit or '_', got {value!r:.80}")
     return value
 
 
-def _client(request: Request) -> str:
-    """The client's address, the key of the rate limits."""
-    return request.client.host if request.client else "unknown"
+def _parameters(value: Any, study: Study) -> dict[str, str]:
+    """The study's other URL parameters (a platform's STUDY_ID, SESSION_ID), each as checked as an id."""
+    names = study.platform.parameters
+    if not isinstance(value, dict):
+        raise ApiError(422, "parameters", f"expected an object of {list(names)} -> value, got {type(value).__name__}")
+    for name, given in value.items():
+        if name not in names:
+            raise ApiError(422, f"parameters.{name}", f"this study stores no such parameter; expected some of {list(names)}")
+        if not isinstance(given, str) or not PARAMETER_VALUE.fullmatch(given):
+            raise ApiError(422, f"parameters.{name}", "expected 1 to 128 letters, digits, '_', '-' or '.', starting with "
+                                                      f"a letter, a digit or '_', got {given!r:.80}")
+    return dict(value)
 
 
 def session_view(live: Live, assistant: Assistant) -> dict[str, Any]:
     """What the page draws: the rack still to place, the surface (between episodes: the last one's), the
-    pending proposal, the accuracy curve."""
+    pending proposal, the accuracy curve (None to a study's participant when the study hides it)."""
     session = live.session
+    blind = live.participant is not None
     pending = session.pending
     placed = session.placed if session.in_episode else live.last_episode  # a finished episode stays in view
     occupancy = [0] * assistant.preset.num_locations
@@ -241,26 +228,29 @@ def session_view(live: Live, assistant: Assistant) -> dict[str, Any]:
         "remaining": session.remaining if session.in_episode else None,
         "placed": [{"object": s.object, "proposal": s.proposal, "location": s.location} for s in placed],
         "occupancy": occupancy,
-        "pending": None if pending is None else _proposal(pending),
-        "accuracy": live.accuracy,
+        "pending": None if pending is None else _proposal(pending, blind),
+        "accuracy": live.accuracy if _shows_accuracy(live) else None,
     }
 
 
-def _proposal(proposal) -> dict[str, Any]:
-    """The agent's proposal; with ``ask`` it asks where the object goes (``location`` is its guess, not shown)."""
-    return {
-        "object": proposal.object,
-        "location": proposal.location,
-        "scores": [{"location": l, "score": s} for l, s in proposal.scores.items()],
-        "ask": proposal.ask,
-    }
+def _shows_accuracy(live: Live) -> bool:
+    return live.participant is None or live.show_accuracy
+
+
+def _proposal(proposal, blind: bool = False) -> dict[str, Any]:
+    """The agent's proposal; with ``ask`` it asks where the object goes (``location`` is its guess, not shown).
+    ``blind`` (a study's participant): without the scores, whose values tell the method (Linear's start at 0)."""
+    out = {"object": proposal.object, "location": proposal.location, "vacant": list(proposal.scores), "ask": proposal.ask}
+    if not blind:
+        out["scores"] = [{"location": l, "score": s} for l, s in proposal.scores.items()]
+    return out
 
 
 def _step(live: Live, step, accuracy: float | None) -> dict[str, Any]:
     return {
         "object": step.object, "proposal": step.proposal, "location": step.location, "accepted": step.accepted,
-        "step_index": step.step_index, "episode_done": accuracy is not None, "accuracy": accuracy,
-        "episodes": live.session.episodes,
+        "step_index": step.step_index, "episode_done": accuracy is not None,
+        "accuracy": accuracy if _shows_accuracy(live) else None, "episodes": live.session.episodes,
     }
 
 
@@ -276,7 +266,7 @@ class Served:
     recorder: Recorder
     names: dict[str, list[str]]
     new_sessions: RateLimit
-    wrong_passwords: RateLimit
+    login: ResearcherLogin | None  #: None: the server has no researcher password
 
 
 async def served(request: Request) -> Served:
@@ -311,11 +301,14 @@ def participant_view(row: ParticipantRow, srv: Served) -> dict[str, Any]:
     completion code once done."""
     parts = srv.recorder.plan(row)
     played = {p["part"]: p for p in _played(row, srv)}
+    done = row.stage == "done"
+    code = (row.completion_code or srv.study.completion_code) if done else None
     return {
         "id": row.id, "participant": row.label, "stage": row.stage, "part": row.part,
         "parts": [{"practice": p.practice, "episodes": p.episodes, "played": played.get(k, {}).get("played", 0)}
                   for k, p in enumerate(parts)],
-        "completion_code": srv.study.completion_code if row.stage == "done" else None,
+        "completion_code": code,
+        "completion_url": srv.study.platform.completion(code, row.label or row.id, row.parameters) if done and code else None,
         "session": session_view(srv.recorder.current(row), srv.assistant) if row.stage == "part" else None,
     }
 
@@ -326,31 +319,41 @@ def _played(row: ParticipantRow, srv: Served) -> list[dict[str, Any]]:
             for k, sid in enumerate(srv.recorder.owned.get(row.id, []))]
 
 
+#: a 401 of the researcher's routes names the form, never ``Basic``: a browser would ask for Basic credentials
+#: and then send them with every request until it quits (the lab's next participant got the researcher page)
+RESEARCHER_CHALLENGE = {"WWW-Authenticate": 'Form realm="blrhac-rl researcher", action="/api/researcher/login"'}
+
+
 async def researcher(request: Request, srv: Served = Depends(served)) -> Served:
-    """The researcher's HTTP Basic password (404 when the server has none; 429 after too many wrong ones)."""
-    config = srv.config
-    if config.researcher is None:
+    """The researcher: a session cookie of ``/api/researcher/login``, or (a script) HTTP Basic with the password
+    (404 when the server has none; 429 after too many wrong ones, counted before the hash)."""
+    login = srv.login
+    if login is None:
         raise ApiError(404, "path", "Not Found")
-    client = _client(request)
-    if srv.wrong_passwords.full(client):
-        raise ApiError(429, "authorization", f"too many wrong passwords; at most {config.login_rate} a minute",
-                       {"Retry-After": srv.wrong_passwords.retry_after(client)})
-    challenge = {"WWW-Authenticate": 'Basic realm="blrhac-rl researcher", charset="UTF-8"'}
+    if login.logged_in(request):
+        return srv
     scheme, _, encoded = request.headers.get("authorization", "").partition(" ")
+    if scheme.lower() != "basic":
+        raise ApiError(401, "authorization", "log in at /researcher (or send the password with HTTP Basic)",
+                       RESEARCHER_CHALLENGE)
     try:
         password = base64.b64decode(encoded, validate=True).decode().partition(":")[2]
     except (binascii.Error, UnicodeDecodeError):
         password = ""
-    # scrypt takes tens of ms: off the event loop, which serves every participant
-    if scheme.lower() != "basic" or not await run_in_threadpool(config.researcher.matches, password):
-        if scheme:  # a browser's first request, before it asks for the password, is no wrong guess
-            srv.wrong_passwords.add(client)
-        raise ApiError(401, "authorization", "expected the researcher password (HTTP Basic)", challenge)
+    if not await login.check(request, password):
+        raise ApiError(401, "authorization", "wrong researcher password", RESEARCHER_CHALLENGE)
     return srv
 
 
+def _login(srv: Served) -> ResearcherLogin:
+    if srv.login is None:
+        raise ApiError(404, "path", "Not Found")
+    return srv.login
+
+
 async def body(request: Request, fields: dict[str, bool], srv: Served) -> dict[str, Any]:
-    return await read_json(request, srv.config.max_body_bytes, fields, srv.config.max_json_depth)
+    config = srv.config
+    return await read_json(request, config.max_body_bytes, fields, config.max_json_depth, config.body_timeout_s)
 
 
 def page(name: str) -> Response:
@@ -377,13 +380,16 @@ def stylesheet():
     return page("style.css")
 
 
-@pages.get("/researcher", dependencies=[Depends(researcher)])
-def researcher_page():
+@pages.get("/researcher")
+async def researcher_page(srv: Served = Depends(served)):
+    """The researcher's page: its password form, then (logged in) the participants; it holds no data itself."""
+    _login(srv)
     return Response(_static("researcher.html"), media_type="text/html; charset=utf-8", headers=PAGE_HEADERS)
 
 
-@pages.get("/static/researcher.js", dependencies=[Depends(researcher)])
-def researcher_script():
+@pages.get("/static/researcher.js")
+async def researcher_script(srv: Served = Depends(served)):
+    _login(srv)
     return page("researcher.js")
 
 
@@ -402,13 +408,14 @@ async def get_config(srv: Served = Depends(served)):
     }
 
 
-def _admit(request: Request, srv: Served) -> None:
-    """The limits on new sessions and participants: per client address and minute, and in all."""
-    client, config = _client(request), srv.config
+def _admit(request: Request, srv: Served, new: bool = True) -> None:
+    """The limits on new sessions and participants (and tokens of another browser: ``new`` False): per client
+    address and minute, and in all."""
+    client, config = client_address(request), srv.config
     if srv.new_sessions.full(client):
         raise ApiError(429, "sessions", f"at most {config.session_rate} new sessions a minute from one address",
                        {"Retry-After": srv.new_sessions.retry_after(client)})
-    if len(srv.recorder) >= config.max_sessions:
+    if new and len(srv.recorder) >= config.max_sessions:
         raise ApiError(429, "sessions", f"this server holds its maximum of {config.max_sessions} sessions")
     srv.new_sessions.add(client)
 
@@ -428,13 +435,15 @@ async def create_session(request: Request, srv: Served = Depends(served)):
 
 @person_api.post("/participants", status_code=201)
 async def create_participant(request: Request, srv: Served = Depends(served)):
-    data = await body(request, {"participant": False}, srv)
+    """A study's participant: the one of this id when it joined before (a token for this browser), else a new one."""
+    data = await body(request, {"participant": False, "parameters": False}, srv)
     label = _participant(data["participant"]) if "participant" in data else None
+    parameters = _parameters(data["parameters"], srv.study) if "parameters" in data else None
     if not srv.study.flow:
         raise ApiError(409, "participants", "this server runs no study file (serve.py study=PATH); start a session "
                                             "with POST /api/sessions")
-    _admit(request, srv)
-    token, row = srv.recorder.create_participant(label)
+    _admit(request, srv, new=srv.recorder.known(label) is None)
+    token, row = srv.recorder.create_participant(label, parameters)
     return JSONResponse({"token": token, "participant": participant_view(row, srv)}, status_code=201)
 
 
@@ -505,7 +514,7 @@ async def begin_episode(request: Request, srv: Served = Depends(served)):
 async def propose(request: Request, srv: Served = Depends(served)):
     data = await body(request, {"object": True}, srv)
     live = await person(request, srv)
-    return JSONResponse(_proposal(srv.recorder.propose(live, data["object"])))
+    return JSONResponse(_proposal(srv.recorder.propose(live, data["object"]), live.participant is not None))
 
 
 @person_api.post("/session/correct")
@@ -525,7 +534,7 @@ async def step(request: Request, srv: Served = Depends(served)):
     done, accuracy, proposal = srv.recorder.step(live, data.get("location"), data.get("object"))
     return JSONResponse({
         "step": None if done is None else _step(live, done, accuracy),
-        "proposal": None if proposal is None else _proposal(proposal),
+        "proposal": None if proposal is None else _proposal(proposal, live.participant is not None),
     })
 
 
@@ -533,17 +542,55 @@ async def step(request: Request, srv: Served = Depends(served)):
 researcher_api = APIRouter(prefix="/api/researcher")
 
 
+@researcher_api.post("/login", status_code=204)
+async def log_in(request: Request, srv: Served = Depends(served)):
+    """The researcher's password once (the page's form): 204 and a session cookie; 401 wrong, 429 too many."""
+    login = _login(srv)
+    data = await body(request, {"password": True}, srv)
+    if not isinstance(data["password"], str):
+        raise ApiError(422, "password", "expected a text")
+    if not await login.check(request, data["password"]):
+        raise ApiError(401, "password", "wrong researcher password")
+    response = Response(status_code=204, headers={"Cache-Control": "no-store"})
+    login.open(request, response)
+    return response
+
+
+@researcher_api.post("/logout", status_code=204)
+async def log_out(request: Request, srv: Served = Depends(served)):
+    """This browser's researcher session ends (lab mode: before the next participant gets the computer)."""
+    login = _login(srv)
+    await body(request, {}, srv)
+    response = Response(status_code=204, headers={"Cache-Control": "no-store"})
+    login.close(request, response)
+    return response
+
+
 @researcher_api.get("/sessions")
 async def researcher_sessions(srv: Served = Depends(researcher)):
     study = srv.study
     return {"preset": srv.assistant.preset.name, "method": srv.assistant.method, "study": study.name if study.flow else None,
-            "conditions": [{"name": c.name, "method": c.method} for c in study.conditions],
+            "conditions": [_condition_view(c, srv) for c in study.conditions],
             "sessions": srv.store.session_summaries()}
+
+
+def _condition_view(condition, srv: Served) -> dict[str, Any]:
+    asking = srv.recorder.assistants[condition.name].asking
+    return {"name": condition.name, "method": condition.method, "label": condition_label(condition),
+            "asking": None if asking is None else finite({  # tau inf (always asks) as null
+                "ask_epsilon": asking.epsilon, "tau": asking.tau, "expected_ask_rate": asking.ask_rate,
+                "expected_placed_error": asking.placed_error})}
 
 
 @researcher_api.get("/participants")
 async def researcher_participants(srv: Served = Depends(researcher)):
-    return {"study": srv.study.name if srv.study.flow else None, "participants": srv.store.participant_summaries()}
+    recorder = srv.recorder
+    people = srv.store.participant_summaries()
+    for p in people:
+        p["active"] = recorder.active.get(p["id"])
+        row = recorder.participants.get(p["id"])
+        p["abandoned"] = row is not None and recorder.abandoned(row)
+    return {"study": srv.study.name if srv.study.flow else None, "participants": people}
 
 
 @researcher_api.delete("/participants/{pid}", status_code=204)
@@ -561,20 +608,25 @@ def _withdrawn(existed: bool, field: str, name: str) -> Response:
 @researcher_api.get("/questionnaire.csv")
 async def researcher_answers(srv: Served = Depends(researcher)):
     items = [q.id for q in srv.study.questionnaire]
-    rows = [["participant_id", "participant", "conditions", "stage", "consented", "completed", *items]]
+    extra = list(srv.study.platform.parameters)
+    rows = [["participant_id", "participant", *extra, "conditions", "stage", "consented", "completed",
+             "completion_code", *items]]
     for p in srv.store.participant_summaries():
-        answers = p["answers"] or {}
-        rows.append([p["id"], p["participant"] or "", " ".join(p["conditions"]), p["stage"],
-                     "" if p["consented"] is None else f"{p['consented']:.6f}",
-                     "" if p["completed"] is None else f"{p['completed']:.6f}", *[answers.get(i, "") for i in items]])
+        answers, parameters = p["answers"] or {}, p["parameters"] or {}
+        rows.append([p["id"], p["participant"] or "", *[parameters.get(name, "") for name in extra],
+                     " ".join(p["conditions"]), p["stage"], _stamp(p["consented"]), _stamp(p["completed"]),
+                     p["completion_code"] or "", *[answers.get(i, "") for i in items]])
     return _csv(rows, "questionnaire.csv")
 
 
+def _stamp(value: float | None) -> float | str:
+    return "" if value is None else round(value, 6)
+
+
 def _csv(rows: list[list[Any]], name: str) -> Response:
-    out = io.StringIO()
-    csv.writer(out).writerows(rows)
+    """A CSV download, every cell safe to open in a spreadsheet (:mod:`.safe_csv`)."""
     headers = {"Content-Disposition": f'attachment; filename="{name}"', "Cache-Control": "no-store"}
-    return Response(out.getvalue(), media_type="text/csv; charset=utf-8", headers=headers)
+    return Response(csv_text(rows), media_type="text/csv; charset=utf-8", headers=headers)
 
 
 @researcher_api.delete("/sessions/{sid}", status_code=204)
@@ -587,10 +639,21 @@ async def withdraw(sid: str, srv: Served = Depends(researcher)):
 async def researcher_figure(srv: Served = Depends(researcher)):
     """Accuracy per episode per condition, mean and 95% CI (the report's figure code): the curves read on the
     event loop, the drawing in a worker thread."""
-    by_condition = srv.store.condition_accuracies()
-    curves = {c.name: by_condition.get(c.name, []) + (by_condition.get(None, []) if k == 0 else [])
-              for k, c in enumerate(srv.study.conditions)}
-    return Response(await run_in_threadpool(_draw, curves), media_type="image/png", headers={"Cache-Control": "no-store"})
+    return Response(await run_in_threadpool(_draw, figure_curves(srv.study, srv.store.condition_accuracies())),
+                    media_type="image/png", headers={"Cache-Control": "no-store"})
+
+
+def condition_label(condition) -> str:
+    """A condition as the researcher's figure names it: its name and its method's label, alike for every one."""
+    method = METHODS[condition.method].label if condition.method in METHODS else condition.method
+    return f"{condition.name} ({method})"
+
+
+def figure_curves(study: Study, by_condition: dict[str | None, list[list[float]]]) -> dict[str, list[list[float]]]:
+    """The figure's lines: per condition (its :func:`condition_label`), each participant's accuracies (sessions
+    of a server from before conditions go to the first)."""
+    return {condition_label(c): by_condition.get(c.name, []) + (by_condition.get(None, []) if k == 0 else [])
+            for k, c in enumerate(study.conditions)}
 
 
 def _draw(curves: dict[str, list[list[float]]]) -> bytes:
@@ -607,7 +670,7 @@ async def researcher_csv(srv: Served = Depends(researcher)):
     for sid, label, condition, practice, episode, t, obj, proposal, location, proposed, corrected, asked in srv.store.step_rows():
         rows.append([sid, label or "", condition or first, int(practice), episode + 1, t, obj, obj_names[obj], proposal,
                      loc_names[proposal], location, loc_names[location], int(proposal == location and not asked), asked,
-                     f"{proposed:.6f}", f"{corrected:.6f}", f"{corrected - proposed:.3f}"])
+                     round(proposed, 6), round(corrected, 6), round(corrected - proposed, 3)])
     return _csv(rows, "steps.csv")
 
 
@@ -680,15 +743,32 @@ def study_meta(study: Study) -> dict[str, Any]:
     }
 
 
+def check_asks(study: Study, k: int, assistant: Assistant, allowed: bool) -> None:
+    """A condition that should ask (``ask_epsilon``) but whose calibration expects it never to, on the people
+    it was calibrated on, is refused (one line) unless the study file allows it (``allow_never_asking``)."""
+    asking = assistant.asking
+    if asking is None or asking.ask_rate > 0 or allowed:
+        return
+    condition = study.conditions[k]
+    where = f"{study.source}: conditions[{k}] ({condition.name})" if study.flow else "ask_epsilon"
+    override = "allow_never_asking: true in the condition" if study.flow else "allow_never_asking=true"
+    raise StudyError(
+        f"{where}: would never ask: {asking.describe(study.preset)}; ask for fewer wrong placements (a smaller "
+        f"ask_epsilon), calibrate on people more like the participants (the study's calibration: person), or set "
+        f"{override} to serve it anyway")
+
+
 def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI:
     """The app of ``config``: loads each condition's model (``assistant``, when given, serves a study of one
     condition), opens the database, and serves the routers above."""
     study = config.served_study
     assistants = {c.name: assistant or Assistant(
         study.preset, method=c.method, checkpoint=c.checkpoint, device=config.device, ask_epsilon=c.ask_epsilon,
-        seed=config.seed, params=dataclasses.replace(
+        seed=config.seed, calibration=study.condition_calibration(), params=dataclasses.replace(
             config.adapt, bayes_precision=c.bayes_precision if c.bayes_precision is not None else config.adapt.bayes_precision),
     ) for c in study.conditions}
+    for k, c in enumerate(study.conditions):
+        check_asks(study, k, assistants[c.name], c.allow_never_asking or config.allow_never_asking)
     assistant = next(iter(assistants.values()))
     store = Store(config.db, meta=study_meta(study), sync=config.sync)
     preset = assistant.preset
@@ -696,8 +776,9 @@ def make_app(config: ServeConfig, assistant: Assistant | None = None) -> FastAPI
         "objects": list(preset.object_names or [str(o) for o in range(preset.num_objects)]),
         "locations": list(preset.location_names or [str(l) for l in range(preset.num_locations)]),
     }
+    login = None if config.researcher is None else ResearcherLogin(config.researcher, config.login_rate, store)
     srv = Served(config, study, assistant, store, Recorder(assistants, store, seed=config.seed, study=study), names,
-                 RateLimit(config.session_rate), RateLimit(config.login_rate))
+                 RateLimit(config.session_rate), login)
 
     @contextlib.asynccontextmanager
     async def lifespan(app):

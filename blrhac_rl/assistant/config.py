@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import hmac
+import ipaddress
 import math
 import os
 from dataclasses import dataclass, field
@@ -68,6 +69,7 @@ class ServeConfig:
     checkpoint: str | None = None  #: the transformer/prior best.pt (method blrhac; without a study file); read here, never from a client
     method: str = "blrhac"  #: blrhac (the paper's warm_start schedule), linear or blrhac_bayes (adapt.bayes_precision; without a study file)
     ask_epsilon: float | None = None  #: the agent asks where an object goes when unsure, calibrated at start for this error rate of its placements (without a study file; a study's condition has its own)
+    allow_never_asking: bool = False  #: serve an ask_epsilon whose calibration expects it never to ask (refused otherwise; a study's condition has its own)
     db: str = "sessions.sqlite"  #: the SQLite database (WAL) every session and step is written to
     host: str = "127.0.0.1"  #: interface to bind; 127.0.0.1 keeps the app on this machine
     port: int = 8000  #: TCP port
@@ -81,7 +83,12 @@ class ServeConfig:
     allowed_origins: list[str] = field(default_factory=list)  #: Origin headers accepted besides the served origins (http://<allowed host>)
     max_sessions: int = 10000  #: sessions the database may hold; creating more is refused (429)
     session_rate: int = 30  #: new sessions one client address may create per minute (429 beyond)
-    login_rate: int = 10  #: wrong researcher passwords one client address may try per minute (429 beyond)
+    login_rate: int = 10  #: wrong researcher passwords one client address (or one browser the researcher logged in from) may try per minute (429 beyond)
+    trusted_proxies: list[str] = field(default_factory=list)  #: addresses or networks of the reverse proxy in front (e.g. [127.0.0.1]): only its X-Forwarded-For / -Proto are believed; none by default, so no client can pick its own address
+    idle_timeout_s: int = 30  #: a keep-alive connection with no request for this long is closed (uvicorn's timeout_keep_alive)
+    header_timeout_s: float = 10.0  #: a connection whose request headers have not all arrived this long after it opened (or after its first byte) is closed
+    body_timeout_s: float = 10.0  #: a request body not all arrived this long after the headers: 408, the connection closed
+    max_header_bytes: int = 16384  #: request line and headers longer than this are refused (h11's incomplete-event limit, 400)
     device: str = "cpu"  #: where psi runs
     log_level: str = "warning"  #: uvicorn's log level
     adapt: AgentParams = field(default_factory=AgentParams)  #: the online rule and learning rate
@@ -114,8 +121,14 @@ class ServeConfig:
                 f"variable {PASSWORD_ENV} or password_file=PATH instead"
             )
         self.researcher = ResearcherPassword.load(self.password_file)
-        for name in ("max_json_depth", "max_sessions", "session_rate", "login_rate"):
+        for name in ("max_json_depth", "max_sessions", "session_rate", "login_rate", "idle_timeout_s"):
             checks.positive_int(getattr(self, name), name)
+        for name in ("header_timeout_s", "body_timeout_s"):
+            checks.number(getattr(self, name), name, low=0, strict=True)
+        checks.integer(self.max_header_bytes, "max_header_bytes", low=1024)
+        if not isinstance(self.allow_never_asking, bool):
+            raise ConfigError(f"allow_never_asking: expected true or false, got {self.allow_never_asking!r}")
+        self.trusted_proxies = [_check_proxy(p) for p in self.trusted_proxies]
         for name in ("allowed_hosts", "allowed_origins"):
             values = getattr(self, name)
             if not all(isinstance(v, str) and v and v == v.strip() for v in values):
@@ -148,6 +161,15 @@ class ServeConfig:
     def lock(self):
         """One server per database: the lock file beside it."""
         return hold_path(self.db, "db")
+
+
+def _check_proxy(value) -> str:
+    """A trusted proxy: an IP address or network (never ``*``: that would trust every client's header)."""
+    try:
+        return str(ipaddress.ip_network(value, strict=False)) if "/" in str(value) else str(ipaddress.ip_address(value))
+    except ValueError:
+        raise ConfigError(f"trusted_proxies: expected IP addresses or networks of the reverse proxy (e.g. 127.0.0.1 "
+                          f"or 10.0.0.0/8), got {value!r}") from None
 
 
 def _check_url(url: str) -> str:

@@ -15,11 +15,12 @@ from .store import Store, StoreError
 
 
 def recorded_episodes(store: Store, condition: str | None = None) -> Iterator[RecordedEpisode]:
-    """Every finished episode of the database (of ``condition`` alone when given), each person's in order;
-    practice sessions are left out, and withdrawn participants are no longer there."""
-    for sid, _, _, steps in store.finished_episodes(condition):
+    """Every finished episode of the database (of ``condition`` alone when given), each session's in order; the
+    person is the study participant the session belongs to (all their sessions are one human), else the
+    session itself. Practice sessions are left out, and withdrawn participants are no longer there."""
+    for sid, participant, _, _, steps in store.finished_episodes(condition):
         codes = np.asarray(steps, dtype=np.int64).reshape(-1, 3)
-        yield RecordedEpisode(sid, codes[:, 0], codes[:, 1], codes[:, 2])
+        yield RecordedEpisode(participant or sid, codes[:, 0], codes[:, 1], codes[:, 2], session=sid)
 
 
 def export_sessions(config: ExportConfig) -> dict[str, Any]:

@@ -7,7 +7,11 @@ secret comes from :mod:`secrets` and only its sha256 is stored; it is compared w
 A study's participant (:mod:`.study`) has a token of the same form and goes through the study's stages:
 consent, instructions, the parts of their plan (a practice session, then one session per condition in their
 order), the questionnaire, done. Their token reaches the session of the part in progress, made when the part
-starts; the last episode of a part moves them on in the same transaction as its last step.
+starts; the last episode of a part moves them on in the same transaction as its last step. One id (what a
+crowd platform passes) is one participant: joining again with it, from another browser, gives that browser a
+token of its own to the same participant (the id is then what identifies them, as the platform's link does).
+Balancing counts every participant but the declined and the *abandoned* (no recorded action for the study's
+``abandoned_after_minutes``): their place goes to the next to arrive; coming back, they carry on.
 
 Restore: the store keeps each session's :meth:`~.session.Session.state_dict` at its last episode boundary;
 the steps of the episode in progress after it are replayed through the agent (deterministic: same code, same
@@ -20,16 +24,20 @@ import hashlib
 import hmac
 import json
 import secrets
+import time
 from dataclasses import dataclass, field
 
 from ..person import draw_objects
 from ..seeding import derive_seed, generator
 from .session import Assistant, Proposal, Session, SessionError, Step
 from .store import ParticipantRow, SessionRow, Store
-from .study import Part, Study
+from .study import PER_PARTICIPANT, Part, Study
 
 #: the stages of a study's participant, in order (``declined``: did not consent; nothing else is kept)
 STAGES = ("consent", "instructions", "part", "questionnaire", "done", "declined")
+#: the letters of a generated completion code (no 0/O, 1/I/L: read aloud or copied by hand without doubt)
+CODE_ALPHABET = "ABCDEFGHJKMNPQRSTUVWXYZ23456789"
+CODE_LENGTH = 10
 
 
 class UnknownSession(LookupError):
@@ -51,6 +59,7 @@ class Live:
     condition: str | None = None  #: the study condition it runs
     participant: "ParticipantRow | None" = None  #: the study participant it belongs to
     part: Part | None = None  #: that participant's part it plays
+    show_accuracy: bool = True  #: the participant is shown its accuracy per episode (the study's show_accuracy)
 
 
 class Stage(SessionError):
@@ -71,7 +80,8 @@ class Recorder:
         study: the study participants go through (default: one open-ended condition).
     """
 
-    def __init__(self, assistants: dict[str, Assistant] | Assistant, store: Store, seed: int = 0, study: Study | None = None):
+    def __init__(self, assistants: dict[str, Assistant] | Assistant, store: Store, seed: int = 0, study: Study | None = None,
+                 clock=time.time):
         if isinstance(assistants, Assistant):
             assistants = {assistants.method: assistants}
         self.assistants = dict(assistants)
@@ -80,6 +90,13 @@ class Recorder:
         self.study = study or Study.single(self.assistant.preset, self.assistant.method, None)
         self.rows = {row.id: row for row in store.sessions()}
         self.participants = {row.id: row for row in store.participants()}
+        self.by_label: dict[str, str] = {}  #: a participant id (label) -> the participant (the first made with it)
+        for row in self.participants.values():
+            if row.label is not None:
+                self.by_label.setdefault(row.label, row.id)
+        self.tokens = store.participant_tokens()  #: a participant's other browsers' token digests
+        self.clock = clock
+        self.active = store.last_activity()  #: a participant -> their last recorded action (clock)
         self.owned: dict[str, list[str]] = {}  #: a participant's sessions, one per part in the plan's order
         for row in self.rows.values():  # the store lists sessions in the order they were made
             if row.owner is not None:
@@ -112,25 +129,59 @@ class Recorder:
         self.rows[sid] = SessionRow(sid, token_sha256, seed, state, 0, condition, owner and owner.id)
         if owner is not None:
             self.owned.setdefault(owner.id, []).append(sid)
-        live = self.live[sid] = Live(sid, session, condition=condition, participant=owner, part=part)
+        live = self.live[sid] = Live(sid, session, condition=condition, participant=owner, part=part,
+                                     show_accuracy=self.study.show_accuracy)
         return live
 
     # ------------------------------------------------------------------ a study's participants
-    def create_participant(self, label: str | None = None) -> tuple[str, ParticipantRow]:
-        """A new participant of the study, given the condition order used least so far (ties: the study's
-        order), so conditions (between) or orders (within) stay balanced as participants come and withdraw."""
+    def known(self, label: str | None) -> ParticipantRow | None:
+        """The participant of id ``label``, if one joined with it."""
+        pid = None if label is None else self.by_label.get(label)
+        return None if pid is None else self.participants.get(pid)
+
+    def create_participant(self, label: str | None = None, parameters: dict[str, str] | None = None) -> tuple[str, ParticipantRow]:
+        """The participant of id ``label``: the one who joined with it before, with a token for this browser,
+        or a new participant given the condition order used least so far (ties: the study's order), so
+        conditions (between) or orders (within) stay balanced as participants come, withdraw and abandon."""
+        secret = secrets.token_urlsafe(32)
+        row = self.known(label)
+        if row is not None:
+            self.store.add_participant_token(row.id, _digest(secret))
+            self.tokens.setdefault(row.id, []).append(_digest(secret))
+            self.touch(row)
+            return f"{row.id}.{secret}", row
         orders = self.study.orders()
         used = {order: 0 for order in orders}
-        for row in self.participants.values():
-            if row.stage != "declined" and tuple(row.conditions) in used:
-                used[tuple(row.conditions)] += 1
+        for other in self.participants.values():
+            if other.stage != "declined" and not self.abandoned(other) and tuple(other.conditions) in used:
+                used[tuple(other.conditions)] += 1
         order = min(orders, key=lambda o: used[o])
-        secret = secrets.token_urlsafe(32)
-        row = ParticipantRow(self._new_id(), _digest(secret), label, list(order), "", 0)
+        row = ParticipantRow(self._new_id(), _digest(secret), label, list(order), "", 0, parameters or None)
         row.stage = self._first_stage()
         self.store.create_participant(row)
         self.participants[row.id] = row
+        if label is not None:
+            self.by_label[label] = row.id
+        self.touch(row)
         return f"{row.id}.{secret}", row
+
+    def touch(self, row: ParticipantRow) -> None:
+        """The participant did something now (what keeps them from counting as abandoned)."""
+        self.active[row.id] = self.clock()
+
+    def abandoned(self, row: ParticipantRow) -> bool:
+        """Whether the participant left mid-study: not done, and no recorded action for the study's
+        ``abandoned_after_minutes``."""
+        limit = self.study.abandoned_after_s
+        if limit is None or row.stage in ("done", "declined"):
+            return False
+        return self.clock() - self.active.get(row.id, 0.0) > limit
+
+    def completion_code(self) -> str:
+        """The code a participant gets when done: the study's, or one of their own."""
+        if self.study.completion_code != PER_PARTICIPANT:
+            return self.study.completion_code
+        return "".join(secrets.choice(CODE_ALPHABET) for _ in range(CODE_LENGTH))
 
     def _first_stage(self) -> str:
         return "consent" if self.study.consent else "instructions" if self.study.instructions else "part"
@@ -139,11 +190,16 @@ class Recorder:
         return self.study.plan(row.conditions)
 
     def participant(self, token: str) -> ParticipantRow | None:
-        """The participant of ``token``, or None when it is no participant's (it may be a session's)."""
+        """The participant of ``token`` (any of their browsers'), or None when it is no participant's (it may be
+        a session's)."""
         pid, _, secret = token.partition(".") if isinstance(token, str) else ("", "", "")
         row = self.participants.get(pid)
-        if row is None or not secret or not hmac.compare_digest(row.token_sha256, _digest(secret)):
+        if row is None or not secret:
             return None
+        given = _digest(secret)
+        if not any(hmac.compare_digest(known, given) for known in (row.token_sha256, *self.tokens.get(pid, ()))):
+            return None
+        self.touch(row)
         return row
 
     def consent(self, row: ParticipantRow, agree: bool) -> None:
@@ -162,8 +218,9 @@ class Recorder:
     def answer(self, row: ParticipantRow, answers: dict) -> None:
         if row.stage != "questionnaire":
             raise Stage(row.stage, "the questionnaire comes after the last episode")
-        self.store.set_stage(row.id, "done", row.part, "completed", answers)
-        row.stage = "done"
+        code = self.completion_code()
+        self.store.set_stage(row.id, "done", row.part, "completed", answers, code)
+        row.stage, row.completion_code = "done", code
 
     def current(self, row: ParticipantRow) -> Live:
         """The session of the participant's part in progress (made when the part starts)."""
@@ -181,14 +238,17 @@ class Recorder:
         """A participant's sessions are made one per part, in the plan's order."""
         return self.owned[row.id].index(sid)
 
-    def _after_episode(self, live: Live) -> tuple[str, str, int] | None:
-        """The participant's next stage when this episode ended their part, else None."""
+    def _after_episode(self, live: Live) -> tuple | None:
+        """The participant's next stage when this episode ended their part (participant, stage, part, and when
+        that ends the study: the "completed" stamp, no answers, their completion code), else None."""
         row, part = live.participant, live.part
         if row is None or part is None or not part.episodes or live.session.episodes < part.episodes:
             return None
         if row.part + 1 < len(self.plan(row)):
             return row.id, "part", row.part + 1
-        return row.id, ("questionnaire" if self.study.questionnaire else "done"), row.part
+        if self.study.questionnaire:
+            return row.id, "questionnaire", row.part
+        return row.id, "done", row.part, "completed", None, self.completion_code()
 
     def withdraw_participant(self, pid: str) -> bool:
         """A participant withdraws: them and every session of theirs deleted (their token stops working)."""
@@ -196,7 +256,11 @@ class Recorder:
         for sid in self.owned.pop(pid, []):
             self.rows.pop(sid, None)
             self.live.pop(sid, None)
-        self.participants.pop(pid, None)
+        row = self.participants.pop(pid, None)
+        if row is not None and self.by_label.get(row.label) == pid:
+            del self.by_label[row.label]
+        self.tokens.pop(pid, None)
+        self.active.pop(pid, None)
         return existed
 
     def withdraw(self, sid: str) -> bool:
@@ -228,7 +292,8 @@ class Recorder:
     def _restore(self, row) -> Live:
         condition = row.condition or next(iter(self.assistants))
         session = self.assistants[condition].restore(json.loads(row.state))
-        live = Live(row.id, session, self.store.accuracies(row.id).get(row.id, []), condition=condition)
+        live = Live(row.id, session, self.store.accuracies(row.id).get(row.id, []), condition=condition,
+                    show_accuracy=self.study.show_accuracy)
         if row.owner is not None:
             live.participant = self.participants[row.owner]
             live.part = self.plan(live.participant)[self._part_of(live.participant, row.id)]
@@ -295,6 +360,8 @@ class Recorder:
             self.store.correct(live.id, episode, step.step_index, step.location, finished, stage)
             if stage is not None:
                 live.participant.stage, live.participant.part = stage[1], stage[2]
+                if len(stage) > 5:
+                    live.participant.completion_code = stage[5]
         else:
             self.store.correct(live.id, session.episodes, step.step_index, step.location, None)
         return step, accuracy

@@ -19,6 +19,7 @@ episode's progress; a few kilobytes, never model weights.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,13 +36,51 @@ from ..evaluation.adaptation import Protocol, run_protocol
 from ..evaluation.asking import calibrate
 from ..modules.model import ModelConfig, frozen_copy
 from ..population import make_population
-from ..presets import Preset, load_preset
+from ..presets import PersonConfig, Preset, load_preset
 
 #: the methods a session can run: the paper's BLR-HAC (its warm_start schedule), the linear learner, and BLR-HAC
 #: with a posterior (its prior precision from ``adapt.bayes_precision``)
 SESSION_METHODS = ("blrhac", "linear", "blrhac_bayes")
 #: eval-split people, and scored episodes each, that calibrate a session's asking threshold at start
 CALIBRATION_PEOPLE, CALIBRATION_EPISODES = 25, 20
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Who an asking session's threshold is calibrated on at start: ``people`` simulated people of the preset's
+    eval split, each playing ``episodes`` episodes with a fresh agent (the first ``warmup_episodes`` left out),
+    with the person model ``person`` (None: the preset's). An open-ended session uses the adaptation study's
+    protocol (20 episodes after a warm-up); a study's condition uses its own sessions (:meth:`.study.Study.condition_calibration`)."""
+
+    episodes: int = CALIBRATION_EPISODES
+    warmup_episodes: int = 1
+    people: int = CALIBRATION_PEOPLE
+    person: PersonConfig | None = None
+
+    def describe(self, preset: Preset) -> str:
+        person = self.person or preset.person
+        return (f"{self.people} simulated people of {preset.name}'s eval split (person pick={person.pick}, "
+                f"temperature={person.temperature:g}), {self.episodes} episode(s) each"
+                + (f" after {self.warmup_episodes} left out" if self.warmup_episodes else ""))
+
+
+@dataclass(frozen=True)
+class Asking:
+    """What an asking session's calibration found: the threshold, and on the calibration's people the share
+    of decisions it asks at and the error rate of the placements it makes."""
+
+    epsilon: float
+    tau: float
+    ask_rate: float
+    placed_error: float
+    error_without_asking: float
+    decisions: int
+    calibration: Calibration
+
+    def describe(self, preset: Preset) -> str:
+        return (f"tau {self.tau:.3f} for ask_epsilon {self.epsilon:g}, calibrated on {self.calibration.describe(preset)}: "
+                f"expects to ask at {self.ask_rate:.1%} of {self.decisions} decisions, {self.placed_error:.1%} of its "
+                f"placements wrong ({self.error_without_asking:.1%} without asking)")
 
 
 def check_checkpoint(method: str, checkpoint) -> None:
@@ -123,6 +162,7 @@ class Assistant:
             simulated people of the preset's eval split for this error rate of the placements it makes
             (:mod:`~blrhac_rl.evaluation.asking`); None: it never asks.
         seed: seeds the calibration's people.
+        calibration: who the threshold is calibrated on (default :class:`Calibration`'s: open-ended sessions).
     """
 
     def __init__(
@@ -134,6 +174,7 @@ class Assistant:
         device: str | torch.device = "cpu",
         ask_epsilon: float | None = None,
         seed: int = 0,
+        calibration: Calibration | None = None,
     ):
         if method not in SESSION_METHODS:
             raise ConfigError(f"method: expected one of {list(SESSION_METHODS)}, got {method!r}")
@@ -154,18 +195,30 @@ class Assistant:
             raise ConfigError(f"adapt.bayes_precision: the {method} method needs its prior precision (e.g. the value "
                               "an adaptation study chose on the eval split, precision_sweep.csv)")
         self.ask_epsilon = ask_epsilon
-        self.ask_tau = None if ask_epsilon is None else self.calibrate(ask_epsilon, seed)  #: confidence below it: ask
+        #: the calibration's findings (None: it never asks)
+        self.asking = None if ask_epsilon is None else self.calibrate(ask_epsilon, seed, calibration or Calibration())
+        self.ask_tau = None if self.asking is None else self.asking.tau  #: confidence below it: ask
 
-    def calibrate(self, epsilon: float, seed: int = 0) -> float:
-        """The asking threshold for ``epsilon``: this method's agent plays simulated eval-split people, as the
-        adaptation study calibrates it (stationary, warm-up left out)."""
-        population = make_population(self.preset, seed)
-        people = min(CALIBRATION_PEOPLE, len(population["eval"]))
-        agent = self.entry.build(self.preset, people, self.model, self.params, seed, self.device, **self.entry.options)
-        protocol = Protocol("stationary", CALIBRATION_EPISODES, 1)
+    def calibrate(self, epsilon: float, seed: int = 0, how: Calibration = Calibration()) -> Asking:
+        """The asking threshold for ``epsilon``: this method's agent plays simulated eval-split people as ``how``
+        says (stationary), and the threshold is the conformal one of their decisions after the warm-up."""
+        preset = self.preset if how.person is None else dataclasses.replace(self.preset, person=how.person)
+        population = make_population(preset, seed)
+        people = min(how.people, len(population["eval"]))
+        agent = self.entry.build(preset, people, self.model, self.params, seed, self.device, **self.entry.options)
+        played = max(2, how.episodes)  # a protocol has at least 2 episodes; a 1-episode study reads the first
+        protocol = Protocol("stationary", played, 1, how.warmup_episodes)
         result = run_protocol(agent, population, "eval", protocol, seed=seed, device=self.device, num_people=people, record=True)
-        warm = protocol.warmup_episodes
-        return calibrate(result.confidence[:, warm:], result.correct[:, warm:], epsilon)
+        span = slice(how.warmup_episodes, how.warmup_episodes + how.episodes)
+        confidence, correct = result.confidence[:, span], result.correct[:, span]
+        tau = calibrate(confidence, correct, epsilon)
+        asked = confidence < tau
+        placed = ~asked
+        wrong = placed & ~correct.bool()
+        return Asking(epsilon, tau, float(asked.double().mean()),
+                      float(wrong.sum()) / max(1, int(placed.sum())), 1 - float(correct.double().mean()),
+                      confidence.numel(), how)
+
     @classmethod
     def load(cls, preset, checkpoint=None, method: str = "blrhac", **kwargs) -> "Assistant":
         return cls(preset, method=method, checkpoint=checkpoint, **kwargs)

@@ -3,8 +3,11 @@
 Tables: ``meta`` (the preset, and the method and checkpoint digest, or the study file's digest and each
 condition's method and checkpoint digest, the database was made for: a server with another one is refused,
 since a session replays its steps through its model),
-``participants`` (a study's participants: public id, sha256 of the secret token, label, condition order, stage
-of the flow, consent and completion times, questionnaire answers),
+``participants`` (a study's participants: public id, sha256 of the secret token, label (the id the platform
+passed), condition order, stage of the flow, consent and completion times, questionnaire answers, the other
+URL parameters stored with them, their completion code), ``participant_tokens`` (the tokens of a participant's
+other browsers: one id is one participant in any number of browsers), ``researcher_devices`` (sha256 of the
+browsers the researcher logged in from, :mod:`.login`),
 ``sessions`` (public id, sha256 of the secret token, seed, the session state at its last episode boundary,
 the participant label, the condition, whether it is a practice, the participant it belongs to),
 ``episodes`` (rack, accuracy once finished) and ``steps`` (object, proposal, correction; the correction is NULL
@@ -37,6 +40,10 @@ CREATE TABLE IF NOT EXISTS participants (
     id TEXT PRIMARY KEY, token_sha256 TEXT NOT NULL, label TEXT, created REAL NOT NULL, conditions TEXT NOT NULL,
     stage TEXT NOT NULL, part INTEGER NOT NULL, consented REAL, answers TEXT, completed REAL
 );
+CREATE TABLE IF NOT EXISTS participant_tokens (
+    token_sha256 TEXT PRIMARY KEY, participant TEXT NOT NULL, created REAL NOT NULL
+) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS researcher_devices (token_sha256 TEXT PRIMARY KEY, created REAL NOT NULL) WITHOUT ROWID;
 CREATE TABLE IF NOT EXISTS episodes (
     session TEXT NOT NULL REFERENCES sessions(id), episode INTEGER NOT NULL, rack TEXT NOT NULL,
     started REAL NOT NULL, finished REAL, correct INTEGER, PRIMARY KEY (session, episode)
@@ -55,6 +62,7 @@ TABLES = ("meta", "sessions", "episodes", "steps")
 LATER_COLUMNS = {
     "sessions": {"participant": "TEXT", "condition": "TEXT", "practice": "INTEGER NOT NULL DEFAULT 0", "owner": "TEXT"},
     "steps": {"asked": "INTEGER NOT NULL DEFAULT 0"},  # 1: the agent asked where the object goes instead of suggesting
+    "participants": {"parameters": "TEXT", "completion_code": "TEXT"},
 }
 
 
@@ -81,6 +89,8 @@ class ParticipantRow:
     conditions: list[str]  #: the participant's condition order
     stage: str  #: consent, instructions, part, questionnaire, done or declined
     part: int  #: the part of the plan in progress (stage ``part``)
+    parameters: dict[str, str] | None = None  #: the study's other URL parameters (a platform's STUDY_ID, SESSION_ID)
+    completion_code: str | None = None  #: the code they were given when done
 
 
 class Store:
@@ -191,30 +201,46 @@ class Store:
     def create_participant(self, row: ParticipantRow) -> None:
         with self.transaction():
             self.db.execute(
-                "INSERT INTO participants (id, token_sha256, label, created, conditions, stage, part) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                (row.id, row.token_sha256, row.label, time.time(), json.dumps(row.conditions), row.stage, row.part),
+                "INSERT INTO participants (id, token_sha256, label, created, conditions, stage, part, parameters) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                (row.id, row.token_sha256, row.label, time.time(), json.dumps(row.conditions), row.stage, row.part,
+                 None if row.parameters is None else json.dumps(row.parameters, sort_keys=True)),
             )
 
-    def set_stage(self, pid: str, stage: str, part: int, stamp: str | None = None, answers: dict | None = None) -> None:
-        """The participant's stage of the flow; ``stamp`` (consented or completed) gets the time now, ``answers``
-        the questionnaire's, in the same transaction."""
+    def add_participant_token(self, pid: str, token_sha256: str) -> None:
+        """Another browser of participant ``pid`` (the same id again): a token of its own."""
         with self.transaction():
-            self._set_stage(pid, stage, part, stamp, answers)
+            self.db.execute("INSERT INTO participant_tokens VALUES (?, ?, ?)", (token_sha256, pid, time.time()))
 
-    def _set_stage(self, pid, stage, part, stamp=None, answers=None) -> None:
+    def set_stage(self, pid: str, stage: str, part: int, stamp: str | None = None, answers: dict | None = None,
+                  code: str | None = None) -> None:
+        """The participant's stage of the flow; ``stamp`` (consented or completed) gets the time now, ``answers``
+        the questionnaire's and ``code`` their completion code, in the same transaction."""
+        with self.transaction():
+            self._set_stage(pid, stage, part, stamp, answers, code)
+
+    def _set_stage(self, pid, stage, part, stamp=None, answers=None, code=None) -> None:
         self.db.execute("UPDATE participants SET stage = ?, part = ? WHERE id = ?", (stage, part, pid))
         if stamp in ("consented", "completed"):
             self.db.execute(f"UPDATE participants SET {stamp} = ? WHERE id = ?", (time.time(), pid))
         if answers is not None:
             self.db.execute("UPDATE participants SET answers = ? WHERE id = ?", (json.dumps(answers, sort_keys=True), pid))
+        if code is not None:
+            self.db.execute("UPDATE participants SET completion_code = ? WHERE id = ?", (code, pid))
 
     def delete_participant(self, pid: str) -> bool:
-        """Withdrawal of a study's participant: them, their sessions, episodes and steps, in one transaction."""
+        """Withdrawal of a study's participant: them, their tokens, sessions, episodes and steps, in one
+        transaction."""
         with self.transaction():
             owned = [sid for (sid,) in self.db.execute("SELECT id FROM sessions WHERE owner = ?", (pid,))]
             for sid in owned:
                 self._delete_session(sid)
+            self.db.execute("DELETE FROM participant_tokens WHERE participant = ?", (pid,))
             return self.db.execute("DELETE FROM participants WHERE id = ?", (pid,)).rowcount == 1
+
+    def add_researcher_device(self, token_sha256: str) -> None:
+        with self.transaction():
+            self.db.execute("INSERT OR IGNORE INTO researcher_devices VALUES (?, ?)", (token_sha256, time.time()))
 
     def begin_episode(self, sid: str, episode: int, rack: list[int]) -> None:
         with self.transaction():
@@ -226,11 +252,11 @@ class Store:
 
     def correct(
         self, sid: str, episode: int, t: int, location: int, finished: tuple[int, str, int] | None,
-        stage: tuple[str, str, int] | None = None,
+        stage: tuple | None = None,
     ) -> None:
         """The correction of step t; ``finished`` = (correct placements, the session state, finished episodes)
-        when it ended the episode, and ``stage`` = (participant, stage, part) when that ended their part, stored
-        in the same transaction."""
+        when it ended the episode, and ``stage`` = (participant, stage, part[, stamp, answers, code]) when that
+        ended their part (:meth:`set_stage`'s arguments), stored in the same transaction."""
         with self.transaction():
             self._correct(sid, episode, t, location, finished, time.time())
             if stage is not None:
@@ -277,8 +303,34 @@ class Store:
             "SELECT id, token_sha256, seed, state, state_episodes, condition, owner FROM sessions ORDER BY rowid")]
 
     def participants(self) -> list[ParticipantRow]:
-        rows = self.db.execute("SELECT id, token_sha256, label, conditions, stage, part FROM participants ORDER BY created, id")
-        return [ParticipantRow(pid, token, label, json.loads(order), stage, part) for pid, token, label, order, stage, part in rows]
+        rows = self.db.execute("SELECT id, token_sha256, label, conditions, stage, part, parameters, completion_code "
+                               "FROM participants ORDER BY created, id")
+        return [ParticipantRow(pid, token, label, json.loads(order), stage, part, None if params is None else json.loads(params), code)
+                for pid, token, label, order, stage, part, params, code in rows]
+
+    def participant_tokens(self) -> dict[str, list[str]]:
+        """Per participant, the sha256 of their other browsers' tokens."""
+        out: dict[str, list[str]] = {}
+        for token, pid in self.db.execute("SELECT token_sha256, participant FROM participant_tokens ORDER BY created"):
+            out.setdefault(pid, []).append(token)
+        return out
+
+    def researcher_devices(self) -> set[str]:
+        return {token for (token,) in self.db.execute("SELECT token_sha256 FROM researcher_devices")}
+
+    def last_activity(self) -> dict[str, float]:
+        """Per participant, when they last did anything recorded: joined, consented, began an episode, were
+        proposed a placement or corrected one, answered (what tells an abandoned participant)."""
+        out = {pid: max(t for t in times if t is not None) for pid, *times in self.db.execute(
+            "SELECT id, created, consented, completed FROM participants")}
+        for query in ("SELECT p.owner, MAX(e.started) FROM episodes e JOIN sessions p ON p.id = e.session "
+                      "WHERE p.owner IS NOT NULL GROUP BY p.owner",
+                      "SELECT p.owner, MAX(COALESCE(s.corrected, s.proposed)) FROM steps s JOIN sessions p "
+                      "ON p.id = s.session WHERE p.owner IS NOT NULL GROUP BY p.owner"):
+            for pid, latest in self.db.execute(query):
+                if pid in out and latest is not None:
+                    out[pid] = max(out[pid], latest)
+        return out
 
     def participant_summaries(self) -> list[dict[str, Any]]:
         """Per participant: id, label, condition order, stage, part, consent and completion times, answers, and
@@ -293,10 +345,11 @@ class Store:
         return [
             {"id": pid, "participant": label, "created": created, "conditions": json.loads(order), "stage": stage,
              "part": part, "consented": consented, "completed": completed,
-             "answers": None if answers is None else json.loads(answers), "sessions": played.get(pid, [])}
-            for pid, label, created, order, stage, part, consented, answers, completed in self.db.execute(
-                "SELECT id, label, created, conditions, stage, part, consented, answers, completed FROM participants "
-                "ORDER BY created, id")
+             "answers": None if answers is None else json.loads(answers), "sessions": played.get(pid, []),
+             "parameters": None if params is None else json.loads(params), "completion_code": code}
+            for pid, label, created, order, stage, part, consented, answers, completed, params, code in self.db.execute(
+                "SELECT id, label, created, conditions, stage, part, consented, answers, completed, parameters, "
+                "completion_code FROM participants ORDER BY created, id")
         ]
 
     def condition_accuracies(self) -> dict[str, list[list[float]]]:
@@ -354,18 +407,19 @@ class Store:
             "WHERE s.correction IS NOT NULL ORDER BY p.rowid, s.episode, s.t"
         )
 
-    def finished_episodes(self, condition: str | None = None) -> Iterator[tuple[str, int, str, list[tuple[int, int, int]]]]:
+    def finished_episodes(self, condition: str | None = None) -> Iterator[tuple[str, str | None, int, str, list[tuple[int, int, int]]]]:
         """Every finished episode of the sessions that are not a practice (of ``condition`` alone when given), in
-        (session, episode) order: session, episode, rack JSON, and its steps as (object, proposal, correction) in
-        step order (what an export reads)."""
+        (session, episode) order: session, the participant it belongs to (None: a session of its own), episode,
+        rack JSON, and its steps as (object, proposal, correction) in step order (what an export reads)."""
         columns = {row[1] for row in self.db.execute("PRAGMA table_info(sessions)")}
         where, args = ("AND p.condition = ?", (condition,)) if condition is not None else ("", ())
         if "practice" in columns:  # (a database from before studies, read-only, has no practice sessions)
             where = "AND p.practice = 0 " + where
         elif condition is not None:
             raise StoreError(f"condition: {self.path} records no conditions (it is from before study files)")
+        owner = "p.owner" if "owner" in columns else "NULL"
         episodes = self.db.execute(
-            "SELECT e.session, e.episode, e.rack FROM episodes e JOIN sessions p ON p.id = e.session "
+            f"SELECT e.session, {owner}, e.episode, e.rack FROM episodes e JOIN sessions p ON p.id = e.session "
             f"WHERE e.finished IS NOT NULL {where} ORDER BY e.session, e.episode", args
         )
         steps = self.db.execute(
@@ -374,12 +428,12 @@ class Store:
             f"WHERE e.finished IS NOT NULL {where} ORDER BY s.session, s.episode, s.t", args
         )
         pending = next(steps, None)
-        for sid, episode, rack in episodes:
+        for sid, participant, episode, rack in episodes:
             rows = []
             while pending is not None and pending[0] == sid and pending[1] == episode:
                 rows.append(pending[2:])
                 pending = next(steps, None)
-            yield sid, episode, rack, rows
+            yield sid, participant, episode, rack, rows
 
 
 class _Transaction:

@@ -14,7 +14,14 @@
     questionnaire:                     # optional, after the last episode
       - {id: helpful, text: "The assistant was helpful.", kind: likert}
       - {id: comments, text: "Anything else?", kind: text}
-    completion_code: C0FFEE            # shown at the end (what crowd platforms ask for)
+    completion_code: C0FFEE            # shown at the end (what crowd platforms ask for), or per_participant
+    platform:                          # optional: how a crowd platform's link names the participant
+      id_parameter: PROLIFIC_PID       # the URL parameter holding their id (default participant)
+      parameters: [STUDY_ID, SESSION_ID]   # other URL parameters stored with them
+      completion_url: https://app.prolific.com/submissions/complete?cc={code}   # optional redirect at the end
+    abandoned_after_minutes: 60        # no recorded action for this long: their place in the balancing is freed
+    show_accuracy: true                # the page shows the assistant's accuracy after each episode
+    calibration: {person: {pick: uniform}}   # the simulated people an asking condition's threshold is set on
 
 A participant's *plan* is a list of :class:`Part`: the practice (when asked for), then one part per condition
 in the participant's order. ``serve.py env=... checkpoint=...`` without a study file serves
@@ -25,15 +32,17 @@ from __future__ import annotations
 
 import hashlib
 import re
+import string
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
+from urllib.parse import quote, urlparse
 
 import yaml
 
 from ..errors import ConfigError
-from ..presets import Preset, load_preset
-from .session import SESSION_METHODS, check_checkpoint
+from ..presets import Preset, load_preset, preset_from_dict
+from .session import SESSION_METHODS, Calibration, check_checkpoint
 
 #: how conditions are given to participants
 ASSIGNMENTS = ("between", "within")
@@ -42,8 +51,18 @@ QUESTION_KINDS = ("likert", "text")
 #: the longest free-text answer kept (characters)
 MAX_ANSWER = 2000
 NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")
+#: what a participant id (or another URL parameter's value) may be: what crowd platforms pass (letters, digits,
+#: ``_``, ``-``, ``.``), never starting with ``-`` or ``.`` (a spreadsheet reads ``-1-1`` as a formula)
+PARTICIPANT_ID = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")
+PARAMETER_VALUE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}")
+#: a URL parameter's name
+PARAMETER = re.compile(r"[A-Za-z_][A-Za-z0-9_.-]{0,63}")
+#: ``completion_code: per_participant``: each participant gets a code of their own
+PER_PARTICIPANT = "per_participant"
 FIELDS = ("name", "env", "conditions", "assignment", "episodes", "practice_episodes", "racks", "consent",
-          "instructions", "questionnaire", "completion_code")
+          "instructions", "questionnaire", "completion_code", "platform", "abandoned_after_minutes", "show_accuracy",
+          "calibration")
+PLATFORM_FIELDS = ("id_parameter", "parameters", "completion_url")
 
 
 class StudyError(ConfigError):
@@ -57,6 +76,7 @@ class Condition:
     checkpoint: str | None  #: resolved path, or None for a method without a pretrained model
     ask_epsilon: float | None = None  #: asks where an object goes when unsure, for this error rate of its placements
     bayes_precision: float | None = None  #: blrhac_bayes: the prior precision (else the server's adapt.bayes_precision)
+    allow_never_asking: bool = False  #: serve it even when its calibration expects it never to ask
 
 
 @dataclass(frozen=True)
@@ -93,6 +113,22 @@ class Part:
 
 
 @dataclass(frozen=True)
+class Platform:
+    """How the study's link names its participant (a crowd platform's parameters) and where they go at the end."""
+
+    id_parameter: str = "participant"  #: the URL parameter holding the participant id
+    parameters: tuple[str, ...] = ()  #: other URL parameters stored with the participant
+    completion_url: str | None = None  #: a URL template ({code}, {participant}, {<parameter>}) to send them to when done
+
+    def completion(self, code: str | None, participant: str, parameters: Mapping[str, str] | None) -> str | None:
+        """The completion URL of one participant, every value URL-encoded (absent parameters empty)."""
+        if self.completion_url is None:
+            return None
+        values = {name: quote((parameters or {}).get(name, ""), safe="") for name in self.parameters}
+        return self.completion_url.format(code=quote(code or "", safe=""), participant=quote(participant, safe=""), **values)
+
+
+@dataclass(frozen=True)
 class Study:
     name: str
     preset: Preset
@@ -104,9 +140,13 @@ class Study:
     consent: str
     instructions: str
     questionnaire: tuple[Question, ...]
-    completion_code: str | None
+    completion_code: str | None  #: the study's code, or :data:`PER_PARTICIPANT`
     digest: str  #: sha256 of the study file ("" for the default study)
     source: str = "default study"
+    platform: Platform = Platform()
+    abandoned_after_s: float | None = 3600.0  #: None: a participant never counts as abandoned
+    show_accuracy: bool = True
+    calibration: Calibration | None = None  #: None: the assistant's default (open-ended sessions)
 
     @property
     def flow(self) -> bool:
@@ -135,7 +175,15 @@ class Study:
     def public(self) -> dict[str, Any]:
         """What a participant's page is told (condition names stay with the researcher: blinding)."""
         return {"name": self.name, "flow": self.flow, "consent": self.consent, "instructions": self.instructions,
-                "questionnaire": [q.to_dict() for q in self.questionnaire]}
+                "questionnaire": [q.to_dict() for q in self.questionnaire], "id_parameter": self.platform.id_parameter,
+                "parameters": list(self.platform.parameters), "show_accuracy": self.show_accuracy}
+
+    def condition_calibration(self) -> Calibration | None:
+        """How an asking condition's threshold is calibrated at start: on the sessions this study serves (its
+        ``episodes`` per condition, each from a fresh agent, none left out), with the study's person model."""
+        if not self.flow:
+            return None
+        return self.calibration or Calibration(episodes=self.episodes, warmup_episodes=0)
 
     @classmethod
     def single(cls, preset: Preset, method: str, checkpoint: str | None, ask_epsilon: float | None = None) -> "Study":
@@ -177,9 +225,10 @@ def _condition(raw: Any, k: int, base: Path, where: str) -> Condition:
     at = f"{where}: conditions[{k}]"
     if not isinstance(raw, Mapping):
         raise StudyError(f"{at}: expected a mapping with name and method, got {raw!r}")
-    unknown = sorted(set(raw) - {"name", "method", "checkpoint", "ask_epsilon", "bayes_precision"})
+    known = ("name", "method", "checkpoint", "ask_epsilon", "bayes_precision", "allow_never_asking")
+    unknown = sorted(set(raw) - set(known))
     if unknown:
-        raise StudyError(f"{at}: unknown field(s) {unknown}; expected name, method, checkpoint, ask_epsilon, bayes_precision")
+        raise StudyError(f"{at}: unknown field(s) {unknown}; expected {', '.join(known)}")
     name = raw.get("name")
     if not isinstance(name, str) or not NAME.fullmatch(name):
         raise StudyError(f"{at}: name: expected 1 to 64 letters, digits, '_', '.' or '-', got {name!r}")
@@ -205,7 +254,12 @@ def _condition(raw: Any, k: int, base: Path, where: str) -> Condition:
                                   or (high is not None and value >= high)):
             raise StudyError(f"{at}: {key}: expected a number in (0, {high or 'inf'}), got {value!r}")
         numbers[key] = None if value is None else float(value)
-    return Condition(name, method, checkpoint, **numbers)
+    allow = raw.get("allow_never_asking", False)
+    if not isinstance(allow, bool):
+        raise StudyError(f"{at}: allow_never_asking: expected true or false, got {allow!r}")
+    if allow and numbers["ask_epsilon"] is None:
+        raise StudyError(f"{at}: allow_never_asking: only for a condition that asks (with ask_epsilon)")
+    return Condition(name, method, checkpoint, **numbers, allow_never_asking=allow)
 
 
 def _question(raw: Any, k: int, where: str) -> Question:
@@ -287,10 +341,71 @@ def load_study(path: str | Path) -> Study:
         raise StudyError(f"{where}: questionnaire: item ids must differ, got {ids}")
     code = raw.get("completion_code")
     if code is not None and (not isinstance(code, (str, int)) or isinstance(code, bool) or not str(code).strip()):
-        raise StudyError(f"{where}: completion_code: expected a text, got {code!r}")
+        raise StudyError(f"{where}: completion_code: expected a text, or {PER_PARTICIPANT} (a code per participant), got {code!r}")
+    platform = _platform(raw.get("platform"), where)
+    if platform.completion_url is not None and code is None:
+        raise StudyError(f"{where}: platform: completion_url: needs a completion_code (the study's, or {PER_PARTICIPANT})")
+    minutes = raw.get("abandoned_after_minutes", 60)
+    if minutes is not None and (isinstance(minutes, bool) or not isinstance(minutes, (int, float)) or not minutes > 0):
+        raise StudyError(f"{where}: abandoned_after_minutes: expected a number of minutes > 0, or null (never), got {minutes!r}")
+    show = raw.get("show_accuracy", True)
+    if not isinstance(show, bool):
+        raise StudyError(f"{where}: show_accuracy: expected true or false, got {show!r}")
     return Study(name, preset, conditions, assignment, episodes, practice, racks, _text(raw, "consent", where),
                  _text(raw, "instructions", where), questionnaire, None if code is None else str(code).strip(),
-                 hashlib.sha256(data).hexdigest(), where)
+                 hashlib.sha256(data).hexdigest(), where, platform, None if minutes is None else 60.0 * minutes, show,
+                 _calibration(raw.get("calibration"), preset, episodes, where))
+
+
+def _platform(raw: Any, where: str) -> Platform:
+    at = f"{where}: platform"
+    if raw is None:
+        return Platform()
+    if not isinstance(raw, Mapping):
+        raise StudyError(f"{at}: expected a mapping of {', '.join(PLATFORM_FIELDS)}, got {raw!r}")
+    unknown = sorted(set(raw) - set(PLATFORM_FIELDS))
+    if unknown:
+        raise StudyError(f"{at}: unknown field(s) {unknown}; expected some of {list(PLATFORM_FIELDS)}")
+    id_parameter = raw.get("id_parameter", "participant")
+    if not isinstance(id_parameter, str) or not PARAMETER.fullmatch(id_parameter):
+        raise StudyError(f"{at}: id_parameter: expected a URL parameter's name (letters, digits, '_', '.', '-'), got {id_parameter!r}")
+    parameters = raw.get("parameters") or []
+    if not isinstance(parameters, list) or not all(isinstance(p, str) and PARAMETER.fullmatch(p) for p in parameters):
+        raise StudyError(f"{at}: parameters: expected a list of URL parameter names, got {parameters!r}")
+    if len(set(parameters)) != len(parameters) or id_parameter in parameters:
+        raise StudyError(f"{at}: parameters: expected distinct names other than id_parameter {id_parameter!r}, got {parameters}")
+    url = raw.get("completion_url")
+    if url is not None:
+        allowed = {"code", "participant", *parameters}
+        try:
+            names = [field for _, field, _, _ in string.Formatter().parse(url) if field is not None] if isinstance(url, str) else None
+        except ValueError as err:
+            raise StudyError(f"{at}: completion_url: not a URL template ({err})") from None
+        parsed = urlparse(url) if isinstance(url, str) else None
+        if parsed is None or parsed.scheme not in ("http", "https") or not parsed.netloc or names is None:
+            raise StudyError(f"{at}: completion_url: expected an http(s) URL (with {{code}} where the code goes), got {url!r}")
+        wrong = sorted(set(names) - allowed)
+        if wrong:
+            raise StudyError(f"{at}: completion_url: unknown placeholder(s) {wrong}; expected some of {sorted(allowed)}")
+    return Platform(id_parameter, tuple(parameters), url)
+
+
+def _calibration(raw: Any, preset: Preset, episodes: int, where: str) -> Calibration | None:
+    """The study's ``calibration``: ``person`` (the simulated people's person model, default the preset's) and
+    ``people`` (how many, default 25), over the study's own ``episodes`` per session."""
+    at = f"{where}: calibration"
+    if raw is None:
+        return None
+    if not isinstance(raw, Mapping) or set(raw) - {"person", "people"}:
+        raise StudyError(f"{at}: expected a mapping of person ({{pick, temperature}}) and people, got {raw!r}")
+    person = None
+    if raw.get("person") is not None:
+        try:
+            person = preset_from_dict({**preset.to_dict(), "person": raw["person"]}, source=at).person
+        except ConfigError as err:
+            raise StudyError(str(err)) from None
+    people = _int(raw, "people", at, 25, 1)
+    return Calibration(episodes=episodes, warmup_episodes=0, people=people, person=person)
 
 
 def _racks(value: Any, preset: Preset, where: str) -> tuple[tuple[int, ...], ...] | None:

@@ -15,7 +15,7 @@ A participant's flow (each request on their own keep-alive HTTP/1.1 connection, 
     POST /api/participant/questionnaire {"answers": {...}}   -> stage done, the completion code
 
 Each placement accepts the proposal or, with probability ``override`` (seeded per participant), puts the object
-at another vacant location (the proposal's ``scores`` list the vacant ones). Before every request a participant
+at another vacant location (the proposal's ``vacant`` list). Before every request a participant
 thinks for a seeded exponential time (``derive_seed(seed, "think", i)``), on a schedule: each request is due a
 think time after the previous one was due and is sent then, or at once when the previous answer came later (a
 late request, counted). The mean think time is ``participants / rate``, so all of them together offer ``rate``
@@ -212,7 +212,7 @@ async def episode(call, choose: np.random.Generator, me: Participant, override: 
     for t in range(len(order) + 1):
         body: dict[str, int] = {}
         if t:
-            vacant = [s["location"] for s in proposal["scores"]]
+            vacant = proposal["vacant"]
             others = [l for l in vacant if l != proposal["location"]]
             where = proposal["location"]
             if others and choose.random() < override:

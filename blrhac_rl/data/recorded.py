@@ -1,10 +1,12 @@
 """Datasets of recorded people (the live assistant's sessions), in exactly the format :mod:`.generate` writes.
 
 Real people have no known preference and play different numbers of episodes, so the [P, E, N] layout is
-filled with *blocks*: each person's finished episodes, E consecutive ones per block (a block is one row of P,
-so history windows reach back across the episodes of the block, as they do across a simulated person's).
-People, never blocks, are assigned to splits (a person's blocks all land in one split): ``eval`` gets
-``eval_share`` of them (at least one), ``train`` the rest; ``test`` and ``test_far`` hold the eval people again
+filled with *blocks*: E consecutive finished episodes of one session per block (a block is one row of P, so
+history windows reach back across the episodes of the block, as they do across a simulated person's; never
+across two sessions, which were separate runs of an agent). A person is a human: a study's participant with
+every session they played (one per condition, within subjects), or a session of its own. People, never
+sessions or blocks, are assigned to splits (all of a person's blocks land in one split, so no human is in both
+train and eval): ``eval`` gets ``eval_share`` of them (at least one), ``train`` the rest; ``test`` and ``test_far`` hold the eval people again
 (the format has them; there is no far mode among real people). theta is unknown: stored as NaN, mode_id 0.
 
 The manifest's ``source`` names where the data came from (``{"kind": "sessions", ...}``); loaders then check the
@@ -49,12 +51,14 @@ from .dataset import (
 @dataclass(frozen=True)
 class RecordedEpisode:
     """One finished episode of one person: the objects in the order they were placed, the agent's proposals
-    and where the person put each (all (N,) location / object codes)."""
+    and where the person put each (all (N,) location / object codes); ``session``: the session it was played
+    in (blocks never span two), the person's own name when None."""
 
     person: str
     objects: np.ndarray
     proposals: np.ndarray
     corrections: np.ndarray
+    session: str | None = None
 
 
 def _episode_arrays(preset: Preset, episodes: Sequence[RecordedEpisode]) -> dict[str, np.ndarray]:
@@ -96,14 +100,20 @@ def _check_episodes(preset: Preset, episodes: Sequence[RecordedEpisode]) -> None
 
 
 def _blocks(episodes: Sequence[RecordedEpisode], per_block: int) -> dict[str, list[list[int]]]:
-    """Per person (in first-seen order): blocks of ``per_block`` consecutive episode indices; leftovers dropped."""
-    by_person: dict[str, list[int]] = {}
+    """Per person (in first-seen order): blocks of ``per_block`` consecutive episode indices of one of their
+    sessions; each session's leftovers dropped."""
+    by_session: dict[tuple[str, str], list[int]] = {}
     for i, e in enumerate(episodes):
-        by_person.setdefault(e.person, []).append(i)
-    return {
-        person: [idx[b : b + per_block] for b in range(0, len(idx) - per_block + 1, per_block)]
-        for person, idx in by_person.items()
-    }
+        by_session.setdefault((e.person, e.session or e.person), []).append(i)
+    out: dict[str, list[list[int]]] = {}
+    for (person, _), idx in by_session.items():
+        out.setdefault(person, []).extend(idx[b : b + per_block] for b in range(0, len(idx) - per_block + 1, per_block))
+    return out
+
+
+def _sessions(episodes: Sequence[RecordedEpisode], people_blocks: list[list[list[int]]]) -> int:
+    """How many sessions the blocks of these people come from."""
+    return len({episodes[i].session or episodes[i].person for blocks in people_blocks for block in blocks for i in block})
 
 
 def write_recorded_dataset(
@@ -164,6 +174,8 @@ def write_recorded_dataset(
         "versions": package_versions(),
         "source": {
             **source, "kind": RECORDED, "people": {s: len(v) for s, v in assigned.items()},
+            "sessions": {s: _sessions(episodes, [blocks[p] for p in v]) for s, v in assigned.items()},
+            "people_are": "humans: a study's participant with all their sessions, or a session of its own",
             "episodes": len(episodes), "episodes_used": (len(train_rows) + len(eval_rows)) * episodes_per_person,
             "test_splits": "the eval people", "theta": "unknown (NaN)",
             "mix": None if mix_dir is None else {

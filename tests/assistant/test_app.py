@@ -148,11 +148,13 @@ def test_researcher_routes_need_the_password(make_client, tmp_path, monkeypatch)
     client = make_client()
     token = new_session(client)
     play_episode(client, token)
-    for path in ("/researcher", "/api/researcher/sessions", "/api/researcher/steps.csv"):
+    for path in ("/api/researcher/sessions", "/api/researcher/steps.csv"):
         error_of(client.get(path), 401, "authorization")
         error_of(client.get(path, headers=basic("wrong password")), 401, "authorization")
-        assert client.get(path).headers["WWW-Authenticate"].startswith("Basic")
+        assert not client.get(path).headers["WWW-Authenticate"].startswith("Basic")  # no browser prompt, no cached login
         error_of(client.get(path, headers=bearer(token)), 401, "authorization")
+    page = client.get("/researcher")  # the page itself holds no data: its password form, then the API
+    assert page.status_code == 200 and 'id="login"' in page.text and token.split(".")[0] not in page.text
     listing = client.get("/api/researcher/sessions", headers=basic(PASSWORD)).json()
     assert [s["id"] for s in listing["sessions"]] == [token.split(".")[0]]
     assert listing["sessions"][0]["episodes"] == 1 and len(listing["sessions"][0]["accuracy"]) == 1

@@ -69,7 +69,7 @@ def play(client, token, accept=True):
     assert view.status_code == 201, view.text
     for obj in view.json()["rack"]:
         p = client.post("/api/session/propose", json={"object": obj}, headers=bearer(token)).json()
-        where = p["location"] if accept else [s["location"] for s in p["scores"] if s["location"] != p["location"] or len(p["scores"]) == 1][0]
+        where = p["location"] if accept else [l for l in p["vacant"] if l != p["location"] or len(p["vacant"]) == 1][0]
         step = client.post("/api/session/correct", json={"location": where}, headers=bearer(token))
         assert step.status_code == 200, step.text
     return step.json()
