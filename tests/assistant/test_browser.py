@@ -7,6 +7,7 @@ is never skipped. ``BLRHAC_SCREENSHOT=docs/assistant.png`` also writes the READM
 import os
 import re
 import shutil
+import time
 from pathlib import Path
 
 import httpx
@@ -41,6 +42,22 @@ def page(tmp_path, kitchen_checkpoint):
             assert not errors, errors
     finally:
         server.kill()
+
+
+def log_in(page, url: str, password: str) -> None:
+    """The researcher's page and its password form (the browser keeps a session cookie, never the password)."""
+    page.goto(url + "/researcher")
+    page.fill("#password", password)
+    page.click("#login-form button[type=submit]")
+    expect(page.locator("#accuracy")).to_be_visible()
+
+
+def wait_until(page, predicate: str, timeout: float = 10) -> None:
+    """Poll a function of the page (the page's CSP refuses wait_for_function's string predicates)."""
+    deadline = time.monotonic() + timeout
+    while not page.evaluate(predicate):
+        assert time.monotonic() < deadline, predicate
+        time.sleep(0.05)
 
 
 def placed(page) -> int:
@@ -171,15 +188,13 @@ def test_the_researcher_sees_participants_withdraws_one_and_starts_the_next(tmp_
         with sync_playwright() as playwright:
             context = playwright.chromium.launch_persistent_context(
                 str(tmp_path / "profile"), executable_path=CHROMIUM, args=ARGS, headless=True,
-                http_credentials={"username": "researcher", "password": secret},
             )
             page = context.new_page()
-            page.goto(server.url + "/researcher")
+            log_in(page, server.url, secret)
             rows = page.locator("#sessions tr")
             expect(rows).to_have_count(2)
             expect(page.locator("#sessions")).to_contain_text("P-7")
-            page.wait_for_function("document.getElementById('accuracy').complete")
-            assert page.evaluate("document.getElementById('accuracy').naturalWidth") > 300  # the figure, drawn
+            wait_until(page, "() => document.getElementById('accuracy').naturalWidth > 300")  # the figure, drawn
             assert serious_violations(page) == []
             page.on("dialog", lambda dialog: dialog.accept())
             rows.filter(has_text="P-7").locator("button.withdraw").click()
@@ -211,7 +226,6 @@ def test_a_participant_goes_through_the_whole_study_and_the_lab_hands_over(tmp_p
         with sync_playwright() as playwright:
             context = playwright.chromium.launch_persistent_context(
                 str(tmp_path / "profile"), executable_path=CHROMIUM, args=ARGS, headless=True,
-                http_credentials={"username": "researcher", "password": secret},
             )
             page = context.new_page()
             errors = []
@@ -250,7 +264,7 @@ def test_a_participant_goes_through_the_whole_study_and_the_lab_hands_over(tmp_p
             expect(page.locator("#stage-title")).to_have_text("Thank you")
             expect(page.locator("#completion-code")).to_have_text("C0FFEE")
             assert serious_violations(page) == []
-            page.goto(server.url + "/researcher")  # the lab: the researcher's page on the same browser
+            log_in(page, server.url, secret)  # the lab: the researcher's page on the same browser
             expect(page.locator("#participants tr")).to_have_count(1)
             expect(page.locator("#participants")).to_contain_text("P-1")
             expect(page.locator("#participants")).to_contain_text("done")
@@ -296,3 +310,209 @@ def test_an_assistant_that_asks_shows_a_question_instead_of_a_suggestion(tmp_pat
             context.close()
     finally:
         server.kill()
+
+
+# ---------------------------------------------------------------------- a study online (issue 43)
+SECRET = "researcher secret"
+COMPLETE = "https://platform.example/complete"
+
+
+@pytest.fixture(scope="module")
+def crowd_server(tmp_path_factory, kitchen_checkpoint):
+    """A Prolific-style study (PROLIFIC_PID, STUDY_ID, SESSION_ID, a completion redirect), within subjects, a
+    practice and one episode per condition: the tests below share it, each with ids of its own."""
+    if not Path(CHROMIUM).is_file():
+        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (README)")
+    from test_study import study_file
+
+    root = tmp_path_factory.mktemp("crowd-browser")
+    platform = {"id_parameter": "PROLIFIC_PID", "parameters": ["STUDY_ID", "SESSION_ID"],
+                "completion_url": COMPLETE + "?cc={code}&pid={participant}"}
+    questionnaire = [{"id": "helpful", "text": "The assistant was helpful.", "kind": "likert", "points": 7},
+                     {"id": "comments", "text": "Anything else?", "kind": "text"}]
+    path = study_file(root, kitchen_checkpoint, assignment="within", episodes=1, practice_episodes=1, platform=platform,
+                      questionnaire=questionnaire)
+    server = Server(f"study={path}", f"db={root / 'crowd.sqlite'}", env={"BLRHAC_PASSWORD": SECRET})
+    yield server
+    server.kill()
+
+
+@pytest.fixture()
+def browser(tmp_path):
+    """One chromium (a fresh profile per context: contexts are separate browsers)."""
+    with sync_playwright() as playwright:
+        chromium = playwright.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        yield chromium
+        chromium.close()
+
+
+def play_part(page, lose_last: bool = False) -> None:
+    """One episode by keyboard; ``lose_last``: the server gets the last correction, its answer never arrives."""
+    for t in range(8):
+        page.keyboard.press("1")
+        expect(page.locator(".cell.proposed")).to_have_count(1)
+        if t == 7 and lose_last:
+            page.route("**/api/session/correct", lambda route: (route.fetch(), route.abort()))
+        page.keyboard.press("Enter")
+        if t == 7 and lose_last:
+            expect(page.locator("#status")).to_contain_text("cannot be reached")
+            page.unroute("**/api/session/correct")
+            expect(page.locator("#status")).to_contain_text("Reconnected", timeout=10_000)
+        else:
+            expect(page.locator(".cell.occupied")).to_have_count(t + 1)
+
+
+def participants(server) -> list[dict]:
+    return httpx.get(server.url + "/api/researcher/participants", auth=("researcher", SECRET)).json()["participants"]
+
+
+@pytest.mark.cost(9)
+def test_a_prolific_participant_goes_through_though_answers_are_lost_at_part_boundaries(crowd_server, browser):
+    """Holes 6, 12, 13, 14 and item 2: a malformed id says so; a lost answer at the end of the practice or of the
+    last part reads the participant back (the next part starts, the questionnaire shows) with no reload; the
+    header keeps "Part 1 of 2" at its end; at 390 px the 7-point row holds one line of 44 x 44 px tap targets and
+    "suggested" is not broken mid-word; the end is the completion code, then the platform's completion URL."""
+    server = crowd_server
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = context.new_page()
+    errors = []
+    page.on("pageerror", lambda err: errors.append(str(err)))
+    for bad in ("a b", "j\u00f6rg", "x" * 65, "-1-1"):
+        page.goto(server.url + "/?PROLIFIC_PID=" + bad.replace(" ", "%20"))
+        expect(page.locator("#stage-title")).to_have_text("This link is not valid")
+        expect(page.locator("#stage-text")).to_contain_text("not one this study accepts")
+        expect(page.locator("#episode-label")).not_to_contain_text("connecting")
+        assert serious_violations(page) == []
+    assert participants(server) == [] or all(p["participant"] != "a b" for p in participants(server))
+    page.goto(server.url + "/?PROLIFIC_PID=5f3e9a1b&STUDY_ID=st42&SESSION_ID=se7")
+    page.click("text=I agree to take part")
+    page.click("text=Start")
+    expect(page.locator("#episode-label")).to_contain_text("Practice")
+    play_part(page, lose_last=True)  # the practice's last answer is lost: part 1 must start by itself
+    expect(page.locator("#episode-label")).to_contain_text("Part 1 of 2 \u00b7 Episode 1 of 1 \u00b7 0 of 8 placed")
+    expect(page.locator("#rack button.object")).to_have_count(8)
+    page.set_viewport_size({"width": 390, "height": 844})
+    page.keyboard.press("1")
+    expect(page.locator(".cell.proposed .item")).to_contain_text("suggested for the")
+    lines = page.evaluate("""() => {  // how many lines the word 'suggested' takes in its cell
+        const node = document.querySelector('.cell.proposed .item').firstChild;
+        const range = document.createRange(); range.setStart(node, 0); range.setEnd(node, 'suggested'.length);
+        return new Set([...range.getClientRects()].map((r) => Math.round(r.top))).size; }""")
+    assert lines == 1  # never broken mid-word
+    page.keyboard.press("Enter")
+    expect(page.locator(".cell.occupied")).to_have_count(1)
+    page.set_viewport_size({"width": 1280, "height": 800})
+    for t in range(1, 8):
+        page.keyboard.press("1")
+        expect(page.locator(".cell.proposed")).to_have_count(1)
+        page.keyboard.press("Enter")
+        expect(page.locator(".cell.occupied")).to_have_count(t + 1)
+    expect(page.locator("#episode-label")).to_contain_text("Part 1 of 2 \u00b7 Episode 1 of 1 finished")
+    page.locator("#next").click()
+    expect(page.locator("#episode-label")).to_contain_text("Part 2 of 2")
+    play_part(page, lose_last=True)  # the last part's last answer is lost: the questionnaire must show
+    expect(page.locator("#stage-title")).to_have_text("A few questions")
+    page.set_viewport_size({"width": 390, "height": 844})
+    assert page.evaluate("document.documentElement.scrollWidth") <= 390
+    boxes = [page.locator(f'#questionnaire label:has(input[name="helpful"][value="{k}"])').bounding_box() for k in range(1, 8)]
+    assert len({round(b["y"]) for b in boxes}) == 1  # one row, whatever the width
+    assert all(b["height"] >= 44 and b["width"] >= 44 for b in boxes), boxes  # WCAG 2.5.5's 44 x 44 px targets
+    assert serious_violations(page) == []
+    page.route(COMPLETE + "**", lambda route: route.fulfill(body="<title>completed</title>", content_type="text/html"))
+    page.locator('#questionnaire label:has(input[name="helpful"][value="4"])').click()
+    page.click("#questionnaire button[type=submit]")
+    expect(page.locator("#completion-code")).to_have_text("C0FFEE")
+    page.wait_for_url(COMPLETE + "?cc=C0FFEE&pid=5f3e9a1b", timeout=10_000)
+    assert not errors, errors
+    context.close()
+    (p,) = [p for p in participants(server) if p["participant"] == "5f3e9a1b"]
+    assert p["stage"] == "done" and p["parameters"] == {"STUDY_ID": "st42", "SESSION_ID": "se7"} and p["answers"] == {"helpful": 4}
+
+
+@pytest.mark.cost(7)
+def test_one_id_in_two_browsers_is_one_participant_and_a_stale_page_catches_up(crowd_server, browser):
+    """Hole 5: the same PROLIFIC_PID in two browsers is one participant (one condition order); the page left
+    behind re-reads where the participant is when the server refuses its click, instead of showing a raw error."""
+    server = crowd_server
+    first, second = (browser.new_context().new_page() for _ in range(2))
+    for page in (first, second):
+        page.goto(server.url + "/?PROLIFIC_PID=twice01")
+        expect(page.locator("#stage-title")).to_have_text("Before you start")
+    assert [p["participant"] for p in participants(server)].count("twice01") == 1
+    first.click("text=I agree to take part")
+    expect(first.locator("#stage-title")).to_have_text("How it works")
+    second.click("text=I agree to take part")  # stale: already agreed in the first browser
+    expect(second.locator("#stage-title")).to_have_text("How it works")
+    expect(second.locator("#status")).to_contain_text("This page was behind")
+    second.click("text=Start")
+    expect(second.locator("#rack button.object")).to_have_count(8)
+    first.click("text=Start")  # stale again: the second browser started the practice
+    expect(first.locator("#episode-label")).to_contain_text("Practice \u00b7 Episode 1 of 1 \u00b7 0 of 8 placed")
+    first.keyboard.press("1")
+    expect(first.locator(".cell.proposed")).to_have_count(1)
+    first.keyboard.press("Enter")
+    expect(first.locator(".cell.occupied")).to_have_count(1)
+    first.keyboard.press("1")  # a proposal pending in the first browser
+    expect(first.locator(".cell.proposed")).to_have_count(1)
+    pending = first.locator("#rack button.selected").get_attribute("data-object")
+    other = second.locator(f'#rack button.object:not([data-object="{pending}"])').first
+    other.click()  # the second browser, behind, picks another object: refused, then caught up
+    expect(second.locator("#status")).to_contain_text("This page was behind")
+    expect(second.locator("#episode-label")).to_contain_text("1 of 8 placed")
+    expect(second.locator(".cell.proposed")).to_have_count(1)
+    expect(second.locator(".cell.occupied")).to_have_count(1)
+    (p,) = [p for p in participants(server) if p["participant"] == "twice01"]
+    assert p["stage"] == "part" and len(p["sessions"]) == 1
+
+
+@pytest.mark.cost(7)
+def test_the_lab_hands_over_without_the_researchers_login_and_answers_stay_in_order(crowd_server, browser):
+    """Holes 4 and 11: the researcher logs in with the form; "Next participant on this computer" logs out, so the
+    participant who opens /researcher gets the form and no data (the API says 401); an answer with U+202E shows
+    the mark and reorders nothing around it."""
+    server = crowd_server
+    client = httpx.Client(base_url=server.url)
+    r = client.post("/api/participants", json={"participant": "rlo01"})
+    h = {"Authorization": "Bearer " + r.json()["token"]}
+    client.post("/api/participant/consent", json={"agree": True}, headers=h)
+    client.post("/api/participant/instructions", json={}, headers=h)
+    for _ in range(3):
+        view = client.post("/api/session/episodes", json={}, headers=h).json()
+        for obj in view["rack"]:
+            p = client.post("/api/session/propose", json={"object": obj}, headers=h).json()
+            client.post("/api/session/correct", json={"location": p["location"]}, headers=h)
+    answers = {"helpful": 4, "comments": "\u202eIt learned fast"}
+    assert client.post("/api/participant/questionnaire", json={"answers": answers}, headers=h).status_code == 200
+    page = browser.new_context().new_page()
+    page.goto(server.url + "/researcher")
+    expect(page.locator("#login")).to_be_visible()
+    expect(page.locator("#participants tr")).to_have_count(0)
+    log_in(page, server.url, SECRET)
+    row = page.locator("#participants tr", has_text="rlo01")
+    expect(row).to_contain_text("U+202E")
+    order = page.evaluate("""(td) => {  // is each key drawn left to right: its first letter left of its last?
+        const out = {};
+        for (const key of ['helpful', 'comments']) {
+          const walker = document.createTreeWalker(td, NodeFilter.SHOW_TEXT);
+          for (let node; (node = walker.nextNode());) {
+            const at = node.textContent.indexOf(key);
+            if (at < 0) continue;
+            const box = (i) => { const r = document.createRange(); r.setStart(node, i); r.setEnd(node, i + 1); return r.getBoundingClientRect().left; };
+            out[key] = box(at) < box(at + key.length - 1);
+          }
+        }
+        return out; }""", row.locator("td").nth(4).element_handle())
+    assert order == {"helpful": True, "comments": True}
+    assert serious_violations(page) == []
+    page.fill("#participant-id", "lab02")
+    page.click("text=Start their session")
+    expect(page).to_have_url(server.url + "/?PROLIFIC_PID=lab02")
+    expect(page.locator("#stage-title")).to_have_text("Before you start")
+    page.goto(server.url + "/researcher")  # the participant tries the researcher's page
+    expect(page.locator("#login")).to_be_visible()
+    expect(page.locator("#participants tr")).to_have_count(0)
+    statuses = page.evaluate("""async () => [
+        (await fetch('/api/researcher/participants')).status,
+        (await fetch('/api/researcher/questionnaire.csv')).status,
+        (await fetch('/api/researcher/participants/x', {method: 'DELETE'})).status]""")
+    assert statuses == [401, 401, 401]

@@ -3,21 +3,26 @@
 // questionnaire and the completion code; without one the page is a single open-ended session.
 "use strict";
 
-// /?participant=ID (as crowd platforms pass it) labels the session, and each participant on this browser has their own
-const PARTICIPANT = new URLSearchParams(location.search).get("participant");
-const SUFFIX = PARTICIPANT ? ":" + PARTICIPANT : "";
-const TOKEN_KEY = "blrhac-session-token" + SUFFIX;
-const STUDY_KEY = "blrhac-participant-token" + SUFFIX;
+// /?participant=ID (a study's platform names the parameter, PROLIFIC_PID for Prolific) is the participant's id,
+// and each participant on this browser has their own token; the same id in another browser is the same participant
+const QUERY = new URLSearchParams(location.search);
+// what the server accepts as an id (never starting with '-' or '.': a spreadsheet would read -1-1 as a formula)
+const ID_PATTERN = /^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$/;
+let PARTICIPANT = null;
+let TOKEN_KEY = "blrhac-session-token";
+let STUDY_KEY = "blrhac-participant-token";
 const $ = (id) => document.getElementById(id);
 let config = null;
 let flow = false; // a study's participant (config.study.flow)
 let pview = null; // the participant: stage, parts, completion code
 let partEnded = false; // the last episode ended a part: the summary offers the next one
+let endedPart = { name: "", episodes: 0 }; // that part's name ("Part 1 of 2"), kept in the header with its summary
 let view = null;
 let selected = null; // the object (type) whose proposal is pending
 let busy = false;
 let offline = false; // the last request could not reach the server
 const RETRY_MS = 2000;
+const REDIRECT_MS = 3000; // the completion code shows this long before the platform's completion URL opens
 
 function label(text) {
   return text.replace(/_/g, " ");
@@ -44,6 +49,33 @@ async function api(method, path, body) {
   return data;
 }
 
+class LinkError extends Error {}
+
+function participantFromLink() {
+  // the id this link names (null: none); a malformed one is refused here, before anything is created
+  const name = config.study.id_parameter || "participant";
+  const id = QUERY.get(name);
+  if (id === null) return null;
+  if (!ID_PATTERN.test(id)) {
+    throw new LinkError("The participant id in this link (" + name + "=" + (id.length > 70 ? id.slice(0, 70) + "\u2026" : id) +
+      ") is not one this study accepts: it must be 1 to 64 letters, digits, \u2018_\u2019, \u2018-\u2019 or \u2018.\u2019, " +
+      "starting with a letter, a digit or \u2018_\u2019.");
+  }
+  return id;
+}
+
+function showProblem(title, text) {
+  // a page that cannot start says why, in place of the study (never "connecting\u2026" for good)
+  $("stage").hidden = false;
+  document.querySelectorAll(".play").forEach((section) => { section.hidden = true; });
+  $("episode-label").textContent = config && config.study.flow ? config.study.name.replace(/[-_]/g, " ") : "Tidy-up assistant";
+  $("stage-title").textContent = title;
+  $("stage-text").replaceChildren(...paragraphs(text));
+  $("stage-actions").replaceChildren();
+  $("questionnaire").hidden = true;
+  $("completion").hidden = true;
+}
+
 async function start() {
   config = await api("GET", "/api/config");
   const columns = config.positions
@@ -51,6 +83,10 @@ async function start() {
     : Math.ceil(Math.sqrt(config.locations.length));
   $("surface").style.gridTemplateColumns = "repeat(" + columns + ", minmax(0, 1fr))";
   flow = config.study.flow;
+  PARTICIPANT = participantFromLink();
+  const suffix = PARTICIPANT ? ":" + PARTICIPANT : "";
+  TOKEN_KEY += suffix;
+  STUDY_KEY += suffix;
   if (flow) return startParticipant();
   try {
     view = localStorage.getItem(TOKEN_KEY) ? await api("GET", "/api/session") : null;
@@ -76,7 +112,11 @@ async function startParticipant() {
     pview = null;
   }
   if (pview === null) {
-    const created = await api("POST", "/api/participants", PARTICIPANT ? { participant: PARTICIPANT } : {});
+    const body = PARTICIPANT ? { participant: PARTICIPANT } : {};
+    const parameters = {};
+    (config.study.parameters || []).forEach((name) => { if (QUERY.get(name) !== null) parameters[name] = QUERY.get(name); });
+    if (Object.keys(parameters).length) body.parameters = parameters;
+    const created = await api("POST", "/api/participants", body);
     localStorage.setItem(STUDY_KEY, created.token);
     pview = created.participant;
   }
@@ -85,9 +125,29 @@ async function startParticipant() {
 }
 
 async function enterPart() {
-  // the part in progress: its first episode starts at once
+  // the part in progress: its first episode starts at once (unless another tab of theirs just started it)
   if (pview.stage !== "part") return;
   view = pview.session;
+  if (!view.in_episode && view.episodes === 0) {
+    try {
+      view = await api("POST", "/api/session/episodes", {});
+    } catch (error) {
+      if (error.status !== 409) throw error;
+      view = await api("GET", "/api/session");
+    }
+  }
+  selected = view.pending ? view.pending.object : null;
+}
+
+async function resync() {
+  // read back where the server says they are (another tab of theirs went on, or an answer was lost)
+  partEnded = false;
+  if (flow) {
+    pview = await api("GET", "/api/participant");
+    await enterPart();
+    return;
+  }
+  view = await api("GET", "/api/session");
   if (!view.in_episode && view.episodes === 0) view = await api("POST", "/api/session/episodes", {});
   selected = view.pending ? view.pending.object : null;
 }
@@ -128,7 +188,11 @@ const STAGES = {
     buttons: [stageButton("Start", () => advance("instructions", {}))],
   }),
   questionnaire: () => ({ title: "A few questions", text: "Please answer these questions about the assistant.", form: true }),
-  done: () => ({ title: "Thank you", text: "You have finished the study." + (pview.completion_code ? "" : " You can close this page.") }),
+  done: () => ({
+    title: "Thank you",
+    text: "You have finished the study." + (pview.completion_url ? " Taking you back to the study\u2019s site\u2026"
+      : pview.completion_code ? "" : " You can close this page."),
+  }),
   declined: () => ({ title: "Thank you", text: "You chose not to take part. Nothing else is recorded; you can close this page." }),
 };
 
@@ -150,6 +214,12 @@ function renderStage() {
   if (stage.form && !$("questionnaire").childElementCount) buildQuestionnaire();
   $("completion").hidden = !(pview.stage === "done" && pview.completion_code);
   $("completion-code").textContent = pview.completion_code || "";
+  const back = $("completion-link");
+  back.hidden = !(pview.stage === "done" && pview.completion_url);
+  if (!back.hidden && back.getAttribute("href") !== pview.completion_url) {
+    back.href = pview.completion_url; // the platform's completion URL, with the code: the page goes there by itself
+    setTimeout(() => location.assign(pview.completion_url), REDIRECT_MS);
+  }
 }
 
 function buildQuestionnaire() {
@@ -160,12 +230,10 @@ function buildQuestionnaire() {
     legend.textContent = item.text;
     set.appendChild(legend);
     if (item.kind === "likert") {
+      // one row of equal tap targets (the whole label), whatever the width; the ends' words under it
       const scale = document.createElement("div");
       scale.className = "scale";
-      const low = document.createElement("span");
-      low.className = "ends";
-      low.textContent = item.low;
-      scale.appendChild(low);
+      scale.style.gridTemplateColumns = "repeat(" + item.points + ", minmax(0, 1fr))";
       for (let k = 1; k <= item.points; k++) {
         const label = document.createElement("label");
         const input = document.createElement("input");
@@ -173,13 +241,23 @@ function buildQuestionnaire() {
         input.name = item.id;
         input.value = String(k);
         label.append(input, document.createTextNode(String(k)));
+        if (k === 1 || k === item.points) {
+          const end = document.createElement("span");
+          end.className = "visually-hidden";
+          end.textContent = " (" + (k === 1 ? item.low : item.high) + ")";
+          label.appendChild(end);
+        }
         scale.appendChild(label);
       }
-      const high = document.createElement("span");
-      high.className = "ends";
-      high.textContent = item.high;
-      scale.appendChild(high);
-      set.appendChild(scale);
+      const ends = document.createElement("div");
+      ends.className = "ends";
+      ends.setAttribute("aria-hidden", "true"); // read with the first and last points
+      [item.low, item.high].forEach((text) => {
+        const end = document.createElement("span");
+        end.textContent = text;
+        ends.appendChild(end);
+      });
+      set.append(scale, ends);
     } else {
       const area = document.createElement("textarea");
       area.name = item.id;
@@ -220,8 +298,9 @@ function render() {
     document.querySelectorAll(".play").forEach((section) => { section.hidden = false; });
   }
   const pending = view.pending;
-  const part = flow && !partEnded ? partName() : "";
-  const of = flow && !partEnded && pview.parts[pview.part].episodes ? " of " + pview.parts[pview.part].episodes : "";
+  const part = !flow ? "" : partEnded ? endedPart.name : partName();
+  const episodes = !flow ? 0 : partEnded ? endedPart.episodes : pview.parts[pview.part].episodes;
+  const of = episodes ? " of " + episodes : "";
   $("episode-label").textContent = (part ? part + " \u00b7 " : "") + (view.in_episode
     ? "Episode " + (view.episodes + 1) + of + " \u00b7 " + view.placed.length + " of " + view.rack.length + " placed"
     : "Episode " + view.episodes + of + " finished");
@@ -240,11 +319,14 @@ function render() {
       ? "Suggested: " + label(config.locations[pending.location]) + ". Accept it, or click the free spot you want."
       : "\u00a0";
   const finished = !view.in_episode && view.episodes > 0;
-  $("summary").hidden = view.accuracy.length === 0;
+  const shown = view.accuracy !== null; // a study may keep the accuracy from its participants (show_accuracy)
+  $("summary").hidden = shown ? view.accuracy.length === 0 : !finished;
   $("summary-title").textContent = finished ? "Episode " + view.episodes + " finished" : "Your episodes so far";
   $("next").hidden = !finished;
   $("next").textContent = nextText();
-  if (view.accuracy.length) {
+  $("chart").hidden = !shown;
+  if (!shown) $("summary-text").textContent = "Well done. Press \u201c" + nextText() + "\u201d when you are ready.";
+  if (shown && view.accuracy.length) {
     const last = view.accuracy[view.accuracy.length - 1];
     $("summary-text").textContent =
       "The assistant placed " + Math.round(100 * last) + "% of the objects where you wanted them in episode " +
@@ -356,7 +438,17 @@ async function guarded(action) {
     await action();
   } catch (error) {
     if (error.offline) return reconnect();
-    $("status").textContent = error.message;
+    if (error.status === 409 || error.status === 422) {
+      // not now, or not any more: this page was behind (another tab or window of theirs went on); catch up
+      try {
+        await resync();
+        $("status").textContent = "This page was behind (the study went on in another tab or window); it now shows where you are.";
+      } catch (again) {
+        $("status").textContent = again.message;
+      }
+    } else {
+      $("status").textContent = error.message;
+    }
   } finally {
     if (!offline) {
       busy = false;
@@ -369,23 +461,23 @@ async function reconnect() {
   // what was answered is on the server; read it back rather than send the click again
   offline = true;
   render();
+  let message = "Reconnected. Carry on where you were.";
   for (let attempt = 1; ; attempt++) {
     $("status").textContent = "The server cannot be reached. Retrying every " + RETRY_MS / 1000 + " s (attempt " + attempt + ")\u2026";
     await new Promise((resolve) => setTimeout(resolve, RETRY_MS));
     try {
-      view = await api("GET", "/api/session");
+      await resync(); // the participant and their part too: a lost answer may have ended a part
       break;
     } catch (error) {
       if (!error.offline) {
-        $("status").textContent = error.message;
+        message = error.message;
         break;
       }
     }
   }
   offline = false;
   busy = false;
-  selected = view && view.pending ? view.pending.object : null;
-  $("status").textContent = "Reconnected. Carry on where you were.";
+  $("status").textContent = message;
   render();
 }
 
@@ -417,11 +509,14 @@ function place(location) {
     selected = null;
     const part = flow ? pview.part : null;
     if (flow && step.episode_done) {
+      const name = { name: partName(), episodes: pview.parts[part].episodes };
       pview = await api("GET", "/api/participant");
       partEnded = pview.stage !== "part" || pview.part !== part; // this session's view stays for the summary
+      if (partEnded) endedPart = name;
     }
     if (!partEnded) view = await api("GET", "/api/session");
-    else view = { ...view, in_episode: false, episodes: step.episodes, pending: null, accuracy: view.accuracy.concat([step.accuracy]),
+    else view = { ...view, in_episode: false, episodes: step.episodes, pending: null,
+      accuracy: view.accuracy === null ? null : view.accuracy.concat([step.accuracy]),
       placed: view.placed.concat([{ object: step.object, proposal: step.proposal, location: step.location }]),
       occupancy: view.occupancy.map((c, l) => (l === step.location ? step.object + 1 : c)) };
     if (step.episode_done) $("next").focus();
@@ -437,4 +532,12 @@ $("next").addEventListener("click", () => guarded(async () => {
   }
   view = await api("POST", "/api/session/episodes", {});
 }));
-start().catch((error) => { $("status").textContent = "Could not start: " + error.message; });
+document.addEventListener("visibilitychange", () => {
+  // back to this tab: what another tab of theirs did since shows at once
+  if (document.visibilityState === "visible" && (pview !== null || view !== null) && !busy && !offline) guarded(resync);
+});
+start().catch((error) => {
+  if (error instanceof LinkError) return showProblem("This link is not valid", error.message + " Please open the study from the link you were given, or tell the researcher.");
+  showProblem("The study could not start", (error.status === 429 ? "The study is busy or full right now. Please try again in a minute. "
+    : "") + "(" + error.message + ")");
+});

@@ -1,5 +1,26 @@
-// The researcher's page: every session with its accuracy curve (the browser sends the Basic-auth password).
+// The researcher's page: the password form, then every participant and session with their accuracy. The
+// password is sent once; the server answers with a session cookie, which "Log out" and "Next participant on
+// this computer" end (the browser never holds the password, so the next participant cannot reach this page).
 "use strict";
+
+const $ = (id) => document.getElementById(id);
+let idParameter = "participant"; // the study's URL parameter of the participant id
+
+class Unauthorized extends Error {}
+
+async function getJSON(path) {
+  const response = await fetch(path);
+  if (response.status === 401) throw new Unauthorized();
+  const data = await response.json();
+  if (!response.ok) throw new Error(data.error.message);
+  return data;
+}
+
+function showData(shown) {
+  $("login").hidden = shown;
+  document.querySelectorAll(".data").forEach((node) => { node.hidden = !shown; });
+  if (!shown) $("study").hidden = true;
+}
 
 function sparkline(values) {
   const ns = "http://www.w3.org/2000/svg";
@@ -16,99 +37,149 @@ function sparkline(values) {
   return svg;
 }
 
+function cell(content) {
+  const td = document.createElement("td");
+  if (content instanceof Node) td.appendChild(content);
+  else td.textContent = content;
+  return td;
+}
+
+// a participant's text shows as typed, but bidirectional controls (U+202E...) are made visible, and each
+// answer is isolated (<bdi>), so no answer can reorder what is around it
+const BIDI = /[\u061c\u200e\u200f\u202a-\u202e\u2066-\u2069]/g;
+
+function visible(text) {
+  return String(text).replace(BIDI, (c) => "\u27e8U+" + c.charCodeAt(0).toString(16).toUpperCase().padStart(4, "0") + "\u27e9");
+}
+
+function answersCell(answers) {
+  const td = document.createElement("td");
+  Object.entries(answers || {}).forEach(([key, value], k) => {
+    const item = document.createElement("span");
+    item.className = "answer";
+    const name = document.createElement("span");
+    name.className = "key";
+    name.textContent = (k ? "; " : "") + key + ": ";
+    const text = document.createElement("bdi");
+    text.textContent = visible(value);
+    item.append(name, text);
+    td.appendChild(item);
+  });
+  return td;
+}
+
 async function load() {
-  const response = await fetch("/api/researcher/sessions");
-  const data = await response.json();
-  if (!response.ok) throw new Error(data.error.message);
-  document.getElementById("summary").textContent = data.sessions.length + " sessions \u00b7 preset " + data.preset +
-    (data.study ? " \u00b7 study " + data.study + " \u00b7 conditions " + data.conditions.map((c) => c.name + " (" + c.method + ")").join(", ")
+  let data;
+  try {
+    data = await getJSON("/api/researcher/sessions");
+  } catch (error) {
+    if (!(error instanceof Unauthorized)) throw error;
+    showData(false);
+    $("summary").textContent = "Log in to see the participants.";
+    $("password").focus();
+    return;
+  }
+  showData(true);
+  const config = await getJSON("/api/config");
+  idParameter = config.study.id_parameter || "participant";
+  $("link-form").textContent = "/?" + idParameter + "=ID";
+  $("summary").textContent = data.sessions.length + " sessions \u00b7 preset " + data.preset +
+    (data.study ? " \u00b7 study " + data.study + " \u00b7 conditions " + data.conditions.map(describe).join(", ")
       : " \u00b7 method " + data.method);
+  $("accuracy").src = "/api/researcher/accuracy.png?" + Date.now();
   if (data.study) await loadParticipants();
-  const body = document.getElementById("sessions");
+  const body = $("sessions");
+  body.replaceChildren();
   data.sessions.forEach((s) => {
     const row = document.createElement("tr");
-    const cells = [s.id, s.participant || "", (s.condition || "") + (s.practice ? " (practice)" : ""),
-      new Date(s.created * 1000).toLocaleString(), s.episodes, s.steps + (s.questions ? " (" + s.questions + " asked)" : "")];
-    cells.forEach((text) => { const td = document.createElement("td"); td.textContent = text; row.appendChild(td); });
-    const curve = document.createElement("td");
-    curve.appendChild(sparkline(s.accuracy));
-    const last = document.createElement("td");
-    last.textContent = s.accuracy.length ? Math.round(100 * s.accuracy[s.accuracy.length - 1]) + "%" : "";
-    const remove = document.createElement("td");
-    const button = document.createElement("button");
-    button.type = "button";
-    button.className = "withdraw";
-    button.textContent = "Withdraw";
-    button.setAttribute("aria-label", "Withdraw session " + s.id + (s.participant ? " of " + s.participant : "") + ": delete its data");
-    button.addEventListener("click", () => withdraw(s));
-    remove.appendChild(button);
-    row.append(curve, last, remove);
+    [s.id, s.participant || "", (s.condition || "") + (s.practice ? " (practice)" : ""),
+      new Date(s.created * 1000).toLocaleString(), s.episodes, s.steps + (s.questions ? " (" + s.questions + " asked)" : "")]
+      .forEach((text) => row.appendChild(cell(text)));
+    row.appendChild(cell(sparkline(s.accuracy)));
+    row.appendChild(cell(s.accuracy.length ? Math.round(100 * s.accuracy[s.accuracy.length - 1]) + "%" : ""));
+    row.appendChild(cell(withdrawButton("Withdraw session " + s.id + (s.participant ? " of " + s.participant : "") + ": delete its data",
+      () => withdraw("/api/researcher/sessions/", s.id, s.participant ? "participant " + s.participant : "session " + s.id, "summary"))));
     body.appendChild(row);
   });
 }
 
+function describe(c) {
+  const asking = c.asking ? ", asks at ~" + Math.round(100 * c.asking.expected_ask_rate) + "% of decisions (calibrated)" : "";
+  return c.name + " (" + c.method + asking + ")";
+}
+
+function withdrawButton(label, action) {
+  const button = document.createElement("button");
+  button.type = "button";
+  button.className = "withdraw";
+  button.textContent = "Withdraw";
+  button.setAttribute("aria-label", label);
+  button.addEventListener("click", action);
+  return button;
+}
+
 async function loadParticipants() {
-  const response = await fetch("/api/researcher/participants");
-  const data = await response.json();
-  if (!response.ok) throw new Error(data.error.message);
-  document.getElementById("study").hidden = false;
+  const data = await getJSON("/api/researcher/participants");
+  $("study").hidden = false;
   const done = data.participants.filter((p) => p.stage === "done").length;
-  document.getElementById("study-summary").textContent = data.participants.length + " participants, " + done + " finished";
-  const body = document.getElementById("participants");
+  const away = data.participants.filter((p) => p.abandoned).length;
+  $("study-summary").textContent = data.participants.length + " participants, " + done + " finished" +
+    (away ? ", " + away + " abandoned (their place in the balancing freed)" : "");
+  const body = $("participants");
   body.replaceChildren();
   data.participants.forEach((p) => {
     const row = document.createElement("tr");
     const played = p.sessions.map((s) => (s.practice ? "practice " : s.condition + " ") + s.accuracy.length).join(", ");
-    const answers = p.answers ? Object.entries(p.answers).map(([k, v]) => k + ": " + v).join("; ") : "";
-    [p.participant || p.id, p.conditions.join(" \u2192 "), p.stage, played, answers].forEach((text) => {
-      const td = document.createElement("td");
-      td.textContent = text;
-      row.appendChild(td);
-    });
-    const remove = document.createElement("td");
-    const button = document.createElement("button");
-    button.type = "button";
-    button.className = "withdraw";
-    button.textContent = "Withdraw";
-    button.setAttribute("aria-label", "Withdraw participant " + (p.participant || p.id) + ": delete all their data");
-    button.addEventListener("click", () => withdrawParticipant(p));
-    remove.appendChild(button);
-    row.appendChild(remove);
+    const stage = p.stage + (p.abandoned ? " (abandoned)" : "") + (p.completion_code ? " \u00b7 code " + p.completion_code : "");
+    [p.participant || p.id, p.conditions.join(" \u2192 "), stage, played].forEach((text) => row.appendChild(cell(text)));
+    row.appendChild(answersCell(p.answers));
+    const who = "participant " + (p.participant || p.id);
+    row.appendChild(cell(withdrawButton("Withdraw " + who + ": delete all their data",
+      () => withdraw("/api/researcher/participants/", p.id, who, "study-summary"))));
     body.appendChild(row);
   });
 }
 
-async function withdrawParticipant(p) {
-  const who = "participant " + (p.participant || p.id);
+async function withdraw(route, id, who, where) {
   if (!confirm("Delete every record of " + who + "? This cannot be undone.")) return;
-  const response = await fetch("/api/researcher/participants/" + encodeURIComponent(p.id), { method: "DELETE" });
+  const response = await fetch(route + encodeURIComponent(id), { method: "DELETE" });
   if (!response.ok && response.status !== 404) {
-    document.getElementById("study-summary").textContent = "Could not withdraw " + who + " (" + response.status + ")";
+    $(where).textContent = "Could not withdraw " + who + " (" + response.status + ")";
     return;
   }
-  document.getElementById("sessions").replaceChildren();
-  document.getElementById("accuracy").src = "/api/researcher/accuracy.png?" + Date.now();
   await load();
 }
 
-async function withdraw(session) {
-  const who = session.participant ? "participant " + session.participant : "session " + session.id;
-  if (!confirm("Delete every record of " + who + "? This cannot be undone.")) return;
-  const response = await fetch("/api/researcher/sessions/" + encodeURIComponent(session.id), { method: "DELETE" });
-  if (!response.ok && response.status !== 404) {
-    document.getElementById("summary").textContent = "Could not withdraw " + who + " (" + response.status + ")";
-    return;
-  }
-  document.getElementById("sessions").replaceChildren();
-  document.getElementById("accuracy").src = "/api/researcher/accuracy.png?" + Date.now(); // without them
-  await load();
+async function post(path, body) {
+  return fetch(path, { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
 }
 
-document.getElementById("next-participant").addEventListener("submit", (event) => {
-  // lab mode: the researcher hands this browser to the next participant
+$("login-form").addEventListener("submit", async (event) => {
   event.preventDefault();
-  const id = document.getElementById("participant-id").value.trim();
-  location.assign("/?participant=" + encodeURIComponent(id));
+  const response = await post("/api/researcher/login", { password: $("password").value });
+  $("password").value = "";
+  if (response.status === 204) {
+    $("login-status").textContent = "";
+    await load();
+    return;
+  }
+  const data = await response.json();
+  $("login-status").textContent = response.status === 429
+    ? "Too many wrong passwords: try again in " + response.headers.get("Retry-After") + " s."
+    : data.error.message;
 });
 
-load().catch((error) => { document.getElementById("summary").textContent = "Could not load: " + error.message; });
+$("logout").addEventListener("click", async () => {
+  await post("/api/researcher/logout", {});
+  await load();
+});
+
+$("next-participant").addEventListener("submit", async (event) => {
+  // lab mode: the researcher logs out, and hands this browser to the next participant
+  event.preventDefault();
+  const id = $("participant-id").value.trim();
+  await post("/api/researcher/logout", {});
+  location.assign("/?" + encodeURIComponent(idParameter) + "=" + encodeURIComponent(id));
+});
+
+load().catch((error) => { $("summary").textContent = "Could not load: " + error.message; });
