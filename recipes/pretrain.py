@@ -9,12 +9,11 @@ The loop (sample -> loss -> backward -> step -> evaluate -> checkpoint) is ``blr
 one screen, shared with the studies that pretrain.
 """
 
-import json
-
 import hydra
 
 from blrhac_rl.config import PretrainRecipe, recipe, register_configs
 from blrhac_rl.evaluation.zero_shot import zero_shot_scorer
+from blrhac_rl.jsonio import dumps
 from blrhac_rl.training import pretrain
 
 register_configs("pretrain")
@@ -25,7 +24,8 @@ register_configs("pretrain")
 def main(config: PretrainRecipe) -> None:
     scorer = zero_shot_scorer(config.preset.name, config.model, config.seed, config.torch_device, config.train.eval_batch)
     result = pretrain(config, score=scorer if config.score else None)
-    print(json.dumps({k: v for k, v in result.items() if k != "signature"}, indent=2))
+    # strict JSON, as metrics.json: recorded people's unknown theta makes their regret NaN, printed as null
+    print(dumps({k: v for k, v in result.items() if k != "signature"}, indent=2))
 
 
 if __name__ == "__main__":

@@ -128,3 +128,26 @@ def test_export_opens_the_database_read_only_and_refuses_another_file(recorded, 
     assert file_sha256(other) == unchanged and file_sha256(tmp_path / "plain.txt") == unchanged_txt
     assert sqlite3.connect(other).execute("SELECT name FROM sqlite_master").fetchall() == [("notes",)]
     assert not (tmp_path / "b").exists()
+
+
+def test_pretraining_on_recorded_people_prints_strict_json(recorded, tmp_path):
+    """Issue 43: pretrain.py printed its result with NaN (recorded people's regret: theta unknown) to the terminal,
+    which no JSON reader takes; it prints null, as metrics.json holds."""
+    import os
+
+    from recipe_process import run_recipe
+    from server_process import ROOT
+
+    db, _ = recorded
+    data = tmp_path / "data"
+    export_sessions(ExportConfig(db=str(db), out_dir=str(data), eval_share=0.25))
+    proc = run_recipe("pretrain.py", "env=kitchen", f"data_dir={data}", f"out_dir={tmp_path / 'model'}", "model.d_model=16",
+                      "model.history=8", "train.max_steps=4", "train.eval_interval=4", "train.eval_windows=16",
+                      "logger.backends=[csv]", "progress=false", cwd=ROOT, env={**os.environ, "WANDB_MODE": "offline"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+    def strict(constant):
+        raise AssertionError(f"pretrain.py printed {constant}, which is not JSON")
+
+    printed = json.loads(proc.stdout[proc.stdout.index("{"):], parse_constant=strict)
+    assert printed["steps"] == 4 and any(row["regret"] is None for row in printed["zero_shot"])
