@@ -101,11 +101,11 @@ def _acquire(out_dir: Path, field: str, wait: float = 0.0) -> Path:
             if holder is None:
                 raise OutDirError(
                     f"{field}: {out_dir} is locked by {path}, which names no holder (being written, or left by a "
-                    f"crash){after}; remove that file once no run uses the out_dir"
+                    f"crash){after}; remove that file once no run uses the {field}"
                 ) from None
             raise OutDirError(
                 f"{field}: {out_dir} is in use by another run, {_describe(holder)}{after}; wait for it to finish or "
-                f"choose another out_dir (if that run is gone, remove {path})"
+                f"choose another {field} (if that run is gone, remove {path})"
             ) from None
         with os.fdopen(fd, "w") as f:
             json.dump(me, f)

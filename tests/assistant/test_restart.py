@@ -55,6 +55,7 @@ def test_a_second_server_on_the_same_database_is_refused(serve_args):
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
         second = run_recipe("serve.py", f"port={free_port()}", *serve_args, cwd=ROOT, env=env, timeout=120)
         assert second.returncode == 2 and "error: db:" in second.stderr and str(server.process.pid) in second.stderr
+        assert "choose another db" in second.stderr and "out_dir" not in second.stderr  # the field it was given
     finally:
         server.kill()
 
