@@ -13,7 +13,7 @@ conditions:
     method: blrhac_bayes
     checkpoint: ../results/kitchen-quick-seed0/models/transformer-prior/best.pt
     bayes_precision: 0.3          # the prior precision the adaptation study chose on eval (precision_sweep.csv)
-    ask_epsilon: 0.1
+    ask_epsilon: 0.1              # serve.py prints the asking rate its calibration expects; it refuses one that never asks
 assignment: within          # every participant meets every condition, in counterbalanced orders (between: one each)
 episodes: 5                 # scored episodes per condition
 practice_episodes: 1        # a session of its own first, with the participant's first condition; never analysed
@@ -31,4 +31,13 @@ questionnaire:
   - {id: helpful, text: "The assistant was helpful.", kind: likert, points: 7}
   - {id: learned, text: "The assistant learned where I like things to go.", kind: likert, points: 7}
   - {id: comments, text: "Anything else you would like to tell us?", kind: text}
-completion_code: KITCHEN-PILOT-7F3A
+completion_code: KITCHEN-PILOT-7F3A   # the study's code (Prolific's way), or per_participant: a code of its own each
+platform:                   # Prolific opens the link as /?PROLIFIC_PID=...&STUDY_ID=...&SESSION_ID=...
+  id_parameter: PROLIFIC_PID          # the participant id (default: participant; MTurk: workerId)
+  parameters: [STUDY_ID, SESSION_ID]  # stored with the participant (MTurk: [assignmentId, hitId])
+  completion_url: "https://app.prolific.com/submissions/complete?cc={code}"   # where they go at the end
+abandoned_after_minutes: 60 # no step for an hour: their place in the balancing goes to the next participant
+show_accuracy: true         # the page shows the assistant's accuracy after each episode (false: never)
+calibration:                # the simulated people the asking condition's threshold is calibrated on, over the
+  person: {pick: uniform}   # study's 5 episodes per condition: participants pick objects in their own order, not
+                            # the preset's best-first (greedy), and the agent errs more with them

@@ -101,6 +101,14 @@ def test_the_example_study_file_loads(kitchen_checkpoint, tmp_path):
     study = load_study(tmp_path / "s.yaml")
     assert [c.name for c in study.conditions] == [c["name"] for c in raw["conditions"]]
     assert study.questionnaire and study.completion_code and study.consent
+    assert study.platform.id_parameter == "PROLIFIC_PID" and study.platform.parameters == ("STUDY_ID", "SESSION_ID")
+    # issue 43: its asking condition never asked (calibrated on 20-episode sessions of best-first people); served
+    # here, it is calibrated on the study's own sessions and people and expects to ask
+    app = make_app(ServeConfig(study=str(tmp_path / "s.yaml"), db=str(tmp_path / "s.sqlite")))
+    asking = app.state.recorder.assistants["bayes_asks"].asking
+    assert asking.calibration.episodes == study.episodes and asking.calibration.person.pick == "uniform"
+    assert asking.ask_rate > 0.05
+    app.state.store.close()
 
 
 @pytest.mark.parametrize("change, message", [
