@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import signal
 import sqlite3
 import tempfile
@@ -328,13 +329,14 @@ def write_study(root: Path, checkpoint: Path) -> Path:
     return path
 
 
-def study_benchmark(participants: int = 200, rate: float = 100.0, seed: int = 0, override: float = 0.3,
+def study_benchmark(participants: int = 1000, rate: float = 300.0, seed: int = 0, override: float = 0.3,
                     sync: str = "normal", timeout_s: float = 30.0) -> dict[str, Any]:
     """``participants`` simulated participants through a whole study (:data:`STUDY`, a tiny kitchen checkpoint
     pretrained here for BLR-HAC) against one ``recipes/serve.py study=... db=...`` process, ``rate`` requests/s
     offered; then the server's RSS, a SIGKILL, and what its SQLite file holds of what it acknowledged."""
     out: dict[str, Any] = {"study/participants": participants, "study/offered_requests_per_s": rate,
-                           "study/override_share": override, "study/sync": sync, "study/target_round_trip_ms_p99": TARGET_P99_MS}
+                           "study/override_share": override, "study/sync": sync, "study/target_round_trip_ms_p99": TARGET_P99_MS,
+                           "study/cpus": os.cpu_count(), "study/load_1min_before": os.getloadavg()[0]}
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         study = write_study(root, _checkpoint("kitchen", root))
@@ -347,7 +349,10 @@ def study_benchmark(participants: int = 200, rate: float = 100.0, seed: int = 0,
             try:
                 cpu = _cpu_s(process.pid)
                 load = asyncio.run(run_flows(url, participants, rate, seed, override, timeout_s))
+                out["study/load_1min_after"] = os.getloadavg()[0]  # the machine's load, the benchmark's own included
                 out["study/server_cpu_ms_per_request"] = 1000 * (_cpu_s(process.pid) - cpu) / max(1, len(load.requests))
+                # one process on one core: the most it could serve, whatever the offered rate
+                out["study/server_capacity_requests_per_s"] = 1000 / max(out["study/server_cpu_ms_per_request"], 1e-9)
                 out["study/server_rss_mib"] = _rss_mib(process.pid)
             finally:
                 # killed, not stopped: the file must hold every acknowledged step without a clean shutdown

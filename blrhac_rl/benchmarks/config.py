@@ -27,8 +27,8 @@ class BenchmarkConfig:
     training_steps: int = 100  #: training: optimiser steps of each recipe run (and of its bare loop)
     training_repeats: int = 3  #: training: recipe/bare pairs per backbone, one after the other; the figures are each side's median
     training_backbones: list[str] = field(default_factory=table1_backbones)  #: training: backbones timed (head prior)
-    study_participants: int = 200  #: study: simulated participants going through the whole study flow at once
-    study_rate: float = 100.0  #: study: requests/s they offer in all (seeded exponential think times)
+    study_participants: int = 1000  #: study: simulated participants going through the whole study flow at once (issue 43's target)
+    study_rate: float = 300.0  #: study: requests/s they offer in all (seeded exponential think times)
     load_competitors: int = 2  #: load: CPU-bound busy processes beside the loaded run
     runs_dir: str = ""  #: main_job, protocol_cost: keep their reproductions (report, tables) in new folders under this one; empty = temp folders, removed
 

@@ -27,10 +27,13 @@ def format(result: dict) -> str:
         f"  round trip p50 {r['study/round_trip_ms_p50']:.1f} ms, p99 {r['study/round_trip_ms_p99']:.1f} ms over every "
         f"request (target p99 <= {TARGET_P99_MS:.0f} ms: {_met(met['round_trip_p99'])}); step requests p50 "
         f"{r['study/step_round_trip_ms_p50']:.1f} ms, p99 {r['study/step_round_trip_ms_p99']:.1f} ms; server CPU "
-        f"{r['study/server_cpu_ms_per_request']:.2f} ms per request, RSS {r['study/server_rss_mib']:.0f} MiB",
+        f"{r['study/server_cpu_ms_per_request']:.2f} ms per request (so one process serves at most "
+        f"{r['study/server_capacity_requests_per_s']:,.0f} requests/s), RSS {r['study/server_rss_mib']:.0f} MiB",
         "  p50 / p99 / max ms by request: " + ", ".join(
             f"{kind} {v['p50']:.1f} / {v['p99']:.1f} / {v['max']:.0f} ({v['requests']:,})"
             for kind, v in r["study/round_trip_ms_by_kind"].items()),
+        f"  machine: {r['study/cpus']} cores, load (1 min) {r['study/load_1min_before']:.1f} before the run, "
+        f"{r['study/load_1min_after']:.1f} at its end (the benchmark's own clients and server included)",
         f"  5xx {r['study/5xx']:,} (target 0: {_met(met['no_5xx'])}), transport errors {r['study/transport_errors']:,}, "
         f"4xx {r['study/4xx']:,}, unexpected answers {r['study/unexpected_answers']:,}; durable after a SIGKILL: "
         f"{r['study/durable_steps']:,} of {r['study/acknowledged_corrections']:,} acknowledged corrections "
