@@ -101,8 +101,8 @@ def test_studies_and_report_never_import_the_assistant():
 
 
 def test_the_core_package_imports_without_the_serve_extra():
-    """fastapi / uvicorn / httpx / h11 are the serve extra: only the app, its uvicorn protocol, the clients and their
-    benchmark import them."""
+    """fastapi / uvicorn / httpx / h11 are the serve extra: only the app (and its errors, limits and researcher
+    login), its uvicorn protocol, the clients and their benchmark import them."""
     heavy = ("fastapi", "uvicorn", "httpx", "starlette", "h11")
     users = sorted({
         str(m.relative_to(PACKAGE))
@@ -112,5 +112,6 @@ def test_the_core_package_imports_without_the_serve_extra():
         and any((a.name if isinstance(node, ast.Import) else node.module or "").split(".")[0] in heavy for a in node.names)
     })
     assert users == [
-        "assistant/app.py", "assistant/benchmark.py", "assistant/clients.py", "assistant/protocol.py", "assistant/study_load.py"
+        "assistant/app.py", "assistant/benchmark.py", "assistant/clients.py", "assistant/errors.py", "assistant/limits.py",
+        "assistant/login.py", "assistant/protocol.py", "assistant/study_load.py"
     ], users
