@@ -44,6 +44,7 @@ async function api(method, path, body) {
   if (!response.ok) {
     const error = new Error(data.error ? data.error.field + ": " + data.error.message : response.statusText);
     error.status = response.status;
+    error.field = data.error ? data.error.field : null;
     throw error;
   }
   return data;
@@ -438,8 +439,9 @@ async function guarded(action) {
     await action();
   } catch (error) {
     if (error.offline) return reconnect();
-    if (error.status === 409 || error.status === 422) {
-      // not now, or not any more: this page was behind (another tab or window of theirs went on); catch up
+    if (error.status === 409 || (error.status === 422 && !String(error.field).startsWith("answers"))) {
+      // not now, or not any more (that spot is taken): this page was behind (another tab or window of theirs went
+      // on); catch up. A refused answer of the questionnaire is theirs to correct: its message stays.
       try {
         await resync();
         $("status").textContent = "This page was behind (the study went on in another tab or window); it now shows where you are.";
