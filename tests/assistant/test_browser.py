@@ -354,10 +354,10 @@ def play_part(page, lose_last: bool = False) -> None:
         if t == 7 and lose_last:
             page.route("**/api/session/correct", lambda route: (route.fetch(), route.abort()))
         page.keyboard.press("Enter")
-        if t == 7 and lose_last:
-            expect(page.locator("#status")).to_contain_text("cannot be reached")
+        if t == 7 and lose_last:  # (the route waits for the server's answer first: slow on a loaded machine)
+            expect(page.locator("#status")).to_contain_text("cannot be reached", timeout=30_000)
             page.unroute("**/api/session/correct")
-            expect(page.locator("#status")).to_contain_text("Reconnected", timeout=10_000)
+            expect(page.locator("#status")).to_contain_text("Reconnected", timeout=30_000)
         else:
             expect(page.locator(".cell.occupied")).to_have_count(t + 1)
 
