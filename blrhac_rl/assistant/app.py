@@ -148,12 +148,8 @@ async def read_json(request: Request, limit: int, fields: dict[str, bool], depth
         raise ApiError(413, "body", f"expected at most {limit} bytes")
     body = bytearray()
     try:
-        async with asyncio.timeout(timeout_s):
-            async for chunk in request.stream():
-                body += chunk
-                if len(body) > limit:
-                    raise ApiError(413, "body", f"expected at most {limit} bytes")
-    except TimeoutError:
+        await asyncio.wait_for(_read_body(request, limit, body), timeout_s)
+    except asyncio.TimeoutError:
         raise ApiError(408, "body", f"the body did not arrive within {timeout_s:g} s ({len(body)} of {length or '?'} bytes)",
                        {"Connection": "close"}) from None
     except ClientDisconnect:
@@ -178,6 +174,14 @@ async def read_json(request: Request, limit: int, fields: dict[str, bool], depth
         if required and name not in data:
             raise ApiError(400, name, "missing")
     return data
+
+
+async def _read_body(request: Request, limit: int, body: bytearray) -> None:
+    """The request's body into ``body`` (what has arrived is there when it times out); 413 past ``limit``."""
+    async for chunk in request.stream():
+        body += chunk
+        if len(body) > limit:
+            raise ApiError(413, "body", f"expected at most {limit} bytes")
 
 
 def _integer(data: dict, name: str, low: int, high: int) -> int:

@@ -18,17 +18,17 @@ LOGIN_RATE, SESSION_RATE = 5, 5
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory, kitchen_checkpoint):
-    """One study server of no trusted proxy and short timeouts (a module's tests share it), and one behind a
-    trusted proxy (127.0.0.1, the tests' own address)."""
+    """One study server of no trusted proxy (a module's tests share it), and one behind a trusted proxy (127.0.0.1,
+    the tests' own address) with short timeouts (on a loaded machine a burst of 100 clients may take seconds between
+    opening a connection and sending on it: the bursts go to the other)."""
     root = tmp_path_factory.mktemp("online")
     path = study_file(root, kitchen_checkpoint, practice_episodes=0, episodes=1)
-    common = (f"study={path}", f"login_rate={LOGIN_RATE}", f"session_rate={SESSION_RATE}", "body_timeout_s=1",
-              "header_timeout_s=1")
+    common = (f"study={path}", f"login_rate={LOGIN_RATE}", f"session_rate={SESSION_RATE}")
     env = {"BLRHAC_PASSWORD": PASSWORD, "FORWARDED_ALLOW_IPS": "*"}  # uvicorn's own setting: serve.py overrides it
     plain = Server(*common, f"db={root / 'plain.sqlite'}", env=env)
     try:
         proxied = Server(*common, f"db={root / 'proxied.sqlite'}", "trusted_proxies=[127.0.0.1]",
-                         "allowed_hosts=[study.example.org]", env=env)
+                         "allowed_hosts=[study.example.org]", "body_timeout_s=1", "header_timeout_s=1", env=env)
     except BaseException:
         plain.kill()
         raise
@@ -90,7 +90,7 @@ def test_bodies_and_headers_that_never_arrive_are_timed_out_and_a_client_that_le
     """Hole 10: a body that stops half way gets 408 after body_timeout_s and its connection closed; headers that
     never end, or a connection that sends nothing, are closed after header_timeout_s; a client that disconnects
     mid-body is one line of the log, never an internal error with a traceback."""
-    plain, _ = served
+    _, plain = served  # the server of short timeouts
     head = (f"POST /api/participants HTTP/1.1\r\nHost: 127.0.0.1:{plain.port}\r\nContent-Type: application/json\r\n"
             "Content-Length: 100\r\n\r\n").encode()
     sock = raw(plain.port)
