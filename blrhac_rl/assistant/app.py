@@ -7,7 +7,7 @@ exist when the server has none):
 
 =========================================  =====================================================================
 ``GET /``                                   the person's page
-``GET /api/config``                         preset names, slot positions, episode length, method, the study's texts
+``GET /api/config``                         preset names, slot positions and capacities, episode length, method, the study's texts
 ``POST /api/sessions``                      a new session: ``{"seed"?, "participant"?}`` -> ``{"token", "session"}`` (201);
                                             a server of a study file refuses it (409): its people are participants
 ``POST /api/participants``                  a study's participant: ``{"participant"?, "parameters"?}`` -> ``{"token", "participant"}``;
@@ -85,7 +85,7 @@ from .limits import RateLimit, client_address
 from .login import ResearcherLogin
 from .recorder import Live, Recorder, UnknownSession
 from .safe_csv import csv_text
-from .session import Assistant, SessionError
+from .session import Assistant, SessionError, surface
 from .store import ParticipantRow, Store
 from .study import PARAMETER_VALUE, PARTICIPANT_ID, Study, StudyError
 
@@ -220,9 +220,7 @@ def session_view(live: Live, assistant: Assistant) -> dict[str, Any]:
     blind = live.participant is not None
     pending = session.pending
     placed = session.placed if session.in_episode else live.last_episode  # a finished episode stays in view
-    occupancy = [0] * assistant.preset.num_locations
-    for step in placed:
-        occupancy[step.location] = step.object + 1
+    occupancy, contents, free = surface(assistant.preset, placed)
     return {
         "id": live.id,
         "method": assistant.method if live.participant is None else None,  # a study's participant is blind to it
@@ -231,7 +229,9 @@ def session_view(live: Live, assistant: Assistant) -> dict[str, Any]:
         "rack": session.rack,
         "remaining": session.remaining if session.in_episode else None,
         "placed": [{"object": s.object, "proposal": s.proposal, "location": s.location} for s in placed],
-        "occupancy": occupancy,
+        "occupancy": occupancy,  # the env's rack: a cell per place
+        "contents": contents,  # per location: the objects placed there, in order
+        "free": free,  # per location: its free places
         "pending": None if pending is None else _proposal(pending, blind),
         "accuracy": live.accuracy if _shows_accuracy(live) else None,
     }
@@ -408,6 +408,7 @@ async def get_config(srv: Served = Depends(served)):
         "preset": preset.name, **srv.names, "num_instances": preset.horizon,
         "method": None if srv.study.flow else srv.assistant.method,
         "positions": None if preset.location_positions is None else [list(p) for p in preset.location_positions],
+        "capacities": list(preset.capacities),
         "researcher": srv.config.researcher is not None, "study": srv.study.public(),
     }
 
