@@ -46,6 +46,8 @@ nav:
   - The adaptation experiment: adaptation.md
   - Asking: asking.md
   - The live assistant and running a study: assistant.md
+  - A study online (Prolific, MTurk, a proxy): study-online.md
+  - Real human preferences (Housekeep): housekeep.md
   - Scaling out: scaling.md
   - Speed: speed.md
   - Speed history (the dated lab log): speed-history.md

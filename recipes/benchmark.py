@@ -7,7 +7,7 @@
     python recipes/benchmark.py sections=[training] training_steps=100 training_backbones=[mlp]   # the recipe's step vs a bare loop
     python recipes/benchmark.py sections=[scale]                 # the authors' model size: samples/s, peak RSS, MFU, DDP
     python recipes/benchmark.py sections=[assistant]             # the live assistant (needs the serve extra)
-    python recipes/benchmark.py sections=[study]                 # 200 participants through a whole study flow (serve extra)
+    python recipes/benchmark.py sections=[study]                 # 1,000 participants through a whole study flow at 300 req/s (serve extra)
     python recipes/benchmark.py sections=[load] load_competitors=2   # the main job's pretraining beside busy processes
     python recipes/benchmark.py sections=[main_job]              # recipes/reproduce.py env=small scale=quick, wall time
     python recipes/benchmark.py sections=[headline_cost]         # the main job with its headline vs without, back to back

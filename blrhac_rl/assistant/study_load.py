@@ -108,7 +108,7 @@ def _answers(questionnaire: list[dict[str, Any]], rng: np.random.Generator) -> d
             for q in questionnaire}
 
 
-async def run_flows(url: str, participants: int, rate: float = 100.0, seed: int = 0, override: float = 0.3,
+async def run_flows(url: str, participants: int, rate: float = 300.0, seed: int = 0, override: float = 0.3,
                     timeout_s: float = 30.0, label: str = "load") -> FlowLoad:
     """``participants`` simulated participants through a running study server's whole flow at once, offering
     ``rate`` requests/s in all (module docstring); every request timed, every failure kept."""

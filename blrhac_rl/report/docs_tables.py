@@ -40,7 +40,11 @@ from ..evaluation.stats import mean_ci
 from ..jsonio import write_json
 from ..registry import Registry, spec_name
 from . import paper
-from .fidelity import AUTHORS, OURS, protocol_of
+from .fidelity import AUTHORS, OURS, protocol_of, rows_of
+from .housekeep import section_blocks
+from .report import ADAPT_KEY, ZERO_SHOT_KEY, results_from_files, start_claim, switch_claim, tracking_claim
+from .seeds import INTERVALS
+from .seeds import over_seeds as seeds_over
 from .figures import _style, pyplot
 from .scale_curve import scale_curve_markdown
 from .table1 import REFERENCE_ROWS
@@ -214,7 +218,8 @@ def index(rows: Iterable[dict], key: Sequence[str], what: str) -> dict[tuple, di
     for row in rows:
         k = tuple(protocol_of(row) if c == "protocol" else row.get(c, "") for c in key)
         if k in out:
-            differ = sorted(c for c in set(row) | set(out[k]) if row.get(c) != out[k].get(c))
+            value = lambda r, c: protocol_of(r) if c == "protocol" else r.get(c)  # noqa: E731 (a column's value as keyed)
+            differ = sorted(c for c in set(row) | set(out[k]) if value(row, c) != value(out[k], c))
             raise ConfigError(
                 f"{what}: two rows with {dict(zip(key, k))} (they differ in {differ}); a generator must filter on "
                 "every identity column its table does not show"
@@ -965,6 +970,35 @@ DOCS_TABLES.register("ablation_losses", DocsTable(ABLATION_LOSSES, ablation_loss
 DOCS_TABLES.register("ablation_rules", DocsTable(ABLATION_RULES, ablation_rules))
 DOCS_FIGURES.register("ablation_rules", DocsFigure(
     ABLATION_RULES, "docs/figures/ablation-rules.png", _ablation_rules_data, _ablation_rules_draw))
+
+# --- real preferences (issue 41: docs/housekeep.md) ----------------------------------------------------------------
+
+#: the 3-seed Housekeep study (``reproduce.py env='housekeep_bathroom,housekeep_kitchen' seeds=[0,1,2]``), a seed each
+HOUSEKEEP_SEEDS = ("housekeep-seed0", "housekeep-seed1", "housekeep-seed2")
+#: the blocks of the report's section "Real preferences against the paper's population" that the page shows
+HOUSEKEEP_BLOCKS = ("spread", "index", "index_verdict", "fit", "references", "claims", "discussion")
+#: the switch episode of the study's adaptation (``adapt.switch_episode`` at the quick scale)
+HOUSEKEEP_SWITCH_AFTER = 10
+_housekeep_made: dict[tuple, dict[str, str]] = {}
+
+
+def housekeep_blocks(evidence: Sequence[Evidence]) -> dict[str, str]:
+    """Every block of the report's Housekeep section, from the seeds' committed result files (made once per
+    evidence: the blocks share the annotation statistics)."""
+    key = tuple((e.name, json.dumps(e.source["files"], sort_keys=True)) for e in evidence)
+    if key not in _housekeep_made:
+        per_seed = {int(e.name.rsplit("seed", 1)[1]): results_from_files(e.tables) for e in evidence}
+        zero_shot = rows_of(seeds_over({s: t["zero_shot"] for s, t in per_seed.items()}, ZERO_SHOT_KEY,
+                                       {**INTERVALS, "regret": None}))
+        adaptation = rows_of(seeds_over({s: t["adaptation"] for s, t in per_seed.items()}, ADAPT_KEY, dict(INTERVALS)))
+        _housekeep_made[key] = section_blocks(per_seed, zero_shot, adaptation, HOUSEKEEP_SWITCH_AFTER, start_claim,
+                                              tracking_claim, switch_claim, rows_of)
+    return _housekeep_made[key]
+
+
+for _block in HOUSEKEEP_BLOCKS:
+    DOCS_TABLES.register(f"housekeep-{_block}",
+                         DocsTable(HOUSEKEEP_SEEDS, lambda evidence, block=_block: housekeep_blocks(evidence)[block]))
 
 # --- pages ------------------------------------------------------------------------------------------------------
 

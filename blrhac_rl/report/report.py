@@ -38,7 +38,12 @@ SWITCH_KEY = ("protocol", "env", "split", "method")
 def load_results(out_dir: str | Path) -> dict[str, list[dict]]:
     """Every result table of one seed's folder (missing files give empty tables)."""
     out_dir = Path(out_dir)
-    tables = {name: read_csv(out_dir / f) if (out_dir / f).is_file() else [] for name, f in RESULT_FILES.items()}
+    return results_from_files({f: read_csv(out_dir / f) for f in RESULT_FILES.values() if (out_dir / f).is_file()})
+
+
+def results_from_files(files: Mapping[str, list[dict]]) -> dict[str, list[dict]]:
+    """:func:`load_results` of rows already read, by file name (committed evidence: ``report.docs_tables``)."""
+    tables = {name: list(files.get(f, [])) for name, f in RESULT_FILES.items()}
     for name in ("zero_shot", "adaptation", "switch"):  # older CSVs have no protocol column: theirs is ours
         tables[name] = [{**r, "protocol": protocol_of(r)} for r in tables[name]]
     # the agents' own curves; the rows with asking (ask_epsilon set) are reported from asking_summary.csv

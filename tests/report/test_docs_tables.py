@@ -75,11 +75,12 @@ def test_evidence_edited_by_hand_is_refused(repo):
 
 
 def test_extra_columns_change_nothing_and_an_unseen_identity_is_refused(repo):
-    for name in TABLE1_SEEDS:
+    names = [name for seed in TABLE1_SEEDS for name in ((seed,) if isinstance(seed, str) else seed)]
+    for name in names:
         _rewrite(repo / EVIDENCE_DIR / name / "zero_shot.csv", lambda rows, fields: (
             [r.update(loss="bc") for r in rows], [*fields, "loss"])[1])
     assert update(repo, check=True) == []
-    path = repo / EVIDENCE_DIR / TABLE1_SEEDS[1] / "zero_shot.csv"
+    path = repo / EVIDENCE_DIR / names[1] / "zero_shot.csv"
     _rewrite(path, lambda rows, fields: rows.extend({**r, "loss": "other"} for r in list(rows)))
     with pytest.raises(ConfigError, match=r"zero_shot.csv: two rows with .*they differ in .*'loss'"):
         update(repo, check=True)
