@@ -48,6 +48,31 @@ def run(cfg) -> dict:
                               keep=str(Path(cfg.runs_dir) / "main_job") if cfg.runs_dir else "")
 
 
+def side_by_side(cfg, prefix: str, runs: dict[str, tuple[str, tuple[str, ...]]], target_ratio: float) -> dict:
+    """Two main jobs from scratch, back to back in one run (``runs``: name -> (env, overrides), the baseline
+    first; ``cfg.reproduce_overrides`` appended to both), and the ratio of the second's run time to the first's
+    (``timing.json`` totals; wall seconds when a run records none). ``cfg.runs_dir`` keeps them as
+    ``<prefix>_<name>``."""
+    keep = (lambda name: str(Path(cfg.runs_dir) / f"{prefix}_{name}")) if cfg.runs_dir else (lambda name: "")
+    results = {name: main_job_benchmark(env, extra=(*extra, *cfg.reproduce_overrides), keep=keep(name))
+               for name, (env, extra) in runs.items()}
+    seconds = {name: r["total_s"] or r["wall_s"] for name, r in results.items()}
+    base, other = list(runs)
+    ratio = seconds[other] / seconds[base]
+    return {**results, "seconds": seconds, "ratio": ratio, "target_ratio": target_ratio, "met": ratio <= target_ratio}
+
+
+def side_by_side_lines(result: dict, what: str, names: tuple[str, str]) -> list[str]:
+    """The verdict line of :func:`side_by_side` (``what``: the comparison in words) and each run's stages."""
+    base, other = names
+    lines = [f"{what}: {result['seconds'][other]:.0f} s vs {result['seconds'][base]:.0f} s = {result['ratio']:.2f}x "
+             f"(target <= {result['target_ratio']:.1f}x): met {result['met']}"]
+    for name in names:
+        stages = result[name]["stages"] or {}
+        lines.append(f"  {name}: " + ", ".join(f"{stage} {seconds:.1f} s" for stage, seconds in stages.items()))
+    return lines
+
+
 def format(result: dict) -> str:
     lines = [
         f"main job (recipes/reproduce.py env={result['env']} scale=quick from scratch): {result['wall_s']:.0f} s "

@@ -46,7 +46,6 @@ from .report import ADAPT_KEY, ZERO_SHOT_KEY, results_from_files, start_claim, s
 from .seeds import INTERVALS
 from .seeds import over_seeds as seeds_over
 from .figures import _style, pyplot
-from .scale_curve import scale_curve_markdown
 from .table1 import REFERENCE_ROWS
 from .tables import markdown_table, read_csv, write_text
 
@@ -685,18 +684,6 @@ def adaptation_claims(evidence: Sequence[Evidence]) -> str:
 
 # --- the scale curve ---------------------------------------------------------------------------------------------
 
-SCALE_CURVE = ("scale-curve-small-medium-ours-seed0", "scale-curve-small-medium-authors-seed0")
-
-
-def scale_curve(evidence: Sequence[Evidence]) -> str:
-    rows = []
-    for e in evidence:
-        found = e.rows("scale_curve.csv")
-        index(found, ("budget", "protocol", "env", "backbone", "head"), f"{EVIDENCE_DIR / e.name}/scale_curve.csv")
-        rows += [r for r in found if r["head"] != "-" or e is evidence[0]]  # the references once
-    return scale_curve_markdown(rows)
-
-
 # --- asking ------------------------------------------------------------------------------------------------------
 
 ASKING_SEEDS = ("asking-small-seed0",)
@@ -833,7 +820,6 @@ DOCS_TABLES.register("adaptation_claims", DocsTable(ADAPT_SEEDS, adaptation_clai
 DOCS_TABLES.register("adaptation_stationary", DocsTable(ADAPT_SEEDS, adaptation_stationary))
 DOCS_TABLES.register("adaptation_switch", DocsTable(ADAPT_SEEDS, adaptation_switch))
 DOCS_TABLES.register("adaptation_lr", DocsTable(ADAPT_SEEDS, adaptation_lr))
-DOCS_TABLES.register("scale_curve", DocsTable(SCALE_CURVE, scale_curve))
 DOCS_TABLES.register("asking_interventions", DocsTable(ASKING_SEEDS, asking_interventions))
 DOCS_TABLES.register("asking_error", DocsTable(ASKING_SEEDS, asking_error))
 DOCS_TABLES.register("asking_regret", DocsTable(ASKING_SEEDS, asking_regret))
