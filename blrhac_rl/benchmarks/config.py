@@ -14,7 +14,8 @@ from . import EXTRAS, SECTIONS
 
 
 #: the folders of runs_dir the sections keep their reproductions in
-RUN_FOLDERS = ("main_job", "protocol_ours", "protocol_both", "headline_without", "headline_with")
+RUN_FOLDERS = ("main_job", "protocol_ours", "protocol_both", "headline_without", "headline_with", "cost_small",
+               "cost_housekeep_kitchen")
 
 
 @dataclass
@@ -46,7 +47,7 @@ class BenchmarkConfig:
     reproduce_overrides: list[str] = field(default_factory=list)  #: main_job, protocol_cost, headline_cost: more overrides of their recipes/reproduce.py runs, after their own (the tests shrink them; the targets are for none)
     zero_shot_overrides: list[str] = field(default_factory=list)  #: zero_shot_wall, load: more overrides of their recipes/zero_shot.py runs (as above)
     pretrain_overrides: list[str] = field(default_factory=list)  #: scale: more overrides of its recipes/pretrain.py runs (as above)
-    runs_dir: str = ""  #: main_job, protocol_cost, headline_cost: keep their reproductions (report, tables) in new folders under this one; empty = temp folders, removed
+    runs_dir: str = ""  #: main_job, protocol_cost, headline_cost, housekeep_cost: keep their reproductions (report, tables) in new folders under this one; empty = temp folders, removed
 
     def __post_init__(self):
         self.sections = list(self.sections)

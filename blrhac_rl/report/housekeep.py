@@ -271,6 +271,7 @@ def claims_table(per_seed: Mapping[int, Mapping[str, Sequence[dict]]], envs: Seq
     """Every claim judged on each preset alone and on all of them (env order = number of receptacles), "k/S" per
     cell."""
     seeds = list(per_seed)
+    episodes = max((int(r["episode"]) for s in seeds for r in per_seed[s]["adaptation"]), default=0)
 
     def only(rows, env):
         return [r for r in rows if r["env"] in env]
@@ -280,7 +281,7 @@ def claims_table(per_seed: Mapping[int, Mapping[str, Sequence[dict]]], envs: Seq
     checks += [
         ("BLR-HAC and the Online Transformer start above Linear (and the gap grows with the number of receptacles).",
          lambda s, env: start(only(rows_of(per_seed[s]["adaptation"]), env))),
-        ("BLR-HAC tracks the Online Transformer over 20 episodes at a tiny fraction of the update compute.",
+        (f"BLR-HAC tracks the Online Transformer over {episodes} episodes at a tiny fraction of the update compute.",
          lambda s, env: tracking(only(rows_of(per_seed[s]["adaptation"]), env), only(per_seed[s]["compute"], env))),
         ("At the switch BLR-HAC drops least.",
          lambda s, env: switch(only(rows_of(per_seed[s]["switch"]), env), switch_after=switch_after)),
