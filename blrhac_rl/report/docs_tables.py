@@ -485,9 +485,9 @@ def _table1_figure_draw(data: dict, path: Path) -> None:
 
 # --- the adaptation study ---------------------------------------------------------------------------------------
 
-#: seed 0 ran protocol=both (every option alone); seeds 1 and 2 ours and the authors' protocol, each a run
-ADAPT_SEEDS = ("adapt-small-seed0", ("adapt-small-seed1-ours", "adapt-small-seed1-authors"),
-               ("adapt-small-seed2-ours", "adapt-small-seed2-authors"))
+#: seed 0 ran protocol=both (every option alone); seed 1 ours and the authors' protocol, each a run (a third seed did not
+#: fit the session that made the evidence)
+ADAPT_SEEDS = ("adapt-small-seed0", ("adapt-small-seed1-ours", "adapt-small-seed1-authors"))
 PAPER_METHODS = ("linear", "blrhac", "online_transformer")
 METHOD_NAMES = {"linear": "Linear", "blrhac": "BLR-HAC", "online_transformer": "OT"}
 #: the report's tracking tolerance (``report.report.tracking_claim``): mean |BLR-HAC - OT| over the episodes

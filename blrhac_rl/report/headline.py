@@ -115,6 +115,6 @@ def headline_markdown(rows: Sequence[dict], interval: str = "95% CI over people"
         f"(`{PADDING}`). These models are trained by this run (`zero_shot.csv`, `protocol` column).", "",
         markdown_table(["env", "model", "paper", "ours", "authors' protocol", "their padding alone", "padding − ours"], body),
         "", *headline_reading(cells), "",
-        "Each of the authors' options, the scale curve and the adaptation study under their protocol: "
-        "`docs/reproduction.md` (its tables are generated from the evidence committed in `docs/evidence/`).", "",
+        "Each of the authors' options alone, over seeds: `docs/reproduction.md`; the adaptation study under their "
+        "protocol: `docs/adaptation.md` (their tables are generated from the evidence committed in `docs/evidence/`).", "",
     ]
