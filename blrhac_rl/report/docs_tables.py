@@ -27,6 +27,7 @@ import math
 import os
 import re
 import shutil
+import textwrap
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -61,6 +62,8 @@ BLOCK = re.compile(
 OPENING = re.compile(r"<!-- (/?)docs-table: ([\w.-]+) -->")
 #: the PNG text field a generated figure records its data's digest in
 DIGEST_KEY = "blrhac-docs-digest"
+#: generated prose is folded at this width (the README's lines stay under 200 characters)
+WRAP = 116
 
 
 @dataclass(frozen=True)
@@ -1012,7 +1015,21 @@ def render_table(root: str | Path, name: str, cache: dict | None = None) -> str:
     """The block body of table ``name``: the table and its provenance line."""
     table = DOCS_TABLES[DOCS_TABLES.check(name, "docs-table marker")]
     evidence = _loaded(Path(root), table.evidence, {} if cache is None else cache)
-    return f"{table.render(evidence).rstrip()}\n\n{provenance(evidence)}\n"
+    return wrapped(f"{table.render(evidence).rstrip()}\n\n{provenance(evidence)}\n")
+
+
+def wrapped(text: str, width: int = WRAP) -> str:
+    """``text`` with its prose lines (paragraphs, list items) folded at ``width``, as markdown renders them the
+    same; table rows stay whole."""
+    out = []
+    for line in text.split("\n"):
+        if len(line) <= width or line.startswith("|"):
+            out.append(line)
+        else:
+            indent = "  " if line.startswith("- ") else ""
+            out.append(textwrap.fill(line, width, subsequent_indent=indent, break_long_words=False,
+                                     break_on_hyphens=False))
+    return "\n".join(out)
 
 
 def regenerate_page(root: str | Path, text: str, where: str, cache: dict | None = None) -> str:
