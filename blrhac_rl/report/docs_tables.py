@@ -43,6 +43,7 @@ from ..registry import Registry, spec_name
 from . import paper
 from .fidelity import AUTHORS, OURS, protocol_of, rows_of
 from .housekeep import section_blocks
+from .scale_curve import scale_curve_markdown
 from .report import ADAPT_KEY, ZERO_SHOT_KEY, results_from_files, start_claim, switch_claim, tracking_claim
 from .seeds import INTERVALS
 from .seeds import over_seeds as seeds_over
@@ -687,6 +688,19 @@ def adaptation_claims(evidence: Sequence[Evidence]) -> str:
 
 # --- the scale curve ---------------------------------------------------------------------------------------------
 
+#: the scale curve: small, Transformer/prior, seed 0, one run per protocol
+SCALE_CURVE = ("scale-curve-small-ours-seed0", "scale-curve-small-authors-seed0")
+
+
+def scale_curve(evidence: Sequence[Evidence]) -> str:
+    rows = []
+    for e in evidence:
+        found = e.rows("scale_curve.csv")
+        index(found, ("budget", "protocol", "env", "backbone", "head"), f"{EVIDENCE_DIR / e.name}/scale_curve.csv")
+        rows += [r for r in found if r["head"] != "-" or e is evidence[0]]  # the references once
+    return scale_curve_markdown(rows)
+
+
 # --- asking ------------------------------------------------------------------------------------------------------
 
 ASKING_SEEDS = ("asking-small-seed0",)
@@ -823,6 +837,7 @@ DOCS_TABLES.register("adaptation_claims", DocsTable(ADAPT_SEEDS, adaptation_clai
 DOCS_TABLES.register("adaptation_stationary", DocsTable(ADAPT_SEEDS, adaptation_stationary))
 DOCS_TABLES.register("adaptation_switch", DocsTable(ADAPT_SEEDS, adaptation_switch))
 DOCS_TABLES.register("adaptation_lr", DocsTable(ADAPT_SEEDS, adaptation_lr))
+DOCS_TABLES.register("scale_curve", DocsTable(SCALE_CURVE, scale_curve))
 DOCS_TABLES.register("asking_interventions", DocsTable(ASKING_SEEDS, asking_interventions))
 DOCS_TABLES.register("asking_error", DocsTable(ASKING_SEEDS, asking_error))
 DOCS_TABLES.register("asking_regret", DocsTable(ASKING_SEEDS, asking_regret))

@@ -221,9 +221,8 @@ def prior_heads_lines(mean_gap: float, headline: Sequence[dict]) -> list[str]:
         )
     lines.append(
         "  - Not run here: whether the training budget is the cause. The scale curve (`recipes/scale_curve.py`) "
-        f"settled it when it was run (issue 40): flat under our protocol as the budget grows, at the paper's level "
-        f"under theirs ({DOCS_PAGE}, \"Is quick scale the cause?\", with the command that reruns it; its run is not "
-        "committed evidence yet)."
+        f"retrains these cells with 4x the steps, the paper's data and a wider model; its committed run is in {DOCS_PAGE}, "
+        "\"Is quick scale the cause?\"."
     )
     return lines
 
