@@ -5,6 +5,7 @@ it): without it this test fails, it is never skipped. ``BLRHAC_SCREENSHOT=docs/a
 docs' screenshot there.
 """
 
+import contextlib
 import os
 import re
 import shutil
@@ -22,11 +23,18 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-net
         "--disable-component-update", "--no-first-run"]
 
 
-@pytest.fixture()
-def page(tmp_path, kitchen_checkpoint):
+def need_chromium() -> None:
+    """The browser tests fail, never skip, without Chromium."""
     if not Path(CHROMIUM).is_file():
         pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (docs/checks.md)")
-    server = Server(f"checkpoint={kitchen_checkpoint}", f"db={tmp_path / 'sessions.sqlite'}", "env=kitchen")
+
+
+@contextlib.contextmanager
+def served_page(tmp_path, *server_args):
+    """A fresh Chromium profile's page at ``/`` of a real server started with ``server_args``; yields
+    (page, server, errors) and fails on any page or console error collected meanwhile."""
+    need_chromium()
+    server = Server(*server_args)
     try:
         with sync_playwright() as playwright:
             context = playwright.chromium.launch_persistent_context(
@@ -43,6 +51,12 @@ def page(tmp_path, kitchen_checkpoint):
             assert not errors, errors
     finally:
         server.kill()
+
+
+@pytest.fixture()
+def page(tmp_path, kitchen_checkpoint):
+    with served_page(tmp_path, f"checkpoint={kitchen_checkpoint}", f"db={tmp_path / 'sessions.sqlite'}", "env=kitchen") as opened:
+        yield opened
 
 
 def log_in(page, url: str, password: str) -> None:
@@ -177,8 +191,7 @@ def test_the_page_draws_the_kitchen_plays_by_keyboard_fits_a_phone_and_survives_
 
 @pytest.mark.cost(7)
 def test_the_researcher_sees_participants_withdraws_one_and_starts_the_next(tmp_path, kitchen_checkpoint):
-    if not Path(CHROMIUM).is_file():
-        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (docs/checks.md)")
+    need_chromium()
     secret = "researcher secret"
     server = Server(f"checkpoint={kitchen_checkpoint}", f"db={tmp_path / 'sessions.sqlite'}", "env=kitchen",
                     env={"BLRHAC_PASSWORD": secret})
@@ -216,8 +229,7 @@ def test_the_researcher_sees_participants_withdraws_one_and_starts_the_next(tmp_
 def test_a_participant_goes_through_the_whole_study_and_the_lab_hands_over(tmp_path, kitchen_checkpoint):
     """consent -> instructions -> practice -> two conditions -> questionnaire -> completion code, by keyboard and
     clicks, axe-clean at every stage; then the researcher sees them done and starts the next one here."""
-    if not Path(CHROMIUM).is_file():
-        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (docs/checks.md)")
+    need_chromium()
     from test_study import study_file
 
     secret = "researcher secret"
@@ -288,8 +300,7 @@ def test_a_participant_goes_through_the_whole_study_and_the_lab_hands_over(tmp_p
 
 @pytest.mark.cost(6)
 def test_an_assistant_that_asks_shows_a_question_instead_of_a_suggestion(tmp_path, kitchen_checkpoint):
-    if not Path(CHROMIUM).is_file():
-        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (docs/checks.md)")
+    need_chromium()
     server = Server(f"checkpoint={kitchen_checkpoint}", f"db={tmp_path / 'ask.sqlite'}", "env=kitchen", "method=blrhac_bayes",
                     "adapt.bayes_precision=0.3", "ask_epsilon=0.000001")
     try:
@@ -322,8 +333,7 @@ COMPLETE = "https://platform.example/complete"
 def crowd_server(tmp_path_factory, kitchen_checkpoint):
     """A Prolific-style study (PROLIFIC_PID, STUDY_ID, SESSION_ID, a completion redirect), within subjects, a
     practice and one episode per condition: the tests below share it, each with ids of its own."""
-    if not Path(CHROMIUM).is_file():
-        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (README)")
+    need_chromium()
     from test_study import study_file
 
     root = tmp_path_factory.mktemp("crowd-browser")
@@ -523,61 +533,45 @@ def test_the_lab_hands_over_without_the_researchers_login_and_answers_stay_in_or
 def test_a_location_holding_several_objects_shows_them_and_its_free_places(tmp_path, shelves_preset, shelves_checkpoint):
     """SHELVES (3 shelves of 2 places, 5 objects): a shelf lists what it holds and how many places are free; it
     stays choosable until full, then takes nothing more; the episode ends with one place free."""
-    if not Path(CHROMIUM).is_file():
-        pytest.fail(f"{CHROMIUM} is missing: install it with `apt-get install chromium` or set BLRHAC_CHROMIUM (README)")
-    server = Server(f"checkpoint={shelves_checkpoint}", f"db={tmp_path / 'sessions.sqlite'}", f"env={shelves_preset}")
-    try:
-        with sync_playwright() as playwright:
-            context = playwright.chromium.launch_persistent_context(
-                str(tmp_path / "profile"), executable_path=CHROMIUM, args=ARGS, headless=True,
-                viewport={"width": 1100, "height": 760},
-            )
-            page = context.new_page()
-            errors = []
-            page.on("pageerror", lambda err: errors.append(str(err)))
-            page.on("console", lambda msg: errors.append(msg.text) if msg.type == "error" else None)
-            page.goto(server.url + "/")
-            expect(page.locator("#rack button.object")).to_have_count(5)
-            expect(page.locator(".cell")).to_have_count(3)
-            expect(page.locator(".cell .places")).to_have_text(["2 of 2 places free"] * 3)
-            top = page.locator('.cell[data-location="0"]')
-            names = []
-            for t in range(2):  # two objects onto the top shelf, whatever was suggested
-                choice = page.locator("#rack button.object:not([disabled])").first
-                names.append(choice.inner_text())
-                choice.click()
-                expect(page.locator(".cell.proposed")).to_have_count(1)
-                if t == 0:
-                    assert serious_violations(page) == []
-                if top.get_attribute("class").split().count("proposed"):
-                    page.locator("#accept").click()
-                else:
-                    top.click()
-                expect(top.locator(".item")).to_have_text(names)
-                if t == 0:
-                    expect(top).to_have_class(re.compile(r"\bvacant\b.*\bholding\b"))
-                    expect(top.locator(".places")).to_have_text("1 of 2 places free")
-            expect(top).to_have_class(re.compile(r"\boccupied\b"))
-            expect(top.locator(".places")).to_have_text("full (2 of 2)")
-            expect(top.locator(".item.accepted, .item.corrected")).to_have_count(2)
-            page.locator("#rack button.object:not([disabled])").first.click()
+    with served_page(tmp_path, f"checkpoint={shelves_checkpoint}", f"db={tmp_path / 'sessions.sqlite'}",
+                     f"env={shelves_preset}") as (page, server, errors):
+        expect(page.locator("#rack button.object")).to_have_count(5)
+        expect(page.locator(".cell")).to_have_count(3)
+        expect(page.locator(".cell .places")).to_have_text(["2 of 2 places free"] * 3)
+        top = page.locator('.cell[data-location="0"]')
+        names = []
+        for t in range(2):  # two objects onto the top shelf, whatever was suggested
+            choice = page.locator("#rack button.object:not([disabled])").first
+            names.append(choice.inner_text())
+            choice.click()
             expect(page.locator(".cell.proposed")).to_have_count(1)
-            expect(top).to_be_disabled()  # full: no free place to offer
-            assert page.locator(".cell.proposed").get_attribute("data-location") != "0"
-            assert serious_violations(page) == []
-            for t in range(3):
-                if t:
-                    page.locator("#rack button.object:not([disabled])").first.click()
-                    expect(page.locator(".cell.proposed")).to_have_count(1)
+            if t == 0:
+                assert serious_violations(page) == []
+            if top.get_attribute("class").split().count("proposed"):
                 page.locator("#accept").click()
-            expect(page.locator("#summary-title")).to_have_text("Episode 1 finished")
-            expect(page.locator(".cell .item:not(.suggestion)")).to_have_count(5)
-            free = [page.locator(f'.cell[data-location="{l}"] .places').inner_text() for l in range(3)]
-            assert sorted(free) == ["1 of 2 places free", "full (2 of 2)", "full (2 of 2)"]
-            page.reload()  # what the page drew is the server's view of the session
-            expect(page.locator(".cell .item")).to_have_count(5)
+            else:
+                top.click()
             expect(top.locator(".item")).to_have_text(names)
-            context.close()
-            assert not errors, errors
-    finally:
-        server.kill()
+            if t == 0:
+                expect(top).to_have_class(re.compile(r"\bvacant\b.*\bholding\b"))
+                expect(top.locator(".places")).to_have_text("1 of 2 places free")
+        expect(top).to_have_class(re.compile(r"\boccupied\b"))
+        expect(top.locator(".places")).to_have_text("full (2 of 2)")
+        expect(top.locator(".item.accepted, .item.corrected")).to_have_count(2)
+        page.locator("#rack button.object:not([disabled])").first.click()
+        expect(page.locator(".cell.proposed")).to_have_count(1)
+        expect(top).to_be_disabled()  # full: no free place to offer
+        assert page.locator(".cell.proposed").get_attribute("data-location") != "0"
+        assert serious_violations(page) == []
+        for t in range(3):
+            if t:
+                page.locator("#rack button.object:not([disabled])").first.click()
+                expect(page.locator(".cell.proposed")).to_have_count(1)
+            page.locator("#accept").click()
+        expect(page.locator("#summary-title")).to_have_text("Episode 1 finished")
+        expect(page.locator(".cell .item:not(.suggestion)")).to_have_count(5)
+        free = [page.locator(f'.cell[data-location="{l}"] .places').inner_text() for l in range(3)]
+        assert sorted(free) == ["1 of 2 places free", "full (2 of 2)", "full (2 of 2)"]
+        page.reload()  # what the page drew is the server's view of the session
+        expect(page.locator(".cell .item")).to_have_count(5)
+        expect(top.locator(".item")).to_have_text(names)
